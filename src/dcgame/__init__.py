@@ -1,0 +1,20 @@
+"""dcgame: detection–control games under hidden modes.
+
+A switched linear-Gaussian plant with a hidden mode, a bank of mode-conditioned observers, a
+tempered Bayesian detector (π_k ∝ π_{k-1}·𝓛_k^β) and a belief-dependent LQR, simulated exactly
+and in batch. See the README for the paper this implements.
+"""
+
+from __future__ import annotations
+
+from importlib.metadata import PackageNotFoundError, version
+
+from .errors import DcgameError
+from .model import SwitchedLinearModel, paper_model
+
+try:
+    __version__ = version("dcgame")
+except PackageNotFoundError:  # running from a source tree without installation
+    __version__ = "0.0.0+unknown"
+
+__all__ = ["DcgameError", "SwitchedLinearModel", "paper_model", "__version__"]

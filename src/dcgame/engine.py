@@ -1,0 +1,241 @@
+"""The one simulation engine: a batch of trajectories advanced in lock-step.
+
+Each step k follows DESIGN §2 exactly:
+
+    y_k = C_{θ_k} x_k + v_k → observer bank → tempered belief update → u_k = −K(π_k) x̂_k
+    → record ‖x_k‖², π_{k,θ_k}, ‖K(π_k) − K_true(θ_k)‖_F → x_{k+1} = A_{θ_k}x_k + B_{θ_k}u_k + w_k
+
+Any mix of schedules, r_s (or full R), β and noise seeds can share one batch. A single run is a
+batch of one. Reductions (costs, delays, E_π, E_K) are accumulated step by step, so memory is
+O(N) plus the noise of the batch; full traces are recorded only when asked for.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .controller import belief_gain, true_mode_gains
+from .detector import DetectorConfig, GaussianLikelihood, initial_belief, tempered_update
+from .errors import DcgameError
+from .metrics import DelayTracker, aggregate_delay, belief_error_step
+from .model import SwitchedLinearModel
+from .observers import gain_at, kalman_gain_sequence, observer_step
+
+__all__ = ["TrajectoryBatch", "SimulationResult", "simulate", "TRACE_NAMES"]
+
+TRACE_NAMES = ("state", "input", "estimate", "belief", "loglik", "gain", "mode")
+
+
+@dataclass(frozen=True)
+class TrajectoryBatch:
+    """N trajectories to simulate together.
+
+    Schedules and noise realisations are stored once and referenced by index, because many
+    trajectories share them (every r_s of a seed sees the same noise).
+
+    Parameters
+    ----------
+    schedules : array (S, T) of int
+        Distinct mode sequences θ_0..θ_{T-1}.
+    schedule_index : array (N,) of int
+        Row of ``schedules`` used by each trajectory.
+    w : array (Z, T, n)
+        Distinct process-noise sequences.
+    v : array (Z, T, p)
+        Distinct measurement-noise sequences (paired with ``w``).
+    noise_index : array (N,) of int
+        Row of ``w``/``v`` used by each trajectory.
+    R : array (N, m, m)
+        Control weight of each trajectory (R = r_s·I in the paper).
+    beta : array (N,)
+        Detector sensitivity β > 0 of each trajectory.
+    """
+
+    schedules: np.ndarray
+    schedule_index: np.ndarray
+    w: np.ndarray
+    v: np.ndarray
+    noise_index: np.ndarray
+    R: np.ndarray
+    beta: np.ndarray
+
+    @property
+    def size(self) -> int:
+        """N, the number of trajectories."""
+        return len(self.beta)
+
+    @property
+    def horizon(self) -> int:
+        """T, the number of steps."""
+        return self.schedules.shape[1]
+
+    def validate(self, model: SwitchedLinearModel) -> None:
+        """Raise :class:`DcgameError` if shapes or values do not fit ``model``."""
+        N, T = self.size, self.horizon
+        n, m, p = model.n_states, model.n_inputs, model.n_outputs
+        checks = [
+            ("schedule_index", self.schedule_index.shape, (N,)),
+            ("noise_index", self.noise_index.shape, (N,)),
+            ("R", self.R.shape, (N, m, m)),
+            ("w", self.w.shape[1:], (T, n)),
+            ("v", self.v.shape[1:], (T, p)),
+        ]
+        for name, got, want in checks:
+            if tuple(got) != want:
+                raise DcgameError(f"batch.{name}: expected shape {want}, got {tuple(got)}")
+        if self.w.shape[0] != self.v.shape[0]:
+            raise DcgameError("batch.v: expected as many noise rows as batch.w")
+        if np.any(self.schedules < 0) or np.any(self.schedules >= model.n_modes):
+            raise DcgameError(f"batch.schedules: modes must lie in 0..{model.n_modes - 1}")
+        if not np.all(np.isfinite(self.beta)) or np.any(self.beta <= 0):
+            raise DcgameError("batch.beta: expected finite values > 0")
+        if not np.all(np.isfinite(self.R)):
+            raise DcgameError("batch.R: contains non-finite values")
+        if np.any(np.linalg.eigvalsh(0.5 * (self.R + np.swapaxes(self.R, -1, -2))) <= 0):
+            raise DcgameError("batch.R: expected positive definite control weights (r_s > 0)")
+        for name, index, rows in (
+            ("schedule_index", self.schedule_index, len(self.schedules)),
+            ("noise_index", self.noise_index, len(self.w)),
+        ):
+            if N and (index.min() < 0 or index.max() >= rows):
+                raise DcgameError(f"batch.{name}: indices must lie in 0..{rows - 1}")
+
+
+@dataclass
+class SimulationResult:
+    """What the metrics need, per trajectory; traces only if requested.
+
+    Attributes
+    ----------
+    J_total : array (N,)
+        Σ_k ‖x_k‖².
+    E_pi : array (N,)
+        Σ_k TV(π_k, e_{θ_k}).
+    E_K : array (N,)
+        Σ_k ‖K(π_k) − K_true(θ_k)‖_F.
+    switch_times : array (N, S) of int
+        Switch times k_s, −1 padded.
+    delays : array (N, S)
+        Detection delay per switch, NaN for failure or padding.
+    n_switches : array (N,) of int
+    traces : dict of arrays, or None
+        ``state`` (N,T,n), ``input`` (N,T,m), ``estimate`` (N,T,n) the belief-weighted x̂,
+        ``belief`` (N,T,M), ``loglik`` (N,T,M), ``gain`` (N,T,m,n), ``mode`` (N,T).
+    """
+
+    J_total: np.ndarray
+    E_pi: np.ndarray
+    E_K: np.ndarray
+    switch_times: np.ndarray
+    delays: np.ndarray
+    n_switches: np.ndarray
+    traces: dict[str, np.ndarray] | None = field(default=None)
+
+    @property
+    def aggregate_delay(self) -> np.ndarray:
+        """T_det^agg per trajectory: Σ of delays, NaN if any switch failed, 0 with no switch."""
+        return aggregate_delay(self.delays, self.n_switches)
+
+    @property
+    def failed_switches(self) -> np.ndarray:
+        """Number of switches never detected, per trajectory."""
+        real = np.arange(self.delays.shape[1])[None, :] < self.n_switches[:, None]
+        return np.sum(real & np.isnan(self.delays), axis=1)
+
+
+def simulate(
+    model: SwitchedLinearModel,
+    batch: TrajectoryBatch,
+    *,
+    detector: DetectorConfig | None = None,
+    observer_gains: np.ndarray | None = None,
+    traces: bool = False,
+) -> SimulationResult:
+    """Simulate every trajectory of ``batch`` on ``model`` in lock-step.
+
+    Parameters
+    ----------
+    model : SwitchedLinearModel
+    batch : TrajectoryBatch
+    detector : DetectorConfig, optional
+        Floor ε, threshold and initial belief; default the paper's.
+    observer_gains : array (T_c, M, n, p), optional
+        Observer gain sequence (see :mod:`dcgame.observers`); default the time-varying Kalman
+        filters of DESIGN §2 (x̂_0 = 0, P_0 = I).
+    traces : bool
+        Record full per-step traces (memory O(N·T)).
+
+    Returns
+    -------
+    SimulationResult
+    """
+    detector = detector or DetectorConfig()
+    detector.validate(model.n_modes)
+    batch.validate(model)
+    N, T = batch.size, batch.horizon
+    n, m, M = model.n_states, model.n_inputs, model.n_modes
+    gains = kalman_gain_sequence(model, T) if observer_gains is None else observer_gains
+    likelihood = GaussianLikelihood(model.likelihood_cov)
+    K_true = true_mode_gains(model, batch.R)  # (N, M, m, n)
+    rows = np.arange(N)
+
+    schedule_switches = np.sum(batch.schedules[:, 1:] != batch.schedules[:, :-1], axis=1)
+    tracker = DelayTracker(N, int(schedule_switches.max(initial=0)), detector.threshold)
+
+    x = np.broadcast_to(model.x0, (N, n)).copy()
+    x_hat = np.zeros((N, M, n))
+    u = np.zeros((N, m))
+    belief = initial_belief(batch.schedules[batch.schedule_index, 0], M, detector)
+    J_total = np.zeros(N)
+    E_pi = np.zeros(N)
+    E_K = np.zeros(N)
+    record = _allocate_traces(N, T, model) if traces else None
+
+    for k in range(T):
+        modes = batch.schedules[batch.schedule_index, k]
+        y = (model.C[modes] @ x[..., None])[..., 0] + batch.v[batch.noise_index, k]
+        x_hat, innovation = observer_step(x_hat, u, y, model.A, model.B, model.C, gain_at(gains, k))
+        loglik = likelihood(innovation)
+        belief = tempered_update(belief, loglik, batch.beta, detector.floor)
+        K, _ = belief_gain(belief, model, batch.R)
+        estimate = np.einsum("nm,nmi->ni", belief, x_hat)
+        u = -(K @ estimate[..., None])[..., 0]
+
+        J_total += np.sum(x * x, axis=1)
+        E_pi += belief_error_step(belief, modes)
+        E_K += np.linalg.norm(K - K_true[rows, modes], axis=(-2, -1))
+        tracker.update(k, modes, belief[rows, modes])
+        if record is not None:
+            for name, value in (
+                ("state", x), ("input", u), ("estimate", estimate), ("belief", belief),
+                ("loglik", loglik), ("gain", K), ("mode", modes),
+            ):  # fmt: skip
+                record[name][:, k] = value
+
+        x = (model.A[modes] @ x[..., None])[..., 0] + (model.B[modes] @ u[..., None])[..., 0]
+        x += batch.w[batch.noise_index, k]
+
+    return SimulationResult(
+        J_total=J_total,
+        E_pi=E_pi,
+        E_K=E_K,
+        switch_times=tracker.switch_times,
+        delays=tracker.delays,
+        n_switches=tracker.n_switches,
+        traces=record,
+    )
+
+
+def _allocate_traces(N: int, T: int, model: SwitchedLinearModel) -> dict[str, np.ndarray]:
+    n, m, M = model.n_states, model.n_inputs, model.n_modes
+    return {
+        "state": np.empty((N, T, n)),
+        "input": np.empty((N, T, m)),
+        "estimate": np.empty((N, T, n)),
+        "belief": np.empty((N, T, M)),
+        "loglik": np.empty((N, T, M)),
+        "gain": np.empty((N, T, m, n)),
+        "mode": np.empty((N, T), dtype=np.int64),
+    }

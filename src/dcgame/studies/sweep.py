@@ -1,0 +1,198 @@
+"""A general paired sweep: scenarios × r_s × seeds on one model, run through the engine.
+
+A *scenario* is a schedule and a detector sensitivity β. Every (scenario, r_s) of a seed sees
+the same noise (common random numbers), and each cost is normalised by the baseline r_s of the
+same scenario and seed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from ..controller import weight_matrices
+from ..detector import DetectorConfig
+from ..engine import SimulationResult, TrajectoryBatch, simulate
+from ..errors import DcgameError
+from ..metrics import relative_cost
+from ..model import SwitchedLinearModel
+from ..noise import noise_for_seeds
+from ..schedules import Schedule
+
+__all__ = ["Scenario", "Sweep", "SweepResult", "run_sweep"]
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A named (schedule, β) pair."""
+
+    name: str
+    schedule: Schedule
+    beta: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not np.isfinite(self.beta) or self.beta <= 0:
+            raise DcgameError(f"scenario {self.name!r}: beta must be > 0, got {self.beta}")
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """Scenarios × r_s × seeds on one model.
+
+    Parameters
+    ----------
+    model : SwitchedLinearModel
+    scenarios : sequence of Scenario
+    r_s : sequence of float
+        Control weights R = r_s·I; must contain ``baseline_r_s``.
+    seeds : sequence of int
+        Noise seeds (common random numbers, see :mod:`dcgame.noise`).
+    horizon : int
+        T.
+    baseline_r_s : float
+        The r_s that relative costs are normalised by (paper: 0.25).
+    detector : DetectorConfig
+    observer_gains : array (T_c, M, n, p), optional
+        Default: the time-varying Kalman filters.
+    """
+
+    model: SwitchedLinearModel
+    scenarios: tuple[Scenario, ...]
+    r_s: tuple[float, ...]
+    seeds: tuple[int, ...]
+    horizon: int
+    baseline_r_s: float
+    detector: DetectorConfig = field(default_factory=DetectorConfig)
+    observer_gains: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "scenarios", tuple(self.scenarios))
+        object.__setattr__(self, "r_s", tuple(float(r) for r in self.r_s))
+        object.__setattr__(self, "seeds", tuple(int(s) for s in self.seeds))
+        if int(self.horizon) != self.horizon or self.horizon <= 0:
+            raise DcgameError(f"horizon: expected a positive integer, got {self.horizon}")
+        if not self.scenarios:
+            raise DcgameError("scenarios: expected at least one scenario")
+        names = [s.name for s in self.scenarios]
+        if len(set(names)) != len(names):
+            raise DcgameError("scenarios: names must be unique")
+        if not self.r_s or any(not np.isfinite(r) or r <= 0 for r in self.r_s):
+            raise DcgameError(f"r_s: expected values > 0, got {list(self.r_s)}")
+        if self.baseline_r_s not in self.r_s:
+            raise DcgameError(f"baseline_r_s: {self.baseline_r_s} is not in r_s {list(self.r_s)}")
+        if not self.seeds:
+            raise DcgameError("seeds: expected at least one seed")
+        for s in self.scenarios:
+            if s.schedule.max_mode() >= self.model.n_modes:
+                raise DcgameError(
+                    f"scenario {s.name!r}: schedule visits mode {s.schedule.max_mode()}, "
+                    f"but the model has {self.model.n_modes} modes"
+                )
+        self.detector.validate(self.model.n_modes)
+
+    def with_seeds(self, seeds: Sequence[int]) -> Sweep:
+        """The same sweep on other seeds (chunks of a campaign)."""
+        return Sweep(
+            self.model, self.scenarios, self.r_s, tuple(seeds), self.horizon,
+            self.baseline_r_s, self.detector, self.observer_gains,
+        )  # fmt: skip
+
+    def batch(self) -> tuple[TrajectoryBatch, pd.DataFrame]:
+        """The engine batch of this sweep and a frame that labels its rows.
+
+        Rows are ordered seed-major, then scenario, then r_s.
+        """
+        T = self.horizon
+        schedules = np.stack([s.schedule.modes(T) for s in self.scenarios])
+        w, v = noise_for_seeds(self.seeds, self.model.W, self.model.V, T)
+        n_seed, n_scen, n_r = len(self.seeds), len(self.scenarios), len(self.r_s)
+        seed_i, scen_i, r_i = (a.ravel() for a in np.meshgrid(
+            np.arange(n_seed), np.arange(n_scen), np.arange(n_r), indexing="ij"))  # fmt: skip
+        r_s = np.asarray(self.r_s)[r_i]
+        beta = np.array([s.beta for s in self.scenarios])[scen_i]
+        batch = TrajectoryBatch(
+            schedules=schedules,
+            schedule_index=scen_i,
+            w=w,
+            v=v,
+            noise_index=seed_i,
+            R=weight_matrices(r_s, self.model.n_inputs),
+            beta=beta,
+        )
+        labels = pd.DataFrame({
+            "seed": np.asarray(self.seeds)[seed_i],
+            "scenario": [self.scenarios[i].name for i in scen_i],
+            "schedule": [self.scenarios[i].schedule.kind for i in scen_i],
+            "H": pd.array([self.scenarios[i].schedule.period for i in scen_i], dtype="Int64"),
+            "beta": beta,
+            "r_s": r_s,
+        })  # fmt: skip
+        return batch, labels
+
+
+@dataclass
+class SweepResult:
+    """Tidy tables of a sweep.
+
+    Attributes
+    ----------
+    runs : DataFrame
+        One row per (seed, scenario, r_s): seed, scenario, schedule, H, beta, r_s, J_total,
+        relative_cost_pct, aggregate_delay, failed_switches, E_pi, E_K.
+    delays : DataFrame
+        One row per (seed, scenario, r_s, switch): seed, scenario, beta, H, r_s, switch_time,
+        direction, delay, failed.
+    """
+
+    runs: pd.DataFrame
+    delays: pd.DataFrame
+
+
+def tabulate(
+    labels: pd.DataFrame,
+    result: SimulationResult,
+    schedules: np.ndarray,
+    schedule_index: np.ndarray,
+    baseline_r_s: float,
+) -> SweepResult:
+    """Turn engine output into the tidy tables of :class:`SweepResult`."""
+    runs = labels.copy()
+    runs["J_total"] = result.J_total
+    baseline = runs[runs["r_s"] == baseline_r_s].set_index(["seed", "scenario"])["J_total"]
+    runs["relative_cost_pct"] = relative_cost(
+        runs["J_total"].to_numpy(),
+        baseline.reindex(pd.MultiIndex.from_frame(runs[["seed", "scenario"]])).to_numpy(),
+    )
+    runs["aggregate_delay"] = result.aggregate_delay
+    runs["failed_switches"] = result.failed_switches
+    runs["E_pi"] = result.E_pi
+    runs["E_K"] = result.E_K
+
+    row, col = np.nonzero(np.arange(result.delays.shape[1])[None, :] < result.n_switches[:, None])
+    times = result.switch_times[row, col]
+    sched = schedules[schedule_index[row]]
+    before = sched[np.arange(len(row)), times - 1]
+    after = sched[np.arange(len(row)), times]
+    delay_values = result.delays[row, col]
+    delays = pd.DataFrame({
+        "seed": labels["seed"].to_numpy()[row],
+        "scenario": labels["scenario"].to_numpy()[row],
+        "beta": labels["beta"].to_numpy()[row],
+        "H": labels["H"].array[row],
+        "r_s": labels["r_s"].to_numpy()[row],
+        "switch_time": times,
+        "direction": [f"{a}->{b}" for a, b in zip(before, after)],
+        "delay": delay_values,
+        "failed": np.isnan(delay_values),
+    })  # fmt: skip
+    return SweepResult(runs=runs, delays=delays)
+
+
+def run_sweep(sweep: Sweep) -> SweepResult:
+    """Run every trajectory of ``sweep`` in one engine batch and tabulate the results."""
+    batch, labels = sweep.batch()
+    result = simulate(sweep.model, batch, detector=sweep.detector, observer_gains=sweep.observer_gains)
+    return tabulate(labels, result, batch.schedules, batch.schedule_index, sweep.baseline_r_s)
