@@ -10,13 +10,21 @@ renormalise. The floor bounds the log-odds, so it changes detection delays; it i
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any, Protocol
 
 import numpy as np
 
 from .errors import DcgameError
 from .linalg import log_normalise
 
-__all__ = ["DetectorConfig", "GaussianLikelihood", "tempered_update", "initial_belief"]
+__all__ = [
+    "DetectorConfig",
+    "GaussianLikelihood",
+    "tempered_update",
+    "predict_belief",
+    "initial_belief",
+    "BetaPolicy",
+]
 
 
 @dataclass(frozen=True)
@@ -32,14 +40,32 @@ class DetectorConfig:
     initial_weight : float
         The initial belief starts uniform, then the entry of the initial true mode is set to this
         value and the vector renormalised (paper preset 0.6, giving 6/11 for M = 2).
+    transition : array (M, M), optional
+        Mode transition prior Π (rows *from*, columns *to*, rows sum to 1). If given, the belief
+        is predicted π⁻ = πΠ before each update, as in interacting-multiple-model filters. The
+        paper's detector is not told of switches: ``None``.
     """
 
     floor: float = 1e-12
     threshold: float = 0.99
     initial_weight: float = 0.6
+    transition: np.ndarray | None = None
 
     def validate(self, n_modes: int) -> None:
         """Raise :class:`DcgameError` for values outside their ranges."""
+        if self.transition is not None:
+            P = np.asarray(self.transition, dtype=float)
+            if P.shape != (n_modes, n_modes):
+                raise DcgameError(
+                    f"detector.transition: expected {n_modes}x{n_modes}, got {'x'.join(map(str, P.shape))}"
+                )
+            if not np.all(np.isfinite(P)) or np.any(P < 0):
+                raise DcgameError("detector.transition: expected finite, non-negative probabilities")
+            bad = np.flatnonzero(np.abs(P.sum(axis=1) - 1.0) > 1e-9)
+            if bad.size:
+                raise DcgameError(
+                    f"detector.transition: row {bad[0]} sums to {P[bad[0]].sum():.6g}, expected 1"
+                )
         if not (0.0 <= self.floor < 1.0 / n_modes):
             raise DcgameError(
                 f"detector.floor: expected a value in [0, 1/M) = [0, {1.0 / n_modes:.4g}), got {self.floor}"
@@ -103,6 +129,13 @@ def tempered_update(belief: np.ndarray, loglik: np.ndarray, beta: np.ndarray, fl
     return posterior / np.sum(posterior, axis=-1, keepdims=True)
 
 
+def predict_belief(belief: np.ndarray, transition: np.ndarray | None) -> np.ndarray:
+    """π⁻ = πΠ for beliefs (N, M) and a transition matrix Π (M, M); identity if ``None``."""
+    if transition is None:
+        return belief
+    return belief @ np.asarray(transition, dtype=float)
+
+
 def initial_belief(initial_modes: np.ndarray, n_modes: int, config: DetectorConfig) -> np.ndarray:
     """π_{-1}: uniform, the initial true mode's entry set to ``initial_weight``, renormalised.
 
@@ -114,3 +147,21 @@ def initial_belief(initial_modes: np.ndarray, n_modes: int, config: DetectorConf
     belief = np.full((len(initial_modes), n_modes), 1.0 / n_modes)
     belief[np.arange(len(initial_modes)), initial_modes] = config.initial_weight
     return belief / belief.sum(axis=1, keepdims=True)
+
+
+class BetaPolicy(Protocol):
+    """A context-dependent detector sensitivity β_k (the paper's future-work item).
+
+    The engine calls ``initial_state(N)`` once, then at every step k, before the update,
+    ``beta_k, state = policy(k, base_beta, prior, loglik, state)`` with ``base_beta`` (N,) the
+    trajectory's configured β, ``prior`` (N, M) the belief entering the update and ``loglik``
+    (N, M) the step's log-likelihoods. ``beta_k`` must be (N,) and > 0.
+    """
+
+    def initial_state(self, n_trajectories: int) -> Any:  # pragma: no cover - protocol
+        ...
+
+    def __call__(
+        self, k: int, base_beta: np.ndarray, prior: np.ndarray, loglik: np.ndarray, state: Any
+    ) -> tuple[np.ndarray, Any]:  # pragma: no cover - protocol
+        ...

@@ -17,7 +17,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .controller import belief_gain, true_mode_gains
-from .detector import DetectorConfig, GaussianLikelihood, initial_belief, tempered_update
+from .detector import (
+    BetaPolicy,
+    DetectorConfig,
+    GaussianLikelihood,
+    initial_belief,
+    predict_belief,
+    tempered_update,
+)
 from .errors import DcgameError
 from .metrics import DelayTracker, aggregate_delay, belief_error_step
 from .model import SwitchedLinearModel
@@ -120,6 +127,9 @@ class SimulationResult:
     delays : array (N, S)
         Detection delay per switch, NaN for failure or padding.
     n_switches : array (N,) of int
+    diverged_at : array (N,) of int
+        First step k at which x_k was non-finite or ‖x_k‖ exceeded the divergence bound, −1 if
+        never. A diverged trajectory is frozen there; its J_total, E_π, E_K and delays are NaN.
     traces : dict of arrays, or None
         ``state`` (N,T,n), ``input`` (N,T,m), ``estimate`` (N,T,n) the belief-weighted x̂,
         ``belief`` (N,T,M), ``loglik`` (N,T,M), ``gain`` (N,T,m,n), ``mode`` (N,T).
@@ -131,7 +141,13 @@ class SimulationResult:
     switch_times: np.ndarray
     delays: np.ndarray
     n_switches: np.ndarray
+    diverged_at: np.ndarray
     traces: dict[str, np.ndarray] | None = field(default=None)
+
+    @property
+    def diverged(self) -> np.ndarray:
+        """True where the trajectory diverged (its metrics are NaN)."""
+        return self.diverged_at >= 0
 
     @property
     def aggregate_delay(self) -> np.ndarray:
@@ -152,6 +168,8 @@ def simulate(
     detector: DetectorConfig | None = None,
     observer_gains: np.ndarray | None = None,
     traces: bool = False,
+    divergence_bound: float = 1e8,
+    beta_policy: BetaPolicy | None = None,
 ) -> SimulationResult:
     """Simulate every trajectory of ``batch`` on ``model`` in lock-step.
 
@@ -166,6 +184,12 @@ def simulate(
         filters of DESIGN §2 (x̂_0 = 0, P_0 = I).
     traces : bool
         Record full per-step traces (memory O(N·T)).
+    divergence_bound : float
+        A trajectory with ‖x_k‖ above this (or non-finite) is marked diverged at step k.
+    beta_policy : BetaPolicy, optional
+        Context-dependent sensitivity: called every step to give β_k per trajectory from the
+        base β, the prior belief and the step's log-likelihoods (see :class:`BetaPolicy`).
+        Traces then include ``beta`` (N, T).
 
     Returns
     -------
@@ -191,14 +215,25 @@ def simulate(
     J_total = np.zeros(N)
     E_pi = np.zeros(N)
     E_K = np.zeros(N)
-    record = _allocate_traces(N, T, model) if traces else None
+    record = _allocate_traces(N, T, model, beta_policy is not None) if traces else None
+    diverged_at = np.full(N, -1, dtype=np.int64)
+    policy_state = beta_policy.initial_state(N) if beta_policy is not None else None
+    beta = batch.beta
 
     for k in range(T):
         modes = batch.schedules[batch.schedule_index, k]
+        runaway = np.flatnonzero((diverged_at < 0) & ~(np.linalg.norm(x, axis=1) <= divergence_bound))
+        if runaway.size:
+            # Freeze diverged trajectories at a harmless finite state so that nothing overflows.
+            diverged_at[runaway] = k
+            x[runaway], x_hat[runaway], u[runaway] = 0.0, 0.0, 0.0
         y = (model.C[modes] @ x[..., None])[..., 0] + batch.v[batch.noise_index, k]
         x_hat, innovation = observer_step(x_hat, u, y, model.A, model.B, model.C, gain_at(gains, k))
         loglik = likelihood(innovation)
-        belief = tempered_update(belief, loglik, batch.beta, detector.floor)
+        prior = predict_belief(belief, detector.transition)
+        if beta_policy is not None:
+            beta, policy_state = beta_policy(k, batch.beta, prior, loglik, policy_state)
+        belief = tempered_update(prior, loglik, beta, detector.floor)
         K, _ = belief_gain(belief, model, batch.R)
         estimate = np.einsum("nm,nmi->ni", belief, x_hat)
         u = -(K @ estimate[..., None])[..., 0]
@@ -213,10 +248,16 @@ def simulate(
                 ("loglik", loglik), ("gain", K), ("mode", modes),
             ):  # fmt: skip
                 record[name][:, k] = value
+            if "beta" in record:
+                record["beta"][:, k] = beta
 
         x = (model.A[modes] @ x[..., None])[..., 0] + (model.B[modes] @ u[..., None])[..., 0]
         x += batch.w[batch.noise_index, k]
 
+    gone = diverged_at >= 0
+    for metric in (J_total, E_pi, E_K):
+        metric[gone] = np.nan
+    tracker.delays[gone] = np.nan
     return SimulationResult(
         J_total=J_total,
         E_pi=E_pi,
@@ -224,13 +265,15 @@ def simulate(
         switch_times=tracker.switch_times,
         delays=tracker.delays,
         n_switches=tracker.n_switches,
+        diverged_at=diverged_at,
         traces=record,
     )
 
 
-def _allocate_traces(N: int, T: int, model: SwitchedLinearModel) -> dict[str, np.ndarray]:
+def _allocate_traces(N: int, T: int, model: SwitchedLinearModel, with_beta: bool) -> dict[str, np.ndarray]:
     n, m, M = model.n_states, model.n_inputs, model.n_modes
-    return {
+    extra = {"beta": np.empty((N, T))} if with_beta else {}
+    return extra | {
         "state": np.empty((N, T, n)),
         "input": np.empty((N, T, m)),
         "estimate": np.empty((N, T, n)),

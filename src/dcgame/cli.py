@@ -1,0 +1,63 @@
+"""Command-line entry point: glue only, no maths.
+
+Each subcommand lives in :mod:`dcgame.commands` as a module with ``add_parser(subparsers)`` and
+``run(args) -> int``. Bad input raises :class:`~dcgame.errors.DcgameError`; here it becomes one
+line on stderr and exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from .errors import DcgameError
+
+__all__ = ["main", "build_parser", "OneLineArgumentParser"]
+
+# Subcommand modules under dcgame.commands, in the order shown by --help.
+COMMANDS = ["reproduce"]
+
+
+class OneLineArgumentParser(argparse.ArgumentParser):
+    """argparse that reports a usage error as one line on stderr and exits with status 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The full parser with every registered subcommand."""
+    from . import __version__
+
+    parser = OneLineArgumentParser(
+        prog="dcgame",
+        description="Detection-control games under hidden modes: reproduce the paper, study your system.",
+    )
+    parser.add_argument("--version", action="version", version=f"dcgame {__version__}")
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=OneLineArgumentParser)
+    subparsers.required = True
+    for name in COMMANDS:
+        module = importlib.import_module(f"dcgame.commands.{name}")
+        command_parser = module.add_parser(subparsers)
+        command_parser.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the CLI; returns the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args._run(args) or 0)
+    except DcgameError as exc:
+        print(f"dcgame {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"dcgame {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

@@ -1,0 +1,1 @@
+"""CLI subcommands: one module each, with ``add_parser(subparsers)`` and ``run(args) -> int``."""
