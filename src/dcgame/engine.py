@@ -133,6 +133,8 @@ class SimulationResult:
     traces : dict of arrays, or None
         ``state`` (N,T,n), ``input`` (N,T,m), ``estimate`` (N,T,n) the belief-weighted x̂,
         ``belief`` (N,T,M), ``loglik`` (N,T,M), ``gain`` (N,T,m,n), ``mode`` (N,T).
+    dare_stats : array (N, 2) of int, or None
+        Compiled backend only: Newton–Kleinman iterations and doubling fallbacks per trajectory.
     """
 
     J_total: np.ndarray
@@ -143,6 +145,7 @@ class SimulationResult:
     n_switches: np.ndarray
     diverged_at: np.ndarray
     traces: dict[str, np.ndarray] | None = field(default=None)
+    dare_stats: np.ndarray | None = field(default=None)
 
     @property
     def diverged(self) -> np.ndarray:
@@ -170,6 +173,7 @@ def simulate(
     traces: bool = False,
     divergence_bound: float = 1e8,
     beta_policy: BetaPolicy | None = None,
+    backend: str = "auto",
 ) -> SimulationResult:
     """Simulate every trajectory of ``batch`` on ``model`` in lock-step.
 
@@ -190,6 +194,11 @@ def simulate(
         Context-dependent sensitivity: called every step to give β_k per trajectory from the
         base β, the prior belief and the step's log-likelihoods (see :class:`BetaPolicy`).
         Traces then include ``beta`` (N, T).
+    backend : {"auto", "numba", "numpy"}
+        ``numba``: the compiled kernel (:mod:`dcgame.kernel`), one trajectory per thread;
+        ``numpy``: the batched reference path written with array operations. ``auto`` picks
+        numba unless a ``beta_policy`` (a Python callable) is given. Both give the same numbers
+        to rounding.
 
     Returns
     -------
@@ -200,13 +209,24 @@ def simulate(
     batch.validate(model)
     N, T = batch.size, batch.horizon
     n, m, M = model.n_states, model.n_inputs, model.n_modes
-    gains = kalman_gain_sequence(model, T) if observer_gains is None else observer_gains
+    if backend not in ("auto", "numba", "numpy"):
+        raise DcgameError(f"backend: expected 'auto', 'numba' or 'numpy', got {backend!r}")
+    if backend == "numba" and beta_policy is not None:
+        raise DcgameError("backend: a beta_policy runs only on the numpy backend")
+    if not divergence_bound > 0:
+        raise DcgameError(f"divergence_bound: expected a positive number, got {divergence_bound}")
+    gains = kalman_gain_sequence(model, T, converged_rtol=1e-15) if observer_gains is None else observer_gains
     likelihood = GaussianLikelihood(model.likelihood_cov)
     K_true = true_mode_gains(model, batch.R)  # (N, M, m, n)
     rows = np.arange(N)
 
     schedule_switches = np.sum(batch.schedules[:, 1:] != batch.schedules[:, :-1], axis=1)
-    tracker = DelayTracker(N, int(schedule_switches.max(initial=0)), detector.threshold)
+    max_switches = int(schedule_switches.max(initial=0))
+    if backend == "numba" or (backend == "auto" and beta_policy is None):
+        return _simulate_compiled(
+            model, batch, detector, gains, likelihood, K_true, max_switches, traces, divergence_bound
+        )
+    tracker = DelayTracker(N, max_switches, detector.threshold)
 
     x = np.broadcast_to(model.x0, (N, n)).copy()
     x_hat = np.zeros((N, M, n))
@@ -267,6 +287,61 @@ def simulate(
         n_switches=tracker.n_switches,
         diverged_at=diverged_at,
         traces=record,
+    )
+
+
+def _simulate_compiled(
+    model: SwitchedLinearModel,
+    batch: TrajectoryBatch,
+    detector: DetectorConfig,
+    gains: np.ndarray,
+    likelihood: GaussianLikelihood,
+    K_true: np.ndarray,
+    max_switches: int,
+    traces: bool,
+    divergence_bound: float,
+) -> SimulationResult:
+    """Run the batch through :func:`dcgame.kernel.run_kernel` (same protocol, compiled)."""
+    from .kernel import run_kernel
+
+    N, T, M = batch.size, batch.horizon, model.n_modes
+    J_total, E_pi, E_K = np.zeros(N), np.zeros(N), np.zeros(N)
+    switch_times = np.full((N, max_switches), -1, dtype=np.int64)
+    delays = np.full((N, max_switches), np.nan)
+    n_switches = np.zeros(N, dtype=np.int64)
+    diverged_at = np.full(N, -1, dtype=np.int64)
+    dare_stats = np.zeros((N, 2), dtype=np.int64)
+    record = _allocate_traces(N if traces else 0, T if traces else 0, model, False)
+    transition = np.eye(M) if detector.transition is None else np.asarray(detector.transition, dtype=float)
+    f64 = np.ascontiguousarray
+    run_kernel(
+        f64(model.A), f64(model.B), f64(model.C), f64(model.Q), f64(gains),
+        f64(likelihood.whitener), f64(likelihood.log_norm),
+        f64(batch.schedules, dtype=np.int64), f64(batch.schedule_index, dtype=np.int64),
+        f64(batch.w), f64(batch.v), f64(batch.noise_index, dtype=np.int64),
+        f64(batch.R, dtype=float), f64(batch.beta, dtype=float), f64(K_true), f64(model.x0),
+        float(detector.floor), float(detector.threshold), float(detector.initial_weight),
+        transition, detector.transition is not None, float(divergence_bound),
+        J_total, E_pi, E_K, switch_times, delays, n_switches, diverged_at, dare_stats,
+        traces, record["state"], record["input"], record["estimate"], record["belief"],
+        record["loglik"], record["gain"],
+    )  # fmt: skip
+    gone = diverged_at >= 0
+    for metric in (J_total, E_pi, E_K):
+        metric[gone] = np.nan
+    delays[gone] = np.nan
+    if traces:
+        record["mode"] = batch.schedules[batch.schedule_index]
+    return SimulationResult(
+        J_total=J_total,
+        E_pi=E_pi,
+        E_K=E_K,
+        switch_times=switch_times,
+        delays=delays,
+        n_switches=n_switches,
+        diverged_at=diverged_at,
+        traces=record if traces else None,
+        dare_stats=dare_stats,
     )
 
 
