@@ -1,0 +1,169 @@
+"""Output at the edge: atomic writers for tidy tables (CSV, Parquet) and JSON manifests.
+
+Every writer writes to a temporary name in the destination folder and then renames it with
+:func:`os.replace`, which is atomic on POSIX: a reader (or a later run) sees either the old file
+or the complete new one, never a half-written file under the final name. On error the temporary
+file is removed.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import tempfile
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+import pandas as pd
+
+from .errors import DcgameError
+
+__all__ = [
+    "prepare_output_dir",
+    "atomic_open",
+    "atomic_write_with",
+    "write_csv",
+    "read_csv",
+    "write_json",
+    "write_parquet",
+    "to_jsonable",
+]
+
+
+def prepare_output_dir(path: str | os.PathLike[str], *, option: str = "--out") -> Path:
+    """Create (if needed) and check an output folder before any work is done.
+
+    The folder is created with its parents, then a probe file is created and removed in it, so
+    that "not writable" is decided by the file system itself (``os.access`` is unreliable for
+    root and for network file systems).
+
+    Parameters
+    ----------
+    path : path-like
+        The output folder.
+    option : str
+        The option name used in error messages (the CLI's ``--out``).
+
+    Returns
+    -------
+    Path
+        The folder.
+
+    Raises
+    ------
+    DcgameError
+        If the path is an existing file, lies under a file, cannot be created or is not writable.
+    """
+    folder = Path(path)
+    if folder.exists() and not folder.is_dir():
+        raise DcgameError(f"{option}: {str(folder)!r} is a file, expected a folder")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise DcgameError(f"{option}: cannot create folder {str(folder)!r}: a parent is a file") from None
+    except NotADirectoryError:
+        raise DcgameError(f"{option}: cannot create folder {str(folder)!r}: a parent is a file") from None
+    except OSError as exc:
+        raise DcgameError(f"{option}: cannot create folder {str(folder)!r} ({exc.strerror})") from None
+    try:
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".dcgame-probe-", delete=True):
+            pass
+    except OSError as exc:
+        raise DcgameError(f"{option}: folder {str(folder)!r} is not writable ({exc.strerror})") from None
+    return folder
+
+
+@contextlib.contextmanager
+def atomic_open(path: str | os.PathLike[str], mode: str = "w", **kwargs: Any) -> Iterator[IO[Any]]:
+    """Open a temporary file beside ``path``; on success flush, fsync and rename it to ``path``.
+
+    On an exception inside the block the temporary file is deleted and ``path`` is untouched.
+    """
+    target = Path(path)
+    fd, tmp_name = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, mode, **kwargs) as handle:
+            yield handle
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.chmod(tmp_name, 0o644)
+        os.replace(tmp_name, target)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp_name)
+        raise
+
+
+def atomic_write_with(path: Path, writer: Callable[[str], None]) -> None:
+    """Run ``writer(tmp_path)`` (a library that opens the file itself), then rename atomically."""
+    fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        writer(tmp_name)
+        os.chmod(tmp_name, 0o644)
+        os.replace(tmp_name, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp_name)
+        raise
+
+
+def write_csv(frame: pd.DataFrame, path: str | os.PathLike[str]) -> Path:
+    """Write a tidy table as CSV, atomically, at full float precision.
+
+    Floats are written by Python's shortest round-trip repr (read back with
+    ``float_precision="round_trip"`` they are bit-identical); NaN, None and pandas' ``<NA>``
+    (for example ``H`` of a fixed schedule) are empty fields; booleans are ``True``/``False``.
+    """
+    target = Path(path)
+    with atomic_open(target, "w", newline="", encoding="utf-8") as handle:
+        frame.to_csv(handle, index=False, na_rep="", lineterminator="\n")
+    return target
+
+
+def read_csv(path: str | os.PathLike[str]) -> pd.DataFrame:
+    """Read a table written by :func:`write_csv`, floats bit-exact (round-trip parsing)."""
+    return pd.read_csv(path, float_precision="round_trip", keep_default_na=True)
+
+
+def write_parquet(frame: pd.DataFrame, path: str | os.PathLike[str]) -> Path:
+    """Write a (large) tidy table as Parquet (pyarrow, zstd), atomically."""
+    target = Path(path)
+    atomic_write_with(target, lambda tmp: frame.to_parquet(tmp, engine="pyarrow", index=False,
+                                                            compression="zstd"))  # fmt: skip
+    return target
+
+
+def to_jsonable(value: Any) -> Any:
+    """numpy arrays/scalars, tuples, paths and non-finite floats → plain JSON values.
+
+    NaN and ±inf become ``null`` (strict JSON has no NaN).
+    """
+    if isinstance(value, dict):
+        return {str(k): to_jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [to_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return to_jsonable(value.tolist())
+    if isinstance(value, np.bool_ | bool):
+        return bool(value)
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.floating | float):
+        return float(value) if math.isfinite(value) else None
+    if isinstance(value, os.PathLike):
+        return os.fspath(value)
+    return value
+
+
+def write_json(data: Any, path: str | os.PathLike[str]) -> Path:
+    """Write ``data`` as indented, strict JSON (see :func:`to_jsonable`), atomically."""
+    target = Path(path)
+    text = json.dumps(to_jsonable(data), indent=2, allow_nan=False, ensure_ascii=False)
+    with atomic_open(target, "w", encoding="utf-8") as handle:
+        handle.write(text + "\n")
+    return target

@@ -1,0 +1,237 @@
+"""The paper's figures (Section IV, Figs. 2 and 3) from the tidy tables; no metrics computed here.
+
+matplotlib is imported inside the functions (Agg backend), so ``import dcgame`` stays light.
+Sizes are for a two-column paper: the two-panel figures are 7 in wide (3.5 in per panel) with
+8 pt text, readable when scaled to column width.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import pandas as pd
+
+from .io import atomic_write_with
+
+if TYPE_CHECKING:  # pragma: no cover
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+
+__all__ = ["figure_part1", "figure_part2", "save_figure", "scenario_style", "FIGURE_WIDTH_IN"]
+
+FIGURE_WIDTH_IN = 7.0
+FIGURE_HEIGHT_IN = 2.7
+FONT_PT = 8.0
+REFERENCE_H = 200
+
+_BETA_COLOURS = ("#1f4e9c", "#2a9d8f", "#e9a03b", "#c0392b")  # β = 1, 4, 6, 8 (ordered by β)
+_OTHER_H_COLOURS = ("#7b4f9d", "#8c8c8c", "#b5651d")
+_MARKERS = ("o", "s", "^", "D", "v", "P", "X")
+
+
+def _pyplot() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _rc() -> dict[str, Any]:
+    return {
+        "font.size": FONT_PT,
+        "axes.titlesize": FONT_PT,
+        "axes.labelsize": FONT_PT,
+        "xtick.labelsize": FONT_PT - 0.5,
+        "ytick.labelsize": FONT_PT - 0.5,
+        "legend.fontsize": FONT_PT - 1,
+        "lines.linewidth": 1.2,
+        "lines.markersize": 3.5,
+        "axes.linewidth": 0.6,
+        "pdf.fonttype": 42,
+        "savefig.dpi": 200,
+    }
+
+
+def _parse(name: str) -> tuple[int | None, float | None]:
+    """(H, β) from a scenario name such as ``H200_beta4`` or ``fixed_beta1``."""
+    match = re.fullmatch(r"(?:H(\d+)|fixed)_beta([0-9.eE+-]+)", name)
+    if not match:
+        return None, None
+    return (int(match.group(1)) if match.group(1) else None), float(match.group(2))
+
+
+def _label(name: str) -> str:
+    H, beta = _parse(name)
+    if beta is None:
+        return name
+    if H is None:
+        return f"fixed, β={beta:g}"
+    return f"H={H}, β={beta:g}"
+
+
+def scenario_style(names: list[str]) -> dict[str, dict[str, Any]]:
+    """Line style per scenario: fixed mode black; H=200 coloured by β; other H purple/grey, dashed."""
+    styles: dict[str, dict[str, Any]] = {}
+    betas = sorted({b for n in names for H, b in [_parse(n)] if H == REFERENCE_H and b is not None})
+    others = [n for n in names if _parse(n)[0] not in (None, REFERENCE_H)]
+    for i, name in enumerate(names):
+        H, beta = _parse(name)
+        style: dict[str, Any] = {"label": _label(name), "marker": _MARKERS[i % len(_MARKERS)]}
+        if H is None and beta is not None:
+            style |= {"color": "black", "linestyle": "-", "zorder": 4}
+        elif H == REFERENCE_H:
+            style |= {"color": _BETA_COLOURS[betas.index(beta) % len(_BETA_COLOURS)], "linestyle": "-"}
+        elif name in others:
+            style |= {"color": _OTHER_H_COLOURS[others.index(name) % len(_OTHER_H_COLOURS)],
+                      "linestyle": (0, (4, 1.5))}  # fmt: skip
+        else:
+            style |= {"color": "grey", "linestyle": ":"}
+        styles[name] = style
+    return styles
+
+
+def _log_r_s_axis(ax: Axes, r_s: np.ndarray) -> None:
+    from matplotlib.ticker import FixedLocator, FuncFormatter, NullLocator
+
+    ax.set_xscale("log", base=2)
+    ax.xaxis.set_major_locator(FixedLocator(np.sort(np.unique(r_s))))
+    ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+    ax.xaxis.set_minor_locator(NullLocator())
+    ax.set_xlabel(r"control weight $r_s$  ($R = r_s I$, log scale)")
+    ax.grid(True, which="major", linewidth=0.4, alpha=0.35)
+
+
+def _panel_tag(ax: Axes, tag: str) -> None:
+    ax.set_title(tag, loc="left", fontweight="bold", pad=3)
+
+
+def _reference_switching(names: list[str]) -> list[str]:
+    return [n for n in names if _parse(n)[0] == REFERENCE_H]
+
+
+def figure_part1(costs: pd.DataFrame, delays: pd.DataFrame) -> Figure:
+    """Paper Fig. 2 from ``part1_costs`` and ``part1_delays``.
+
+    (a) relative cost 𝒥(r_s) in % vs r_s (log axis), one line per scenario, the 100% baseline
+    dashed; (b) aggregated detection delay vs r_s for H = 200, one line per β. An r_s at which
+    some switch was never detected (aggregated delay NaN) is marked with × on the axis floor.
+    """
+    plt = _pyplot()
+    names = list(dict.fromkeys(costs["scenario"]))
+    styles = scenario_style(names)
+    with plt.rc_context(_rc()):
+        fig, (ax_a, ax_b) = plt.subplots(
+            1, 2, figsize=(FIGURE_WIDTH_IN, FIGURE_HEIGHT_IN), layout="constrained"
+        )
+        for name in names:
+            rows = costs[costs["scenario"] == name].sort_values("r_s")
+            ax_a.plot(rows["r_s"], rows["relative_cost_pct"], **styles[name])
+        ax_a.axhline(100.0, color="0.3", linestyle="--", linewidth=0.8, zorder=1)
+        _log_r_s_axis(ax_a, costs["r_s"].to_numpy())
+        ax_a.set_ylabel(r"relative cost $\mathcal{J}(r_s)$ [%]")
+        _panel_tag(ax_a, "(a)")
+        ax_a.legend(loc="best", frameon=False, ncol=2, handlelength=2.2, columnspacing=1.0)
+
+        switching = _reference_switching(names)
+        failed_any = False
+        for name in switching:
+            rows = costs[costs["scenario"] == name].sort_values("r_s")
+            style = dict(styles[name], label=f"β={_parse(name)[1]:g}")
+            ax_b.plot(rows["r_s"], rows["aggregate_delay"], **style)
+            fails = rows[rows["aggregate_delay"].isna()]
+            if len(fails):
+                failed_any = True
+                ax_b.plot(fails["r_s"], np.zeros(len(fails)), linestyle="none", marker="x", markersize=6,
+                          color=style["color"], clip_on=False, zorder=5)  # fmt: skip
+        if failed_any:
+            ax_b.plot([], [], linestyle="none", marker="x", color="0.3", label="a switch undetected")
+        _log_r_s_axis(ax_b, costs["r_s"].to_numpy())
+        ax_b.set_ylim(bottom=0)
+        ax_b.set_ylabel(r"aggregated delay $T^{\mathrm{agg}}_{\mathrm{det}}$ [steps]")
+        n_switch = _switch_count(delays, switching)
+        _panel_tag(ax_b, f"(b)  H = {REFERENCE_H}" + (f", sum over {n_switch} switches" if n_switch else ""))
+        ax_b.legend(loc="best", frameon=False, ncol=2)
+    return fig
+
+
+def _switch_count(delays: pd.DataFrame, names: list[str]) -> int | None:
+    if delays is None or not len(delays) or not names:
+        return None
+    rows = delays[delays["scenario"] == names[0]]
+    counts = rows.groupby("r_s").size()
+    return int(counts.iloc[0]) if len(counts) and counts.nunique() == 1 else None
+
+
+def figure_part2(summary: pd.DataFrame) -> Figure:
+    """Paper Fig. 3 from ``part2_summary``: medians with interquartile bands across seeds.
+
+    (a) median relative cost vs r_s (log axis) per scenario with the 25–75% band and the 100%
+    line dashed; (b) median aggregated detection delay (over seeds without a failed switch) per
+    β for H = 200 with its band; the number of seeds with a failed switch is written beside a
+    point when it is not zero.
+    """
+    plt = _pyplot()
+    names = list(dict.fromkeys(summary["scenario"]))
+    styles = scenario_style(names)
+    n_seeds = int(summary["n_seeds"].max()) if len(summary) else 0
+    with plt.rc_context(_rc()):
+        fig, (ax_a, ax_b) = plt.subplots(
+            1, 2, figsize=(FIGURE_WIDTH_IN, FIGURE_HEIGHT_IN), layout="constrained"
+        )
+        for name in names:
+            rows = summary[summary["scenario"] == name].sort_values("r_s")
+            style = styles[name]
+            ax_a.fill_between(rows["r_s"], rows["cost_q25"], rows["cost_q75"], color=style["color"],
+                              alpha=0.13, linewidth=0)  # fmt: skip
+            ax_a.plot(rows["r_s"], rows["cost_median"], **style)
+        ax_a.axhline(100.0, color="0.3", linestyle="--", linewidth=0.8, zorder=1)
+        _log_r_s_axis(ax_a, summary["r_s"].to_numpy())
+        ax_a.set_ylabel(r"relative cost $\mathcal{J}(r_s)$ [%]")
+        _panel_tag(ax_a, f"(a)  median and IQR over {n_seeds} seeds")
+        ax_a.legend(loc="upper left", frameon=False, ncol=2, handlelength=2.2, columnspacing=1.0)
+
+        for name in _reference_switching(names):
+            rows = summary[summary["scenario"] == name].sort_values("r_s")
+            style = dict(styles[name], label=f"β={_parse(name)[1]:g}")
+            ax_b.fill_between(rows["r_s"], rows["delay_q25"], rows["delay_q75"], color=style["color"],
+                              alpha=0.13, linewidth=0)  # fmt: skip
+            ax_b.plot(rows["r_s"], rows["delay_median"], **style)
+            for _, row in rows[rows["delay_failures"] > 0].iterrows():
+                y = row["delay_median"] if np.isfinite(row["delay_median"]) else 0.0
+                ax_b.annotate(
+                    f"{int(row['delay_failures'])}✗",
+                    (row["r_s"], y),
+                    xytext=(2, 3),
+                    textcoords="offset points",
+                    fontsize=FONT_PT - 1.5,
+                    color=style["color"],
+                )
+        _log_r_s_axis(ax_b, summary["r_s"].to_numpy())
+        ax_b.set_ylim(bottom=0)
+        ax_b.set_ylabel(r"aggregated delay $T^{\mathrm{agg}}_{\mathrm{det}}$ [steps]")
+        _panel_tag(ax_b, f"(b)  H = {REFERENCE_H}")
+        ax_b.legend(loc="best", frameon=False, ncol=2)
+    return fig
+
+
+def save_figure(fig: Figure, folder: str | Path, stem: str, *, dpi: int = 200) -> list[str]:
+    """Save ``fig`` as ``stem.png`` (``dpi``) and ``stem.pdf`` in ``folder``, atomically; close it.
+
+    Returns the file names written.
+    """
+    plt = _pyplot()
+    folder = Path(folder)
+    names = []
+    try:
+        for fmt in ("png", "pdf"):
+            name = f"{stem}.{fmt}"
+            atomic_write_with(folder / name, lambda tmp, fmt=fmt: fig.savefig(tmp, format=fmt, dpi=dpi))
+            names.append(name)
+    finally:
+        plt.close(fig)
+    return names
