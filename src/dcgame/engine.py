@@ -26,6 +26,7 @@ from .detector import (
     tempered_update,
 )
 from .errors import DcgameError
+from .gaintable import GainTable
 from .metrics import DelayTracker, aggregate_delay, belief_error_step
 from .model import SwitchedLinearModel
 from .observers import gain_at, kalman_gain_sequence, observer_step
@@ -174,6 +175,7 @@ def simulate(
     divergence_bound: float = 1e8,
     beta_policy: BetaPolicy | None = None,
     backend: str = "auto",
+    gain_table: GainTable | None = None,
 ) -> SimulationResult:
     """Simulate every trajectory of ``batch`` on ``model`` in lock-step.
 
@@ -199,6 +201,10 @@ def simulate(
         ``numpy``: the batched reference path written with array operations. ``auto`` picks
         numba unless a ``beta_policy`` (a Python callable) is given. Both give the same numbers
         to rounding.
+    gain_table : GainTable, optional
+        Approximate K(π) by the interpolated table of :mod:`dcgame.gaintable` instead of solving
+        the DARE each step (two-mode plants, numba backend). An approximation: its error is
+        measured by :meth:`GainTable.max_gain_error`.
 
     Returns
     -------
@@ -213,6 +219,8 @@ def simulate(
         raise DcgameError(f"backend: expected 'auto', 'numba' or 'numpy', got {backend!r}")
     if backend == "numba" and beta_policy is not None:
         raise DcgameError("backend: a beta_policy runs only on the numpy backend")
+    if gain_table is not None and (beta_policy is not None or backend == "numpy"):
+        raise DcgameError("gain_table: runs only on the numba backend without a beta_policy")
     if not divergence_bound > 0:
         raise DcgameError(f"divergence_bound: expected a positive number, got {divergence_bound}")
     gains = kalman_gain_sequence(model, T, converged_rtol=1e-15) if observer_gains is None else observer_gains
@@ -224,7 +232,16 @@ def simulate(
     max_switches = int(schedule_switches.max(initial=0))
     if backend == "numba" or (backend == "auto" and beta_policy is None):
         return _simulate_compiled(
-            model, batch, detector, gains, likelihood, K_true, max_switches, traces, divergence_bound
+            model,
+            batch,
+            detector,
+            gains,
+            likelihood,
+            K_true,
+            max_switches,
+            traces,
+            divergence_bound,
+            gain_table,
         )
     tracker = DelayTracker(N, max_switches, detector.threshold)
 
@@ -300,6 +317,7 @@ def _simulate_compiled(
     max_switches: int,
     traces: bool,
     divergence_bound: float,
+    gain_table: GainTable | None = None,
 ) -> SimulationResult:
     """Run the batch through :func:`dcgame.kernel.run_kernel` (same protocol, compiled)."""
     from .kernel import run_kernel
@@ -314,6 +332,13 @@ def _simulate_compiled(
     record = _allocate_traces(N if traces else 0, T if traces else 0, model, False)
     transition = np.eye(M) if detector.transition is None else np.asarray(detector.transition, dtype=float)
     f64 = np.ascontiguousarray
+    if gain_table is not None:
+        table_K, table_index = f64(gain_table.K_coeffs), gain_table.index_of(batch.R)
+    else:
+        table_K, table_index = (
+            np.zeros((1, 1, 1, model.n_inputs, model.n_states)),
+            np.zeros(N, dtype=np.int64),
+        )
     run_kernel(
         f64(model.A), f64(model.B), f64(model.C), f64(model.Q), f64(gains),
         f64(likelihood.whitener), f64(likelihood.log_norm),
@@ -324,7 +349,7 @@ def _simulate_compiled(
         transition, detector.transition is not None, float(divergence_bound),
         J_total, E_pi, E_K, switch_times, delays, n_switches, diverged_at, dare_stats,
         traces, record["state"], record["input"], record["estimate"], record["belief"],
-        record["loglik"], record["gain"],
+        record["loglik"], record["gain"], gain_table is not None, table_K, table_index,
     )  # fmt: skip
     gone = diverged_at >= 0
     for metric in (J_total, E_pi, E_K):

@@ -295,11 +295,14 @@ def run_kernel(
     floor, threshold, initial_weight, transition, use_transition, divergence_bound,
     J_total, E_pi, E_K, switch_times, delays, n_switches, diverged_at, dare_stats,
     record, tr_state, tr_input, tr_estimate, tr_belief, tr_loglik, tr_gain,
+    use_table, table_K, table_index,
 ):  # fmt: skip
     """Advance every trajectory through all T steps; outputs are written into the given arrays.
 
     Shapes follow :class:`dcgame.engine.TrajectoryBatch`; ``dare_stats`` (N, 2) receives the
-    total number of Newton iterations and of doubling fallbacks per trajectory.
+    total number of Newton iterations and of doubling fallbacks per trajectory. With
+    ``use_table`` (two modes only) K(π) is read from the piecewise-Chebyshev coefficients
+    ``table_K`` (U, J, d+1, m, n), row ``table_index[t]``, instead of solving the DARE.
     """
     N = beta.shape[0]
     T = schedules.shape[1]
@@ -441,47 +444,50 @@ def run_kernel(
                 total2 += belief[i]
             for i in range(M):
                 belief[i] /= total2
-            # belief-averaged model, DARE, gain
-            for a in range(n):
-                for j in range(n):
-                    sa = 0.0
-                    sq = 0.0
-                    for i in range(M):
-                        sa += belief[i] * A[i, a, j]
-                        sq += belief[i] * Qm[i, a, j]
-                    A_bar[a, j] = sa
-                    Q_bar[a, j] = sq
-                for j in range(m):
-                    sb = 0.0
-                    for i in range(M):
-                        sb += belief[i] * B[i, a, j]
-                    B_bar[a, j] = sb
-            used = _solve_dare_warm(
-                A_bar,
-                B_bar,
-                Q_bar,
-                Rt,
-                P,
-                have_warm,
-                scratch_P,
-                Kn,
-                Acl,
-                S,
-                stein,
-                rhs,
-                iu,
-                ju,
-                wmm,
-                wmn,
-                BtP,
-                chol,
-            )
-            if used > 0:
-                newton_total += used
+            if use_table:
+                _table_gain(table_K[table_index[t]], belief[0], K)
             else:
-                sda_total += 1
-            have_warm = True
-            _gain(A_bar, B_bar, Rt, P, K, wmm, wmn, BtP)
+                # belief-averaged model, DARE, gain
+                for a in range(n):
+                    for j in range(n):
+                        sa = 0.0
+                        sq = 0.0
+                        for i in range(M):
+                            sa += belief[i] * A[i, a, j]
+                            sq += belief[i] * Qm[i, a, j]
+                        A_bar[a, j] = sa
+                        Q_bar[a, j] = sq
+                    for j in range(m):
+                        sb = 0.0
+                        for i in range(M):
+                            sb += belief[i] * B[i, a, j]
+                        B_bar[a, j] = sb
+                used = _solve_dare_warm(
+                    A_bar,
+                    B_bar,
+                    Q_bar,
+                    Rt,
+                    P,
+                    have_warm,
+                    scratch_P,
+                    Kn,
+                    Acl,
+                    S,
+                    stein,
+                    rhs,
+                    iu,
+                    ju,
+                    wmm,
+                    wmn,
+                    BtP,
+                    chol,
+                )
+                if used > 0:
+                    newton_total += used
+                else:
+                    sda_total += 1
+                have_warm = True
+                _gain(A_bar, B_bar, Rt, P, K, wmm, wmn, BtP)
             for a in range(n):
                 s = 0.0
                 for i in range(M):
@@ -546,6 +552,27 @@ def run_kernel(
         diverged_at[t] = div
         dare_stats[t, 0] = newton_total
         dare_stats[t, 1] = sda_total
+
+
+@njit(cache=True)
+def _table_gain(coeffs, pi0, K):
+    """K(π) from piecewise-Chebyshev coefficients (J, d+1, m, n) at π_0 by Clenshaw's rule."""
+    J = coeffs.shape[0]
+    d1 = coeffs.shape[1]
+    m = coeffs.shape[2]
+    n = coeffs.shape[3]
+    x = min(max(pi0, 0.0), 1.0) * J
+    j = min(int(x), J - 1)
+    tt = 2.0 * (x - j) - 1.0
+    for a in range(m):
+        for c in range(n):
+            b1 = 0.0
+            b2 = 0.0
+            for q in range(d1 - 1, 0, -1):
+                tmp = 2.0 * tt * b1 - b2 + coeffs[j, q, a, c]
+                b2 = b1
+                b1 = tmp
+            K[a, c] = tt * b1 - b2 + coeffs[j, 0, a, c]
 
 
 @njit(cache=True, inline="always")
