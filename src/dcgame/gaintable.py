@@ -106,7 +106,7 @@ def _chebyshev_sum(coeffs: np.ndarray, t: np.ndarray) -> np.ndarray:
 
 
 def build_gain_table(
-    model: SwitchedLinearModel, R: np.ndarray, *, intervals: int = 16, degree: int = 16
+    model: SwitchedLinearModel, R: np.ndarray, *, intervals: int = 16, degree: int = 8
 ) -> GainTable:
     """Tabulate K(π) and P(π) of a two-mode model for the distinct weights in R (N, m, m).
 
