@@ -1,4 +1,4 @@
-"""Mode schedules θ_k: fixed, periodic, explicit switch times.
+"""Mode schedules θ_k: fixed, periodic, explicit switch times, Markov chain.
 
 A schedule is a small frozen object that produces the mode sequence θ_0..θ_{T-1} on demand.
 """
@@ -12,7 +12,15 @@ import numpy as np
 
 from .errors import DcgameError
 
-__all__ = ["Schedule", "FixedSchedule", "PeriodicSchedule", "SwitchTimesSchedule", "switch_times"]
+__all__ = [
+    "Schedule",
+    "FixedSchedule",
+    "PeriodicSchedule",
+    "SwitchTimesSchedule",
+    "MarkovSchedule",
+    "check_transition_matrix",
+    "switch_times",
+]
 
 
 class Schedule:
@@ -113,6 +121,119 @@ class SwitchTimesSchedule(Schedule):
 
     def max_mode(self) -> int:
         return int(max((*self.modes_after, self.initial)))
+
+
+def check_transition_matrix(name: str, matrix: Sequence[Sequence[float]] | np.ndarray) -> np.ndarray:
+    """Return a validated row-stochastic matrix Π (M, M) (rows *from*, columns *to*).
+
+    Raises :class:`DcgameError` naming ``name`` for a non-square or non-finite matrix, a
+    negative entry, or a row that does not sum to 1 (tolerance 1e-9).
+    """
+    try:
+        P = np.array(matrix, dtype=float)
+    except (TypeError, ValueError):
+        raise DcgameError(f"{name}: expected a square matrix of probabilities") from None
+    if P.ndim != 2 or P.shape[0] != P.shape[1] or P.shape[0] < 1:
+        got = "x".join(map(str, P.shape)) or "scalar"
+        raise DcgameError(f"{name}: expected a square MxM matrix, got {got}")
+    if not np.all(np.isfinite(P)):
+        raise DcgameError(f"{name}: contains non-finite values")
+    if np.any(P < 0):
+        row, col = np.argwhere(P < 0)[0]
+        raise DcgameError(f"{name}: entry [{row}][{col}] is negative ({P[row, col]:.6g})")
+    sums = P.sum(axis=1)
+    bad = np.flatnonzero(np.abs(sums - 1.0) > 1e-9)
+    if bad.size:
+        raise DcgameError(f"{name}: row {bad[0]} sums to {sums[bad[0]]:.6g}, expected 1")
+    P.setflags(write=False)
+    return P
+
+
+@dataclass(frozen=True, eq=False)
+class MarkovSchedule(Schedule):
+    """θ_k a Markov chain: θ_0 = ``initial``, P(θ_{k+1} = j | θ_k = i) = Π[i, j].
+
+    The realisation is a deterministic function of ``seed``: step k ≥ 1 draws one uniform
+    number u_k from ``numpy.random.default_rng(seed)`` and moves to the first j with
+    u_k < Σ_{l≤j} Π[θ_{k−1}, l] (inverse-CDF sampling). The chain has its own seed, separate
+    from the noise seeds, so that the same switching realisation can be paired across noise seeds
+    (or redrawn per noise seed with :meth:`for_noise_seed`).
+
+    Parameters
+    ----------
+    transition : array (M, M)
+        Row-stochastic transition matrix Π (rows *from*, columns *to*, rows sum to 1).
+    seed : int or tuple of int
+        Seed of the chain's generator (a tuple is passed to ``default_rng`` as entropy).
+    initial : int
+        θ_0.
+    """
+
+    transition: np.ndarray
+    seed: int | tuple[int, ...]
+    initial: int = 0
+    kind = "markov"
+
+    def __post_init__(self) -> None:
+        P = check_transition_matrix("schedule.transition", self.transition)
+        object.__setattr__(self, "transition", P)
+        if int(self.initial) != self.initial or not 0 <= self.initial < P.shape[0]:
+            raise DcgameError(
+                f"schedule.initial: expected a mode index in 0..{P.shape[0] - 1}, got {self.initial}"
+            )
+        seeds = self.seed if isinstance(self.seed, tuple) else (self.seed,)
+        if any(int(s) != s or s < 0 for s in seeds):
+            raise DcgameError(f"schedule.seed: expected a non-negative integer, got {self.seed}")
+
+    def __eq__(self, other: object) -> bool:
+        return (
+            isinstance(other, MarkovSchedule)
+            and self.seed == other.seed
+            and self.initial == other.initial
+            and np.array_equal(self.transition, other.transition)
+        )
+
+    def __hash__(self) -> int:
+        return hash((self.seed, self.initial, self.transition.tobytes()))
+
+    def modes(self, horizon: int) -> np.ndarray:
+        seed = list(self.seed) if isinstance(self.seed, tuple) else self.seed
+        uniforms = np.random.default_rng(seed).random(max(horizon - 1, 0))
+        cumulative = np.cumsum(self.transition, axis=1)
+        cumulative[:, -1] = np.inf  # rounding in the row sum can never push u past the last mode
+        theta = np.empty(horizon, dtype=np.int64)
+        if horizon == 0:
+            return theta
+        state = int(self.initial)
+        theta[0] = state
+        rows = cumulative.tolist()
+        for k, u in enumerate(uniforms.tolist(), start=1):
+            row = rows[state]
+            state = next(j for j, c in enumerate(row) if u < c)
+            theta[k] = state
+        return theta
+
+    def reachable_modes(self) -> np.ndarray:
+        """Indices of the modes the chain can visit from ``initial`` (sorted)."""
+        M = self.transition.shape[0]
+        seen = np.zeros(M, dtype=bool)
+        seen[self.initial] = True
+        frontier = [int(self.initial)]
+        while frontier:
+            i = frontier.pop()
+            for j in np.flatnonzero(self.transition[i] > 0):
+                if not seen[j]:
+                    seen[j] = True
+                    frontier.append(int(j))
+        return np.flatnonzero(seen)
+
+    def max_mode(self) -> int:
+        return int(self.reachable_modes().max())
+
+    def for_noise_seed(self, noise_seed: int) -> MarkovSchedule:
+        """The same chain with its generator seeded by (seed, noise_seed): one realisation per noise seed."""
+        base = self.seed if isinstance(self.seed, tuple) else (self.seed,)
+        return MarkovSchedule(self.transition, (*base, int(noise_seed)), self.initial)
 
 
 def switch_times(modes: Sequence[int] | np.ndarray) -> np.ndarray:
