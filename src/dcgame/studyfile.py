@@ -760,6 +760,10 @@ def _parse_parts(data: Mapping[str, Any], scenarios: Sequence[ScenarioConfig],
         figure = (
             _string(f"{path}.figure", table["figure"], FIGURE_KINDS) if "figure" in table else default_figure
         )
+        if figure == "costs" and len(seeds) != 1:
+            raise DcgameError(
+                f"{path}.figure: 'costs' plots a single seed, this part has {len(seeds)}; use 'summary'"
+            )
         parts.append(PartConfig(name, tuple(chosen), seeds, kinds, figure))
     return tuple(parts)
 
