@@ -12,15 +12,15 @@ from dcgame.engine import simulate
 from dcgame.errors import DcgameError
 from dcgame.schedules import FixedSchedule, PeriodicSchedule
 
-T = 300
+T = 200
 SCHEDULES = np.stack([
     FixedSchedule(0).modes(T),
-    PeriodicSchedule(100).modes(T),
-    PeriodicSchedule(60).modes(T),
+    PeriodicSchedule(70).modes(T),
+    PeriodicSchedule(45).modes(T),
 ])  # fmt: skip
 SEEDS = [1, 1018, 1019, 3]
-# (schedule row, seed row, r_s, beta)
-CASES = [(0, 0, 0.25, 1.0), (1, 1, 4.0, 1.0), (1, 2, 16.0, 6.0), (2, 3, 1.0, 8.0), (2, 0, 0.5, 4.0)]
+# (schedule row, seed row, r_s, beta); cases 1 and 2 share a seed (common random numbers)
+CASES = [(0, 0, 0.25, 1.0), (1, 1, 4.0, 1.0), (1, 1, 0.25, 1.0), (1, 2, 16.0, 6.0), (2, 3, 1.0, 8.0)]
 BACKENDS = ["numpy", "numba"]
 
 
@@ -44,7 +44,10 @@ def test_engine_equals_the_per_step_oracle(model, oracle_runs, backend):
         np.testing.assert_allclose(result.traces["belief"][j], ref["belief"], rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose(result.traces["state"][j], ref["states"], rtol=1e-9, atol=1e-12)
     # the cases cover detected switches (the protocol's delay path), not only the fixed mode
-    assert np.sum(result.n_switches) >= 6
+    assert np.sum(result.n_switches) >= 8 and np.sum(np.isfinite(result.delays)) >= 8
+    # cases 1 and 2 (same seed, r_s 4 and 0.25) each match an oracle that drew its own noise from
+    # the seed: the engine gave both that seed's (w, v) (common random numbers)
+    assert batch.noise_index[1] == batch.noise_index[2] and result.J_total[1] != result.J_total[2]
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
@@ -72,16 +75,6 @@ def test_backends_agree(model):
     for name in ("J_total", "E_pi", "E_K"):
         np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-10)
     np.testing.assert_array_equal(a.delays, b.delays)
-
-
-def test_common_random_numbers_same_noise_for_every_r_s(model, oracle):
-    # two weights on one seed: the oracle draws its own noise from the seed; agreement for both
-    # shows the engine gave both trajectories that seed's (w, v)
-    cases = [(1, 0, 0.25, 1.0), (1, 0, 8.0, 1.0)]
-    result = simulate(model, make_batch(model, SCHEDULES, [1018], cases))
-    for j, (_, _, r, b) in enumerate(cases):
-        ref = oracle.simulate_one(model, SCHEDULES[1][:T], r, b, 1018)
-        np.testing.assert_allclose(result.J_total[j], ref["J_total"], rtol=1e-9)
 
 
 def test_divergence_is_marked_and_metrics_are_nan(model):

@@ -115,8 +115,8 @@ def atomic_write_with(path: Path, writer: Callable[[str], None]) -> None:
 def write_csv(frame: pd.DataFrame, path: str | os.PathLike[str]) -> Path:
     """Write a tidy table as CSV, atomically, at full float precision.
 
-    Floats are written by Python's shortest round-trip repr (read back with
-    ``float_precision="round_trip"`` they are bit-identical); NaN, None and pandas' ``<NA>``
+    Floats are written by Python's shortest round-trip repr (read back with :func:`read_csv`
+    they are bit-identical); NaN, None and pandas' ``<NA>``
     (for example ``H`` of a fixed schedule) are empty fields; booleans are ``True``/``False``.
     """
     target = Path(path)
@@ -127,7 +127,9 @@ def write_csv(frame: pd.DataFrame, path: str | os.PathLike[str]) -> Path:
 
 def read_csv(path: str | os.PathLike[str]) -> pd.DataFrame:
     """Read a table written by :func:`write_csv`, floats bit-exact (round-trip parsing)."""
-    return pd.read_csv(path, float_precision="round_trip", keep_default_na=True)
+    if int(pd.__version__.split(".")[0]) >= 3:  # round-trip parsing is the default (and the only) one
+        return pd.read_csv(path)
+    return pd.read_csv(path, float_precision="round_trip")
 
 
 def write_parquet(frame: pd.DataFrame, path: str | os.PathLike[str]) -> Path:
