@@ -7,11 +7,15 @@ Each step k follows DESIGN §2 exactly:
 
 Any mix of schedules, r_s (or full R), β and noise seeds can share one batch. A single run is a
 batch of one. Reductions (costs, delays, E_π, E_K) are accumulated step by step, so memory is
-O(N) plus the noise of the batch; full traces are recorded only when asked for.
+O(N) plus the noise of the batch; full traces are recorded only when asked for. The compiled
+path advances time in blocks with all state carried between them, and a
+:class:`StreamingBatch` generates its schedules and noise block by block, so a long horizon
+needs memory O(N + block), not O(N·T).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -29,9 +33,11 @@ from .errors import DcgameError
 from .gaintable import GainTable
 from .metrics import DelayTracker, aggregate_delay, belief_error_step
 from .model import SwitchedLinearModel
+from .noise import NoiseStream
 from .observers import gain_at, kalman_gain_sequence, observer_step
+from .schedules import Schedule
 
-__all__ = ["TrajectoryBatch", "SimulationResult", "simulate", "TRACE_NAMES"]
+__all__ = ["TrajectoryBatch", "StreamingBatch", "SimulationResult", "simulate", "TRACE_NAMES"]
 
 TRACE_NAMES = ("state", "input", "estimate", "belief", "loglik", "gain", "mode")
 
@@ -79,6 +85,22 @@ class TrajectoryBatch:
         """T, the number of steps."""
         return self.schedules.shape[1]
 
+    def initial_modes(self) -> np.ndarray:
+        """θ_0 of each trajectory, (N,)."""
+        return self.schedules[self.schedule_index, 0]
+
+    def max_switches(self) -> int:
+        """The largest number of switches of any schedule."""
+        return int(np.max(np.sum(self.schedules[:, 1:] != self.schedules[:, :-1], axis=1), initial=0))
+
+    def schedule_block(self, start: int, stop: int) -> np.ndarray:
+        """θ for steps start..stop-1 of every distinct schedule, (S, stop-start)."""
+        return self.schedules[:, start:stop]
+
+    def noise_blocks(self):
+        """A callable giving (w, v) for steps start..stop-1, (Z, ·, n) and (Z, ·, p)."""
+        return lambda start, stop: (self.w[:, start:stop], self.v[:, start:stop])
+
     def validate(self, model: SwitchedLinearModel) -> None:
         """Raise :class:`DcgameError` if shapes or values do not fit ``model``."""
         N, T = self.size, self.horizon
@@ -97,15 +119,105 @@ class TrajectoryBatch:
             raise DcgameError("batch.v: expected as many noise rows as batch.w")
         if np.any(self.schedules < 0) or np.any(self.schedules >= model.n_modes):
             raise DcgameError(f"batch.schedules: modes must lie in 0..{model.n_modes - 1}")
-        if not np.all(np.isfinite(self.beta)) or np.any(self.beta <= 0):
-            raise DcgameError("batch.beta: expected finite values > 0")
-        if not np.all(np.isfinite(self.R)):
-            raise DcgameError("batch.R: contains non-finite values")
-        if np.any(np.linalg.eigvalsh(0.5 * (self.R + np.swapaxes(self.R, -1, -2))) <= 0):
-            raise DcgameError("batch.R: expected positive definite control weights (r_s > 0)")
+        _validate_weights(self.R, self.beta)
         for name, index, rows in (
             ("schedule_index", self.schedule_index, len(self.schedules)),
             ("noise_index", self.noise_index, len(self.w)),
+        ):
+            if N and (index.min() < 0 or index.max() >= rows):
+                raise DcgameError(f"batch.{name}: indices must lie in 0..{rows - 1}")
+
+
+def _validate_weights(R: np.ndarray, beta: np.ndarray) -> None:
+    if not np.all(np.isfinite(beta)) or np.any(beta <= 0):
+        raise DcgameError("batch.beta: expected finite values > 0")
+    if not np.all(np.isfinite(R)):
+        raise DcgameError("batch.R: contains non-finite values")
+    if np.any(np.linalg.eigvalsh(0.5 * (R + np.swapaxes(R, -1, -2))) <= 0):
+        raise DcgameError("batch.R: expected positive definite control weights (r_s > 0)")
+
+
+@dataclass(frozen=True)
+class StreamingBatch:
+    """Like :class:`TrajectoryBatch`, but schedules and noise are produced block by block.
+
+    For long horizons: the schedules are :class:`~dcgame.schedules.Schedule` objects and the
+    noise comes from seeds through :class:`~dcgame.noise.NoiseStream`, giving exactly the
+    numbers a :class:`TrajectoryBatch` built from the same seeds would hold, without storing
+    O(T) arrays. Compiled backend only (the numpy reference path materialises it).
+
+    Parameters
+    ----------
+    schedules : tuple of Schedule
+    schedule_index : array (N,) of int
+    seeds : tuple of int
+        Noise seeds, one per noise row.
+    noise_index : array (N,) of int
+    R : array (N, m, m)
+    beta : array (N,)
+    horizon : int
+    """
+
+    schedules: tuple[Schedule, ...]
+    schedule_index: np.ndarray
+    seeds: tuple[int, ...]
+    noise_index: np.ndarray
+    R: np.ndarray
+    beta: np.ndarray
+    horizon: int
+
+    @property
+    def size(self) -> int:
+        """N, the number of trajectories."""
+        return len(self.beta)
+
+    def initial_modes(self) -> np.ndarray:
+        """θ_0 of each trajectory, (N,)."""
+        first = np.array([s.modes_block(0, 1)[0] for s in self.schedules], dtype=np.int64)
+        return first[self.schedule_index]
+
+    def max_switches(self) -> int:
+        """The largest number of switches of any schedule."""
+        return max((s.count_switches(self.horizon) for s in self.schedules), default=0)
+
+    def schedule_block(self, start: int, stop: int) -> np.ndarray:
+        """θ for steps start..stop-1 of every schedule, (S, stop-start)."""
+        return np.stack([s.modes_block(start, stop) for s in self.schedules]).astype(np.int64)
+
+    def noise_blocks_for(self, model: SwitchedLinearModel):
+        """A callable giving (w, v) for consecutive blocks, drawn on demand from the seeds."""
+        return NoiseStream(self.seeds, model.W, model.V, self.horizon).block
+
+    def materialise(self, model: SwitchedLinearModel) -> TrajectoryBatch:
+        """The equivalent :class:`TrajectoryBatch` (memory O(T))."""
+        from .noise import noise_for_seeds
+
+        w, v = noise_for_seeds(self.seeds, model.W, model.V, self.horizon)
+        return TrajectoryBatch(
+            schedules=np.stack([s.modes(self.horizon) for s in self.schedules]).astype(np.int64),
+            schedule_index=self.schedule_index, w=w, v=v, noise_index=self.noise_index,
+            R=self.R, beta=self.beta,
+        )  # fmt: skip
+
+    def validate(self, model: SwitchedLinearModel) -> None:
+        """Raise :class:`DcgameError` if shapes or values do not fit ``model``."""
+        N, m = self.size, model.n_inputs
+        if int(self.horizon) != self.horizon or self.horizon <= 0:
+            raise DcgameError(f"horizon: expected a positive integer, got {self.horizon}")
+        for name, got, want in (
+            ("schedule_index", self.schedule_index.shape, (N,)),
+            ("noise_index", self.noise_index.shape, (N,)),
+            ("R", self.R.shape, (N, m, m)),
+        ):
+            if tuple(got) != want:
+                raise DcgameError(f"batch.{name}: expected shape {want}, got {tuple(got)}")
+        for i, schedule in enumerate(self.schedules):
+            if schedule.max_mode() >= model.n_modes:
+                raise DcgameError(f"batch.schedules[{i}]: modes must lie in 0..{model.n_modes - 1}")
+        _validate_weights(self.R, self.beta)
+        for name, index, rows in (
+            ("schedule_index", self.schedule_index, len(self.schedules)),
+            ("noise_index", self.noise_index, len(self.seeds)),
         ):
             if N and (index.min() < 0 or index.max() >= rows):
                 raise DcgameError(f"batch.{name}: indices must lie in 0..{rows - 1}")
@@ -128,6 +240,8 @@ class SimulationResult:
     delays : array (N, S)
         Detection delay per switch, NaN for failure or padding.
     n_switches : array (N,) of int
+    switch_from, switch_to : arrays (N, S) of int
+        The modes before and after each switch, −1 padded.
     diverged_at : array (N,) of int
         First step k at which x_k was non-finite or ‖x_k‖ exceeded the divergence bound, −1 if
         never. A diverged trajectory is frozen there; its J_total, E_π, E_K and delays are NaN.
@@ -145,6 +259,8 @@ class SimulationResult:
     delays: np.ndarray
     n_switches: np.ndarray
     diverged_at: np.ndarray
+    switch_from: np.ndarray
+    switch_to: np.ndarray
     traces: dict[str, np.ndarray] | None = field(default=None)
     dare_stats: np.ndarray | None = field(default=None)
 
@@ -167,7 +283,7 @@ class SimulationResult:
 
 def simulate(
     model: SwitchedLinearModel,
-    batch: TrajectoryBatch,
+    batch: TrajectoryBatch | StreamingBatch,
     *,
     detector: DetectorConfig | None = None,
     observer_gains: np.ndarray | None = None,
@@ -176,18 +292,20 @@ def simulate(
     beta_policy: BetaPolicy | None = None,
     backend: str = "auto",
     gain_table: GainTable | None = None,
+    block_steps: int = 4096,
+    progress: Callable[[int], None] | None = None,
 ) -> SimulationResult:
     """Simulate every trajectory of ``batch`` on ``model`` in lock-step.
 
     Parameters
     ----------
     model : SwitchedLinearModel
-    batch : TrajectoryBatch
+    batch : TrajectoryBatch or StreamingBatch
     detector : DetectorConfig, optional
-        Floor ε, threshold and initial belief; default the paper's.
+        Floor ε, threshold, initial belief and optional transition prior; default the paper's.
     observer_gains : array (T_c, M, n, p), optional
         Observer gain sequence (see :mod:`dcgame.observers`); default the time-varying Kalman
-        filters of DESIGN §2 (x̂_0 = 0, P_0 = I).
+        filters of DESIGN §2 (x̂_0 = 0, P_0 = I), kept until they converge.
     traces : bool
         Record full per-step traces (memory O(N·T)).
     divergence_bound : float
@@ -205,6 +323,10 @@ def simulate(
         Approximate K(π) by the interpolated table of :mod:`dcgame.gaintable` instead of solving
         the DARE each step (two-mode plants, numba backend). An approximation: its error is
         measured by :meth:`GainTable.max_gain_error`.
+    block_steps : int
+        Compiled path: steps per time block (noise and schedules are produced per block).
+    progress : callable, optional
+        Called with the number of steps done after each block.
 
     Returns
     -------
@@ -213,8 +335,6 @@ def simulate(
     detector = detector or DetectorConfig()
     detector.validate(model.n_modes)
     batch.validate(model)
-    N, T = batch.size, batch.horizon
-    n, m, M = model.n_states, model.n_inputs, model.n_modes
     if backend not in ("auto", "numba", "numpy"):
         raise DcgameError(f"backend: expected 'auto', 'numba' or 'numpy', got {backend!r}")
     if backend == "numba" and beta_policy is not None:
@@ -223,32 +343,49 @@ def simulate(
         raise DcgameError("gain_table: runs only on the numba backend without a beta_policy")
     if not divergence_bound > 0:
         raise DcgameError(f"divergence_bound: expected a positive number, got {divergence_bound}")
-    gains = kalman_gain_sequence(model, T, converged_rtol=1e-15) if observer_gains is None else observer_gains
-    likelihood = GaussianLikelihood(model.likelihood_cov)
+    if int(block_steps) != block_steps or block_steps < 1:
+        raise DcgameError(f"block_steps: expected a positive integer, got {block_steps}")
+    T = batch.horizon
+    if observer_gains is None:
+        observer_gains = kalman_gain_sequence(model, T, converged_rtol=1e-15)
     K_true = true_mode_gains(model, batch.R)  # (N, M, m, n)
-    rows = np.arange(N)
-
-    schedule_switches = np.sum(batch.schedules[:, 1:] != batch.schedules[:, :-1], axis=1)
-    max_switches = int(schedule_switches.max(initial=0))
-    if backend == "numba" or (backend == "auto" and beta_policy is None):
+    compiled = backend == "numba" or (backend == "auto" and beta_policy is None)
+    if compiled:
         return _simulate_compiled(
-            model,
-            batch,
-            detector,
-            gains,
-            likelihood,
-            K_true,
-            max_switches,
-            traces,
-            divergence_bound,
-            gain_table,
-        )
-    tracker = DelayTracker(N, max_switches, detector.threshold)
+            model, batch, detector, observer_gains, K_true, traces, divergence_bound, gain_table,
+            int(block_steps), progress,
+        )  # fmt: skip
+    if isinstance(batch, StreamingBatch):
+        batch = batch.materialise(model)
+    result = _simulate_numpy(
+        model, batch, detector, observer_gains, K_true, traces, divergence_bound, beta_policy
+    )
+    if progress is not None:
+        progress(T)
+    return result
+
+
+def _simulate_numpy(
+    model: SwitchedLinearModel,
+    batch: TrajectoryBatch,
+    detector: DetectorConfig,
+    gains: np.ndarray,
+    K_true: np.ndarray,
+    traces: bool,
+    divergence_bound: float,
+    beta_policy: BetaPolicy | None,
+) -> SimulationResult:
+    """The reference path: every step as batched array operations over the N trajectories."""
+    N, T = batch.size, batch.horizon
+    n, m, M = model.n_states, model.n_inputs, model.n_modes
+    likelihood = GaussianLikelihood(model.likelihood_cov)
+    rows = np.arange(N)
+    tracker = DelayTracker(N, batch.max_switches(), detector.threshold)
 
     x = np.broadcast_to(model.x0, (N, n)).copy()
     x_hat = np.zeros((N, M, n))
     u = np.zeros((N, m))
-    belief = initial_belief(batch.schedules[batch.schedule_index, 0], M, detector)
+    belief = initial_belief(batch.initial_modes(), M, detector)
     J_total = np.zeros(N)
     E_pi = np.zeros(N)
     E_K = np.zeros(N)
@@ -275,7 +412,8 @@ def simulate(
         estimate = np.einsum("nm,nmi->ni", belief, x_hat)
         u = -(K @ estimate[..., None])[..., 0]
 
-        J_total += np.sum(x * x, axis=1)
+        alive = diverged_at < 0
+        J_total += np.where(alive, np.sum(x * x, axis=1), 0.0)
         E_pi += belief_error_step(belief, modes)
         E_K += np.linalg.norm(K - K_true[rows, modes], axis=(-2, -1))
         tracker.update(k, modes, belief[rows, modes])
@@ -291,83 +429,111 @@ def simulate(
         x = (model.A[modes] @ x[..., None])[..., 0] + (model.B[modes] @ u[..., None])[..., 0]
         x += batch.w[batch.noise_index, k]
 
-    gone = diverged_at >= 0
-    for metric in (J_total, E_pi, E_K):
-        metric[gone] = np.nan
-    tracker.delays[gone] = np.nan
-    return SimulationResult(
-        J_total=J_total,
-        E_pi=E_pi,
-        E_K=E_K,
-        switch_times=tracker.switch_times,
-        delays=tracker.delays,
-        n_switches=tracker.n_switches,
-        diverged_at=diverged_at,
-        traces=record,
-    )
-
-
-def _simulate_compiled(
-    model: SwitchedLinearModel,
-    batch: TrajectoryBatch,
-    detector: DetectorConfig,
-    gains: np.ndarray,
-    likelihood: GaussianLikelihood,
-    K_true: np.ndarray,
-    max_switches: int,
-    traces: bool,
-    divergence_bound: float,
-    gain_table: GainTable | None = None,
-) -> SimulationResult:
-    """Run the batch through :func:`dcgame.kernel.run_kernel` (same protocol, compiled)."""
-    from .kernel import run_kernel
-
-    N, T, M = batch.size, batch.horizon, model.n_modes
-    J_total, E_pi, E_K = np.zeros(N), np.zeros(N), np.zeros(N)
-    switch_times = np.full((N, max_switches), -1, dtype=np.int64)
-    delays = np.full((N, max_switches), np.nan)
-    n_switches = np.zeros(N, dtype=np.int64)
-    diverged_at = np.full(N, -1, dtype=np.int64)
-    dare_stats = np.zeros((N, 2), dtype=np.int64)
-    record = _allocate_traces(N if traces else 0, T if traces else 0, model, False)
-    transition = np.eye(M) if detector.transition is None else np.asarray(detector.transition, dtype=float)
-    f64 = np.ascontiguousarray
-    if gain_table is not None:
-        table_K, table_index = f64(gain_table.K_coeffs), gain_table.index_of(batch.R)
-    else:
-        table_K, table_index = (
-            np.zeros((1, 1, 1, model.n_inputs, model.n_states)),
-            np.zeros(N, dtype=np.int64),
-        )
-    run_kernel(
-        f64(model.A), f64(model.B), f64(model.C), f64(model.Q), f64(gains),
-        f64(likelihood.whitener), f64(likelihood.log_norm),
-        f64(batch.schedules, dtype=np.int64), f64(batch.schedule_index, dtype=np.int64),
-        f64(batch.w), f64(batch.v), f64(batch.noise_index, dtype=np.int64),
-        f64(batch.R, dtype=float), f64(batch.beta, dtype=float), f64(K_true), f64(model.x0),
-        float(detector.floor), float(detector.threshold), float(detector.initial_weight),
-        transition, detector.transition is not None, float(divergence_bound),
-        J_total, E_pi, E_K, switch_times, delays, n_switches, diverged_at, dare_stats,
-        traces, record["state"], record["input"], record["estimate"], record["belief"],
-        record["loglik"], record["gain"], gain_table is not None, table_K, table_index,
+    return _finish(
+        J_total, E_pi, E_K, tracker.switch_times, tracker.switch_from, tracker.switch_to, tracker.delays,
+        tracker.n_switches, diverged_at, record, None,
     )  # fmt: skip
+
+
+def _finish(
+    J_total,
+    E_pi,
+    E_K,
+    switch_times,
+    switch_from,
+    switch_to,
+    delays,
+    n_switches,
+    diverged_at,
+    record,
+    dare_stats,
+) -> SimulationResult:
+    """Blank the metrics of diverged trajectories and assemble the result."""
     gone = diverged_at >= 0
     for metric in (J_total, E_pi, E_K):
         metric[gone] = np.nan
     delays[gone] = np.nan
-    if traces:
-        record["mode"] = batch.schedules[batch.schedule_index]
     return SimulationResult(
-        J_total=J_total,
-        E_pi=E_pi,
-        E_K=E_K,
-        switch_times=switch_times,
-        delays=delays,
-        n_switches=n_switches,
-        diverged_at=diverged_at,
-        traces=record if traces else None,
-        dare_stats=dare_stats,
-    )
+        J_total=J_total, E_pi=E_pi, E_K=E_K, switch_times=switch_times, delays=delays,
+        n_switches=n_switches, diverged_at=diverged_at, switch_from=switch_from, switch_to=switch_to,
+        traces=record, dare_stats=dare_stats,
+    )  # fmt: skip
+
+
+def _simulate_compiled(
+    model: SwitchedLinearModel,
+    batch: TrajectoryBatch | StreamingBatch,
+    detector: DetectorConfig,
+    gains: np.ndarray,
+    K_true: np.ndarray,
+    traces: bool,
+    divergence_bound: float,
+    gain_table: GainTable | None,
+    block_steps: int,
+    progress: Callable[[int], None] | None,
+) -> SimulationResult:
+    """Run the batch through :func:`dcgame.kernel.run_block`, one time block after another."""
+    from .kernel import DETECTED, DIVERGED_AT, N_SWITCHES, PREV_MODE, run_block
+
+    N, T = batch.size, batch.horizon
+    n, m, M = model.n_states, model.n_inputs, model.n_modes
+    f64 = np.ascontiguousarray
+    likelihood = GaussianLikelihood(model.likelihood_cov)
+    max_switches = batch.max_switches()
+    J_total, E_pi, E_K = np.zeros(N), np.zeros(N), np.zeros(N)
+    switch_times = np.full((N, max_switches), -1, dtype=np.int64)
+    switch_from = np.full((N, max_switches), -1, dtype=np.int64)
+    switch_to = np.full((N, max_switches), -1, dtype=np.int64)
+    delays = np.full((N, max_switches), np.nan)
+    dare_stats = np.zeros((N, 2), dtype=np.int64)
+    # State carried from block to block.
+    x = np.array(np.broadcast_to(model.x0, (N, n)), dtype=float, order="C")  # a writable copy
+    x_hat = np.zeros((N, M, n))
+    u = np.zeros((N, m))
+    belief = f64(initial_belief(batch.initial_modes(), M, detector))
+    P = np.zeros((N, n, n))
+    state_int = np.zeros((N, 6), dtype=np.int64)
+    state_int[:, PREV_MODE] = -1
+    state_int[:, DETECTED] = 1
+    state_int[:, DIVERGED_AT] = -1
+
+    record = _allocate_traces(N if traces else 0, T if traces else 0, model, False)
+    transition = np.eye(M) if detector.transition is None else f64(detector.transition, dtype=float)
+    if gain_table is not None:
+        table_K, table_index = f64(gain_table.K_coeffs), gain_table.index_of(batch.R)
+    else:
+        table_K, table_index = np.zeros((1, 1, 1, m, n)), np.zeros(N, dtype=np.int64)
+    noise = batch.noise_blocks_for(model) if isinstance(batch, StreamingBatch) else batch.noise_blocks()
+    model_arrays = (f64(model.A), f64(model.B), f64(model.C), f64(model.Q), f64(gains),
+                    f64(likelihood.whitener), f64(likelihood.log_norm))  # fmt: skip
+    index_arrays = (f64(batch.schedule_index, dtype=np.int64), f64(batch.noise_index, dtype=np.int64))
+    R, beta, K_true = f64(batch.R, dtype=float), f64(batch.beta, dtype=float), f64(K_true)
+    for start in range(0, T, block_steps):
+        stop = min(T, start + block_steps)
+        schedules = f64(batch.schedule_block(start, stop), dtype=np.int64)
+        w, v = noise(start, stop)
+        run_block(
+            start, stop, *model_arrays,
+            schedules, index_arrays[0], f64(w), f64(v), index_arrays[1], R, beta, K_true,
+            float(detector.floor), float(detector.threshold), transition, detector.transition is not None,
+            float(divergence_bound),
+            x, x_hat, u, belief, P, state_int,
+            J_total, E_pi, E_K, switch_times, switch_from, switch_to, delays, dare_stats,
+            traces, record["state"], record["input"], record["estimate"], record["belief"],
+            record["loglik"], record["gain"], gain_table is not None, table_K, table_index,
+        )  # fmt: skip
+        if progress is not None:
+            progress(stop)
+    n_switches = state_int[:, N_SWITCHES].copy()
+    diverged_at = state_int[:, DIVERGED_AT].copy()
+    if traces:
+        record["mode"] = np.concatenate(
+            [batch.schedule_block(a, min(T, a + block_steps)) for a in range(0, T, block_steps)], axis=1
+        )[batch.schedule_index]
+    return _finish(
+        J_total, E_pi, E_K, switch_times, switch_from, switch_to, delays, n_switches, diverged_at,
+        record if traces else None, dare_stats,
+    )  # fmt: skip
 
 
 def _allocate_traces(N: int, T: int, model: SwitchedLinearModel, with_beta: bool) -> dict[str, np.ndarray]:

@@ -25,7 +25,7 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-__all__ = ["run_kernel", "FLOPS_PER_NEWTON_ITERATION", "flops_per_step"]
+__all__ = ["run_block", "FLOPS_PER_NEWTON_ITERATION", "flops_per_step"]
 
 # Relative change of P below which a Newton–Kleinman iterate is accepted. With quadratic
 # convergence the error left after such a step is of order (1e-11)², far below rounding.
@@ -288,24 +288,33 @@ def _solve_dare_warm(A, B, Q, R, P, have_warm, scratch_P, K, Acl, S, stein, rhs,
     return -1
 
 
+# Integer state per trajectory carried between time blocks (columns of ``state_int``).
+PREV_MODE, N_SWITCHES, DETECTED, SEGMENT_START, DIVERGED_AT, HAVE_WARM = range(6)
+
+
 @njit(cache=True, parallel=True)
-def run_kernel(
+def run_block(
+    k0, k1,
     A, B, C, Qm, gains, whitener, log_norm,
-    schedules, schedule_index, w, v, noise_index, R, beta, K_true, x0,
-    floor, threshold, initial_weight, transition, use_transition, divergence_bound,
-    J_total, E_pi, E_K, switch_times, delays, n_switches, diverged_at, dare_stats,
+    schedules, schedule_index, w, v, noise_index, R, beta, K_true,
+    floor, threshold, transition, use_transition, divergence_bound,
+    x_state, x_hat_state, u_state, belief_state, P_state, state_int,
+    J_total, E_pi, E_K, switch_times, switch_from, switch_to, delays, dare_stats,
     record, tr_state, tr_input, tr_estimate, tr_belief, tr_loglik, tr_gain,
     use_table, table_K, table_index,
 ):  # fmt: skip
-    """Advance every trajectory through all T steps; outputs are written into the given arrays.
+    """Advance every trajectory through steps k0 ≤ k < k1, updating the state arrays in place.
 
-    Shapes follow :class:`dcgame.engine.TrajectoryBatch`; ``dare_stats`` (N, 2) receives the
-    total number of Newton iterations and of doubling fallbacks per trajectory. With
-    ``use_table`` (two modes only) K(π) is read from the piecewise-Chebyshev coefficients
-    ``table_K`` (U, J, d+1, m, n), row ``table_index[t]``, instead of solving the DARE.
+    ``schedules`` (S, k1−k0) and the noise ``w`` (Z, k1−k0, n), ``v`` (Z, k1−k0, p) hold this
+    block only; observer ``gains`` and the traces are indexed by absolute step. The state
+    arrays (x, x̂ bank, u_{k−1}, π, warm-start P, and the integer tracker ``state_int`` with the
+    columns named above) carry everything between blocks, so a run split into blocks equals
+    one run. Accumulators (J_total, E_π, E_K, delays, ``dare_stats`` = Newton iterations and
+    doubling fallbacks) are added to. With ``use_table`` (two modes only) K(π) is read from the
+    piecewise-Chebyshev coefficients ``table_K`` (U, J, d+1, m, n), row ``table_index[t]``,
+    instead of solving the DARE.
     """
     N = beta.shape[0]
-    T = schedules.shape[1]
     M = A.shape[0]
     n = A.shape[1]
     m = B.shape[2]
@@ -326,20 +335,20 @@ def run_kernel(
         zidx = noise_index[t]
         b_t = beta[t]
         Rt = R[t]
-        x = x0.copy()
-        x_hat = np.zeros((M, n))
+        x = x_state[t]
+        x_hat = x_hat_state[t]
+        u = u_state[t]
+        belief = belief_state[t]
+        P = P_state[t]
         x_pred = np.empty(n)
-        u = np.zeros(m)
         y = np.empty(p)
         r = np.empty(p)
         loglik = np.empty(M)
         logw = np.empty(M)
-        belief = np.empty(M)
         prior = np.empty(M)
         A_bar = np.empty((n, n))
         B_bar = np.empty((n, m))
         Q_bar = np.empty((n, n))
-        P = np.zeros((n, n))
         scratch_P = np.empty((n, n))
         K = np.empty((m, n))
         Kn = np.empty((m, n))
@@ -352,32 +361,26 @@ def run_kernel(
         BtP = np.empty((m, n))
         chol = np.zeros((n, n))
         est = np.empty(n)
-        # Initial belief: uniform, the initial mode's entry set to initial_weight, renormalised.
-        mode0 = schedules[sidx, 0]
-        total = 0.0
-        for i in range(M):
-            belief[i] = initial_weight if i == mode0 else 1.0 / M
-            total += belief[i]
-        for i in range(M):
-            belief[i] /= total
-        J = 0.0
-        epi = 0.0
-        ek = 0.0
-        prev_mode = -1
-        nsw = 0
-        detected = True
-        seg_start = 0
-        div = -1
-        have_warm = False
+        J = J_total[t]
+        epi = E_pi[t]
+        ek = E_K[t]
+        prev_mode = state_int[t, PREV_MODE]
+        nsw = state_int[t, N_SWITCHES]
+        detected = state_int[t, DETECTED] != 0
+        seg_start = state_int[t, SEGMENT_START]
+        div = state_int[t, DIVERGED_AT]
+        have_warm = state_int[t, HAVE_WARM] != 0
         newton_total = 0
         sda_total = 0
-        for k in range(T):
-            mode = schedules[sidx, k]
+        for k in range(k0, k1):
+            kb = k - k0
+            mode = schedules[sidx, kb]
             if div < 0:
                 nx = 0.0
                 for i in range(n):
                     nx += x[i] * x[i]
                 if not math.sqrt(nx) <= divergence_bound:
+                    # Freeze a diverged trajectory at a harmless finite state.
                     div = k
                     for i in range(n):
                         x[i] = 0.0
@@ -388,7 +391,7 @@ def run_kernel(
                         u[a] = 0.0
             # y_k = C_θ x_k + v_k
             for a in range(p):
-                s = v[zidx, k, a]
+                s = v[zidx, kb, a]
                 for j in range(n):
                     s += C[mode, a, j] * x[j]
                 y[a] = s
@@ -447,7 +450,7 @@ def run_kernel(
             if use_table:
                 _table_gain(table_K[table_index[t]], belief[0], K)
             else:
-                # belief-averaged model, DARE, gain
+                # belief-averaged model (Ā, B̄, Q̄), DARE warm-started from P_{k-1}, gain K(π)
                 for a in range(n):
                     for j in range(n):
                         sa = 0.0
@@ -463,25 +466,9 @@ def run_kernel(
                             sb += belief[i] * B[i, a, j]
                         B_bar[a, j] = sb
                 used = _solve_dare_warm(
-                    A_bar,
-                    B_bar,
-                    Q_bar,
-                    Rt,
-                    P,
-                    have_warm,
-                    scratch_P,
-                    Kn,
-                    Acl,
-                    S,
-                    stein,
-                    rhs,
-                    iu,
-                    ju,
-                    wmm,
-                    wmn,
-                    BtP,
-                    chol,
-                )
+                    A_bar, B_bar, Q_bar, Rt, P, have_warm, scratch_P, Kn, Acl, S, stein, rhs, iu, ju,
+                    wmm, wmn, BtP, chol,
+                )  # fmt: skip
                 if used > 0:
                     newton_total += used
                 else:
@@ -498,8 +485,9 @@ def run_kernel(
                 for j in range(n):
                     s += K[a, j] * est[j]
                 u[a] = -s
-            # record
-            J += 0.0 if div >= 0 else _sq_norm(x)
+            # record ‖x_k‖², the belief error, ‖K − K_true(θ_k)‖_F and detection delays
+            if div < 0:
+                J += _sq_norm(x)
             if M == 2:
                 epi += abs(belief[0] - (1.0 if mode == 0 else 0.0))
             else:
@@ -516,6 +504,8 @@ def run_kernel(
             if prev_mode >= 0 and mode != prev_mode:
                 if nsw < max_sw:
                     switch_times[t, nsw] = k
+                    switch_from[t, nsw] = prev_mode
+                    switch_to[t, nsw] = mode
                 nsw += 1
                 detected = False
                 seg_start = k
@@ -537,7 +527,7 @@ def run_kernel(
                     tr_loglik[t, k, i] = loglik[i]
             # x_{k+1} = A_θ x_k + B_θ u_k + w_k
             for a in range(n):
-                s = w[zidx, k, a]
+                s = w[zidx, kb, a]
                 for j in range(n):
                     s += A[mode, a, j] * x[j]
                 for j in range(m):
@@ -548,10 +538,14 @@ def run_kernel(
         J_total[t] = J
         E_pi[t] = epi
         E_K[t] = ek
-        n_switches[t] = nsw
-        diverged_at[t] = div
-        dare_stats[t, 0] = newton_total
-        dare_stats[t, 1] = sda_total
+        state_int[t, PREV_MODE] = prev_mode
+        state_int[t, N_SWITCHES] = nsw
+        state_int[t, DETECTED] = 1 if detected else 0
+        state_int[t, SEGMENT_START] = seg_start
+        state_int[t, DIVERGED_AT] = div
+        state_int[t, HAVE_WARM] = 1 if have_warm else 0
+        dare_stats[t, 0] += newton_total
+        dare_stats[t, 1] += sda_total
 
 
 @njit(cache=True)

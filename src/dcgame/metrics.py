@@ -58,6 +58,8 @@ class DelayTracker:
     def __init__(self, n_trajectories: int, max_switches: int, threshold: float) -> None:
         self.threshold = float(threshold)
         self.switch_times = np.full((n_trajectories, max_switches), -1, dtype=np.int64)
+        self.switch_from = np.full((n_trajectories, max_switches), -1, dtype=np.int64)
+        self.switch_to = np.full((n_trajectories, max_switches), -1, dtype=np.int64)
         self.delays = np.full((n_trajectories, max_switches), np.nan)
         self.n_switches = np.zeros(n_trajectories, dtype=np.int64)
         self._detected = np.ones(n_trajectories, dtype=bool)
@@ -68,7 +70,10 @@ class DelayTracker:
         if self._previous_mode is not None:
             switched = np.flatnonzero(modes != self._previous_mode)
             if switched.size:
-                self.switch_times[switched, self.n_switches[switched]] = k
+                column = self.n_switches[switched]
+                self.switch_times[switched, column] = k
+                self.switch_from[switched, column] = self._previous_mode[switched]
+                self.switch_to[switched, column] = modes[switched]
                 self.n_switches[switched] += 1
                 self._detected[switched] = False
         self._previous_mode = np.array(modes, copy=True)

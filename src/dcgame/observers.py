@@ -64,7 +64,7 @@ def kalman_gain_sequence(
     A, C, W, V = model.A, model.C, model.W, model.V
     At, Ct = np.swapaxes(A, -1, -2), np.swapaxes(C, -1, -2)
     eye = np.eye(n)
-    gains = np.empty((horizon, n_modes, n, p))
+    gains: list[np.ndarray] = []  # grown step by step: a converged filter stops early
     for k in range(horizon):
         P_pred = symmetrise(A @ P @ At + W)
         S = C @ P_pred @ Ct + V
@@ -72,12 +72,12 @@ def kalman_gain_sequence(
         L = np.swapaxes(np.linalg.solve(S, C @ P_pred), -1, -2)
         IKC = eye - L @ C
         P = symmetrise(IKC @ P_pred @ np.swapaxes(IKC, -1, -2) + L @ V @ np.swapaxes(L, -1, -2))
-        gains[k] = L
+        gains.append(L)
         if converged_rtol > 0 and k > 0:
             change = np.linalg.norm(gains[k] - gains[k - 1], axis=(-2, -1))
             if np.all(change <= converged_rtol * np.linalg.norm(gains[k], axis=(-2, -1))):
-                return gains[: k + 1].copy()
-    return gains
+                break
+    return np.stack(gains) if gains else np.empty((0, n_modes, n, p))
 
 
 def steady_state_kalman_gains(model: SwitchedLinearModel) -> np.ndarray:

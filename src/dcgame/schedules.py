@@ -40,6 +40,19 @@ class Schedule:
         """The largest mode index the schedule can visit."""
         raise NotImplementedError  # pragma: no cover - abstract
 
+    def modes_block(self, start: int, stop: int) -> np.ndarray:
+        """θ_start..θ_{stop-1}, for engines that stream long horizons block by block.
+
+        The default builds θ_0..θ_{stop-1}; schedules with a closed form override it so that
+        memory does not grow with the horizon.
+        """
+        return self.modes(stop)[start:stop]
+
+    def count_switches(self, horizon: int) -> int:
+        """Number of k in 1..T-1 with θ_k ≠ θ_{k-1}."""
+        theta = self.modes(horizon)
+        return int(np.count_nonzero(theta[1:] != theta[:-1]))
+
 
 @dataclass(frozen=True)
 class FixedSchedule(Schedule):
@@ -54,6 +67,12 @@ class FixedSchedule(Schedule):
 
     def modes(self, horizon: int) -> np.ndarray:
         return np.full(horizon, self.mode, dtype=np.int64)
+
+    def modes_block(self, start: int, stop: int) -> np.ndarray:
+        return np.full(stop - start, self.mode, dtype=np.int64)
+
+    def count_switches(self, horizon: int) -> int:
+        return 0
 
     def max_mode(self) -> int:
         return int(self.mode)
@@ -78,8 +97,17 @@ class PeriodicSchedule(Schedule):
         return int(self.H)
 
     def modes(self, horizon: int) -> np.ndarray:
+        return self.modes_block(0, horizon)
+
+    def modes_block(self, start: int, stop: int) -> np.ndarray:
         cycle = np.asarray(self.cycle, dtype=np.int64)
-        return cycle[(np.arange(horizon) // self.H) % len(cycle)]
+        return cycle[(np.arange(start, stop) // self.H) % len(cycle)]
+
+    def count_switches(self, horizon: int) -> int:
+        cycle = np.asarray(self.cycle, dtype=np.int64)
+        changes = cycle != np.roll(cycle, 1)  # entering cycle slot j changes the mode
+        slots = np.arange(1, (horizon - 1) // self.H + 1)  # the boundaries j·H < T, j ≥ 1
+        return int(np.count_nonzero(changes[slots % len(cycle)]))
 
     def max_mode(self) -> int:
         return int(max(self.cycle))

@@ -15,7 +15,7 @@ import pandas as pd
 
 from ..controller import weight_matrices
 from ..detector import DetectorConfig
-from ..engine import SimulationResult, TrajectoryBatch, simulate
+from ..engine import SimulationResult, StreamingBatch, TrajectoryBatch, simulate
 from ..errors import DcgameError
 from ..metrics import relative_cost
 from ..model import SwitchedLinearModel
@@ -100,28 +100,13 @@ class Sweep:
             self.baseline_r_s, self.detector, self.observer_gains,
         )  # fmt: skip
 
-    def batch(self) -> tuple[TrajectoryBatch, pd.DataFrame]:
-        """The engine batch of this sweep and a frame that labels its rows.
-
-        Rows are ordered seed-major, then scenario, then r_s.
-        """
-        T = self.horizon
-        schedules = np.stack([s.schedule.modes(T) for s in self.scenarios])
-        w, v = noise_for_seeds(self.seeds, self.model.W, self.model.V, T)
+    def _rows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, pd.DataFrame]:
+        """Seed, scenario and r_s index of each trajectory, with R, β and the label frame."""
         n_seed, n_scen, n_r = len(self.seeds), len(self.scenarios), len(self.r_s)
         seed_i, scen_i, r_i = (a.ravel() for a in np.meshgrid(
             np.arange(n_seed), np.arange(n_scen), np.arange(n_r), indexing="ij"))  # fmt: skip
         r_s = np.asarray(self.r_s)[r_i]
         beta = np.array([s.beta for s in self.scenarios])[scen_i]
-        batch = TrajectoryBatch(
-            schedules=schedules,
-            schedule_index=scen_i,
-            w=w,
-            v=v,
-            noise_index=seed_i,
-            R=weight_matrices(r_s, self.model.n_inputs),
-            beta=beta,
-        )
         labels = pd.DataFrame({
             "seed": np.asarray(self.seeds)[seed_i],
             "scenario": [self.scenarios[i].name for i in scen_i],
@@ -130,6 +115,28 @@ class Sweep:
             "beta": beta,
             "r_s": r_s,
         })  # fmt: skip
+        return seed_i, scen_i, weight_matrices(r_s, self.model.n_inputs), beta, labels
+
+    def streaming_batch(self) -> tuple[StreamingBatch, pd.DataFrame]:
+        """Like :meth:`batch`, with schedules and noise produced block by block (long horizons)."""
+        seed_i, scen_i, R, beta, labels = self._rows()
+        batch = StreamingBatch(
+            schedules=tuple(s.schedule for s in self.scenarios), schedule_index=scen_i,
+            seeds=self.seeds, noise_index=seed_i, R=R, beta=beta, horizon=self.horizon,
+        )  # fmt: skip
+        return batch, labels
+
+    def batch(self) -> tuple[TrajectoryBatch, pd.DataFrame]:
+        """The engine batch of this sweep and a frame that labels its rows.
+
+        Rows are ordered seed-major, then scenario, then r_s.
+        """
+        seed_i, scen_i, R, beta, labels = self._rows()
+        w, v = noise_for_seeds(self.seeds, self.model.W, self.model.V, self.horizon)
+        batch = TrajectoryBatch(
+            schedules=np.stack([s.schedule.modes(self.horizon) for s in self.scenarios]),
+            schedule_index=scen_i, w=w, v=v, noise_index=seed_i, R=R, beta=beta,
+        )  # fmt: skip
         return batch, labels
 
 
@@ -158,7 +165,11 @@ def tabulate(
     schedule_index: np.ndarray,
     baseline_r_s: float,
 ) -> SweepResult:
-    """Turn engine output into the tidy tables of :class:`SweepResult`."""
+    """Turn engine output into the tidy tables of :class:`SweepResult`.
+
+    ``schedules`` and ``schedule_index`` are not needed any more (the result carries the modes
+    before and after each switch) and are accepted for compatibility.
+    """
     runs = labels.copy()
     runs["J_total"] = result.J_total
     baseline = runs[runs["r_s"] == baseline_r_s].set_index(["seed", "scenario"])["J_total"]
@@ -173,9 +184,8 @@ def tabulate(
 
     row, col = np.nonzero(np.arange(result.delays.shape[1])[None, :] < result.n_switches[:, None])
     times = result.switch_times[row, col]
-    sched = schedules[schedule_index[row]]
-    before = sched[np.arange(len(row)), times - 1]
-    after = sched[np.arange(len(row)), times]
+    before = result.switch_from[row, col]
+    after = result.switch_to[row, col]
     delay_values = result.delays[row, col]
     delays = pd.DataFrame({
         "seed": labels["seed"].to_numpy()[row],
@@ -191,8 +201,14 @@ def tabulate(
     return SweepResult(runs=runs, delays=delays)
 
 
-def run_sweep(sweep: Sweep) -> SweepResult:
-    """Run every trajectory of ``sweep`` in one engine batch and tabulate the results."""
-    batch, labels = sweep.batch()
-    result = simulate(sweep.model, batch, detector=sweep.detector, observer_gains=sweep.observer_gains)
-    return tabulate(labels, result, batch.schedules, batch.schedule_index, sweep.baseline_r_s)
+def run_sweep(sweep: Sweep, *, progress=None) -> SweepResult:
+    """Run every trajectory of ``sweep`` in one engine batch and tabulate the results.
+
+    The batch streams its noise and schedules in time blocks (:class:`StreamingBatch`), so
+    memory does not grow with the horizon; the numbers are those of :meth:`Sweep.batch`.
+    """
+    batch, labels = sweep.streaming_batch()
+    result = simulate(
+        sweep.model, batch, detector=sweep.detector, observer_gains=sweep.observer_gains, progress=progress
+    )
+    return tabulate(labels, result, None, None, sweep.baseline_r_s)
