@@ -81,11 +81,6 @@ def test_lqr_gain_equals_control_dlqr():
     np.testing.assert_allclose(K, K_ref, rtol=1e-9, atol=1e-12)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known bug in linalg.solve_dare: the doubling overflows to inf, inf <= rtol*inf counts as "
-    "converged, and the Newton polish returns the indefinite anti-stabilising solution (P11 = -0.8)",
-)
 def test_unstabilisable_pair_raises():
     A = np.array([[1.5, 0.0], [0.0, 0.5]])
     B = np.array([[0.0], [1.0]])  # the unstable mode is not reachable

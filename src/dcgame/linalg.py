@@ -87,6 +87,9 @@ def solve_dare(
         change = np.linalg.norm(h_new - h, axis=(-2, -1))
         scale = np.linalg.norm(h_new, axis=(-2, -1))
         Ak[idx], Gk[idx], Hk[idx] = a_new, g_new, h_new
+        finite = np.isfinite(scale) & np.isfinite(change)
+        if not np.all(finite):  # overflow: (A, B) not stabilisable or (A, Q) not detectable
+            raise DcgameError("DARE: doubling overflowed; is (A, B) stabilisable and (A, Q) detectable?")
         done = change <= rtol * scale
         if batch:
             active[idx] = ~done
@@ -101,7 +104,11 @@ def solve_dare(
             )
     if not np.all(np.isfinite(Hk)):
         raise DcgameError("DARE: non-finite solution; is (A, B) stabilisable?")
-    return _newton_polish(A, B, Q, R, Hk)
+    with np.errstate(all="ignore"):
+        P = _newton_polish(A, B, Q, R, Hk)
+    # The polish keeps the doubling result unless it is at least as accurate.
+    better = dare_residual(A, B, Q, R, P) <= dare_residual(A, B, Q, R, Hk)
+    return np.where(np.asarray(better)[..., None, None], P, Hk)
 
 
 def _newton_polish(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, P: np.ndarray) -> np.ndarray:
