@@ -1,0 +1,212 @@
+"""The Study object: the paper study reproduced from its study file, a three-mode study end to
+end, python-control interop, divergence, and a long horizon."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from dcgame.engine import simulate
+from dcgame.model import paper_model
+from dcgame.studies.paper import (
+    part1_sweep,
+    part1_tables,
+    part2_sweep,
+    part2_tables,
+    run_sweep,
+    summarise_part2,
+)
+from dcgame.study import Study, summarise_runs
+from dcgame.studyfile import load_study_file
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+
+
+def paper_study(n_seeds: int) -> Study:
+    data = load_study_file(EXAMPLES / "paper.toml")
+    data["parts"][1]["seeds"] = {"start": 1018, "count": n_seeds}
+    return Study.from_dict(data)
+
+
+def test_paper_study_file_equals_the_paper_presets() -> None:
+    result = paper_study(2).run()
+    costs, delays = part1_tables(run_sweep(part1_sweep()))
+    runs, summary = part2_tables(run_sweep(part2_sweep(2)))
+    assert list(result) == ["part1_costs", "part1_delays", "part2_runs", "part2_summary"]
+    for name, reference in (("part1_costs", costs), ("part1_delays", delays), ("part2_runs", runs),
+                            ("part2_summary", summary)):  # fmt: skip
+        pd.testing.assert_frame_equal(result[name], reference, check_exact=True)
+
+
+def motor(n_seeds: int = 2, horizon: int = 400) -> dict:
+    data = load_study_file(EXAMPLES / "motor.toml")
+    data["seeds"] = {"start": 1, "count": n_seeds}
+    data["horizon"] = horizon
+    return data
+
+
+def test_three_mode_study_end_to_end() -> None:
+    study = Study.from_dict(motor())
+    assert study.model.n_modes == 3
+    result = study.run()
+    runs, summary, delays = result["study_runs"], result["study_summary"], result["study_delays"]
+    n_scen, n_r, n_seed = len(study.config.scenarios), len(study.config.r_s), 2
+    assert len(runs) == n_scen * n_r * n_seed and len(summary) == n_scen * n_r
+    base = runs[runs["r_s"] == study.config.baseline_r_s]["relative_cost_pct"]
+    np.testing.assert_allclose(base, 100.0, rtol=1e-14)
+    # Periodic cycle N F N S: switches at 200 (0->1) and 400 is past T = 400; only one switch.
+    periodic = delays[delays["scenario"] == "H200_beta1"]
+    assert set(periodic["switch_time"]) == {200} and set(periodic["direction"]) == {"0->1"}
+    # The Markov chain is redrawn per noise seed: its switch times differ between the seeds.
+    markov = delays[delays["scenario"] == "markov_beta1"]
+    times = [tuple(g["switch_time"].drop_duplicates()) for _, g in markov.groupby("seed")]
+    assert len(times) == 2 and times[0] != times[1]
+    assert set(markov["direction"]) <= {"0->1", "0->2", "1->0", "2->0"}  # the chain's allowed moves
+    # The IMM-style detector sees the same data but predicts the belief: different outcomes.
+    plain = runs[runs["scenario"] == "markov_beta1"]["E_pi"].to_numpy()
+    imm = runs[runs["scenario"] == "markov_imm_beta1"]["E_pi"].to_numpy()
+    assert np.all(np.isfinite(plain)) and not np.allclose(plain, imm)
+    assert (summary["n_diverged"] == 0).all()
+
+
+def test_scenarios_with_other_detectors_equal_their_own_runs() -> None:
+    # Grouping scenarios by detector and re-ordering the rows must not change any number.
+    data = motor(n_seeds=2, horizon=150)
+    full = Study.from_dict(data).run()["study_runs"]
+    for scenario in ("markov_imm_beta4", "H200_beta8"):
+        alone = dict(data, parts=[{"scenarios": [scenario]}])
+        runs = Study.from_dict(alone).run()["study_runs"]
+        subset = full[full["scenario"] == scenario].reset_index(drop=True)
+        pd.testing.assert_frame_equal(subset, runs, check_exact=True)
+    names = [s.name for s in Study.from_dict(data).config.scenarios]
+    order = full[["seed", "scenario"]].drop_duplicates()
+    assert list(order["seed"]) == [1] * len(names) + [2] * len(names)  # seed-major
+    assert list(order["scenario"]) == names * 2  # then the study's scenario order
+
+
+def test_plant_from_python_control_state_space_objects() -> None:
+    control = pytest.importorskip("control")
+    model = paper_model()
+    systems = [control.ss(model.A[i], model.B[i], model.C[i], np.zeros((2, 1)), 1.0) for i in range(2)]
+    rest = load_study_file(EXAMPLES / "paper.toml")
+    del rest["plant"]
+    rest["parts"] = [{"name": "p", "scenarios": ["H200_beta4"], "seeds": [3]}]
+    rest["horizon"] = 120
+    study = Study.from_state_space(systems, rest, W=model.W, V=model.V, likelihood_cov=model.likelihood_cov,
+                                   Q=model.Q, x0=model.x0, mode_names=model.mode_names)  # fmt: skip
+    with_file = dict(load_study_file(EXAMPLES / "paper.toml"), parts=rest["parts"], horizon=120)
+    pd.testing.assert_frame_equal(study.run()["p_costs"], Study.from_dict(with_file).run()["p_costs"])
+
+
+def test_base_weight_R0_scales_with_r_s() -> None:
+    # R = r_s·R0: (R0 = 2, r_s = 1) and (R0 = 1, r_s = 2) are the same controller.
+    data = load_study_file(EXAMPLES / "paper.toml")
+    data.update(horizon=100, parts=[{"name": "p", "scenarios": ["H200_beta1"], "seeds": [5]}])
+    a = Study.from_dict(dict(data, controller={"R": 2.0})).run()["p_costs"]
+    b = Study.from_dict(dict(data, controller={"r_s": 2.0})).run()["p_costs"]
+    np.testing.assert_allclose(a["J_total"], b["J_total"], rtol=1e-12)
+
+
+def unstable_study(bound: float = 1e8) -> dict:
+    """Mode 1 (A = 3, B = 0.01) needs a large gain; with β tiny and the belief held on mode 0
+    (A = 1.1, B = 1) the controller keeps applying mode 0's small gain, so x_k grows like 3^k."""
+    return {
+        "horizon": 80,
+        "divergence_bound": bound,
+        "plant": {"W": 0.01, "V": 0.01, "likelihood_cov": 0.1, "Q": 1.0, "x0": [1.0],
+                  "modes": [{"A": [[1.1]], "B": [[1.0]], "C": [[1.0]]},
+                            {"A": [[3.0]], "B": [[0.01]], "C": [[1.0]]}]},
+        "detector": {"initial_weight": 0.999},
+        "controller": {"r_s": [1.0, 4.0]},
+        "schedules": [{"name": "calm", "kind": "fixed", "mode": 0},
+                      {"name": "wild", "kind": "fixed", "mode": 1}],
+        "scenarios": [{"schedule": "calm", "beta": 1e-30},  # belief starts (and stays) on mode 0 in both
+                      {"schedule": "wild", "beta": 1e-30, "detector": {"initial_weight": 1e-3}}],
+        "seeds": [1, 2, 3],
+    }  # fmt: skip
+
+
+def test_divergence_is_marked_at_its_step_and_counted() -> None:
+    study = Study.from_dict(unstable_study())
+    result = study.run()
+    runs, summary = result["study_runs"], result["study_summary"]
+    wild = runs[runs["scenario"] == "wild_beta1e-30"]
+    calm = runs[runs["scenario"] == "calm_beta1e-30"]
+    assert wild["diverged_at"].notna().all() and calm["diverged_at"].isna().all()
+    assert wild["J_total"].isna().all() and np.isfinite(calm["J_total"]).all()
+    row = summary[summary["scenario"] == "wild_beta1e-30"]
+    assert (row["n_diverged"] == 3).all() and row["cost_median"].isna().all()
+    assert (row["delay_failures"] == 0).all()  # a diverged run is not counted as a failed detection
+    assert result.n_diverged == 6
+    # The step: re-simulate the same batch with no bound and find where ||x_k|| first exceeds 1e8.
+    part = study.config.parts[0]
+    cfg = study.config
+    batch, labels = study._batch(list(cfg.scenarios), part.seeds, _noise(study, part.seeds))
+    # With the wild scenario's detector settings, only the wild rows are compared below.
+    free = simulate(
+        cfg.model, batch, detector=cfg.scenarios[1].detector, traces=True, divergence_bound=np.inf
+    )
+    norms = np.linalg.norm(free.traces["state"], axis=2)
+    first = np.array([np.flatnonzero(r > 1e8)[0] if np.any(r > 1e8) else -1 for r in norms])
+    keep = labels["scenario"].str.startswith("wild").to_numpy()
+    expected = labels[keep].assign(k=first[keep]).set_index(["seed", "scenario", "r_s"])["k"]
+    got = wild.set_index(["seed", "scenario", "r_s"])["diverged_at"].astype(int)
+    assert (expected > 0).all()
+    pd.testing.assert_series_equal(got.sort_index(), expected.sort_index(), check_names=False)
+
+
+def _noise(study: Study, seeds):
+    from dcgame.noise import noise_for_seeds
+
+    return noise_for_seeds(seeds, study.model.W, study.model.V, study.config.horizon)
+
+
+def test_divergence_bound_is_configurable() -> None:
+    loose = Study.from_dict(unstable_study(bound=1e300)).run()["study_runs"]
+    tight = Study.from_dict(unstable_study(bound=1e3)).run()["study_runs"]
+    wild = loose["scenario"] == "wild_beta1e-30"
+    assert loose[wild]["diverged_at"].isna().all()  # 3^80 ~ 1e38 stays below 1e300
+    assert (tight[wild]["diverged_at"] < Study.from_dict(unstable_study()).run()["study_runs"][wild]
+            ["diverged_at"]).all()  # fmt: skip
+
+
+def test_summary_never_folds_divergence_into_a_median() -> None:
+    runs = pd.DataFrame({
+        "scenario": ["s"] * 5, "r_s": [1.0] * 5,
+        "relative_cost_pct": [90.0, 110.0, np.nan, 130.0, np.nan],
+        "aggregate_delay": [3.0, np.nan, np.nan, 5.0, 7.0],
+        "diverged_at": pd.array([None, None, 12, None, None], dtype="Int64"),
+    })  # fmt: skip
+    (row,) = summarise_runs(runs).to_dict("records")
+    assert row["n_seeds"] == 5 and row["n_diverged"] == 1
+    assert row["cost_median"] == 110.0  # median of the three finite costs, by hand
+    assert row["cost_q25"] == 100.0 and row["cost_q75"] == 120.0
+    assert row["delay_median"] == 5.0 and row["delay_failures"] == 1  # seed 2 failed; seed 3 diverged
+    no_divergence = runs.assign(diverged_at=pd.array([None] * 5, dtype="Int64"),
+                                relative_cost_pct=[90.0, 110.0, 95.0, 130.0, 80.0])  # fmt: skip
+    pd.testing.assert_frame_equal(summarise_runs(no_divergence).drop(columns="n_diverged"),
+                                  summarise_part2(no_divergence))  # fmt: skip
+
+
+def test_long_horizon_beta8_keeps_the_belief_finite() -> None:
+    """T = 100,000 with β = 8: the log-space belief neither overflows nor underflows."""
+    data = load_study_file(EXAMPLES / "paper.toml")
+    data.update(horizon=100_000, parts=[{"name": "long", "scenarios": ["H200_beta8"], "seeds": [1]}],
+                controller={"r_s": [0.25]})  # fmt: skip
+    study = Study.from_dict(data)
+    started = time.perf_counter()
+    with np.errstate(over="raise", invalid="raise"):
+        result = study.run()
+    elapsed = time.perf_counter() - started
+    print(f"long horizon: T=100000, 1 trajectory, {elapsed:.1f} s")
+    (row,) = result["long_costs"].to_dict("records")
+    assert np.isfinite(row["J_total"]) and np.isfinite(row["E_pi"]) and np.isfinite(row["E_K"])
+    delays = result["long_delays"]
+    assert len(delays) == 100_000 // 200 - 1
+    # E_π is a sum of per-step errors in [0, 1]; the detector tracks the mode most of the time.
+    assert 0 <= row["E_pi"] < 0.2 * 100_000
+    assert delays["failed"].mean() < 0.5
