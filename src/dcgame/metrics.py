@@ -26,8 +26,8 @@ __all__ = [
 
 
 def relative_cost(J_total: np.ndarray, J_baseline: np.ndarray) -> np.ndarray:
-    """100·J_total/J_baseline, elementwise (paper eq. relative_cost)."""
-    return 100.0 * np.asarray(J_total, dtype=float) / np.asarray(J_baseline, dtype=float)
+    """100·J_total/J_baseline, elementwise (paper eq. relative_cost); exactly 100 at the baseline."""
+    return 100.0 * (np.asarray(J_total, dtype=float) / np.asarray(J_baseline, dtype=float))
 
 
 def belief_error_step(belief: np.ndarray, modes: np.ndarray) -> np.ndarray:
