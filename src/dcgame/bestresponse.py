@@ -158,21 +158,27 @@ def log_odds_identity(
         running = np.where(reset[:, None], 0.0, running)
     segment[floor_active] = np.nan
     return LogOddsDiagnostic(
-        z=z, z_initial=z_initial, predicted=predicted, floor_active=floor_active,
-        residual=np.abs(z - predicted), segment_residual=segment,
-    )  # fmt: skip
+        z=z,
+        z_initial=z_initial,
+        predicted=predicted,
+        floor_active=floor_active,
+        residual=np.abs(z - predicted),
+        segment_residual=segment,
+    )
 
 
 def log_odds_table(diagnostic: LogOddsDiagnostic, labels: pd.DataFrame | None = None) -> pd.DataFrame:
     """Per trajectory: first floored step, floored steps, max residuals (before floor / per segment)."""
     seg = diagnostic.segment_residual
-    table = pd.DataFrame({
-        "first_floor_step": diagnostic.first_floor_step,
-        "floor_active_steps": diagnostic.floor_active.sum(axis=1),
-        "max_residual_before_floor": diagnostic.max_residual_before_floor,
-        "max_segment_residual": np.nanmax(np.where(np.isnan(seg), -np.inf, seg), axis=(1, 2)),
-        "max_abs_z": np.abs(diagnostic.z).max(axis=(1, 2)),
-    })  # fmt: skip
+    table = pd.DataFrame(
+        {
+            "first_floor_step": diagnostic.first_floor_step,
+            "floor_active_steps": diagnostic.floor_active.sum(axis=1),
+            "max_residual_before_floor": diagnostic.max_residual_before_floor,
+            "max_segment_residual": np.nanmax(np.where(np.isnan(seg), -np.inf, seg), axis=(1, 2)),
+            "max_abs_z": np.abs(diagnostic.z).max(axis=(1, 2)),
+        }
+    )
     if labels is not None:
         table = pd.concat([labels.reset_index(drop=True), table], axis=1)
     return table
@@ -239,10 +245,14 @@ def minimise_stagewise(
         return np.log(np.maximum(pi, tiny)) + 1.0 - c
 
     result = scipy.optimize.minimize(
-        fun, prior[support], jac=jac, method="SLSQP", bounds=[(0.0, 1.0)] * int(support.sum()),
+        fun,
+        prior[support],
+        jac=jac,
+        method="SLSQP",
+        bounds=[(0.0, 1.0)] * int(support.sum()),
         constraints=[{"type": "eq", "fun": lambda pi: np.sum(pi) - 1.0, "jac": lambda pi: np.ones_like(pi)}],
         options={"ftol": 1e-16, "maxiter": 1000},
-    )  # fmt: skip
+    )
     pi = np.clip(result.x, 0.0, 1.0)
     pi /= pi.sum()
     if polish:
@@ -352,10 +362,14 @@ def controller_perturbation_check(
         delta *= scale * np.linalg.norm(K) / np.linalg.norm(delta)
         P_d = subjective_cost_matrix(K + delta, A_bar, B_bar, Q_bar, R)
         stable = P_d is not None
-        rows.append({
-            "delta_fro": float(np.linalg.norm(delta)), "stable": stable,
-            "cost": float(x @ P_d @ x) if stable else np.inf, "cost_K": cost_K,
-            "cost_gap": float(x @ P_d @ x) - cost_K if stable else np.inf,
-            "min_eig_gap": float(np.linalg.eigvalsh(P_d - P_K)[0]) if stable else np.inf,
-        })  # fmt: skip
+        rows.append(
+            {
+                "delta_fro": float(np.linalg.norm(delta)),
+                "stable": stable,
+                "cost": float(x @ P_d @ x) if stable else np.inf,
+                "cost_K": cost_K,
+                "cost_gap": float(x @ P_d @ x) - cost_K if stable else np.inf,
+                "min_eig_gap": float(np.linalg.eigvalsh(P_d - P_K)[0]) if stable else np.inf,
+            }
+        )
     return pd.DataFrame(rows)

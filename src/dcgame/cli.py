@@ -17,7 +17,7 @@ from .errors import DcgameError
 __all__ = ["main", "build_parser", "OneLineArgumentParser"]
 
 # Subcommand modules under dcgame.commands, in the order shown by --help.
-COMMANDS = ["reproduce", "run", "init"]
+COMMANDS = ["reproduce", "run", "init", "margin", "codesign"]
 
 
 class OneLineArgumentParser(argparse.ArgumentParser):

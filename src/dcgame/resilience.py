@@ -200,10 +200,21 @@ def lemma1_terms(model: SwitchedLinearModel, belief: np.ndarray, R: np.ndarray |
     true_decrease = np.linalg.eigvalsh(decrease)[..., -1]
     spectral_radius = np.max(np.abs(np.linalg.eigvals(Acl)), axis=-1)
     return Lemma1Terms(
-        belief=belief, R=R, K=K, P=P, alpha=alpha, norm_P=norm_P, lambda_min_P=eig_P[:, 0],
-        norm_K=norm_K, norm_Acl_bar=norm_Acl_bar, eps_av=eps_av, eps_exact=eps_exact, margin=margin,
-        true_decrease=true_decrease, spectral_radius=spectral_radius,
-    )  # fmt: skip
+        belief=belief,
+        R=R,
+        K=K,
+        P=P,
+        alpha=alpha,
+        norm_P=norm_P,
+        lambda_min_P=eig_P[:, 0],
+        norm_K=norm_K,
+        norm_Acl_bar=norm_Acl_bar,
+        eps_av=eps_av,
+        eps_exact=eps_exact,
+        margin=margin,
+        true_decrease=true_decrease,
+        spectral_radius=spectral_radius,
+    )
 
 
 @dataclass(frozen=True)
@@ -295,8 +306,9 @@ def theorem1_terms(
     n_dCA = float(spectral_norm(CA[1] - CA[0]))
     n_dCB = float(spectral_norm(CB[1] - CB[0]))
     Gamma_e = 2 * n_CA1 + n_dCA + K_bar_arr * n_dCB
-    omega_state = c_P * (n_CA1 * (rho[:, 0] + rho[:, 1]) + K_bar_arr * np.max(rho, axis=1) * n_dCB
-                         + n_dCA * rho[:, 0])  # fmt: skip
+    omega_state = c_P * (
+        n_CA1 * (rho[:, 0] + rho[:, 1]) + K_bar_arr * np.max(rho, axis=1) * n_dCB + n_dCA * rho[:, 0]
+    )
 
     sigma = model.likelihood_cov
     same_sigma = np.allclose(sigma[0], sigma[1], rtol=0.0, atol=1e-14 * max(1.0, float(np.abs(sigma).max())))
@@ -317,9 +329,16 @@ def theorem1_terms(
     bad = status != STATUS_OK
     omega_state = np.where(bad, np.nan, omega_state)
     return Theorem1Terms(
-        lemma1=lem, margin_used=m_used, rho=rho, c_P=c_P, kappa_sigma=float(kappa), K_bar=K_bar_arr,
-        Gamma_e=Gamma_e, omega_state=omega_state, status=status,
-    )  # fmt: skip
+        lemma1=lem,
+        margin_used=m_used,
+        rho=rho,
+        c_P=c_P,
+        kappa_sigma=float(kappa),
+        K_bar=K_bar_arr,
+        Gamma_e=Gamma_e,
+        omega_state=omega_state,
+        status=status,
+    )
 
 
 def omega(terms: Theorem1Terms, x_prev_norm: np.ndarray, e_bar: np.ndarray | float) -> np.ndarray:

@@ -163,13 +163,22 @@ def theorem1_check(
         a2 = "deterministic" if e_bar == 0 else "sure (errors drawn in the ball)"
     else:
         a2 = f"w.p. >= {1 - 2 * (1 - e_bar_level):.4g} (level {e_bar_level:g})"
-    table = pd.DataFrame({
-        "point": point.ravel(), "step": step.ravel(), "x_prev_norm": roll["x_prev_norm"].ravel(),
-        "abs_ell": roll["abs_ell"].ravel(), "bound": bound.ravel(), "ratio": ratio.ravel(),
-        "holds": holds,
-        "status": np.repeat(terms.status, steps), "a2": a2,
-        "margin": margin, "true_mode": true_mode, "e_bar": e_bar,
-    })  # fmt: skip
+    table = pd.DataFrame(
+        {
+            "point": point.ravel(),
+            "step": step.ravel(),
+            "x_prev_norm": roll["x_prev_norm"].ravel(),
+            "abs_ell": roll["abs_ell"].ravel(),
+            "bound": bound.ravel(),
+            "ratio": ratio.ravel(),
+            "holds": holds,
+            "status": np.repeat(terms.status, steps),
+            "a2": a2,
+            "margin": margin,
+            "true_mode": true_mode,
+            "e_bar": e_bar,
+        }
+    )
     if labels is not None:
         extra = labels.reset_index(drop=True).iloc[table["point"].to_numpy()].reset_index(drop=True)
         table = pd.concat([extra, table], axis=1)
@@ -182,16 +191,18 @@ def theorem1_summary(table: pd.DataFrame, by: list[str] | None = None) -> pd.Dat
     rows = []
     for key, group in table.groupby(keys, sort=False):
         valid = group["bound"].notna()
-        rows.append({
-            **dict(zip(keys, key if isinstance(key, tuple) else (key,))),
-            "steps": len(group),
-            "sum_abs_ell": group["abs_ell"].sum(),
-            "sum_bound": group["bound"].sum() if valid.all() else np.nan,
-            "first_abs_ell": group["abs_ell"].iloc[0],
-            "first_bound": group["bound"].iloc[0],
-            "max_ratio": group["ratio"].max() if valid.all() else np.nan,
-            "holds_every_step": bool(group["holds"].all()) if valid.all() else pd.NA,
-            "status": group["status"].iloc[0],
-            "a2": group["a2"].iloc[0],
-        })  # fmt: skip
+        rows.append(
+            {
+                **dict(zip(keys, key if isinstance(key, tuple) else (key,))),
+                "steps": len(group),
+                "sum_abs_ell": group["abs_ell"].sum(),
+                "sum_bound": group["bound"].sum() if valid.all() else np.nan,
+                "first_abs_ell": group["abs_ell"].iloc[0],
+                "first_bound": group["bound"].iloc[0],
+                "max_ratio": group["ratio"].max() if valid.all() else np.nan,
+                "holds_every_step": bool(group["holds"].all()) if valid.all() else pd.NA,
+                "status": group["status"].iloc[0],
+                "a2": group["a2"].iloc[0],
+            }
+        )
     return pd.DataFrame(rows)

@@ -141,8 +141,10 @@ class CodesignConfig:
 
     def sweep(self) -> Sweep:
         """The fixed-β sweep: the fixed nominal mode with β = 1, and switching with every β."""
-        scenarios = (Scenario(FIXED_SCENARIO, FixedSchedule(0), 1.0),
-                     *(Scenario(_switch_name(b), PeriodicSchedule(self.H), b) for b in self.betas))  # fmt: skip
+        scenarios = (
+            Scenario(FIXED_SCENARIO, FixedSchedule(0), 1.0),
+            *(Scenario(_switch_name(b), PeriodicSchedule(self.H), b) for b in self.betas),
+        )
         return Sweep(
             self.model, scenarios, self.r_s, self.seeds, self.horizon, self.baseline_r_s, self.detector
         )
@@ -224,15 +226,24 @@ def cell_table(runs: pd.DataFrame, level: float) -> pd.DataFrame:
         mean, lo, hi = mean_ci(g["J_total"].to_numpy(), level)
         delay = g["aggregate_delay"].to_numpy()
         ok = delay[~np.isnan(delay)]
-        rows.append({
-            "detector": detector, "schedule": schedule, "beta": g["beta"].iloc[0], "r_s": r_s,
-            "n_seeds": len(g), "J_mean": mean, "J_ci_low": lo, "J_ci_high": hi,
-            "J_median": float(np.median(g["J_total"])), "E_pi_mean": float(g["E_pi"].mean()),
-            "delay_mean": float(ok.mean()) if ok.size else np.nan,
-            "delay_median": float(np.median(ok)) if ok.size else np.nan,
-            "delay_failures": int(np.isnan(delay).sum() - g["J_total"].isna().sum()),
-            "n_diverged": int(g["J_total"].isna().sum()),
-        })  # fmt: skip
+        rows.append(
+            {
+                "detector": detector,
+                "schedule": schedule,
+                "beta": g["beta"].iloc[0],
+                "r_s": r_s,
+                "n_seeds": len(g),
+                "J_mean": mean,
+                "J_ci_low": lo,
+                "J_ci_high": hi,
+                "J_median": float(np.median(g["J_total"])),
+                "E_pi_mean": float(g["E_pi"].mean()),
+                "delay_mean": float(ok.mean()) if ok.size else np.nan,
+                "delay_median": float(np.median(ok)) if ok.size else np.nan,
+                "delay_failures": int(np.isnan(delay).sum() - g["J_total"].isna().sum()),
+                "n_diverged": int(g["J_total"].isna().sum()),
+            }
+        )
     return pd.DataFrame(rows)
 
 
@@ -268,10 +279,17 @@ def choose_designs(runs: pd.DataFrame, statistic: str) -> tuple[list[dict], pd.D
     nash = [(b, r) for b, r in r_best.items() if b_best[r] == b]
     for j, (b, r) in enumerate(nash):
         designs.append({"design": f"nash_{j + 1}" if len(nash) > 1 else "nash", "beta": float(b), "r_s": r})
-    br = pd.concat([
-        pd.DataFrame({"response": "controller r*(beta)", "given": list(r_best), "best": list(r_best.values())}),
-        pd.DataFrame({"response": "detector beta*(r_s)", "given": list(b_best), "best": list(b_best.values())}),
-    ], ignore_index=True)  # fmt: skip
+    br = pd.concat(
+        [
+            pd.DataFrame(
+                {"response": "controller r*(beta)", "given": list(r_best), "best": list(r_best.values())}
+            ),
+            pd.DataFrame(
+                {"response": "detector beta*(r_s)", "given": list(b_best), "best": list(b_best.values())}
+            ),
+        ],
+        ignore_index=True,
+    )
     return designs, br
 
 
@@ -280,8 +298,17 @@ def rank_detectors(cells: pd.DataFrame) -> pd.DataFrame:
     switching = cells[cells["schedule"] == "periodic"].copy()
     switching["rank_cost"] = switching.groupby("r_s")["J_mean"].rank(method="min")
     switching["rank_delay"] = switching.groupby("r_s")["delay_median"].rank(method="min")
-    columns = ["r_s", "detector", "J_mean", "J_ci_low", "J_ci_high", "rank_cost", "delay_median",
-               "delay_failures", "rank_delay"]  # fmt: skip
+    columns = [
+        "r_s",
+        "detector",
+        "J_mean",
+        "J_ci_low",
+        "J_ci_high",
+        "rank_cost",
+        "delay_median",
+        "delay_failures",
+        "rank_delay",
+    ]
     return switching[columns].sort_values(["r_s", "rank_cost"]).reset_index(drop=True)
 
 
@@ -299,8 +326,19 @@ def run_codesign(config: CodesignConfig) -> CodesignResult:
     fixed_runs = run_sweep(config.sweep()).runs
     fixed_runs["detector"] = [f"beta={b:g}" for b in fixed_runs["beta"]]
     runs = pd.concat([fixed_runs, *(_policy_runs(config, p) for p in config.policies)], ignore_index=True)
-    columns = ["detector", "scenario", "schedule", "beta", "r_s", "seed", "J_total", "relative_cost_pct",
-               "aggregate_delay", "failed_switches", "E_pi"]  # fmt: skip
+    columns = [
+        "detector",
+        "scenario",
+        "schedule",
+        "beta",
+        "r_s",
+        "seed",
+        "J_total",
+        "relative_cost_pct",
+        "aggregate_delay",
+        "failed_switches",
+        "E_pi",
+    ]
     runs = runs[columns]
     cells = cell_table(runs, config.level)
     choices, best_responses = choose_designs(runs, config.statistic)
@@ -324,20 +362,33 @@ def run_codesign(config: CodesignConfig) -> CodesignResult:
         detector = c.get("detector", f"beta={c['beta']:g}")
         values = seeds_of(detector, c["r_s"])
         mean, lo, hi = mean_ci(values, config.level)
-        ratio, rlo, rhi = paired_ratio_ci(values, reference, statistic=config.statistic, n_boot=config.n_boot,
-                                          rng=rng, level=config.level)  # fmt: skip
+        ratio, rlo, rhi = paired_ratio_ci(
+            values, reference, statistic=config.statistic, n_boot=config.n_boot, rng=rng, level=config.level
+        )
         cell = cells[
             (cells["detector"] == detector) & (cells["r_s"] == c["r_s"]) & (cells["schedule"] == "periodic")
         ]
-        rows.append({
-            "design": c["design"], "detector": detector, "beta": c["beta"], "r_s": c["r_s"],
-            "J_stat": _stat(values, config.statistic), "J_mean": mean, "J_ci_low": lo, "J_ci_high": hi,
-            "ratio_to_codesigned": ratio, "ratio_ci_low": rlo, "ratio_ci_high": rhi,
-            "delay_median": float(cell["delay_median"].iloc[0]), "E_pi_mean": float(cell["E_pi_mean"].iloc[0]),
-        })  # fmt: skip
+        rows.append(
+            {
+                "design": c["design"],
+                "detector": detector,
+                "beta": c["beta"],
+                "r_s": c["r_s"],
+                "J_stat": _stat(values, config.statistic),
+                "J_mean": mean,
+                "J_ci_low": lo,
+                "J_ci_high": hi,
+                "ratio_to_codesigned": ratio,
+                "ratio_ci_low": rlo,
+                "ratio_ci_high": rhi,
+                "delay_median": float(cell["delay_median"].iloc[0]),
+                "E_pi_mean": float(cell["E_pi_mean"].iloc[0]),
+            }
+        )
     designs = pd.DataFrame(rows)
-    return CodesignResult(runs=runs, cells=cells, designs=designs, ranking=rank_detectors(cells),
-                          best_responses=best_responses)  # fmt: skip
+    return CodesignResult(
+        runs=runs, cells=cells, designs=designs, ranking=rank_detectors(cells), best_responses=best_responses
+    )
 
 
 def quick_config(
@@ -345,7 +396,9 @@ def quick_config(
 ) -> CodesignConfig:
     """A small grid for a fast look (β ∈ {1, 4, 8}, r_s ∈ {0.25, 1, 4, 16}, 4 seeds)."""
     return CodesignConfig(
-        model=model or paper_model(), betas=(1.0, 4.0, 8.0), r_s=(0.25, 1.0, 4.0, 16.0),
+        model=model or paper_model(),
+        betas=(1.0, 4.0, 8.0),
+        r_s=(0.25, 1.0, 4.0, 16.0),
         seeds=tuple(seeds) if seeds is not None else tuple(range(PART2_SEED_START, PART2_SEED_START + 4)),
         n_boot=500,
-    )  # fmt: skip
+    )

@@ -1,0 +1,216 @@
+"""Lemma 1 and Theorem 1 terms: scalar closed forms, the lemma's implication, the bound on rollouts."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.stats
+
+from dcgame import DcgameError, SwitchedLinearModel, paper_model
+from dcgame.resilience import (
+    belief_grid,
+    e_bar_from_covariance,
+    evidence_bound,
+    kalman_error_covariance,
+    lemma1_terms,
+    theorem1_terms,
+)
+from dcgame.theory_rollout import local_rollout, theorem1_check
+
+
+def scalar_model(a0, a1, b0, b1, c0=1.0, c1=1.0, q=1.0, sigma=(0.5, 0.5)) -> SwitchedLinearModel:
+    return SwitchedLinearModel(
+        A=np.array([[[a0]], [[a1]]]),
+        B=np.array([[[b0]], [[b1]]]),
+        C=np.array([[[c0]], [[c1]]]),
+        W=[[0.01]],
+        V=[[0.02]],
+        likelihood_cov=np.array([[[sigma[0]]], [[sigma[1]]]]),
+        Q=np.array([[[q]], [[q]]]),
+        x0=[1.0],
+    )
+
+
+def scalar_dare(a, b, q, r):
+    # b²p² + (r − qb² − a²r)p − qr = 0, positive root
+    c1 = r - q * b * b - a * a * r
+    return (-c1 + np.sqrt(c1 * c1 + 4 * b * b * q * r)) / (2 * b * b)
+
+
+@pytest.mark.parametrize("pi0,r", [(0.0, 1.0), (0.3, 0.5), (0.8, 2.0), (1.0, 4.0)])
+def test_lemma1_scalar_closed_form(pi0, r):
+    a0, a1, b0, b1, q = 0.9, 1.1, 1.0, 0.7, 2.0
+    model = scalar_model(a0, a1, b0, b1, q=q)
+    t = lemma1_terms(model, belief_grid([pi0]), [r])
+    a, b = pi0 * a0 + (1 - pi0) * a1, pi0 * b0 + (1 - pi0) * b1
+    p = scalar_dare(a, b, q, r)
+    k = b * p * a / (r + b * b * p)
+    alpha = q + r * k * k
+    acl_bar = abs(a - b * k)
+    assert t.P[0, 0, 0] == pytest.approx(p, rel=1e-12)
+    assert t.K[0, 0, 0] == pytest.approx(k, rel=1e-12)
+    assert t.alpha[0] == pytest.approx(alpha, rel=1e-12)
+    assert t.norm_Acl_bar[0] == pytest.approx(acl_bar, rel=1e-12)
+    for i, eta, ai, bi in ((0, 1 - pi0, a0, b0), (1, pi0, a1, b1)):
+        eps = eta * abs(a1 - a0) + eta * abs(k) * abs(b1 - b0)
+        assert t.eps_av[0, i] == pytest.approx(eps, rel=1e-12, abs=1e-15)
+        assert t.margin[0, i] == pytest.approx(alpha - 2 * p * acl_bar * eps - p * eps * eps, rel=1e-10)
+        acl = ai - bi * k
+        assert t.true_decrease[0, i] == pytest.approx((acl * acl - 1) * p, rel=1e-10, abs=1e-12)
+        assert t.spectral_radius[0, i] == pytest.approx(abs(acl), rel=1e-12)
+
+
+def test_lemma1_implication_on_paper_grid():
+    """Where m_i > 0, the true Lyapunov margin is at least m_i and A_cl^i is Schur (Lemma 1)."""
+    model = paper_model()
+    pis, rs = np.meshgrid(np.linspace(0, 1, 41), [0.25, 1.0, 4.0, 16.0], indexing="ij")
+    t = lemma1_terms(model, belief_grid(pis.ravel()), rs.ravel())
+    assert np.all(t.eps_exact <= t.eps_av * (1 + 1e-12) + 1e-14)
+    holds = t.condition_holds
+    assert holds.any()
+    assert np.all(t.true_margin[holds] >= t.margin[holds] - 1e-9)
+    assert np.all(t.schur[holds])
+    # The Riccati identity behind α: Ā_clᵀPĀ_cl − P = −(Q̄ + KᵀRK), so at π = e_i the margin is α exactly.
+    at_vertex = np.isclose(t.belief[:, 0], 1.0)
+    assert np.allclose(t.true_margin[at_vertex, 0], t.alpha[at_vertex], rtol=1e-9)
+
+
+def test_lemma1_three_modes_generalisation():
+    rng = np.random.default_rng(3)
+    A = 0.5 * rng.standard_normal((3, 2, 2))
+    B = rng.standard_normal((3, 2, 1))
+    model = SwitchedLinearModel(
+        A=A,
+        B=B,
+        C=np.tile(np.eye(2), (3, 1, 1)),
+        W=np.eye(2),
+        V=np.eye(2),
+        likelihood_cov=np.tile(np.eye(2), (3, 1, 1)),
+        Q=np.tile(np.eye(2), (3, 1, 1)),
+        x0=[1.0, 0.0],
+    )
+    belief = rng.dirichlet(np.ones(3), size=20)
+    t = lemma1_terms(model, belief, 1.0)
+    norm = lambda X: np.linalg.norm(X, 2)  # noqa: E731
+    for g in range(3):
+        K = t.K[g]
+        for i in range(3):
+            want = sum(belief[g, j] * (norm(A[i] - A[j]) + norm(K) * norm(B[i] - B[j])) for j in range(3))
+            assert t.eps_av[g, i] == pytest.approx(want, rel=1e-12)
+    assert np.all(t.eps_exact <= t.eps_av * (1 + 1e-12))
+    with pytest.raises(DcgameError, match="Theorem 1: stated for two modes"):
+        theorem1_terms(model, belief, 1.0)
+
+
+def test_theorem1_scalar_terms():
+    a0, a1, b0, b1, c0, c1 = 0.9, 0.95, 1.0, 0.9, 1.0, 0.8
+    model = scalar_model(a0, a1, b0, b1, c0, c1, sigma=(0.25, 0.25))
+    t = theorem1_terms(model, belief_grid([0.5]), [1.0])
+    lem = t.lemma1
+    p, k = lem.P[0, 0, 0], abs(lem.K[0, 0, 0])
+    assert t.status[0] == "ok"
+    rho = np.sqrt(1 - lem.margin[0] / p)
+    np.testing.assert_allclose(t.rho[0], rho, rtol=1e-12)
+    assert t.c_P[0] == pytest.approx(1.0)
+    assert t.kappa_sigma == pytest.approx(2.0)
+    gamma = 2 * abs(c1 * a1) + abs(c1 * a1 - c0 * a0) + k * abs(c1 * b1 - c0 * b0)
+    assert t.Gamma_e[0] == pytest.approx(gamma, rel=1e-12)
+    coeff = (
+        abs(c1 * a1) * (rho[0] + rho[1])
+        + k * max(rho) * abs(c1 * b1 - c0 * b0)
+        + abs(c1 * a1 - c0 * a0) * rho[0]
+    )
+    assert t.omega_state[0] == pytest.approx(coeff, rel=1e-12)
+    bound = evidence_bound(t, np.array([1.5]), np.array([2.0]), 0.1)
+    assert bound[0] == pytest.approx(1.5 * 2.0 * (coeff * 2.0 + gamma * 0.1), rel=1e-12)
+
+
+def test_theorem1_status_names_failed_assumptions():
+    model = scalar_model(0.9, 0.95, 1.0, 0.9, sigma=(0.25, 0.3))
+    t = theorem1_terms(model, belief_grid([0.5]), [1.0])
+    assert "A1 fails: Sigma_0 != Sigma_1" in t.status[0]
+    assert np.isnan(evidence_bound(t, np.array([1.0]), np.array([1.0]), 0.0)[0])
+    paper = theorem1_terms(paper_model(), belief_grid([0.0]), [1.0])
+    assert paper.status[0] == "m_0 <= 0 (Lemma 1)"
+    with pytest.raises(DcgameError, match="margin: expected 'lemma1' or 'true'"):
+        theorem1_terms(paper_model(), belief_grid([0.0]), [1.0], margin="other")
+    low = theorem1_terms(model, belief_grid([0.5]), [1.0], K_bar=0.0)
+    assert "A3 fails" in low.status[0]
+
+
+def test_e_bar_scalar_is_the_normal_quantile():
+    sigma2 = 0.3
+    level = 0.997
+    want = scipy.stats.norm.ppf(0.5 + level / 2) * np.sqrt(sigma2)
+    assert e_bar_from_covariance(np.array([[sigma2]]), level) == pytest.approx(want, rel=1e-12)
+    with pytest.raises(DcgameError, match="level: expected a confidence level in"):
+        e_bar_from_covariance(np.eye(2), 1.0)
+
+
+def test_kalman_error_covariance_is_a_fixed_point():
+    model = paper_model()
+    P = kalman_error_covariance(model)
+    for i in range(2):
+        A, C = model.A[i], model.C[i]
+        P_pred = A @ P[i] @ A.T + model.W
+        L = P_pred @ C.T @ np.linalg.inv(C @ P_pred @ C.T + model.V)
+        np.testing.assert_allclose((np.eye(3) - L @ C) @ P_pred, P[i], atol=1e-12)
+
+
+def random_close_modes(rng: np.random.Generator):
+    n, m, p = rng.integers(1, 4), rng.integers(1, 3), rng.integers(1, 3)
+    A0 = rng.standard_normal((n, n))
+    A0 *= rng.uniform(0.5, 1.2) / max(abs(np.linalg.eigvals(A0)))
+    B0 = rng.standard_normal((n, m))
+    C0 = rng.standard_normal((p, n))
+    spread = rng.uniform(0.0, 0.05)
+    A1 = A0 + spread * rng.standard_normal((n, n))
+    B1 = B0 + spread * rng.standard_normal((n, m))
+    C1 = C0 + spread * rng.standard_normal((p, n))
+    S = np.diag(rng.uniform(0.1, 1.0, p))
+    return SwitchedLinearModel(
+        A=np.stack([A0, A1]),
+        B=np.stack([B0, B1]),
+        C=np.stack([C0, C1]),
+        W=0.01 * np.eye(n),
+        V=0.01 * np.eye(p),
+        likelihood_cov=np.stack([S, S]),
+        Q=np.tile(np.eye(n), (2, 1, 1)),
+        x0=rng.standard_normal(n),
+    )
+
+
+@pytest.mark.parametrize("margin", ["lemma1", "true"])
+def test_bound_holds_on_every_step_of_random_local_trajectories(margin):
+    rng = np.random.default_rng(20240613 + (margin == "true"))
+    checked = 0
+    for _ in range(40):
+        model = random_close_modes(rng)
+        belief = belief_grid(rng.uniform(0, 1, 4))
+        r_s = rng.uniform(0.2, 5.0, 4)
+        e_bar = float(rng.choice([0.0, rng.uniform(0.0, 0.2)]))
+        table = theorem1_check(
+            model,
+            belief,
+            r_s,
+            true_mode=int(rng.integers(0, 2)),
+            steps=15,
+            margin=margin,
+            e_bar=e_bar,
+            rng=rng,
+        )
+        ok = table[table["status"] == "ok"]
+        checked += len(ok)
+        assert ok["holds"].all(), ok[~ok["holds"].astype(bool)]
+        assert (ok["ratio"] <= 1 + 1e-12).all()
+        assert table.loc[table["status"] != "ok", "bound"].isna().all()
+    assert checked >= 1000  # the assumptions do hold on most of these systems
+
+
+def test_rollout_validates_input():
+    model = paper_model()
+    terms = theorem1_terms(model, belief_grid([0.0]), [1.0], margin="true")
+    with pytest.raises(DcgameError, match="rng: a numpy Generator is required"):
+        local_rollout(model, terms, true_mode=0, steps=3, e_bar=0.1)
+    with pytest.raises(DcgameError, match="true_mode: expected 0 or 1"):
+        local_rollout(model, terms, true_mode=2, steps=3)
