@@ -126,4 +126,5 @@ def test_init_writes_a_runnable_template(tmp_path: Path, capsys) -> None:
     assert capsys.readouterr().err.endswith("already exists (use --force to overwrite)\n")
     path.write_text("changed")
     assert main(["init", str(path), "--force"]) == 0 and path.read_text() == template_text()
+    capsys.readouterr()
     assert main(["init", "-"]) == 0 and capsys.readouterr().out == template_text()
