@@ -313,3 +313,33 @@ def test_prepare_output_dir_creates_parents(tmp_path, monkeypatch):
 
 def test_part2_scenarios_are_the_first_five_of_part1():
     assert [s.name for s in part2_scenarios()] == PART2_NAMES
+
+
+def test_figures_mark_failed_detections_and_fit_paper_width(reproduced):
+    from dcgame.plotting import figure_part1, figure_part2
+
+    _, out = reproduced
+    costs = read_csv(out / "part1_costs.csv")
+    delays = read_csv(out / "part1_delays.csv")
+    summary = read_csv(out / "part2_summary.csv")
+    failed = (costs["scenario"] == "H200_beta1") & (costs["r_s"] >= 8)
+    costs.loc[failed, "aggregate_delay"] = np.nan
+    lost = (summary["scenario"] == "H200_beta4") & (summary["r_s"] == 16)
+    summary.loc[lost, ["delay_q25", "delay_median", "delay_q75"]] = np.nan
+    summary.loc[lost, "delay_failures"] = 2
+
+    fig1 = figure_part1(costs, delays)
+    _, ax_b = fig1.axes
+    crosses = [line for line in ax_b.lines if line.get_marker() == "x" and len(line.get_xdata())]
+    assert len(crosses) == 1 and sorted(crosses[0].get_xdata()) == [8.0, 16.0]
+    width, _ = fig1.get_size_inches()
+    assert 6.5 <= width <= 7.5
+    assert min(text.get_fontsize() for text in ax_b.get_xticklabels()) >= 7
+
+    fig2 = figure_part2(summary)
+    _, ax_b2 = fig2.axes
+    assert [t.get_text() for t in ax_b2.texts] == ["2✗"]
+    assert ax_b2.get_xscale() == "log" and fig2.axes[0].get_xscale() == "log"
+    import matplotlib.pyplot as plt
+
+    plt.close("all")

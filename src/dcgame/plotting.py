@@ -173,7 +173,7 @@ def figure_part2(summary: pd.DataFrame) -> Figure:
     (a) median relative cost vs r_s (log axis) per scenario with the 25–75% band and the 100%
     line dashed; (b) median aggregated detection delay (over seeds without a failed switch) per
     β for H = 200 with its band; the number of seeds with a failed switch is written beside a
-    point when it is not zero.
+    point when it is not zero (with × on the axis floor when every seed failed, so no median).
     """
     plt = _pyplot()
     names = list(dict.fromkeys(summary["scenario"]))
@@ -195,6 +195,8 @@ def figure_part2(summary: pd.DataFrame) -> Figure:
         _panel_tag(ax_a, f"(a)  median and IQR over {n_seeds} seeds")
         ax_a.legend(loc="upper left", frameon=False, ncol=2, handlelength=2.2, columnspacing=1.0)
 
+        r_max = float(summary["r_s"].max()) if len(summary) else 0.0
+        failures_shown = False
         for name in _reference_switching(names):
             rows = summary[summary["scenario"] == name].sort_values("r_s")
             style = dict(styles[name], label=f"β={_parse(name)[1]:g}")
@@ -202,18 +204,34 @@ def figure_part2(summary: pd.DataFrame) -> Figure:
                               alpha=0.13, linewidth=0)  # fmt: skip
             ax_b.plot(rows["r_s"], rows["delay_median"], **style)
             for _, row in rows[rows["delay_failures"] > 0].iterrows():
-                y = row["delay_median"] if np.isfinite(row["delay_median"]) else 0.0
+                failures_shown = True
+                no_delay = not np.isfinite(row["delay_median"])  # every seed had a failed switch
+                y = 0.0 if no_delay else row["delay_median"]
+                if no_delay:
+                    ax_b.plot([row["r_s"]], [0.0], linestyle="none", marker="x", markersize=6,
+                              color=style["color"], clip_on=False, zorder=5)  # fmt: skip
+                at_right = row["r_s"] >= r_max
                 ax_b.annotate(
                     f"{int(row['delay_failures'])}✗",
                     (row["r_s"], y),
-                    xytext=(2, 3),
+                    xytext=(-3 if at_right else 3, 3),
                     textcoords="offset points",
+                    ha="right" if at_right else "left",
                     fontsize=FONT_PT - 1.5,
                     color=style["color"],
                 )
         _log_r_s_axis(ax_b, summary["r_s"].to_numpy())
         ax_b.set_ylim(bottom=0)
         ax_b.set_ylabel(r"aggregated delay $T^{\mathrm{agg}}_{\mathrm{det}}$ [steps]")
+        if failures_shown:
+            ax_b.plot(
+                [],
+                [],
+                linestyle="none",
+                marker="x",
+                color="0.3",
+                label="n✗: n seeds with a switch undetected",
+            )
         _panel_tag(ax_b, f"(b)  H = {REFERENCE_H}")
         ax_b.legend(loc="best", frameon=False, ncol=2)
     return fig
