@@ -343,3 +343,15 @@ def test_figures_mark_failed_detections_and_fit_paper_width(reproduced):
     import matplotlib.pyplot as plt
 
     plt.close("all")
+
+
+def test_parquet_round_trip_is_exact_and_atomic(tmp_path):
+    from dcgame.io import write_parquet
+
+    frame = pd.DataFrame({
+        "seed": np.arange(5), "x": np.random.default_rng(0).standard_normal(5),
+        "H": pd.array([None, 200, 200, 260, 300], dtype="Int64"), "name": list("abcde"),
+    })  # fmt: skip
+    path = write_parquet(frame, tmp_path / "runs.parquet")
+    pd.testing.assert_frame_equal(pd.read_parquet(path), frame, check_exact=True)
+    assert [p.name for p in tmp_path.iterdir()] == ["runs.parquet"]
