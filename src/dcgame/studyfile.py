@@ -75,6 +75,7 @@ SCHEDULE_KINDS = {
     "switch_times": ("times", "modes", "initial"),
     "markov": ("transition", "seed", "initial", "redraw"),
 }
+_ALL_SCHEDULE_KEYS = tuple(dict.fromkeys(k for keys in SCHEDULE_KINDS.values() for k in keys))
 SCENARIO_KEYS = ("name", "schedule", "beta", "detector")
 PART_KEYS = ("name", "scenarios", "seeds", "tables", "figure")
 SEEDS_KEYS = ("list", "start", "count")
@@ -654,6 +655,11 @@ def _parse_scenarios(data: Mapping[str, Any], names: Sequence[str], horizon: int
     if "schedules" in data:
         for i, table in enumerate(_array_of_tables("schedules", data["schedules"])):
             path = f"schedules[{i}]"
+            kind = table.get("kind")
+            extra = SCHEDULE_KINDS[kind] if isinstance(kind, str) and kind in SCHEDULE_KINDS else ()
+            check_keys(
+                table, ("name", "kind", *extra) if extra else ("name", "kind", *_ALL_SCHEDULE_KEYS), path
+            )
             if "name" not in table:
                 raise DcgameError(f"{path}.name: missing (scenarios refer to schedules by name)")
             name = _name(f"{path}.name", table["name"])
