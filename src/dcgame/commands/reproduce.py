@@ -303,9 +303,12 @@ def summary_lines(outcome: ReproduceOutcome) -> list[str]:
     n_seeds = int(outcome.tables.part2_summary["n_seeds"].max())
     lines = [f"wrote {len(outcome.files)} files to {outcome.out}/ in {outcome.elapsed_s:.1f} s: "
              + ", ".join(outcome.files)]  # fmt: skip
-    lines.append("Part I (seed 1): relative cost vs fixed_beta1 ordering under switching")
+    lines.append(
+        "Part I (seed 1): does switching reverse the fixed-mode cost ordering "
+        "(fixed_beta1 >= 100% while the switching scenario < 100%)?"
+    )
     lines += [f"  {line}" for line in outcome.part1_reversal]
-    lines.append(f"Part II ({n_seeds} seeds, median relative cost): ordering under switching")
+    lines.append(f"Part II ({n_seeds} seeds): the same on the median relative cost")
     lines += [f"  {line}" for line in outcome.part2_reversal]
     return lines
 
