@@ -20,7 +20,7 @@ seeds with a finite value, and ``n_diverged`` counts the seeds whose run diverge
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +29,6 @@ import pandas as pd
 
 from .detector import DetectorConfig
 from .engine import TrajectoryBatch, simulate
-from .errors import DcgameError
 from .model import SwitchedLinearModel
 from .noise import noise_for_seeds
 from .schedules import MarkovSchedule
@@ -210,12 +209,6 @@ class Study:
     def model(self) -> SwitchedLinearModel:
         """The plant."""
         return self.config.model
-
-    def with_horizon(self, horizon: int) -> Study:
-        """The same study with another horizon T (re-validated)."""
-        if int(horizon) != horizon or horizon <= 0:
-            raise DcgameError(f"horizon: expected a positive integer, got {horizon}")
-        return Study(replace(self.config, horizon=int(horizon)))
 
     # ---- running --------------------------------------------------------------------------
 

@@ -139,8 +139,9 @@ def run(args: argparse.Namespace) -> int:
         "elapsed_s": elapsed,
         "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
-    write_json(manifest, folder / MANIFEST_FILE)
-    files.append(MANIFEST_FILE)
+    if study.config.outputs.manifest:
+        write_json(manifest, folder / MANIFEST_FILE)
+        files.append(MANIFEST_FILE)
     print(f"wrote {len(files)} files to {folder}/ in {elapsed:.1f} s: " + ", ".join(files))
     if result.n_diverged:
         print(f"{result.n_diverged} trajectories diverged (see diverged_at / n_diverged in the tables)")
