@@ -1,0 +1,657 @@
+"""Chunked, resumable, distributed Monte Carlo campaigns over a :class:`~dcgame.studies.sweep.Sweep`.
+
+A campaign splits the sweep's seeds into chunks of ``chunk_size`` consecutive seeds. Each chunk is
+an independent ``run_sweep(sweep.with_seeds(chunk))``: every (scenario, r_s) of a seed lies in the
+same chunk, so relative costs are normalised within the seed exactly as in one big batch, and the
+engine treats trajectories independently, so the assembled tables are bit-identical to
+``run_sweep(sweep)`` whatever the chunk size, the worker count or the executor.
+
+Executors (the same API for all three):
+
+- ``workers=1``: chunks run inline, in this process;
+- ``workers>1``: a pool of ``workers`` spawned processes, BLAS/OpenMP/numba limited to one
+  thread each (parallelism is over chunks, not inside 3×3 algebra);
+- ``scheduler="tcp://host:port"`` (or a ``dask.distributed.Client``): chunks run as tasks on an
+  existing Dask cluster; results come back to this process, which alone writes files.
+
+Nothing is lost. The output folder holds::
+
+    OUT/campaign.json                         configuration + fingerprint, written before any chunk
+    OUT/chunks/chunk000000_seeds1018-1067.delays.parquet
+    OUT/chunks/chunk000000_seeds1018-1067.runs.parquet   (written last: the chunk's commit mark)
+    OUT/<prefix>_runs.parquet, OUT/<prefix>_delays.parquet   the assembled tables
+
+Each file is written under a temporary dot-name in the same folder, flushed, fsync-ed and renamed
+(:func:`os.replace`), so a chunk is either complete or absent; temporary leftovers of a killed run
+are never taken for chunks and are removed on the next start. Started again with the same
+configuration, a campaign reads the finished chunks and runs only the missing ones; a different
+configuration in the same folder is refused (:class:`~dcgame.errors.DcgameError` naming the folder
+and what differs). On assembly every seed is checked to appear exactly once, with all its
+(scenario, r_s) rows. Memory is O(N) in the number of trajectories: chunks carry per-trajectory
+results only, never traces.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import hashlib
+import json
+import multiprocessing
+import os
+import sys
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from ..errors import DcgameError
+from .sweep import Sweep, SweepResult, run_sweep
+
+__all__ = [
+    "DEFAULT_CHUNK_SIZE",
+    "CAMPAIGN_FILE",
+    "CHUNK_DIR",
+    "Chunk",
+    "CampaignResult",
+    "campaign_config",
+    "config_fingerprint",
+    "sweep_fingerprint",
+    "plan_chunks",
+    "run_campaign",
+    "assemble",
+]
+
+DEFAULT_CHUNK_SIZE = 50
+CAMPAIGN_FILE = "campaign.json"
+CHUNK_DIR = "chunks"
+LOCK_FILE = ".campaign.lock"
+FORMAT_VERSION = 1
+_META_KEY = b"dcgame_campaign"
+_THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS",
+               "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")  # fmt: skip
+
+ProgressArg = bool | Callable[[int], None]
+
+
+# --------------------------------------------------------------------------- configuration
+
+
+def _plain(value: Any) -> Any:
+    """numpy values, tuples and dataclasses → JSON-able plain data (floats kept exactly)."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _plain(value.tolist())
+    if isinstance(value, np.bool_ | bool):
+        return bool(value)
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.floating | float):
+        value = float(value)
+        return value if np.isfinite(value) else repr(value)  # strict JSON has no NaN/inf
+    return value
+
+
+def _array_digest(array: np.ndarray) -> dict[str, Any]:
+    a = np.ascontiguousarray(array, dtype=np.float64)
+    return {"shape": list(a.shape), "sha256": hashlib.sha256(a.tobytes()).hexdigest()}
+
+
+def campaign_config(sweep: Sweep, chunk_size: int) -> dict[str, Any]:
+    """The canonical, plain-data configuration of a campaign (what its fingerprint hashes).
+
+    Model, scenarios (name, β, schedule kind and fields), r_s, baseline, horizon, detector,
+    observer gains (shape and SHA-256 of the float64 bytes, if given), seeds, chunk size, and the
+    dcgame version.
+    """
+    from .. import __version__
+
+    return {
+        "format": FORMAT_VERSION,
+        "dcgame_version": __version__,
+        "model": _plain(sweep.model.to_dict()),
+        "scenarios": [
+            {
+                "name": s.name,
+                "beta": float(s.beta),
+                "schedule": {"kind": s.schedule.kind, **_plain(s.schedule)},
+            }
+            for s in sweep.scenarios
+        ],  # fmt: skip
+        "r_s": [float(r) for r in sweep.r_s],
+        "baseline_r_s": float(sweep.baseline_r_s),
+        "horizon": int(sweep.horizon),
+        "detector": _plain(sweep.detector),
+        "observer_gains": None if sweep.observer_gains is None else _array_digest(sweep.observer_gains),
+        "seeds": [int(s) for s in sweep.seeds],
+        "chunk_size": int(chunk_size),
+    }
+
+
+def _canonical_json(config: dict[str, Any]) -> str:
+    return json.dumps(config, sort_keys=True, separators=(",", ":"), allow_nan=False, ensure_ascii=True)
+
+
+def config_fingerprint(config: dict[str, Any]) -> str:
+    """SHA-256 (hex) of the canonical JSON (sorted keys, no spaces) of a campaign configuration."""
+    return hashlib.sha256(_canonical_json(config).encode("ascii")).hexdigest()
+
+
+def sweep_fingerprint(sweep: Sweep) -> str:
+    """Fingerprint of the sweep alone: :func:`campaign_config` without the chunk size."""
+    config = campaign_config(sweep, 1)
+    del config["chunk_size"]
+    return config_fingerprint(config)
+
+
+def _describe_seeds(seeds: Sequence[int]) -> str:
+    if not seeds:
+        return "none"
+    return f"{len(seeds)} seeds {seeds[0]}..{seeds[-1]}"
+
+
+def _config_differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
+    out = []
+    for key in sorted(set(old) | set(new)):
+        a, b = old.get(key), new.get(key)
+        if a == b:
+            continue
+        if key == "seeds" and isinstance(a, list) and isinstance(b, list):
+            out.append(f"seeds ({_describe_seeds(a)} in the folder, {_describe_seeds(b)} requested)")
+        elif isinstance(a, dict | list) or isinstance(b, dict | list):
+            out.append(key)
+        else:
+            out.append(f"{key} ({a!r} in the folder, {b!r} requested)")
+    return out
+
+
+# --------------------------------------------------------------------------- chunks
+
+
+@dataclass(frozen=True)
+class Chunk:
+    """One chunk of a campaign: its index and its seeds (consecutive in the sweep's order)."""
+
+    index: int
+    seeds: tuple[int, ...]
+
+    @property
+    def name(self) -> str:
+        """File stem, e.g. ``chunk000003_seeds1168-1217``."""
+        return f"chunk{self.index:06d}_seeds{self.seeds[0]}-{self.seeds[-1]}"
+
+
+def plan_chunks(seeds: Sequence[int], chunk_size: int) -> list[Chunk]:
+    """Split ``seeds`` into consecutive chunks of ``chunk_size`` (the last may be shorter)."""
+    seeds = tuple(int(s) for s in seeds)
+    return [Chunk(i, seeds[start : start + chunk_size])
+            for i, start in enumerate(range(0, len(seeds), chunk_size))]  # fmt: skip
+
+
+def _chunk_paths(folder: Path, chunk: Chunk) -> tuple[Path, Path]:
+    return folder / f"{chunk.name}.runs.parquet", folder / f"{chunk.name}.delays.parquet"
+
+
+def _write_parquet(frame: pd.DataFrame, path: Path, meta: dict[str, Any]) -> None:
+    """Atomic Parquet: temporary dot-name beside ``path``, fsync, :func:`os.replace`, fsync folder."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from ..io import atomic_open
+
+    table = pa.Table.from_pandas(frame, preserve_index=False)
+    metadata = dict(table.schema.metadata or {})
+    metadata[_META_KEY] = json.dumps(meta, sort_keys=True).encode()
+    table = table.replace_schema_metadata(metadata)
+    with atomic_open(path, "wb") as handle:
+        pq.write_table(table, handle, compression="zstd")
+    with contextlib.suppress(OSError):  # make the rename itself durable (POSIX)
+        fd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+def _read_parquet(path: Path) -> tuple[pd.DataFrame, dict[str, Any]]:
+    import pyarrow.parquet as pq
+
+    try:
+        table = pq.read_table(path)
+    except Exception as exc:  # pyarrow raises several types for a damaged file
+        raise DcgameError(f"{path}: cannot read this campaign file ({exc}); delete it to recompute") from None
+    raw = (table.schema.metadata or {}).get(_META_KEY)
+    meta = json.loads(raw) if raw else {}
+    return table.to_pandas(), meta
+
+
+def _task(task: tuple[int, Sweep]) -> tuple[int, SweepResult]:
+    """Run one chunk in a worker: BLAS/OpenMP and numba limited to one thread meanwhile."""
+    from threadpoolctl import threadpool_limits
+
+    index, sweep = task
+    with threadpool_limits(limits=1), _numba_threads(1):
+        return index, run_sweep(sweep)
+
+
+def _task_inline(task: tuple[int, Sweep]) -> tuple[int, SweepResult]:
+    """Run one chunk in this process: one BLAS thread, numba's threads over trajectories."""
+    from threadpoolctl import threadpool_limits
+
+    index, sweep = task
+    with threadpool_limits(limits=1):
+        return index, run_sweep(sweep)
+
+
+@contextlib.contextmanager
+def _numba_threads(n: int) -> Iterator[None]:
+    try:
+        import numba
+    except ImportError:  # pragma: no cover - numba is a dependency
+        yield
+        return
+    previous = numba.get_num_threads()
+    numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
+    try:
+        yield
+    finally:
+        numba.set_num_threads(previous)
+
+
+def _init_worker() -> None:
+    """Process-pool initializer: one BLAS thread, and Ctrl-C handled by the parent only."""
+    import signal
+
+    from threadpoolctl import threadpool_limits
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    threadpool_limits(limits=1)
+
+
+@contextlib.contextmanager
+def _single_thread_environment() -> Iterator[None]:
+    """Set the thread-count variables to 1 while worker processes are spawned (they inherit them)."""
+    saved = {name: os.environ.get(name) for name in _THREAD_ENV}
+    os.environ.update({name: "1" for name in _THREAD_ENV})
+    try:
+        yield
+    finally:
+        for name, value in saved.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
+
+
+def _run_inline(tasks: list[tuple[int, Sweep]]) -> Iterator[tuple[int, SweepResult]]:
+    for task in tasks:
+        yield _task_inline(task)
+
+
+def _run_processes(tasks: list[tuple[int, Sweep]], workers: int) -> Iterator[tuple[int, SweepResult]]:
+    context = multiprocessing.get_context("spawn")
+    with _single_thread_environment():
+        pool = context.Pool(min(workers, len(tasks)), initializer=_init_worker)
+    try:
+        yield from pool.imap_unordered(_task, tasks, chunksize=1)
+        pool.close()
+    except BaseException:
+        pool.terminate()
+        raise
+    finally:
+        pool.join()
+
+
+def _run_dask(
+    tasks: list[tuple[int, Sweep]], scheduler: Any, label: str
+) -> Iterator[tuple[int, SweepResult]]:
+    try:
+        from dask.distributed import Client, as_completed
+    except ImportError:  # pragma: no cover - dask is a dependency
+        raise DcgameError("scheduler: dask.distributed is not installed") from None
+    own = isinstance(scheduler, str)
+    if own:
+        try:
+            client = Client(scheduler, timeout=30, set_as_default=False)
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise DcgameError(
+                f"scheduler: cannot connect to the Dask scheduler at {scheduler!r} ({exc})"
+            ) from None
+    else:
+        client = scheduler
+    futures = None
+    try:
+        futures = client.map(_task, tasks, key=[f"dcgame-chunk-{label}-{i}" for i, _ in tasks], pure=False)
+        completed = as_completed(futures, with_results=True, loop=client.loop)
+        futures = None  # as_completed holds them; each is released once yielded
+        for _, result in completed:
+            yield result
+    except BaseException:
+        if futures is not None:
+            client.cancel(futures)
+        raise
+    finally:
+        if own:
+            client.close()
+
+
+# --------------------------------------------------------------------------- assembly
+
+
+@dataclass
+class CampaignResult:
+    """The assembled tables of a campaign and what it did.
+
+    Attributes
+    ----------
+    runs, delays : DataFrame
+        Exactly the tables of ``run_sweep(sweep)`` (:class:`~dcgame.studies.sweep.SweepResult`).
+    out_dir : Path
+    fingerprint : str
+        SHA-256 of the configuration (see :func:`campaign_config`).
+    n_chunks : int
+    chunks_reused : int
+        Chunks found finished in the folder (a resumed campaign has ``chunks_reused > 0``).
+    files : list of str
+        The assembled Parquet tables written, relative to ``out_dir``.
+    """
+
+    runs: pd.DataFrame
+    delays: pd.DataFrame
+    out_dir: Path
+    fingerprint: str
+    n_chunks: int
+    chunks_reused: int
+    files: list[str]
+
+    def sweep_result(self) -> SweepResult:
+        """The tables as a :class:`~dcgame.studies.sweep.SweepResult`."""
+        return SweepResult(runs=self.runs, delays=self.delays)
+
+
+def _positions(values: pd.Series, order: Sequence[Any], what: str) -> np.ndarray:
+    pos = pd.Index(list(order)).get_indexer(values.to_numpy())
+    if np.any(pos < 0):
+        raise DcgameError(f"campaign tables: unexpected {what} {values.to_numpy()[pos < 0][0]!r}")
+    return pos
+
+
+def _sorted(frame: pd.DataFrame, sweep: Sweep, extra: str | None = None) -> pd.DataFrame:
+    """Rows by seed (the sweep's order), scenario order, r_s order[, ``extra``]; stable."""
+    keys = [_positions(frame["seed"], sweep.seeds, "seed"),
+            _positions(frame["scenario"], [s.name for s in sweep.scenarios], "scenario"),
+            _positions(frame["r_s"], sweep.r_s, "r_s")]  # fmt: skip
+    if extra is not None:
+        keys.append(frame[extra].to_numpy())
+    order = np.lexsort(keys[::-1])
+    return frame.iloc[order].reset_index(drop=True)
+
+
+def _check_chunk(runs: pd.DataFrame, delays: pd.DataFrame, chunk: Chunk, sweep: Sweep, path: Path) -> None:
+    per_seed = len(sweep.scenarios) * len(sweep.r_s)
+    counts = runs["seed"].value_counts()
+    if set(counts.index) != set(chunk.seeds) or np.any(counts.to_numpy() != per_seed):
+        raise DcgameError(
+            f"{path}: holds seeds {sorted(counts.index)[:5]}... with {sorted(set(counts))} rows each, "
+            f"expected seeds {chunk.seeds[0]}..{chunk.seeds[-1]} with {per_seed} rows each; "
+            "delete it to recompute"
+        )
+    if runs.duplicated(["seed", "scenario", "r_s"]).any():
+        raise DcgameError(f"{path}: duplicate (seed, scenario, r_s) rows; delete it to recompute")
+    if not set(delays["seed"]).issubset(chunk.seeds):
+        raise DcgameError(f"{path}: delay rows of seeds outside the chunk; delete it to recompute")
+
+
+def _load_chunk(folder: Path, chunk: Chunk, fingerprint: str, sweep: Sweep) -> SweepResult:
+    runs_path, delays_path = _chunk_paths(folder, chunk)
+    if not delays_path.exists():
+        raise DcgameError(
+            f"{delays_path}: missing although {runs_path.name} exists; delete both to recompute"
+        )
+    runs, meta_r = _read_parquet(runs_path)
+    delays, meta_d = _read_parquet(delays_path)
+    for path, meta in ((runs_path, meta_r), (delays_path, meta_d)):
+        if meta.get("fingerprint") != fingerprint or meta.get("chunk") != chunk.index:
+            raise DcgameError(f"{path}: written by another campaign configuration; delete it to recompute")
+    _check_chunk(runs, delays, chunk, sweep, runs_path)
+    return SweepResult(runs=runs, delays=delays)
+
+
+def assemble(parts: Sequence[SweepResult], sweep: Sweep) -> SweepResult:
+    """Concatenate chunk tables, check every seed appears exactly once, order as ``run_sweep``.
+
+    Raises
+    ------
+    DcgameError
+        If a seed is missing or counted twice, or a (seed, scenario, r_s) row is missing.
+    """
+    runs = pd.concat([p.runs for p in parts], ignore_index=True)
+    delays = pd.concat([p.delays for p in parts], ignore_index=True)
+    per_seed = len(sweep.scenarios) * len(sweep.r_s)
+    counts = runs["seed"].value_counts()
+    missing = [s for s in sweep.seeds if s not in counts.index]
+    if missing:
+        raise DcgameError(f"campaign: seed {missing[0]} is missing ({len(missing)} missing seeds)")
+    extra = [s for s in counts.index if s not in set(sweep.seeds)]
+    twice = counts[counts != per_seed]
+    if extra or len(twice):
+        bad = extra[0] if extra else twice.index[0]
+        raise DcgameError(
+            f"campaign: seed {bad} has {counts[bad]} rows, expected {per_seed} (counted twice?)"
+        )
+    if runs.duplicated(["seed", "scenario", "r_s"]).any():
+        raise DcgameError("campaign: duplicate (seed, scenario, r_s) rows")
+    if delays.duplicated(["seed", "scenario", "r_s", "switch_time"]).any():
+        raise DcgameError("campaign: duplicate (seed, scenario, r_s, switch_time) delay rows")
+    return SweepResult(runs=_sorted(runs, sweep), delays=_sorted(delays, sweep, "switch_time"))
+
+
+# --------------------------------------------------------------------------- the campaign
+
+
+@contextlib.contextmanager
+def _folder_lock(folder: Path) -> Iterator[None]:
+    """An exclusive advisory lock on the folder (released by the OS even on SIGKILL)."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX
+        yield
+        return
+    handle = open(folder / LOCK_FILE, "a")  # noqa: SIM115 - held for the whole campaign
+    try:
+        try:
+            fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise DcgameError(f"{folder}: another campaign is running in this folder") from None
+        yield
+    finally:
+        handle.close()
+
+
+def _prepare_folder(out_dir: str | os.PathLike[str]) -> Path:
+    folder = Path(out_dir)
+    if folder.exists() and not folder.is_dir():
+        raise DcgameError(f"out_dir: {str(folder)!r} is a file, expected a folder")
+    try:
+        (folder / CHUNK_DIR).mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise DcgameError(f"out_dir: cannot create folder {str(folder)!r} ({exc.strerror})") from None
+    return folder
+
+
+def _check_or_write_config(folder: Path, config: dict[str, Any], fingerprint: str, n_chunks: int) -> None:
+    from ..io import write_json
+
+    path = folder / CAMPAIGN_FILE
+    chunk_files = sorted(p.name for p in (folder / CHUNK_DIR).glob("chunk*.parquet"))
+    if path.exists():
+        try:
+            stored = json.loads(path.read_text(encoding="utf-8"))
+            old_fp, old_config = stored["fingerprint"], stored["config"]
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise DcgameError(f"{path}: not a readable campaign description ({exc})") from None
+        if old_fp != fingerprint:
+            differs = _config_differences(old_config, config) or ["fingerprint"]
+            raise DcgameError(
+                f"{folder}: holds a campaign with a different configuration ({'; '.join(differs)}); "
+                f"use another folder, or delete {CAMPAIGN_FILE} and {CHUNK_DIR}/ there to start over"
+            )
+        return
+    if chunk_files:
+        raise DcgameError(
+            f"{folder}: {CHUNK_DIR}/ holds chunk files ({chunk_files[0]}, ...) but there is no "
+            f"{CAMPAIGN_FILE}; refusing to mix them in: use another folder or delete {CHUNK_DIR}/"
+        )
+    write_json({"format": FORMAT_VERSION, "fingerprint": fingerprint, "n_chunks": n_chunks,
+                "config": config}, path)  # fmt: skip
+
+
+def _remove_temporaries(chunk_dir: Path) -> None:
+    for leftover in chunk_dir.glob(".*.tmp"):
+        with contextlib.suppress(FileNotFoundError):
+            leftover.unlink()
+
+
+def _progress(
+    progress: ProgressArg, total: int, done: int
+) -> tuple[Callable[[int], None], Callable[[], None]]:
+    if callable(progress):
+        if done:
+            progress(done)
+        return progress, lambda: None
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=total, initial=done, unit="traj", desc="campaign", file=sys.stderr,
+               disable=not progress, dynamic_ncols=True, smoothing=0.1)  # fmt: skip
+    return bar.update, bar.close
+
+
+def run_campaign(
+    sweep: Sweep,
+    out_dir: str | os.PathLike[str],
+    *,
+    chunk_size: int = DEFAULT_CHUNK_SIZE,
+    workers: int = 1,
+    scheduler: Any = None,
+    progress: ProgressArg = True,
+    tables_prefix: str | None = "campaign",
+) -> CampaignResult:
+    """Run ``sweep`` as a chunked, resumable campaign in ``out_dir``; tables equal ``run_sweep(sweep)``.
+
+    Parameters
+    ----------
+    sweep : Sweep
+        Seeds must be distinct (each seed is counted once).
+    out_dir : path
+        Campaign folder (created if missing). Rerun with the same arguments to resume.
+    chunk_size : int
+        Seeds per chunk (each chunk is one engine batch of chunk_size × scenarios × r_s
+        trajectories). Part of the configuration: resuming needs the same value.
+    workers : int
+        1: run inline; > 1: a pool of that many spawned processes, one BLAS thread each.
+        Does not change any result, and is not part of the configuration. Processes are
+        started with the ``spawn`` method, so a script must guard its entry point with
+        ``if __name__ == "__main__":`` (as for any multiprocessing or Dask program).
+    scheduler : str or dask.distributed.Client, optional
+        Address of a Dask scheduler (``"tcp://host:port"``) or a connected client: run the chunks
+        there instead (``workers`` must then be 1). The client is closed at the end only if it
+        was created here.
+    progress : bool or callable
+        ``True``: a tqdm bar on stderr (trajectories done/total, rate, time left); ``False``:
+        silent; a callable is called with the number of trajectories of each finished chunk
+        (first once with those of the chunks found finished).
+    tables_prefix : str or None
+        Write the assembled tables as ``<prefix>_runs.parquet`` and ``<prefix>_delays.parquet``
+        in ``out_dir``; ``None``: write no assembled table.
+
+    Returns
+    -------
+    CampaignResult
+
+    Raises
+    ------
+    DcgameError
+        Bad arguments (before anything is written), a folder holding another configuration or a
+        running campaign, an unreadable chunk, or a seed lost or counted twice on assembly.
+    """
+    if not isinstance(sweep, Sweep):
+        raise DcgameError("sweep: expected a dcgame Sweep")
+    if isinstance(chunk_size, bool) or int(chunk_size) != chunk_size or chunk_size < 1:
+        raise DcgameError(f"chunk_size: expected a positive integer, got {chunk_size}")
+    if isinstance(workers, bool) or int(workers) != workers or workers < 1:
+        raise DcgameError(f"workers: expected a positive integer, got {workers}")
+    if scheduler is not None and workers != 1:
+        raise DcgameError("workers: the Dask cluster decides the workers; pass workers=1 with a scheduler")
+    if isinstance(scheduler, str) and not scheduler.strip():
+        raise DcgameError("scheduler: expected a Dask scheduler address such as tcp://127.0.0.1:8786")
+    if len(set(sweep.seeds)) != len(sweep.seeds):
+        dup = pd.Series(sweep.seeds)[pd.Series(sweep.seeds).duplicated()].iloc[0]
+        raise DcgameError(f"seeds: seed {dup} appears twice; a campaign counts each seed once")
+    if tables_prefix is not None and (not tables_prefix or os.sep in tables_prefix):
+        raise DcgameError(f"tables_prefix: expected a file-name prefix, got {tables_prefix!r}")
+    chunk_size = int(chunk_size)
+
+    chunks = plan_chunks(sweep.seeds, chunk_size)
+    config = campaign_config(sweep, chunk_size)
+    fingerprint = config_fingerprint(config)
+    per_seed = len(sweep.scenarios) * len(sweep.r_s)
+    folder = _prepare_folder(out_dir)
+    chunk_dir = folder / CHUNK_DIR
+
+    with _folder_lock(folder):
+        _check_or_write_config(folder, config, fingerprint, len(chunks))
+        _remove_temporaries(chunk_dir)
+        finished = {c.index for c in chunks if _chunk_paths(chunk_dir, c)[0].exists()}
+        todo = [c for c in chunks if c.index not in finished]
+        by_index = {c.index: c for c in chunks}
+        total = len(sweep.seeds) * per_seed
+        done = sum(len(by_index[i].seeds) for i in finished) * per_seed
+        step, close = _progress(progress, total, done)
+        try:
+            tasks = [(c.index, sweep.with_seeds(c.seeds)) for c in todo]
+            if scheduler is not None and tasks:
+                results = _run_dask(tasks, scheduler, fingerprint[:12])
+            elif workers > 1 and len(tasks) > 1:
+                results = _run_processes(tasks, workers)
+            else:
+                results = _run_inline(tasks)
+            with contextlib.closing(results):  # stops workers at once on error or Ctrl-C
+                for index, result in results:
+                    chunk = by_index[index]
+                    runs_path, delays_path = _chunk_paths(chunk_dir, chunk)
+                    meta = {"fingerprint": fingerprint, "chunk": index,
+                            "seeds": [chunk.seeds[0], chunk.seeds[-1], len(chunk.seeds)]}  # fmt: skip
+                    _write_parquet(result.delays, delays_path, meta)
+                    _write_parquet(result.runs, runs_path, meta)  # the commit mark: written last
+                    del result
+                    step(len(chunk.seeds) * per_seed)
+        finally:
+            close()
+
+        assembled = assemble([_load_chunk(chunk_dir, c, fingerprint, sweep) for c in chunks], sweep)
+        files = []
+        if tables_prefix is not None:
+            # Only the sweep's fingerprint (without chunk_size): the assembled files are then
+            # byte-identical whatever the chunk size, the worker count or the executor.
+            meta = {"sweep_fingerprint": sweep_fingerprint(sweep)}
+            for kind, frame in (("runs", assembled.runs), ("delays", assembled.delays)):
+                name = f"{tables_prefix}_{kind}.parquet"
+                _write_parquet(frame, folder / name, meta)
+                files.append(name)
+    return CampaignResult(
+        runs=assembled.runs,
+        delays=assembled.delays,
+        out_dir=folder,
+        fingerprint=fingerprint,
+        n_chunks=len(chunks),
+        chunks_reused=len(finished),
+        files=files,
+    )

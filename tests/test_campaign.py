@@ -1,0 +1,265 @@
+"""Campaigns (dcgame.studies.campaign): invariance to chunking/workers/Dask, resume after a kill, refusals."""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import logging
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from dcgame import paper_model
+from dcgame.errors import DcgameError
+from dcgame.schedules import FixedSchedule, PeriodicSchedule
+from dcgame.studies.campaign import (
+    CAMPAIGN_FILE,
+    CHUNK_DIR,
+    LOCK_FILE,
+    assemble,
+    plan_chunks,
+    run_campaign,
+)
+from dcgame.studies.sweep import Scenario, Sweep, SweepResult, run_sweep
+
+TESTS_DIR = Path(__file__).resolve().parent
+SEEDS = tuple(range(1018, 1024))
+
+
+def tiny_sweep(horizon: int = 60, seeds: tuple[int, ...] = SEEDS) -> Sweep:
+    """Paper model, a fixed and a periodic (H = 20, β = 4) scenario, three r_s."""
+    scenarios = (
+        Scenario("fixed_beta1", FixedSchedule(0), 1.0),
+        Scenario("H20_beta4", PeriodicSchedule(20), 4.0),
+    )
+    return Sweep(paper_model(), scenarios, (0.25, 1.0, 4.0), seeds, horizon, 0.25)
+
+
+@pytest.fixture(scope="module")
+def reference() -> SweepResult:
+    return run_sweep(tiny_sweep())
+
+
+def _assert_same(result: SweepResult, reference: SweepResult) -> None:
+    pd.testing.assert_frame_equal(result.runs, reference.runs, check_exact=True)
+    pd.testing.assert_frame_equal(result.delays, reference.delays, check_exact=True)
+
+
+def _files(folder: Path) -> dict[str, bytes]:
+    return {
+        name: (folder / name).read_bytes() for name in ("campaign_runs.parquet", "campaign_delays.parquet")
+    }
+
+
+def _chunk_files(folder: Path) -> list[str]:
+    return sorted(p.name for p in (folder / CHUNK_DIR).iterdir())
+
+
+# --------------------------------------------------------------------------- invariance
+
+
+def test_results_and_files_do_not_depend_on_chunk_size_or_workers(
+    tmp_path: Path, reference: SweepResult
+) -> None:
+    outputs = {}
+    for chunk_size, workers in [(1, 1), (3, 1), (6, 1), (2, 2)]:
+        folder = tmp_path / f"c{chunk_size}w{workers}"
+        result = run_campaign(tiny_sweep(), folder, chunk_size=chunk_size, workers=workers, progress=False)
+        _assert_same(result, reference)
+        assert result.n_chunks == -(-len(SEEDS) // chunk_size) and result.chunks_reused == 0
+        assert len(_chunk_files(folder)) == 2 * result.n_chunks
+        outputs[(chunk_size, workers)] = _files(folder)
+    first = next(iter(outputs.values()))
+    assert all(files == first for files in outputs.values())  # byte-identical assembled Parquet
+    # The Parquet tables read back to the same frames.
+    c1 = tmp_path / "c1w1"
+    back = SweepResult(
+        pd.read_parquet(c1 / "campaign_runs.parquet"), pd.read_parquet(c1 / "campaign_delays.parquet")
+    )
+    _assert_same(back, reference)
+
+
+def test_real_local_dask_cluster_gives_the_same_results(tmp_path: Path, reference: SweepResult) -> None:
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0", silence_logs=logging.ERROR
+    ) as cluster:
+        address = cluster.scheduler_address
+        result = run_campaign(
+            tiny_sweep(), tmp_path / "dask", chunk_size=1, scheduler=address, progress=False
+        )
+        _assert_same(result, reference)
+        with distributed.Client(cluster, set_as_default=False) as client:
+            assert len(client.scheduler_info()["workers"]) == 2
+            again = run_campaign(
+                tiny_sweep(), tmp_path / "client", chunk_size=4, scheduler=client, progress=False
+            )
+            assert client.status == "running"  # a client handed in is not closed
+        _assert_same(again, reference)
+    inline = run_campaign(tiny_sweep(), tmp_path / "inline", chunk_size=1, progress=False)
+    assert _files(tmp_path / "dask") == _files(tmp_path / "inline") == _files(tmp_path / "client")
+    assert inline.fingerprint == result.fingerprint
+
+
+# --------------------------------------------------------------------------- resume
+
+
+_KILLED_CAMPAIGN = """
+import sys, time
+sys.path.insert(0, {tests!r})
+import dcgame.studies.campaign as campaign
+from test_campaign import tiny_sweep
+
+real_run_sweep = campaign.run_sweep
+
+def slow_run_sweep(sweep):  # a slow chunk, so that the kill lands inside one
+    time.sleep(0.3)
+    return real_run_sweep(sweep)
+
+campaign.run_sweep = slow_run_sweep
+campaign.run_campaign(tiny_sweep(), {out!r}, chunk_size=1, progress=False)
+"""
+
+
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT], ids=["SIGKILL", "SIGINT"])
+def test_resume_after_a_kill_in_the_middle_of_a_chunk(
+    tmp_path: Path, reference: SweepResult, sig: int
+) -> None:
+    out = tmp_path / "killed"
+    code = textwrap.dedent(_KILLED_CAMPAIGN.format(tests=str(TESTS_DIR), out=str(out)))
+    proc = subprocess.Popen([sys.executable, "-c", code], stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 60
+        while not list((out / CHUNK_DIR).glob("*.runs.parquet")):
+            assert proc.poll() is None, proc.stderr.read().decode() if proc.stderr else ""
+            assert time.monotonic() < deadline, "no chunk written within 60 s"
+            time.sleep(0.01)
+        os.kill(proc.pid, sig)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode != 0
+    finished = sorted(p.name for p in (out / CHUNK_DIR).glob("*.runs.parquet"))
+    assert 1 <= len(finished) < len(SEEDS)
+    assert not (out / "campaign_runs.parquet").exists()
+
+    seen: list[int] = []
+    resumed = run_campaign(tiny_sweep(), out, chunk_size=1, progress=seen.append)
+    _assert_same(resumed, reference)
+    assert resumed.chunks_reused == len(finished)
+    per_seed = 2 * 3
+    assert seen[0] == len(finished) * per_seed and sum(seen) == len(SEEDS) * per_seed
+    assert _chunk_files(out) == sorted(f"{c.name}.{k}.parquet" for c in plan_chunks(SEEDS, 1)
+                                       for k in ("runs", "delays"))  # fmt: skip
+    clean = run_campaign(tiny_sweep(), tmp_path / "clean", chunk_size=1, progress=False)
+    assert _files(out) == _files(tmp_path / "clean")
+    assert (out / CAMPAIGN_FILE).read_bytes() == (tmp_path / "clean" / CAMPAIGN_FILE).read_bytes()
+    assert clean.fingerprint == resumed.fingerprint
+
+
+def test_leftover_temporary_files_are_not_taken_for_chunks(tmp_path: Path, reference: SweepResult) -> None:
+    out = tmp_path / "c"
+    first = run_campaign(tiny_sweep(), out, chunk_size=2, progress=False)
+    chunk = plan_chunks(SEEDS, 2)[1]
+    (out / CHUNK_DIR / f"{chunk.name}.runs.parquet").unlink()
+    # What a kill during the write of that chunk leaves: a half-written temporary file.
+    leftover = out / CHUNK_DIR / f".{chunk.name}.runs.parquet.k3j2h1.tmp"
+    leftover.write_bytes(b"PAR1 half a file")
+    again = run_campaign(tiny_sweep(), out, chunk_size=2, progress=False)
+    _assert_same(again, reference)
+    assert again.chunks_reused == first.n_chunks - 1
+    assert not leftover.exists()
+    assert not [p for p in (out / CHUNK_DIR).iterdir() if p.name.startswith(".")]
+
+
+def test_a_damaged_chunk_file_is_reported_not_mixed_in(tmp_path: Path) -> None:
+    out = tmp_path / "c"
+    run_campaign(tiny_sweep(), out, chunk_size=3, progress=False)
+    bad = out / CHUNK_DIR / f"{plan_chunks(SEEDS, 3)[0].name}.runs.parquet"
+    bad.write_bytes(b"not parquet")
+    with pytest.raises(
+        DcgameError, match=rf"^{bad}: cannot read this campaign file .*delete it to recompute$"
+    ):
+        run_campaign(tiny_sweep(), out, chunk_size=3, progress=False)
+
+
+# --------------------------------------------------------------------------- refusals and checks
+
+
+def test_a_different_configuration_in_the_same_folder_is_refused(tmp_path: Path) -> None:
+    out = tmp_path / "c"
+    run_campaign(tiny_sweep(), out, chunk_size=3, progress=False)
+    stored = (out / CAMPAIGN_FILE).read_bytes()
+    with pytest.raises(DcgameError) as err:
+        run_campaign(tiny_sweep(horizon=80), out, chunk_size=3, progress=False)
+    assert str(err.value) == (
+        f"{out}: holds a campaign with a different configuration (horizon (60 in the folder, 80 requested)); "
+        f"use another folder, or delete {CAMPAIGN_FILE} and {CHUNK_DIR}/ there to start over"
+    )
+    with pytest.raises(DcgameError, match=r"chunk_size \(3 in the folder, 2 requested\)"):
+        run_campaign(tiny_sweep(), out, chunk_size=2, progress=False)
+    with pytest.raises(
+        DcgameError, match=r"seeds \(6 seeds 1018\.\.1023 in the folder, 8 seeds 1018\.\.1025 requested\)"
+    ):
+        run_campaign(tiny_sweep(seeds=tuple(range(1018, 1026))), out, chunk_size=3, progress=False)
+    other = Sweep(paper_model(), tiny_sweep().scenarios[:1], (0.25, 1.0, 4.0), SEEDS, 60, 0.25)
+    with pytest.raises(DcgameError, match=r"different configuration \(scenarios\)"):
+        run_campaign(other, out, chunk_size=3, progress=False)
+    assert (out / CAMPAIGN_FILE).read_bytes() == stored
+    config = json.loads(stored)["config"]
+    assert config["seeds"] == list(SEEDS) and config["horizon"] == 60 and config["chunk_size"] == 3
+
+
+def test_chunks_without_a_campaign_file_are_refused(tmp_path: Path) -> None:
+    out = tmp_path / "c"
+    run_campaign(tiny_sweep(), out, chunk_size=3, progress=False)
+    (out / CAMPAIGN_FILE).unlink()
+    with pytest.raises(DcgameError, match=r"chunks/ holds chunk files .* but there is no campaign\.json"):
+        run_campaign(tiny_sweep(), out, chunk_size=3, progress=False)
+
+
+def test_a_folder_in_use_is_refused(tmp_path: Path) -> None:
+    out = tmp_path / "c"
+    out.mkdir()
+    with open(out / LOCK_FILE, "a") as handle:
+        fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        with pytest.raises(DcgameError, match=rf"^{out}: another campaign is running in this folder$"):
+            run_campaign(tiny_sweep(), out, chunk_size=3, progress=False)
+
+
+def test_bad_arguments_write_nothing(tmp_path: Path) -> None:
+    out = tmp_path / "never"
+    cases = [
+        ({"chunk_size": 0}, "chunk_size: expected a positive integer, got 0"),
+        ({"workers": 0}, "workers: expected a positive integer, got 0"),
+        ({"workers": 2, "scheduler": "tcp://127.0.0.1:1"}, "workers: the Dask cluster decides the workers"),
+        ({"scheduler": " "}, "scheduler: expected a Dask scheduler address"),
+        ({"tables_prefix": "a/b"}, "tables_prefix: expected a file-name prefix"),
+    ]
+    for kwargs, message in cases:
+        with pytest.raises(DcgameError, match=f"^{message}"):
+            run_campaign(tiny_sweep(), out, progress=False, **kwargs)
+    with pytest.raises(DcgameError, match="^seeds: seed 1018 appears twice"):
+        run_campaign(tiny_sweep(seeds=(1018, 1019, 1018)), out, progress=False)
+    assert not out.exists()
+
+
+def test_assembly_detects_a_lost_or_doubly_counted_seed(reference: SweepResult) -> None:
+    sweep = tiny_sweep()
+    parts = [run_sweep(sweep.with_seeds(c.seeds)) for c in plan_chunks(SEEDS, 2)]
+    _assert_same(assemble(parts[::-1], sweep), reference)  # order of arrival does not matter
+    with pytest.raises(DcgameError, match=r"^campaign: seed 1020 is missing \(2 missing seeds\)$"):
+        assemble([parts[0], parts[2]], sweep)
+    with pytest.raises(
+        DcgameError, match=r"^campaign: seed 1018 has 12 rows, expected 6 \(counted twice\?\)$"
+    ):
+        assemble([parts[0], *parts], sweep)
