@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import platform
+import shutil
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -25,6 +26,7 @@ import pandas as pd
 
 from ..errors import DcgameError
 from ..io import prepare_output_dir, write_csv, write_json
+from ..studies.campaign import DEFAULT_CHUNK_SIZE, run_campaign
 from ..studies.paper import (
     PART2_SEED_START,
     PaperTables,
@@ -41,6 +43,7 @@ __all__ = [
     "run",
     "reproduce",
     "run_in_chunks",
+    "campaign_runner",
     "ReproduceOutcome",
     "Part2Runner",
     "sweep_config",
@@ -51,6 +54,7 @@ __all__ = [
 TABLE_FILES = ("part1_costs.csv", "part1_delays.csv", "part2_runs.csv", "part2_summary.csv")
 FIGURE_FILES = ("figure_part1.png", "figure_part1.pdf", "figure_part2.png", "figure_part2.pdf")
 MANIFEST_FILE = "manifest.json"
+CAMPAIGN_DIR = "part2_campaign"  # resumable Part II chunks while a run is unfinished
 DEFAULT_CHUNK_SEEDS = 10
 
 # A Part II runner takes the sweep and a progress callback (called with the number of
@@ -99,6 +103,14 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     parser.add_argument("--seed-start", type=_non_negative_int, default=PART2_SEED_START, metavar="S",
                         help=f"first Part II seed (default: {PART2_SEED_START})")  # fmt: skip
     parser.add_argument("--no-figures", action="store_true", help="write the tables and manifest only")
+    parser.add_argument("--workers", type=_positive_int, default=1, metavar="N",
+                        help="local worker processes for Part II (default: 1, in this process)")  # fmt: skip
+    parser.add_argument("--chunk-size", type=_positive_int, default=DEFAULT_CHUNK_SIZE, metavar="N",
+                        help=f"Part II seeds per chunk; finished chunks survive an interruption in "
+                             f"OUT/{CAMPAIGN_DIR}/ and a rerun of the same command resumes "
+                             f"(default: {DEFAULT_CHUNK_SIZE})")  # fmt: skip
+    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                        help="run Part II chunks on an existing Dask cluster (tcp://host:8786)")  # fmt: skip
     return parser
 
 
@@ -149,6 +161,28 @@ def run_in_chunks(
         runs=pd.concat(runs, ignore_index=True),
         delays=pd.concat(delays, ignore_index=True),
     )
+
+
+def campaign_runner(
+    folder: str | Path,
+    *,
+    chunk_size: int = DEFAULT_CHUNK_SIZE,
+    workers: int = 1,
+    scheduler: str | None = None,
+) -> Part2Runner:
+    """A Part II runner that goes through :func:`~dcgame.studies.campaign.run_campaign` in ``folder``.
+
+    Chunks are written atomically to ``folder`` as they finish, so an interrupted run resumes;
+    the tables are identical to ``run_sweep(sweep)`` whatever ``chunk_size``, ``workers`` or
+    ``scheduler``.
+    """
+
+    def runner(sweep: Sweep, step: Callable[[int], None]) -> SweepResult:
+        result = run_campaign(sweep, folder, chunk_size=chunk_size, workers=workers, scheduler=scheduler,
+                              progress=step, tables_prefix=None)  # fmt: skip
+        return result.sweep_result()
+
+    return runner
 
 
 def _schedule_config(schedule: Any) -> dict[str, Any]:
@@ -295,6 +329,10 @@ def reproduce(
 def _command_line(args: argparse.Namespace) -> list[str]:
     line = ["dcgame", "reproduce", "--out", str(args.out), "--mc", str(args.mc),
             "--seed-start", str(args.seed_start)]  # fmt: skip
+    # Campaign options only when not the default (they never change the numbers).
+    line += ["--workers", str(args.workers)] if args.workers != 1 else []
+    line += ["--chunk-size", str(args.chunk_size)] if args.chunk_size != DEFAULT_CHUNK_SIZE else []
+    line += ["--scheduler", args.scheduler] if args.scheduler else []
     return line + (["--no-figures"] if args.no_figures else [])
 
 
@@ -315,12 +353,23 @@ def summary_lines(outcome: ReproduceOutcome) -> list[str]:
 
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``dcgame reproduce``; raises :class:`DcgameError` on bad input."""
+    if args.scheduler is not None and args.workers != 1:
+        raise DcgameError("--workers: the Dask cluster decides the workers; do not combine with --scheduler")
+    if args.scheduler is not None and not args.scheduler.strip():
+        raise DcgameError("--scheduler: expected a Dask scheduler address such as tcp://127.0.0.1:8786")
+    campaign = Path(args.out) / CAMPAIGN_DIR
+    runner = campaign_runner(
+        campaign, chunk_size=args.chunk_size, workers=args.workers, scheduler=args.scheduler
+    )
     outcome = reproduce(
         args.out,
         n_seeds=args.mc,
         seed_start=args.seed_start,
         figures=not args.no_figures,
+        part2_runner=runner,
+        chunk_seeds=args.chunk_size,
         command=_command_line(args),
     )
+    shutil.rmtree(campaign, ignore_errors=True)  # complete: the chunks are in the tables now
     print("\n".join(summary_lines(outcome)))
     return 0
