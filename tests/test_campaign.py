@@ -263,3 +263,48 @@ def test_assembly_detects_a_lost_or_doubly_counted_seed(reference: SweepResult) 
         DcgameError, match=r"^campaign: seed 1018 has 12 rows, expected 6 \(counted twice\?\)$"
     ):
         assemble([parts[0], *parts], sweep)
+
+
+# --------------------------------------------------------------------------- dcgame reproduce
+
+
+def test_reproduce_resumes_part2_after_a_crash_and_matches_a_clean_run(tmp_path: Path, monkeypatch) -> None:
+    import dcgame.studies.campaign as campaign
+    from dcgame.cli import main
+
+    real_run_sweep = campaign.run_sweep
+    calls = {"n": 0}
+
+    def crashing_run_sweep(sweep: Sweep) -> SweepResult:
+        calls["n"] += 1
+        if calls["n"] == 3:  # the third Part II chunk: the "machine" goes down
+            raise KeyboardInterrupt
+        return real_run_sweep(sweep)
+
+    out = tmp_path / "resumed"
+    args = ["reproduce", "--out", str(out), "--mc", "6", "--chunk-size", "2", "--no-figures"]
+    monkeypatch.setattr(campaign, "run_sweep", crashing_run_sweep)
+    assert main(args) == 130
+    chunks = sorted(p.name for p in (out / "part2_campaign" / CHUNK_DIR).glob("*.runs.parquet"))
+    assert chunks == ["chunk000000_seeds1018-1019.runs.parquet", "chunk000001_seeds1020-1021.runs.parquet"]
+    assert not (out / "manifest.json").exists()
+    calls["n"] = -100  # no more crashes
+    assert main(args) == 0
+    assert calls["n"] == -100 + 1  # only the missing chunk ran
+    monkeypatch.setattr(campaign, "run_sweep", real_run_sweep)
+    clean = tmp_path / "clean"
+    assert main(["reproduce", "--out", str(clean), "--mc", "6", "--workers", "2", "--no-figures"]) == 0
+    for name in ("part2_runs.csv", "part2_summary.csv", "part1_costs.csv"):
+        assert (out / name).read_bytes() == (clean / name).read_bytes(), name
+    assert not (out / "part2_campaign").exists()  # removed once the run is complete
+
+
+def test_reproduce_refuses_workers_with_a_scheduler_and_writes_nothing(tmp_path: Path, capsys) -> None:
+    from dcgame.cli import main
+
+    out = tmp_path / "never"
+    assert main(["reproduce", "--out", str(out), "--workers", "2", "--scheduler", "tcp://127.0.0.1:1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["dcgame reproduce: error: --workers: the Dask cluster decides the workers; "
+                   "do not combine with --scheduler"]  # fmt: skip
+    assert not out.exists()
