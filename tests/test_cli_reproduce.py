@@ -26,9 +26,12 @@ TABLE_COLUMNS = {
     "part1_delays.csv": "scenario,beta,H,r_s,switch_time,direction,delay,failed",
     "part2_runs.csv": "seed,scenario,beta,H,r_s,J_total,relative_cost_pct,aggregate_delay,failed_switches",
     "part2_summary.csv": (
-        "scenario,r_s,n_seeds,cost_q25,cost_median,cost_q75,delay_q25,delay_median,delay_q75,delay_failures"
+        "scenario,r_s,n_seeds,cost_q25,cost_median,cost_q75,delay_q25,delay_median,delay_q75,delay_failures,"
+        "cost_median_ci_low,cost_median_ci_high,delay_median_ci_low,delay_median_ci_high,"
+        "reversal_seeds,reversal_share,reversal_share_ci_low,reversal_share_ci_high"
     ),
 }
+PARQUET = {"part2_runs.parquet", "part2_delays.parquet"}
 FIGURES = {"figure_part1.png", "figure_part1.pdf", "figure_part2.png", "figure_part2.pdf"}
 PART1_NAMES = [
     "fixed_beta1",
@@ -60,7 +63,7 @@ def reproduced(tmp_path_factory):
 def test_files_and_exact_columns(reproduced):
     status, out = reproduced
     assert status == 0
-    assert {p.name for p in out.iterdir()} == {*TABLE_COLUMNS, "manifest.json"}
+    assert {p.name for p in out.iterdir()} == {*TABLE_COLUMNS, *PARQUET, "manifest.json"}
     for name, header in TABLE_COLUMNS.items():
         first_line = (out / name).read_text().splitlines()[0]
         assert first_line == header, name
@@ -148,7 +151,7 @@ def test_manifest_holds_the_full_configuration(reproduced):
     assert manifest["command"] == ["dcgame", "reproduce", "--out", str(out), "--mc", "2",
                                    "--seed-start", "1018", "--no-figures"]  # fmt: skip
     assert manifest["elapsed_s"] > 0
-    assert set(manifest["files"]) == set(TABLE_COLUMNS)
+    assert set(manifest["files"]) == {*TABLE_COLUMNS, *PARQUET}
 
 
 def test_stdout_summary_names_the_folder_and_the_reversal(tmp_path, capsys):
@@ -176,7 +179,7 @@ def test_subprocess_with_figures(tmp_path):
     out = tmp_path / "with figures"
     proc = _run_cli(["reproduce", "--out", str(out), "--mc", "2"])
     assert proc.returncode == 0, proc.stderr
-    assert {p.name for p in out.iterdir()} == {*TABLE_COLUMNS, *FIGURES, "manifest.json"}
+    assert {p.name for p in out.iterdir()} == {*TABLE_COLUMNS, *PARQUET, *FIGURES, "manifest.json"}
     for name in ("figure_part1.png", "figure_part2.png"):
         data = (out / name).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n"

@@ -10,6 +10,7 @@ import pytest
 from scipy import stats as sps
 
 from dcgame.errors import DcgameError
+from dcgame.studies.paper import summarise_part2
 from dcgame.stats import (
     CI_COLUMNS,
     bootstrap_medians,
@@ -199,8 +200,12 @@ def test_summarise_part2_ci_appends_intervals() -> None:
     runs = _runs(list(100 + rng.normal(5, 3, n)), list(100 + rng.normal(-2, 3, n)),
                  list(rng.integers(20, 60, n).astype(float)))  # fmt: skip
     runs.loc[runs["seed"] == 1018, "aggregate_delay"] = np.nan  # a failed seed
-    table = summarise_part2_ci(runs, rng=np.random.default_rng(1), n_resamples=500)
+    quartiles = summarise_part2(runs, bootstrap_seed=None)
+    table = summarise_part2_ci(runs, rng=np.random.default_rng(1), n_resamples=500, summary=quartiles)
     assert list(table.columns[-len(CI_COLUMNS) :]) == CI_COLUMNS
+    # the paper summary is exactly this extension with the documented seed
+    with_seed = summarise_part2(runs, bootstrap_seed=1, n_resamples=500, fixed="fixed_beta1")
+    pd.testing.assert_frame_equal(with_seed, table)
     assert np.all(table["cost_median_ci_low"] <= table["cost_median"])
     assert np.all(table["cost_median"] <= table["cost_median_ci_high"])
     sw = table[table["scenario"] == "H200_beta1"]
@@ -215,5 +220,5 @@ def test_summarise_part2_ci_appends_intervals() -> None:
     sw1 = runs[(runs.scenario == "H200_beta1") & (runs.r_s == 1.0)].set_index("seed")["relative_cost_pct"]
     expected = int(((fixed >= 100) & (sw1 < 100)).sum())
     assert table.loc[has, "reversal_seeds"].iloc[0] == expected
-    again = summarise_part2_ci(runs, rng=np.random.default_rng(1), n_resamples=500)
+    again = summarise_part2_ci(runs, rng=np.random.default_rng(1), n_resamples=500, summary=quartiles)
     pd.testing.assert_frame_equal(table, again)

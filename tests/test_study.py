@@ -176,7 +176,7 @@ def test_divergence_bound_is_configurable() -> None:
 
 def test_summary_never_folds_divergence_into_a_median() -> None:
     runs = pd.DataFrame({
-        "scenario": ["s"] * 5, "r_s": [1.0] * 5,
+        "seed": [1, 2, 3, 4, 5], "scenario": ["s"] * 5, "r_s": [1.0] * 5,
         "relative_cost_pct": [90.0, 110.0, np.nan, 130.0, np.nan],
         "aggregate_delay": [3.0, np.nan, np.nan, 5.0, 7.0],
         "diverged_at": pd.array([None, None, 12, None, None], dtype="Int64"),
@@ -188,8 +188,11 @@ def test_summary_never_folds_divergence_into_a_median() -> None:
     assert row["delay_median"] == 5.0 and row["delay_failures"] == 1  # seed 2 failed; seed 3 diverged
     no_divergence = runs.assign(diverged_at=pd.array([None] * 5, dtype="Int64"),
                                 relative_cost_pct=[90.0, 110.0, 95.0, 130.0, 80.0])  # fmt: skip
-    pd.testing.assert_frame_equal(summarise_runs(no_divergence).drop(columns="n_diverged"),
-                                  summarise_part2(no_divergence))  # fmt: skip
+    (row,) = summarise_runs(no_divergence).to_dict("records")
+    assert row["n_diverged"] == 0 and row["delay_failures"] == 2
+    assert row["cost_median"] == 95.0 and row["delay_median"] == 5.0  # by hand
+    # the bootstrap interval of the median lies within the range of the finite costs
+    assert 80.0 <= row["cost_median_ci_low"] <= 95.0 <= row["cost_median_ci_high"] <= 130.0
 
 
 def test_long_horizon_beta8_keeps_the_belief_finite() -> None:

@@ -31,6 +31,7 @@ __all__ = [
     "write_json",
     "write_parquet",
     "to_jsonable",
+    "package_versions",
 ]
 
 
@@ -169,3 +170,21 @@ def write_json(data: Any, path: str | os.PathLike[str]) -> Path:
     with atomic_open(target, "w", encoding="utf-8") as handle:
         handle.write(text + "\n")
     return target
+
+
+_VERSION_OF = ("dcgame", "numpy", "scipy", "pandas", "pyarrow", "matplotlib", "numba", "tqdm",
+               "threadpoolctl", "dask", "distributed")  # fmt: skip
+
+
+def package_versions() -> dict[str, str | None]:
+    """Python's and every dependency's installed version, for manifests (None if absent)."""
+    import platform
+    from importlib import metadata
+
+    versions: dict[str, str | None] = {"python": platform.python_version()}
+    for name in _VERSION_OF:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = None
+    return versions

@@ -30,6 +30,7 @@ REFERENCE_H = 200
 _BETA_COLOURS = ("#1f4e9c", "#2a9d8f", "#e9a03b", "#c0392b")  # β = 1, 4, 6, 8 (ordered by β)
 _OTHER_H_COLOURS = ("#7b4f9d", "#8c8c8c", "#b5651d")
 _MARKERS = ("o", "s", "^", "D", "v", "P", "X")
+_USER_COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#17becf")
 
 
 def _pyplot() -> Any:
@@ -89,8 +90,9 @@ def scenario_style(names: list[str]) -> dict[str, dict[str, Any]]:
         elif name in others:
             style |= {"color": _OTHER_H_COLOURS[others.index(name) % len(_OTHER_H_COLOURS)],
                       "linestyle": (0, (4, 1.5))}  # fmt: skip
-        else:
-            style |= {"color": "grey", "linestyle": ":"}
+        else:  # a user's own scenario names: distinct colours in order
+            unnamed = [n for n in names if _parse(n)[1] is None]
+            style |= {"color": _USER_COLOURS[unnamed.index(name) % len(_USER_COLOURS)], "linestyle": "-"}
         styles[name] = style
     return styles
 
@@ -106,12 +108,40 @@ def _log_r_s_axis(ax: Axes, r_s: np.ndarray) -> None:
     ax.grid(True, which="major", linewidth=0.4, alpha=0.35)
 
 
+def _delay_label(name: str) -> str:
+    beta = _parse(name)[1]
+    return f"β={beta:g}" if _parse(name)[0] == REFERENCE_H else name
+
+
+def _delay_tag(switching: list[str]) -> str:
+    return f"H = {REFERENCE_H}" if any(_parse(n)[0] == REFERENCE_H for n in switching) else "switching"
+
+
 def _panel_tag(ax: Axes, tag: str) -> None:
     ax.set_title(tag, loc="left", fontweight="bold", pad=3)
 
 
-def _reference_switching(names: list[str]) -> list[str]:
-    return [n for n in names if _parse(n)[0] == REFERENCE_H]
+def _reference_switching(names: list[str], table: pd.DataFrame | None = None) -> list[str]:
+    """The scenarios of the delay panel: the paper's H = 200 ones, else every switching one.
+
+    Without paper-style names, a scenario counts as switching when ``table`` shows a finite
+    delay or a failure for it (a fixed schedule has neither: its aggregated delay is 0).
+    """
+    paper = [n for n in names if _parse(n)[0] == REFERENCE_H]
+    if paper or table is None:
+        return paper
+    delay = "delay_median" if "delay_median" in table else "aggregate_delay"
+    switching = []
+    for name in names:
+        rows = table[table["scenario"] == name]
+        values = rows[delay].to_numpy(dtype=float)
+        has_delay = bool(np.any(values > 0) or np.any(np.isnan(values)))
+        failed = "delay_failures" in rows and np.any(rows["delay_failures"].to_numpy() > 0)
+        if _parse(name) != (None, None) and _parse(name)[0] is None:
+            continue  # fixed_beta…: no switches
+        if has_delay or failed:
+            switching.append(name)
+    return switching
 
 
 def figure_part1(costs: pd.DataFrame, delays: pd.DataFrame) -> Figure:
@@ -137,11 +167,11 @@ def figure_part1(costs: pd.DataFrame, delays: pd.DataFrame) -> Figure:
         _panel_tag(ax_a, "(a)")
         ax_a.legend(loc="best", frameon=False, ncol=2, handlelength=2.2, columnspacing=1.0)
 
-        switching = _reference_switching(names)
+        switching = _reference_switching(names, costs)
         failed_any = False
         for name in switching:
             rows = costs[costs["scenario"] == name].sort_values("r_s")
-            style = dict(styles[name], label=f"β={_parse(name)[1]:g}")
+            style = dict(styles[name], label=_delay_label(name))
             ax_b.plot(rows["r_s"], rows["aggregate_delay"], **style)
             fails = rows[rows["aggregate_delay"].isna()]
             if len(fails):
@@ -154,7 +184,9 @@ def figure_part1(costs: pd.DataFrame, delays: pd.DataFrame) -> Figure:
         ax_b.set_ylim(bottom=0)
         ax_b.set_ylabel(r"aggregated delay $T^{\mathrm{agg}}_{\mathrm{det}}$ [steps]")
         n_switch = _switch_count(delays, switching)
-        _panel_tag(ax_b, f"(b)  H = {REFERENCE_H}" + (f", sum over {n_switch} switches" if n_switch else ""))
+        _panel_tag(
+            ax_b, f"(b)  {_delay_tag(switching)}" + (f", sum over {n_switch} switches" if n_switch else "")
+        )
         ax_b.legend(loc="best", frameon=False, ncol=2)
     return fig
 
@@ -167,42 +199,63 @@ def _switch_count(delays: pd.DataFrame, names: list[str]) -> int | None:
     return int(counts.iloc[0]) if len(counts) and counts.nunique() == 1 else None
 
 
+def _median_ci(ax: Axes, rows: pd.DataFrame, value: str, color: str) -> None:
+    """Bootstrap interval of a median as thin error bars, where the summary has one."""
+    low, high = f"{value}_ci_low", f"{value}_ci_high"
+    if low not in rows or high not in rows:
+        return
+    y = rows[value].to_numpy(dtype=float)
+    err = np.vstack([y - rows[low].to_numpy(dtype=float), rows[high].to_numpy(dtype=float) - y])
+    ok = np.all(np.isfinite(err), axis=0) & np.isfinite(y)
+    if ok.any():
+        ax.errorbar(rows["r_s"].to_numpy()[ok], y[ok], yerr=err[:, ok], fmt="none", ecolor=color,
+                    elinewidth=0.8, capsize=1.8, capthick=0.8, zorder=3)  # fmt: skip
+
+
 def figure_part2(summary: pd.DataFrame) -> Figure:
     """Paper Fig. 3 from ``part2_summary``: medians with interquartile bands across seeds.
 
-    (a) median relative cost vs r_s (log axis) per scenario with the 25–75% band and the 100%
-    line dashed; (b) median aggregated detection delay (over seeds without a failed switch) per
-    β for H = 200 with its band; the number of seeds with a failed switch is written beside a
-    point when it is not zero (with × on the axis floor when every seed failed, so no median).
+    (a) median relative cost vs r_s (log axis) per scenario with the 25–75% band, the bootstrap
+    95% interval of the median as error bars, and the 100% line dashed; (b) median aggregated
+    detection delay (over seeds without a failed switch) per β for H = 200 with its band and
+    interval; the number of seeds with a failed switch is written beside a point when it is not
+    zero (× on the axis floor when every seed failed, so no median). If the summary has a
+    ``reversal_share`` column, (c) the share of seeds whose fixed-mode cost ordering reverses,
+    with its Wilson 95% interval.
     """
     plt = _pyplot()
     names = list(dict.fromkeys(summary["scenario"]))
     styles = scenario_style(names)
     n_seeds = int(summary["n_seeds"].max()) if len(summary) else 0
+    has_share = "reversal_share" in summary and summary["reversal_share"].notna().any()
+    n_panels = 3 if has_share else 2
+    width = FIGURE_WIDTH_IN * (1.3 if has_share else 1.0)
     with plt.rc_context(_rc()):
-        fig, (ax_a, ax_b) = plt.subplots(
-            1, 2, figsize=(FIGURE_WIDTH_IN, FIGURE_HEIGHT_IN), layout="constrained"
-        )
+        fig, axes = plt.subplots(1, n_panels, figsize=(width, FIGURE_HEIGHT_IN), layout="constrained")
+        ax_a, ax_b = axes[0], axes[1]
         for name in names:
             rows = summary[summary["scenario"] == name].sort_values("r_s")
             style = styles[name]
             ax_a.fill_between(rows["r_s"], rows["cost_q25"], rows["cost_q75"], color=style["color"],
                               alpha=0.13, linewidth=0)  # fmt: skip
             ax_a.plot(rows["r_s"], rows["cost_median"], **style)
+            _median_ci(ax_a, rows, "cost_median", style["color"])
         ax_a.axhline(100.0, color="0.3", linestyle="--", linewidth=0.8, zorder=1)
         _log_r_s_axis(ax_a, summary["r_s"].to_numpy())
         ax_a.set_ylabel(r"relative cost $\mathcal{J}(r_s)$ [%]")
-        _panel_tag(ax_a, f"(a)  median and IQR over {n_seeds} seeds")
+        _panel_tag(ax_a, f"(a)  median, IQR, 95% CI; {n_seeds} seeds")
         ax_a.legend(loc="upper left", frameon=False, ncol=2, handlelength=2.2, columnspacing=1.0)
 
         r_max = float(summary["r_s"].max()) if len(summary) else 0.0
         failures_shown = False
-        for name in _reference_switching(names):
+        switching = _reference_switching(names, summary)
+        for name in switching:
             rows = summary[summary["scenario"] == name].sort_values("r_s")
-            style = dict(styles[name], label=f"β={_parse(name)[1]:g}")
+            style = dict(styles[name], label=_delay_label(name))
             ax_b.fill_between(rows["r_s"], rows["delay_q25"], rows["delay_q75"], color=style["color"],
                               alpha=0.13, linewidth=0)  # fmt: skip
             ax_b.plot(rows["r_s"], rows["delay_median"], **style)
+            _median_ci(ax_b, rows, "delay_median", style["color"])
             for _, row in rows[rows["delay_failures"] > 0].iterrows():
                 failures_shown = True
                 no_delay = not np.isfinite(row["delay_median"])  # every seed had a failed switch
@@ -224,16 +277,29 @@ def figure_part2(summary: pd.DataFrame) -> Figure:
         ax_b.set_ylim(bottom=0)
         ax_b.set_ylabel(r"aggregated delay $T^{\mathrm{agg}}_{\mathrm{det}}$ [steps]")
         if failures_shown:
-            ax_b.plot(
-                [],
-                [],
-                linestyle="none",
-                marker="x",
-                color="0.3",
-                label="n✗: n seeds with a switch undetected",
-            )
-        _panel_tag(ax_b, f"(b)  H = {REFERENCE_H}")
+            ax_b.plot([], [], linestyle="none", marker="x", color="0.3",
+                      label="n✗: n seeds with a switch undetected")  # fmt: skip
+        _panel_tag(ax_b, f"(b)  {_delay_tag(switching)}")
         ax_b.legend(loc="best", frameon=False, ncol=2)
+
+        if has_share:
+            ax_c = axes[2]
+            for name in names:
+                rows = summary[(summary["scenario"] == name) & summary["reversal_share"].notna()]
+                if not len(rows):
+                    continue
+                rows = rows.sort_values("r_s")
+                style = styles[name]
+                share = 100.0 * rows["reversal_share"].to_numpy(dtype=float)
+                low = 100.0 * rows["reversal_share_ci_low"].to_numpy(dtype=float)
+                high = 100.0 * rows["reversal_share_ci_high"].to_numpy(dtype=float)
+                ax_c.errorbar(rows["r_s"], share, yerr=np.vstack([share - low, high - share]),
+                              color=style["color"], marker=style["marker"], linestyle=style["linestyle"],
+                              elinewidth=0.8, capsize=1.8, label=style["label"])  # fmt: skip
+            _log_r_s_axis(ax_c, summary["r_s"].to_numpy())
+            ax_c.set_ylim(0, 100)
+            ax_c.set_ylabel("seeds reversing the fixed ordering [%]")
+            _panel_tag(ax_c, "(c)  reversal share, 95% CI")
     return fig
 
 

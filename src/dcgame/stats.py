@@ -300,11 +300,12 @@ def summarise_part2_ci(
     confidence: float = DEFAULT_CONFIDENCE,
     fixed: str = "fixed_beta1",
     baseline_r_s: float = 0.25,
-    summary: pd.DataFrame | None = None,
+    summary: pd.DataFrame,
 ) -> pd.DataFrame:
-    """``part2_summary`` with bootstrap intervals of the medians and the reversal share.
+    """A quartile summary with bootstrap intervals of the medians and the reversal share.
 
-    Appends :data:`CI_COLUMNS` to :func:`dcgame.studies.paper.summarise_part2`:
+    Appends :data:`CI_COLUMNS` to ``summary`` (the quartiles per (scenario, r_s) that
+    :func:`dcgame.studies.paper.summarise_part2` computes and then extends with this):
 
     - ``cost_median_ci_low/high``: percentile-bootstrap interval of the median relative cost
       over all seeds of the (scenario, r_s);
@@ -326,18 +327,18 @@ def summarise_part2_ci(
         B and the confidence level of every interval.
     fixed, baseline_r_s
         As :func:`reversal_table`.
-    summary : DataFrame, optional
-        The output of ``summarise_part2(runs)`` if already computed.
+    summary : DataFrame
+        One row per (scenario, r_s) of ``runs``, in the order the columns are appended to.
     """
-    from .studies.paper import summarise_part2  # studies build on stats, not the other way round
-
     _check_common(n_resamples, confidence)
-    base = summarise_part2(runs) if summary is None else summary.copy()
+    base = summary.copy()
     groups = {key: g for key, g in runs.groupby(["scenario", "r_s"], sort=False)}
     keys = list(zip(base["scenario"], base["r_s"]))
+    # Costs of diverged runs are NaN and delays of failed or diverged runs too: left out.
     costs = [groups[key]["relative_cost_pct"].to_numpy(dtype=float) for key in keys]
+    costs = [c[np.isfinite(c)] for c in costs]
     delays = [groups[key]["aggregate_delay"].to_numpy(dtype=float) for key in keys]
-    delays = [d[~np.isnan(d)] for d in delays]
+    delays = [d[np.isfinite(d)] for d in delays]
     cost_ci = median_ci(costs, rng=rng, n_resamples=n_resamples, confidence=confidence)
     delay_ci = median_ci(delays, rng=rng, n_resamples=n_resamples, confidence=confidence)
     base["cost_median_ci_low"], base["cost_median_ci_high"] = cost_ci[:, 0], cost_ci[:, 1]

@@ -32,7 +32,14 @@ from .engine import TrajectoryBatch, simulate
 from .model import SwitchedLinearModel
 from .noise import noise_for_seeds
 from .schedules import MarkovSchedule
-from .studies.paper import PART1_COST_COLUMNS, PART1_DELAY_COLUMNS, PART2_RUN_COLUMNS
+from .studies.paper import (
+    PART1_COST_COLUMNS,
+    PART1_DELAY_COLUMNS,
+    PART2_RUN_COLUMNS,
+    PART2_SUMMARY_COLUMNS,
+    SUMMARY_COLUMNS,
+    summarise_part2,
+)
 from .studies.sweep import SweepResult, tabulate
 from .studyfile import PartConfig, ScenarioConfig, StudyConfig, load_study_file, parse_study
 
@@ -45,8 +52,6 @@ __all__ = [
     "table_columns",
 ]
 
-SUMMARY_COLUMNS = ["scenario", "r_s", "n_seeds", "cost_q25", "cost_median", "cost_q75",
-                   "delay_q25", "delay_median", "delay_q75", "delay_failures"]  # fmt: skip
 # Columns added in the "extended" column set (and in "paper" too when some run diverged).
 EXTRA_COLUMNS = {
     "costs": ["diverged_at"],
@@ -55,35 +60,13 @@ EXTRA_COLUMNS = {
     "delays": [],
 }
 
-
 def summarise_runs(runs: pd.DataFrame) -> pd.DataFrame:
-    """Per (scenario, r_s): quartiles across seeds (linear interpolation), divergence counted.
+    """Per (scenario, r_s): quartiles, bootstrap intervals, reversal shares, divergence counted.
 
-    Costs (``relative_cost_pct``) are summarised over the seeds where the value is finite;
-    aggregated delays over the seeds that neither diverged nor failed a switch;
-    ``delay_failures`` counts the seeds that did not diverge but failed some switch, and
-    ``n_diverged`` the seeds whose run diverged (``diverged_at`` ≥ 0). A quantile over no seeds is
-    NaN. Without divergence this is exactly the paper's ``part2_summary``.
+    The paper's ``part2_summary`` (:func:`dcgame.studies.paper.summarise_part2`), which leaves
+    diverged runs out of the quartiles and counts them in ``n_diverged``.
     """
-    rows = []
-    for (scenario, r_s), group in runs.groupby(["scenario", "r_s"], sort=False):
-        diverged = (
-            group["diverged_at"].to_numpy() >= 0 if "diverged_at" in group else np.zeros(len(group), bool)
-        )
-        cost = group["relative_cost_pct"].to_numpy(dtype=float)
-        cost = cost[np.isfinite(cost)]
-        delay = group["aggregate_delay"].to_numpy(dtype=float)
-        failed = np.isnan(delay) & ~diverged
-        ok = delay[~np.isnan(delay) & ~diverged]
-        cq = np.quantile(cost, [0.25, 0.5, 0.75]) if cost.size else np.full(3, np.nan)
-        dq = np.quantile(ok, [0.25, 0.5, 0.75]) if ok.size else np.full(3, np.nan)
-        rows.append({
-            "scenario": scenario, "r_s": r_s, "n_seeds": len(group),
-            "cost_q25": cq[0], "cost_median": cq[1], "cost_q75": cq[2],
-            "delay_q25": dq[0], "delay_median": dq[1], "delay_q75": dq[2],
-            "delay_failures": int(np.sum(failed)), "n_diverged": int(np.sum(diverged)),
-        })  # fmt: skip
-    return pd.DataFrame(rows, columns=[*SUMMARY_COLUMNS, "n_diverged"])
+    return summarise_part2(runs)
 
 
 def table_columns(kind: str, n_seeds: int, columns: str, any_diverged: bool) -> list[str]:
@@ -98,7 +81,7 @@ def table_columns(kind: str, n_seeds: int, columns: str, any_diverged: bool) -> 
         "costs": PART1_COST_COLUMNS,
         "delays": PART1_DELAY_COLUMNS,
         "runs": PART2_RUN_COLUMNS,
-        "summary": SUMMARY_COLUMNS,
+        "summary": PART2_SUMMARY_COLUMNS,
     }[kind]
     base = list(base)
     if kind in ("costs", "delays") and n_seeds > 1:

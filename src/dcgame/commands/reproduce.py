@@ -18,14 +18,13 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
 
 from ..errors import DcgameError
-from ..io import prepare_output_dir, write_csv, write_json
+from ..io import package_versions, prepare_output_dir, write_csv, write_json, write_parquet
 from ..studies.campaign import DEFAULT_CHUNK_SIZE, run_campaign
 from ..studies.paper import (
     PART2_SEED_START,
@@ -48,10 +47,12 @@ __all__ = [
     "Part2Runner",
     "sweep_config",
     "TABLE_FILES",
+    "PARQUET_FILES",
     "FIGURE_FILES",
 ]
 
 TABLE_FILES = ("part1_costs.csv", "part1_delays.csv", "part2_runs.csv", "part2_summary.csv")
+PARQUET_FILES = ("part2_runs.parquet", "part2_delays.parquet")  # every column, every switch
 FIGURE_FILES = ("figure_part1.png", "figure_part1.pdf", "figure_part2.png", "figure_part2.pdf")
 MANIFEST_FILE = "manifest.json"
 CAMPAIGN_DIR = "part2_campaign"  # resumable Part II chunks while a run is unfinished
@@ -60,9 +61,6 @@ DEFAULT_CHUNK_SEEDS = 10
 # A Part II runner takes the sweep and a progress callback (called with the number of
 # trajectories just finished) and returns the sweep's tables, identical to ``run_sweep(sweep)``.
 Part2Runner = Callable[[Sweep, Callable[[int], None]], SweepResult]
-
-_VERSION_OF = ("dcgame", "numpy", "scipy", "pandas", "pyarrow", "matplotlib", "numba", "tqdm",
-               "threadpoolctl", "dask", "distributed")  # fmt: skip
 
 
 def _positive_int(text: str) -> int:
@@ -220,16 +218,6 @@ def sweep_config(sweep: Sweep) -> dict[str, Any]:
     }
 
 
-def _versions() -> dict[str, str | None]:
-    versions: dict[str, str | None] = {"python": platform.python_version()}
-    for name in _VERSION_OF:
-        try:
-            versions[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            versions[name] = None
-    return versions
-
-
 def _progress_bar(total: int, enabled: bool) -> Any:
     from tqdm.auto import tqdm
 
@@ -292,12 +280,15 @@ def reproduce(
         part2 = runner(sweep2, bar.update)
     finally:
         bar.close()
-    tables = PaperTables(*part1_tables(part1), *part2_tables(part2))
+    tables = PaperTables(*part1_tables(part1), *part2_tables(part2), part2.runs, part2.delays)
 
     files = []
     for name, frame in zip(TABLE_FILES, (tables.part1_costs, tables.part1_delays, tables.part2_runs,
                                          tables.part2_summary)):  # fmt: skip
         write_csv(frame, folder / name)
+        files.append(name)
+    for name, frame in zip(PARQUET_FILES, (tables.part2_runs_full, tables.part2_delays)):
+        write_parquet(frame.reset_index(drop=True), folder / name)
         files.append(name)
     if figures:
         from ..plotting import figure_part1, figure_part2, save_figure
@@ -316,7 +307,7 @@ def reproduce(
         "part2_chunk_seeds": chunk_seeds if part2_runner is None else None,
         "reversal": {"part1": part1_reversal, "part2_median": part2_reversal},
         "files": files,
-        "versions": _versions(),
+        "versions": package_versions(),
         "platform": platform.platform(),
         "elapsed_s": elapsed,
         "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),

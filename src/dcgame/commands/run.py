@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from ..io import prepare_output_dir, write_csv, write_json, write_parquet
+from ..io import package_versions, prepare_output_dir, write_csv, write_json, write_parquet
 from ..study import Study, StudyResult
 
 __all__ = ["add_parser", "run", "run_study", "write_outputs"]
@@ -73,6 +73,13 @@ def write_outputs(result: StudyResult, folder: Path, *, figures: bool = True) ->
         else:
             write_csv(frame, folder / f"{name}.csv")
             files.append(f"{name}.csv")
+    for part in cfg.parts:
+        # The large tables in full (every column, every switch) beside the CSVs, as reproduce does.
+        if "runs" in part.tables and cfg.outputs.format != "parquet":
+            part_result = result.parts[part.name]
+            for kind, frame in (("runs", part_result.runs), ("delays", part_result.delays)):
+                write_parquet(frame.reset_index(drop=True), folder / f"{part.name}_{kind}.parquet")
+                files.append(f"{part.name}_{kind}.parquet")
     if figures and cfg.outputs.figures:
         from ..plotting import figure_part1, figure_part2, save_figure
 
@@ -123,8 +130,6 @@ def run(args: argparse.Namespace) -> int:
     (folder / MANIFEST_FILE).unlink(missing_ok=True)
     result = run_study(study)
     files = write_outputs(result, folder, figures=not args.no_figures)
-    from .reproduce import _versions
-
     elapsed = time.perf_counter() - started
     manifest = {
         "command": ["dcgame", "run", str(args.study), "--out", str(args.out)]
@@ -134,7 +139,7 @@ def run(args: argparse.Namespace) -> int:
         "resolved": study.to_manifest(),
         "n_diverged": result.n_diverged,
         "files": files,
-        "versions": _versions(),
+        "versions": package_versions(),
         "platform": platform.platform(),
         "elapsed_s": elapsed,
         "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
