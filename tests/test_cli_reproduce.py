@@ -340,8 +340,10 @@ def test_figures_mark_failed_detections_and_fit_paper_width(reproduced):
     assert min(text.get_fontsize() for text in ax_b.get_xticklabels()) >= 7
 
     fig2 = figure_part2(summary)
-    _, ax_b2 = fig2.axes
+    _, ax_b2, ax_c2 = fig2.axes  # (c): the reversal share, from the summary's extra columns
     assert [t.get_text() for t in ax_b2.texts] == ["2✗"]
+    assert 6.5 <= fig2.get_size_inches()[0] <= 7.5
+    assert ax_c2.get_ylim() == (0.0, 100.0)
     assert ax_b2.get_xscale() == "log" and fig2.axes[0].get_xscale() == "log"
     import matplotlib.pyplot as plt
 

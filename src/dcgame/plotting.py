@@ -97,14 +97,16 @@ def scenario_style(names: list[str]) -> dict[str, dict[str, Any]]:
     return styles
 
 
-def _log_r_s_axis(ax: Axes, r_s: np.ndarray) -> None:
+def _log_r_s_axis(
+    ax: Axes, r_s: np.ndarray, label: str = r"control weight $r_s$  ($R = r_s I$, log scale)"
+) -> None:
     from matplotlib.ticker import FixedLocator, FuncFormatter, NullLocator
 
     ax.set_xscale("log", base=2)
     ax.xaxis.set_major_locator(FixedLocator(np.sort(np.unique(r_s))))
     ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
     ax.xaxis.set_minor_locator(NullLocator())
-    ax.set_xlabel(r"control weight $r_s$  ($R = r_s I$, log scale)")
+    ax.set_xlabel(label)
     ax.grid(True, which="major", linewidth=0.4, alpha=0.35)
 
 
@@ -229,7 +231,11 @@ def figure_part2(summary: pd.DataFrame) -> Figure:
     n_seeds = int(summary["n_seeds"].max()) if len(summary) else 0
     has_share = "reversal_share" in summary and summary["reversal_share"].notna().any()
     n_panels = 3 if has_share else 2
-    width = FIGURE_WIDTH_IN * (1.3 if has_share else 1.0)
+    width = FIGURE_WIDTH_IN
+    x_label = (
+        r"$r_s$  ($R = r_s I$, log scale)" if has_share else r"control weight $r_s$  ($R = r_s I$, log scale)"
+    )
+    legend_pt = FONT_PT - (2.0 if has_share else 1.0)
     with plt.rc_context(_rc()):
         fig, axes = plt.subplots(1, n_panels, figsize=(width, FIGURE_HEIGHT_IN), layout="constrained")
         ax_a, ax_b = axes[0], axes[1]
@@ -241,10 +247,11 @@ def figure_part2(summary: pd.DataFrame) -> Figure:
             ax_a.plot(rows["r_s"], rows["cost_median"], **style)
             _median_ci(ax_a, rows, "cost_median", style["color"])
         ax_a.axhline(100.0, color="0.3", linestyle="--", linewidth=0.8, zorder=1)
-        _log_r_s_axis(ax_a, summary["r_s"].to_numpy())
+        _log_r_s_axis(ax_a, summary["r_s"].to_numpy(), x_label)
         ax_a.set_ylabel(r"relative cost $\mathcal{J}(r_s)$ [%]")
-        _panel_tag(ax_a, f"(a)  median, IQR, 95% CI; {n_seeds} seeds")
-        ax_a.legend(loc="upper left", frameon=False, ncol=2, handlelength=2.2, columnspacing=1.0)
+        _panel_tag(ax_a, f"(a)  {n_seeds} seeds")
+        ax_a.legend(loc="upper left", frameon=False, ncol=2, handlelength=1.8, columnspacing=0.8,
+                    fontsize=legend_pt)  # fmt: skip
 
         r_max = float(summary["r_s"].max()) if len(summary) else 0.0
         failures_shown = False
@@ -273,14 +280,14 @@ def figure_part2(summary: pd.DataFrame) -> Figure:
                     fontsize=FONT_PT - 1.5,
                     color=style["color"],
                 )
-        _log_r_s_axis(ax_b, summary["r_s"].to_numpy())
+        _log_r_s_axis(ax_b, summary["r_s"].to_numpy(), x_label)
         ax_b.set_ylim(bottom=0)
         ax_b.set_ylabel(r"aggregated delay $T^{\mathrm{agg}}_{\mathrm{det}}$ [steps]")
         if failures_shown:
             ax_b.plot([], [], linestyle="none", marker="x", color="0.3",
                       label="n✗: n seeds with a switch undetected")  # fmt: skip
         _panel_tag(ax_b, f"(b)  {_delay_tag(switching)}")
-        ax_b.legend(loc="best", frameon=False, ncol=2)
+        ax_b.legend(loc="best", frameon=False, ncol=2, fontsize=legend_pt)
 
         if has_share:
             ax_c = axes[2]
@@ -296,9 +303,9 @@ def figure_part2(summary: pd.DataFrame) -> Figure:
                 ax_c.errorbar(rows["r_s"], share, yerr=np.vstack([share - low, high - share]),
                               color=style["color"], marker=style["marker"], linestyle=style["linestyle"],
                               elinewidth=0.8, capsize=1.8, label=style["label"])  # fmt: skip
-            _log_r_s_axis(ax_c, summary["r_s"].to_numpy())
+            _log_r_s_axis(ax_c, summary["r_s"].to_numpy(), x_label)
             ax_c.set_ylim(0, 100)
-            ax_c.set_ylabel("seeds reversing the fixed ordering [%]")
+            ax_c.set_ylabel("seeds with reversed ordering [%]")
             _panel_tag(ax_c, "(c)  reversal share, 95% CI")
     return fig
 
