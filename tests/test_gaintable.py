@@ -71,3 +71,29 @@ def test_table_refuses_other_than_two_modes_and_missing_R(paper_table):
         simulate(model, batch, gain_table=small)
     with pytest.raises(DcgameError, match="numba"):
         simulate(model, batch, gain_table=table, backend="numpy")
+
+
+def test_reproduce_with_gain_table_reports_its_error_and_keeps_the_delays(tmp_path):
+    from dcgame.cli import main
+    from dcgame.io import read_csv
+
+    assert main(["reproduce", "--out", str(tmp_path / "exact"), "--mc", "2", "--no-figures"]) == 0
+    assert (
+        main(["reproduce", "--out", str(tmp_path / "table"), "--mc", "2", "--no-figures", "--gain-table"])
+        == 0
+    )
+    import json
+
+    manifest = json.loads((tmp_path / "table" / "manifest.json").read_text())
+    assert manifest["gain_table"]["intervals"] == 16 and manifest["gain_table"]["degree"] == 8
+    assert 0 < manifest["gain_table"]["max_rel_gain_error"] < 1e-10
+    assert json.loads((tmp_path / "exact" / "manifest.json").read_text())["gain_table"] is None
+    for name in ("part1_delays.csv", "part2_runs.csv"):
+        exact, table = read_csv(tmp_path / "exact" / name), read_csv(tmp_path / "table" / name)
+        delay = "delay" if "delay" in exact else "aggregate_delay"
+        assert exact[delay].equals(table[delay])
+    exact, table = (
+        read_csv(tmp_path / "exact" / "part2_runs.csv"),
+        read_csv(tmp_path / "table" / "part2_runs.csv"),
+    )
+    np.testing.assert_allclose(table["J_total"], exact["J_total"], rtol=1e-9)

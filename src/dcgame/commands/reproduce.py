@@ -57,6 +57,7 @@ FIGURE_FILES = ("figure_part1.png", "figure_part1.pdf", "figure_part2.png", "fig
 MANIFEST_FILE = "manifest.json"
 CAMPAIGN_DIR = "part2_campaign"  # resumable Part II chunks while a run is unfinished
 DEFAULT_CHUNK_SEEDS = 10
+DEFAULT_GAIN_TABLE = (16, 8)  # intervals, Chebyshev degree: K error ~1e-13 on the paper plant
 
 # A Part II runner takes the sweep and a progress callback (called with the number of
 # trajectories just finished) and returns the sweep's tables, identical to ``run_sweep(sweep)``.
@@ -107,6 +108,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                         help=f"Part II seeds per chunk; finished chunks survive an interruption in "
                              f"OUT/{CAMPAIGN_DIR}/ and a rerun of the same command resumes "
                              f"(default: {DEFAULT_CHUNK_SIZE})")  # fmt: skip
+    parser.add_argument("--gain-table", action="store_true",
+                        help="approximate K(pi) by an interpolated gain table instead of solving the DARE "
+                             "each step (faster; its maximum gain error is reported)")  # fmt: skip
     parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
                         help="run Part II chunks on an existing Dask cluster (tcp://host:8786)")  # fmt: skip
     return parser
@@ -122,6 +126,7 @@ class ReproduceOutcome:
     elapsed_s: float
     part1_reversal: list[str] = field(default_factory=list)
     part2_reversal: list[str] = field(default_factory=list)
+    gain_table: dict[str, Any] | None = None
 
 
 def run_in_chunks(
@@ -235,6 +240,7 @@ def reproduce(
     chunk_seeds: int = DEFAULT_CHUNK_SEEDS,
     progress: bool = True,
     command: Sequence[str] | None = None,
+    gain_table: tuple[int, int] | None = None,
 ) -> ReproduceOutcome:
     """Run Parts I and II of the paper and write every output file to ``out``.
 
@@ -257,6 +263,9 @@ def reproduce(
         Show a progress bar on stderr.
     command : sequence of str, optional
         The command line recorded in the manifest.
+    gain_table : (intervals, degree), optional
+        Run both parts with the interpolated gain table of :mod:`dcgame.gaintable` (an
+        approximation); its measured maximum gain error goes to the manifest and the outcome.
     """
     started = time.perf_counter()
     if n_seeds < 1:
@@ -265,8 +274,13 @@ def reproduce(
         raise DcgameError(f"--seed-start: expected an integer >= 0, got {seed_start}")
     folder = prepare_output_dir(out)
     (folder / MANIFEST_FILE).unlink(missing_ok=True)
-    sweep1 = part1_sweep()
-    sweep2 = part2_sweep(n_seeds, seed_start=seed_start)
+    sweep1 = part1_sweep(gain_table=gain_table)
+    sweep2 = part2_sweep(n_seeds, seed_start=seed_start, gain_table=gain_table)
+    table_report = None
+    if gain_table is not None:
+        absolute, relative = sweep2.build_gain_table().max_gain_error(sweep2.model)
+        table_report = {"intervals": gain_table[0], "degree": gain_table[1],
+                        "max_abs_gain_error": absolute, "max_rel_gain_error": relative}  # fmt: skip
     runner = part2_runner or (lambda sweep, step: run_in_chunks(sweep, step, chunk_seeds=chunk_seeds))
 
     n1 = len(sweep1.seeds) * len(sweep1.scenarios) * len(sweep1.r_s)
@@ -305,6 +319,7 @@ def reproduce(
         "part1": sweep_config(sweep1),
         "part2": sweep_config(sweep2),
         "part2_chunk_seeds": chunk_seeds if part2_runner is None else None,
+        "gain_table": table_report,
         "reversal": {"part1": part1_reversal, "part2_median": part2_reversal},
         "files": files,
         "versions": package_versions(),
@@ -314,7 +329,7 @@ def reproduce(
     }
     write_json(manifest, folder / MANIFEST_FILE)
     files.append(MANIFEST_FILE)
-    return ReproduceOutcome(folder, tables, files, elapsed, part1_reversal, part2_reversal)
+    return ReproduceOutcome(folder, tables, files, elapsed, part1_reversal, part2_reversal, table_report)
 
 
 def _command_line(args: argparse.Namespace) -> list[str]:
@@ -324,6 +339,7 @@ def _command_line(args: argparse.Namespace) -> list[str]:
     line += ["--workers", str(args.workers)] if args.workers != 1 else []
     line += ["--chunk-size", str(args.chunk_size)] if args.chunk_size != DEFAULT_CHUNK_SIZE else []
     line += ["--scheduler", args.scheduler] if args.scheduler else []
+    line += ["--gain-table"] if args.gain_table else []
     return line + (["--no-figures"] if args.no_figures else [])
 
 
@@ -339,6 +355,10 @@ def summary_lines(outcome: ReproduceOutcome) -> list[str]:
     lines += [f"  {line}" for line in outcome.part1_reversal]
     lines.append(f"Part II ({n_seeds} seeds): the same on the median relative cost")
     lines += [f"  {line}" for line in outcome.part2_reversal]
+    if outcome.gain_table is not None:
+        t = outcome.gain_table
+        lines.append(f"gain table ({t['intervals']} intervals x degree {t['degree']}): max |K error| "
+                     f"{t['max_abs_gain_error']:.2e} (relative {t['max_rel_gain_error']:.2e})")  # fmt: skip
     return lines
 
 
@@ -360,6 +380,7 @@ def run(args: argparse.Namespace) -> int:
         part2_runner=runner,
         chunk_seeds=args.chunk_size,
         command=_command_line(args),
+        gain_table=DEFAULT_GAIN_TABLE if args.gain_table else None,
     )
     shutil.rmtree(campaign, ignore_errors=True)  # complete: the chunks are in the tables now
     print("\n".join(summary_lines(outcome)))

@@ -131,6 +131,7 @@ def campaign_config(sweep: Sweep, chunk_size: int) -> dict[str, Any]:
         "horizon": int(sweep.horizon),
         "detector": _plain(sweep.detector),
         "observer_gains": None if sweep.observer_gains is None else _array_digest(sweep.observer_gains),
+        "gain_table": None if sweep.gain_table is None else list(sweep.gain_table),
         "seeds": [int(s) for s in sweep.seeds],
         "chunk_size": int(chunk_size),
     }

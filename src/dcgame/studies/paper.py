@@ -77,10 +77,11 @@ def part1_sweep(
     *,
     seed: int = PART1_SEED,
     detector: DetectorConfig | None = None,
+    gain_table: tuple[int, int] | None = None,
 ) -> Sweep:
-    """Part I: the representative realisation (seed 1)."""
+    """Part I: the representative realisation (seed 1); ``gain_table`` as in :class:`Sweep`."""
     return Sweep(model or paper_model(), part1_scenarios(), PAPER_R_S, (seed,), PAPER_HORIZON,
-                 PAPER_BASELINE_R_S, detector or DetectorConfig())  # fmt: skip
+                 PAPER_BASELINE_R_S, detector or DetectorConfig(), gain_table=gain_table)  # fmt: skip
 
 
 def part2_sweep(
@@ -89,11 +90,12 @@ def part2_sweep(
     seed_start: int = PART2_SEED_START,
     model: SwitchedLinearModel | None = None,
     detector: DetectorConfig | None = None,
+    gain_table: tuple[int, int] | None = None,
 ) -> Sweep:
     """Part II: paired Monte Carlo over seeds seed_start, seed_start+1, …"""
     seeds = tuple(range(seed_start, seed_start + n_seeds))
     return Sweep(model or paper_model(), part2_scenarios(), PAPER_R_S, seeds, PAPER_HORIZON,
-                 PAPER_BASELINE_R_S, detector or DetectorConfig())  # fmt: skip
+                 PAPER_BASELINE_R_S, detector or DetectorConfig(), gain_table=gain_table)  # fmt: skip
 
 
 def part1_tables(result: SweepResult) -> tuple[pd.DataFrame, pd.DataFrame]:

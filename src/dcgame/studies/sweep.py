@@ -8,7 +8,7 @@ same scenario and seed.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pandas as pd
@@ -17,6 +17,7 @@ from ..controller import weight_matrices
 from ..detector import DetectorConfig
 from ..engine import SimulationResult, StreamingBatch, TrajectoryBatch, simulate
 from ..errors import DcgameError
+from ..gaintable import GainTable, build_gain_table
 from ..metrics import relative_cost
 from ..model import SwitchedLinearModel
 from ..noise import noise_for_seeds
@@ -57,6 +58,9 @@ class Sweep:
     detector : DetectorConfig
     observer_gains : array (T_c, M, n, p), optional
         Default: the time-varying Kalman filters.
+    gain_table : (intervals, degree), optional
+        Approximate K(π) by a piecewise-Chebyshev table of that size (two-mode plants; see
+        :mod:`dcgame.gaintable`) instead of solving the DARE at every step. ``None``: exact.
     """
 
     model: SwitchedLinearModel
@@ -67,6 +71,7 @@ class Sweep:
     baseline_r_s: float
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     observer_gains: np.ndarray | None = None
+    gain_table: tuple[int, int] | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "scenarios", tuple(self.scenarios))
@@ -92,13 +97,26 @@ class Sweep:
                     f"but the model has {self.model.n_modes} modes"
                 )
         self.detector.validate(self.model.n_modes)
+        if self.gain_table is not None:
+            intervals, degree = self.gain_table
+            if self.model.n_modes != 2 or intervals < 1 or degree < 0:
+                raise DcgameError(
+                    "gain_table: needs a two-mode plant, intervals >= 1 and degree >= 0, "
+                    f"got {self.model.n_modes} modes and {self.gain_table}"
+                )
+            object.__setattr__(self, "gain_table", (int(intervals), int(degree)))
+
+    def build_gain_table(self) -> GainTable | None:
+        """The gain table for this sweep's r_s values, or None for the exact engine."""
+        if self.gain_table is None:
+            return None
+        intervals, degree = self.gain_table
+        R = weight_matrices(np.asarray(self.r_s), self.model.n_inputs)
+        return build_gain_table(self.model, R, intervals=intervals, degree=degree)
 
     def with_seeds(self, seeds: Sequence[int]) -> Sweep:
         """The same sweep on other seeds (chunks of a campaign)."""
-        return Sweep(
-            self.model, self.scenarios, self.r_s, tuple(seeds), self.horizon,
-            self.baseline_r_s, self.detector, self.observer_gains,
-        )  # fmt: skip
+        return replace(self, seeds=tuple(seeds))
 
     def _rows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, pd.DataFrame]:
         """Seed, scenario and r_s index of each trajectory, with R, β and the label frame."""
@@ -209,6 +227,7 @@ def run_sweep(sweep: Sweep, *, progress=None) -> SweepResult:
     """
     batch, labels = sweep.streaming_batch()
     result = simulate(
-        sweep.model, batch, detector=sweep.detector, observer_gains=sweep.observer_gains, progress=progress
-    )
+        sweep.model, batch, detector=sweep.detector, observer_gains=sweep.observer_gains, progress=progress,
+        gain_table=sweep.build_gain_table(),
+    )  # fmt: skip
     return tabulate(labels, result, None, None, sweep.baseline_r_s)
