@@ -38,7 +38,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
-import scipy.stats
 
 from .controller import averaged_model, belief_gain, weight_matrices
 from .errors import DcgameError
@@ -402,4 +401,6 @@ def e_bar_from_covariance(covariance: np.ndarray, level: float) -> float:
         raise DcgameError(f"level: expected a confidence level in (0, 1), got {level}")
     cov = np.asarray(covariance, dtype=float)
     n = cov.shape[-1]
-    return float(np.sqrt(scipy.stats.chi2.ppf(level, n) * np.max(np.linalg.eigvalsh(cov)[..., -1])))
+    from scipy.stats import chi2  # imported here: scipy.stats alone costs ~0.4 s at start-up
+
+    return float(np.sqrt(chi2.ppf(level, n) * np.max(np.linalg.eigvalsh(cov)[..., -1])))

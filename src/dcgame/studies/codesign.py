@@ -31,7 +31,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
-import scipy.stats
 
 from ..detector import BetaPolicy, DetectorConfig
 from ..engine import simulate
@@ -190,8 +189,10 @@ def mean_ci(values: np.ndarray, level: float) -> tuple[float, float, float]:
     if values.size < 2 or np.any(np.isnan(values)):
         return float(np.mean(values)) if values.size else np.nan, np.nan, np.nan
     mean = float(values.mean())
+    from scipy.stats import t as student_t  # lazily: scipy.stats costs ~0.4 s at CLI start-up
+
     half = float(
-        scipy.stats.t.ppf(0.5 + level / 2, values.size - 1) * values.std(ddof=1) / np.sqrt(values.size)
+        student_t.ppf(0.5 + level / 2, values.size - 1) * values.std(ddof=1) / np.sqrt(values.size)
     )
     return mean, mean - half, mean + half
 
