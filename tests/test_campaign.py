@@ -108,6 +108,19 @@ def test_real_local_dask_cluster_gives_the_same_results(tmp_path: Path, referenc
     assert inline.fingerprint == result.fingerprint
 
 
+def test_dask_worker_with_several_threads_runs_chunks_safely(tmp_path: Path, reference: SweepResult) -> None:
+    # Several chunks at once in one worker process would enter numba's threading layer concurrently;
+    # the campaign queues them, and the results are those of the single-threaded run.
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(
+        n_workers=1, threads_per_worker=3, processes=True, dashboard_address=":0", silence_logs=logging.ERROR
+    ) as cluster:
+        address = cluster.scheduler_address
+        folder = tmp_path / "threads"
+        result = run_campaign(tiny_sweep(), folder, chunk_size=1, scheduler=address, progress=False)
+    _assert_same(result, reference)
+
+
 # --------------------------------------------------------------------------- resume
 
 

@@ -40,6 +40,7 @@ import json
 import multiprocessing
 import os
 import sys
+import threading
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -234,12 +235,17 @@ def _read_parquet(path: Path) -> tuple[pd.DataFrame, dict[str, Any]]:
     return table.to_pandas(), meta
 
 
+# numba's default (workqueue) threading layer must not be entered from two threads of one
+# process at once; a Dask worker with several threads would do so. Chunks in one process queue.
+_KERNEL_LOCK = threading.Lock()
+
+
 def _task(task: tuple[int, Sweep]) -> tuple[int, SweepResult]:
     """Run one chunk in a worker: BLAS/OpenMP and numba limited to one thread meanwhile."""
     from threadpoolctl import threadpool_limits
 
     index, sweep = task
-    with threadpool_limits(limits=1), _numba_threads(1):
+    with _KERNEL_LOCK, threadpool_limits(limits=1), _numba_threads(1):
         return index, run_sweep(sweep)
 
 
