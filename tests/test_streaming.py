@@ -101,3 +101,14 @@ def test_block_steps_checked():
     batch, _ = sweep.batch()
     with pytest.raises(DcgameError, match="block_steps"):
         simulate(sweep.model, batch, block_steps=0)
+
+
+def test_markov_schedule_blocks_continue_one_chain():
+    from dcgame.schedules import MarkovSchedule
+
+    chain = MarkovSchedule(np.array([[0.9, 0.1, 0.0], [0.05, 0.9, 0.05], [0.2, 0.0, 0.8]]), seed=7)
+    whole = chain.modes(1000)
+    for size in (1, 97, 1000):
+        blocks = [chain.modes_block(a, min(1000, a + size)) for a in range(0, 1000, size)]
+        np.testing.assert_array_equal(np.concatenate(blocks), whole)
+    np.testing.assert_array_equal(chain.modes_block(300, 400), whole[300:400])  # out of order: recomputed

@@ -18,7 +18,6 @@ from dcgame.studies.paper import (
     part2_sweep,
     part2_tables,
     run_sweep,
-    summarise_part2,
 )
 from dcgame.study import Study, summarise_runs
 from dcgame.studyfile import load_study_file
@@ -145,7 +144,7 @@ def test_divergence_is_marked_at_its_step_and_counted() -> None:
     # The step: re-simulate the same batch with no bound and find where ||x_k|| first exceeds 1e8.
     part = study.config.parts[0]
     cfg = study.config
-    batch, labels = study._batch(list(cfg.scenarios), part.seeds, _noise(study, part.seeds))
+    batch, labels = study._batch(list(cfg.scenarios), part.seeds)
     # With the wild scenario's detector settings, only the wild rows are compared below.
     free = simulate(
         cfg.model, batch, detector=cfg.scenarios[1].detector, traces=True, divergence_bound=np.inf
@@ -157,12 +156,6 @@ def test_divergence_is_marked_at_its_step_and_counted() -> None:
     got = wild.set_index(["seed", "scenario", "r_s"])["diverged_at"].astype(int)
     assert (expected > 0).all()
     pd.testing.assert_series_equal(got.sort_index(), expected.sort_index(), check_names=False)
-
-
-def _noise(study: Study, seeds):
-    from dcgame.noise import noise_for_seeds
-
-    return noise_for_seeds(seeds, study.model.W, study.model.V, study.config.horizon)
 
 
 def test_divergence_bound_is_configurable() -> None:

@@ -241,6 +241,35 @@ class MarkovSchedule(Schedule):
             theta[k] = state
         return theta
 
+    def modes_block(self, start: int, stop: int) -> np.ndarray:
+        """θ_start..θ_{stop-1}; consecutive blocks continue one generator, so memory is O(block).
+
+        Blocks requested in order (each starting where the previous stopped, the first at 0)
+        draw the same uniforms, in the same order, as :meth:`modes`; any other request falls
+        back to :meth:`modes`.
+        """
+        cursor = self.__dict__.get("_cursor")
+        if start == 0:
+            seed = list(self.seed) if isinstance(self.seed, tuple) else self.seed
+            cursor = (0, int(self.initial), np.random.default_rng(seed))
+        if cursor is None or cursor[0] != start:
+            return self.modes(stop)[start:stop]
+        _, state, generator = cursor
+        cumulative = np.cumsum(self.transition, axis=1)
+        cumulative[:, -1] = np.inf
+        rows = cumulative.tolist()
+        theta = np.empty(stop - start, dtype=np.int64)
+        first = 0
+        if start == 0 and stop > 0:
+            theta[0] = state
+            first = 1
+        for k, u in enumerate(generator.random(stop - start - first).tolist(), start=first):
+            row = rows[state]
+            state = next(j for j, c in enumerate(row) if u < c)
+            theta[k] = state
+        object.__setattr__(self, "_cursor", (stop, state, generator))
+        return theta
+
     def reachable_modes(self) -> np.ndarray:
         """Indices of the modes the chain can visit from ``initial`` (sorted)."""
         M = self.transition.shape[0]

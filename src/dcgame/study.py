@@ -28,10 +28,9 @@ import numpy as np
 import pandas as pd
 
 from .detector import DetectorConfig
-from .engine import TrajectoryBatch, simulate
+from .engine import StreamingBatch, simulate
 from .model import SwitchedLinearModel
-from .noise import noise_for_seeds
-from .schedules import MarkovSchedule
+from .schedules import MarkovSchedule, Schedule
 from .studies.paper import (
     PART1_COST_COLUMNS,
     PART1_DELAY_COLUMNS,
@@ -212,15 +211,14 @@ class Study:
             else:
                 groups.append((scenario.detector, [j]))
         gains = cfg.observer.gains(cfg.model, cfg.horizon)
-        noise = noise_for_seeds(part.seeds, cfg.model.W, cfg.model.V, cfg.horizon)
         run_frames, delay_frames = [], []
         for detector, members in groups:
-            batch, labels = self._batch([scenarios[j] for j in members], part.seeds, noise)
+            batch, labels = self._batch([scenarios[j] for j in members], part.seeds)
             result = simulate(
                 cfg.model, batch, detector=detector, observer_gains=gains,
                 divergence_bound=cfg.divergence_bound,
             )  # fmt: skip
-            tables = tabulate(labels, result, batch.schedules, batch.schedule_index, cfg.baseline_r_s)
+            tables = tabulate(labels, result, None, None, cfg.baseline_r_s)
             runs = tables.runs
             runs["diverged_at"] = pd.array(
                 np.where(result.diverged_at >= 0, result.diverged_at, None), dtype="Int64"
@@ -246,20 +244,20 @@ class Study:
         return PartResult(part, ordered(run_frames), ordered(delay_frames))
 
     def _batch(
-        self, scenarios: Sequence[ScenarioConfig], seeds: Sequence[int], noise: tuple[np.ndarray, np.ndarray]
-    ) -> tuple[TrajectoryBatch, pd.DataFrame]:
+        self, scenarios: Sequence[ScenarioConfig], seeds: Sequence[int]
+    ) -> tuple[StreamingBatch, pd.DataFrame]:
+        """The engine batch of some scenarios × seeds × r_s; noise and schedules stream in blocks."""
         cfg = self.config
-        T = cfg.horizon
-        rows: list[np.ndarray] = []
+        rows: list[Schedule] = []
         row_of: dict[tuple[int, int], int] = {}  # (scenario j, seed i) -> schedule row
         for j, scenario in enumerate(scenarios):
             if scenario.redraw_per_seed and isinstance(scenario.schedule, MarkovSchedule):
                 for i, seed in enumerate(seeds):
                     row_of[j, i] = len(rows)
-                    rows.append(scenario.schedule.for_noise_seed(seed).modes(T))
+                    rows.append(scenario.schedule.for_noise_seed(seed))
             else:
                 shared = len(rows)
-                rows.append(scenario.schedule.modes(T))
+                rows.append(scenario.schedule)
                 for i in range(len(seeds)):
                     row_of[j, i] = shared
         n_seed, n_scen, n_r = len(seeds), len(scenarios), len(cfg.r_s)
@@ -267,15 +265,14 @@ class Study:
             np.arange(n_seed), np.arange(n_scen), np.arange(n_r), indexing="ij"))  # fmt: skip
         r_s = np.asarray(cfg.r_s)[r_i]
         beta = np.array([s.beta for s in scenarios])[scen_i]
-        w, v = noise
-        batch = TrajectoryBatch(
-            schedules=np.stack(rows),
+        batch = StreamingBatch(
+            schedules=tuple(rows),
             schedule_index=np.array([row_of[j, i] for j, i in zip(scen_i, seed_i)], dtype=np.int64),
-            w=w,
-            v=v,
+            seeds=tuple(int(s) for s in seeds),
             noise_index=seed_i,
             R=r_s[:, None, None] * cfg.R0,
             beta=beta,
+            horizon=cfg.horizon,
         )
         labels = pd.DataFrame({
             "seed": np.asarray(seeds)[seed_i],
