@@ -1,0 +1,753 @@
+"""SIMD "lanes" variant of the compiled step kernel: L trajectories advanced together.
+
+:func:`run_block_lanes` is a drop-in for :func:`dcgame.kernel.run_block` (same arguments, same
+state and accumulator arrays, same results). Trajectories are taken in groups of ``LANES``;
+inside a group every per-trajectory quantity carries a trailing lane axis (x[n, L], P[n, n, L],
+the Stein system [ν, ν, L], ...), so the innermost loops run over lanes, contiguously and without
+branches, and LLVM can vectorise them (no ``fastmath``: every lane performs exactly the IEEE
+operations, in exactly the order, of the scalar kernel).
+
+Exactness and grouping invariance
+---------------------------------
+A trajectory's arithmetic never depends on its lane-mates:
+
+- partial pivoting of the small LU solves is done per lane with selects (each lane swaps its
+  own rows), and the scalar kernel's ``f != 0`` skip is reproduced by a select;
+- the Newton–Kleinman iterations of the warm-started DARE (eq. riccati_eq on (Ā(π), B̄(π),
+  Q̄(π), R)) run while *some* lane is still iterating, but a lane whose iterate has been
+  accepted (or has failed) is frozen: later iterations compute on it and discard the result,
+  so each lane does exactly the iterations it would do alone;
+- lanes that need the doubling fallback (no warm start, failed or non-convergent Newton, P not
+  positive definite) are solved one by one with the scalar :func:`dcgame.kernel._sda` and the
+  same single Newton polish as the scalar kernel;
+- the remainder group (N not divisible by L) is padded by repeating the last trajectory; padded
+  lanes are computed and never written back.
+
+Division by zero inside a frozen or failed lane yields inf/NaN instead of an exception
+(``error_model="numpy"``); such values stay in their lane.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from .kernel import (
+    DETECTED,
+    DIVERGED_AT,
+    HAVE_WARM,
+    N_SWITCHES,
+    NEWTON_MAX_ITER,
+    NEWTON_RTOL,
+    PREV_MODE,
+    SEGMENT_START,
+    _newton_step,
+    _sda,
+)
+
+__all__ = ["LANES", "run_block_lanes"]
+
+LANES = 8  # doubles per AVX-512 register
+
+
+@njit(cache=True, error_model="numpy")
+def _lu_solve_lanes(a, b, n, nrhs, ok, ws, piv):
+    """Solve a x = b per lane in place (a (n, n, L), b (n, nrhs, L)); ok[l] cleared if singular.
+
+    The same partial pivoting and operation order as :func:`dcgame.kernel._lu_solve`, made
+    branch-free across lanes. ``ws`` (≥ 3, L) and ``piv`` (L,) are scratch.
+    """
+    big = ws[0]
+    inv = ws[1]
+    f = ws[2]
+    for col in range(n):
+        for q in range(LANES):
+            big[q] = abs(a[col, col, q])
+            piv[q] = col
+        for r in range(col + 1, n):
+            for q in range(LANES):
+                v = abs(a[r, col, q])
+                gt = v > big[q]
+                big[q] = v if gt else big[q]
+                piv[q] = r if gt else piv[q]
+        for q in range(LANES):
+            bq = big[q]
+            ok[q] = ok[q] and not (bq == 0.0 or not np.isfinite(bq))
+        for r in range(col + 1, n):
+            for c in range(n):
+                for q in range(LANES):
+                    s = piv[q] == r
+                    x = a[r, c, q]
+                    y = a[col, c, q]
+                    a[r, c, q] = y if s else x
+                    a[col, c, q] = x if s else y
+            for c in range(nrhs):
+                for q in range(LANES):
+                    s = piv[q] == r
+                    x = b[r, c, q]
+                    y = b[col, c, q]
+                    b[r, c, q] = y if s else x
+                    b[col, c, q] = x if s else y
+        for q in range(LANES):
+            inv[q] = 1.0 / a[col, col, q]
+        for r in range(col + 1, n):
+            for q in range(LANES):
+                f[q] = a[r, col, q] * inv[q]
+            for c in range(col + 1, n):
+                for q in range(LANES):
+                    fq = f[q]
+                    old = a[r, c, q]
+                    new = old - fq * a[col, c, q]
+                    a[r, c, q] = new if fq != 0.0 else old
+            for c in range(nrhs):
+                for q in range(LANES):
+                    fq = f[q]
+                    old = b[r, c, q]
+                    new = old - fq * b[col, c, q]
+                    b[r, c, q] = new if fq != 0.0 else old
+    for c in range(nrhs):
+        for r in range(n - 1, -1, -1):
+            for k in range(r + 1, n):
+                for q in range(LANES):
+                    b[r, c, q] = b[r, c, q] - a[r, k, q] * b[k, c, q]
+            for q in range(LANES):
+                b[r, c, q] = b[r, c, q] / a[r, r, q]
+
+
+@njit(cache=True, error_model="numpy")
+def _gain_lanes(A, B, R, P, K, wmm, wmn, BtP, ok, ws, piv):
+    """K = (R + BᵀPB)⁻¹BᵀPA per lane (eq. of K(π)); ok[l] cleared where R + BᵀPB is singular."""
+    n = A.shape[0]
+    m = B.shape[1]
+    for a in range(m):
+        for j in range(n):
+            for q in range(LANES):
+                BtP[a, j, q] = 0.0
+            for i in range(n):
+                for q in range(LANES):
+                    BtP[a, j, q] += B[i, a, q] * P[i, j, q]
+    for a in range(m):
+        for b in range(m):
+            for q in range(LANES):
+                wmm[a, b, q] = R[a, b, q]
+            for i in range(n):
+                for q in range(LANES):
+                    wmm[a, b, q] += BtP[a, i, q] * B[i, b, q]
+        for j in range(n):
+            for q in range(LANES):
+                wmn[a, j, q] = 0.0
+            for i in range(n):
+                for q in range(LANES):
+                    wmn[a, j, q] += BtP[a, i, q] * A[i, j, q]
+    _lu_solve_lanes(wmm, wmn, m, n, ok, ws, piv)
+    for a in range(m):
+        for j in range(n):
+            for q in range(LANES):
+                K[a, j, q] = wmn[a, j, q]
+
+
+@njit(cache=True, error_model="numpy")
+def _newton_lanes(A, B, Q, R, P, P_new, K, Acl, S, stein, rhs, iu, ju, wmm, wmn, BtP, ok, ws, piv, change):
+    """One Newton–Kleinman iterate P_new from P in every lane; change[l] = relative change or −1."""
+    n = A.shape[0]
+    m = B.shape[1]
+    for q in range(LANES):
+        ok[q] = True
+    _gain_lanes(A, B, R, P, K, wmm, wmn, BtP, ok, ws, piv)
+    for i in range(n):
+        for j in range(n):
+            for q in range(LANES):
+                Acl[i, j, q] = A[i, j, q]
+            for a in range(m):
+                for q in range(LANES):
+                    Acl[i, j, q] -= B[i, a, q] * K[a, j, q]
+    # S = Q + KᵀRK
+    t = ws[3]
+    for i in range(n):
+        for j in range(n):
+            for q in range(LANES):
+                S[i, j, q] = Q[i, j, q]
+            for a in range(m):
+                for q in range(LANES):
+                    t[q] = 0.0
+                for b in range(m):
+                    for q in range(LANES):
+                        t[q] += R[a, b, q] * K[b, j, q]
+                for q in range(LANES):
+                    S[i, j, q] += K[a, i, q] * t[q]
+    nu = iu.shape[0]
+    for e in range(nu):
+        i = iu[e]
+        j = ju[e]
+        for f in range(nu):
+            k = iu[f]
+            l = ju[f]
+            if k != l:
+                for q in range(LANES):
+                    c = Acl[k, i, q] * Acl[l, j, q]
+                    c += Acl[l, i, q] * Acl[k, j, q]
+                    stein[e, f, q] = -c
+            else:
+                for q in range(LANES):
+                    stein[e, f, q] = -(Acl[k, i, q] * Acl[l, j, q])
+        for q in range(LANES):
+            stein[e, e, q] += 1.0
+            rhs[e, 0, q] = S[i, j, q]
+    # The scalar kernel stops at a singular gain; here the lane continues on garbage and is failed.
+    gain_ok = ws[4]
+    for q in range(LANES):
+        gain_ok[q] = 1.0 if ok[q] else 0.0
+    _lu_solve_lanes(stein, rhs, nu, 1, ok, ws, piv)
+    ch = ws[5]
+    nm = ws[6]
+    for q in range(LANES):
+        ch[q] = 0.0
+        nm[q] = 0.0
+    for e in range(nu):
+        i = iu[e]
+        j = ju[e]
+        weight = 1.0 if i == j else 2.0
+        for q in range(LANES):
+            x = rhs[e, 0, q]
+            P_new[i, j, q] = x
+            P_new[j, i, q] = x
+            d = x - P[i, j, q]
+            ch[q] += weight * d * d
+            nm[q] += weight * x * x
+    for q in range(LANES):
+        good = ok[q] and gain_ok[q] != 0.0 and np.isfinite(nm[q])
+        value = math.sqrt(ch[q] / nm[q]) if nm[q] > 0.0 else math.sqrt(ch[q])
+        change[q] = value if good else -1.0
+
+
+@njit(cache=True, error_model="numpy")
+def _positive_definite_lanes(P, chol, pd):
+    """pd[l] = P[..., l] passes the Cholesky test of :func:`dcgame.kernel._is_positive_definite`."""
+    n = P.shape[0]
+    for q in range(LANES):
+        pd[q] = True
+    for j in range(n):
+        for q in range(LANES):
+            s = P[j, j, q]
+            for k in range(j):
+                s -= chol[j, k, q] * chol[j, k, q]
+            pos = s > 0.0
+            pd[q] = pd[q] and pos
+            d = math.sqrt(s if pos else 1.0)
+            chol[j, j, q] = d
+            for i in range(j + 1, n):
+                t = P[i, j, q]
+                for k in range(j):
+                    t -= chol[i, k, q] * chol[j, k, q]
+                chol[i, j, q] = t / d
+
+
+@njit(cache=True, error_model="numpy")
+def _dare_lanes(Ab, Bb, Qb, Rl, P, have_warm, iters, sc, iu, ju, sa, sb, sq, sr, sp, sscr, sK, sAcl, sS,
+                sstein, srhs, swmm, swmn, sBtP, schol):  # fmt: skip
+    """DARE into P per lane, warm-started Newton–Kleinman with per-lane freeze, else doubling.
+
+    ``iters[l]`` is the Newton count used (> 0) or −1 where the doubling fallback ran, exactly
+    as :func:`dcgame.kernel._solve_dare_warm` returns it. ``sc`` bundles the lane scratch.
+    """
+    scratch_P, K, Acl, S, stein, rhs, wmm, wmn, BtP, chol, ws, piv, ok, pd, active, sda, change, commit = sc
+    n = Ab.shape[0]
+    for q in range(LANES):
+        active[q] = have_warm[q]
+        sda[q] = not have_warm[q]
+        iters[q] = 0
+    for it in range(NEWTON_MAX_ITER):
+        anyact = False
+        for q in range(LANES):
+            anyact = anyact or active[q]
+        if not anyact:
+            break
+        _newton_lanes(Ab, Bb, Qb, Rl, P, scratch_P, K, Acl, S, stein, rhs, iu, ju, wmm, wmn, BtP, ok, ws, piv,
+                      change)  # fmt: skip
+        for q in range(LANES):
+            act = active[q]
+            failed = act and change[q] < 0.0
+            cm = act and not failed
+            commit[q] = cm
+            sda[q] = sda[q] or failed
+            done = cm and change[q] <= NEWTON_RTOL
+            active[q] = cm and not done
+            pd[q] = done  # lanes to test for positive definiteness
+        for i in range(n):
+            for j in range(n):
+                for q in range(LANES):
+                    P[i, j, q] = scratch_P[i, j, q] if commit[q] else P[i, j, q]
+        anytest = False
+        for q in range(LANES):
+            anytest = anytest or pd[q]
+        if anytest:
+            # pd is reused: save which lanes are being tested in ``ok``.
+            for q in range(LANES):
+                ok[q] = pd[q]
+            _positive_definite_lanes(P, chol, pd)
+            for q in range(LANES):
+                if ok[q]:
+                    if pd[q]:
+                        iters[q] = it + 1
+                    else:
+                        sda[q] = True
+    for q in range(LANES):
+        if active[q]:
+            sda[q] = True
+        if sda[q]:
+            iters[q] = -1
+            m = Bb.shape[1]
+            for i in range(n):
+                for j in range(n):
+                    sa[i, j] = Ab[i, j, q]
+                    sq[i, j] = Qb[i, j, q]
+                for a in range(m):
+                    sb[i, a] = Bb[i, a, q]
+            for a in range(m):
+                for b in range(m):
+                    sr[a, b] = Rl[a, b, q]
+            if _sda(sa, sb, sq, sr, sp):
+                c = _newton_step(
+                    sa, sb, sq, sr, sp, sscr, sK, sAcl, sS, sstein, srhs, iu, ju, swmm, swmn, sBtP
+                )
+                if c >= 0.0:
+                    for i in range(n):
+                        for j in range(n):
+                            sp[i, j] = sscr[i, j]
+            for i in range(n):
+                for j in range(n):
+                    P[i, j, q] = sp[i, j]
+
+
+@njit(cache=True, error_model="numpy")
+def _table_gain_lanes(table_K, ti, belief, K):
+    """K(π) per lane from the piecewise-Chebyshev table rows ``ti`` at π_0 (Clenshaw)."""
+    J = table_K.shape[1]
+    d1 = table_K.shape[2]
+    m = table_K.shape[3]
+    n = table_K.shape[4]
+    for q in range(LANES):
+        x = min(max(belief[0, q], 0.0), 1.0) * J
+        j = min(int(x), J - 1)
+        tt = 2.0 * (x - j) - 1.0
+        coeffs = table_K[ti[q], j]
+        for a in range(m):
+            for c in range(n):
+                b1 = 0.0
+                b2 = 0.0
+                for r in range(d1 - 1, 0, -1):
+                    tmp = 2.0 * tt * b1 - b2 + coeffs[r, a, c]
+                    b2 = b1
+                    b1 = tmp
+                K[a, c, q] = tt * b1 - b2 + coeffs[0, a, c]
+
+
+@njit(cache=True, error_model="numpy")
+def _run_group(
+    g, k0, k1,
+    A, B, C, Qm, gains, whitener, log_norm,
+    schedules, schedule_index, w, v, noise_index, R, beta, K_true,
+    floor, threshold, transition, use_transition, divergence_bound,
+    x_state, x_hat_state, u_state, belief_state, P_state, state_int,
+    J_total, E_pi, E_K, switch_times, switch_from, switch_to, delays, dare_stats,
+    record, tr_state, tr_input, tr_estimate, tr_belief, tr_loglik, tr_gain,
+    use_table, table_K, table_index, iu, ju,
+):  # fmt: skip
+    """Advance the trajectories g·L … g·L + L − 1 (padded past N) through steps k0 ≤ k < k1."""
+    Lq = LANES
+    N = beta.shape[0]
+    M = A.shape[0]
+    n = A.shape[1]
+    m = B.shape[2]
+    p = C.shape[1]
+    Tc = gains.shape[0]
+    max_sw = switch_times.shape[1]
+    nu = iu.shape[0]
+    tl = np.empty(Lq, dtype=np.int64)
+    for q in range(Lq):
+        t = g * Lq + q
+        tl[q] = t if t < N else N - 1
+    sidx = np.empty(Lq, dtype=np.int64)
+    zidx = np.empty(Lq, dtype=np.int64)
+    ti = np.empty(Lq, dtype=np.int64)
+    b_t = np.empty(Lq)
+    x = np.empty((n, Lq))
+    x_hat = np.empty((M, n, Lq))
+    u = np.empty((m, Lq))
+    belief = np.empty((M, Lq))
+    P = np.empty((n, n, Lq))
+    Rl = np.empty((m, m, Lq))
+    J = np.empty(Lq)
+    epi = np.empty(Lq)
+    ek = np.empty(Lq)
+    prev_mode = np.empty(Lq, dtype=np.int64)
+    nsw = np.empty(Lq, dtype=np.int64)
+    detected = np.empty(Lq, dtype=np.bool_)
+    seg_start = np.empty(Lq, dtype=np.int64)
+    div = np.empty(Lq, dtype=np.int64)
+    have_warm = np.empty(Lq, dtype=np.bool_)
+    for q in range(Lq):
+        t = tl[q]
+        sidx[q] = schedule_index[t]
+        zidx[q] = noise_index[t]
+        ti[q] = table_index[t]
+        b_t[q] = beta[t]
+        for a in range(n):
+            x[a, q] = x_state[t, a]
+            for j in range(n):
+                P[a, j, q] = P_state[t, a, j]
+            for i in range(M):
+                x_hat[i, a, q] = x_hat_state[t, i, a]
+        for a in range(m):
+            u[a, q] = u_state[t, a]
+            for b in range(m):
+                Rl[a, b, q] = R[t, a, b]
+        for i in range(M):
+            belief[i, q] = belief_state[t, i]
+        J[q] = J_total[t]
+        epi[q] = E_pi[t]
+        ek[q] = E_K[t]
+        prev_mode[q] = state_int[t, PREV_MODE]
+        nsw[q] = state_int[t, N_SWITCHES]
+        detected[q] = state_int[t, DETECTED] != 0
+        seg_start[q] = state_int[t, SEGMENT_START]
+        div[q] = state_int[t, DIVERGED_AT]
+        have_warm[q] = state_int[t, HAVE_WARM] != 0
+    newton_total = np.zeros(Lq, dtype=np.int64)
+    sda_total = np.zeros(Lq, dtype=np.int64)
+    mode = np.empty(Lq, dtype=np.int64)
+    y = np.empty((p, Lq))
+    r = np.empty((p, Lq))
+    x_pred = np.empty((n, Lq))
+    s2 = np.empty(Lq)
+    acc = np.empty(Lq)
+    qq = np.empty(Lq)
+    loglik = np.empty((M, Lq))
+    logw = np.empty((M, Lq))
+    prior = np.empty((M, Lq))
+    A_bar = np.empty((n, n, Lq))
+    B_bar = np.empty((n, m, Lq))
+    Q_bar = np.empty((n, n, Lq))
+    K = np.empty((m, n, Lq))
+    est = np.empty((n, Lq))
+    iters = np.empty(Lq, dtype=np.int64)
+    wmm = np.empty((m, m, Lq))
+    wmn = np.empty((m, n, Lq))
+    BtP = np.empty((m, n, Lq))
+    ws = np.empty((8, Lq))
+    piv = np.empty(Lq, dtype=np.int64)
+    ok = np.empty(Lq, dtype=np.bool_)
+    sc = (
+        np.empty((n, n, Lq)), np.empty((m, n, Lq)), np.empty((n, n, Lq)), np.empty((n, n, Lq)),
+        np.empty((nu, nu, Lq)), np.empty((nu, 1, Lq)), np.empty((m, m, Lq)), np.empty((m, n, Lq)),
+        np.empty((m, n, Lq)), np.zeros((n, n, Lq)), np.empty((8, Lq)), np.empty(Lq, dtype=np.int64),
+        np.empty(Lq, dtype=np.bool_), np.empty(Lq, dtype=np.bool_), np.empty(Lq, dtype=np.bool_),
+        np.empty(Lq, dtype=np.bool_), np.empty(Lq), np.empty(Lq, dtype=np.bool_),
+    )  # fmt: skip
+    # scalar scratch for the doubling fallback
+    sa = np.empty((n, n))
+    sb = np.empty((n, m))
+    sq = np.empty((n, n))
+    sr = np.empty((m, m))
+    sp = np.empty((n, n))
+    sscr = np.empty((n, n))
+    sK = np.empty((m, n))
+    sAcl = np.empty((n, n))
+    sS = np.empty((n, n))
+    sstein = np.empty((nu, nu))
+    srhs = np.empty((nu, 1))
+    swmm = np.empty((m, m))
+    swmn = np.empty((m, n))
+    sBtP = np.empty((m, n))
+    schol = np.zeros((n, n))
+    for k in range(k0, k1):
+        kb = k - k0
+        for q in range(Lq):
+            mode[q] = schedules[sidx[q], kb]
+        for q in range(Lq):
+            if div[q] < 0:
+                nx = 0.0
+                for i in range(n):
+                    nx += x[i, q] * x[i, q]
+                if not math.sqrt(nx) <= divergence_bound:
+                    div[q] = k
+                    for i in range(n):
+                        x[i, q] = 0.0
+                    for i in range(M):
+                        for j in range(n):
+                            x_hat[i, j, q] = 0.0
+                    for a in range(m):
+                        u[a, q] = 0.0
+        # y_k = C_θ x_k + v_k
+        for a in range(p):
+            for q in range(Lq):
+                y[a, q] = v[zidx[q], kb, a]
+            for j in range(n):
+                for q in range(Lq):
+                    y[a, q] += C[mode[q], a, j] * x[j, q]
+        kg = k if k < Tc else Tc - 1
+        for i in range(M):
+            for a in range(n):
+                for q in range(Lq):
+                    x_pred[a, q] = 0.0
+                    s2[q] = 0.0
+                for j in range(n):
+                    c = A[i, a, j]
+                    for q in range(Lq):
+                        x_pred[a, q] += c * x_hat[i, j, q]
+                for j in range(m):
+                    c = B[i, a, j]
+                    for q in range(Lq):
+                        s2[q] += c * u[j, q]
+                for q in range(Lq):
+                    x_pred[a, q] = x_pred[a, q] + s2[q]
+            for a in range(p):
+                for q in range(Lq):
+                    acc[q] = 0.0
+                for j in range(n):
+                    c = C[i, a, j]
+                    for q in range(Lq):
+                        acc[q] += c * x_pred[j, q]
+                for q in range(Lq):
+                    r[a, q] = y[a, q] - acc[q]
+            for a in range(n):
+                for q in range(Lq):
+                    acc[q] = 0.0
+                for j in range(p):
+                    c = gains[kg, i, a, j]
+                    for q in range(Lq):
+                        acc[q] += c * r[j, q]
+                for q in range(Lq):
+                    x_hat[i, a, q] = x_pred[a, q] + acc[q]
+            for q in range(Lq):
+                qq[q] = 0.0
+            for a in range(p):
+                for q in range(Lq):
+                    acc[q] = 0.0
+                for j in range(p):
+                    c = whitener[i, a, j]
+                    for q in range(Lq):
+                        acc[q] += c * r[j, q]
+                for q in range(Lq):
+                    qq[q] += acc[q] * acc[q]
+            for q in range(Lq):
+                loglik[i, q] = log_norm[i] - 0.5 * qq[q]
+        # tempered, floored update in log space (optionally after an IMM prediction)
+        for i in range(M):
+            if use_transition:
+                for q in range(Lq):
+                    acc[q] = 0.0
+                for j in range(M):
+                    c = transition[j, i]
+                    for q in range(Lq):
+                        acc[q] += belief[j, q] * c
+                for q in range(Lq):
+                    prior[i, q] = acc[q]
+            else:
+                for q in range(Lq):
+                    prior[i, q] = belief[i, q]
+        for q in range(Lq):
+            acc[q] = -np.inf
+        for i in range(M):
+            for q in range(Lq):
+                val = np.log(max(prior[i, q], floor)) + b_t[q] * loglik[i, q]
+                logw[i, q] = val
+                acc[q] = val if val > acc[q] else acc[q]
+        for q in range(Lq):
+            qq[q] = 0.0
+        for i in range(M):
+            for q in range(Lq):
+                e = np.exp(logw[i, q] - acc[q])
+                belief[i, q] = e
+                qq[q] += e
+        for q in range(Lq):
+            s2[q] = 0.0
+        for i in range(M):
+            for q in range(Lq):
+                bq = max(belief[i, q] / qq[q], floor)
+                belief[i, q] = bq
+                s2[q] += bq
+        for i in range(M):
+            for q in range(Lq):
+                belief[i, q] /= s2[q]
+        if use_table:
+            _table_gain_lanes(table_K, ti, belief, K)
+        else:
+            # belief-averaged model (Ā, B̄, Q̄), DARE warm-started from P_{k-1}, gain K(π)
+            for a in range(n):
+                for j in range(n):
+                    for q in range(Lq):
+                        A_bar[a, j, q] = 0.0
+                        Q_bar[a, j, q] = 0.0
+                    for i in range(M):
+                        ca = A[i, a, j]
+                        cq = Qm[i, a, j]
+                        for q in range(Lq):
+                            A_bar[a, j, q] += belief[i, q] * ca
+                            Q_bar[a, j, q] += belief[i, q] * cq
+                for j in range(m):
+                    for q in range(Lq):
+                        B_bar[a, j, q] = 0.0
+                    for i in range(M):
+                        cb = B[i, a, j]
+                        for q in range(Lq):
+                            B_bar[a, j, q] += belief[i, q] * cb
+            _dare_lanes(A_bar, B_bar, Q_bar, Rl, P, have_warm, iters, sc, iu, ju, sa, sb, sq, sr, sp, sscr,
+                        sK, sAcl, sS, sstein, srhs, swmm, swmn, sBtP, schol)  # fmt: skip
+            for q in range(Lq):
+                if iters[q] > 0:
+                    newton_total[q] += iters[q]
+                else:
+                    sda_total[q] += 1
+                have_warm[q] = True
+            _gain_lanes(A_bar, B_bar, Rl, P, K, wmm, wmn, BtP, ok, ws, piv)
+        for a in range(n):
+            for q in range(Lq):
+                est[a, q] = 0.0
+            for i in range(M):
+                for q in range(Lq):
+                    est[a, q] += belief[i, q] * x_hat[i, a, q]
+        for a in range(m):
+            for q in range(Lq):
+                acc[q] = 0.0
+            for j in range(n):
+                for q in range(Lq):
+                    acc[q] += K[a, j, q] * est[j, q]
+            for q in range(Lq):
+                u[a, q] = -acc[q]
+        # record ‖x_k‖², the belief error, ‖K − K_true(θ_k)‖_F and detection delays
+        for q in range(Lq):
+            acc[q] = 0.0
+        for i in range(n):
+            for q in range(Lq):
+                acc[q] += x[i, q] * x[i, q]
+        for q in range(Lq):
+            if div[q] < 0:
+                J[q] += acc[q]
+        if M == 2:
+            for q in range(Lq):
+                epi[q] += abs(belief[0, q] - (1.0 if mode[q] == 0 else 0.0))
+        else:
+            for q in range(Lq):
+                acc[q] = 0.0
+            for i in range(M):
+                for q in range(Lq):
+                    acc[q] += abs(belief[i, q] - (1.0 if mode[q] == i else 0.0))
+            for q in range(Lq):
+                epi[q] += 0.5 * acc[q]
+        for q in range(Lq):
+            acc[q] = 0.0
+        for a in range(m):
+            for j in range(n):
+                for q in range(Lq):
+                    d = K[a, j, q] - K_true[tl[q], mode[q], a, j]
+                    acc[q] += d * d
+        for q in range(Lq):
+            ek[q] += math.sqrt(acc[q])
+        for q in range(Lq):
+            t = tl[q]
+            mq = mode[q]
+            if prev_mode[q] >= 0 and mq != prev_mode[q]:
+                if nsw[q] < max_sw and t == g * Lq + q:
+                    switch_times[t, nsw[q]] = k
+                    switch_from[t, nsw[q]] = prev_mode[q]
+                    switch_to[t, nsw[q]] = mq
+                nsw[q] += 1
+                detected[q] = False
+                seg_start[q] = k
+            prev_mode[q] = mq
+            if not detected[q] and belief[mq, q] >= threshold:
+                if nsw[q] - 1 < max_sw and t == g * Lq + q:
+                    delays[t, nsw[q] - 1] = k - seg_start[q]
+                detected[q] = True
+            if record and t == g * Lq + q:
+                for a in range(n):
+                    tr_state[t, k, a] = x[a, q]
+                    tr_estimate[t, k, a] = est[a, q]
+                for a in range(m):
+                    tr_input[t, k, a] = u[a, q]
+                    for j in range(n):
+                        tr_gain[t, k, a, j] = K[a, j, q]
+                for i in range(M):
+                    tr_belief[t, k, i] = belief[i, q]
+                    tr_loglik[t, k, i] = loglik[i, q]
+        # x_{k+1} = A_θ x_k + B_θ u_k + w_k
+        for a in range(n):
+            for q in range(Lq):
+                x_pred[a, q] = w[zidx[q], kb, a]
+            for j in range(n):
+                for q in range(Lq):
+                    x_pred[a, q] += A[mode[q], a, j] * x[j, q]
+            for j in range(m):
+                for q in range(Lq):
+                    x_pred[a, q] += B[mode[q], a, j] * u[j, q]
+        for a in range(n):
+            for q in range(Lq):
+                x[a, q] = x_pred[a, q]
+    for q in range(Lq):
+        t = g * Lq + q
+        if t >= N:
+            continue
+        for a in range(n):
+            x_state[t, a] = x[a, q]
+            for j in range(n):
+                P_state[t, a, j] = P[a, j, q]
+            for i in range(M):
+                x_hat_state[t, i, a] = x_hat[i, a, q]
+        for a in range(m):
+            u_state[t, a] = u[a, q]
+        for i in range(M):
+            belief_state[t, i] = belief[i, q]
+        J_total[t] = J[q]
+        E_pi[t] = epi[q]
+        E_K[t] = ek[q]
+        state_int[t, PREV_MODE] = prev_mode[q]
+        state_int[t, N_SWITCHES] = nsw[q]
+        state_int[t, DETECTED] = 1 if detected[q] else 0
+        state_int[t, SEGMENT_START] = seg_start[q]
+        state_int[t, DIVERGED_AT] = div[q]
+        state_int[t, HAVE_WARM] = 1 if have_warm[q] else 0
+        dare_stats[t, 0] += newton_total[q]
+        dare_stats[t, 1] += sda_total[q]
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def run_block_lanes(
+    k0, k1,
+    A, B, C, Qm, gains, whitener, log_norm,
+    schedules, schedule_index, w, v, noise_index, R, beta, K_true,
+    floor, threshold, transition, use_transition, divergence_bound,
+    x_state, x_hat_state, u_state, belief_state, P_state, state_int,
+    J_total, E_pi, E_K, switch_times, switch_from, switch_to, delays, dare_stats,
+    record, tr_state, tr_input, tr_estimate, tr_belief, tr_loglik, tr_gain,
+    use_table, table_K, table_index,
+):  # fmt: skip
+    """Drop-in for :func:`dcgame.kernel.run_block`: the same arguments, state and results.
+
+    Trajectories are advanced in groups of :data:`LANES` (one group per parallel iteration),
+    each lane performing exactly the operations of the scalar kernel.
+    """
+    N = beta.shape[0]
+    n = A.shape[1]
+    nu = n * (n + 1) // 2
+    iu = np.empty(nu, dtype=np.int64)
+    ju = np.empty(nu, dtype=np.int64)
+    e = 0
+    for i in range(n):
+        for j in range(i, n):
+            iu[e] = i
+            ju[e] = j
+            e += 1
+    groups = (N + LANES - 1) // LANES
+    for g in prange(groups):
+        _run_group(
+            g, k0, k1, A, B, C, Qm, gains, whitener, log_norm,
+            schedules, schedule_index, w, v, noise_index, R, beta, K_true,
+            floor, threshold, transition, use_transition, divergence_bound,
+            x_state, x_hat_state, u_state, belief_state, P_state, state_int,
+            J_total, E_pi, E_K, switch_times, switch_from, switch_to, delays, dare_stats,
+            record, tr_state, tr_input, tr_estimate, tr_belief, tr_loglik, tr_gain,
+            use_table, table_K, table_index, iu, ju,
+        )  # fmt: skip
