@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 from numba import njit, prange
 
@@ -52,68 +53,282 @@ __all__ = ["LANES", "run_block_lanes"]
 LANES = 8  # doubles per AVX-512 register
 
 
+# --- 8-lane tuples -------------------------------------------------------------------------------
+# Lane vectors held as tuples of LANES scalars: all lanes are loaded before any is stored, so
+# LLVM's SLP vectoriser can pack each elementwise operation into one SIMD instruction without
+# having to prove that arrays do not alias. Elementwise IEEE operations only (no reassociation),
+# so every lane computes exactly what the scalar kernel computes.
+
+
+@njit(cache=True, error_model="numpy")
+def _ld(a, i, j):
+    """Lanes a[i, j, :] as a tuple."""
+    return (a[i, j, 0], a[i, j, 1], a[i, j, 2], a[i, j, 3], a[i, j, 4], a[i, j, 5], a[i, j, 6], a[i, j, 7])
+
+
+@njit(cache=True, error_model="numpy")
+def _st(a, i, j, v):
+    """Store the lane tuple v into a[i, j, :]."""
+    a[i, j, 0] = v[0]
+    a[i, j, 1] = v[1]
+    a[i, j, 2] = v[2]
+    a[i, j, 3] = v[3]
+    a[i, j, 4] = v[4]
+    a[i, j, 5] = v[5]
+    a[i, j, 6] = v[6]
+    a[i, j, 7] = v[7]
+
+
+@njit(cache=True, error_model="numpy")
+def _vabs(x):
+    return (abs(x[0]), abs(x[1]), abs(x[2]), abs(x[3]), abs(x[4]), abs(x[5]), abs(x[6]), abs(x[7]))
+
+
+@njit(cache=True, error_model="numpy")
+def _vmul(x, y):
+    return (
+        x[0] * y[0],
+        x[1] * y[1],
+        x[2] * y[2],
+        x[3] * y[3],
+        x[4] * y[4],
+        x[5] * y[5],
+        x[6] * y[6],
+        x[7] * y[7],
+    )
+
+
+@njit(cache=True, error_model="numpy")
+def _vdiv(x, y):
+    return (
+        x[0] / y[0],
+        x[1] / y[1],
+        x[2] / y[2],
+        x[3] / y[3],
+        x[4] / y[4],
+        x[5] / y[5],
+        x[6] / y[6],
+        x[7] / y[7],
+    )
+
+
+@njit(cache=True, error_model="numpy")
+def _vrecip(x):
+    return (1.0 / x[0], 1.0 / x[1], 1.0 / x[2], 1.0 / x[3], 1.0 / x[4], 1.0 / x[5], 1.0 / x[6], 1.0 / x[7])
+
+
+@njit(cache=True, error_model="numpy")
+def _vsubmul(s, x, y):
+    """s − x·y per lane (multiply, then subtract: no fused multiply-add)."""
+    return (
+        s[0] - x[0] * y[0],
+        s[1] - x[1] * y[1],
+        s[2] - x[2] * y[2],
+        s[3] - x[3] * y[3],
+        s[4] - x[4] * y[4],
+        s[5] - x[5] * y[5],
+        s[6] - x[6] * y[6],
+        s[7] - x[7] * y[7],
+    )
+
+
+@njit(cache=True, error_model="numpy")
+def _velim(o, f, p):
+    """o − f·p where f ≠ 0, else o, per lane (the scalar kernel's skip of zero multipliers)."""
+    return (
+        o[0] - f[0] * p[0] if f[0] != 0.0 else o[0],
+        o[1] - f[1] * p[1] if f[1] != 0.0 else o[1],
+        o[2] - f[2] * p[2] if f[2] != 0.0 else o[2],
+        o[3] - f[3] * p[3] if f[3] != 0.0 else o[3],
+        o[4] - f[4] * p[4] if f[4] != 0.0 else o[4],
+        o[5] - f[5] * p[5] if f[5] != 0.0 else o[5],
+        o[6] - f[6] * p[6] if f[6] != 0.0 else o[6],
+        o[7] - f[7] * p[7] if f[7] != 0.0 else o[7],
+    )
+
+
+@njit(cache=True, error_model="numpy")
+def _vgt(x, y):
+    return (
+        x[0] > y[0],
+        x[1] > y[1],
+        x[2] > y[2],
+        x[3] > y[3],
+        x[4] > y[4],
+        x[5] > y[5],
+        x[6] > y[6],
+        x[7] > y[7],
+    )
+
+
+@njit(cache=True, error_model="numpy")
+def _vsel(m, x, y):
+    """x where m, else y, per lane."""
+    return (
+        x[0] if m[0] else y[0],
+        x[1] if m[1] else y[1],
+        x[2] if m[2] else y[2],
+        x[3] if m[3] else y[3],
+        x[4] if m[4] else y[4],
+        x[5] if m[5] else y[5],
+        x[6] if m[6] else y[6],
+        x[7] if m[7] else y[7],
+    )
+
+
+@njit(cache=True, error_model="numpy")
+def _vseli(m, r, y):
+    """r where m, else y, per lane (integers)."""
+    return (
+        r if m[0] else y[0],
+        r if m[1] else y[1],
+        r if m[2] else y[2],
+        r if m[3] else y[3],
+        r if m[4] else y[4],
+        r if m[5] else y[5],
+        r if m[6] else y[6],
+        r if m[7] else y[7],
+    )
+
+
+@njit(cache=True, error_model="numpy")
+def _veqi(x, r):
+    return (x[0] == r, x[1] == r, x[2] == r, x[3] == r, x[4] == r, x[5] == r, x[6] == r, x[7] == r)
+
+
+@njit(cache=True, error_model="numpy")
+def _vfilli(r):
+    return (r, r, r, r, r, r, r, r)
+
+
+@njit(cache=True, error_model="numpy")
+def _vfill(r):
+    return (r, r, r, r, r, r, r, r)
+
+
+@njit(cache=True, error_model="numpy")
+def _vaddmul(s, x, y):
+    """s + x·y per lane (multiply, then add)."""
+    return (
+        s[0] + x[0] * y[0],
+        s[1] + x[1] * y[1],
+        s[2] + x[2] * y[2],
+        s[3] + x[3] * y[3],
+        s[4] + x[4] * y[4],
+        s[5] + x[5] * y[5],
+        s[6] + x[6] * y[6],
+        s[7] + x[7] * y[7],
+    )
+
+
+@njit(cache=True, error_model="numpy")
+def _vaddc(x, c):
+    return (x[0] + c, x[1] + c, x[2] + c, x[3] + c, x[4] + c, x[5] + c, x[6] + c, x[7] + c)
+
+
+@njit(cache=True, error_model="numpy")
+def _vnegprod(x, y):
+    """−(x·y) per lane."""
+    return (
+        -(x[0] * y[0]),
+        -(x[1] * y[1]),
+        -(x[2] * y[2]),
+        -(x[3] * y[3]),
+        -(x[4] * y[4]),
+        -(x[5] * y[5]),
+        -(x[6] * y[6]),
+        -(x[7] * y[7]),
+    )
+
+
+@njit(cache=True, error_model="numpy")
+def _vnegprod2(x1, y1, x2, y2):
+    """−(x1·y1 + x2·y2) per lane."""
+    return (
+        -(x1[0] * y1[0] + x2[0] * y2[0]),
+        -(x1[1] * y1[1] + x2[1] * y2[1]),
+        -(x1[2] * y1[2] + x2[2] * y2[2]),
+        -(x1[3] * y1[3] + x2[3] * y2[3]),
+        -(x1[4] * y1[4] + x2[4] * y2[4]),
+        -(x1[5] * y1[5] + x2[5] * y2[5]),
+        -(x1[6] * y1[6] + x2[6] * y2[6]),
+        -(x1[7] * y1[7] + x2[7] * y2[7]),
+    )
+
+
+@njit(cache=True, error_model="numpy")
+def _vaddwsq(s, w, d):
+    """s + (w·d)·d per lane."""
+    return (
+        s[0] + w * d[0] * d[0],
+        s[1] + w * d[1] * d[1],
+        s[2] + w * d[2] * d[2],
+        s[3] + w * d[3] * d[3],
+        s[4] + w * d[4] * d[4],
+        s[5] + w * d[5] * d[5],
+        s[6] + w * d[6] * d[6],
+        s[7] + w * d[7] * d[7],
+    )
+
+
+@njit(cache=True, error_model="numpy")
+def _vsub(x, y):
+    return (
+        x[0] - y[0],
+        x[1] - y[1],
+        x[2] - y[2],
+        x[3] - y[3],
+        x[4] - y[4],
+        x[5] - y[5],
+        x[6] - y[6],
+        x[7] - y[7],
+    )
+
+
 @njit(cache=True, error_model="numpy")
 def _lu_solve_lanes(a, b, n, nrhs, ok, ws, piv):
     """Solve a x = b per lane in place (a (n, n, L), b (n, nrhs, L)); ok[l] cleared if singular.
 
     The same partial pivoting and operation order as :func:`dcgame.kernel._lu_solve`, made
-    branch-free across lanes. ``ws`` (≥ 3, L) and ``piv`` (L,) are scratch.
+    branch-free across lanes (each lane swaps its own rows). ``ws``, ``piv`` are unused scratch
+    kept for a stable signature.
     """
-    big = ws[0]
-    inv = ws[1]
-    f = ws[2]
     for col in range(n):
-        for q in range(LANES):
-            big[q] = abs(a[col, col, q])
-            piv[q] = col
+        big = _vabs(_ld(a, col, col))
+        pv = _vfilli(col)
         for r in range(col + 1, n):
-            for q in range(LANES):
-                v = abs(a[r, col, q])
-                gt = v > big[q]
-                big[q] = v if gt else big[q]
-                piv[q] = r if gt else piv[q]
+            v = _vabs(_ld(a, r, col))
+            gt = _vgt(v, big)
+            big = _vsel(gt, v, big)
+            pv = _vseli(gt, r, pv)
         for q in range(LANES):
             bq = big[q]
             ok[q] = ok[q] and not (bq == 0.0 or not np.isfinite(bq))
         for r in range(col + 1, n):
+            s = _veqi(pv, r)
             for c in range(n):
-                for q in range(LANES):
-                    s = piv[q] == r
-                    x = a[r, c, q]
-                    y = a[col, c, q]
-                    a[r, c, q] = y if s else x
-                    a[col, c, q] = x if s else y
+                x = _ld(a, r, c)
+                y = _ld(a, col, c)
+                _st(a, r, c, _vsel(s, y, x))
+                _st(a, col, c, _vsel(s, x, y))
             for c in range(nrhs):
-                for q in range(LANES):
-                    s = piv[q] == r
-                    x = b[r, c, q]
-                    y = b[col, c, q]
-                    b[r, c, q] = y if s else x
-                    b[col, c, q] = x if s else y
-        for q in range(LANES):
-            inv[q] = 1.0 / a[col, col, q]
+                x = _ld(b, r, c)
+                y = _ld(b, col, c)
+                _st(b, r, c, _vsel(s, y, x))
+                _st(b, col, c, _vsel(s, x, y))
+        inv = _vrecip(_ld(a, col, col))
         for r in range(col + 1, n):
-            for q in range(LANES):
-                f[q] = a[r, col, q] * inv[q]
+            f = _vmul(_ld(a, r, col), inv)
             for c in range(col + 1, n):
-                for q in range(LANES):
-                    fq = f[q]
-                    old = a[r, c, q]
-                    new = old - fq * a[col, c, q]
-                    a[r, c, q] = new if fq != 0.0 else old
+                _st(a, r, c, _velim(_ld(a, r, c), f, _ld(a, col, c)))
             for c in range(nrhs):
-                for q in range(LANES):
-                    fq = f[q]
-                    old = b[r, c, q]
-                    new = old - fq * b[col, c, q]
-                    b[r, c, q] = new if fq != 0.0 else old
+                _st(b, r, c, _velim(_ld(b, r, c), f, _ld(b, col, c)))
     for c in range(nrhs):
         for r in range(n - 1, -1, -1):
+            s = _ld(b, r, c)
             for k in range(r + 1, n):
-                for q in range(LANES):
-                    b[r, c, q] = b[r, c, q] - a[r, k, q] * b[k, c, q]
-            for q in range(LANES):
-                b[r, c, q] = b[r, c, q] / a[r, r, q]
+                s = _vsubmul(s, _ld(a, r, k), _ld(b, k, c))
+            _st(b, r, c, _vdiv(s, _ld(a, r, r)))
 
 
 @njit(cache=True, error_model="numpy")
@@ -123,29 +338,25 @@ def _gain_lanes(A, B, R, P, K, wmm, wmn, BtP, ok, ws, piv):
     m = B.shape[1]
     for a in range(m):
         for j in range(n):
-            for q in range(LANES):
-                BtP[a, j, q] = 0.0
+            s = _vfill(0.0)
             for i in range(n):
-                for q in range(LANES):
-                    BtP[a, j, q] += B[i, a, q] * P[i, j, q]
+                s = _vaddmul(s, _ld(B, i, a), _ld(P, i, j))
+            _st(BtP, a, j, s)
     for a in range(m):
         for b in range(m):
-            for q in range(LANES):
-                wmm[a, b, q] = R[a, b, q]
+            s = _ld(R, a, b)
             for i in range(n):
-                for q in range(LANES):
-                    wmm[a, b, q] += BtP[a, i, q] * B[i, b, q]
+                s = _vaddmul(s, _ld(BtP, a, i), _ld(B, i, b))
+            _st(wmm, a, b, s)
         for j in range(n):
-            for q in range(LANES):
-                wmn[a, j, q] = 0.0
+            s = _vfill(0.0)
             for i in range(n):
-                for q in range(LANES):
-                    wmn[a, j, q] += BtP[a, i, q] * A[i, j, q]
+                s = _vaddmul(s, _ld(BtP, a, i), _ld(A, i, j))
+            _st(wmn, a, j, s)
     _lu_solve_lanes(wmm, wmn, m, n, ok, ws, piv)
     for a in range(m):
         for j in range(n):
-            for q in range(LANES):
-                K[a, j, q] = wmn[a, j, q]
+            _st(K, a, j, _ld(wmn, a, j))
 
 
 @njit(cache=True, error_model="numpy")
@@ -158,25 +369,21 @@ def _newton_lanes(A, B, Q, R, P, P_new, K, Acl, S, stein, rhs, iu, ju, wmm, wmn,
     _gain_lanes(A, B, R, P, K, wmm, wmn, BtP, ok, ws, piv)
     for i in range(n):
         for j in range(n):
-            for q in range(LANES):
-                Acl[i, j, q] = A[i, j, q]
+            s = _ld(A, i, j)
             for a in range(m):
-                for q in range(LANES):
-                    Acl[i, j, q] -= B[i, a, q] * K[a, j, q]
+                s = _vsubmul(s, _ld(B, i, a), _ld(K, a, j))
+            _st(Acl, i, j, s)
     # S = Q + KᵀRK
-    t = ws[3]
     for i in range(n):
         for j in range(n):
-            for q in range(LANES):
-                S[i, j, q] = Q[i, j, q]
+            s = _ld(Q, i, j)
             for a in range(m):
-                for q in range(LANES):
-                    t[q] = 0.0
+                t = _vfill(0.0)
                 for b in range(m):
-                    for q in range(LANES):
-                        t[q] += R[a, b, q] * K[b, j, q]
-                for q in range(LANES):
-                    S[i, j, q] += K[a, i, q] * t[q]
+                    t = _vaddmul(t, _ld(R, a, b), _ld(K, b, j))
+                s = _vaddmul(s, _ld(K, a, i), t)
+            _st(S, i, j, s)
+    # Stein equation on the upper triangle: X_ij − Σ_kl Acl_ki X_kl Acl_lj = S_ij.
     nu = iu.shape[0]
     for e in range(nu):
         i = iu[e]
@@ -185,37 +392,28 @@ def _newton_lanes(A, B, Q, R, P, P_new, K, Acl, S, stein, rhs, iu, ju, wmm, wmn,
             k = iu[f]
             l = ju[f]
             if k != l:
-                for q in range(LANES):
-                    c = Acl[k, i, q] * Acl[l, j, q]
-                    c += Acl[l, i, q] * Acl[k, j, q]
-                    stein[e, f, q] = -c
+                c = _vnegprod2(_ld(Acl, k, i), _ld(Acl, l, j), _ld(Acl, l, i), _ld(Acl, k, j))
             else:
-                for q in range(LANES):
-                    stein[e, f, q] = -(Acl[k, i, q] * Acl[l, j, q])
-        for q in range(LANES):
-            stein[e, e, q] += 1.0
-            rhs[e, 0, q] = S[i, j, q]
+                c = _vnegprod(_ld(Acl, k, i), _ld(Acl, l, j))
+            _st(stein, e, f, c if f != e else _vaddc(c, 1.0))
+        _st(rhs, e, 0, _ld(S, i, j))
     # The scalar kernel stops at a singular gain; here the lane continues on garbage and is failed.
     gain_ok = ws[4]
     for q in range(LANES):
         gain_ok[q] = 1.0 if ok[q] else 0.0
     _lu_solve_lanes(stein, rhs, nu, 1, ok, ws, piv)
-    ch = ws[5]
-    nm = ws[6]
-    for q in range(LANES):
-        ch[q] = 0.0
-        nm[q] = 0.0
+    ch = _vfill(0.0)
+    nm = _vfill(0.0)
     for e in range(nu):
         i = iu[e]
         j = ju[e]
         weight = 1.0 if i == j else 2.0
-        for q in range(LANES):
-            x = rhs[e, 0, q]
-            P_new[i, j, q] = x
-            P_new[j, i, q] = x
-            d = x - P[i, j, q]
-            ch[q] += weight * d * d
-            nm[q] += weight * x * x
+        x = _ld(rhs, e, 0)
+        _st(P_new, i, j, x)
+        _st(P_new, j, i, x)
+        d = _vsub(x, _ld(P, i, j))
+        ch = _vaddwsq(ch, weight, d)
+        nm = _vaddwsq(nm, weight, x)
     for q in range(LANES):
         good = ok[q] and gain_ok[q] != 0.0 and np.isfinite(nm[q])
         value = math.sqrt(ch[q] / nm[q]) if nm[q] > 0.0 else math.sqrt(ch[q])
@@ -714,7 +912,7 @@ def _run_group(
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
-def run_block_lanes(
+def _run_block_lanes(
     k0, k1,
     A, B, C, Qm, gains, whitener, log_norm,
     schedules, schedule_index, w, v, noise_index, R, beta, K_true,
@@ -724,11 +922,7 @@ def run_block_lanes(
     record, tr_state, tr_input, tr_estimate, tr_belief, tr_loglik, tr_gain,
     use_table, table_K, table_index,
 ):  # fmt: skip
-    """Drop-in for :func:`dcgame.kernel.run_block`: the same arguments, state and results.
-
-    Trajectories are advanced in groups of :data:`LANES` (one group per parallel iteration),
-    each lane performing exactly the operations of the scalar kernel.
-    """
+    """The compiled body of :func:`run_block_lanes`: one group of LANES per parallel iteration."""
     N = beta.shape[0]
     n = A.shape[1]
     nu = n * (n + 1) // 2
@@ -751,3 +945,20 @@ def run_block_lanes(
             record, tr_state, tr_input, tr_estimate, tr_belief, tr_loglik, tr_gain,
             use_table, table_K, table_index, iu, ju,
         )  # fmt: skip
+
+
+def run_block_lanes(*args) -> None:
+    """Drop-in for :func:`dcgame.kernel.run_block`: the same arguments, state and results.
+
+    Trajectories are advanced in groups of :data:`LANES` (one group per parallel iteration),
+    each lane performing exactly the operations of the scalar kernel. Numba leaves LLVM's SLP
+    vectoriser off by default; it is switched on while this kernel is compiled (the first call
+    in a process without a cached build), which is what packs the lane tuples into SIMD
+    instructions. Without reassociation or contraction it cannot change a result.
+    """
+    previous = numba.config.SLP_VECTORIZE
+    numba.config.SLP_VECTORIZE = 1
+    try:
+        _run_block_lanes(*args)
+    finally:
+        numba.config.SLP_VECTORIZE = previous
