@@ -286,6 +286,99 @@ def _vsub(x, y):
 
 
 @njit(cache=True, error_model="numpy")
+def _ld1(a, i):
+    """Lanes a[i, :] of a 2-d lane array as a tuple."""
+    return (a[i, 0], a[i, 1], a[i, 2], a[i, 3], a[i, 4], a[i, 5], a[i, 6], a[i, 7])
+
+
+@njit(cache=True, error_model="numpy")
+def _st1(a, i, v):
+    """Store the lane tuple v into a[i, :]."""
+    a[i, 0] = v[0]
+    a[i, 1] = v[1]
+    a[i, 2] = v[2]
+    a[i, 3] = v[3]
+    a[i, 4] = v[4]
+    a[i, 5] = v[5]
+    a[i, 6] = v[6]
+    a[i, 7] = v[7]
+
+
+@njit(cache=True, error_model="numpy")
+def _vadd(x, y):
+    return (
+        x[0] + y[0],
+        x[1] + y[1],
+        x[2] + y[2],
+        x[3] + y[3],
+        x[4] + y[4],
+        x[5] + y[5],
+        x[6] + y[6],
+        x[7] + y[7],
+    )
+
+
+@njit(cache=True, error_model="numpy")
+def _vaddcm(s, c, x):
+    """s + c·x per lane, c a scalar."""
+    return (
+        s[0] + c * x[0],
+        s[1] + c * x[1],
+        s[2] + c * x[2],
+        s[3] + c * x[3],
+        s[4] + c * x[4],
+        s[5] + c * x[5],
+        s[6] + c * x[6],
+        s[7] + c * x[7],
+    )
+
+
+@njit(cache=True, error_model="numpy")
+def _vcsubhalf(c, x):
+    """c − 0.5·x per lane, c a scalar."""
+    return (
+        c - 0.5 * x[0],
+        c - 0.5 * x[1],
+        c - 0.5 * x[2],
+        c - 0.5 * x[3],
+        c - 0.5 * x[4],
+        c - 0.5 * x[5],
+        c - 0.5 * x[6],
+        c - 0.5 * x[7],
+    )
+
+
+@njit(cache=True, error_model="numpy")
+def _gather_row(w, z, kb, a):
+    """(w[z[l], kb, a])_l: a noise entry of each lane's own noise row."""
+    return (
+        w[z[0], kb, a],
+        w[z[1], kb, a],
+        w[z[2], kb, a],
+        w[z[3], kb, a],
+        w[z[4], kb, a],
+        w[z[5], kb, a],
+        w[z[6], kb, a],
+        w[z[7], kb, a],
+    )
+
+
+@njit(cache=True, error_model="numpy")
+def _vaddgm(s, C, mode, a, j, x):
+    """s + C[mode[l], a, j]·x[l] per lane: each lane's own mode matrix."""
+    return (
+        s[0] + C[mode[0], a, j] * x[0],
+        s[1] + C[mode[1], a, j] * x[1],
+        s[2] + C[mode[2], a, j] * x[2],
+        s[3] + C[mode[3], a, j] * x[3],
+        s[4] + C[mode[4], a, j] * x[4],
+        s[5] + C[mode[5], a, j] * x[5],
+        s[6] + C[mode[6], a, j] * x[6],
+        s[7] + C[mode[7], a, j] * x[7],
+    )
+
+
+@njit(cache=True, error_model="numpy")
 def _lu_solve_lanes(a, b, n, nrhs, ok, ws, piv):
     """Solve a x = b per lane in place (a (n, n, L), b (n, nrhs, L)); ok[l] cleared if singular.
 
@@ -301,10 +394,13 @@ def _lu_solve_lanes(a, b, n, nrhs, ok, ws, piv):
             gt = _vgt(v, big)
             big = _vsel(gt, v, big)
             pv = _vseli(gt, r, pv)
+        swap = False
         for q in range(LANES):
             bq = big[q]
             ok[q] = ok[q] and not (bq == 0.0 or not np.isfinite(bq))
-        for r in range(col + 1, n):
+            swap = swap or pv[q] != col
+        # Row swaps by selects, skipped when no lane pivots (a swap with itself is the identity).
+        for r in range(col + 1, n if swap else col + 1):
             s = _veqi(pv, r)
             for c in range(n):
                 x = _ld(a, r, c)
@@ -680,58 +776,38 @@ def _run_group(
                         u[a, q] = 0.0
         # y_k = C_θ x_k + v_k
         for a in range(p):
-            for q in range(Lq):
-                y[a, q] = v[zidx[q], kb, a]
+            sv = _gather_row(v, zidx, kb, a)
             for j in range(n):
-                for q in range(Lq):
-                    y[a, q] += C[mode[q], a, j] * x[j, q]
+                sv = _vaddgm(sv, C, mode, a, j, _ld1(x, j))
+            _st1(y, a, sv)
         kg = k if k < Tc else Tc - 1
+        # observer bank and log-likelihoods
         for i in range(M):
             for a in range(n):
-                for q in range(Lq):
-                    x_pred[a, q] = 0.0
-                    s2[q] = 0.0
+                sv = _vfill(0.0)
                 for j in range(n):
-                    c = A[i, a, j]
-                    for q in range(Lq):
-                        x_pred[a, q] += c * x_hat[i, j, q]
+                    sv = _vaddcm(sv, A[i, a, j], _ld(x_hat, i, j))
+                vu = _vfill(0.0)
                 for j in range(m):
-                    c = B[i, a, j]
-                    for q in range(Lq):
-                        s2[q] += c * u[j, q]
-                for q in range(Lq):
-                    x_pred[a, q] = x_pred[a, q] + s2[q]
+                    vu = _vaddcm(vu, B[i, a, j], _ld1(u, j))
+                _st1(x_pred, a, _vadd(sv, vu))
             for a in range(p):
-                for q in range(Lq):
-                    acc[q] = 0.0
+                sv = _vfill(0.0)
                 for j in range(n):
-                    c = C[i, a, j]
-                    for q in range(Lq):
-                        acc[q] += c * x_pred[j, q]
-                for q in range(Lq):
-                    r[a, q] = y[a, q] - acc[q]
+                    sv = _vaddcm(sv, C[i, a, j], _ld1(x_pred, j))
+                _st1(r, a, _vsub(_ld1(y, a), sv))
             for a in range(n):
-                for q in range(Lq):
-                    acc[q] = 0.0
+                sv = _vfill(0.0)
                 for j in range(p):
-                    c = gains[kg, i, a, j]
-                    for q in range(Lq):
-                        acc[q] += c * r[j, q]
-                for q in range(Lq):
-                    x_hat[i, a, q] = x_pred[a, q] + acc[q]
-            for q in range(Lq):
-                qq[q] = 0.0
+                    sv = _vaddcm(sv, gains[kg, i, a, j], _ld1(r, j))
+                _st(x_hat, i, a, _vadd(_ld1(x_pred, a), sv))
+            sq2 = _vfill(0.0)
             for a in range(p):
-                for q in range(Lq):
-                    acc[q] = 0.0
+                sv = _vfill(0.0)
                 for j in range(p):
-                    c = whitener[i, a, j]
-                    for q in range(Lq):
-                        acc[q] += c * r[j, q]
-                for q in range(Lq):
-                    qq[q] += acc[q] * acc[q]
-            for q in range(Lq):
-                loglik[i, q] = log_norm[i] - 0.5 * qq[q]
+                    sv = _vaddcm(sv, whitener[i, a, j], _ld1(r, j))
+                sq2 = _vaddmul(sq2, sv, sv)
+            _st1(loglik, i, _vcsubhalf(log_norm[i], sq2))
         # tempered, floored update in log space (optionally after an IMM prediction)
         for i in range(M):
             if use_transition:
@@ -776,22 +852,19 @@ def _run_group(
             # belief-averaged model (Ā, B̄, Q̄), DARE warm-started from P_{k-1}, gain K(π)
             for a in range(n):
                 for j in range(n):
-                    for q in range(Lq):
-                        A_bar[a, j, q] = 0.0
-                        Q_bar[a, j, q] = 0.0
+                    va = _vfill(0.0)
+                    vq = _vfill(0.0)
                     for i in range(M):
-                        ca = A[i, a, j]
-                        cq = Qm[i, a, j]
-                        for q in range(Lq):
-                            A_bar[a, j, q] += belief[i, q] * ca
-                            Q_bar[a, j, q] += belief[i, q] * cq
+                        bi = _ld1(belief, i)
+                        va = _vaddcm(va, A[i, a, j], bi)
+                        vq = _vaddcm(vq, Qm[i, a, j], bi)
+                    _st(A_bar, a, j, va)
+                    _st(Q_bar, a, j, vq)
                 for j in range(m):
-                    for q in range(Lq):
-                        B_bar[a, j, q] = 0.0
+                    vb = _vfill(0.0)
                     for i in range(M):
-                        cb = B[i, a, j]
-                        for q in range(Lq):
-                            B_bar[a, j, q] += belief[i, q] * cb
+                        vb = _vaddcm(vb, B[i, a, j], _ld1(belief, i))
+                    _st(B_bar, a, j, vb)
             _dare_lanes(A_bar, B_bar, Q_bar, Rl, P, have_warm, iters, sc, iu, ju, sa, sb, sq, sr, sp, sscr,
                         sK, sAcl, sS, sstein, srhs, swmm, swmn, sBtP, schol)  # fmt: skip
             for q in range(Lq):
@@ -873,17 +946,14 @@ def _run_group(
                     tr_loglik[t, k, i] = loglik[i, q]
         # x_{k+1} = A_θ x_k + B_θ u_k + w_k
         for a in range(n):
-            for q in range(Lq):
-                x_pred[a, q] = w[zidx[q], kb, a]
+            sv = _gather_row(w, zidx, kb, a)
             for j in range(n):
-                for q in range(Lq):
-                    x_pred[a, q] += A[mode[q], a, j] * x[j, q]
+                sv = _vaddgm(sv, A, mode, a, j, _ld1(x, j))
             for j in range(m):
-                for q in range(Lq):
-                    x_pred[a, q] += B[mode[q], a, j] * u[j, q]
+                sv = _vaddgm(sv, B, mode, a, j, _ld1(u, j))
+            _st1(x_pred, a, sv)
         for a in range(n):
-            for q in range(Lq):
-                x[a, q] = x_pred[a, q]
+            _st1(x, a, _ld1(x_pred, a))
     for q in range(Lq):
         t = g * Lq + q
         if t >= N:
