@@ -30,6 +30,7 @@ Division by zero inside a frozen or failed lane yields inf/NaN instead of an exc
 from __future__ import annotations
 
 import math
+import threading
 
 import numba
 import numpy as np
@@ -51,6 +52,7 @@ from .kernel import (
 __all__ = ["LANES", "run_block_lanes"]
 
 LANES = 8  # doubles per AVX-512 register
+_COMPILE_LOCK = threading.Lock()
 
 
 # --- 8-lane tuples -------------------------------------------------------------------------------
@@ -1022,13 +1024,17 @@ def run_block_lanes(*args) -> None:
 
     Trajectories are advanced in groups of :data:`LANES` (one group per parallel iteration),
     each lane performing exactly the operations of the scalar kernel. Numba leaves LLVM's SLP
-    vectoriser off by default; it is switched on while this kernel is compiled (the first call
-    in a process without a cached build), which is what packs the lane tuples into SIMD
-    instructions. Without reassociation or contraction it cannot change a result.
+    vectoriser off by default; it is switched on (process-wide, under a lock) only while this
+    kernel is first compiled or loaded from the cache, which is what packs the lane tuples into
+    SIMD instructions. Without reassociation or contraction it cannot change a result.
     """
-    previous = numba.config.SLP_VECTORIZE
-    numba.config.SLP_VECTORIZE = 1
-    try:
-        _run_block_lanes(*args)
-    finally:
-        numba.config.SLP_VECTORIZE = previous
+    if not _run_block_lanes.signatures:
+        with _COMPILE_LOCK:
+            previous = numba.config.SLP_VECTORIZE
+            numba.config.SLP_VECTORIZE = 1
+            try:
+                _run_block_lanes(*args)
+            finally:
+                numba.config.SLP_VECTORIZE = previous
+        return
+    _run_block_lanes(*args)
