@@ -3,9 +3,13 @@
 :func:`run_block_lanes` is a drop-in for :func:`dcgame.kernel.run_block` (same arguments, same
 state and accumulator arrays, same results). Trajectories are taken in groups of ``LANES``;
 inside a group every per-trajectory quantity carries a trailing lane axis (x[n, L], P[n, n, L],
-the Stein system [ν, ν, L], ...), so the innermost loops run over lanes, contiguously and without
-branches, and LLVM can vectorise them (no ``fastmath``: every lane performs exactly the IEEE
-operations, in exactly the order, of the scalar kernel).
+the Stein system [ν, ν, L], ...). The hot paths (LU solves, gain, Newton step, observer bank,
+averaged model, plant) load each lane vector as a tuple of L scalars before storing anything,
+so LLVM's SLP vectoriser packs every elementwise operation into one AVX-512 instruction without
+having to prove that arrays do not alias (a lane loop over arrays is not vectorised by numba:
+8 iterations are below LLVM's loop-vectoriser threshold once alias checks are needed). No
+``fastmath``: every lane performs exactly the IEEE operations, in exactly the order, of the
+scalar kernel, and the results are bit-identical to it.
 
 Exactness and grouping invariance
 ---------------------------------
