@@ -3,7 +3,7 @@
 Prints trajectory-steps per second (medians of ``--repeats``, repeats interleaved so that both
 kernels see the same machine load) of :func:`dcgame.kernel.run_block` and of
 :func:`dcgame.kernel_lanes.run_block_lanes`, both driven by the engine's own state setup
-(``simulate`` with the lanes kernel substituted for ``kernel.run_block``), on the paper's Part II
+(``simulate(kernel="scalar")`` and ``simulate(kernel="lanes")``), on the paper's Part II
 batch (T = 600), their ratio, the counted flops per step and the achieved GFlop/s. It checks that
 both kernels return the same numbers. With ``--compile-time`` it also times the lanes kernel's
 first compilation in a subprocess with an empty numba cache.
@@ -14,7 +14,6 @@ Run: ``python benchmarks/bench_lanes.py [--seeds 100] [--repeats 3] [--compile-t
 from __future__ import annotations
 
 import argparse
-import contextlib
 import os
 import statistics
 import subprocess
@@ -24,29 +23,16 @@ import time
 
 import numpy as np
 
-import dcgame.kernel as kernel_module
 from dcgame.engine import simulate
 from dcgame.gaintable import build_gain_table
 from dcgame.kernel import flops_per_step, numba_threads
-from dcgame.kernel_lanes import LANES, run_block_lanes
+from dcgame.kernel_lanes import LANES
 from dcgame.studies.paper import part2_sweep
 
-SCALAR = kernel_module.run_block
 
-
-@contextlib.contextmanager
-def kernel(fn):
-    """Run ``simulate`` with ``fn`` as the block kernel."""
-    kernel_module.run_block = fn
-    try:
-        yield
-    finally:
-        kernel_module.run_block = SCALAR
-
-
-def run(fn, model, batch, **kwargs):
-    with kernel(fn):
-        return simulate(model, batch, **kwargs)
+def run(name: str, model, batch, **kwargs):
+    """``simulate`` on the compiled path with the ``name`` block kernel ("scalar" or "lanes")."""
+    return simulate(model, batch, backend="numba", kernel=name, **kwargs)
 
 
 def compile_seconds() -> float:
@@ -54,13 +40,10 @@ def compile_seconds() -> float:
     code = (
         "import time\n"
         "from dcgame.engine import simulate\n"
-        "import dcgame.kernel as km\n"
-        "from dcgame.kernel_lanes import run_block_lanes\n"
         "from dcgame.studies.paper import part2_sweep\n"
         "s = part2_sweep(1); b = s.streaming_batch()[0]\n"
-        "simulate(s.model, b)\n"  # compiles the scalar kernel first, so only the lanes kernel is timed
-        "km.run_block = run_block_lanes\n"
-        "t = time.perf_counter(); simulate(s.model, b); print(time.perf_counter() - t)\n"
+        "simulate(s.model, b, kernel='scalar')\n"  # compiled first, so only the lanes kernel is timed
+        "t = time.perf_counter(); simulate(s.model, b, kernel='lanes'); print(time.perf_counter() - t)\n"
     )
     with tempfile.TemporaryDirectory() as cache:
         env = dict(os.environ, NUMBA_CACHE_DIR=cache)
@@ -85,8 +68,8 @@ def main() -> None:
     table = build_gain_table(model, batch.R)
     small = part2_sweep(1).streaming_batch()[0]
     t0 = time.perf_counter()
-    for fn in (SCALAR, run_block_lanes):  # JIT: load (or compile) both kernels before timing
-        run(fn, model, small)
+    for name in ("scalar", "lanes"):  # JIT: load (or compile) both kernels before timing
+        run(name, model, small)
     warm_up = time.perf_counter() - t0
 
     paths = {"exact": {}, "gain table": {"gain_table": table}}
@@ -94,9 +77,9 @@ def main() -> None:
     results = {}
     for _ in range(repeats):
         for path, kwargs in paths.items():
-            for name, fn in (("scalar", SCALAR), ("lanes", run_block_lanes)):
+            for name in ("scalar", "lanes"):
                 t = time.perf_counter()
-                results[path, name] = run(fn, model, batch, **kwargs)
+                results[path, name] = run(name, model, batch, **kwargs)
                 times[path, name].append(time.perf_counter() - t)
 
     n, m, p, M = model.n_states, model.n_inputs, model.n_outputs, model.n_modes

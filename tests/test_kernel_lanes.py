@@ -1,7 +1,7 @@
 """The SIMD lanes kernel against the scalar compiled kernel, through the engine's own state setup.
 
-Both kernels are driven by ``engine._simulate_compiled`` (the lanes kernel substituted for
-``kernel.run_block``), so they see identical state, accumulator and noise arrays.
+Both kernels are driven by ``engine._simulate_compiled`` (``simulate(kernel="scalar")`` and
+``simulate(kernel="lanes")``), so they see identical state, accumulator and noise arrays.
 """
 
 from __future__ import annotations
@@ -12,41 +12,44 @@ import numpy as np
 import pytest
 
 import dcgame.kernel as kernel_module
+import dcgame.kernel_lanes as lanes_module
 from dcgame.controller import weight_matrices
 from dcgame.detector import DetectorConfig
 from dcgame.engine import TrajectoryBatch, simulate
 from dcgame.gaintable import build_gain_table
-from dcgame.kernel_lanes import LANES, run_block_lanes
+from dcgame.kernel_lanes import LANES
 from dcgame.model import SwitchedLinearModel
 from dcgame.noise import noise_for_seeds
 from dcgame.schedules import FixedSchedule, PeriodicSchedule, SwitchTimesSchedule
 from dcgame.studies.paper import part1_sweep, part2_sweep
+from test_kernel import random_three_mode_model
 
 RTOL = 1e-12
 
 
 @contextlib.contextmanager
-def lanes_kernel():
-    """Make ``simulate`` run the lanes kernel; fails the test if the engine never called it."""
+def counting(module, name: str):
+    """Count calls of ``module.name``; fails the test if the engine never called it."""
     calls = []
+    original = getattr(module, name)
 
     def counted(*args):
         calls.append(1)
-        return run_block_lanes(*args)
+        return original(*args)
 
-    original = kernel_module.run_block
-    kernel_module.run_block = counted
+    setattr(module, name, counted)
     try:
         yield
     finally:
-        kernel_module.run_block = original
-    assert calls, "the engine did not call the lanes kernel"
+        setattr(module, name, original)
+    assert calls, f"the engine did not call {module.__name__}.{name}"
 
 
 def run_both(model, batch, **kwargs):
-    scalar = simulate(model, batch, backend="numba", **kwargs)
-    with lanes_kernel():
-        lanes = simulate(model, batch, backend="numba", **kwargs)
+    with counting(kernel_module, "run_block"):
+        scalar = simulate(model, batch, backend="numba", kernel="scalar", **kwargs)
+    with counting(lanes_module, "run_block_lanes"):
+        lanes = simulate(model, batch, backend="numba", kernel="lanes", **kwargs)
     return scalar, lanes
 
 
@@ -109,23 +112,10 @@ def test_traces_equal_scalar_kernel(part1):
 
 def test_blocks_of_seven_steps_equal_one_block(part2):
     model, batch = part2
-    with lanes_kernel():
-        one = simulate(model, batch, backend="numba")
-        split = simulate(model, batch, backend="numba", block_steps=7)
+    with counting(lanes_module, "run_block_lanes"):
+        one = simulate(model, batch, backend="numba", kernel="lanes")
+        split = simulate(model, batch, backend="numba", kernel="lanes", block_steps=7)
     assert_same(one, split, rtol=0)
-
-
-def random_three_mode_model(seed: int) -> SwitchedLinearModel:
-    """As in tests/test_kernel.py: n = 3, m = 2, p = 2, three modes."""
-    rng = np.random.default_rng(seed)
-    n, m, p, M = 3, 2, 2, 3
-    A = np.stack([0.3 * rng.standard_normal((n, n)) + np.diag(rng.uniform(0.7, 1.2, n)) for _ in range(M)])
-    return SwitchedLinearModel(
-        A=A, B=rng.standard_normal((M, n, m)), C=rng.standard_normal((M, p, n)),
-        W=0.02 * np.eye(n), V=0.05 * np.eye(p),
-        likelihood_cov=np.stack([0.1 * np.eye(p), 0.2 * np.eye(p), 0.15 * np.eye(p)]),
-        Q=np.stack([np.eye(n), 2 * np.eye(n), np.diag([1.0, 2.0, 3.0])]), x0=np.array([1.0, -0.5, 0.3]),
-    )  # fmt: skip
 
 
 @pytest.mark.parametrize("use_transition", [False, True])
@@ -181,11 +171,11 @@ def test_a_trajectory_does_not_depend_on_its_lane_mates(part2):
     # The same trajectories placed in other groups, lanes and neighbours give bit-identical numbers.
     model, streaming = part2
     batch = streaming.materialise(model)
-    with lanes_kernel():
-        whole = simulate(model, batch, backend="numba")
+    with counting(lanes_module, "run_block_lanes"):
+        whole = simulate(model, batch, backend="numba", kernel="lanes")
         rng = np.random.default_rng(7)
         for size in (5, 13, 29):
             rows = rng.permutation(batch.size)[:size]
-            part = simulate(model, subset(batch, rows), backend="numba")
+            part = simulate(model, subset(batch, rows), backend="numba", kernel="lanes")
             for name in ("J_total", "E_pi", "E_K", "delays", "switch_times", "dare_stats"):
                 np.testing.assert_array_equal(getattr(part, name), getattr(whole, name)[rows], err_msg=name)

@@ -294,6 +294,7 @@ def simulate(
     gain_table: GainTable | None = None,
     block_steps: int = 4096,
     progress: Callable[[int], None] | None = None,
+    kernel: str = "lanes",
 ) -> SimulationResult:
     """Simulate every trajectory of ``batch`` on ``model`` in lock-step.
 
@@ -327,6 +328,10 @@ def simulate(
         Compiled path: steps per time block (noise and schedules are produced per block).
     progress : callable, optional
         Called with the number of steps done after each block.
+    kernel : {"lanes", "scalar"}
+        Compiled path: ``lanes`` (:mod:`dcgame.kernel_lanes`, eight trajectories per SIMD group)
+        or ``scalar`` (:mod:`dcgame.kernel`, one trajectory per loop). Bit-identical results;
+        lanes is about 2–3× faster on the exact path.
 
     Returns
     -------
@@ -343,6 +348,8 @@ def simulate(
         raise DcgameError("gain_table: runs only on the numba backend without a beta_policy")
     if not divergence_bound > 0:
         raise DcgameError(f"divergence_bound: expected a positive number, got {divergence_bound}")
+    if kernel not in ("lanes", "scalar"):
+        raise DcgameError(f"kernel: expected 'lanes' or 'scalar', got {kernel!r}")
     if int(block_steps) != block_steps or block_steps < 1:
         raise DcgameError(f"block_steps: expected a positive integer, got {block_steps}")
     T = batch.horizon
@@ -353,7 +360,7 @@ def simulate(
     if compiled:
         return _simulate_compiled(
             model, batch, detector, observer_gains, K_true, traces, divergence_bound, gain_table,
-            int(block_steps), progress,
+            int(block_steps), progress, kernel,
         )  # fmt: skip
     if isinstance(batch, StreamingBatch):
         batch = batch.materialise(model)
@@ -471,9 +478,18 @@ def _simulate_compiled(
     gain_table: GainTable | None,
     block_steps: int,
     progress: Callable[[int], None] | None,
+    kernel: str = "lanes",
 ) -> SimulationResult:
-    """Run the batch through :func:`dcgame.kernel.run_block`, one time block after another."""
-    from .kernel import DETECTED, DIVERGED_AT, N_SWITCHES, PREV_MODE, run_block
+    """Run the batch through the compiled block kernel, one time block after another.
+
+    ``kernel`` picks :func:`dcgame.kernel_lanes.run_block_lanes` or :func:`dcgame.kernel.run_block`
+    (same arguments, bit-identical results).
+    """
+    from . import kernel as scalar_kernel
+    from . import kernel_lanes
+    from .kernel import DETECTED, DIVERGED_AT, N_SWITCHES, PREV_MODE
+
+    run_block = kernel_lanes.run_block_lanes if kernel == "lanes" else scalar_kernel.run_block
 
     N, T = batch.size, batch.horizon
     n, m, M = model.n_states, model.n_inputs, model.n_modes
