@@ -92,9 +92,7 @@ def main() -> None:
             f"{label:<34} {seconds:>8.3f} {rate:>14,.0f} {rate / loop_rate:>9.0f} {rate / exact_rate:>8.2f}"
         )
     print()
-    print(
-        f"mean Newton-Kleinman iterations per step: {newton:.3f}; doubling fallbacks/step: {fallbacks:.2e}"
-    )
+    print(f"mean Newton-Kleinman iterations per step: {newton:.3f}; doubling fallbacks/step: {fallbacks:.2e}")
     print(f"gain table: {table.intervals} intervals x degree {table.degree}; max |K error| "
           f"{table_error[0]:.2e} (relative {table_error[1]:.2e})")  # fmt: skip
     print(f"{'':<34} {'flops/step':>10} {'GFlop/s':>9} {'limit traj-steps/s':>20} {'of limit':>9}")

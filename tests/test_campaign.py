@@ -109,8 +109,8 @@ def test_real_local_dask_cluster_gives_the_same_results(tmp_path: Path, referenc
 
 
 def test_dask_worker_with_several_threads_runs_chunks_safely(tmp_path: Path, reference: SweepResult) -> None:
-    # Several chunks at once in one worker process would enter numba's threading layer concurrently;
-    # the campaign queues them, and the results are those of the single-threaded run.
+    # Several chunks at once in the threads of one worker process: the kernels release the GIL and
+    # keep no shared state, so the results are those of the single-threaded run.
     distributed = pytest.importorskip("distributed")
     with distributed.LocalCluster(
         n_workers=1, threads_per_worker=3, processes=True, dashboard_address=":0", silence_logs=logging.ERROR

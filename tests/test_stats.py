@@ -10,7 +10,6 @@ import pytest
 from scipy import stats as sps
 
 from dcgame.errors import DcgameError
-from dcgame.studies.paper import summarise_part2
 from dcgame.stats import (
     CI_COLUMNS,
     bootstrap_medians,
@@ -19,6 +18,7 @@ from dcgame.stats import (
     summarise_part2_ci,
     wilson_interval,
 )
+from dcgame.studies.paper import summarise_part2
 
 
 def _dkw(n_draws: int, alpha: float = 1e-6) -> float:

@@ -15,7 +15,9 @@ needs memory O(N + block), not O(N·T).
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -37,7 +39,18 @@ from .noise import NoiseStream
 from .observers import gain_at, kalman_gain_sequence, observer_step
 from .schedules import Schedule
 
-__all__ = ["TrajectoryBatch", "StreamingBatch", "SimulationResult", "simulate", "TRACE_NAMES"]
+__all__ = [
+    "TrajectoryBatch",
+    "StreamingBatch",
+    "SimulationResult",
+    "simulate",
+    "TRACE_NAMES",
+    "LANES_MIN_STEPS",
+]
+
+# From this much work in one call the lanes kernel's longer first compilation (~45 s against
+# ~20 s, once per installation) pays for itself; below it the scalar kernel is used.
+LANES_MIN_STEPS = 4_000_000
 
 TRACE_NAMES = ("state", "input", "estimate", "belief", "loglik", "gain", "mode")
 
@@ -294,7 +307,7 @@ def simulate(
     gain_table: GainTable | None = None,
     block_steps: int = 4096,
     progress: Callable[[int], None] | None = None,
-    kernel: str = "lanes",
+    kernel: str = "auto",
 ) -> SimulationResult:
     """Simulate every trajectory of ``batch`` on ``model`` in lock-step.
 
@@ -316,7 +329,8 @@ def simulate(
         base β, the prior belief and the step's log-likelihoods (see :class:`BetaPolicy`).
         Traces then include ``beta`` (N, T).
     backend : {"auto", "numba", "numpy"}
-        ``numba``: the compiled kernel (:mod:`dcgame.kernel`), one trajectory per thread;
+        ``numba``: the compiled kernels (:mod:`dcgame.kernel`, :mod:`dcgame.kernel_lanes`), which
+        release the GIL and run on threads over disjoint slices of the batch;
         ``numpy``: the batched reference path written with array operations. ``auto`` picks
         numba unless a ``beta_policy`` (a Python callable) is given. Both give the same numbers
         to rounding.
@@ -328,10 +342,11 @@ def simulate(
         Compiled path: steps per time block (noise and schedules are produced per block).
     progress : callable, optional
         Called with the number of steps done after each block.
-    kernel : {"lanes", "scalar"}
+    kernel : {"auto", "lanes", "scalar"}
         Compiled path: ``lanes`` (:mod:`dcgame.kernel_lanes`, eight trajectories per SIMD group)
         or ``scalar`` (:mod:`dcgame.kernel`, one trajectory per loop). Bit-identical results;
-        lanes is about 2–3× faster on the exact path.
+        lanes is about 2–3× faster on the exact path but takes about twice as long to compile the
+        first time, so ``auto`` uses it from :data:`LANES_MIN_STEPS` trajectory-steps on.
 
     Returns
     -------
@@ -348,8 +363,10 @@ def simulate(
         raise DcgameError("gain_table: runs only on the numba backend without a beta_policy")
     if not divergence_bound > 0:
         raise DcgameError(f"divergence_bound: expected a positive number, got {divergence_bound}")
-    if kernel not in ("lanes", "scalar"):
-        raise DcgameError(f"kernel: expected 'lanes' or 'scalar', got {kernel!r}")
+    if kernel not in ("auto", "lanes", "scalar"):
+        raise DcgameError(f"kernel: expected 'auto', 'lanes' or 'scalar', got {kernel!r}")
+    if kernel == "auto":
+        kernel = "lanes" if batch.size * batch.horizon >= LANES_MIN_STEPS else "scalar"
     if int(block_steps) != block_steps or block_steps < 1:
         raise DcgameError(f"block_steps: expected a positive integer, got {block_steps}")
     T = batch.horizon
@@ -522,24 +539,46 @@ def _simulate_compiled(
     noise = batch.noise_blocks_for(model) if isinstance(batch, StreamingBatch) else batch.noise_blocks()
     model_arrays = (f64(model.A), f64(model.B), f64(model.C), f64(model.Q), f64(gains),
                     f64(likelihood.whitener), f64(likelihood.log_norm))  # fmt: skip
-    index_arrays = (f64(batch.schedule_index, dtype=np.int64), f64(batch.noise_index, dtype=np.int64))
-    R, beta, K_true = f64(batch.R, dtype=float), f64(batch.beta, dtype=float), f64(K_true)
-    for start in range(0, T, block_steps):
-        stop = min(T, start + block_steps)
-        schedules = f64(batch.schedule_block(start, stop), dtype=np.int64)
-        w, v = noise(start, stop)
+    # Per-trajectory arrays (axis 0 = trajectory): each thread gets its own contiguous slice.
+    per_trajectory = {
+        "schedule_index": f64(batch.schedule_index, dtype=np.int64),
+        "noise_index": f64(batch.noise_index, dtype=np.int64),
+        "R": f64(batch.R, dtype=float), "beta": f64(batch.beta, dtype=float), "K_true": f64(K_true),
+        "x": x, "x_hat": x_hat, "u": u, "belief": belief, "P": P, "state_int": state_int,
+        "J_total": J_total, "E_pi": E_pi, "E_K": E_K, "switch_times": switch_times,
+        "switch_from": switch_from, "switch_to": switch_to, "delays": delays, "dare_stats": dare_stats,
+        "table_index": table_index,
+    }  # fmt: skip
+    trace_arrays = [record[name] for name in ("state", "input", "estimate", "belief", "loglik", "gain")]
+    slices = _thread_slices(N, _compiled_threads(), 8 if kernel == "lanes" else 1)
+
+    def call(part: slice, start: int, stop: int, schedules: np.ndarray, w: np.ndarray, v: np.ndarray) -> None:
+        a = {name: array[part] for name, array in per_trajectory.items()}
+        tr = [array[part] if traces else array for array in trace_arrays]
         run_block(
             start, stop, *model_arrays,
-            schedules, index_arrays[0], f64(w), f64(v), index_arrays[1], R, beta, K_true,
+            schedules, a["schedule_index"], w, v, a["noise_index"], a["R"], a["beta"], a["K_true"],
             float(detector.floor), float(detector.threshold), transition, detector.transition is not None,
             float(divergence_bound),
-            x, x_hat, u, belief, P, state_int,
-            J_total, E_pi, E_K, switch_times, switch_from, switch_to, delays, dare_stats,
-            traces, record["state"], record["input"], record["estimate"], record["belief"],
-            record["loglik"], record["gain"], gain_table is not None, table_K, table_index,
+            a["x"], a["x_hat"], a["u"], a["belief"], a["P"], a["state_int"],
+            a["J_total"], a["E_pi"], a["E_K"], a["switch_times"], a["switch_from"], a["switch_to"],
+            a["delays"], a["dare_stats"],
+            traces, *tr, gain_table is not None, table_K, a["table_index"],
         )  # fmt: skip
-        if progress is not None:
-            progress(stop)
+
+    # The kernels release the GIL (nogil): threads over disjoint trajectory slices run in parallel.
+    with ThreadPoolExecutor(max_workers=len(slices)) if len(slices) > 1 else contextlib.nullcontext() as pool:
+        for start in range(0, T, block_steps):
+            stop = min(T, start + block_steps)
+            schedules = f64(batch.schedule_block(start, stop), dtype=np.int64)
+            w, v = (f64(z) for z in noise(start, stop))
+            if pool is None:
+                call(slices[0], start, stop, schedules, w, v)
+            else:
+                for future in [pool.submit(call, part, start, stop, schedules, w, v) for part in slices]:
+                    future.result()
+            if progress is not None:
+                progress(stop)
     n_switches = state_int[:, N_SWITCHES].copy()
     diverged_at = state_int[:, DIVERGED_AT].copy()
     if traces:
@@ -550,6 +589,22 @@ def _simulate_compiled(
         J_total, E_pi, E_K, switch_times, switch_from, switch_to, delays, n_switches, diverged_at,
         record if traces else None, dare_stats,
     )  # fmt: skip
+
+
+def _compiled_threads() -> int:
+    """Threads for the compiled kernels: numba's thread count (so ``numba.set_num_threads`` and
+    ``NUMBA_NUM_THREADS`` limit it, as the campaign's worker processes do)."""
+    import numba
+
+    return max(1, int(numba.get_num_threads()))
+
+
+def _thread_slices(N: int, threads: int, align: int) -> list[slice]:
+    """Split trajectories 0..N-1 into at most ``threads`` contiguous slices of whole ``align`` groups."""
+    groups = -(-N // align)
+    threads = max(1, min(threads, groups))
+    bounds = [min(N, align * (groups * i // threads)) for i in range(threads + 1)]
+    return [slice(lo, hi) for lo, hi in zip(bounds, bounds[1:]) if hi > lo] or [slice(0, N)]
 
 
 def _allocate_traces(N: int, T: int, model: SwitchedLinearModel, with_beta: bool) -> dict[str, np.ndarray]:

@@ -1,7 +1,7 @@
 """Compiled (numba) step kernel of the engine: the same maths as the numpy path, per trajectory.
 
 The numpy path in :mod:`dcgame.engine` is the readable reference; this kernel runs the identical
-protocol (DESIGN §2) one trajectory per thread with scalar small-matrix code, exploiting what the
+protocol (DESIGN §2) one trajectory at a time with scalar small-matrix code, exploiting what the
 problem gives:
 
 - the observer gains L_{i,k} are data-independent and precomputed (:mod:`dcgame.observers`);
@@ -23,7 +23,7 @@ import math
 
 import numba
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 __all__ = ["run_block", "FLOPS_PER_NEWTON_ITERATION", "flops_per_step"]
 
@@ -292,7 +292,7 @@ def _solve_dare_warm(A, B, Q, R, P, have_warm, scratch_P, K, Acl, S, stein, rhs,
 PREV_MODE, N_SWITCHES, DETECTED, SEGMENT_START, DIVERGED_AT, HAVE_WARM = range(6)
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True)
 def run_block(
     k0, k1,
     A, B, C, Qm, gains, whitener, log_norm,
@@ -330,7 +330,7 @@ def run_block(
             iu[e] = i
             ju[e] = j
             e += 1
-    for t in prange(N):
+    for t in range(N):
         sidx = schedule_index[t]
         zidx = noise_index[t]
         b_t = beta[t]
@@ -611,5 +611,5 @@ def flops_per_step(n: int, m: int, p: int, n_modes: int, newton_iterations: floa
 
 
 def numba_threads() -> int:
-    """Threads numba's parallel loops use."""
+    """Threads the engine runs the kernels on (numba's thread count; the kernels release the GIL)."""
     return int(numba.get_num_threads())

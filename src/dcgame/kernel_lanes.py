@@ -38,7 +38,7 @@ import threading
 
 import numba
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from .kernel import (
     DETECTED,
@@ -987,7 +987,7 @@ def _run_group(
         dare_stats[t, 1] += sda_total[q]
 
 
-@njit(cache=True, parallel=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def _run_block_lanes(
     k0, k1,
     A, B, C, Qm, gains, whitener, log_norm,
@@ -998,7 +998,7 @@ def _run_block_lanes(
     record, tr_state, tr_input, tr_estimate, tr_belief, tr_loglik, tr_gain,
     use_table, table_K, table_index,
 ):  # fmt: skip
-    """The compiled body of :func:`run_block_lanes`: one group of LANES per parallel iteration."""
+    """The compiled body of :func:`run_block_lanes`: the groups of LANES one after another."""
     N = beta.shape[0]
     n = A.shape[1]
     nu = n * (n + 1) // 2
@@ -1011,7 +1011,7 @@ def _run_block_lanes(
             ju[e] = j
             e += 1
     groups = (N + LANES - 1) // LANES
-    for g in prange(groups):
+    for g in range(groups):
         _run_group(
             g, k0, k1, A, B, C, Qm, gains, whitener, log_norm,
             schedules, schedule_index, w, v, noise_index, R, beta, K_true,
@@ -1026,7 +1026,7 @@ def _run_block_lanes(
 def run_block_lanes(*args) -> None:
     """Drop-in for :func:`dcgame.kernel.run_block`: the same arguments, state and results.
 
-    Trajectories are advanced in groups of :data:`LANES` (one group per parallel iteration),
+    Trajectories are advanced in groups of :data:`LANES` (the engine runs slices on threads),
     each lane performing exactly the operations of the scalar kernel. Numba leaves LLVM's SLP
     vectoriser off by default; it is switched on (process-wide, under a lock) only while this
     kernel is first compiled or loaded from the cache, which is what packs the lane tuples into

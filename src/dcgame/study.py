@@ -59,6 +59,7 @@ EXTRA_COLUMNS = {
     "delays": [],
 }
 
+
 def summarise_runs(runs: pd.DataFrame) -> pd.DataFrame:
     """Per (scenario, r_s): quartiles, bootstrap intervals, reversal shares, divergence counted.
 

@@ -40,7 +40,6 @@ import json
 import multiprocessing
 import os
 import sys
-import threading
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -49,6 +48,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from ..engine import LANES_MIN_STEPS
 from ..errors import DcgameError
 from .sweep import Sweep, SweepResult, run_sweep
 
@@ -235,17 +235,15 @@ def _read_parquet(path: Path) -> tuple[pd.DataFrame, dict[str, Any]]:
     return table.to_pandas(), meta
 
 
-# numba's default (workqueue) threading layer must not be entered from two threads of one
-# process at once; a Dask worker with several threads would do so. Chunks in one process queue.
-_KERNEL_LOCK = threading.Lock()
-
-
 def _task(task: tuple[int, Sweep]) -> tuple[int, SweepResult]:
     """Run one chunk in a worker: BLAS/OpenMP and numba limited to one thread meanwhile."""
     from threadpoolctl import threadpool_limits
 
     index, sweep = task
-    with _KERNEL_LOCK, threadpool_limits(limits=1), _numba_threads(1):
+    # The compiled kernels release the GIL and use no threading layer, so several chunks may
+    # run at once in the threads of one Dask worker; each uses one thread (numba's count, which
+    # the engine follows, is per thread).
+    with threadpool_limits(limits=1), _numba_threads(1):
         return index, run_sweep(sweep)
 
 
@@ -623,7 +621,10 @@ def run_campaign(
         done = sum(len(by_index[i].seeds) for i in finished) * per_seed
         step, close = _progress(progress, total, done)
         try:
-            tasks = [(c.index, sweep.with_seeds(c.seeds)) for c in todo]
+            # Many chunks: the faster lanes kernel repays its longer first compilation.
+            total = len(sweep.seeds) * len(sweep.scenarios) * len(sweep.r_s) * sweep.horizon
+            runner = dataclasses.replace(sweep, kernel="lanes") if total >= LANES_MIN_STEPS else sweep
+            tasks = [(c.index, runner.with_seeds(c.seeds)) for c in todo]
             if scheduler is not None and tasks:
                 results = _run_dask(tasks, scheduler, fingerprint[:12])
             elif workers > 1 and len(tasks) > 1:

@@ -191,9 +191,7 @@ def mean_ci(values: np.ndarray, level: float) -> tuple[float, float, float]:
     mean = float(values.mean())
     from scipy.stats import t as student_t  # lazily: scipy.stats costs ~0.4 s at CLI start-up
 
-    half = float(
-        student_t.ppf(0.5 + level / 2, values.size - 1) * values.std(ddof=1) / np.sqrt(values.size)
-    )
+    half = float(student_t.ppf(0.5 + level / 2, values.size - 1) * values.std(ddof=1) / np.sqrt(values.size))
     return mean, mean - half, mean + half
 
 

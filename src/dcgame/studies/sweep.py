@@ -61,6 +61,9 @@ class Sweep:
     gain_table : (intervals, degree), optional
         Approximate K(π) by a piecewise-Chebyshev table of that size (two-mode plants; see
         :mod:`dcgame.gaintable`) instead of solving the DARE at every step. ``None``: exact.
+    kernel : {"auto", "lanes", "scalar"}
+        The compiled block kernel (see :func:`dcgame.engine.simulate`); it never changes a
+        result, only the speed (a campaign picks ``lanes`` for large runs).
     """
 
     model: SwitchedLinearModel
@@ -72,6 +75,7 @@ class Sweep:
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     observer_gains: np.ndarray | None = None
     gain_table: tuple[int, int] | None = None
+    kernel: str = "auto"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "scenarios", tuple(self.scenarios))
@@ -228,6 +232,6 @@ def run_sweep(sweep: Sweep, *, progress=None) -> SweepResult:
     batch, labels = sweep.streaming_batch()
     result = simulate(
         sweep.model, batch, detector=sweep.detector, observer_gains=sweep.observer_gains, progress=progress,
-        gain_table=sweep.build_gain_table(),
+        gain_table=sweep.build_gain_table(), kernel=sweep.kernel,
     )  # fmt: skip
     return tabulate(labels, result, None, None, sweep.baseline_r_s)
