@@ -46,6 +46,7 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=200, help="Part II seeds (35 trajectories each)")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--oracle-trajectories", type=int, default=2)
+    parser.add_argument("--kernel", choices=("lanes", "scalar"), default="lanes", help="compiled kernel")
     args = parser.parse_args()
 
     sweep = part2_sweep(args.seeds)
@@ -55,11 +56,15 @@ def main() -> None:
     table = build_gain_table(sweep.model, batch.R)
     table_error = table.max_gain_error(sweep.model)
 
-    simulate(sweep.model, part2_sweep(1).streaming_batch()[0])  # JIT cache load
-    simulate(sweep.model, part2_sweep(1).streaming_batch()[0], gain_table=table)
-    exact_result = simulate(sweep.model, batch)
-    t_exact = statistics.median(timed(lambda: simulate(sweep.model, batch), args.repeats))
-    t_table = statistics.median(timed(lambda: simulate(sweep.model, batch, gain_table=table), args.repeats))
+    kernel = args.kernel
+    small = part2_sweep(1).streaming_batch()[0]
+    simulate(sweep.model, small, kernel=kernel)  # JIT cache load
+    simulate(sweep.model, small, kernel=kernel, gain_table=table)
+    exact_result = simulate(sweep.model, batch, kernel=kernel)
+    t_exact = statistics.median(timed(lambda: simulate(sweep.model, batch, kernel=kernel), args.repeats))
+    t_table = statistics.median(
+        timed(lambda: simulate(sweep.model, batch, kernel=kernel, gain_table=table), args.repeats)
+    )
 
     oracle = load_oracle()
     scenario = sweep.scenarios[1]
@@ -79,7 +84,7 @@ def main() -> None:
 
     exact_rate, table_rate = steps / t_exact, steps / t_table
     print(
-        f"dcgame kernel benchmark: {batch.size} trajectories x T={sweep.horizon}, "
+        f"dcgame kernel benchmark ({kernel} kernel): {batch.size} trajectories x T={sweep.horizon}, "
         f"{os.cpu_count()} cpus, {numba_threads()} numba threads, medians of {args.repeats}"
     )
     print(f"{'path':<34} {'wall s':>8} {'traj-steps/s':>14} {'x loop':>9} {'x exact':>8}")
