@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import importlib.util
+import os
 import sys
 from pathlib import Path
 from types import ModuleType
 
 import numpy as np
 import pytest
+from hypothesis import settings
 
 from dcgame.controller import weight_matrices
 from dcgame.engine import TrajectoryBatch
@@ -16,6 +18,12 @@ from dcgame.model import SwitchedLinearModel, paper_model
 from dcgame.noise import noise_for_seeds
 
 TESTS = Path(__file__).resolve().parent
+
+# Property-based tests explore new examples on a developer's machine but are reproducible in CI
+# (CI=true): a submission must not pass or fail by the luck of the draw.
+settings.register_profile("ci", derandomize=True, print_blob=True)
+if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
+    settings.load_profile("ci")
 
 
 def load_oracle() -> ModuleType:
