@@ -25,6 +25,7 @@ from .model import SwitchedLinearModel, check_matrix
 __all__ = [
     "kalman_gain_sequence",
     "steady_state_kalman_gains",
+    "steady_state_prediction_covariance",
     "fixed_gains",
     "gain_at",
     "observer_step",
@@ -80,21 +81,30 @@ def kalman_gain_sequence(
     return np.stack(gains) if gains else np.empty((0, n_modes, n, p))
 
 
-def steady_state_kalman_gains(model: SwitchedLinearModel) -> np.ndarray:
-    """Steady-state Kalman gains L_i = P̄C_iᵀ(C_iP̄C_iᵀ + Σ_v)⁻¹, shape (1, M, n, p).
+def steady_state_prediction_covariance(model: SwitchedLinearModel) -> np.ndarray:
+    """P̄⁻_i of every mode's steady-state Kalman filter, shape (M, n, n).
 
-    P̄ is the stabilising solution of the filter DARE P̄ = A_iP̄A_iᵀ − … + Σ_w (scipy).
+    The stabilising solution of the filter DARE P̄ = A_iP̄A_iᵀ − A_iP̄C_iᵀ(C_iP̄C_iᵀ + Σ_v)⁻¹C_iP̄A_iᵀ + Σ_w
+    (scipy), i.e. the one-step prediction error covariance.
     """
-    gains = []
+    out = []
     for i in range(model.n_modes):
         A, C = model.A[i], model.C[i]
         try:
-            P_pred = scipy.linalg.solve_discrete_are(A.T, C.T, model.W, model.V)
+            out.append(scipy.linalg.solve_discrete_are(A.T, C.T, model.W, model.V))
         except (np.linalg.LinAlgError, ValueError) as exc:
-            raise DcgameError(f"observer: no steady-state Kalman gain for mode {i} ({exc})") from None
-        S = C @ P_pred @ C.T + model.V
-        gains.append(np.linalg.solve(S, C @ P_pred).T)
-    return np.stack(gains)[None]
+            raise DcgameError(f"observer: no steady-state Kalman filter for mode {i} ({exc})") from None
+    return np.stack(out)
+
+
+def steady_state_kalman_gains(model: SwitchedLinearModel) -> np.ndarray:
+    """Steady-state Kalman gains L_i = P̄C_iᵀ(C_iP̄C_iᵀ + Σ_v)⁻¹, shape (1, M, n, p).
+
+    P̄ is :func:`steady_state_prediction_covariance`.
+    """
+    P_pred = steady_state_prediction_covariance(model)
+    S = model.C @ P_pred @ np.swapaxes(model.C, -1, -2) + model.V
+    return np.swapaxes(np.linalg.solve(S, model.C @ P_pred), -1, -2)[None]
 
 
 def fixed_gains(model: SwitchedLinearModel, L: Any) -> np.ndarray:

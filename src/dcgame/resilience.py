@@ -37,12 +37,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 
 from .controller import averaged_model, belief_gain, weight_matrices
 from .errors import DcgameError
 from .linalg import symmetrise
 from .model import SwitchedLinearModel
+from .observers import steady_state_prediction_covariance
 
 __all__ = [
     "Lemma1Terms",
@@ -378,16 +378,10 @@ def kalman_error_covariance(model: SwitchedLinearModel) -> np.ndarray:
     (scipy), and P_i = P⁻_i − P⁻_iC_iᵀ(C_iP⁻_iC_iᵀ + Σ_v)⁻¹C_iP⁻_i. This is the covariance the
     paper's Remark (rem:probability) turns into a confidence radius ē.
     """
-    out = []
-    for i in range(model.n_modes):
-        A, C = model.A[i], model.C[i]
-        try:
-            P_pred = scipy.linalg.solve_discrete_are(A.T, C.T, model.W, model.V)
-        except (np.linalg.LinAlgError, ValueError) as exc:
-            raise DcgameError(f"observer: no steady-state Kalman covariance for mode {i} ({exc})") from None
-        S = C @ P_pred @ C.T + model.V
-        out.append(symmetrise(P_pred - P_pred @ C.T @ np.linalg.solve(S, C @ P_pred)))
-    return np.stack(out)
+    P_pred = steady_state_prediction_covariance(model)
+    Ct = np.swapaxes(model.C, -1, -2)
+    S = model.C @ P_pred @ Ct + model.V
+    return symmetrise(P_pred - P_pred @ Ct @ np.linalg.solve(S, model.C @ P_pred))
 
 
 def e_bar_from_covariance(covariance: np.ndarray, level: float) -> float:
