@@ -177,3 +177,34 @@ def test_backend_argument_is_checked(paper_batch):
     model, batch = paper_batch
     with pytest.raises(DcgameError, match="backend"):
         simulate(model, batch, backend="fortran")
+
+
+def test_results_do_not_depend_on_the_number_of_threads(paper_batch):
+    import numba
+
+    model, batch = paper_batch
+    previous = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        one = {k: simulate(model, batch, kernel=k) for k in ("scalar", "lanes")}
+        numba.set_num_threads(min(2, numba.config.NUMBA_NUM_THREADS))
+        two = {k: simulate(model, batch, kernel=k) for k in ("scalar", "lanes")}
+    finally:
+        numba.set_num_threads(previous)
+    for k in ("scalar", "lanes"):
+        for name in ("J_total", "E_pi", "E_K", "delays", "switch_times", "dare_stats"):
+            np.testing.assert_array_equal(getattr(two[k], name), getattr(one[k], name), err_msg=f"{k} {name}")
+    np.testing.assert_array_equal(one["lanes"].J_total, one["scalar"].J_total)  # the kernels agree too
+
+
+def test_thread_slices_cover_every_trajectory_once():
+    from dcgame.engine import _thread_slices
+
+    for N in (0, 1, 7, 8, 49, 70, 1001):
+        for threads in (1, 2, 3, 16):
+            for align in (1, 8):
+                parts = _thread_slices(N, threads, align)
+                covered = np.concatenate([np.arange(N)[p] for p in parts]) if parts else np.array([])
+                np.testing.assert_array_equal(covered, np.arange(N))
+                assert len(parts) <= max(1, threads)
+                assert all(p.start % align == 0 for p in parts)

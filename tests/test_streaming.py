@@ -63,7 +63,7 @@ def test_streaming_batch_equals_array_batch_and_tables_agree():
     np.testing.assert_array_equal(
         a.switch_to[rows, cols], modes[np.arange(len(rows)), a.switch_times[rows, cols]]
     )
-    table = tabulate(labels, a, None, None, sweep.baseline_r_s)
+    table = tabulate(labels, a, sweep.baseline_r_s)
     pd_equal = run_sweep(sweep).runs
     np.testing.assert_array_equal(table.runs["J_total"].to_numpy(), pd_equal["J_total"].to_numpy())
     # the numpy path materialises a streaming batch

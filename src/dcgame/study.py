@@ -219,7 +219,7 @@ class Study:
                 cfg.model, batch, detector=detector, observer_gains=gains,
                 divergence_bound=cfg.divergence_bound,
             )  # fmt: skip
-            tables = tabulate(labels, result, None, None, cfg.baseline_r_s)
+            tables = tabulate(labels, result, cfg.baseline_r_s)
             runs = tables.runs
             runs["diverged_at"] = pd.array(
                 np.where(result.diverged_at >= 0, result.diverged_at, None), dtype="Int64"

@@ -315,7 +315,7 @@ def _policy_runs(config: CodesignConfig, policy: BetaPolicy) -> pd.DataFrame:
     sweep = config.policy_sweep()
     batch, labels = sweep.batch()
     result = simulate(sweep.model, batch, detector=sweep.detector, beta_policy=policy)
-    runs = tabulate(labels, result, batch.schedules, batch.schedule_index, sweep.baseline_r_s).runs
+    runs = tabulate(labels, result, sweep.baseline_r_s).runs
     runs["detector"] = policy.name  # type: ignore[attr-defined]
     return runs
 

@@ -180,17 +180,18 @@ class SweepResult:
     delays: pd.DataFrame
 
 
-def tabulate(
-    labels: pd.DataFrame,
-    result: SimulationResult,
-    schedules: np.ndarray,
-    schedule_index: np.ndarray,
-    baseline_r_s: float,
-) -> SweepResult:
+def tabulate(labels: pd.DataFrame, result: SimulationResult, baseline_r_s: float) -> SweepResult:
     """Turn engine output into the tidy tables of :class:`SweepResult`.
 
-    ``schedules`` and ``schedule_index`` are not needed any more (the result carries the modes
-    before and after each switch) and are accepted for compatibility.
+    Parameters
+    ----------
+    labels : DataFrame
+        One row per trajectory of the batch (seed, scenario, schedule, H, beta, r_s), as
+        :meth:`Sweep.batch` returns it.
+    result : SimulationResult
+        The engine's output for that batch (it carries the modes before and after each switch).
+    baseline_r_s : float
+        The r_s each relative cost is normalised by, within its seed and scenario.
     """
     runs = labels.copy()
     runs["J_total"] = result.J_total
@@ -234,4 +235,4 @@ def run_sweep(sweep: Sweep, *, progress=None) -> SweepResult:
         sweep.model, batch, detector=sweep.detector, observer_gains=sweep.observer_gains, progress=progress,
         gain_table=sweep.build_gain_table(), kernel=sweep.kernel,
     )  # fmt: skip
-    return tabulate(labels, result, None, None, sweep.baseline_r_s)
+    return tabulate(labels, result, sweep.baseline_r_s)
