@@ -119,6 +119,20 @@ def _delay_tag(switching: list[str]) -> str:
     return f"H = {REFERENCE_H}" if any(_parse(n)[0] == REFERENCE_H for n in switching) else "switching"
 
 
+# Up to this many scenarios the legend fits inside panel (a); more go in one row of columns
+# below the panels, so that they never cover the curves or the next panel.
+_LEGEND_INSIDE_MAX = 7
+
+
+def _scenario_legend(fig: Figure, ax: Axes, n_entries: int, **kwargs: Any) -> None:
+    if n_entries <= _LEGEND_INSIDE_MAX:
+        ax.legend(frameon=False, ncol=2, **kwargs)
+        return
+    kwargs.pop("loc", None)
+    handles, labels = ax.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", frameon=False, ncol=min(4, n_entries), **kwargs)
+
+
 def _panel_tag(ax: Axes, tag: str) -> None:
     ax.set_title(tag, loc="left", fontweight="bold", pad=3)
 
@@ -167,7 +181,7 @@ def figure_part1(costs: pd.DataFrame, delays: pd.DataFrame) -> Figure:
         _log_r_s_axis(ax_a, costs["r_s"].to_numpy())
         ax_a.set_ylabel(r"relative cost $\mathcal{J}(r_s)$ [%]")
         _panel_tag(ax_a, "(a)")
-        ax_a.legend(loc="best", frameon=False, ncol=2, handlelength=2.2, columnspacing=1.0)
+        _scenario_legend(fig, ax_a, len(names), loc="best", handlelength=2.2, columnspacing=1.0)
 
         switching = _reference_switching(names, costs)
         failed_any = False
@@ -250,8 +264,8 @@ def figure_part2(summary: pd.DataFrame) -> Figure:
         _log_r_s_axis(ax_a, summary["r_s"].to_numpy(), x_label)
         ax_a.set_ylabel(r"relative cost $\mathcal{J}(r_s)$ [%]")
         _panel_tag(ax_a, f"(a)  {n_seeds} seeds")
-        ax_a.legend(loc="upper left", frameon=False, ncol=2, handlelength=1.8, columnspacing=0.8,
-                    fontsize=legend_pt)  # fmt: skip
+        _scenario_legend(fig, ax_a, len(names), loc="upper left", handlelength=1.8, columnspacing=0.8,
+                         fontsize=legend_pt)  # fmt: skip
 
         r_max = float(summary["r_s"].max()) if len(summary) else 0.0
         failures_shown = False
@@ -284,10 +298,9 @@ def figure_part2(summary: pd.DataFrame) -> Figure:
         ax_b.set_ylim(bottom=0)
         ax_b.set_ylabel(r"aggregated delay $T^{\mathrm{agg}}_{\mathrm{det}}$ [steps]")
         if failures_shown:
-            ax_b.plot([], [], linestyle="none", marker="x", color="0.3",
-                      label="n✗: n seeds with a switch undetected")  # fmt: skip
+            ax_b.plot([], [], linestyle="none", marker="x", color="0.3", label="n✗: seeds missing a switch")
         _panel_tag(ax_b, f"(b)  {_delay_tag(switching)}")
-        ax_b.legend(loc="best", frameon=False, ncol=2, fontsize=legend_pt)
+        ax_b.legend(loc="best", frameon=False, ncol=1 if failures_shown else 2, fontsize=legend_pt)
 
         if has_share:
             ax_c = axes[2]
@@ -306,7 +319,7 @@ def figure_part2(summary: pd.DataFrame) -> Figure:
             _log_r_s_axis(ax_c, summary["r_s"].to_numpy(), x_label)
             ax_c.set_ylim(0, 100)
             ax_c.set_ylabel("seeds with reversed ordering [%]")
-            _panel_tag(ax_c, "(c)  reversal share, 95% CI")
+            _panel_tag(ax_c, "(c)  reversals, 95% CI")
     return fig
 
 
