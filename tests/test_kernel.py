@@ -208,3 +208,36 @@ def test_thread_slices_cover_every_trajectory_once():
                 np.testing.assert_array_equal(covered, np.arange(N))
                 assert len(parts) <= max(1, threads)
                 assert all(p.start % align == 0 for p in parts)
+
+
+@pytest.mark.parametrize("kernel", ["scalar", "lanes", None])
+def test_unsolvable_riccati_equation_is_an_error_on_every_backend(kernel):
+    # B_1 = -B_0 with a belief held at (0.5, 0.5): the averaged input matrix is zero while A is
+    # unstable, so no stabilising DARE solution exists. No backend may return numbers for it.
+    from dcgame.errors import DcgameError
+
+    model = SwitchedLinearModel(
+        A=np.array([[[1.2]], [[1.2]]]),
+        B=np.array([[[1.0]], [[-1.0]]]),
+        C=np.array([[[1.0]], [[1.0]]]),
+        W=np.array([[0.01]]),
+        V=np.array([[0.01]]),
+        likelihood_cov=np.array([[[0.1]], [[0.1]]]),
+        Q=np.array([[[1.0]], [[1.0]]]),
+        x0=np.array([1.0]),
+    )
+    T = 20
+    w, v = noise_for_seeds([1], model.W, model.V, T)
+    batch = TrajectoryBatch(
+        schedules=FixedSchedule(0).modes(T)[None],
+        schedule_index=np.array([0]),
+        w=w,
+        v=v,
+        noise_index=np.array([0]),
+        R=weight_matrices(np.array([1.0]), 1),
+        beta=np.array([1.0]),
+    )
+    detector = DetectorConfig(initial_weight=0.5)  # the likelihoods of the two modes are identical
+    options = {"backend": "numpy"} if kernel is None else {"backend": "numba", "kernel": kernel}
+    with pytest.raises(DcgameError, match="DARE"), np.errstate(all="ignore"):
+        simulate(model, batch, detector=detector, **options)

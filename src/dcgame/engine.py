@@ -504,7 +504,7 @@ def _simulate_compiled(
     """
     from . import kernel as scalar_kernel
     from . import kernel_lanes
-    from .kernel import DETECTED, DIVERGED_AT, N_SWITCHES, PREV_MODE
+    from .kernel import DARE_FAILED_AT, DETECTED, DIVERGED_AT, N_SWITCHES, PREV_MODE, STATE_INT_COLUMNS
 
     run_block = kernel_lanes.run_block_lanes if kernel == "lanes" else scalar_kernel.run_block
 
@@ -525,10 +525,11 @@ def _simulate_compiled(
     u = np.zeros((N, m))
     belief = f64(initial_belief(batch.initial_modes(), M, detector))
     P = np.zeros((N, n, n))
-    state_int = np.zeros((N, 6), dtype=np.int64)
+    state_int = np.zeros((N, STATE_INT_COLUMNS), dtype=np.int64)
     state_int[:, PREV_MODE] = -1
     state_int[:, DETECTED] = 1
     state_int[:, DIVERGED_AT] = -1
+    state_int[:, DARE_FAILED_AT] = -1
 
     record = _allocate_traces(N if traces else 0, T if traces else 0, model, False)
     transition = np.eye(M) if detector.transition is None else f64(detector.transition, dtype=float)
@@ -579,6 +580,14 @@ def _simulate_compiled(
                     future.result()
             if progress is not None:
                 progress(stop)
+    failed = np.flatnonzero(state_int[:, DARE_FAILED_AT] >= 0)
+    if failed.size:
+        t = int(failed[0])
+        raise DcgameError(
+            f"DARE: no stabilising solution for trajectory {t} at step {int(state_int[t, DARE_FAILED_AT])} "
+            f"({failed.size} trajectories affected); is the belief-averaged pair (A_bar, B_bar) "
+            "stabilisable at every belief?"
+        )
     n_switches = state_int[:, N_SWITCHES].copy()
     diverged_at = state_int[:, DIVERGED_AT].copy()
     if traces:

@@ -278,7 +278,7 @@ def _solve_dare_warm(A, B, Q, R, P, have_warm, scratch_P, K, Acl, S, stein, rhs,
                     return it + 1
                 break
     if not _sda(A, B, Q, R, P):
-        return -(10**6)
+        return DARE_FAILED
     # One Newton polish from the doubling result, as the numpy path does.
     change = _newton_step(A, B, Q, R, P, scratch_P, K, Acl, S, stein, rhs, iu, ju, wmm, wmn, BtP)
     if change >= 0.0:
@@ -289,7 +289,10 @@ def _solve_dare_warm(A, B, Q, R, P, have_warm, scratch_P, K, Acl, S, stein, rhs,
 
 
 # Integer state per trajectory carried between time blocks (columns of ``state_int``).
-PREV_MODE, N_SWITCHES, DETECTED, SEGMENT_START, DIVERGED_AT, HAVE_WARM = range(6)
+PREV_MODE, N_SWITCHES, DETECTED, SEGMENT_START, DIVERGED_AT, HAVE_WARM, DARE_FAILED_AT = range(7)
+STATE_INT_COLUMNS = 7
+# What _solve_dare_warm returns when even the doubling fails (no stabilising solution found).
+DARE_FAILED = -(10**6)
 
 
 @njit(cache=True, nogil=True)
@@ -369,6 +372,7 @@ def run_block(
         detected = state_int[t, DETECTED] != 0
         seg_start = state_int[t, SEGMENT_START]
         div = state_int[t, DIVERGED_AT]
+        dare_failed_at = state_int[t, DARE_FAILED_AT]
         have_warm = state_int[t, HAVE_WARM] != 0
         newton_total = 0
         sda_total = 0
@@ -473,6 +477,8 @@ def run_block(
                     newton_total += used
                 else:
                     sda_total += 1
+                    if used == DARE_FAILED and dare_failed_at < 0:
+                        dare_failed_at = k
                 have_warm = True
                 _gain(A_bar, B_bar, Rt, P, K, wmm, wmn, BtP)
             for a in range(n):
@@ -543,6 +549,7 @@ def run_block(
         state_int[t, DETECTED] = 1 if detected else 0
         state_int[t, SEGMENT_START] = seg_start
         state_int[t, DIVERGED_AT] = div
+        state_int[t, DARE_FAILED_AT] = dare_failed_at
         state_int[t, HAVE_WARM] = 1 if have_warm else 0
         dare_stats[t, 0] += newton_total
         dare_stats[t, 1] += sda_total

@@ -41,6 +41,8 @@ import numpy as np
 from numba import njit
 
 from .kernel import (
+    DARE_FAILED,
+    DARE_FAILED_AT,
     DETECTED,
     DIVERGED_AT,
     HAVE_WARM,
@@ -616,6 +618,8 @@ def _dare_lanes(Ab, Bb, Qb, Rl, P, have_warm, iters, sc, iu, ju, sa, sb, sq, sr,
                     for i in range(n):
                         for j in range(n):
                             sp[i, j] = sscr[i, j]
+            else:
+                iters[q] = DARE_FAILED
             for i in range(n):
                 for j in range(n):
                     P[i, j, q] = sp[i, j]
@@ -687,6 +691,7 @@ def _run_group(
     detected = np.empty(Lq, dtype=np.bool_)
     seg_start = np.empty(Lq, dtype=np.int64)
     div = np.empty(Lq, dtype=np.int64)
+    dare_failed_at = np.empty(Lq, dtype=np.int64)
     have_warm = np.empty(Lq, dtype=np.bool_)
     for q in range(Lq):
         t = tl[q]
@@ -714,6 +719,7 @@ def _run_group(
         detected[q] = state_int[t, DETECTED] != 0
         seg_start[q] = state_int[t, SEGMENT_START]
         div[q] = state_int[t, DIVERGED_AT]
+        dare_failed_at[q] = state_int[t, DARE_FAILED_AT]
         have_warm[q] = state_int[t, HAVE_WARM] != 0
     newton_total = np.zeros(Lq, dtype=np.int64)
     sda_total = np.zeros(Lq, dtype=np.int64)
@@ -878,6 +884,8 @@ def _run_group(
                     newton_total[q] += iters[q]
                 else:
                     sda_total[q] += 1
+                    if iters[q] == DARE_FAILED and dare_failed_at[q] < 0:
+                        dare_failed_at[q] = k
                 have_warm[q] = True
             _gain_lanes(A_bar, B_bar, Rl, P, K, wmm, wmn, BtP, ok, ws, piv)
         for a in range(n):
@@ -982,6 +990,7 @@ def _run_group(
         state_int[t, DETECTED] = 1 if detected[q] else 0
         state_int[t, SEGMENT_START] = seg_start[q]
         state_int[t, DIVERGED_AT] = div[q]
+        state_int[t, DARE_FAILED_AT] = dare_failed_at[q]
         state_int[t, HAVE_WARM] = 1 if have_warm[q] else 0
         dare_stats[t, 0] += newton_total[q]
         dare_stats[t, 1] += sda_total[q]
