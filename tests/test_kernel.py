@@ -241,3 +241,52 @@ def test_unsolvable_riccati_equation_is_an_error_on_every_backend(kernel):
     options = {"backend": "numpy"} if kernel is None else {"backend": "numba", "kernel": kernel}
     with pytest.raises(DcgameError, match="DARE"), np.errstate(all="ignore"):
         simulate(model, batch, detector=detector, **options)
+
+
+def test_bad_engine_inputs_are_named(paper_batch):
+    import dataclasses
+
+    from dcgame.errors import DcgameError
+
+    model, batch = paper_batch
+    cases = [
+        ({"observer_gains": np.zeros((1, 2, 3, 3))}, None, "observer_gains: expected shape"),
+        ({"observer_gains": np.zeros((0, 2, 3, 2))}, None, "observer_gains: expected shape"),
+        ({"observer_gains": np.full((1, 2, 3, 2), np.nan)}, None, "observer_gains: contains non-finite"),
+        ({}, {"beta": batch.beta[:, None]}, r"batch.beta: expected shape \(49,\)"),
+        ({}, {"schedule_index": batch.schedule_index.astype(float)}, "schedule_index: expected integers"),
+        ({}, {"beta": batch.beta[:0], "schedule_index": batch.schedule_index[:0], "noise_index":
+              batch.noise_index[:0], "R": batch.R[:0]}, "at least one trajectory"),
+    ]  # fmt: skip
+    for options, change, message in cases:
+        bad = dataclasses.replace(batch, **change) if change else batch
+        with pytest.raises(DcgameError, match=message):
+            simulate(model, bad, **options)
+
+
+def test_a_diverged_run_is_not_counted_as_a_failed_detection():
+    model = SwitchedLinearModel(
+        A=np.array([[[0.5]], [[1.6]]]),
+        B=np.array([[[1.0]], [[-1.0]]]),
+        C=np.array([[[1.0]], [[1.0]]]),
+        W=np.array([[0.01]]),
+        V=np.array([[0.01]]),
+        likelihood_cov=np.array([[[0.1]], [[0.1]]]),
+        Q=np.array([[[1.0]], [[1.0]]]),
+        x0=np.array([1.0]),
+    )
+    T = 200
+    w, v = noise_for_seeds([1], model.W, model.V, T)
+    batch = TrajectoryBatch(
+        schedules=PeriodicSchedule(50).modes(T)[None],
+        schedule_index=np.array([0]),
+        w=w,
+        v=v,
+        noise_index=np.array([0]),
+        R=weight_matrices(np.array([0.1]), 1),
+        beta=np.array([1e-9]),
+    )
+    result = simulate(model, batch, detector=DetectorConfig(initial_weight=1e6), divergence_bound=1e3)
+    assert result.diverged_at[0] > 50  # after the first switch, which it never detects
+    assert result.n_switches[0] == 3 and np.isnan(result.delays[0, :3]).all()
+    assert result.failed_switches[0] == 0 and np.isnan(result.aggregate_delay[0])

@@ -116,6 +116,7 @@ class TrajectoryBatch:
 
     def validate(self, model: SwitchedLinearModel) -> None:
         """Raise :class:`DcgameError` if shapes or values do not fit ``model``."""
+        _validate_indices(self)
         N, T = self.size, self.horizon
         n, m, p = model.n_states, model.n_inputs, model.n_outputs
         checks = [
@@ -139,6 +140,23 @@ class TrajectoryBatch:
         ):
             if N and (index.min() < 0 or index.max() >= rows):
                 raise DcgameError(f"batch.{name}: indices must lie in 0..{rows - 1}")
+
+
+def _validate_indices(batch: TrajectoryBatch | StreamingBatch) -> None:
+    """Integer index arrays, one β per trajectory, at least one trajectory and one step."""
+    N = len(batch.beta)
+    if N < 1:
+        raise DcgameError("batch: expected at least one trajectory")
+    if np.shape(batch.beta) != (N,):
+        raise DcgameError(f"batch.beta: expected shape ({N},), got {np.shape(batch.beta)}")
+    if batch.horizon < 1:
+        raise DcgameError(f"horizon: expected a positive integer, got {batch.horizon}")
+    arrays = [("schedule_index", batch.schedule_index), ("noise_index", batch.noise_index)]
+    if isinstance(batch, TrajectoryBatch):
+        arrays.append(("schedules", batch.schedules))
+    for name, array in arrays:
+        if not np.issubdtype(np.asarray(array).dtype, np.integer):
+            raise DcgameError(f"batch.{name}: expected integers, got dtype {np.asarray(array).dtype}")
 
 
 def _validate_weights(R: np.ndarray, beta: np.ndarray) -> None:
@@ -214,6 +232,9 @@ class StreamingBatch:
 
     def validate(self, model: SwitchedLinearModel) -> None:
         """Raise :class:`DcgameError` if shapes or values do not fit ``model``."""
+        _validate_indices(self)
+        if any(int(s) != s or s < 0 for s in self.seeds):
+            raise DcgameError(f"batch.seeds: expected integers >= 0, got {list(self.seeds)}")
         N, m = self.size, model.n_inputs
         if int(self.horizon) != self.horizon or self.horizon <= 0:
             raise DcgameError(f"horizon: expected a positive integer, got {self.horizon}")
@@ -289,9 +310,10 @@ class SimulationResult:
 
     @property
     def failed_switches(self) -> np.ndarray:
-        """Number of switches never detected, per trajectory."""
+        """Number of switches never detected, per trajectory (0 for a diverged trajectory, whose
+        delays are NaN because it stopped, not because a detection failed)."""
         real = np.arange(self.delays.shape[1])[None, :] < self.n_switches[:, None]
-        return np.sum(real & np.isnan(self.delays), axis=1)
+        return np.sum(real & np.isnan(self.delays) & ~self.diverged[:, None], axis=1)
 
 
 def simulate(
@@ -372,6 +394,8 @@ def simulate(
     T = batch.horizon
     if observer_gains is None:
         observer_gains = kalman_gain_sequence(model, T, converged_rtol=1e-15)
+    else:
+        observer_gains = _checked_gains(observer_gains, model)
     K_true = true_mode_gains(model, batch.R)  # (N, M, m, n)
     compiled = backend == "numba" or (backend == "auto" and beta_policy is None)
     if compiled:
@@ -598,6 +622,19 @@ def _simulate_compiled(
         J_total, E_pi, E_K, switch_times, switch_from, switch_to, delays, n_switches, diverged_at,
         record if traces else None, dare_stats,
     )  # fmt: skip
+
+
+def _checked_gains(gains: np.ndarray, model: SwitchedLinearModel) -> np.ndarray:
+    """Observer gains as a finite float array (T_c ≥ 1, M, n, p), or :class:`DcgameError`."""
+    want = (model.n_modes, model.n_states, model.n_outputs)
+    array = np.asarray(gains, dtype=float)
+    if array.ndim != 4 or array.shape[1:] != want or array.shape[0] < 1:
+        raise DcgameError(
+            f"observer_gains: expected shape (T_c >= 1, {want[0]}, {want[1]}, {want[2]}), got {array.shape}"
+        )
+    if not np.all(np.isfinite(array)):
+        raise DcgameError("observer_gains: contains non-finite values")
+    return array
 
 
 def _compiled_threads() -> int:

@@ -219,7 +219,8 @@ def tabulate(labels: pd.DataFrame, result: SimulationResult, baseline_r_s: float
         "switch_time": times,
         "direction": [f"{a}->{b}" for a, b in zip(before, after)],
         "delay": delay_values,
-        "failed": np.isnan(delay_values),
+        # a diverged run's delays are NaN because it stopped: not a failed detection
+        "failed": np.isnan(delay_values) & ~result.diverged[row],
     })  # fmt: skip
     return SweepResult(runs=runs, delays=delays)
 
