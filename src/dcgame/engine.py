@@ -48,8 +48,8 @@ __all__ = [
     "LANES_MIN_STEPS",
 ]
 
-# From this much work in one call the lanes kernel's longer first compilation (~45 s against
-# ~20 s, once per installation) pays for itself; below it the scalar kernel is used.
+# From this much work in one call the lanes kernel's longer first compilation (~25 s against
+# ~10 s, once per installation) pays for itself; below it the scalar kernel is used.
 LANES_MIN_STEPS = 4_000_000
 
 TRACE_NAMES = ("state", "input", "estimate", "belief", "loglik", "gain", "mode")
