@@ -321,3 +321,24 @@ def test_reproduce_refuses_workers_with_a_scheduler_and_writes_nothing(tmp_path:
     assert err == ["dcgame reproduce: error: --workers: the Dask cluster decides the workers; "
                    "do not combine with --scheduler"]  # fmt: skip
     assert not out.exists()
+
+
+def test_a_campaign_that_finished_no_chunk_may_be_replaced(tmp_path: Path) -> None:
+    # An earlier run that stopped before its first chunk left only campaign.json: nothing can be
+    # mixed in, so another configuration may start there (with chunks present it is refused, above).
+    out = tmp_path / "c"
+    run_campaign(tiny_sweep(), out, chunk_size=3, progress=False)
+    for chunk in (out / CHUNK_DIR).glob("*.parquet"):
+        chunk.unlink()
+    result = run_campaign(tiny_sweep(horizon=80), out, chunk_size=3, progress=False)
+    assert json.loads((out / CAMPAIGN_FILE).read_text())["config"]["horizon"] == 80
+    assert result.chunks_reused == 0
+
+
+def test_reproduce_checks_the_scheduler_before_any_work(tmp_path: Path) -> None:
+    from dcgame.commands.reproduce import _check_scheduler
+
+    with pytest.raises(
+        DcgameError, match=r"--scheduler: cannot reach a Dask scheduler at 'tcp://127.0.0.1:1'"
+    ):
+        _check_scheduler("tcp://127.0.0.1:1", timeout_s=1.0)

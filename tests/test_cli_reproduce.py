@@ -360,3 +360,14 @@ def test_parquet_round_trip_is_exact_and_atomic(tmp_path):
     path = write_parquet(frame, tmp_path / "runs.parquet")
     pd.testing.assert_frame_equal(pd.read_parquet(path), frame, check_exact=True)
     assert [p.name for p in tmp_path.iterdir()] == ["runs.parquet"]
+
+
+def test_seeds_beyond_int64_are_refused_before_any_work(tmp_path, capsys):
+    from dcgame.cli import main
+
+    out = tmp_path / "never"
+    assert main(["reproduce", "--out", str(out), "--seed-start", str(2**63 - 1), "--mc", "2"]) == 2
+    assert capsys.readouterr().err.strip() == (
+        f"dcgame reproduce: error: --seed-start: the last seed {2**63} exceeds 2^63 - 1"
+    )
+    assert not out.exists()

@@ -390,3 +390,8 @@ def test_base_is_not_mutated_by_parsing() -> None:
     snapshot = copy.deepcopy(data)
     parse_study(data)
     assert data == snapshot
+
+
+def test_horizon_and_seeds_have_upper_bounds() -> None:
+    refused(base() | {"horizon": 1e300}, "horizon: expected a positive integer of at most 1000000000")
+    refused(base() | {"seeds": [1, 2**63]}, "seeds: seeds must be at most 9223372036854775807 (2^63 - 1)")

@@ -60,6 +60,9 @@ DEFAULT_R_S = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0)
 TABLE_KINDS = ("costs", "delays", "runs", "summary")
 FIGURE_KINDS = ("costs", "summary", "none")
 
+MAX_HORIZON = 10**9  # steps; beyond this a run would take days on any machine
+MAX_SEED = 2**63 - 1  # seeds are stored as int64 in the tables
+
 TOP_KEYS = ("title", "description", "horizon", "divergence_bound", "plant", "observer", "detector",
             "controller", "schedules", "scenarios", "parts", "seeds", "outputs")  # fmt: skip
 PLANT_KEYS = ("modes", "W", "V", "x0", "Q", "likelihood_cov")
@@ -283,13 +286,17 @@ def _positive(path: str, value: Any) -> float:
     return number
 
 
-def _integer(path: str, value: Any, *, minimum: int | None = None, what: str = "an integer") -> int:
+def _integer(
+    path: str, value: Any, *, minimum: int | None = None, maximum: int | None = None, what: str = "an integer"
+) -> int:
     if isinstance(value, float) and value.is_integer():
         value = int(value)
     if not isinstance(value, int) or isinstance(value, bool):
         raise DcgameError(f"{path}: expected {what}, got {_type_name(value)}")
     if minimum is not None and value < minimum:
         raise DcgameError(f"{path}: expected {what}, got {value}")
+    if maximum is not None and value > maximum:
+        raise DcgameError(f"{path}: expected {what} of at most {maximum}, got {value}")
     return value
 
 
@@ -614,6 +621,8 @@ def _parse_seeds(path: str, value: Any) -> tuple[int, ...]:
         raise DcgameError(f"{path}: expected an array of seeds or a table with start and count")
     if not seeds:
         raise DcgameError(f"{path}: expected at least one seed")
+    if max(seeds) > MAX_SEED:
+        raise DcgameError(f"{path}: seeds must be at most {MAX_SEED} (2^63 - 1), got {max(seeds)}")
     if len(set(seeds)) != len(seeds):
         raise DcgameError(f"{path}: contains duplicate seeds")
     return tuple(seeds)
@@ -851,7 +860,9 @@ def parse_study(data: Mapping[str, Any], *, model: SwitchedLinearModel | None = 
     title = _string("title", data["title"]) if "title" in data else ""
     if "description" in data:
         _string("description", data["description"])
-    horizon = _integer("horizon", data.get("horizon", 600), minimum=1, what="a positive integer")
+    horizon = _integer(
+        "horizon", data.get("horizon", 600), minimum=1, maximum=MAX_HORIZON, what="a positive integer"
+    )
     bound = _positive("divergence_bound", data["divergence_bound"]) if "divergence_bound" in data else 1e8
     if model is None:
         if "plant" not in data:

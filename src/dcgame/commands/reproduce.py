@@ -272,6 +272,8 @@ def reproduce(
         raise DcgameError(f"--mc: expected a positive integer, got {n_seeds}")
     if seed_start < 0:
         raise DcgameError(f"--seed-start: expected an integer >= 0, got {seed_start}")
+    if seed_start + n_seeds - 1 > 2**63 - 1:
+        raise DcgameError(f"--seed-start: the last seed {seed_start + n_seeds - 1} exceeds 2^63 - 1")
     folder = prepare_output_dir(out)
     (folder / MANIFEST_FILE).unlink(missing_ok=True)
     sweep1 = part1_sweep(gain_table=gain_table)
@@ -362,12 +364,26 @@ def summary_lines(outcome: ReproduceOutcome) -> list[str]:
     return lines
 
 
+def _check_scheduler(address: str, timeout_s: float = 15.0) -> None:
+    """Connect to the Dask scheduler once, or raise :class:`DcgameError` naming ``--scheduler``."""
+    from distributed import Client
+
+    try:
+        Client(address, timeout=timeout_s, set_as_default=False).close()
+    except Exception as exc:  # distributed raises OSError, TimeoutError, ValueError, …
+        raise DcgameError(
+            f"--scheduler: cannot reach a Dask scheduler at {address!r} ({type(exc).__name__})"
+        ) from None
+
+
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``dcgame reproduce``; raises :class:`DcgameError` on bad input."""
     if args.scheduler is not None and args.workers != 1:
         raise DcgameError("--workers: the Dask cluster decides the workers; do not combine with --scheduler")
     if args.scheduler is not None and not args.scheduler.strip():
         raise DcgameError("--scheduler: expected a Dask scheduler address such as tcp://127.0.0.1:8786")
+    if args.scheduler is not None:
+        _check_scheduler(args.scheduler)  # before any work or any file
     campaign = Path(args.out) / CAMPAIGN_DIR
     runner = campaign_runner(
         campaign, chunk_size=args.chunk_size, workers=args.workers, scheduler=args.scheduler

@@ -503,6 +503,11 @@ def _check_or_write_config(folder: Path, config: dict[str, Any], fingerprint: st
             old_fp, old_config = stored["fingerprint"], stored["config"]
         except (OSError, ValueError, KeyError, TypeError) as exc:
             raise DcgameError(f"{path}: not a readable campaign description ({exc})") from None
+        if old_fp != fingerprint and not chunk_files:
+            # An earlier campaign here finished no chunk (it failed at once): nothing to mix in.
+            write_json({"format": FORMAT_VERSION, "fingerprint": fingerprint, "n_chunks": n_chunks,
+                        "config": config}, path)  # fmt: skip
+            return
         if old_fp != fingerprint:
             differs = _config_differences(old_config, config) or ["fingerprint"]
             raise DcgameError(

@@ -94,6 +94,10 @@ class Sweep:
             raise DcgameError(f"baseline_r_s: {self.baseline_r_s} is not in r_s {list(self.r_s)}")
         if not self.seeds:
             raise DcgameError("seeds: expected at least one seed")
+        if min(self.seeds) < 0 or max(self.seeds) > 2**63 - 1:
+            raise DcgameError(
+                f"seeds: expected integers from 0 to 2^63 - 1, got {min(self.seeds)}..{max(self.seeds)}"
+            )
         for s in self.scenarios:
             if s.schedule.max_mode() >= self.model.n_modes:
                 raise DcgameError(
