@@ -371,3 +371,15 @@ def test_seeds_beyond_int64_are_refused_before_any_work(tmp_path, capsys):
         f"dcgame reproduce: error: --seed-start: the last seed {2**63} exceeds 2^63 - 1"
     )
     assert not out.exists()
+
+
+def test_an_empty_out_is_refused(tmp_path, capsys, monkeypatch):
+    from dcgame.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["reproduce", "--out", "", "--mc", "1"]) == 2
+    assert (
+        capsys.readouterr().err.strip()
+        == "dcgame reproduce: error: --out: expected a folder name, got an empty string"
+    )
+    assert list(tmp_path.iterdir()) == []

@@ -86,3 +86,16 @@ def test_python_control_state_space_works():
         systems, W=m.W, V=m.V, likelihood_cov=m.likelihood_cov, Q=m.Q, x0=m.x0
     )
     np.testing.assert_array_equal(built.B, m.B)
+
+
+def test_modes_with_different_sample_times_are_refused():
+    control = pytest.importorskip("control")
+    from dcgame.errors import DcgameError
+    from dcgame.model import SwitchedLinearModel
+
+    fast = control.ss([[0.9]], [[1.0]], [[1.0]], [[0.0]], 0.1)
+    slow = control.ss([[0.8]], [[1.0]], [[1.0]], [[0.0]], 0.2)
+    with pytest.raises(DcgameError, match=r"systems: modes have different sample times dt \[0.1, 0.2\]"):
+        SwitchedLinearModel.from_state_space(
+            [fast, slow], W=[[0.1]], V=[[0.1]], likelihood_cov=[[0.1]], Q=[[1.0]], x0=[0.0]
+        )

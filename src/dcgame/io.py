@@ -57,8 +57,11 @@ def prepare_output_dir(path: str | os.PathLike[str], *, option: str = "--out") -
     Raises
     ------
     DcgameError
-        If the path is an existing file, lies under a file, cannot be created or is not writable.
+        If the path is empty, an existing file, lies under a file, cannot be created or is not
+        writable.
     """
+    if not os.fspath(path).strip():
+        raise DcgameError(f"{option}: expected a folder name, got an empty string")
     folder = Path(path)
     if folder.exists() and not folder.is_dir():
         raise DcgameError(f"{option}: {str(folder)!r} is a file, expected a folder")

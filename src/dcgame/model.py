@@ -189,6 +189,9 @@ class SwitchedLinearModel:
                 mats[attr].append(np.asarray(getattr(system, attr), dtype=float))
         if not systems:
             raise DcgameError("systems: expected at least one mode")
+        sample_times = {float(system.dt) for system in systems if system.dt is not True}
+        if len(sample_times) > 1:
+            raise DcgameError(f"systems: modes have different sample times dt {sorted(sample_times)}")
         n_modes = len(systems)
         try:
             stacked = {k: np.stack(v) for k, v in mats.items()}
