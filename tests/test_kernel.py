@@ -88,17 +88,22 @@ def random_three_mode_model(seed: int) -> SwitchedLinearModel:
     )
 
 
-@pytest.mark.parametrize("use_transition", [False, True])
-def test_numba_equals_numpy_three_modes(use_transition):
-    model = random_three_mode_model(11)
-    T = 150
-    schedules = np.stack(
+def three_mode_schedules(T: int) -> np.ndarray:
+    """Three schedules over modes 0..2: a periodic cycle, explicit switch times, a fixed mode."""
+    return np.stack(
         [
             PeriodicSchedule(40, cycle=(0, 2, 1)).modes(T),
             SwitchTimesSchedule(times=(30, 90), modes_after=(1, 2), initial=0).modes(T),
             FixedSchedule(2).modes(T),
         ]
     )
+
+
+@pytest.mark.parametrize("use_transition", [False, True])
+def test_numba_equals_numpy_three_modes(use_transition):
+    model = random_three_mode_model(11)
+    T = 150
+    schedules = three_mode_schedules(T)
     w, v = noise_for_seeds([3, 4], model.W, model.V, T)
     N = 6
     batch = TrajectoryBatch(
@@ -121,6 +126,31 @@ def test_numba_equals_numpy_three_modes(use_transition):
     )
 
 
+def sign_flip_model(a0: float, a1: float) -> SwitchedLinearModel:
+    """A scalar two-mode plant whose mode 1 reverses the input's sign (B_1 = −B_0)."""
+    return SwitchedLinearModel(
+        A=np.array([[[a0]], [[a1]]]),
+        B=np.array([[[1.0]], [[-1.0]]]),
+        C=np.array([[[1.0]], [[1.0]]]),
+        W=np.array([[0.01]]),
+        V=np.array([[0.01]]),
+        likelihood_cov=np.array([[[0.1]], [[0.1]]]),
+        Q=np.array([[[1.0]], [[1.0]]]),
+        x0=np.array([1.0]),
+    )
+
+
+def one_trajectory(
+    model: SwitchedLinearModel, modes: np.ndarray, *, r_s: float, beta: float
+) -> TrajectoryBatch:
+    """A batch of one trajectory on noise seed 1."""
+    w, v = noise_for_seeds([1], model.W, model.V, len(modes))
+    return TrajectoryBatch(
+        schedules=modes[None], schedule_index=np.array([0]), w=w, v=v, noise_index=np.array([0]),
+        R=weight_matrices(np.array([r_s]), model.n_inputs), beta=np.array([beta]),
+    )  # fmt: skip
+
+
 def test_fixed_gain_observer_agrees(paper_batch):
     model, batch = paper_batch
     gains = steady_state_kalman_gains(model)
@@ -134,16 +164,7 @@ def test_fixed_gain_observer_agrees(paper_batch):
 def test_divergence_marked_identically():
     # Mode 1 reverses the input's sign and is unstable; with a detector that barely listens
     # (β tiny) and starts sure of mode 0, the controller keeps pushing the wrong way and the state runs away.
-    model = SwitchedLinearModel(
-        A=np.array([[[0.5]], [[1.6]]]),
-        B=np.array([[[1.0]], [[-1.0]]]),
-        C=np.array([[[1.0]], [[1.0]]]),
-        W=np.array([[0.01]]),
-        V=np.array([[0.01]]),
-        likelihood_cov=np.array([[[0.1]], [[0.1]]]),
-        Q=np.array([[[1.0]], [[1.0]]]),
-        x0=np.array([1.0]),
-    )
+    model = sign_flip_model(0.5, 1.6)
     T = 200
     w, v = noise_for_seeds([1], model.W, model.V, T)
     batch = TrajectoryBatch(
@@ -216,27 +237,8 @@ def test_unsolvable_riccati_equation_is_an_error_on_every_backend(kernel):
     # unstable, so no stabilising DARE solution exists. No backend may return numbers for it.
     from dcgame.errors import DcgameError
 
-    model = SwitchedLinearModel(
-        A=np.array([[[1.2]], [[1.2]]]),
-        B=np.array([[[1.0]], [[-1.0]]]),
-        C=np.array([[[1.0]], [[1.0]]]),
-        W=np.array([[0.01]]),
-        V=np.array([[0.01]]),
-        likelihood_cov=np.array([[[0.1]], [[0.1]]]),
-        Q=np.array([[[1.0]], [[1.0]]]),
-        x0=np.array([1.0]),
-    )
-    T = 20
-    w, v = noise_for_seeds([1], model.W, model.V, T)
-    batch = TrajectoryBatch(
-        schedules=FixedSchedule(0).modes(T)[None],
-        schedule_index=np.array([0]),
-        w=w,
-        v=v,
-        noise_index=np.array([0]),
-        R=weight_matrices(np.array([1.0]), 1),
-        beta=np.array([1.0]),
-    )
+    model = sign_flip_model(1.2, 1.2)
+    batch = one_trajectory(model, FixedSchedule(0).modes(20), r_s=1.0, beta=1.0)
     detector = DetectorConfig(initial_weight=0.5)  # the likelihoods of the two modes are identical
     options = {"backend": "numpy"} if kernel is None else {"backend": "numba", "kernel": kernel}
     with pytest.raises(DcgameError, match="DARE"), np.errstate(all="ignore"):
@@ -265,27 +267,8 @@ def test_bad_engine_inputs_are_named(paper_batch):
 
 
 def test_a_diverged_run_is_not_counted_as_a_failed_detection():
-    model = SwitchedLinearModel(
-        A=np.array([[[0.5]], [[1.6]]]),
-        B=np.array([[[1.0]], [[-1.0]]]),
-        C=np.array([[[1.0]], [[1.0]]]),
-        W=np.array([[0.01]]),
-        V=np.array([[0.01]]),
-        likelihood_cov=np.array([[[0.1]], [[0.1]]]),
-        Q=np.array([[[1.0]], [[1.0]]]),
-        x0=np.array([1.0]),
-    )
-    T = 200
-    w, v = noise_for_seeds([1], model.W, model.V, T)
-    batch = TrajectoryBatch(
-        schedules=PeriodicSchedule(50).modes(T)[None],
-        schedule_index=np.array([0]),
-        w=w,
-        v=v,
-        noise_index=np.array([0]),
-        R=weight_matrices(np.array([0.1]), 1),
-        beta=np.array([1e-9]),
-    )
+    model = sign_flip_model(0.5, 1.6)
+    batch = one_trajectory(model, PeriodicSchedule(50).modes(200), r_s=0.1, beta=1e-9)
     result = simulate(model, batch, detector=DetectorConfig(initial_weight=1e6), divergence_bound=1e3)
     assert result.diverged_at[0] > 50  # after the first switch, which it never detects
     assert result.n_switches[0] == 3 and np.isnan(result.delays[0, :3]).all()

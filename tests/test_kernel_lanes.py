@@ -20,9 +20,9 @@ from dcgame.gaintable import build_gain_table
 from dcgame.kernel_lanes import LANES
 from dcgame.model import SwitchedLinearModel
 from dcgame.noise import noise_for_seeds
-from dcgame.schedules import FixedSchedule, PeriodicSchedule, SwitchTimesSchedule
+from dcgame.schedules import FixedSchedule, SwitchTimesSchedule
 from dcgame.studies.paper import part1_sweep, part2_sweep
-from test_kernel import random_three_mode_model
+from test_kernel import random_three_mode_model, three_mode_schedules
 
 RTOL = 1e-12
 
@@ -122,13 +122,7 @@ def test_blocks_of_seven_steps_equal_one_block(part2):
 def test_three_modes_two_inputs_equal_scalar_kernel(use_transition):
     model = random_three_mode_model(11)
     T = 150
-    schedules = np.stack(
-        [
-            PeriodicSchedule(40, cycle=(0, 2, 1)).modes(T),
-            SwitchTimesSchedule(times=(30, 90), modes_after=(1, 2), initial=0).modes(T),
-            FixedSchedule(2).modes(T),
-        ]
-    )
+    schedules = three_mode_schedules(T)
     w, v = noise_for_seeds([3, 4], model.W, model.V, T)
     rng = np.random.default_rng(2)
     N = 11
