@@ -288,6 +288,21 @@ def _solve_dare_warm(A, B, Q, R, P, have_warm, scratch_P, K, Acl, S, stein, rhs,
     return -1
 
 
+@njit(cache=True)
+def upper_triangle(n):
+    """Row and column indices (i, j), i ≤ j, of the n(n+1)/2 unknowns of a symmetric n×n matrix."""
+    nu = n * (n + 1) // 2
+    iu = np.empty(nu, dtype=np.int64)
+    ju = np.empty(nu, dtype=np.int64)
+    e = 0
+    for i in range(n):
+        for j in range(i, n):
+            iu[e] = i
+            ju[e] = j
+            e += 1
+    return iu, ju
+
+
 # Integer state per trajectory carried between time blocks (columns of ``state_int``).
 PREV_MODE, N_SWITCHES, DETECTED, SEGMENT_START, DIVERGED_AT, HAVE_WARM, DARE_FAILED_AT = range(7)
 STATE_INT_COLUMNS = 7
@@ -325,14 +340,7 @@ def run_block(
     Tc = gains.shape[0]
     max_sw = switch_times.shape[1]
     nu = n * (n + 1) // 2
-    iu = np.empty(nu, dtype=np.int64)
-    ju = np.empty(nu, dtype=np.int64)
-    e = 0
-    for i in range(n):
-        for j in range(i, n):
-            iu[e] = i
-            ju[e] = j
-            e += 1
+    iu, ju = upper_triangle(n)
     for t in range(N):
         sidx = schedule_index[t]
         zidx = noise_index[t]

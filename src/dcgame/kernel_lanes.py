@@ -53,6 +53,7 @@ from .kernel import (
     SEGMENT_START,
     _newton_step,
     _sda,
+    upper_triangle,
 )
 
 __all__ = ["LANES", "run_block_lanes"]
@@ -1010,15 +1011,7 @@ def _run_block_lanes(
     """The compiled body of :func:`run_block_lanes`: the groups of LANES one after another."""
     N = beta.shape[0]
     n = A.shape[1]
-    nu = n * (n + 1) // 2
-    iu = np.empty(nu, dtype=np.int64)
-    ju = np.empty(nu, dtype=np.int64)
-    e = 0
-    for i in range(n):
-        for j in range(i, n):
-            iu[e] = i
-            ju[e] = j
-            e += 1
+    iu, ju = upper_triangle(n)
     groups = (N + LANES - 1) // LANES
     for g in range(groups):
         _run_group(
