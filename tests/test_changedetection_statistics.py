@@ -116,11 +116,16 @@ def test_decision_belief_floors_like_the_bayes_detector():
 @pytest.mark.parametrize(
     ("call", "message"),
     [
-        (lambda: cusum_step(cusum_init([0], 2), np.zeros((1, 2)), -1.0), "h: expected a positive number, got -1.0"),
+        (
+            lambda: cusum_step(cusum_init([0], 2), np.zeros((1, 2)), -1.0),
+            "h: expected a positive number, got -1.0",
+        ),
         (lambda: cusum_init([0], 1), "n_modes: a change detector needs at least two modes, got 1"),
         (lambda: window_glr_init([0], 2, 0), "window: expected a positive integer, got 0"),
-        (lambda: shiryaev_step(shiryaev_init([0], 2), np.zeros((1, 2)), 1.0, rho=1.0),
-         "rho: expected a probability in [0, 1), got 1.0"),
+        (
+            lambda: shiryaev_step(shiryaev_init([0], 2), np.zeros((1, 2)), 1.0, rho=1.0),
+            "rho: expected a probability in [0, 1), got 1.0",
+        ),
     ],
 )
 def test_bad_parameters_name_the_field(call, message):

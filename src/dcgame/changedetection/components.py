@@ -19,11 +19,22 @@ from ..components.base import Component
 from ..errors import DcgameError
 from . import statistics
 
-__all__ = ["ChangeDetector", "CusumDetector", "ShiryaevRobertsDetector", "WindowGLRDetector", "OracleDetector"]
+__all__ = [
+    "ChangeDetector",
+    "CusumDetector",
+    "ShiryaevRobertsDetector",
+    "WindowGLRDetector",
+    "OracleDetector",
+]
 
 
 def _check_positive(field: str, value: Any) -> None:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value) or value <= 0:
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, int | float)
+        or not math.isfinite(value)
+        or value <= 0
+    ):
         raise DcgameError(f"{field}: expected a positive number, got {value!r}")
 
 
@@ -49,7 +60,9 @@ class ChangeDetector(Component):
         """Refuse a plant with one mode and out-of-range parameters, naming ``field.param``."""
         n_modes = int(model.n_modes)
         if n_modes < 2:
-            raise DcgameError(f"{field}: a {type(self).name} detector needs at least two modes, the plant has 1")
+            raise DcgameError(
+                f"{field}: a {type(self).name} detector needs at least two modes, the plant has 1"
+            )
         _check_floor(f"{field}.floor", self.floor, n_modes)
 
     def init(self, initial_modes: np.ndarray, n_modes: int) -> Any:
