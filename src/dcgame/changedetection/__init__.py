@@ -1,0 +1,103 @@
+"""Standard change detectors beside the tempered Bayes rule, and detection metrics that tell the truth.
+
+Pure, batched numpy functions (batch axis first), shaped to become detector components of the
+pluggable step:
+
+- :mod:`.statistics` — CUSUM, Shiryaev–Roberts / Bayesian Shiryaev, window-limited GLR and the
+  sliding-window LR, one step at a time over a batch of log-likelihoods; a decision as a floored
+  one-hot belief.
+- :mod:`.components` — their parameters as registered ``detector`` components (``cusum``,
+  ``shiryaev_roberts``, ``window_glr``, ``oracle``) with field-naming checks.
+- :mod:`.imm` — the interacting multiple model filter with mixing.
+- :mod:`.metrics` — per-switch delay, missed and anticipated switches, false alarms, ARL₀,
+  switch-pooled summaries, operating curves.
+- :mod:`.replay` — detectors replayed on recorded log-likelihood traces.
+- :mod:`.precheck` — the detectability pre-check (expected evidence drift, no simulation).
+- :mod:`.classical` — Siegmund's and Wald's approximations for CUSUM.
+
+See docs/detectors.md.
+"""
+
+from __future__ import annotations
+
+from .classical import first_alarm_times, siegmund_arl, wald_delay
+from .components import (
+    ChangeDetector,
+    CusumDetector,
+    OracleDetector,
+    ShiryaevRobertsDetector,
+    WindowGLRDetector,
+)
+from .imm import IMMState, imm_combine, imm_init, imm_mix, imm_step
+from .metrics import (
+    ARL0,
+    DetectionSummary,
+    RunRecords,
+    SwitchRecords,
+    arl0,
+    belief_holds,
+    decision_holds,
+    detection_records,
+    operating_curve,
+    summarise,
+)
+from .precheck import (
+    DriftReport,
+    UndetectableSwitchWarning,
+    bayes_evidence_needed,
+    detectability,
+    warn_undetectable,
+)
+from .replay import replay_holds, replay_rule, replay_tempered_bayes
+from .statistics import (
+    cusum_init,
+    cusum_step,
+    decision_belief,
+    run_rule,
+    shiryaev_init,
+    shiryaev_step,
+    window_glr_init,
+    window_glr_step,
+)
+
+__all__ = [
+    "ARL0",
+    "ChangeDetector",
+    "CusumDetector",
+    "DetectionSummary",
+    "DriftReport",
+    "IMMState",
+    "OracleDetector",
+    "RunRecords",
+    "ShiryaevRobertsDetector",
+    "SwitchRecords",
+    "UndetectableSwitchWarning",
+    "WindowGLRDetector",
+    "arl0",
+    "bayes_evidence_needed",
+    "belief_holds",
+    "cusum_init",
+    "cusum_step",
+    "decision_belief",
+    "decision_holds",
+    "detectability",
+    "detection_records",
+    "first_alarm_times",
+    "imm_combine",
+    "imm_init",
+    "imm_mix",
+    "imm_step",
+    "operating_curve",
+    "replay_holds",
+    "replay_rule",
+    "replay_tempered_bayes",
+    "run_rule",
+    "shiryaev_init",
+    "shiryaev_step",
+    "siegmund_arl",
+    "summarise",
+    "wald_delay",
+    "warn_undetectable",
+    "window_glr_init",
+    "window_glr_step",
+]
