@@ -132,3 +132,31 @@ def test_bad_parameters_name_the_field(call, message):
     with pytest.raises(DcgameError) as info:
         call()
     assert str(info.value) == message
+
+
+@pytest.mark.parametrize("statistic", ["glr", "sum"])
+def test_window_glr_equals_a_plain_loop_with_alarms(statistic):
+    rng = np.random.default_rng(7)
+    N, T, M, W, h = 5, 120, 3, 6, 2.5
+    loglik = rng.normal(0.0, 1.0, (N, T, M))
+    trace = run_rule(
+        window_glr_step, window_glr_init(np.zeros(N, int), M, W), loglik, h=h, statistic=statistic
+    )
+    for n in range(N):
+        decided, since = 0, []  # log-likelihood vectors since the last alarm
+        for k in range(T):
+            since.append(loglik[n, k])
+            recent = np.array(since[-W:])
+            llr = recent - recent[:, [decided]]
+            suffix = np.cumsum(llr[::-1], axis=0)  # sums over the 1, 2, … newest steps
+            stat = suffix.max(axis=0) if statistic == "glr" else suffix[-1]
+            stat[decided] = -np.inf
+            best = int(np.argmax(stat))
+            if stat[best] >= h:
+                decided, since = best, []
+                assert trace.alarm[n, k]
+            else:
+                assert not trace.alarm[n, k]
+                np.testing.assert_allclose(trace.stat[n, k], stat, rtol=1e-12, atol=1e-12)
+            assert trace.decision[n, k] == decided
+    assert trace.alarm.sum() > 5

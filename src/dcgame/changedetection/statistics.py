@@ -84,18 +84,19 @@ class WindowState(NamedTuple):
     decision : array (N,) of int
     stat : array (N, M)
         G_k(i) after the last step; −inf at the decided mode.
-    buffer : array (N, W, M)
-        The last W log-likelihood vectors (a ring, slot ``position`` written last).
-    count : array (N,) of int
-        How many buffer slots hold steps since the last alarm (≤ W).
+    cum : array (N, M)
+        C_{k}(i) = Σ ℓ_t(i) over the steps since the last alarm (0 right after it).
+    ring : array (N, W, M)
+        The W most recent cumulative sums C_{k−W}..C_{k−1} before this step (+inf where a slot
+        lies before the last alarm; the value at the alarm itself is 0), in ring order.
     position : int
-        Ring slot of the newest step; the same for the whole batch (steps are synchronous).
+        Ring slot of the oldest entry, overwritten next; the same for the whole batch.
     """
 
     decision: np.ndarray
     stat: np.ndarray
-    buffer: np.ndarray
-    count: np.ndarray
+    cum: np.ndarray
+    ring: np.ndarray
     position: int
 
 
@@ -227,18 +228,14 @@ def shiryaev_step(
 
 
 def window_glr_init(initial_modes: Any, n_modes: int, window: int) -> WindowState:
-    """Window-limited GLR state before step 0: d = θ_0, an empty buffer of W steps."""
+    """Window-limited GLR state before step 0: d = θ_0, no evidence (C_{−1} = 0 the only entry)."""
     if int(window) != window or window < 1:
         raise DcgameError(f"window: expected a positive integer, got {window}")
     decision = _initial(initial_modes, n_modes)
-    N = decision.size
-    return WindowState(
-        decision,
-        np.full((N, n_modes), -np.inf),
-        np.zeros((N, int(window), n_modes)),
-        np.zeros(N, dtype=np.int64),
-        int(window) - 1,
-    )
+    N, W = decision.size, int(window)
+    ring = np.full((N, W, n_modes), np.inf)
+    ring[:, W - 1] = 0.0  # C_{−1} = 0, the newest entry; slot 0 (the oldest) is written first
+    return WindowState(decision, np.full((N, n_modes), -np.inf), np.zeros((N, n_modes)), ring, 0)
 
 
 def window_glr_step(
@@ -252,7 +249,9 @@ def window_glr_step(
     - ``statistic="glr"``: G_k(i) = max over k−c < j ≤ k of Σ_{t=j..k} ℓ_t(i);
     - ``statistic="sum"``: G_k(i) = Σ_{t=k−c+1..k} ℓ_t(i).
 
-    Alarm when max_i G_k(i) ≥ h; then d_k = argmax and the buffer is emptied.
+    Alarm when max_i G_k(i) ≥ h; then d_k = argmax and the window is emptied. Computed from the
+    cumulative sums C since the last alarm: Σ_{t=j..k} ℓ_t = C_k − C_{j−1}, so the GLR is
+    C_k − min of the last W sums (O(W·M) per step, no re-summation).
 
     Parameters
     ----------
@@ -269,28 +268,23 @@ def window_glr_step(
     h = _positive("h", h)
     if statistic not in ("glr", "sum"):
         raise DcgameError(f"statistic: expected 'glr' or 'sum', got {statistic!r}")
-    N, W, M = state.buffer.shape
-    position = (state.position + 1) % W
-    buffer = state.buffer.copy()
-    buffer[:, position] = loglik
-    count = np.minimum(state.count + 1, W)
-    # Newest first: slot position, position−1, … ; age a is valid while a < count.
-    order = (position - np.arange(W)) % W
-    newest_first = buffer[:, order]  # (N, W, M)
+    N, W, M = state.ring.shape
     rows = np.arange(N)
-    llr = newest_first - newest_first[rows, :, state.decision][:, :, None]
-    valid = np.arange(W)[None, :] < count[:, None]  # (N, W)
-    llr = np.where(valid[:, :, None], llr, 0.0)
-    suffix = np.cumsum(llr, axis=1)  # Σ over the a+1 newest steps
+    cum = state.cum + log_likelihood_ratios(loglik, state.decision)
     if statistic == "glr":
-        stat = np.max(np.where(valid[:, :, None], suffix, -np.inf), axis=1)
-    else:
-        stat = suffix[:, -1]
+        stat = cum - np.min(state.ring, axis=1)
+    else:  # the oldest sum C_{k−W}, or 0 (the alarm's) while fewer than W steps are in the window
+        oldest = state.ring[:, state.position]
+        stat = cum - np.where(np.isfinite(oldest), oldest, 0.0)
     stat[rows, state.decision] = -np.inf
     alarm, decision, _ = _alarm(state.decision, stat, h)
+    ring = state.ring.copy()
+    ring[:, state.position] = cum
     stat[alarm] = -np.inf
-    count = np.where(alarm, 0, count)
-    return WindowState(decision, stat, buffer, count, position), alarm
+    cum[alarm] = 0.0
+    ring[alarm] = np.inf
+    ring[alarm, state.position] = 0.0  # the alarm's C = 0 becomes the newest entry
+    return WindowState(decision, stat, cum, ring, (state.position + 1) % W), alarm
 
 
 def decision_belief(decision: np.ndarray, n_modes: int, floor: float) -> np.ndarray:
