@@ -179,7 +179,9 @@ def _check(holds: np.ndarray, modes: np.ndarray) -> tuple[np.ndarray, np.ndarray
         raise DcgameError(
             f"modes: expected shape {holds.shape[:2]} to match holds (N, T, M), got {modes.shape}"
         )
-    if modes.size and (modes.min() < 0 or modes.max() >= holds.shape[2]):
+    if holds.shape[0] < 1 or holds.shape[1] < 1:
+        raise DcgameError(f"holds: expected at least one run and one step, got shape {holds.shape}")
+    if modes.min() < 0 or modes.max() >= holds.shape[2]:
         raise DcgameError(f"modes: expected mode indices in 0..{holds.shape[2] - 1}")
     return holds, modes
 
@@ -240,11 +242,11 @@ def detection_records(holds: np.ndarray, modes: np.ndarray) -> tuple[SwitchRecor
     starts_flat = np.sort(np.concatenate([np.arange(N) * T, n_idx * T + k_idx]))
     k_grid = np.broadcast_to(np.arange(T), (N, T))
     true_held = np.take_along_axis(holds, modes[..., None], axis=2)[..., 0]
-    first = np.minimum.reduceat(np.where(true_held, k_grid, T).ravel(), starts_flat) if N * T else []
+    first = np.minimum.reduceat(np.where(true_held, k_grid, T).ravel(), starts_flat)
     seg_run, seg_start = np.divmod(starts_flat, T)
     seg_end = np.where(np.r_[seg_run[1:] == seg_run[:-1], False], np.r_[seg_start[1:], 0], T)
     is_switch = seg_start > 0
-    first = np.asarray(first)[is_switch]
+    first = first[is_switch]
     run, time, end = seg_run[is_switch], seg_start[is_switch], seg_end[is_switch]
     missed = first >= end
     to_mode = modes[run, time]

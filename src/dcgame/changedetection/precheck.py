@@ -284,8 +284,8 @@ def detectability(
         Steps until the next switch (the paper's periodic H = 200).
     horizon : int, optional
         Length of the transient evidence path, default ``dwell``.
-    observer_gains : array (M, n, p), optional
-        Default the steady-state Kalman gains.
+    observer_gains : array (M, n, p) or (T_c, M, n, p), optional
+        Observer gains L_l (of a sequence, the last entry); default the steady-state Kalman gains.
     initial_state : array (n (M+1),), optional
         z at the switch (x, then every x̂^(l)); default the stationary pre-switch distribution
         (plant j, controller j; zero mean). Given, it is a deterministic state (zero covariance).
@@ -303,7 +303,17 @@ def detectability(
     if int(dwell) != dwell or dwell < 1:
         raise DcgameError(f"dwell: expected a positive integer, got {dwell}")
     steps = int(dwell if horizon is None else horizon)
-    L = steady_state_kalman_gains(model)[0] if observer_gains is None else np.asarray(observer_gains)
+    L = (
+        steady_state_kalman_gains(model)
+        if observer_gains is None
+        else np.asarray(observer_gains, dtype=float)
+    )
+    L = L[-1] if L.ndim == 4 else L  # a gain sequence (T_c, M, n, p): its converged last entry
+    want = (M, model.n_states, model.n_outputs)
+    if L.shape != want:
+        raise DcgameError(
+            f"observer_gains: expected shape {want} or (T_c, {M}, {want[1]}, {want[2]}), got {L.shape}"
+        )
     if switches is None:
         switches = [(j, i) for j in range(M) for i in range(M)]
     d = model.n_states * (M + 1)
