@@ -116,3 +116,28 @@ def test_bad_arguments(model):
         detectability(model, [-1])
     with pytest.raises(DcgameError, match=r"^dwell: expected a positive integer, got 0$"):
         detectability(model, [1.0], dwell=0)
+
+
+def test_the_undetectable_flag_predicts_missed_switches_in_closed_loop(model):
+    # One 0 -> 1 switch after a long nominal stretch, lasting `dwell` steps, at r_s = 16: the
+    # pre-check flags dwell = 8 (the mean evidence needs 16 steps to reach 32.2 nats) and not 40.
+    from dcgame.changedetection.metrics import belief_holds, detection_records
+    from dcgame.schedules import SwitchTimesSchedule
+
+    seeds = list(range(1, 121))
+    missed = {}
+    for dwell in (8, 40):
+        (report,) = detectability(model, [16.0], switches=[(0, 1)], dwell=dwell)
+        modes = SwitchTimesSchedule((300, 300 + dwell), (1, 0)).modes(300 + dwell + 50)
+        N = len(seeds)
+        w, v = noise_for_seeds(seeds, model.W, model.V, modes.size)
+        batch = TrajectoryBatch(
+            schedules=modes[None], schedule_index=np.zeros(N, dtype=np.int64), w=w, v=v,
+            noise_index=np.arange(N), R=weight_matrices(np.full(N, 16.0), 1), beta=np.ones(N),
+        )  # fmt: skip
+        result = simulate(model, batch, traces=True)
+        switches, _ = detection_records(belief_holds(result.traces["belief"], 0.99), result.traces["mode"])
+        first = switches.index == 0
+        missed[dwell] = (report.undetectable, float(np.mean(switches.missed[first])))
+    assert missed[8][0] and missed[8][1] > 0.9
+    assert not missed[40][0] and missed[40][1] < 0.1
