@@ -14,7 +14,6 @@ from dcgame.remedies.active import (
     divergence_objective,
     divergence_quadratic,
 )
-
 from test_remedies_trust_region import grid_max_disc, grid_max_interval
 
 
