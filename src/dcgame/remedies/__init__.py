@@ -17,7 +17,7 @@ See docs/remedies.md.
 
 from __future__ import annotations
 
-from .active import ActiveDesign, active_input_design, divergence_objective, divergence_quadratic
+from .active import ActiveDesign, active_input_design, apply_probe, divergence_objective, divergence_quadratic
 from .costs import TraceCosts, control_energy, lq_cost, probe_energy, state_cost, trace_costs
 from .mjls import (
     MarkovJumpLQR,
@@ -58,6 +58,7 @@ from .trust_region import maximise_on_ball, maximise_on_interval, solve_trust_re
 __all__ = [
     "ActiveDesign",
     "active_input_design",
+    "apply_probe",
     "divergence_objective",
     "divergence_quadratic",
     "TraceCosts",

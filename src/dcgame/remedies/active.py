@@ -32,7 +32,13 @@ from ..components.base import Component
 from ._checks import nonnegative
 from .trust_region import maximise_on_ball
 
-__all__ = ["ActiveDesign", "divergence_quadratic", "divergence_objective", "active_input_design"]
+__all__ = [
+    "ActiveDesign",
+    "divergence_quadratic",
+    "divergence_objective",
+    "active_input_design",
+    "apply_probe",
+]
 
 
 def _pairs(n_modes: int) -> tuple[np.ndarray, np.ndarray]:
@@ -150,6 +156,11 @@ def active_input_design(
     return maximise_on_ball(H, g, delta_max)
 
 
+def apply_probe(u0: np.ndarray, delta: np.ndarray) -> np.ndarray:
+    """u = u₀ + δ, and exactly u₀ (bit for bit, −0.0 kept) in every entry where δ = 0."""
+    return np.where(delta == 0, u0, u0 + delta)
+
+
 @dataclass(frozen=True)
 class ActiveDesign(Component):
     """One-step active input design: u_k = −K(π_k)x̂_k + δ_k (module docstring).
@@ -180,3 +191,10 @@ class ActiveDesign(Component):
             x_hat_bank, belief, u0, model.A, model.B, model.C, model.likelihood_cov, R,
             self.weight, self.delta_max,
         )  # fmt: skip
+
+    def input(
+        self, x_hat_bank: np.ndarray, belief: np.ndarray, u0: np.ndarray, model, R: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(u_k, δ_k), both (N, m): u_k = u₀ + δ_k, bit-identical to u₀ where δ_k = 0."""
+        delta = self.delta(x_hat_bank, belief, u0, model, R)
+        return apply_probe(u0, delta), delta
