@@ -93,9 +93,10 @@ def main() -> None:
             J, lq, probe, delay = runs[name, r_s]
             extra = lq - runs["none", r_s][1]
             ok = np.isfinite(delay)
+            delay_median = np.median(delay[ok]) if ok.any() else float("nan")
             print(
-                f"{name},{r_s:g},{np.median(100 * J / base):.1f},{np.median(extra):.1f},{np.median(probe):.3g},"
-                f"{np.median(delay[ok]) if ok.any() else float('nan'):.0f},{int((~ok).sum())}"
+                f"{name},{r_s:g},{np.median(100 * J / base):.1f},{np.median(extra):.1f},"
+                f"{np.median(probe):.3g},{delay_median:.0f},{int((~ok).sum())}"
             )
 
 
