@@ -171,3 +171,15 @@ def test_near_hard_case_is_continuous_and_optimal(eps):
     assert np.abs(delta - hard).max() <= 10 * eps + 1e-14
     values = [0.5 * d @ A[0] @ d + b[0] @ d for d in (delta, hard)]
     assert values[0] <= values[1] + 1e-15
+
+
+@pytest.mark.parametrize("m", [1, 2])
+def test_non_finite_row_is_isolated(m):
+    rng = np.random.default_rng(5)
+    H = -np.broadcast_to(np.eye(m), (3, m, m)).copy()
+    g = rng.standard_normal((3, m))
+    clean = maximise_on_ball(H, g, 0.5)
+    g[1, 0] = np.nan
+    out = maximise_on_ball(H, g, 0.5)
+    assert np.all(np.isnan(out[1])) and np.array_equal(out[[0, 2]], clean[[0, 2]])
+    assert np.array_equal(maximise_on_ball(H, g, 0.0), np.zeros((3, m)))

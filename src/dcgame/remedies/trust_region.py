@@ -40,7 +40,8 @@ def solve_trust_region(
         Symmetric (only the lower triangle is read by ``eigh``), possibly indefinite.
     b : array (N, m)
     radius : array (N,) or float
-        Δ ≥ 0. Δ = 0 returns δ = 0 exactly.
+        Δ ≥ 0. Δ = 0 returns δ = 0 exactly (even for non-finite A, b); other rows with a
+        non-finite A or b return NaN.
     max_iter : int
         Cap on the safeguarded Newton iterations of the secular equation (each at least halves
         the bracket, so 200 is far more than double precision needs).
@@ -54,7 +55,10 @@ def solve_trust_region(
     N, m = b.shape
     radius = np.broadcast_to(np.asarray(radius, dtype=float), (N,))
     delta = np.zeros((N, m))
-    active = radius > 0
+    # A diverged trajectory (non-finite A or b) gets NaN and leaves the rest of the batch alone.
+    finite = np.all(np.isfinite(A), axis=(-2, -1)) & np.all(np.isfinite(b), axis=-1)
+    delta[~finite & (radius > 0)] = np.nan
+    active = (radius > 0) & finite
     if not np.any(active):
         return delta
     lam, V = np.linalg.eigh(A[active])  # ascending eigenvalues
@@ -150,6 +154,7 @@ def maximise_on_interval(h: np.ndarray, g: np.ndarray, radius: np.ndarray | floa
         vertex = np.clip(-g / np.where(concave, h, -1.0), -radius, radius)
     direction = np.where(g > 0, 1.0, np.where(g < 0, -1.0, np.where(h > 0, 1.0, 0.0)))
     delta = np.where(concave, vertex, radius * direction)
+    delta = np.where(np.isfinite(h) & np.isfinite(g), delta, np.nan)
     return np.where(radius > 0, delta, 0.0)
 
 
