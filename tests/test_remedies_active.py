@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import importlib.util
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -14,7 +18,21 @@ from dcgame.remedies.active import (
     divergence_objective,
     divergence_quadratic,
 )
-from test_remedies_trust_region import grid_max_disc, grid_max_interval
+
+
+def _load(name: str):
+    """A sibling module of tests/ by path, whether or not tests/ is a package (as conftest does)."""
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.spec_from_file_location(name, Path(__file__).resolve().parent / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+_grids = _load("test_remedies_trust_region")
+grid_max_disc, grid_max_interval = _grids.grid_max_disc, _grids.grid_max_interval
 
 
 def two_input_model(rng):

@@ -4,17 +4,35 @@ LQ cost on a Markov schedule with the Π it was designed for (10³ seeds)."""
 
 from __future__ import annotations
 
+import importlib.util
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from dcgame.controller import weight_matrices
 from dcgame.engine import TrajectoryBatch, simulate
 from dcgame.noise import noise_for_seeds
-from dcgame.remedies import ActiveDesign, BeliefProbing, Dither, lq_cost, probe_energy
+from dcgame.remedies import ActiveDesign, BeliefProbing, Dither, dither_for_seeds, lq_cost, probe_energy
 from dcgame.schedules import MarkovSchedule, PeriodicSchedule
-from remedies_sim import CONTROLS, simulate_closed_loop
 
 PI = np.array([[0.98, 0.02], [0.04, 0.96]])
+
+
+def _load(name: str):
+    """A sibling module of tests/ by path, whether or not tests/ is a package (as conftest does)."""
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.spec_from_file_location(name, Path(__file__).resolve().parent / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+_sim = _load("remedies_sim")
+CONTROLS, simulate_closed_loop = _sim.CONTROLS, _sim.simulate_closed_loop
 
 
 def periodic(T, N):
@@ -63,8 +81,6 @@ def test_remedies_probe_and_pay(model):
     modes = periodic(T, 2)
     none = simulate_closed_loop(model, seeds, modes, 1.0)
     dither = simulate_closed_loop(model, seeds, modes, 1.0, remedy=Dither(sigma=0.1))
-    from dcgame.remedies import dither_for_seeds
-
     assert np.array_equal(dither["probe"], 0.1 * dither_for_seeds(seeds, T, 1))
     active = simulate_closed_loop(model, seeds, modes, 1.0, remedy=ActiveDesign(delta_max=0.2, weight=0.1))
     assert np.all(np.linalg.norm(active["probe"], axis=-1) <= 0.2 * (1 + 1e-12))
