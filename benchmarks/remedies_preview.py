@@ -44,8 +44,8 @@ REMEDIES = {
     "dither(0.2)": Dither(sigma=0.2),
     "entropy(0.2)": BeliefProbing(sigma_max=0.2, trigger="entropy"),
     "evidence(0.2)": BeliefProbing(sigma_max=0.2, trigger="evidence", window=20, scale=5.0),
-    "active(0.1,λ=1)": ActiveDesign(delta_max=0.1, weight=1.0),
-    "active(0.3,λ=0.1)": ActiveDesign(delta_max=0.3, weight=0.1),
+    "active(0.1; λ=1)": ActiveDesign(delta_max=0.1, weight=1.0),
+    "active(0.3; λ=0.1)": ActiveDesign(delta_max=0.3, weight=0.1),
 }
 
 
