@@ -171,3 +171,42 @@ def test_per_step_uses(model):
     assert np.array_equal(law.input(gains, x_hat, belief), mode_input(gains, x_hat, map_mode(belief)))
     oracle = MarkovJumpLQR(transition=PI, use="oracle")
     assert np.array_equal(oracle.input(gains, x_hat, belief, mode), u)
+
+
+def test_gains_are_optimal_among_mode_dependent_gains(model):
+    """The cost matrices X(K') of any other stabilising mode-dependent gains (coupled Lyapunov
+    equations) dominate P: X_i(K') ⪰ P_i for every mode."""
+    rng = np.random.default_rng(11)
+    R = np.eye(1)
+    P, K = coupled_riccati(model.A, model.B, model.Q, R, PI)
+    tried = 0
+    for _ in range(40):
+        K_other = K + 0.05 * rng.standard_normal(K.shape)
+        A_cl = model.A - model.B @ K_other
+        if mean_square_radius(A_cl, PI) >= 1:
+            continue
+        tried += 1
+        X = coupled_lyapunov(A_cl, PI, model.Q + np.swapaxes(K_other, -1, -2) @ R @ K_other)
+        for i in range(2):
+            assert np.linalg.eigvalsh(X[i] - P[i]).min() >= -1e-9 * np.linalg.norm(P[i])
+    assert tried >= 20
+
+
+def test_cost_matrix_is_the_monte_carlo_cost(model):
+    """Noise-free MJLS under the gains: the mean of Σ_k x_kᵀQx_k + u_kᵀRu_k over simulated chains
+    started in mode 0 from x_0 matches x_0ᵀP_0x_0 within Monte Carlo error."""
+    R = 2.0 * np.eye(1)
+    P, K = coupled_riccati(model.A, model.B, model.Q, R, PI)
+    rng = np.random.default_rng(5)
+    S, T = 4000, 300
+    x = np.broadcast_to(model.x0, (S, 3)).copy()
+    theta = np.zeros(S, dtype=int)
+    cost = np.zeros(S)
+    cumulative = np.cumsum(PI, axis=1)
+    for _ in range(T):
+        u = -np.einsum("sab,sb->sa", K[theta], x)
+        cost += np.einsum("sa,sab,sb->s", x, model.Q[theta], x) + np.einsum("sa,ab,sb->s", u, R, u)
+        x = np.einsum("sab,sb->sa", model.A[theta], x) + np.einsum("sab,sb->sa", model.B[theta], u)
+        theta = (rng.random(S)[:, None] >= cumulative[theta]).sum(axis=1)
+    expected = float(model.x0 @ P[0] @ model.x0)
+    assert abs(cost.mean() - expected) <= 4 * cost.std(ddof=1) / np.sqrt(S)
