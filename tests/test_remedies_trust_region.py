@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from dcgame.remedies.trust_region import maximise_on_ball, maximise_on_interval, solve_trust_region
 
@@ -183,3 +185,23 @@ def test_non_finite_row_is_isolated(m):
     out = maximise_on_ball(H, g, 0.5)
     assert np.all(np.isnan(out[1])) and np.array_equal(out[[0, 2]], clean[[0, 2]])
     assert np.array_equal(maximise_on_ball(H, g, 0.0), np.zeros((3, m)))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(1, 6), st.integers(0, 2**32 - 1), st.sampled_from([1e-3, 1.0, 1e3]))
+def test_property_optimality_conditions(m, seed, scale):
+    """Any m, any scale: feasible, and (A + μI)δ = −b with A + μI ⪰ 0, μ ≥ 0, μ(Δ − ‖δ‖) = 0."""
+    rng = np.random.default_rng(seed)
+    X = rng.standard_normal((m, m))
+    A = scale * (X + X.T)[None]
+    b = scale * rng.standard_normal((1, m)) * rng.choice([1e-6, 1.0])
+    radius = rng.uniform(0.01, 5.0)
+    delta = solve_trust_region(A, b, radius)[0]
+    norm = np.linalg.norm(delta)
+    assert norm <= radius * (1 + 1e-12)
+    Ad_b = A[0] @ delta + b[0]
+    mu = -float(delta @ Ad_b) / norm**2 if norm >= radius * (1 - 1e-10) else 0.0
+    tol = 1e-9 * scale * max(1.0, radius)
+    assert mu >= -tol
+    assert np.linalg.norm(Ad_b + mu * delta) <= tol * 10
+    assert np.linalg.eigvalsh(A[0] + mu * np.eye(m)).min() >= -tol
