@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from dcgame import paper_model
-from dcgame.bestresponse import (
+from dcgame.theory.bestresponse import (
     controller_perturbation_check,
     detector_best_response,
     detector_stage_costs,

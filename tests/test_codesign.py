@@ -7,7 +7,7 @@ import pytest
 
 from dcgame import DcgameError, paper_model
 from dcgame.policies import EntropyBeta, WeakEvidenceBeta
-from dcgame.studies.codesign import CodesignConfig, paired_ratio_ci, run_codesign
+from dcgame.theory.codesign import CodesignConfig, paired_ratio_ci, run_codesign
 
 
 @pytest.fixture(scope="module")

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from dcgame import DcgameError, paper_model
-from dcgame.bestresponse import log_odds_identity
+from dcgame.theory.bestresponse import log_odds_identity
 from dcgame.detector import DetectorConfig, initial_belief
 from dcgame.engine import simulate
 from dcgame.policies import EntropyBeta, WeakEvidenceBeta, evidence, policy_from_name

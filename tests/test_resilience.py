@@ -7,7 +7,7 @@ import pytest
 import scipy.stats
 
 from dcgame import DcgameError, SwitchedLinearModel, paper_model
-from dcgame.resilience import (
+from dcgame.theory.resilience import (
     belief_grid,
     e_bar_from_covariance,
     evidence_bound,
@@ -15,7 +15,7 @@ from dcgame.resilience import (
     lemma1_terms,
     theorem1_terms,
 )
-from dcgame.theory_rollout import local_rollout, theorem1_check
+from dcgame.theory.rollout import local_rollout, theorem1_check
 
 
 def scalar_model(a0, a1, b0, b1, c0=1.0, c1=1.0, q=1.0, sigma=(0.5, 0.5)) -> SwitchedLinearModel:

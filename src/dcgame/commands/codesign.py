@@ -1,6 +1,6 @@
 """``dcgame codesign``: modular vs co-designed (β, r_s), Stackelberg and Nash designs, adaptive β.
 
-Glue only: the study is :mod:`dcgame.studies.codesign`. Everything is computed before anything
+Glue only: the study is :mod:`dcgame.theory.codesign`. Everything is computed before anything
 is written, so bad input writes nothing.
 
 Files written to ``--out``: ``codesign_runs.csv`` (one row per detector, seed, r_s),
@@ -17,7 +17,7 @@ from pathlib import Path
 import pandas as pd
 
 from ..errors import DcgameError
-from ..studies.codesign import DEFAULT_BETAS, CodesignConfig, run_codesign
+from ..theory.codesign import DEFAULT_BETAS, CodesignConfig, run_codesign
 from ..studies.paper import PAPER_R_S, PART2_SEED_START
 from .margin import load_model, parse_floats
 

@@ -1,6 +1,6 @@
 """``dcgame margin``: Lemma 1 margins over (π, r_s) and the Theorem 1 evidence bound, as tables and figures.
 
-Glue only: the formulas are :mod:`dcgame.resilience`, the local rollouts :mod:`dcgame.theory_rollout`.
+Glue only: the formulas are :mod:`dcgame.theory.resilience`, the local rollouts :mod:`dcgame.theory.rollout`.
 Everything is computed before anything is written, so bad input writes nothing.
 
 Files written to ``--out``:
@@ -23,9 +23,9 @@ import pandas as pd
 
 from ..errors import DcgameError
 from ..model import SwitchedLinearModel, paper_model
-from ..resilience import belief_grid, e_bar_from_covariance, kalman_error_covariance, lemma1_terms
+from ..theory.resilience import belief_grid, e_bar_from_covariance, kalman_error_covariance, lemma1_terms
 from ..studies.paper import PAPER_R_S
-from ..theory_rollout import theorem1_check, theorem1_summary
+from ..theory.rollout import theorem1_check, theorem1_summary
 
 __all__ = ["add_parser", "run", "load_model", "margin_tables", "theorem1_tables", "parse_floats"]
 

@@ -28,11 +28,11 @@ import scipy.linalg
 import scipy.optimize
 import scipy.special
 
-from .controller import averaged_model, belief_gain
-from .detector import tempered_update
-from .errors import DcgameError
-from .linalg import symmetrise
-from .model import SwitchedLinearModel
+from ..controller import averaged_model, belief_gain
+from ..detector import tempered_update
+from ..errors import DcgameError
+from ..linalg import symmetrise
+from ..model import SwitchedLinearModel
 
 __all__ = [
     "LogOddsDiagnostic",

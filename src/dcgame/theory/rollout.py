@@ -22,8 +22,8 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from .errors import DcgameError
-from .model import SwitchedLinearModel
+from ..errors import DcgameError
+from ..model import SwitchedLinearModel
 from .resilience import Theorem1Terms, evidence_bound, theorem1_terms
 
 __all__ = ["local_rollout", "theorem1_check", "theorem1_summary"]
@@ -54,7 +54,7 @@ def local_rollout(
     model : SwitchedLinearModel
         Two modes.
     terms : Theorem1Terms
-        From :func:`~dcgame.resilience.theorem1_terms` (gives π, K(π) per point).
+        From :func:`~dcgame.theory.resilience.theorem1_terms` (gives π, K(π) per point).
     true_mode : int
         θ, the active mode on the interval.
     steps : int
@@ -132,7 +132,7 @@ def theorem1_check(
     Parameters
     ----------
     model, belief, R, margin
-        As for :func:`~dcgame.resilience.theorem1_terms`.
+        As for :func:`~dcgame.theory.resilience.theorem1_terms`.
     true_mode, steps, x_start, e_bar, rng
         As for :func:`local_rollout`.
     e_bar_level : float, optional

@@ -1,7 +1,7 @@
 """Lemma 1 (belief-dependent LQR resilience) and Theorem 1 (resilience-to-detection bound) as formulas.
 
 Pure array functions: no simulation happens here (the deterministic local rollouts that check
-Theorem 1 live in :mod:`dcgame.theory_rollout`). Every norm ‖·‖ is the spectral norm (the matrix
+Theorem 1 live in :mod:`dcgame.theory.rollout`). Every norm ‖·‖ is the spectral norm (the matrix
 2-norm, largest singular value) and every vector norm is Euclidean, as in the paper.
 
 Lemma 1 (``lem:robust_stability``), for a belief π, a weight R and a mode i:
@@ -38,11 +38,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .controller import averaged_model, belief_gain, weight_matrices
-from .errors import DcgameError
-from .linalg import symmetrise
-from .model import SwitchedLinearModel
-from .observers import steady_state_prediction_covariance
+from ..controller import averaged_model, belief_gain, weight_matrices
+from ..errors import DcgameError
+from ..linalg import symmetrise
+from ..model import SwitchedLinearModel
+from ..observers import steady_state_prediction_covariance
 
 __all__ = [
     "Lemma1Terms",

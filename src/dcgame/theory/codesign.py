@@ -38,8 +38,8 @@ from ..errors import DcgameError
 from ..model import SwitchedLinearModel, paper_model
 from ..policies import EntropyBeta, WeakEvidenceBeta
 from ..schedules import FixedSchedule, PeriodicSchedule
-from .paper import PAPER_BASELINE_R_S, PAPER_HORIZON, PAPER_R_S, PART2_SEED_START
-from .sweep import Scenario, Sweep, run_sweep, tabulate
+from ..studies.paper import PAPER_BASELINE_R_S, PAPER_HORIZON, PAPER_R_S, PART2_SEED_START
+from ..studies.sweep import Scenario, Sweep, run_sweep, tabulate
 
 __all__ = [
     "CodesignConfig",

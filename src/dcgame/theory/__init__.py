@@ -1,0 +1,10 @@
+"""The paper's theory made checkable: Lemma 1, Theorem 1, Proposition 1, best responses, co-design.
+
+Modules (import them directly; this package imports nothing heavy on its own):
+
+- :mod:`dcgame.theory.resilience`: Lemma 1 and Theorem 1 terms, certified margins, (A2) radii.
+- :mod:`dcgame.theory.rollout`: local trajectories that check Theorem 1 step by step.
+- :mod:`dcgame.theory.dwell`: the evidence bound summed over a dwell interval of engine trajectories.
+- :mod:`dcgame.theory.bestresponse`: Proposition 1 on traces, detector and controller best responses.
+- :mod:`dcgame.theory.codesign`: the (β, r_s) co-design study and the price of modularity.
+"""
