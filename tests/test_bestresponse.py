@@ -6,6 +6,10 @@ import numpy as np
 import pytest
 
 from dcgame import paper_model
+from dcgame.detector import DetectorConfig, initial_belief
+from dcgame.engine import simulate
+from dcgame.schedules import PeriodicSchedule
+from dcgame.studies.sweep import Scenario, Sweep
 from dcgame.theory.bestresponse import (
     controller_perturbation_check,
     detector_best_response,
@@ -14,10 +18,6 @@ from dcgame.theory.bestresponse import (
     minimise_stagewise,
     stagewise_objective,
 )
-from dcgame.detector import DetectorConfig, initial_belief
-from dcgame.engine import simulate
-from dcgame.schedules import PeriodicSchedule
-from dcgame.studies.sweep import Scenario, Sweep
 
 
 def traces(betas, floor, horizon=100, H=40, r_s=(0.25, 4.0)):

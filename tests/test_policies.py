@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 
 from dcgame import DcgameError, paper_model
-from dcgame.theory.bestresponse import log_odds_identity
 from dcgame.detector import DetectorConfig, initial_belief
 from dcgame.engine import simulate
 from dcgame.policies import EntropyBeta, WeakEvidenceBeta, evidence, policy_from_name
 from dcgame.schedules import PeriodicSchedule
 from dcgame.studies.sweep import Scenario, Sweep
+from dcgame.theory.bestresponse import log_odds_identity
 
 
 def run(policy, *, traces=False, floor=1e-12):

@@ -17,8 +17,8 @@ from pathlib import Path
 import pandas as pd
 
 from ..errors import DcgameError
-from ..theory.codesign import DEFAULT_BETAS, CodesignConfig, run_codesign
 from ..studies.paper import PAPER_R_S, PART2_SEED_START
+from ..theory.codesign import DEFAULT_BETAS, CodesignConfig, run_codesign
 from .margin import load_model, parse_floats
 
 __all__ = ["add_parser", "run", "config_from_args"]

@@ -23,8 +23,8 @@ import pandas as pd
 
 from ..errors import DcgameError
 from ..model import SwitchedLinearModel, paper_model
-from ..theory.resilience import belief_grid, e_bar_from_covariance, kalman_error_covariance, lemma1_terms
 from ..studies.paper import PAPER_R_S
+from ..theory.resilience import belief_grid, e_bar_from_covariance, kalman_error_covariance, lemma1_terms
 from ..theory.rollout import theorem1_check, theorem1_summary
 
 __all__ = ["add_parser", "run", "load_model", "margin_tables", "theorem1_tables", "parse_floats"]
