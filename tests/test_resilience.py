@@ -182,29 +182,61 @@ def random_close_modes(rng: np.random.Generator):
 
 @pytest.mark.parametrize("margin", ["lemma1", "true"])
 def test_bound_holds_on_every_step_of_random_local_trajectories(margin):
+    """The chain on the trajectory holds surely; the printed bound surely for θ = 0, ē = 0."""
     rng = np.random.default_rng(20240613 + (margin == "true"))
-    checked = 0
+    checked = printed = 0
     for _ in range(40):
         model = random_close_modes(rng)
         belief = belief_grid(rng.uniform(0, 1, 4))
         r_s = rng.uniform(0.2, 5.0, 4)
         e_bar = float(rng.choice([0.0, rng.uniform(0.0, 0.2)]))
+        true_mode = int(rng.integers(0, 2))
         table = theorem1_check(
-            model,
-            belief,
-            r_s,
-            true_mode=int(rng.integers(0, 2)),
-            steps=15,
-            margin=margin,
-            e_bar=e_bar,
-            rng=rng,
+            model, belief, r_s, true_mode=true_mode, steps=15, margin=margin, e_bar=e_bar, rng=rng
         )
         ok = table[table["status"] == "ok"]
         checked += len(ok)
-        assert ok["holds"].all(), ok[~ok["holds"].astype(bool)]
-        assert (ok["ratio"] <= 1 + 1e-12).all()
+        assert ok["holds_trajectory"].all(), ok[~ok["holds_trajectory"].astype(bool)]
+        assert (ok["ratio_trajectory"] <= 1 + 1e-12).all()
+        if true_mode == 0 and e_bar == 0:
+            printed += len(ok)
+            assert ok["holds"].all()
         assert table.loc[table["status"] != "ok", "bound"].isna().all()
-    assert checked >= 1000  # the assumptions do hold on most of these systems
+        assert table.loc[table["status"] != "ok", "bound_trajectory"].isna().all()
+    assert checked >= 1000 and printed >= 100  # the assumptions do hold on most of these systems
+
+
+def test_rollout_is_one_trajectory_rebuilt_step_by_step():
+    """x generates y and continues: rebuild x, u, y and |ℓ| with a plain loop from the errors."""
+    rng = np.random.default_rng(7)
+    model = paper_model()
+    terms = theorem1_terms(model, belief_grid([0.0, 0.3]), [0.25, 4.0], margin="true")
+    steps, e_bar = 12, 0.2
+    for true_mode in (0, 1):
+        roll = local_rollout(model, terms, true_mode=true_mode, steps=steps, e_bar=e_bar, rng=rng)
+        A, B, C = model.A[true_mode], model.B[true_mode], model.C[true_mode]
+        S_inv = np.linalg.inv(model.likelihood_cov[0])
+        for g in range(2):
+            K, pi = terms.lemma1.K[g], terms.lemma1.belief[g]
+            x = model.x0.copy()
+            xs, ys, ells = [x], [C @ x], []
+            u = -K @ x
+            for t in range(steps + 1):
+                x = A @ x + B @ u  # the same x continues
+                xs.append(x)
+                ys.append(C @ x)
+                if t == steps:
+                    break
+                e = roll["errors"][g, t + 1]
+                x_hat_i = [x + e[i] for i in range(2)]
+                u = -K @ (pi[0] * x_hat_i[0] + pi[1] * x_hat_i[1])
+                y_next = C @ (A @ x + B @ u)
+                r = [y_next - model.C[i] @ (model.A[i] @ x_hat_i[i] + model.B[i] @ u) for i in range(2)]
+                ells.append(abs(-0.5 * r[0] @ S_inv @ r[0] + 0.5 * r[1] @ S_inv @ r[1]))
+            np.testing.assert_allclose(roll["state"][g], np.array(xs), rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(roll["output"][g], np.array(ys), rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(roll["abs_ell"][g], np.array(ells), rtol=1e-10, atol=1e-12)
+            assert np.all(np.linalg.norm(roll["errors"][g], axis=-1) <= e_bar * (1 + 1e-12))
 
 
 def test_rollout_validates_input():

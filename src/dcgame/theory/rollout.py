@@ -1,20 +1,31 @@
-"""Deterministic local rollouts that check Theorem 1 (eq. single_lemma_bound) step by step.
+"""Local closed-loop trajectories that check Theorem 1 (eq. single_lemma_bound) step by step.
 
 The theorem is about *local noise-free trajectories with a fixed belief π and gain K(π)*. We make
-that concrete as follows, for each of G points (belief, R) at once:
+that concrete as **one trajectory**, for each of G points (belief, R) at once:
 
-1. x_{k-1} is the current state; the two mode-indexed successors are x^(i)_k = A_cl^i x_{k-1}
-   with A_cl^i = A_i − B_iK(π) (exact state feedback, as in Lemma 1 and eq. proof_state_converge).
-2. The mode-conditioned estimates are x̂^(i)_k = x^(i)_k + e^(i)_k with ‖e^(i)_k‖ ≤ ē (A2): zero
-   errors by default, or drawn uniformly in the ball of radius ē from an explicit Generator.
-3. u_k = −K(π)x̂_k with x̂_k = Σ_i π_i x̂^(i)_k (eq. lqr_gain_compact_hatx).
-4. The true mode θ is active: x_k = x^(θ)_k, x_{k+1} = A_θx_k + B_θu_k, y_{k+1} = C_θx_{k+1}.
-5. Innovations r^(i)_{k+1} = y_{k+1} − C_i(A_ix̂^(i)_k + B_iu_k) (eqs. mode_observer, residual),
-   ℓ_{k+1} = log N(r^(0); 0, Σ_0) − log N(r^(1); 0, Σ_1) and r̄_{k+1} = max_i ‖r^(i)‖_{Σ_0^{-1}}.
-6. The next step starts from x_k.
+1. The state sequence x_{-1}, x_0, x_1, … of the active mode θ: x_{t+1} = A_θx_t + B_θu_t, with
+   u_t = −K(π)x̂_t, x̂_t = Σ_i π_i x̂^(i)_t (eq. lqr_gain_compact_hatx) and u_{-1} = −K(π)x_{-1}.
+2. Every observer of the bank estimates the *same* true state: x̂^(i)_t = x_t + e^(i)_t with
+   ‖e^(i)_t‖ ≤ ē (A2, read on a trajectory: matched and mismatched observers alike); zero errors
+   by default, or drawn uniformly in the ball of radius ē from an explicit Generator.
+3. y_{t} = C_θx_t; innovations r^(i)_{k+1} = y_{k+1} − C_i(A_ix̂^(i)_k + B_iu_k) (eqs. mode_observer,
+   residual); ℓ_{k+1} = log N(r^(0); 0, Σ_0) − log N(r^(1); 0, Σ_1); r̄_{k+1} = max_i‖r^(i)‖_{Σ_0^{-1}}.
+4. The step k+1 is bounded in terms of ‖x_{k-1}‖, as in eq. Gamma_xe; the next step continues
+   from the x_{k+1} that generated y_{k+1} (the same sequence generates y and continues).
 
-Under these definitions every inequality of the theorem's proof is exact, so the bound must hold
-at every step whenever its assumptions do; :func:`theorem1_check` tabulates it.
+Two bounds are reported for each step:
+
+- ``bound``: the theorem as printed, r̄κ_Σω_{k+1} with ω of eq. Gamma_xe.
+- ``bound_trajectory``: the proof's chain applied to this trajectory. Since every observer
+  estimates the one true state x_k, ‖x̂^(1)_k − x̂^(0)_k‖ ≤ 2ē, ‖x̂^(0)_k‖ ≤ ‖x_k‖ + ē and
+  ‖u_k‖ ≤ K̄(‖x_k‖ + ē); and x_k = A_cl^θx_{k-1} + B_θK(x_{k-1} − x̂_{k-1}) with
+  ‖A_cl^θx‖ ≤ c_Pρ_θ‖x‖ (eq. proof_state_converge), so
+
+      ‖r^(0)_{k+1} − r^(1)_{k+1}‖ ≤ (‖C_1A_1 − C_0A_0‖ + K̄‖C_1B_1 − C_0B_0‖)(c_Pρ_θ‖x_{k-1}‖ + ‖B_θ‖K̄ē) + Γ_eē,
+
+  and |ℓ_{k+1}| ≤ r̄κ_Σ times that. Every inequality is exact, so it holds at every step where
+  the assumptions do. The printed ω dominates it when θ = 0 and ē = 0 (its state coefficient is
+  then larger term by term); otherwise the printed form is checked, not guaranteed.
 """
 
 from __future__ import annotations
@@ -24,9 +35,9 @@ import pandas as pd
 
 from ..errors import DcgameError
 from ..model import SwitchedLinearModel
-from .resilience import Theorem1Terms, evidence_bound, theorem1_terms
+from .resilience import Theorem1Terms, evidence_bound, spectral_norm, theorem1_terms
 
-__all__ = ["local_rollout", "theorem1_check", "theorem1_summary"]
+__all__ = ["local_rollout", "theorem1_check", "theorem1_summary", "trajectory_state_coefficient"]
 
 
 def _ball(rng: np.random.Generator, shape: tuple[int, ...], radius: float) -> np.ndarray:
@@ -35,6 +46,25 @@ def _ball(rng: np.random.Generator, shape: tuple[int, ...], radius: float) -> np
     direction /= np.linalg.norm(direction, axis=-1, keepdims=True)
     scale = radius * rng.random(shape[:-1]) ** (1.0 / shape[-1])
     return direction * scale[..., None]
+
+
+def trajectory_state_coefficient(
+    model: SwitchedLinearModel, terms: Theorem1Terms, true_mode: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Coefficients (a, b) of the trajectory bound ‖r^(0) − r^(1)‖ ≤ a‖x_{k-1}‖ + bē, each (G,).
+
+    a = (‖C_1A_1 − C_0A_0‖ + K̄‖C_1B_1 − C_0B_0‖)c_Pρ_θ and
+    b = (‖C_1A_1 − C_0A_0‖ + K̄‖C_1B_1 − C_0B_0‖)‖B_θ‖K̄ + Γ_e (module docstring); NaN where an
+    assumption of the theorem fails.
+    """
+    CA, CB = model.C @ model.A, model.C @ model.B
+    n_dCA = float(spectral_norm(CA[1] - CA[0]))
+    n_dCB = float(spectral_norm(CB[1] - CB[0]))
+    lead = n_dCA + terms.K_bar * n_dCB
+    a = lead * terms.c_P * terms.rho[:, true_mode]
+    b = lead * float(spectral_norm(model.B[true_mode])) * terms.K_bar + terms.Gamma_e
+    bad = ~terms.valid
+    return np.where(bad, np.nan, a), np.where(bad, np.nan, b)
 
 
 def local_rollout(
@@ -47,7 +77,7 @@ def local_rollout(
     e_bar: float = 0.0,
     rng: np.random.Generator | None = None,
 ) -> dict[str, np.ndarray]:
-    """Roll out the local trajectory of the module docstring for every point of ``terms``.
+    """Roll out the one closed-loop trajectory of the module docstring for every point of ``terms``.
 
     Parameters
     ----------
@@ -67,9 +97,12 @@ def local_rollout(
 
     Returns
     -------
-    dict of arrays (G, steps)
-        ``x_prev_norm`` ‖x_{k-1}‖, ``abs_ell`` |ℓ_{k+1}|, ``r_bar`` r̄_{k+1},
-        ``gap`` ‖r^(0)_{k+1} − r^(1)_{k+1}‖.
+    dict of arrays
+        ``state`` (G, steps + 2, n): x_{-1}, x_0, …, x_steps (one sequence);
+        ``output`` (G, steps + 2, p): y_t = C_θx_t; ``input`` (G, steps + 1, m): u_{-1}..u_{steps-1};
+        ``errors`` (G, steps + 1, 2, n): e^(i)_t for t = −1..steps−1 (zero at t = −1);
+        per evidence step (G, steps): ``x_prev_norm`` ‖x_{k-1}‖, ``abs_ell`` |ℓ_{k+1}|,
+        ``r_bar`` r̄_{k+1}, ``gap`` ‖r^(0)_{k+1} − r^(1)_{k+1}‖.
     """
     if model.n_modes != 2:
         raise DcgameError(f"Theorem 1: stated for two modes; the model has {model.n_modes}")
@@ -84,32 +117,38 @@ def local_rollout(
     lem = terms.lemma1
     K, belief = lem.K, lem.belief
     G, n = K.shape[0], model.n_states
-    x = np.broadcast_to(model.x0 if x_start is None else np.asarray(x_start, float), (G, n)).copy()
     A, B, C = model.A, model.B, model.C
-    Acl = A[None] - B[None] @ K[:, None]  # (G, 2, n, n)
+    th = true_mode
+    x = np.empty((G, steps + 2, n))
+    u = np.empty((G, steps + 1, model.n_inputs))
+    err = np.zeros((G, steps + 1, 2, n))
+    x[:, 0] = np.broadcast_to(model.x0 if x_start is None else np.asarray(x_start, float), (G, n))
+    u[:, 0] = -(K @ x[:, 0, :, None])[..., 0]  # u_{-1} from exact estimates
+    x[:, 1] = (A[th] @ x[:, 0, :, None])[..., 0] + (B[th] @ u[:, 0, :, None])[..., 0]
     sigma_inv = np.linalg.inv(model.likelihood_cov)  # (2, p, p), small and well conditioned
     _, logdet = np.linalg.slogdet(model.likelihood_cov)
     out = {name: np.empty((G, steps)) for name in ("x_prev_norm", "abs_ell", "r_bar", "gap")}
-    for k in range(steps):
-        out["x_prev_norm"][:, k] = np.linalg.norm(x, axis=1)
-        x_modes = (Acl @ x[:, None, :, None])[..., 0]  # (G, 2, n)
-        errors = _ball(rng, x_modes.shape, e_bar) if e_bar > 0 else 0.0
-        x_hat_modes = x_modes + errors
+    for k in range(steps):  # evidence step k+1; arrays index time t by t + 1
+        x_now = x[:, k + 1]
+        e = _ball(rng, (G, 2, n), e_bar) if e_bar > 0 else np.zeros((G, 2, n))
+        err[:, k + 1] = e
+        x_hat_modes = x_now[:, None, :] + e
         x_hat = np.einsum("gi,gin->gn", belief, x_hat_modes)
-        u = -(K @ x_hat[..., None])[..., 0]  # (G, m)
-        x_now = x_modes[:, true_mode]
-        x_next = (A[true_mode] @ x_now[..., None])[..., 0] + (B[true_mode] @ u[..., None])[..., 0]
-        y = (C[true_mode] @ x_next[..., None])[..., 0]
-        pred = (C @ ((A @ x_hat_modes[..., None])[..., 0] + (B @ u[:, None, :, None])[..., 0])[..., None])[
-            ..., 0
-        ]
-        r = y[:, None, :] - pred  # (G, 2, p)
+        u[:, k + 1] = -(K @ x_hat[..., None])[..., 0]
+        x[:, k + 2] = (A[th] @ x_now[..., None])[..., 0] + (B[th] @ u[:, k + 1, :, None])[..., 0]
+        y = (C[th] @ x[:, k + 2, :, None])[..., 0]
+        x_pred = (A @ x_hat_modes[..., None])[..., 0] + (B @ u[:, k + 1][:, None, :, None])[..., 0]
+        r = y[:, None, :] - (C @ x_pred[..., None])[..., 0]  # (G, 2, p)
         quad = np.einsum("gip,ipq,giq->gi", r, sigma_inv, r)
         loglik = -0.5 * (quad + logdet)  # the common (2π)^p term cancels in ℓ
+        out["x_prev_norm"][:, k] = np.linalg.norm(x[:, k], axis=1)
         out["abs_ell"][:, k] = np.abs(loglik[:, 0] - loglik[:, 1])
         out["r_bar"][:, k] = np.sqrt(np.max(np.einsum("gip,pq,giq->gi", r, sigma_inv[0], r), axis=1))
         out["gap"][:, k] = np.linalg.norm(r[:, 0] - r[:, 1], axis=1)
-        x = x_now
+    out["state"] = x
+    out["output"] = (C[th] @ x[..., None])[..., 0]
+    out["input"] = u
+    out["errors"] = err
     return out
 
 
@@ -127,7 +166,7 @@ def theorem1_check(
     rng: np.random.Generator | None = None,
     labels: pd.DataFrame | None = None,
 ) -> pd.DataFrame:
-    """One row per (point, step): realised |ℓ_{k+1}|, the bound r̄κ_Σω, their ratio and status.
+    """One row per (point, step): realised |ℓ_{k+1}|, both bounds, their ratios and the status.
 
     Parameters
     ----------
@@ -136,33 +175,46 @@ def theorem1_check(
     true_mode, steps, x_start, e_bar, rng
         As for :func:`local_rollout`.
     e_bar_level : float, optional
-        If ē was chosen from a covariance confidence level (the paper's Remark), that level: the
-        ``a2`` column then says that (A2) holds with probability ≥ 1 − 2(1 − level) per step,
-        not surely. The rollout itself draws its errors inside the ball, so (A2) holds there.
+        If ē was chosen from a covariance confidence level (the paper's Remark), that per-step,
+        per-observer level: the ``a2`` column then states the probability that (A2) holds for
+        both observers on every step of the rollout, 1 − 2·steps·(1 − level) by the union bound
+        (not the per-step level). The rollout itself draws its errors inside the ball.
     labels : DataFrame, optional
         G rows of extra columns (e.g. ``r_s``, ``pi0``) repeated on every step.
 
     Returns
     -------
     DataFrame
-        point, step, x_prev_norm, abs_ell, bound, ratio (|ℓ|/bound), holds, status, a2.
-        ``bound``, ``ratio`` and ``holds`` are NaN/empty where ``status`` is not ``ok``.
+        point, step, x_prev_norm, abs_ell, bound, ratio, holds (the printed theorem),
+        bound_trajectory, ratio_trajectory, holds_trajectory (the chain on this trajectory),
+        status, a2. Bounds, ratios and holds are NaN/empty where ``status`` is not ``ok``.
     """
     terms = theorem1_terms(model, belief, R, margin=margin)
     roll = local_rollout(
         model, terms, true_mode=true_mode, steps=steps, x_start=x_start, e_bar=e_bar, rng=rng
     )
     bound = evidence_bound(terms, roll["r_bar"], roll["x_prev_norm"], e_bar)
+    a, b = trajectory_state_coefficient(model, terms, true_mode)
+    bound_traj = roll["r_bar"] * terms.kappa_sigma * (a[:, None] * roll["x_prev_norm"] + b[:, None] * e_bar)
     G = bound.shape[0]
     point, step = np.meshgrid(np.arange(G), np.arange(1, steps + 1), indexing="ij")
-    with np.errstate(invalid="ignore", divide="ignore"):
-        ratio = roll["abs_ell"] / bound
-    holds_values = (roll["abs_ell"] <= bound * (1 + 1e-12) + 1e-300).ravel()
-    holds = pd.array(np.where(np.isnan(bound.ravel()), None, holds_values), dtype="boolean")
+
+    def verdict(limit: np.ndarray) -> tuple[np.ndarray, pd.arrays.BooleanArray]:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ratio = roll["abs_ell"] / limit
+        values = (roll["abs_ell"] <= limit * (1 + 1e-12) + 1e-300).ravel()
+        return ratio.ravel(), pd.array(np.where(np.isnan(limit.ravel()), None, values), dtype="boolean")
+
+    ratio, holds = verdict(bound)
+    ratio_t, holds_t = verdict(bound_traj)
     if e_bar_level is None:
         a2 = "deterministic" if e_bar == 0 else "sure (errors drawn in the ball)"
     else:
-        a2 = f"w.p. >= {1 - 2 * (1 - e_bar_level):.4g} (level {e_bar_level:g})"
+        total = max(0.0, 1 - 2 * steps * (1 - e_bar_level))
+        a2 = (
+            f"w.p. >= {total:.4g} over the {steps} steps and both observers "
+            f"(union bound, per-step level {e_bar_level:g})"
+        )
     table = pd.DataFrame(
         {
             "point": point.ravel(),
@@ -170,8 +222,11 @@ def theorem1_check(
             "x_prev_norm": roll["x_prev_norm"].ravel(),
             "abs_ell": roll["abs_ell"].ravel(),
             "bound": bound.ravel(),
-            "ratio": ratio.ravel(),
+            "ratio": ratio,
             "holds": holds,
+            "bound_trajectory": bound_traj.ravel(),
+            "ratio_trajectory": ratio_t,
+            "holds_trajectory": holds_t,
             "status": np.repeat(terms.status, steps),
             "a2": a2,
             "margin": margin,
@@ -199,8 +254,12 @@ def theorem1_summary(table: pd.DataFrame, by: list[str] | None = None) -> pd.Dat
                 "sum_bound": group["bound"].sum() if valid.all() else np.nan,
                 "first_abs_ell": group["abs_ell"].iloc[0],
                 "first_bound": group["bound"].iloc[0],
+                "sum_bound_trajectory": group["bound_trajectory"].sum() if valid.all() else np.nan,
                 "max_ratio": group["ratio"].max() if valid.all() else np.nan,
                 "holds_every_step": bool(group["holds"].all()) if valid.all() else pd.NA,
+                "holds_trajectory_every_step": bool(group["holds_trajectory"].all())
+                if valid.all()
+                else pd.NA,
                 "status": group["status"].iloc[0],
                 "a2": group["a2"].iloc[0],
             }
