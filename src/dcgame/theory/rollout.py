@@ -21,7 +21,8 @@ Two bounds are reported for each step:
   ‖u_k‖ ≤ K̄(‖x_k‖ + ē); and x_k = A_cl^θx_{k-1} + B_θK(x_{k-1} − x̂_{k-1}) with
   ‖A_cl^θx‖ ≤ c_Pρ_θ‖x‖ (eq. proof_state_converge), so
 
-      ‖r^(0)_{k+1} − r^(1)_{k+1}‖ ≤ (‖C_1A_1 − C_0A_0‖ + K̄‖C_1B_1 − C_0B_0‖)(c_Pρ_θ‖x_{k-1}‖ + ‖B_θ‖K̄ē) + Γ_eē,
+      ‖r^(0)_{k+1} − r^(1)_{k+1}‖ ≤ (‖C_1A_1 − C_0A_0‖ + K̄‖C_1B_1 − C_0B_0‖)
+                                      · (c_Pρ_θ‖x_{k-1}‖ + ‖B_θ‖K̄ē) + Γ_eē,
 
   and |ℓ_{k+1}| ≤ r̄κ_Σ times that. Every inequality is exact, so it holds at every step where
   the assumptions do. The printed ω dominates it when θ = 0 and ē = 0 (its state coefficient is
