@@ -8,11 +8,16 @@ import scipy.stats
 
 from dcgame import DcgameError, SwitchedLinearModel, paper_model
 from dcgame.theory.resilience import (
+    a2_radius,
     belief_grid,
+    certified_rates,
     e_bar_from_covariance,
     evidence_bound,
     kalman_error_covariance,
     lemma1_terms,
+    margin_sensitivity,
+    multistep_bound,
+    observer_error_covariances,
     theorem1_terms,
 )
 from dcgame.theory.rollout import local_rollout, theorem1_check
@@ -246,3 +251,146 @@ def test_rollout_validates_input():
         local_rollout(model, terms, true_mode=0, steps=3, e_bar=0.1)
     with pytest.raises(DcgameError, match="true_mode: expected 0 or 1"):
         local_rollout(model, terms, true_mode=2, steps=3)
+
+
+# ------------------------------------------------------------------ certified margins, sensitivity, (A2)
+
+
+def random_stable_loop_model(rng: np.random.Generator) -> SwitchedLinearModel:
+    n, m = int(rng.integers(2, 4)), int(rng.integers(1, 3))
+    A0 = rng.standard_normal((n, n))
+    A0 *= rng.uniform(0.6, 1.3) / max(abs(np.linalg.eigvals(A0)))
+    A1 = A0 + rng.uniform(0.0, 0.3) * rng.standard_normal((n, n))
+    B0 = rng.standard_normal((n, m))
+    B1 = B0 + rng.uniform(0.0, 0.3) * rng.standard_normal((n, m))
+    C = rng.standard_normal((2, n, n))
+    return SwitchedLinearModel(
+        A=np.stack([A0, A1]),
+        B=np.stack([B0, B1]),
+        C=C,
+        W=0.01 * np.eye(n),
+        V=0.02 * np.eye(n),
+        likelihood_cov=np.tile(0.1 * np.eye(n), (2, 1, 1)),
+        Q=np.tile(np.eye(n), (2, 1, 1)),
+        x0=np.ones(n),
+    )
+
+
+def test_certified_rate_orders_between_lemma1_and_the_true_decrease():
+    """m_i/λ_max ≤ true margin ≤ P(π)'s rate ≤ certified ≤ 1 − sr² on random stable closed loops."""
+    rng = np.random.default_rng(11)
+    compared = 0
+    for _ in range(25):
+        model = random_stable_loop_model(rng)
+        terms = lemma1_terms(model, belief_grid(rng.uniform(0, 1, 3)), rng.uniform(0.1, 5.0, 3))
+        rates = certified_rates(terms, model, rtol=1e-7)
+        stable = terms.spectral_radius < 1
+        compared += int(stable.sum())
+        tol = 1e-9
+        assert np.all(rates.lemma1[stable] <= rates.true_margin[stable] + tol)
+        # m/λ_max(P) ≤ P's own rate needs m ≥ 0 (A_clᵀPA_cl − P ⪯ −mI ⪯ −(m/λ_max)P only then).
+        lyap = stable & (terms.true_margin > 0)
+        assert np.all(rates.true_margin[lyap] <= rates.P_rate[lyap] + tol)
+        assert np.all(rates.P_rate[stable] <= rates.certified[stable] + tol)
+        assert np.all(rates.certified[stable] <= rates.asymptotic[stable] + tol)
+        # The bisection gets within its tolerance of the asymptotic rate (ρ_c → spectral radius).
+        rho_c = np.sqrt(1 - rates.certified[stable])
+        assert np.all(rho_c <= terms.spectral_radius[stable] * (1 + 2e-7) + 1e-12)
+        assert np.all(np.isnan(rates.certified[~stable]))
+    assert compared >= 60
+
+
+def test_multistep_bound_dominates_the_closed_loop_powers():
+    """‖(A_cl^i)^j‖ ≤ c_P ρ_i^j for the true-margin ρ_i (eq. proof_state_converge iterated)."""
+    rng = np.random.default_rng(5)
+    checked = 0
+    for _ in range(20):
+        model = random_stable_loop_model(rng)
+        t = theorem1_terms(model, belief_grid(rng.uniform(0, 1, 2)), rng.uniform(0.2, 4.0, 2), margin="true")
+        bound = multistep_bound(t.c_P[:, None], t.rho, 40)  # (G, 2, 41)
+        Acl = model.A[None] - model.B[None] @ t.lemma1.K[:, None]
+        for g in range(2):
+            for i in range(2):
+                if np.isnan(t.rho[g, i]):
+                    continue
+                power = np.eye(model.n_states)
+                for j in range(41):
+                    assert np.linalg.norm(power, 2) <= bound[g, i, j] * (1 + 1e-9)
+                    power = Acl[g, i] @ power
+                checked += 1
+    assert checked >= 30
+
+
+def test_margin_sensitivity_matches_finite_differences():
+    model = paper_model()
+    t = theorem1_terms(model, belief_grid([0.0, 0.0, 0.1]), [0.25, 8.0, 2.0], margin="true")
+    assert t.valid.all()
+    sens = margin_sensitivity(t, model)
+    nCA1 = np.linalg.norm(model.C[1] @ model.A[1], 2)
+    ndCA = np.linalg.norm(model.C[1] @ model.A[1] - model.C[0] @ model.A[0], 2)
+    ndCB = np.linalg.norm(model.C[1] @ model.B[1] - model.C[0] @ model.B[0], 2)
+
+    def omega_state(g, m):  # eq. Gamma_xe written out, from the margins
+        rho = np.sqrt(1 - np.asarray(m) / t.lemma1.norm_P[g])
+        return t.c_P[g] * (nCA1 * rho.sum() + t.K_bar[g] * rho.max() * ndCB + ndCA * rho[0])
+
+    for g in range(3):
+        m = t.margin_used[g]
+        assert omega_state(g, m) == pytest.approx(t.omega_state[g], rel=1e-12)
+        for i in range(2):
+            h = 1e-6 * m[i]
+            up, down = m.copy(), m.copy()
+            up[i] += h
+            down[i] -= h
+            fd = (omega_state(g, up) - omega_state(g, down)) / (2 * h)
+            assert sens.d_omega_dm[g, i] == pytest.approx(fd, rel=1e-5)
+            assert sens.elasticity[g, i] == pytest.approx(m[i] * fd / omega_state(g, m), rel=1e-5)
+            top = m.copy()
+            top[i] = t.lemma1.lambda_min_P[g]
+            small = m.copy()
+            small[i] = 1e-300
+            want = 1 - omega_state(g, top) / omega_state(g, small)
+            assert sens.span[g, i] == pytest.approx(want, rel=1e-9)
+    # On the paper plant no admissible margin moves omega by as much as 1 % (the issue's finding).
+    assert np.all(sens.span < 0.01)
+
+
+def test_observer_error_covariances_matched_and_mismatched_against_a_plain_simulation():
+    """Matched block = the Kalman filter's covariance; every block ≈ the empirical covariance."""
+    model = paper_model()
+    belief = belief_grid([0.5])
+    r_s, true_mode = 1.0, 0
+    cov = observer_error_covariances(model, belief, r_s, true_mode)[0]
+    np.testing.assert_allclose(cov[true_mode], kalman_error_covariance(model)[true_mode], atol=1e-12)
+    # Plain loop over time, vectorised over N independent stationary trajectories.
+    from dcgame.controller import belief_gain
+    from dcgame.observers import steady_state_kalman_gains
+
+    K = belief_gain(belief, model, np.array([[[r_s]]]))[0][0]
+    L = steady_state_kalman_gains(model)[0]
+    rng = np.random.default_rng(0)
+    N, n = 20000, 3
+    x = np.zeros((N, n))
+    xh = np.zeros((2, N, n))
+    A, B, C = model.A, model.B, model.C
+    for _ in range(400):
+        u = -(0.5 * xh[0] + 0.5 * xh[1]) @ K.T
+        x = x @ A[true_mode].T + u @ B[true_mode].T + rng.multivariate_normal(np.zeros(n), model.W, N)
+        y = x @ C[true_mode].T + rng.multivariate_normal(np.zeros(model.n_outputs), model.V, N)
+        for i in range(2):
+            pred = xh[i] @ A[i].T + u @ B[i].T
+            xh[i] = pred + (y - pred @ C[i].T) @ L[i].T
+    for i in range(2):
+        empirical = np.cov((x - xh[i]).T)
+        np.testing.assert_allclose(empirical, cov[i], atol=0.06 * np.abs(cov[i]).max())
+
+
+def test_a2_radius_union_bound_and_bad_input():
+    cov = np.stack([np.diag([0.1, 0.2]), np.diag([0.3, 0.05])])[None]
+    e_bar, level = a2_radius(cov, steps=50, confidence=0.99)
+    assert level == pytest.approx(1 - 0.01 / 100)
+    assert e_bar[0] == pytest.approx(np.sqrt(scipy.stats.chi2.ppf(level, 2) * 0.3), rel=1e-12)
+    with pytest.raises(DcgameError, match="confidence: expected a probability in"):
+        a2_radius(cov, steps=5, confidence=1.0)
+    nan = np.full_like(cov, np.nan)
+    assert np.isnan(a2_radius(nan, steps=5, confidence=0.9)[0][0])

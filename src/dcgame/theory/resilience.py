@@ -42,7 +42,7 @@ from ..controller import averaged_model, belief_gain, weight_matrices
 from ..errors import DcgameError
 from ..linalg import symmetrise
 from ..model import SwitchedLinearModel
-from ..observers import steady_state_prediction_covariance
+from ..observers import steady_state_kalman_gains, steady_state_prediction_covariance
 
 __all__ = [
     "Lemma1Terms",
@@ -55,6 +55,13 @@ __all__ = [
     "evidence_bound",
     "kalman_error_covariance",
     "e_bar_from_covariance",
+    "CertifiedRates",
+    "certified_rates",
+    "multistep_bound",
+    "MarginSensitivity",
+    "margin_sensitivity",
+    "observer_error_covariances",
+    "a2_radius",
     "STATUS_OK",
 ]
 
@@ -398,3 +405,287 @@ def e_bar_from_covariance(covariance: np.ndarray, level: float) -> float:
     from scipy.stats import chi2  # imported here: scipy.stats alone costs ~0.4 s at start-up
 
     return float(np.sqrt(chi2.ppf(level, n) * np.max(np.linalg.eigvalsh(cov)[..., -1])))
+
+
+# --------------------------------------------------------------------------- certified margins
+
+
+@dataclass(frozen=True)
+class CertifiedRates:
+    """Decrease rates γ (V(A_cl^i x) ≤ (1 − γ)V(x)) of every mode's closed loop, each (G, M).
+
+    Margins from different Lyapunov functions are compared as rates, because a margin m in
+    A_clᵀPA_cl − P ⪯ −mI is in the units of P: with P = P(π), m certifies γ = m/λ_max(P).
+
+    Attributes
+    ----------
+    lemma1 : (G, M)
+        m_i/λ_max(P), Lemma 1's margin as a rate (negative where m_i < 0).
+    true_margin : (G, M)
+        m_true/λ_max(P) with m_true = −λ_max(A_cl^iᵀPA_cl^i − P) (the largest m for this P).
+    P_rate : (G, M)
+        1 − λ_max(P^{-1/2}A_cl^iᵀPA_cl^iP^{-1/2}): the best rate V = xᵀP(π)x itself certifies.
+    certified : (G, M)
+        The best rate any quadratic Lyapunov function certifies, to tolerance: 1 − ρ_c² with ρ_c
+        the smallest ρ (bisection) for which (A/ρ)ᵀX(A/ρ) − X = −I has a positive definite
+        solution X (scipy); NaN where A_cl^i is not Schur stable.
+    certificate_c : (G, M)
+        sqrt(λ_max(X)/λ_min(X)) of that certificate: the prefactor of ‖x_j‖ ≤ c ρ_c^j‖x_0‖.
+    asymptotic : (G, M)
+        1 − sr(A_cl^i)², the decrease no Lyapunov function can beat (sr: spectral radius).
+    """
+
+    lemma1: np.ndarray
+    true_margin: np.ndarray
+    P_rate: np.ndarray
+    certified: np.ndarray
+    certificate_c: np.ndarray
+    asymptotic: np.ndarray
+
+
+def _lyapunov_certificate(A: np.ndarray, rho: float) -> np.ndarray | None:
+    """X ≻ 0 with (A/ρ)ᵀX(A/ρ) − X = −I, or None if the solution is not positive definite."""
+    import scipy.linalg
+
+    scaled = A / rho
+    try:
+        X = symmetrise(scipy.linalg.solve_discrete_lyapunov(scaled.T, np.eye(A.shape[0])))
+        np.linalg.cholesky(X)
+    except (np.linalg.LinAlgError, ValueError):
+        return None
+    if not np.all(np.isfinite(X)):
+        return None
+    residual = scaled.T @ X @ scaled - X + np.eye(A.shape[0])
+    return X if np.max(np.abs(residual)) <= 1e-8 * max(1.0, float(np.max(np.abs(X)))) else None
+
+
+def certified_rates(terms: Lemma1Terms, model: SwitchedLinearModel, *, rtol: float = 1e-6) -> CertifiedRates:
+    """Lemma 1's rate, the true margin's, P(π)'s best and the best certified rate, per mode.
+
+    The certified rate is found by bisection on ρ ∈ (0, 1): a Lyapunov equation is solved at
+    each trial ρ and the trial succeeds if its solution is positive definite (the certificate).
+    The returned ρ_c is the smallest successful trial, within ``rtol`` (relative) of the
+    infimum, so the ordering lemma1 ≤ true_margin ≤ P_rate ≤ certified ≤ asymptotic holds.
+
+    Parameters
+    ----------
+    terms : Lemma1Terms
+        From :func:`lemma1_terms` (K(π) and P(π) per point).
+    model : SwitchedLinearModel
+    rtol : float
+        Relative tolerance of the bisection on ρ.
+    """
+    K, P = terms.K, terms.P
+    G, M = terms.margin.shape
+    Acl = model.A[None] - model.B[None] @ K[:, None]  # (G, M, n, n)
+    lam_max = terms.norm_P[:, None]
+    eig, vec = np.linalg.eigh(P)
+    P_half_inv = vec @ (vec.swapaxes(-1, -2) / np.sqrt(eig)[..., None])  # P^{-1/2}, (G, n, n)
+    inner = P_half_inv[:, None] @ np.swapaxes(Acl, -1, -2) @ P[:, None] @ Acl @ P_half_inv[:, None]
+    P_rate = 1.0 - np.linalg.eigvalsh(symmetrise(inner))[..., -1]
+    radius = terms.spectral_radius
+    certified = np.full((G, M), np.nan)
+    cert_c = np.full((G, M), np.nan)
+    for g in range(G):
+        for i in range(M):
+            if not radius[g, i] < 1.0:
+                continue
+            lo, hi = radius[g, i], 1.0  # infeasible below sr; feasible at 1 for a Schur matrix
+            X = _lyapunov_certificate(Acl[g, i], hi)
+            if X is None:
+                continue
+            while hi - lo > rtol * hi:
+                mid = 0.5 * (lo + hi)
+                trial = _lyapunov_certificate(Acl[g, i], mid)
+                if trial is None:
+                    lo = mid
+                else:
+                    hi, X = mid, trial
+            ev = np.linalg.eigvalsh(X)
+            certified[g, i] = 1.0 - hi**2
+            cert_c[g, i] = float(np.sqrt(ev[-1] / ev[0]))
+    return CertifiedRates(
+        lemma1=terms.margin / lam_max,
+        true_margin=terms.true_margin / lam_max,
+        P_rate=P_rate,
+        certified=certified,
+        certificate_c=cert_c,
+        asymptotic=1.0 - radius**2,
+    )
+
+
+def multistep_bound(c: np.ndarray, rho: np.ndarray, steps: int) -> np.ndarray:
+    """c·ρ^j for j = 0..steps (eq. proof_state_converge iterated): ‖x_j‖ ≤ cρ^j‖x_0‖, (..., steps+1).
+
+    With c = c_P and ρ = ρ_i of Theorem 1 this is the paper's multi-step bound; the first j with
+    cρ^j < 1 is the first step at which the certificate promises that ‖x‖ has shrunk.
+    """
+    j = np.arange(int(steps) + 1)
+    return np.asarray(c, float)[..., None] * np.asarray(rho, float)[..., None] ** j
+
+
+# --------------------------------------------------------------------------- sensitivity of ω
+
+
+@dataclass(frozen=True)
+class MarginSensitivity:
+    """How ω's state coefficient depends on the margins m_0, m_1 (Theorem 1, two modes), (G, 2).
+
+    Attributes
+    ----------
+    d_omega_dm : (G, 2)
+        ∂(omega_state)/∂m_i at the margins used, K̄, c_P and λ_max(P) held fixed (analytic):
+        ∂ρ_i/∂m_i = −1/(2λ_max(P)ρ_i). Multiply by ‖x_{k-1}‖ for ∂ω_{k+1}/∂m_i.
+    elasticity : (G, 2)
+        (m_i/omega_state)·∂omega_state/∂m_i: the relative change of ω per relative change of m_i.
+    span : (G, 2)
+        1 − omega_state(m_i = λ_min(P))/omega_state(m_i → 0+), the other margin fixed: the
+        largest relative reduction of ω that any admissible m_i (0 < m_i ≤ λ_min(P)) can buy.
+    """
+
+    d_omega_dm: np.ndarray
+    elasticity: np.ndarray
+    span: np.ndarray
+
+
+def _omega_state_of(terms: Theorem1Terms, model: SwitchedLinearModel, rho: np.ndarray) -> np.ndarray:
+    CA, CB = model.C @ model.A, model.C @ model.B
+    n_CA1 = float(spectral_norm(CA[1]))
+    n_dCA = float(spectral_norm(CA[1] - CA[0]))
+    n_dCB = float(spectral_norm(CB[1] - CB[0]))
+    return terms.c_P * (
+        n_CA1 * (rho[:, 0] + rho[:, 1]) + terms.K_bar * np.max(rho, axis=1) * n_dCB + n_dCA * rho[:, 0]
+    )
+
+
+def margin_sensitivity(terms: Theorem1Terms, model: SwitchedLinearModel) -> MarginSensitivity:
+    """∂ω/∂m_i, its elasticity and the span of ω over admissible m_i (eq. Gamma_xe); NaN where invalid.
+
+    Differentiates ω_{k+1}'s coefficient of ‖x_{k-1}‖ through ρ_i = sqrt(1 − m_i/λ_max(P)); at a
+    tie ρ_0 = ρ_1 the max is not differentiable and the derivative of the branch of mode i is used.
+    """
+    CA, CB = model.C @ model.A, model.C @ model.B
+    n_CA1 = float(spectral_norm(CA[1]))
+    n_dCA = float(spectral_norm(CA[1] - CA[0]))
+    n_dCB = float(spectral_norm(CB[1] - CB[0]))
+    rho = terms.rho
+    lam_max, lam_min = terms.lemma1.norm_P, terms.lemma1.lambda_min_P
+    kb = terms.K_bar * n_dCB
+    is_max = np.stack([rho[:, 0] >= rho[:, 1], rho[:, 1] > rho[:, 0]], axis=1)
+    coeff = np.stack([n_CA1 + n_dCA + kb * is_max[:, 0], n_CA1 + kb * is_max[:, 1]], axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        d = -terms.c_P[:, None] * coeff / (2.0 * lam_max[:, None] * rho)
+        omega_s = _omega_state_of(terms, model, rho)
+        elasticity = terms.margin_used * d / omega_s[:, None]
+        span = np.empty_like(rho)
+        for i in range(2):
+            hi, lo = rho.copy(), rho.copy()
+            hi[:, i] = 1.0  # m_i → 0+
+            lo[:, i] = np.sqrt(np.clip(1.0 - lam_min / lam_max, 0.0, None))  # m_i = λ_min(P)
+            span[:, i] = 1.0 - _omega_state_of(terms, model, lo) / _omega_state_of(terms, model, hi)
+    bad = ~terms.valid[:, None]
+    return MarginSensitivity(
+        d_omega_dm=np.where(bad, np.nan, d),
+        elasticity=np.where(bad, np.nan, elasticity),
+        span=np.where(bad, np.nan, span),
+    )
+
+
+# --------------------------------------------------------------------------- (A2) on the whole bank
+
+
+def observer_error_covariances(
+    model: SwitchedLinearModel, belief: np.ndarray, R: np.ndarray | float, true_mode: int
+) -> np.ndarray:
+    """Stationary covariances of e^(i) = x − x̂^(i) for EVERY observer of the bank, (G, M, n, n).
+
+    The closed loop at a fixed belief π (gain K(π), certainty-equivalent u = −KΣ_jπ_jx̂^(j)) with
+    the true mode θ and the steady-state Kalman gains L_i is linear in z = (x, x̂^(0), …):
+
+        x_k = A_θx_{k-1} + B_θu_{k-1} + w_{k-1},
+        x̂^(i)_k = (I − L_iC_i)(A_ix̂^(i)_{k-1} + B_iu_{k-1}) + L_i(C_θx_k + v_k),
+
+    so Cov z solves a discrete Lyapunov equation (scipy) and Cov e^(i) follows. For i = θ this is
+    the matched filter's error covariance (:func:`kalman_error_covariance`); for i ≠ θ it is the
+    mismatched observer's, which the control and the model error drive. NaN where the augmented
+    loop is not Schur stable (no stationary covariance).
+
+    Parameters
+    ----------
+    model : SwitchedLinearModel
+    belief : array (G, M)
+    R : float, (G,) or (G, m, m)
+    true_mode : int
+    """
+    import scipy.linalg
+
+    belief = _check_belief(belief, model.n_modes)
+    if not (0 <= int(true_mode) < model.n_modes) or int(true_mode) != true_mode:
+        raise DcgameError(f"true_mode: expected a mode in 0..{model.n_modes - 1}, got {true_mode}")
+    G, M, n = belief.shape[0], model.n_modes, model.n_states
+    K, _ = belief_gain(belief, model, _check_R(R, G, model.n_inputs))
+    L = steady_state_kalman_gains(model)[0]  # (M, n, p)
+    A, B, C, th = model.A, model.B, model.C, int(true_mode)
+    I_n = np.eye(n)
+    out = np.full((G, M, n, n), np.nan)
+    Gw = np.concatenate([I_n] + [L[i] @ C[th] for i in range(M)], axis=0)
+    Gv = np.concatenate([np.zeros((n, model.n_outputs))] + [L[i] for i in range(M)], axis=0)
+    noise = Gw @ model.W @ Gw.T + Gv @ model.V @ Gv.T
+    for g in range(G):
+        F = np.zeros(((M + 1) * n, (M + 1) * n))
+        F[:n, :n] = A[th]
+        for j in range(M):
+            F[:n, (j + 1) * n : (j + 2) * n] = -belief[g, j] * B[th] @ K[g]
+        for i in range(M):
+            rows = slice((i + 1) * n, (i + 2) * n)
+            IL = I_n - L[i] @ C[i]
+            F[rows, :n] = L[i] @ C[th] @ A[th]
+            drive = IL @ B[i] + L[i] @ C[th] @ B[th]
+            for j in range(M):
+                F[rows, (j + 1) * n : (j + 2) * n] = -belief[g, j] * drive @ K[g]
+            F[rows, rows] += IL @ A[i]
+        if np.max(np.abs(np.linalg.eigvals(F))) >= 1.0:
+            continue
+        Z = symmetrise(scipy.linalg.solve_discrete_lyapunov(F, noise))
+        for i in range(M):
+            E = np.zeros((n, (M + 1) * n))
+            E[:, :n] = I_n
+            E[:, (i + 1) * n : (i + 2) * n] = -I_n
+            out[g, i] = symmetrise(E @ Z @ E.T)
+    return out
+
+
+def a2_radius(covariances: np.ndarray, *, steps: int, confidence: float) -> tuple[np.ndarray, float]:
+    """ē with P((A2) on every observer and every step) ≥ ``confidence`` (union bound), and the level.
+
+    With M observers and ``steps`` steps, the per-step, per-observer level is
+    1 − (1 − confidence)/(M·steps); ē = sqrt(χ²_n⁻¹(level)·max_i λ_max(Cov e^(i))) bounds each
+    Gaussian error with that probability (see :func:`e_bar_from_covariance`), so all M·steps
+    events hold together with probability ≥ ``confidence``. Exact for zero-mean stationary
+    errors; after a switch the mismatched errors have a transient mean, so it is a model, and
+    the dwell tables report the realised coverage beside it.
+
+    Parameters
+    ----------
+    covariances : array (..., M, n, n)
+        From :func:`observer_error_covariances`; a NaN block gives NaN.
+    steps : int
+    confidence : float in (0, 1)
+
+    Returns
+    -------
+    e_bar : array (...)
+    level : float
+    """
+    if not (0.0 < confidence < 1.0):
+        raise DcgameError(f"confidence: expected a probability in (0, 1), got {confidence}")
+    if int(steps) != steps or steps < 1:
+        raise DcgameError(f"steps: expected a positive integer, got {steps}")
+    cov = np.asarray(covariances, dtype=float)
+    M, n = cov.shape[-3], cov.shape[-1]
+    level = 1.0 - (1.0 - confidence) / (M * int(steps))
+    from scipy.stats import chi2
+
+    bad = np.any(np.isnan(cov), axis=(-3, -2, -1))
+    lam = np.linalg.eigvalsh(np.where(np.isnan(cov), 0.0, cov))[..., -1].max(axis=-1)
+    return np.where(bad, np.nan, np.sqrt(chi2.ppf(level, n) * lam)), float(level)
