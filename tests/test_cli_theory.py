@@ -2,15 +2,33 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
+import numpy as np
 import pandas as pd
 import pytest
 
+from dcgame import paper_model
 from dcgame.cli import main
 
 
-def test_margin_writes_tables_and_figures(tmp_path, capsys):
+def test_margin_writes_tables_figures_and_manifest(tmp_path, capsys):
     out = tmp_path / "m"
-    status = main(["margin", "--out", str(out), "--pi-points", "6", "--r-s", "0.5,2", "--steps", "4"])
+    argv = [
+        "margin",
+        "--out",
+        str(out),
+        "--pi-points",
+        "6",
+        "--r-s",
+        "0.5,2",
+        "--steps",
+        "4",
+        "--dwell-seeds",
+        "1",
+    ]
+    status = main(argv)
     assert status == 0
     names = {p.name for p in out.iterdir()}
     assert {
@@ -18,17 +36,82 @@ def test_margin_writes_tables_and_figures(tmp_path, capsys):
         "margin_summary.csv",
         "theorem1_steps.csv",
         "theorem1_summary.csv",
+        "theorem1_sensitivity.csv",
+        "dwell_intervals.csv",
+        "dwell_summary.csv",
         "margin_heatmap.png",
         "margin_heatmap.pdf",
         "theorem1_bound.png",
         "theorem1_bound.pdf",
+        "dwell_bound.png",
+        "manifest.json",
     } <= names
     grid = pd.read_csv(out / "margin_grid.csv")
     assert len(grid) == 2 * 6 * 2
     steps = pd.read_csv(out / "theorem1_steps.csv")
     ok = steps[steps["status"] == "ok"]
-    assert len(ok) > 0 and ok["holds"].all()
-    assert "Theorem 1" in capsys.readouterr().out
+    assert len(ok) > 0 and ok["holds_trajectory"].all()
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["command"] == "margin" and manifest["r_s"] == [0.5, 2.0]
+    assert set(manifest["files"]) == names - {"manifest.json"}
+    text = capsys.readouterr().out
+    assert "Theorem 1" in text and "dwell intervals" in text
+
+
+def test_margin_words_follow_the_signs(capsys):
+    """Mode 1 at the blind belief has no margin on the paper plant: no 'grows' or 'margin range'."""
+    from dcgame.commands.margin import margin_report, margin_tables
+
+    _, summary = margin_tables(paper_model(), np.linspace(0, 1, 5), np.array([0.25, 1.0, 16.0]))
+    lines = margin_report(summary, ("nominal", "compromised"))
+    mode1 = next(line for line in lines if line.startswith("mode 1"))
+    assert summary.loc[summary["mode"] == 1, "true_margin_blind_belief"].max() < 0
+    assert "no Lyapunov margin for any r_s" in mode1 and "unstable" in mode1
+    assert "grows" not in mode1 and "positive" not in mode1
+    mode0 = next(line for line in lines if line.startswith("mode 0"))
+    assert summary.loc[summary["mode"] == 0, "true_margin_blind_belief"].min() > 0
+    assert "positive" in mode0
+
+
+def small_motor_study(tmp_path: Path) -> Path:
+    text = (Path(__file__).parents[1] / "examples" / "motor.toml").read_text()
+    text = text.replace("horizon = 1200", "horizon = 420")
+    text = text.replace("r_s = [0.01, 0.1, 1.0, 10.0, 100.0]", "r_s = [0.01, 1.0]")
+    text = text.replace("count = 20", "count = 2")
+    path = tmp_path / "motor_small.toml"
+    path.write_text(text)
+    return path
+
+
+def test_margin_honours_a_three_mode_study(tmp_path, capsys):
+    study = small_motor_study(tmp_path)
+    out = tmp_path / "m3"
+    assert main(["margin", "--out", str(out), "--study", str(study), "--pi-points", "5", "--dwell-seeds", "1",
+                 "--no-figures"]) == 0  # fmt: skip
+    text = capsys.readouterr().out
+    assert "Theorem 1 is stated for two modes" in text
+    grid = pd.read_csv(out / "margin_grid.csv")
+    assert sorted(grid["r_s"].unique()) == [0.01, 1.0]  # the study's r_s grid
+    assert set(grid["edge"]) == {1, 2} and set(grid["mode"]) == {0, 1, 2}
+    assert not (out / "theorem1_steps.csv").exists()
+    dwell = pd.read_csv(out / "dwell_intervals.csv")
+    assert {"H200_beta1", "H200_beta4", "H200_beta8"} <= set(dwell["scenario"])
+    assert {(0, 1), (1, 0), (0, 2), (2, 0)} <= set(zip(dwell["mode_from"], dwell["mode_to"]))
+    assert dwell.loc[dwell["e_bar"] == "realised", "holds_state"].all()
+    assert not dwell["scenario"].str.contains("imm").any()  # the transition-prior scenario is skipped
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert any("imm" in s for s in manifest["dwell"]["skipped"])
+
+
+def test_margin_out_defaults_under_results(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert (
+        main(
+            ["margin", "--pi-points", "3", "--r-s", "1", "--steps", "2", "--dwell-seeds", "0", "--no-figures"]
+        )
+        == 0
+    )
+    assert (tmp_path / "results" / "margin" / "manifest.json").is_file()
 
 
 @pytest.mark.parametrize(
@@ -38,7 +121,8 @@ def test_margin_writes_tables_and_figures(tmp_path, capsys):
         (["--r-s", "a,b"], "--r-s: expected comma-separated numbers"),
         (["--pi-points", "1"], "--pi-points: expected an integer >= 2"),
         (["--study", "/nonexistent/study.toml"], "--study: no such file"),
-        (["--level", "1.5"], "--level: expected a value in (0, 1)"),
+        (["--confidence", "1.5"], "--confidence: expected a value in (0, 1)"),
+        (["--dwell-seeds", "-1"], "--dwell-seeds: expected an integer >= 0"),
     ],
 )
 def test_margin_bad_input_writes_nothing(tmp_path, capsys, argv, message):

@@ -1,7 +1,9 @@
-"""Figures of the theory tools (margin heat map, Theorem 1 bound, co-design). Figures only.
+"""Figures of the theory tools (margin map, Theorem 1 bound, dwell intervals, co-design). Figures only.
 
 matplotlib is imported lazily inside each function (Agg backend), so importing dcgame never
 needs a display. Each function takes tidy tables, draws, and saves PNG and PDF beside each other.
+Sizes follow the paper: one column is 3.5 in wide, the full text width 7.0 in; every figure
+states its plant, mode, belief and horizon in its title or panel titles.
 """
 
 from __future__ import annotations
@@ -11,7 +13,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-__all__ = ["margin_heatmap", "theorem1_figure", "codesign_figure"]
+__all__ = ["margin_heatmap", "theorem1_figure", "dwell_figure", "codesign_figure"]
+
+COLUMN_IN = 3.5
+TEXT_IN = 7.0
 
 
 def _pyplot():
@@ -23,103 +28,320 @@ def _pyplot():
     return plt
 
 
+def _rc() -> dict:
+    return {
+        "font.size": 7.0,
+        "axes.titlesize": 7.0,
+        "axes.labelsize": 7.0,
+        "xtick.labelsize": 6.5,
+        "ytick.labelsize": 6.5,
+        "legend.fontsize": 6.0,
+        "lines.linewidth": 1.1,
+        "hatch.color": "black",
+        "hatch.linewidth": 0.6,
+    }
+
+
+def _rs_axis(ax, values) -> None:
+    """log2 r_s axis labelled with the r_s values themselves (not powers of two)."""
+    values = np.unique(np.asarray(values, dtype=float))
+    ax.set_xscale("log", base=2)
+    if len(values) > 9:
+        values = values[:: int(np.ceil(len(values) / 9))]
+    ax.set_xticks(values, [f"{v:g}" for v in values])
+    ax.minorticks_off()
+
+
 def _save(fig, path_stem: Path) -> list[Path]:
+    from .io import atomic_write_with
+
     paths = [path_stem.with_suffix(".png"), path_stem.with_suffix(".pdf")]
     for p in paths:
-        fig.savefig(p, dpi=200 if p.suffix == ".png" else None, bbox_inches="tight")
+        fmt = p.suffix[1:]
+        atomic_write_with(p, lambda tmp, fmt=fmt: fig.savefig(tmp, format=fmt, dpi=200, bbox_inches="tight"))
     return paths
 
 
-def margin_heatmap(grid: pd.DataFrame, path_stem: Path, mode_names: tuple[str, ...]) -> list[Path]:
-    """Per mode: the true Lyapunov margin over (π_0, r_s), m_i > 0 hatched, Schur boundary drawn.
+def margin_heatmap(
+    grid: pd.DataFrame, path_stem: Path, mode_names: tuple[str, ...], plant: str = "paper plant"
+) -> list[Path]:
+    """Per (edge, mode): the spectral radius of A_cl^i over (π_0, r_s), with P(π)'s margin and Lemma 1.
 
-    ``grid`` has columns mode, pi0, r_s, margin, true_margin, spectral_radius.
+    Colour: spectral radius of A_cl^i, diverging at 1 (blue Schur stable, red unstable), so a
+    stable belief is never painted as a failure. Black line: the Schur boundary. White dashed
+    line: the true margin −λ_max(A_clᵀPA_cl − P) = 0 (inside its positive side V = xᵀP(π)x itself
+    certifies a decrease). Hatched with a gold edge: Lemma 1's m_i > 0; a note says where it is empty.
+    ``grid`` has columns mode, edge, pi0, r_s, margin, true_margin, spectral_radius.
     """
     plt = _pyplot()
-    modes = sorted(grid["mode"].unique())
-    fig, axes = plt.subplots(1, len(modes), figsize=(3.4 * len(modes), 3.0), sharey=True, squeeze=False)
-    for ax, mode in zip(axes[0], modes):
-        g = grid[grid["mode"] == mode]
-        pis = np.sort(g["pi0"].unique())
-        rss = np.sort(g["r_s"].unique())
-        table = g.pivot_table(index="r_s", columns="pi0", values="true_margin").loc[rss, pis].to_numpy()
-        radius = g.pivot_table(index="r_s", columns="pi0", values="spectral_radius").loc[rss, pis].to_numpy()
-        lemma = g.pivot_table(index="r_s", columns="pi0", values="margin").loc[rss, pis].to_numpy()
-        y = np.log2(rss)
-        scale = np.nanmax(np.abs(table))
-        mesh = ax.pcolormesh(pis, y, table, cmap="RdBu", vmin=-scale, vmax=scale, shading="nearest")
-        if np.nanmin(radius) < 1 < np.nanmax(radius):
-            ax.contour(pis, y, radius, levels=[1.0], colors="k", linewidths=1.2)
-        if np.any(lemma > 0):
-            ax.contourf(pis, y, (lemma > 0).astype(float), levels=[0.5, 1.5], colors="none", hatches=["////"])
-            ax.contour(pis, y, lemma, levels=[0.0], colors="gold", linewidths=1.2)
-        ax.set_title(f"mode {mode} ({mode_names[mode]})", fontsize=9)
-        ax.set_xlabel(r"belief $\pi_0$")
-        ticks = np.arange(np.ceil(y.min()), np.floor(y.max()) + 1)
-        ax.set_yticks(ticks, [f"{2.0**t:g}" for t in ticks])
-        fig.colorbar(mesh, ax=ax, shrink=0.85, label=r"$-\lambda_{\max}(A^{i\top}_{cl}PA^i_{cl}-P)$")
-    axes[0][0].set_ylabel(r"$r_s$")
-    fig.suptitle(
-        "True Lyapunov margin; black: Schur boundary |eig|=1; hatched/gold: Lemma 1 m_i > 0", fontsize=8
-    )
-    paths = _save(fig, path_stem)
+    from matplotlib.colors import TwoSlopeNorm
+
+    if "edge" not in grid:
+        grid = grid.assign(edge=1)
+    edges = sorted(grid["edge"].unique())
+    panels = [(e, m) for e in edges for m in sorted(grid["mode"].unique()) if m in (0, e)]
+    ncols = min(len(panels), 2 if len(edges) == 1 else 4)
+    nrows = -(-len(panels) // ncols)
+    radius_all = grid["spectral_radius"].to_numpy()
+    lo, hi = float(np.nanmin(radius_all)), float(np.nanmax(radius_all))
+    norm = TwoSlopeNorm(vcenter=1.0, vmin=min(lo, 0.999), vmax=max(hi, 1.001))
+    width = COLUMN_IN if ncols == 1 else TEXT_IN
+    with plt.rc_context(_rc()):
+        fig, axes = plt.subplots(
+            nrows, ncols, figsize=(width, 2.3 * nrows + 0.3), sharey=True, squeeze=False, layout="constrained"
+        )
+        mesh = None
+        for ax, (edge, mode) in zip(axes.ravel(), panels):
+            g = grid[(grid["mode"] == mode) & (grid["edge"] == edge)]
+            pis = np.sort(g["pi0"].unique())
+            rss = np.sort(g["r_s"].unique())
+
+            def pivot(col: str, g=g, pis=pis, rss=rss) -> np.ndarray:
+                return g.pivot_table(index="r_s", columns="pi0", values=col).loc[rss, pis].to_numpy()
+
+            radius, true_m, lemma = pivot("spectral_radius"), pivot("true_margin"), pivot("margin")
+            y = np.log2(rss)
+            mesh = ax.pcolormesh(pis, y, radius, cmap="RdBu_r", norm=norm, shading="nearest")
+            if len(rss) > 1:
+                if np.nanmin(radius) < 1 < np.nanmax(radius):
+                    ax.contour(pis, y, radius, levels=[1.0], colors="k", linewidths=1.0)
+                if np.nanmin(true_m) < 0 < np.nanmax(true_m):
+                    ax.contour(pis, y, true_m, levels=[0.0], colors="w", linewidths=1.0, linestyles="--")
+                if np.any(lemma > 0):
+                    ax.contourf(
+                        pis, y, (lemma > 0).astype(float), levels=[0.5, 1.5], colors="none", hatches=["////"]
+                    )
+                    ax.contour(pis, y, (lemma > 0).astype(float), levels=[0.5], colors="gold", linewidths=1.2)
+            notes = []
+            if np.any(lemma > 0):
+                cols = np.flatnonzero(np.any(lemma > 0, axis=0))
+                notes.append(f"Lemma 1 $m_i>0$: $\\pi_0\\in$[{pis[cols[0]]:.2g}, {pis[cols[-1]]:.2g}]")
+            else:
+                notes.append("Lemma 1: $m_i\\leq 0$ everywhere")
+            if np.all(true_m > 0):
+                notes.append("$P(\\pi)$ certifies a decrease everywhere")
+            elif np.all(true_m <= 0):
+                notes.append("$P(\\pi)$ certifies no decrease anywhere")
+            ax.text(
+                0.5,
+                0.03,
+                "\n".join(notes),
+                transform=ax.transAxes,
+                ha="center",
+                va="bottom",
+                fontsize=6,
+                bbox={"fc": "white", "ec": "none", "alpha": 0.85},
+            )
+            other = "" if len(edges) == 1 else f", beliefs on edge 0–{edge}"
+            ax.set_title(f"mode {mode} ({mode_names[mode]}) active{other}")
+            ax.set_xlabel(r"belief $\pi_0$" + ("" if len(edges) == 1 else f" (rest on mode {edge})"))
+            ticks = np.arange(np.ceil(y.min()), np.floor(y.max()) + 1)
+            ax.set_yticks(ticks, [f"{2.0**t:g}" for t in ticks])
+        for ax in axes.ravel()[len(panels) :]:
+            ax.set_visible(False)
+        for row in axes:
+            row[0].set_ylabel(r"$r_s$")
+        fig.colorbar(mesh, ax=axes, shrink=0.9, label=r"spectral radius of $A^i_{cl}$")
+        fig.suptitle(
+            f"{plant}: Schur boundary (black); $P(\\pi)$ certifies a decrease beyond the white dashed "
+            "line; "
+            "Lemma 1 $m_i>0$ hatched/gold",
+            fontsize=6.5,
+        )
+        paths = _save(fig, path_stem)
     plt.close(fig)
     return paths
 
 
-def theorem1_figure(summary: pd.DataFrame, path_stem: Path) -> list[Path]:
-    """Realised evidence Σ|ℓ| and the Theorem 1 bound Σ r̄κ_Σω vs r_s, per rollout variant.
+def theorem1_figure(
+    summary: pd.DataFrame,
+    path_stem: Path,
+    *,
+    plant: str = "paper plant",
+    pi0: float = 0.0,
+    true_mode: int = 0,
+    steps: int = 50,
+) -> list[Path]:
+    """Realised Σ|ℓ| and the two bounds (printed theorem, chain on the trajectory) vs r_s.
 
-    ``summary`` has columns r_s, variant, sum_abs_ell, sum_bound, status.
+    Identical realised curves (ē = 0 for both margins: the same trajectory) are drawn once; the
+    legend sits below the axes. ``summary`` has columns r_s, variant, sum_abs_ell, sum_bound,
+    sum_bound_trajectory, status.
     """
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(4.2, 3.0))
-    for k, (variant, g) in enumerate(summary.groupby("variant", sort=False)):
-        color = f"C{k}"
-        ax.plot(g["r_s"], g["sum_abs_ell"], "o-", color=color, label=f"realised |l|, {variant}")
-        ok = g["status"] == "ok"
-        if ok.any():
-            ax.plot(g["r_s"][ok], g["sum_bound"][ok], "s--", color=color, label=f"bound, {variant}")
-    ax.set_xscale("log", base=2)
-    ax.set_yscale("log")
-    ax.set_xlabel(r"$r_s$")
-    ax.set_ylabel(r"$\sum_k |\ell_{k+1}|$ and $\sum_k \bar r\kappa_\Sigma\omega$")
-    ax.legend(fontsize=6)
-    ax.grid(alpha=0.3)
-    paths = _save(fig, path_stem)
-    plt.close(fig)
-    return paths
-
-
-def codesign_figure(cells: pd.DataFrame, designs: pd.DataFrame, path_stem: Path) -> list[Path]:
-    """(a) mean realised cost vs r_s per detector under switching (fixed mode dashed), designs
-    marked; (b) median aggregated detection delay vs r_s per detector."""
-    plt = _pyplot()
-    fig, (ax_c, ax_d) = plt.subplots(1, 2, figsize=(7.2, 3.0))
-    switching = cells[cells["schedule"] == "periodic"]
-    for k, (detector, g) in enumerate(switching.groupby("detector", sort=False)):
-        style = "-" if detector.startswith("beta=") else ":"
-        ax_c.plot(g["r_s"], g["J_mean"], style, marker="o", ms=3, color=f"C{k % 10}", label=detector)
-        ax_d.plot(g["r_s"], g["delay_median"], style, marker="o", ms=3, color=f"C{k % 10}", label=detector)
-    fixed = cells[cells["schedule"] == "fixed"]
-    ax_c.plot(fixed["r_s"], fixed["J_mean"], "k--", label="fixed mode, beta=1")
-    markers = {
-        "modular": "v",
-        "codesigned": "*",
-        "stackelberg_controller_leads": "P",
-        "stackelberg_detector_leads": "X",
-    }
-    for _, d in designs.iterrows():
-        marker = markers.get(d["design"], "D" if d["design"].startswith("nash") else None)
-        if marker:
-            ax_c.plot(d["r_s"], d["J_mean"], marker, ms=9, mfc="none", mec="k", label=d["design"])
-    for ax in (ax_c, ax_d):
-        ax.set_xscale("log", base=2)
+    with plt.rc_context(_rc()):
+        fig, ax = plt.subplots(figsize=(COLUMN_IN, 3.2), layout="constrained")
+        drawn: list[np.ndarray] = []
+        markers = ("o", "s", "^", "D")
+        for k, (variant, g) in enumerate(summary.groupby("variant", sort=False)):
+            color, marker = f"C{k}", markers[k % len(markers)]
+            realised = g["sum_abs_ell"].to_numpy()
+            if not any(len(d) == len(realised) and np.allclose(d, realised) for d in drawn):
+                same = [
+                    v
+                    for v, h in summary.groupby("variant", sort=False)
+                    if len(h) == len(g) and np.allclose(h["sum_abs_ell"].to_numpy(), realised)
+                ]
+                label = "realised $\\sum|\\ell|$, " + (" = ".join(same) if len(same) > 1 else variant)
+                ax.plot(g["r_s"], realised, "-", marker=marker, ms=3, color=color, label=label)
+                drawn.append(realised)
+            ok = (g["status"] == "ok").to_numpy()
+            if ok.any():
+                ax.plot(
+                    g["r_s"][ok],
+                    g["sum_bound"][ok],
+                    "--",
+                    marker=marker,
+                    ms=3,
+                    mfc="none",
+                    color=color,
+                    label=f"printed bound, {variant}",
+                )
+                if "sum_bound_trajectory" in g:
+                    ax.plot(
+                        g["r_s"][ok],
+                        g["sum_bound_trajectory"][ok],
+                        ":",
+                        marker=marker,
+                        ms=3,
+                        mfc="none",
+                        color=color,
+                        label=f"chain on the trajectory, {variant}",
+                    )
+            else:
+                ax.plot([], [], " ", label=f"{variant}: no bound ({g['status'].iloc[0]})")
+        _rs_axis(ax, summary["r_s"])
+        ax.set_yscale("log")
         ax.set_xlabel(r"$r_s$")
+        ax.set_ylabel(r"sum over the rollout")
+        ax.set_title(f"{plant}: mode {true_mode} active, belief $\\pi_0$ = {pi0:g}, {steps} steps")
         ax.grid(alpha=0.3)
-    ax_c.set_ylabel(r"mean $J_{\rm total}$ over seeds")
-    ax_d.set_ylabel(r"median $T^{\rm agg}_{\rm det}$")
-    ax_c.legend(fontsize=5, ncol=2)
-    paths = _save(fig, path_stem)
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=1, frameon=False)
+        paths = _save(fig, path_stem)
+    plt.close(fig)
+    return paths
+
+
+def dwell_figure(summary: pd.DataFrame, path_stem: Path, *, plant: str = "paper plant") -> list[Path]:
+    """(a) median Σβ|ℓ| over the dwell vs the state bound and the evidence needed; (b) median delay
+    vs the bound-implied minimum delay; per scenario and mode pair, realised (A2) errors.
+
+    ``summary`` is :func:`dcgame.theory.dwell.dwell_summary` grouped by e_bar, scenario, r_s,
+    mode_from, mode_to.
+    """
+    plt = _pyplot()
+    real = summary[summary["e_bar"] == "realised"] if "e_bar" in summary else summary
+    groups = list(real.groupby(["scenario", "mode_from", "mode_to"], sort=True))
+    one_scenario = real["scenario"].nunique() == 1
+    with plt.rc_context(_rc()):
+        from matplotlib.lines import Line2D
+
+        fig, (ax_a, ax_b) = plt.subplots(2, 1, figsize=(COLUMN_IN, 4.4), sharex=True, layout="constrained")
+        handles = []
+        for k, ((scenario, a, b), g) in enumerate(groups):
+            c = f"C{k % 10}"
+            ax_a.plot(g["r_s"], g["abs_evidence"], "-o", ms=3, color=c)
+            ax_a.plot(g["r_s"], g["bound_state"], "--s", ms=3, mfc="none", color=c)
+            ax_a.plot(g["r_s"], g["needed"], ":", color=c)
+            ax_b.plot(g["r_s"], g["delay"], "-o", ms=3, color=c)
+            ax_b.plot(g["r_s"], g["delay_bound_state"], "--s", ms=3, mfc="none", color=c)
+            name = f"switch {a}→{b}" if one_scenario else f"{scenario}, {a}→{b}"
+            handles.append(Line2D([], [], color=c, lw=4, label=name))
+        handles += [
+            Line2D([], [], color="k", ls="-", marker="o", ms=3, label="realised (a) Σβ|ℓ|, (b) delay"),
+            Line2D(
+                [], [], color="k", ls="--", marker="s", mfc="none", ms=3, label="bound / bound-implied min."
+            ),
+            Line2D([], [], color="k", ls=":", label="(a) log-odds needed to detect"),
+        ]
+        for ax in (ax_a, ax_b):
+            _rs_axis(ax, real["r_s"])
+            ax.grid(alpha=0.3)
+        ax_a.set_yscale("log")
+        ax_a.set_ylabel("log-odds over the dwell")
+        ax_b.set_ylabel("detection delay [steps]")
+        ax_b.set_xlabel(r"$r_s$")
+        what = real["scenario"].iloc[0] if one_scenario else "switching scenarios"
+        ax_a.set_title(
+            f"(a) {plant}, {what}: evidence after each switch\n(medians over seeds, realised (A2) errors)"
+        )
+        ax_b.set_title("(b) detection delay and the minimum the bound allows")
+        fig.legend(handles=handles, loc="outside lower center", ncol=2, frameon=False)
+        paths = _save(fig, path_stem)
+    plt.close(fig)
+    return paths
+
+
+def codesign_figure(
+    cells: pd.DataFrame,
+    designs: pd.DataFrame,
+    path_stem: Path,
+    *,
+    plant: str = "paper plant",
+    title: str = "",
+) -> list[Path]:
+    """(a) mean realised cost vs r_s per detector under switching, with t intervals and the designs;
+    (b) the fixed-mode cost (its own scale); (c) median aggregated detection delay per detector.
+
+    Designs that fall on the same (β, r_s) share one marker and one combined label.
+    """
+    plt = _pyplot()
+    switching = cells[cells["schedule"] != "fixed"]
+    with plt.rc_context(_rc()):
+        fig, (ax_c, ax_f, ax_d) = plt.subplots(
+            1, 3, figsize=(TEXT_IN, 2.9), layout="constrained", gridspec_kw={"width_ratios": [2.2, 1, 1.6]}
+        )
+        for k, (detector, g) in enumerate(switching.groupby("detector", sort=False)):
+            style = "-" if detector.startswith("beta=") else ":"
+            c = f"C{k % 10}"
+            ax_c.errorbar(
+                g["r_s"],
+                g["J_mean"],
+                yerr=[g["J_mean"] - g["J_ci_low"], g["J_ci_high"] - g["J_mean"]],
+                fmt=style,
+                marker="o",
+                ms=2.5,
+                capsize=1.5,
+                elinewidth=0.6,
+                color=c,
+                label=detector,
+            )
+            ax_d.plot(g["r_s"], g["delay_median"], style, marker="o", ms=2.5, color=c)
+        fixed = cells[cells["schedule"] == "fixed"]
+        if len(fixed):
+            ax_f.errorbar(
+                fixed["r_s"],
+                fixed["J_mean"],
+                yerr=[fixed["J_mean"] - fixed["J_ci_low"], fixed["J_ci_high"] - fixed["J_mean"]],
+                fmt="k--",
+                marker="o",
+                ms=2.5,
+                capsize=1.5,
+                elinewidth=0.6,
+            )
+        markers = {
+            "modular": "v",
+            "codesigned": "*",
+            "stackelberg_controller_leads": "P",
+            "stackelberg_detector_leads": "X",
+        }
+        shown = designs[designs["design"].map(lambda d: d in markers or d.startswith("nash"))]
+        for (r, j), g in shown.groupby(["r_s", "J_mean"], sort=False):
+            names = list(g["design"])
+            marker = markers.get(names[0], "D")
+            label = " = ".join(n.replace("stackelberg_", "Stack. ").replace("_", " ") for n in names)
+            ax_c.plot(r, j, marker, ms=9, mfc="none", mec="k", mew=1.0, label=label)
+        for ax in (ax_c, ax_f, ax_d):
+            _rs_axis(ax, cells["r_s"])
+            ax.set_xlabel(r"$r_s$")
+            ax.grid(alpha=0.3)
+        ax_c.set_ylabel(r"mean $J_{\rm total}$ (95% t interval)")
+        ax_f.set_ylabel(r"mean $J_{\rm total}$")
+        ax_d.set_ylabel(r"median $T^{\rm agg}_{\rm det}$")
+        ax_c.set_title(f"(a) {plant}: switching{(' ' + title) if title else ''}")
+        ax_f.set_title("(b) fixed nominal mode, β = 1")
+        ax_d.set_title("(c) detection delay, switching")
+        fig.legend(*ax_c.get_legend_handles_labels(), loc="outside lower center", ncol=5, frameon=False)
+        paths = _save(fig, path_stem)
     plt.close(fig)
     return paths

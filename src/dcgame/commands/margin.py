@@ -1,33 +1,72 @@
-"""``dcgame margin``: Lemma 1 margins over (π, r_s) and the Theorem 1 evidence bound, as tables and figures.
+"""``dcgame margin``: Lemma 1 margins, certified margins, Theorem 1 on local trajectories and on
+the dwell intervals of engine trajectories, and how much the margin drives the bound.
 
-Glue only: the formulas are :mod:`dcgame.theory.resilience`, the local rollouts :mod:`dcgame.theory.rollout`.
-Everything is computed before anything is written, so bad input writes nothing.
+Glue only: the formulas are :mod:`dcgame.theory.resilience`, the local trajectories
+:mod:`dcgame.theory.rollout`, the dwell intervals :mod:`dcgame.theory.dwell`. Everything is
+computed before anything is written, so bad input writes nothing.
 
-Files written to ``--out``:
+With ``--study FILE`` the plant, the r_s grid, the switching scenarios (schedules and β), the
+seeds, the horizon and the detector come from the study file; any number of modes M ≥ 2 is
+handled (beliefs on the edges between mode 0 and each other mode). Theorem 1 is stated for two
+modes: its local rollouts and the sensitivity ∂ω/∂m_i run only when M = 2, and the command says
+so otherwise; the dwell-interval tables apply the theorem's chain to each switch's mode pair.
 
-- ``margin_grid.csv``: one row per (mode, π_0, r_s): α, ‖P‖, ‖K‖, ‖Ā_cl‖, ε_av, ‖E_i‖, m_i,
-  true margin −λ_max(A_cl^iᵀPA_cl^i − P), spectral radius, Lemma 1 condition, Schur stability.
-- ``margin_summary.csv``: per (mode, r_s): the π_0 ranges where m_i > 0 and where A_cl^i is
-  Schur stable, and the margins at the belief on the other mode (the "blind" belief).
-- ``theorem1_steps.csv``, ``theorem1_summary.csv``: per rollout variant and r_s.
-- ``margin_heatmap.png/.pdf``, ``theorem1_bound.png/.pdf``.
+Files written to ``--out`` (default ``results/margin``), manifest last:
+
+- ``margin_grid.csv``: one row per (mode, edge, π_0, r_s): Lemma 1's terms, the true Lyapunov
+  margin, the spectral radius, the condition and Schur flags.
+- ``margin_summary.csv``: per (mode, edge, r_s): belief ranges with m_i > 0 and with A_cl^i
+  Schur, and at the own and the blind belief: m_i, true margin, certified decrease rates.
+- ``theorem1_steps.csv``, ``theorem1_summary.csv``, ``theorem1_sensitivity.csv`` (M = 2).
+- ``dwell_intervals.csv`` (per trajectory and switch), ``dwell_summary.csv`` (medians per
+  scenario, r_s and mode pair).
+- ``margin_heatmap.png/.pdf``, ``theorem1_bound.png/.pdf`` (M = 2), ``dwell_bound.png/.pdf``.
+- ``manifest.json``.
 """
 
 from __future__ import annotations
 
 import argparse
+import platform
+import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
+from ..detector import DetectorConfig
 from ..errors import DcgameError
 from ..model import SwitchedLinearModel, paper_model
-from ..studies.paper import PAPER_R_S
-from ..theory.resilience import belief_grid, e_bar_from_covariance, kalman_error_covariance, lemma1_terms
-from ..theory.rollout import theorem1_check, theorem1_summary
+from ..schedules import PeriodicSchedule
+from ..studies.paper import PAPER_R_S, PART2_SEED_START
+from ..theory.resilience import (
+    belief_grid,
+    certified_rates,
+    e_bar_from_covariance,
+    kalman_error_covariance,
+    lemma1_terms,
+    margin_sensitivity,
+    theorem1_terms,
+)
 
-__all__ = ["add_parser", "run", "load_model", "margin_tables", "theorem1_tables", "parse_floats"]
+__all__ = [
+    "add_parser",
+    "run",
+    "load_model",
+    "load_study",
+    "StudyInputs",
+    "margin_tables",
+    "theorem1_tables",
+    "sensitivity_table",
+    "dwell_tables",
+    "margin_report",
+    "parse_floats",
+]
+
+MANIFEST_FILE = "manifest.json"
+DEFAULT_OUT = "results/margin"
 
 
 def parse_floats(text: str, option: str) -> tuple[float, ...]:
@@ -41,107 +80,242 @@ def parse_floats(text: str, option: str) -> tuple[float, ...]:
     return values
 
 
-def load_model(study: str | None) -> SwitchedLinearModel:
-    """The paper's model, or the plant of a study file (``--study FILE``, see :mod:`dcgame.study`)."""
+@dataclass(frozen=True)
+class StudyInputs:
+    """What the theory commands take from a study file (or the paper's defaults).
+
+    Attributes
+    ----------
+    model : SwitchedLinearModel
+    r_s : tuple of float
+        The study's r_s grid (the paper's seven values by default).
+    scenarios : tuple of (name, Schedule, beta)
+        Switching scenarios whose detector has no transition prior.
+    fixed : tuple of (name, Schedule, beta)
+        Fixed-mode scenarios.
+    seeds : tuple of int
+    horizon : int
+    detector : DetectorConfig
+    baseline_r_s : float
+    source : str
+        ``"paper"`` or the study file's path.
+    skipped : tuple of str
+        Scenarios left out (and why).
+    """
+
+    model: SwitchedLinearModel
+    r_s: tuple[float, ...]
+    scenarios: tuple[tuple[str, Any, float], ...]
+    fixed: tuple[tuple[str, Any, float], ...]
+    seeds: tuple[int, ...]
+    horizon: int
+    detector: DetectorConfig
+    baseline_r_s: float
+    source: str
+    skipped: tuple[str, ...] = ()
+
+
+def paper_inputs() -> StudyInputs:
+    """The paper's plant with the Part II switching scenario (H = 200, β = 1) and seeds 1018…."""
+    from ..schedules import FixedSchedule
+
+    return StudyInputs(
+        model=paper_model(),
+        r_s=tuple(PAPER_R_S),
+        scenarios=(("periodic_H200_beta1", PeriodicSchedule(200), 1.0),),
+        fixed=(("fixed_beta1", FixedSchedule(0), 1.0),),
+        seeds=tuple(range(PART2_SEED_START, PART2_SEED_START + 20)),
+        horizon=600,
+        detector=DetectorConfig(),
+        baseline_r_s=0.25,
+        source="paper",
+    )
+
+
+def load_study(study: str | None) -> StudyInputs:
+    """The paper's inputs, or those of a study file (read with :meth:`dcgame.study.Study.from_toml`)."""
     if study is None:
-        return paper_model()
+        return paper_inputs()
     if not Path(study).is_file():
         raise DcgameError(f"--study: no such file {study!r}")
     from ..study import Study
 
-    return Study.from_toml(study).config.model
+    cfg = Study.from_toml(study).config
+    switching, fixed, skipped = [], [], []
+    for s in cfg.scenarios:
+        entry = (s.name, s.schedule, float(s.beta))
+        if s.schedule.kind == "fixed":
+            fixed.append(entry)
+        elif s.detector.transition is not None:
+            skipped.append(f"{s.name} (detector with a transition prior)")
+        else:
+            switching.append(entry)
+    seeds = tuple(sorted({seed for part in cfg.parts for seed in part.seeds}))
+    return StudyInputs(
+        model=cfg.model,
+        r_s=tuple(cfg.r_s),
+        scenarios=tuple(switching),
+        fixed=tuple(fixed),
+        seeds=seeds,
+        horizon=int(cfg.horizon),
+        detector=cfg.detector,
+        baseline_r_s=float(cfg.baseline_r_s),
+        source=str(study),
+        skipped=tuple(skipped),
+    )
+
+
+def load_model(study: str | None) -> SwitchedLinearModel:
+    """The paper's model, or the plant of a study file."""
+    return load_study(study).model
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
         "margin",
-        help="Lemma 1 resilience margins over (belief, r_s) and the Theorem 1 evidence bound",
-        description="Tables and figures of Lemma 1 (m_i, true Lyapunov margin, Schur stability) on a "
-        "(pi_0, r_s) grid and of Theorem 1 (|l| vs its bound) on local noise-free rollouts.",
+        help="Lemma 1 and certified margins, Theorem 1 on local and engine trajectories",
+        description="Tables and figures of Lemma 1 (m_i, true and certified Lyapunov margins, Schur "
+        "stability) over (belief, r_s), of Theorem 1 (|l| vs its bound) on local closed-loop "
+        "trajectories (two modes) and summed over the dwell intervals of engine trajectories, and "
+        "of the sensitivity d omega / d m_i.",
     )
-    parser.add_argument("--out", required=True, help="output folder")
+    parser.add_argument("--out", default=DEFAULT_OUT, help=f"output folder (default: {DEFAULT_OUT})")
     parser.add_argument(
-        "--study", default=None, help="study file (TOML) whose plant to use; default the paper's"
+        "--study",
+        default=None,
+        help="study file (TOML): its plant, r_s grid, switching scenarios, seeds, horizon, detector",
     )
     parser.add_argument("--pi-points", type=int, default=101, help="points of the pi_0 grid on [0, 1]")
-    parser.add_argument("--r-s", default=None, help="comma-separated r_s grid; default 25 points 0.25..16")
+    parser.add_argument(
+        "--r-s", default=None, help="comma-separated r_s grid; default the study's (the paper's)"
+    )
     parser.add_argument(
         "--theorem-pi", type=float, default=0.0, help="fixed belief pi_0 of the Theorem 1 rollouts"
     )
     parser.add_argument("--true-mode", type=int, default=0, help="active mode of the Theorem 1 rollouts")
     parser.add_argument("--steps", type=int, default=50, help="steps of the Theorem 1 rollouts")
-    parser.add_argument("--level", type=float, default=0.997, help="confidence level for e_bar (Remark)")
-    parser.add_argument("--no-figures", action="store_true", help="tables only")
+    parser.add_argument(
+        "--confidence",
+        type=float,
+        default=0.99,
+        help="probability that (A2) holds on every step and observer (union bound); default 0.99",
+    )
+    parser.add_argument(
+        "--dwell-seeds", type=int, default=5, help="seeds of the dwell-interval tables (default 5)"
+    )
+    parser.add_argument("--no-figures", action="store_true", help="tables and manifest only")
     return parser
+
+
+def _edge_beliefs(pis: np.ndarray, n_modes: int, other: int) -> np.ndarray:
+    """π = π_0 e_0 + (1 − π_0) e_other, shape (G, M); the paper's π for M = 2."""
+    belief = np.zeros((len(pis), n_modes))
+    belief[:, 0] = pis
+    belief[:, other] += 1.0 - pis
+    return belief
 
 
 def margin_tables(
     model: SwitchedLinearModel, pis: np.ndarray, r_s: np.ndarray
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """``margin_grid`` and ``margin_summary`` for a two-mode model (π_0 grid × r_s grid)."""
-    if model.n_modes != 2:
-        raise DcgameError(f"margin: the (pi_0, r_s) grid needs a two-mode plant, got {model.n_modes} modes")
+    """``margin_grid`` and ``margin_summary`` over π_0 × r_s on every edge 0–j of the simplex."""
+    M = model.n_modes
     P, RS = np.meshgrid(pis, r_s, indexing="ij")
-    terms = lemma1_terms(model, belief_grid(P.ravel()), RS.ravel())
-    frames = []
-    for i in range(model.n_modes):
-        frames.append(
-            pd.DataFrame(
-                {
-                    "mode": i,
-                    "pi0": P.ravel(),
-                    "r_s": RS.ravel(),
-                    "alpha": terms.alpha,
-                    "norm_P": terms.norm_P,
-                    "norm_K": terms.norm_K,
-                    "norm_Acl_bar": terms.norm_Acl_bar,
-                    "eps_av": terms.eps_av[:, i],
-                    "eps_exact": terms.eps_exact[:, i],
-                    "margin": terms.margin[:, i],
-                    "true_margin": terms.true_margin[:, i],
-                    "spectral_radius": terms.spectral_radius[:, i],
-                    "condition_holds": terms.condition_holds[:, i],
-                    "schur": terms.schur[:, i],
-                }
+    frames, rows = [], []
+    for other in range(1, M):
+        belief = _edge_beliefs(P.ravel(), M, other)
+        terms = lemma1_terms(model, belief, RS.ravel())
+        for i in range(M):
+            frames.append(
+                pd.DataFrame(
+                    {
+                        "mode": i,
+                        "edge": other,
+                        "pi0": P.ravel(),
+                        "r_s": RS.ravel(),
+                        "alpha": terms.alpha,
+                        "norm_P": terms.norm_P,
+                        "norm_K": terms.norm_K,
+                        "norm_Acl_bar": terms.norm_Acl_bar,
+                        "eps_av": terms.eps_av[:, i],
+                        "eps_exact": terms.eps_exact[:, i],
+                        "margin": terms.margin[:, i],
+                        "true_margin": terms.true_margin[:, i],
+                        "spectral_radius": terms.spectral_radius[:, i],
+                        "condition_holds": terms.condition_holds[:, i],
+                        "schur": terms.schur[:, i],
+                    }
+                )
             )
-        )
+        # Own belief (all mass on the active mode's end of the edge) and blind belief (the other end).
+        ends = _edge_beliefs(np.array([1.0, 0.0]), M, other)
+        for r in r_s:
+            end_terms = lemma1_terms(model, ends, np.full(2, r))
+            rates = certified_rates(end_terms, model)
+            for i in range(M):
+                if i not in (0, other):
+                    continue
+                own, blind = (0, 1) if i == 0 else (1, 0)
+                rows.append(
+                    {
+                        "mode": i,
+                        "edge": other,
+                        "r_s": r,
+                        "margin_own_belief": end_terms.margin[own, i],
+                        "true_margin_own_belief": end_terms.true_margin[own, i],
+                        "margin_blind_belief": end_terms.margin[blind, i],
+                        "true_margin_blind_belief": end_terms.true_margin[blind, i],
+                        "radius_blind_belief": end_terms.spectral_radius[blind, i],
+                        "rate_lemma1_blind": rates.lemma1[blind, i],
+                        "rate_true_blind": rates.true_margin[blind, i],
+                        "rate_P_blind": rates.P_rate[blind, i],
+                        "rate_certified_blind": rates.certified[blind, i],
+                        "certificate_c_blind": rates.certificate_c[blind, i],
+                    }
+                )
     grid = pd.concat(frames, ignore_index=True)
-    rows = []
-    for (mode, r), g in grid.groupby(["mode", "r_s"], sort=True):
+    summary = pd.DataFrame(rows)
+    ranges = []
+    for (mode, edge, r), g in grid.groupby(["mode", "edge", "r_s"], sort=True):
         holds, schur = g[g["condition_holds"]], g[g["schur"]]
-        blind = g.loc[(g["pi0"] - (1.0 if mode == 1 else 0.0)).abs().idxmin()]  # belief on the other mode
-        own = g.loc[(g["pi0"] - (1.0 if mode == 0 else 0.0)).abs().idxmin()]
-        rows.append(
+        ranges.append(
             {
                 "mode": mode,
+                "edge": edge,
                 "r_s": r,
                 "lemma1_pi0_min": holds["pi0"].min() if len(holds) else np.nan,
                 "lemma1_pi0_max": holds["pi0"].max() if len(holds) else np.nan,
                 "schur_pi0_min": schur["pi0"].min() if len(schur) else np.nan,
                 "schur_pi0_max": schur["pi0"].max() if len(schur) else np.nan,
-                "margin_own_belief": own["margin"],
-                "true_margin_own_belief": own["true_margin"],
-                "margin_blind_belief": blind["margin"],
-                "true_margin_blind_belief": blind["true_margin"],
-                "radius_blind_belief": blind["spectral_radius"],
             }
         )
-    return grid, pd.DataFrame(rows)
+    summary = pd.DataFrame(ranges).merge(summary, on=["mode", "edge", "r_s"], how="inner")
+    return grid, summary
 
 
 def theorem1_tables(
-    model: SwitchedLinearModel, r_s: np.ndarray, *, pi0: float, true_mode: int, steps: int, level: float
+    model: SwitchedLinearModel,
+    r_s: np.ndarray,
+    *,
+    pi0: float,
+    true_mode: int,
+    steps: int,
+    confidence: float,
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """Theorem 1 on three rollout variants per r_s: Lemma 1's m_i; the true margin with ē = 0;
-    the true margin with ē from the Kalman error covariance at ``level`` (errors drawn in the ball)."""
+    """Theorem 1 on local closed-loop trajectories, three variants per r_s: Lemma 1's m_i; the
+    true margin with ē = 0; the true margin with ē from the matched Kalman covariance at the
+    per-step level that gives ``confidence`` over the rollout (union bound, errors drawn in the ball)."""
+    from ..theory.rollout import theorem1_check, theorem1_summary
+
     belief = belief_grid(np.full(len(r_s), pi0))
     labels = pd.DataFrame({"r_s": r_s})
+    level = 1 - (1 - confidence) / (2 * steps)
     e_bar = e_bar_from_covariance(kalman_error_covariance(model), level)
     variants = [
         ("lemma1 margin, e_bar=0", dict(margin="lemma1")),
         ("true margin, e_bar=0", dict(margin="true")),
         (
-            f"true margin, e_bar={e_bar:.3g} (level {level:g})",
+            f"true margin, e_bar={e_bar:.3g}",
             dict(margin="true", e_bar=e_bar, e_bar_level=level, rng=np.random.default_rng(0)),
         ),
     ]
@@ -160,74 +334,317 @@ def theorem1_tables(
     return steps_table, summary
 
 
-def _monotone_report(summary: pd.DataFrame) -> list[str]:
+def sensitivity_table(model: SwitchedLinearModel, r_s: np.ndarray, pi0: float) -> pd.DataFrame:
+    """Per r_s: c_P, K̄, ρ_i, the state coefficient of ω, ∂ω/∂m_i, elasticity and span (true margins)."""
+    terms = theorem1_terms(model, belief_grid(np.full(len(r_s), pi0)), r_s, margin="true")
+    sens = margin_sensitivity(terms, model)
+    return pd.DataFrame(
+        {
+            "r_s": r_s,
+            "pi0": pi0,
+            "status": terms.status,
+            "c_P": terms.c_P,
+            "K_bar": terms.K_bar,
+            "m_0": terms.margin_used[:, 0],
+            "m_1": terms.margin_used[:, 1],
+            "rho_0": terms.rho[:, 0],
+            "rho_1": terms.rho[:, 1],
+            "c_P_rho_0": terms.c_P * terms.rho[:, 0],
+            "c_P_rho_1": terms.c_P * terms.rho[:, 1],
+            "omega_state": terms.omega_state,
+            "d_omega_dm_0": sens.d_omega_dm[:, 0],
+            "d_omega_dm_1": sens.d_omega_dm[:, 1],
+            "elasticity_0": sens.elasticity[:, 0],
+            "elasticity_1": sens.elasticity[:, 1],
+            "span_0": sens.span[:, 0],
+            "span_1": sens.span[:, 1],
+        }
+    )
+
+
+def dwell_tables(
+    inputs: StudyInputs, r_s: np.ndarray, *, n_seeds: int, confidence: float
+) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Dwell intervals of every switching scenario × r_s × the first ``n_seeds`` seeds, with the
+    realised errors (sure) and with the (A2) radius at ``confidence`` (union bound over the horizon)."""
+    from ..studies.sweep import Scenario, Sweep
+    from ..theory.dwell import dwell_study, dwell_summary
+
+    if not inputs.scenarios:
+        return pd.DataFrame(), pd.DataFrame()
+    scenarios = tuple(Scenario(name, schedule, beta) for name, schedule, beta in inputs.scenarios)
+    seeds = inputs.seeds[:n_seeds]
+    sweep = Sweep(inputs.model, scenarios, tuple(r_s), seeds, inputs.horizon, float(r_s[0]), inputs.detector)
+    batch, labels = sweep.batch()
+    labels = labels[["seed", "scenario", "beta", "r_s"]]
+    tables = []
+    for e_name, conf in (("realised", None), (f"confidence {confidence:g}", confidence)):
+        table, _ = dwell_study(inputs.model, batch, labels, detector=inputs.detector, confidence=conf)
+        if not table.empty:
+            table.insert(0, "e_bar", e_name)
+            tables.append(table)
+    if not tables:
+        return pd.DataFrame(), pd.DataFrame()
+    intervals = pd.concat(tables, ignore_index=True)
+    summary = dwell_summary(intervals, ["e_bar", "scenario", "r_s", "mode_from", "mode_to"])
+    return intervals, summary
+
+
+def _span(values: np.ndarray) -> str:
+    return f"{np.nanmin(values):.4g} .. {np.nanmax(values):.4g}"
+
+
+def margin_report(summary: pd.DataFrame, names: tuple[str, ...]) -> list[str]:
+    """One line per (mode, edge): what the margin at the blind belief is, in words that follow its sign."""
     lines = []
-    for mode, g in summary.groupby("mode"):
+    for (mode, edge), g in summary.groupby(["mode", "edge"], sort=True):
         g = g.sort_values("r_s")
         tm = g["true_margin_blind_belief"].to_numpy()
-        trend = np.diff(tm)
-        if np.all(trend <= 0):
-            verdict = "grows with aggressiveness (falls as r_s grows) everywhere"
-        elif np.all(trend >= 0):
-            verdict = "falls with aggressiveness everywhere"
-        else:
-            peak = g["r_s"].to_numpy()[int(np.argmax(tm))]
-            verdict = f"is not monotone in r_s: largest at r_s = {peak:g}"
+        radius = g["radius_blind_belief"].to_numpy()
+        where = (
+            f"mode {mode} ({names[mode]}) at the blind belief (all mass on mode {edge if mode == 0 else 0})"
+        )
+        if np.all(tm <= 0):
+            stable = (
+                "Schur stable"
+                if np.all(radius < 1)
+                else ("unstable" if np.all(radius >= 1) else "Schur stable only for some r_s")
+            )
+            lines.append(
+                f"{where}: no Lyapunov margin for any r_s (true margin {_span(tm)} <= 0; "
+                f"spectral radius {_span(radius)}, {stable})"
+            )
+            continue
+        if np.all(tm > 0):
+            trend = np.diff(tm)
+            if np.all(trend <= 0):
+                verdict = "positive and shrinking as r_s grows"
+            elif np.all(trend >= 0):
+                verdict = "positive and growing as r_s grows"
+            else:
+                verdict = f"positive, largest at r_s = {g['r_s'].to_numpy()[int(np.argmax(tm))]:g}"
+            lines.append(f"{where}: true margin {verdict} (range {_span(tm)})")
+            continue
+        pos = g["r_s"].to_numpy()[tm > 0]
         lines.append(
-            f"mode {mode}: true margin at the blind belief (all mass on the other mode) {verdict}; "
-            f"range {tm.min():.4g} .. {tm.max():.4g}"
+            f"{where}: true margin positive only for r_s in {{{', '.join(f'{r:g}' for r in pos)}}}, "
+            f"negative elsewhere (range {_span(tm)})"
         )
     return lines
 
 
-def run(args: argparse.Namespace) -> int:
-    from ..io import prepare_output_dir, write_csv
+def sensitivity_report(table: pd.DataFrame) -> list[str]:
+    """Does the margin drive ω on this plant? Words that follow the numbers."""
+    ok = table[table["status"] == "ok"]
+    if ok.empty:
+        return [
+            "Theorem 1 sensitivity: the true margins are not positive at this belief for any r_s; "
+            "the bound gives no number, so there is no sensitivity to report"
+        ]
+    span = np.nanmax(ok[["span_0", "span_1"]].to_numpy())
+    omega = ok["omega_state"].to_numpy()
+    lines = [
+        f"Theorem 1 sensitivity over r_s in {_span(ok['r_s'])}: any admissible margin (0 < m_i <= "
+        f"lambda_min(P)) changes omega's state coefficient by at most {100 * span:.3g} %; "
+        f"elasticities {_span(ok[['elasticity_0', 'elasticity_1']].to_numpy())}",
+        f"  omega's state coefficient ranges {_span(omega)}, c_P {_span(ok['c_P'])}, "
+        f"K_bar {_span(ok['K_bar'])}, c_P*rho_i {_span(ok[['c_P_rho_0', 'c_P_rho_1']].to_numpy())}",
+    ]
+    if span < 0.05:
+        lines.append(
+            "  the margin is numerically invisible in the bound here: omega varies with r_s through "
+            "c_P and K_bar, not through m_i"
+        )
+    else:
+        lines.append("  the margin moves the bound noticeably here (span >= 5 %)")
+    return lines
 
+
+def dwell_report(summary: pd.DataFrame, max_rows: int = 30) -> list[str]:
+    """The dwell-interval verdict and a compact table (medians; realised (A2) errors)."""
+    if summary.empty:
+        return ["dwell intervals: no switching scenario without a transition prior; none tabulated"]
+    real = summary[summary["e_bar"] == "realised"].copy()
+    held = bool(real["holds_state_all"].all())
+    lines = [
+        "Theorem 1's chain over the dwell intervals of engine trajectories (medians over seeds; "
+        "realised (A2) errors): the state bound "
+        + (
+            "held at every step of every interval"
+            if held
+            else "FAILED on some step (see dwell_intervals.csv)"
+        )
+    ]
+    real["switch"] = [f"{int(a)}->{int(b)}" for a, b in zip(real["mode_from"], real["mode_to"])]
+    real["abs_ell/bound"] = real["abs_evidence"] / real["bound_state"]
+    cols = [
+        "scenario",
+        "switch",
+        "r_s",
+        "z_in",
+        "needed",
+        "evidence_to_detection",
+        "floor_to_detection",
+        "delay",
+        "delay_bound_state",
+        "abs_ell/bound",
+    ]
+    shown = real[cols].rename(
+        columns={
+            "evidence_to_detection": "evidence",
+            "floor_to_detection": "floor",
+            "delay_bound_state": "delay_min",
+        }
+    )
+    with pd.option_context("display.width", 160, "display.max_columns", 20, "display.precision", 3):
+        lines += shown.head(max_rows).to_string(index=False).splitlines()
+    if len(shown) > max_rows:
+        lines.append(f"... {len(shown) - max_rows} more rows in dwell_summary.csv")
+    return lines
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..io import package_versions, prepare_output_dir, write_csv, write_json
+
+    started = time.perf_counter()
     if args.pi_points < 2:
         raise DcgameError(f"--pi-points: expected an integer >= 2, got {args.pi_points}")
     if not (0.0 <= args.theorem_pi <= 1.0):
         raise DcgameError(f"--theorem-pi: expected a belief in [0, 1], got {args.theorem_pi}")
     if args.steps < 1:
         raise DcgameError(f"--steps: expected a positive integer, got {args.steps}")
-    if not (0.0 < args.level < 1.0):
-        raise DcgameError(f"--level: expected a value in (0, 1), got {args.level}")
+    if not (0.0 < args.confidence < 1.0):
+        raise DcgameError(f"--confidence: expected a value in (0, 1), got {args.confidence}")
+    if args.dwell_seeds < 0:
+        raise DcgameError(f"--dwell-seeds: expected an integer >= 0, got {args.dwell_seeds}")
+    inputs = load_study(args.study)
+    model = inputs.model
     if args.true_mode not in (0, 1):
         raise DcgameError(f"--true-mode: expected 0 or 1, got {args.true_mode}")
-    r_s = np.array(parse_floats(args.r_s, "--r-s") if args.r_s else 2.0 ** np.linspace(-2, 4, 25))
+    r_s = np.array(parse_floats(args.r_s, "--r-s") if args.r_s else inputs.r_s)
     if np.any(~np.isfinite(r_s)) or np.any(r_s <= 0):
         raise DcgameError(f"--r-s: expected values > 0, got {r_s.tolist()}")
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise DcgameError(f"--out: {str(out)!r} is a file, expected a folder")
-    model = load_model(args.study)
     pis = np.linspace(0.0, 1.0, args.pi_points)
     grid, summary = margin_tables(model, pis, r_s)
-    theorem_r_s = np.array(PAPER_R_S) if args.r_s is None else r_s
-    steps_table, t_summary = theorem1_tables(
-        model, theorem_r_s, pi0=args.theorem_pi, true_mode=args.true_mode, steps=args.steps, level=args.level
-    )
+    two_modes = model.n_modes == 2
+    if two_modes:
+        steps_table, t_summary = theorem1_tables(
+            model,
+            r_s,
+            pi0=args.theorem_pi,
+            true_mode=args.true_mode,
+            steps=args.steps,
+            confidence=args.confidence,
+        )
+        sens = sensitivity_table(model, r_s, args.theorem_pi)
+    if args.dwell_seeds:
+        intervals, d_summary = dwell_tables(inputs, r_s, n_seeds=args.dwell_seeds, confidence=args.confidence)
+    else:
+        intervals = d_summary = pd.DataFrame()
 
     folder = prepare_output_dir(out)
-    write_csv(grid, folder / "margin_grid.csv")
-    write_csv(summary, folder / "margin_summary.csv")
-    write_csv(steps_table, folder / "theorem1_steps.csv")
-    write_csv(t_summary, folder / "theorem1_summary.csv")
+    (folder / MANIFEST_FILE).unlink(missing_ok=True)
+    files = []
+    tables = {"margin_grid": grid, "margin_summary": summary}
+    if two_modes:
+        tables |= {"theorem1_steps": steps_table, "theorem1_summary": t_summary, "theorem1_sensitivity": sens}
+    if not intervals.empty:
+        tables |= {"dwell_intervals": intervals, "dwell_summary": d_summary}
+    for name, frame in tables.items():
+        write_csv(frame, folder / f"{name}.csv")
+        files.append(f"{name}.csv")
     if not args.no_figures:
-        from ..plotting_theory import margin_heatmap, theorem1_figure
+        from ..plotting_theory import dwell_figure, margin_heatmap, theorem1_figure
 
-        margin_heatmap(grid, folder / "margin_heatmap", model.mode_names)
-        theorem1_figure(t_summary, folder / "theorem1_bound")
+        plant = "paper plant" if inputs.source == "paper" else Path(inputs.source).name
+        files += [p.name for p in margin_heatmap(grid, folder / "margin_heatmap", model.mode_names, plant)]
+        if two_modes:
+            files += [
+                p.name
+                for p in theorem1_figure(
+                    t_summary,
+                    folder / "theorem1_bound",
+                    plant=plant,
+                    pi0=args.theorem_pi,
+                    true_mode=args.true_mode,
+                    steps=args.steps,
+                )
+            ]
+        if not intervals.empty:
+            files += [p.name for p in dwell_figure(d_summary, folder / "dwell_bound", plant=plant)]
+    manifest = {
+        "command": "margin",
+        "options": {k: v for k, v in vars(args).items() if not k.startswith("_")},
+        "source": inputs.source,
+        "model": model.to_dict(),
+        "r_s": r_s,
+        "dwell": {
+            "scenarios": [(n, s.kind, b) for n, s, b in inputs.scenarios],
+            "skipped": list(inputs.skipped),
+            "seeds": list(inputs.seeds[: args.dwell_seeds]),
+            "horizon": inputs.horizon,
+        },
+        "theorem1": "two modes only"
+        + ("" if two_modes else f"; skipped for this {model.n_modes}-mode plant"),
+        "files": files,
+        "versions": package_versions(),
+        "platform": platform.platform(),
+        "elapsed_s": time.perf_counter() - started,
+        "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+    write_json(manifest, folder / MANIFEST_FILE)
+    files.append(MANIFEST_FILE)
 
     shown = summary[summary["r_s"].isin(PAPER_R_S)] if summary["r_s"].isin(PAPER_R_S).any() else summary
+    cols = [
+        "mode",
+        "edge",
+        "r_s",
+        "lemma1_pi0_min",
+        "lemma1_pi0_max",
+        "schur_pi0_min",
+        "schur_pi0_max",
+        "true_margin_blind_belief",
+        "radius_blind_belief",
+        "rate_certified_blind",
+    ]
     with pd.option_context("display.width", 160, "display.max_columns", 20, "display.precision", 4):
-        print("Lemma 1 on the (pi_0, r_s) grid (pi0 ranges where m_i > 0 / where A_cl^i is Schur stable):")
-        print(shown.to_string(index=False))
+        print(
+            f"Lemma 1 on the (pi_0, r_s) grid of {inputs.source} (pi0 ranges where m_i > 0 / A_cl^i Schur):"
+        )
+        print(shown[cols].to_string(index=False))
         print()
-        for line in _monotone_report(summary):
+        for line in margin_report(summary, model.mode_names):
             print(line)
         print()
-        print(f"Theorem 1 on local noise-free rollouts (pi_0 = {args.theorem_pi:g}, mode {args.true_mode}):")
-        cols = ["variant", "r_s", "sum_abs_ell", "sum_bound", "max_ratio", "holds_every_step", "status"]
-        print(t_summary[cols].to_string(index=False))
-    print(f"\nwrote {folder}")
+        if two_modes:
+            print(
+                f"Theorem 1 on local closed-loop trajectories (pi_0 = {args.theorem_pi:g}, "
+                f"mode {args.true_mode}, {args.steps} steps):"
+            )
+            tcols = [
+                "variant",
+                "r_s",
+                "sum_abs_ell",
+                "sum_bound",
+                "holds_every_step",
+                "holds_trajectory_every_step",
+                "status",
+            ]
+            print(t_summary[tcols].to_string(index=False))
+            for line in sensitivity_report(sens):
+                print(line)
+        else:
+            print(
+                f"Theorem 1 is stated for two modes; its local rollouts and sensitivity are skipped "
+                f"for this {model.n_modes}-mode plant "
+                "(the dwell tables apply its chain to each switch's mode pair)"
+            )
+        print()
+        for line in dwell_report(d_summary):
+            print(line)
+    print(f"\nwrote {len(files)} files to {folder}/")
     return 0
