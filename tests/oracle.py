@@ -16,7 +16,7 @@ def dlqr(A, B, Q, R):
 
 
 def simulate_one(model, modes, r_s, beta, seed, *, floor=1e-12, threshold=0.99, initial_weight=0.6):
-    """Return dict(J_total, E_pi, E_K, delays, switch_times, belief, states) for one trajectory."""
+    """Return dict(J_total, E_pi, E_K, delays, switch_times, belief, states, inputs) for one trajectory."""
     A, B, C, W, V = model.A, model.B, model.C, model.W, model.V
     M, n = A.shape[0], A.shape[1]
     m, p = B.shape[2], C.shape[1]
@@ -35,7 +35,7 @@ def simulate_one(model, modes, r_s, beta, seed, *, floor=1e-12, threshold=0.99, 
     pi[modes[0]] = initial_weight
     pi = pi / pi.sum()
     J = Epi = EK = 0.0
-    beliefs, states = [], []
+    beliefs, states, inputs = [], [], []
     for k in range(T):
         th = modes[k]
         y = C[th] @ x + v[k]
@@ -71,6 +71,7 @@ def simulate_one(model, modes, r_s, beta, seed, *, floor=1e-12, threshold=0.99, 
         EK += float(np.linalg.norm(K - K_true[th]))
         beliefs.append(pi.copy())
         states.append(x.copy())
+        inputs.append(u.copy())
         x = A[th] @ x + B[th] @ u + w[k]
 
     beliefs = np.array(beliefs)
@@ -93,4 +94,5 @@ def simulate_one(model, modes, r_s, beta, seed, *, floor=1e-12, threshold=0.99, 
         "switch_times": np.array(switch_times, dtype=int),
         "belief": beliefs,
         "states": np.array(states),
+        "inputs": np.array(inputs),
     }

@@ -75,7 +75,7 @@ def test_margin_words_follow_the_signs(capsys):
 
 def small_motor_study(tmp_path: Path) -> Path:
     text = (Path(__file__).parents[1] / "examples" / "motor.toml").read_text()
-    text = text.replace("horizon = 1200", "horizon = 420")
+    text = text.replace("horizon = 1200", "horizon = 820")
     text = text.replace("r_s = [0.01, 0.1, 1.0, 10.0, 100.0]", "r_s = [0.01, 1.0]")
     text = text.replace("count = 20", "count = 2")
     path = tmp_path / "motor_small.toml"
@@ -86,8 +86,23 @@ def small_motor_study(tmp_path: Path) -> Path:
 def test_margin_honours_a_three_mode_study(tmp_path, capsys):
     study = small_motor_study(tmp_path)
     out = tmp_path / "m3"
-    assert main(["margin", "--out", str(out), "--study", str(study), "--pi-points", "5", "--dwell-seeds", "1",
-                 "--no-figures"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "margin",
+                "--out",
+                str(out),
+                "--study",
+                str(study),
+                "--pi-points",
+                "5",
+                "--dwell-seeds",
+                "1",
+                "--no-figures",
+            ]
+        )
+        == 0
+    )
     text = capsys.readouterr().out
     assert "Theorem 1 is stated for two modes" in text
     grid = pd.read_csv(out / "margin_grid.csv")
@@ -141,7 +156,7 @@ def test_out_is_a_file(tmp_path, capsys):
     assert target.read_text() == "x"
 
 
-def test_codesign_tables(tmp_path, capsys):
+def test_codesign_tables_and_manifest(tmp_path, capsys):
     out = tmp_path / "c"
     argv = [
         "codesign",
@@ -167,10 +182,37 @@ def test_codesign_tables(tmp_path, capsys):
         "codesign_designs.csv",
         "codesign_ranking.csv",
         "codesign_best_responses.csv",
+        "manifest.json",
     } <= names
-    designs = pd.read_csv(out / "codesign_designs.csv")
-    assert designs.set_index("design").loc["modular", "ratio_to_codesigned"] >= 1.0
+    designs = pd.read_csv(out / "codesign_designs.csv").set_index("design")
+    assert designs.loc["modular", "ratio_to_codesigned"] >= 1.0
+    assert designs.loc["modular", "ratio_ci_low"] >= 1.0
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["r_s"] == [0.25, 1.0] and manifest["schedule"]["modes_visited"] == [0, 1]
     assert "price of modularity" in capsys.readouterr().out
+
+
+def test_codesign_honours_a_three_mode_study(tmp_path, capsys):
+    study = small_motor_study(tmp_path)
+    out = tmp_path / "c3"
+    argv = [
+        "codesign",
+        "--out",
+        str(out),
+        "--study",
+        str(study),
+        "--betas",
+        "1,4",
+        "--schedule",
+        "H200_beta1",
+        "--no-figures",
+    ]
+    assert main(argv) == 0
+    runs = pd.read_csv(out / "codesign_runs.csv")
+    assert sorted(runs["r_s"].unique()) == [0.01, 1.0]  # the study's r_s grid
+    assert sorted(runs["seed"].unique()) == [1, 2]  # the study's seeds
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["schedule"]["modes_visited"] == [0, 1, 2] and manifest["horizon"] == 820
 
 
 @pytest.mark.parametrize(
@@ -179,10 +221,19 @@ def test_codesign_tables(tmp_path, capsys):
         (["--betas", "2,4"], "betas: must contain 1"),
         (["--mc", "1"], "--mc: expected at least 2 seeds"),
         (["--horizon", "100", "--H", "200"], "horizon: expected an integer > H = 200"),
+        (["--schedule", "x"], "--schedule: needs --study"),
+        (["--study", "/nonexistent/s.toml"], "--study: no such file"),
     ],
 )
 def test_codesign_bad_input_writes_nothing(tmp_path, capsys, argv, message):
     out = tmp_path / "c"
     assert main(["codesign", "--out", str(out), *argv]) == 2
-    assert message in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
     assert not out.exists()
+
+
+def test_codesign_refuses_a_schedule_name_the_study_lacks(tmp_path, capsys):
+    study = small_motor_study(tmp_path)
+    assert main(["codesign", "--out", str(tmp_path / "c"), "--study", str(study), "--schedule", "nope"]) == 2
+    assert "--schedule: no switching scenario 'nope'" in capsys.readouterr().err

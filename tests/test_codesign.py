@@ -1,12 +1,18 @@
-"""The co-design study on a tiny grid: definitions of the designs hold on its own tables."""
+"""The co-design study on a tiny grid: the paper's objectives in closed loop, the designs'
+definitions on its own tables, best responses against brute force, re-chosen bootstrap intervals."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from dcgame import DcgameError, paper_model
+from dcgame import DcgameError, SwitchedLinearModel, paper_model
+from dcgame.detector import DetectorConfig
+from dcgame.engine import simulate
 from dcgame.policies import EntropyBeta, WeakEvidenceBeta
+from dcgame.schedules import PeriodicSchedule, SwitchTimesSchedule
+from dcgame.studies.sweep import Scenario, Sweep
+from dcgame.theory.bestresponse import closed_loop_objectives, refine_best_response
 from dcgame.theory.codesign import CodesignConfig, paired_ratio_ci, run_codesign
 
 
@@ -27,14 +33,13 @@ def result():
 
 def cell(result, detector, r_s, column="J_total"):
     runs = result.runs
-    g = runs[(runs["detector"] == detector) & (runs["r_s"] == r_s) & (runs["schedule"] == "periodic")]
+    g = runs[(runs["detector"] == detector) & (runs["r_s"] == r_s) & (runs["regime"] == "switching")]
     return g.sort_values("seed")[column].to_numpy()
 
 
 def test_tables_cover_the_grid(result):
     config, res = result
     n_seeds = len(config.seeds)
-    # fixed mode (beta 1) + switching per beta + one switching batch per policy
     assert len(res.runs) == n_seeds * len(config.r_s) * (1 + len(config.betas) + len(config.policies))
     assert set(res.designs["design"]) >= {
         "modular",
@@ -44,33 +49,60 @@ def test_tables_cover_the_grid(result):
     }
 
 
+def test_objectives_match_a_plain_per_step_loop(oracle):
+    """J_C = Σ xᵀQx + uᵀR_obj u and J_total from the engine equal those of the per-step oracle."""
+    model, det = paper_model(), DetectorConfig()
+    schedule = PeriodicSchedule(40)
+    batch, _ = Sweep(model, (Scenario("s", schedule, 4.0),), (0.5,), (1018,), 120, 0.5, det).batch()
+    res = simulate(model, batch, detector=det, traces=True)
+    R_obj = 0.7 * np.eye(1)
+    obj = closed_loop_objectives(model, batch, res, detector=det, beta_objective=1.0, R_objective=R_obj)
+    ref = oracle.simulate_one(model, schedule.modes(120), 0.5, 4.0, 1018)
+    x, u, modes = ref["states"], ref["inputs"], schedule.modes(120)
+    J_C = sum(x[k] @ model.Q[modes[k]] @ x[k] + u[k] @ R_obj @ u[k] for k in range(120))
+    assert obj["J_C"].iloc[0] == pytest.approx(J_C, rel=1e-8)
+    assert obj["J_total_trace"].iloc[0] == pytest.approx(ref["J_total"], rel=1e-8)
+    # J_D with the objective's β: KL(π_k‖π*_k) ≥ 0, clearly positive when β_run = 4 ≠ β_obj = 1.
+    assert obj["J_D"].iloc[0] > 1.0
+
+
 def test_codesigned_is_the_grid_optimum_and_price_of_modularity(result):
     config, res = result
     means = {(b, r): cell(res, f"beta={b:g}", r).mean() for b in config.betas for r in config.r_s}
     d = res.designs.set_index("design")
     best = min(means, key=means.get)
     assert (d.loc["codesigned", "beta"], d.loc["codesigned", "r_s"]) == best
-    fixed = res.runs[res.runs["schedule"] == "fixed"].groupby("r_s")["J_total"].mean()
+    fixed = res.runs[res.runs["regime"] == "fixed"].groupby("r_s")["J_C"].mean()
     assert d.loc["modular", "r_s"] == fixed.idxmin() and d.loc["modular", "beta"] == 1.0
     pom = d.loc["modular", "ratio_to_codesigned"]
     assert pom == pytest.approx(means[(1.0, fixed.idxmin())] / means[best])
     assert pom >= 1.0
-    assert d.loc["modular", "ratio_ci_low"] <= pom <= d.loc["modular", "ratio_ci_high"]
 
 
-def test_stackelberg_and_nash_definitions(result):
+def test_bootstrap_intervals_never_cross_an_impossible_value(result):
+    """Designs re-chosen in each resample: a grid design can never beat the grid optimum."""
+    _, res = result
+    grid = res.designs[~res.designs["design"].str.startswith("adaptive")]
+    assert grid["reselected"].all()
+    assert np.all(grid["ratio_ci_low"] >= 1.0 - 1e-12)
+    assert np.all(grid["ratio_ci_high"] >= grid["ratio_ci_low"])
+    co = res.designs.set_index("design").loc["codesigned"]
+    assert co["ratio_ci_low"] == co["ratio_ci_high"] == 1.0
+
+
+def test_stackelberg_and_nash_definitions_on_the_paper_objectives(result):
     config, res = result
-    J = {(b, r): cell(res, f"beta={b:g}", r).mean() for b in config.betas for r in config.r_s}
-    E = {(b, r): cell(res, f"beta={b:g}", r, "E_pi").mean() for b in config.betas for r in config.r_s}
-    beta_star = {r: min(config.betas, key=lambda b: E[(b, r)]) for r in config.r_s}
-    r_star = {b: min(config.r_s, key=lambda r: J[(b, r)]) for b in config.betas}
+    JC = {(b, r): cell(res, f"beta={b:g}", r, "J_C").mean() for b in config.betas for r in config.r_s}
+    JD = {(b, r): cell(res, f"beta={b:g}", r, "J_D").mean() for b in config.betas for r in config.r_s}
+    beta_star = {r: min(config.betas, key=lambda b: JD[(b, r)]) for r in config.r_s}
+    r_star = {b: min(config.r_s, key=lambda r: JC[(b, r)]) for b in config.betas}
     d = res.designs.set_index("design")
-    r_lead = min(config.r_s, key=lambda r: J[(beta_star[r], r)])
+    r_lead = min(config.r_s, key=lambda r: JC[(beta_star[r], r)])
     assert (d.loc["stackelberg_controller_leads", "r_s"], d.loc["stackelberg_controller_leads", "beta"]) == (
         r_lead,
         beta_star[r_lead],
     )
-    b_lead = min(config.betas, key=lambda b: E[(b, r_star[b])])
+    b_lead = min(config.betas, key=lambda b: JD[(b, r_star[b])])
     assert (d.loc["stackelberg_detector_leads", "beta"], d.loc["stackelberg_detector_leads", "r_s"]) == (
         b_lead,
         r_star[b_lead],
@@ -78,13 +110,55 @@ def test_stackelberg_and_nash_definitions(result):
     nash = {(b, r) for b, r in r_star.items() if beta_star[r] == b}
     found = {(row.beta, row.r_s) for row in res.designs.itertuples() if row.design.startswith("nash")}
     assert found == nash
+    # The Bayesian objective's best response is the Bayes detector (J_D = Σ KL ≥ 0, ≈ 0 at β = 1).
+    assert set(beta_star.values()) == {1.0}
+    br = res.best_responses
+    flagged = br[br["at_edge"]]
+    assert not flagged["response"].str.startswith("detector").any()
+    edge_r = [b for b, r in r_star.items() if r in (min(config.r_s), max(config.r_s))]
+    assert sorted(flagged.loc[flagged["response"].str.startswith("controller"), "given"]) == sorted(edge_r)
+    if edge_r:
+        assert any("grid-edge optimum" in n for n in res.notes)
 
 
-def test_ranking_orders_by_cost(result):
-    _, res = result
-    for _, g in res.ranking.groupby("r_s"):
-        assert g["J_mean"].is_monotonic_increasing
-        assert g["rank_cost"].iloc[0] == 1
+def _closed_loop_cost(model, det, schedule, seeds, horizon, *, r_s, beta, R_obj, which):
+    batch, _ = Sweep(model, (Scenario("s", schedule, beta),), (r_s,), seeds, horizon, r_s, det).batch()
+    res = simulate(model, batch, detector=det, traces=True)
+    obj = closed_loop_objectives(model, batch, res, detector=det, beta_objective=1.0, R_objective=R_obj)
+    return float(obj[which].mean())
+
+
+def test_controller_best_response_agrees_with_brute_force_over_a_fine_grid():
+    """The zooming search (11 points, 2 zooms) finds the minimum of an 81-point brute force."""
+    model, det = paper_model(), DetectorConfig()
+    schedule, seeds, T, R_obj = PeriodicSchedule(60), (1018, 1019), 180, np.eye(1)
+
+    def cost(r):
+        return _closed_loop_cost(model, det, schedule, seeds, T, r_s=r, beta=1.0, R_obj=R_obj, which="J_C")
+
+    grid = np.geomspace(0.05, 20.0, 81)
+    values = np.array([cost(r) for r in grid])
+    best, best_cost, n_eval, at_bound = refine_best_response(cost, 0.05, 20.0, points=11, levels=2)
+    assert n_eval < 40 and not at_bound
+    assert best_cost <= values.min() * (1 + 2e-3)
+    k = int(np.argmin(values))
+    assert grid[max(k - 2, 0)] <= best <= grid[min(k + 2, len(grid) - 1)]
+    assert cost(best) == best_cost  # common random numbers: the cost is a deterministic function
+
+
+def test_detector_best_response_on_its_own_objective_is_beta_objective():
+    model, det = paper_model(), DetectorConfig()
+    schedule, seeds, T, R_obj = PeriodicSchedule(60), (1018,), 180, np.eye(1)
+
+    def cost(b):
+        return _closed_loop_cost(model, det, schedule, seeds, T, r_s=1.0, beta=b, R_obj=R_obj, which="J_D")
+
+    grid = np.geomspace(0.25, 8.0, 21)
+    values = np.array([cost(b) for b in grid])
+    assert grid[int(np.argmin(values))] == pytest.approx(1.0)
+    best, best_cost, _, at_bound = refine_best_response(cost, 0.25, 8.0, points=11, levels=2)
+    assert best == pytest.approx(1.0, rel=1e-9) and not at_bound
+    assert best_cost <= values.min() + 1e-9
 
 
 def test_paired_ratio_ci_of_identical_samples_is_one():
@@ -95,6 +169,35 @@ def test_paired_ratio_ci_of_identical_samples_is_one():
     assert point == lo == hi == 1.0
 
 
+def test_a_three_mode_plant_needs_a_schedule_that_visits_every_mode():
+    A = np.array([[[a, 0.1], [0.0, 0.9]] for a in (0.9, 0.95, 1.02)])
+    model = SwitchedLinearModel(
+        A=A,
+        B=np.tile([[0.0], [1.0]], (3, 1, 1)),
+        C=np.tile(np.eye(2), (3, 1, 1)),
+        W=0.01 * np.eye(2),
+        V=0.01 * np.eye(2),
+        likelihood_cov=np.tile(0.05 * np.eye(2), (3, 1, 1)),
+        Q=np.tile(np.eye(2), (3, 1, 1)),
+        x0=[1.0, 0.0],
+    )
+    with pytest.raises(DcgameError, match=r"schedule: never visits mode\(s\) 2 of the 3-mode plant"):
+        CodesignConfig(model=model, seeds=(1, 2), horizon=120, H=40)
+    config = CodesignConfig(
+        model=model,
+        betas=(1.0, 4.0),
+        r_s=(0.25, 1.0),
+        baseline_r_s=0.25,
+        seeds=(1, 2),
+        horizon=120,
+        schedule=SwitchTimesSchedule((40, 80), (1, 2), initial=0),
+        policies=(),
+        n_boot=100,
+    )
+    res = run_codesign(config)
+    assert {"modular", "codesigned"} <= set(res.designs["design"])
+
+
 @pytest.mark.parametrize(
     "kwargs,message",
     [
@@ -103,6 +206,7 @@ def test_paired_ratio_ci_of_identical_samples_is_one():
         ({"horizon": 30, "H": 40}, "horizon: expected an integer > H = 40"),
         ({"statistic": "mode"}, "statistic: expected 'mean' or 'median'"),
         ({"r_s": (1.0, 2.0)}, "baseline_r_s: 0.25 is not in r_s"),
+        ({"r_objective": -1.0}, "r_objective: expected a value > 0"),
     ],
 )
 def test_bad_configuration(kwargs, message):

@@ -291,18 +291,22 @@ def codesign_figure(
         fig, (ax_c, ax_f, ax_d) = plt.subplots(
             1, 3, figsize=(TEXT_IN, 2.9), layout="constrained", gridspec_kw={"width_ratios": [2.2, 1, 1.6]}
         )
-        for k, (detector, g) in enumerate(switching.groupby("detector", sort=False)):
+        groups = list(switching.groupby("detector", sort=False))
+        for k, (detector, g) in enumerate(groups):
             style = "-" if detector.startswith("beta=") else ":"
             c = f"C{k % 10}"
+            # Dodge the detectors sideways (log2 axis) so that their intervals do not hide each other.
+            x = g["r_s"].to_numpy() * 2.0 ** (0.08 * (k - (len(groups) - 1) / 2))
             ax_c.errorbar(
-                g["r_s"],
+                x,
                 g["J_mean"],
                 yerr=[g["J_mean"] - g["J_ci_low"], g["J_ci_high"] - g["J_mean"]],
                 fmt=style,
                 marker="o",
                 ms=2.5,
-                capsize=1.5,
-                elinewidth=0.6,
+                capsize=1.2,
+                elinewidth=0.5,
+                alpha=0.9,
                 color=c,
                 label=detector,
             )

@@ -45,6 +45,9 @@ __all__ = [
     "detector_stage_costs",
     "subjective_cost_matrix",
     "controller_perturbation_check",
+    "closed_loop_objectives",
+    "grid_best_response",
+    "refine_best_response",
 ]
 
 
@@ -373,3 +376,119 @@ def controller_perturbation_check(
             }
         )
     return pd.DataFrame(rows)
+
+
+# --------------------------------------------------------------------------- closed-loop objectives
+
+
+def closed_loop_objectives(
+    model: SwitchedLinearModel,
+    batch,
+    result,
+    *,
+    detector,
+    beta_objective: float,
+    R_objective: np.ndarray,
+) -> pd.DataFrame:
+    """The paper's own objectives on closed-loop engine trajectories, one row per trajectory.
+
+    - J_C = Σ_k x_kᵀQ_{θ_k}x_k + u_kᵀR u_k (eq. def_JC_general, truncated at T) on the switching
+      plant, with the *objective's* R (``R_objective``), whatever weight designed the gain.
+    - J_D = Σ_k ℓ_D(π_k, π_{k-1}) + log Z_k (eq. def_det_prob, truncated at T) with the
+      objective's β (``beta_objective``) = Σ_k KL(π_k‖π*_k) (:func:`detector_stage_costs`),
+      evaluated on the data the closed loop produced under the detector that actually ran:
+      the belief's effect on future data (through u = −K(π)x̂) is in the trajectory.
+    - J_total = Σ_k‖x_k‖² (eq. J_total_empirical).
+
+    Diverged trajectories get NaN.
+
+    Parameters
+    ----------
+    model : SwitchedLinearModel
+    batch : TrajectoryBatch
+    result : SimulationResult
+        With traces.
+    detector : DetectorConfig
+        For the initial belief.
+    beta_objective : float
+    R_objective : array (m, m)
+    """
+    from ..detector import initial_belief
+
+    tr = result.traces
+    if tr is None:
+        raise DcgameError("result: expected traces (simulate(..., traces=True))")
+    x, u, modes = tr["state"], tr["input"], tr["mode"]
+    Q = model.Q[modes]  # (N, T, n, n)
+    J_C = np.einsum("nti,ntij,ntj->n", x, Q, x) + np.einsum("nti,ij,ntj->n", u, R_objective, u)
+    init = initial_belief(batch.initial_modes(), model.n_modes, detector)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        J_D = detector_stage_costs(tr["belief"], tr["loglik"], beta_objective, init).sum(axis=1)
+    J_total = np.einsum("nti,nti->n", x, x)
+    bad = result.diverged
+    return pd.DataFrame(
+        {
+            "J_C": np.where(bad, np.nan, J_C),
+            "J_D": np.where(bad, np.nan, J_D),
+            "J_total_trace": np.where(bad, np.nan, J_total),
+        }
+    )
+
+
+def grid_best_response(values: pd.Series, *, tol: float = 0.0) -> dict:
+    """argmin of a cost over a 1-D grid (index = the choice), with the grid-edge flag.
+
+    Returns ``best`` (the argmin), ``cost``, ``at_edge`` (the argmin is the first or last grid
+    point, so the true best response may lie outside the grid) and ``ties`` (all choices within
+    ``tol`` of the minimum).
+    """
+    values = values.sort_index()
+    finite = values[np.isfinite(values.to_numpy(dtype=float))]
+    if finite.empty:
+        return {"best": np.nan, "cost": np.nan, "at_edge": False, "ties": []}
+    best = finite.idxmin()
+    ties = list(finite.index[finite <= finite.min() + tol])
+    edge = best in (values.index[0], values.index[-1]) and len(values) > 1
+    return {"best": best, "cost": float(finite.min()), "at_edge": bool(edge), "ties": ties}
+
+
+def refine_best_response(
+    cost, lower: float, upper: float, *, points: int = 11, levels: int = 2, log_scale: bool = True
+) -> tuple[float, float, int, bool]:
+    """Minimise a scalar closed-loop cost over [lower, upper] by a zooming grid search.
+
+    Closed-loop costs are not smooth in the design (a detection that happens one step earlier
+    changes the whole remaining trajectory), so a local optimiser can stop in a side basin. The
+    search evaluates ``points`` values evenly spaced (on log scale by default), then ``levels``
+    times a grid of ``points`` between the neighbours of the best value so far. ``cost(value)``
+    must be deterministic (common random numbers).
+
+    Returns
+    -------
+    best, best_cost, evaluations, at_bound
+        ``at_bound``: the optimum is ``lower`` or ``upper`` (a grid-edge optimum; the best
+        response may lie outside the interval).
+    """
+    if log_scale and not (0 < lower < upper):
+        raise DcgameError(f"bounds: expected 0 < lower < upper, got {lower}, {upper}")
+    if not log_scale and not lower < upper:
+        raise DcgameError(f"bounds: expected lower < upper, got {lower}, {upper}")
+    if int(points) != points or points < 3 or int(levels) != levels or levels < 0:
+        raise DcgameError(f"points, levels: expected integers >= 3 and >= 0, got {points}, {levels}")
+    space = np.geomspace if log_scale else np.linspace
+    seen: dict[float, float] = {}
+
+    def evaluate(values: np.ndarray) -> None:
+        for v in values:
+            if float(v) not in seen:
+                seen[float(v)] = float(cost(float(v)))
+
+    grid = space(lower, upper, int(points))
+    evaluate(grid)
+    for _ in range(int(levels)):
+        xs = np.array(sorted(seen))
+        k = int(np.argmin([seen[x] for x in xs]))
+        lo, hi = xs[max(k - 1, 0)], xs[min(k + 1, len(xs) - 1)]
+        evaluate(space(lo, hi, int(points)))
+    best = min(seen, key=seen.get)
+    return best, seen[best], len(seen), bool(best in (lower, upper) or np.isclose(best, [lower, upper]).any())

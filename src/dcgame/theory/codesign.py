@@ -1,24 +1,37 @@
-"""Detector–controller co-design on a (β, r_s) grid: modular vs co-designed, Stackelberg, Nash, adaptive β.
+"""Detector–controller co-design on a (β, r_s) grid, on the paper's own objectives in closed loop.
 
 All designs are evaluated in one paired Monte Carlo (common random numbers: every cell of a seed
-sees the same noise) under a periodic switching schedule, on the realised state cost
-J_total = Σ_k‖x_k‖² (eq. J_total_empirical). Definitions (``stat`` is the mean over seeds by
-default, or the median):
+sees the same noise) under a switching schedule (the paper's periodic θ_k = ⌊k/H⌋ mod 2, or any
+schedule of a study file, which must visit every mode). Each module has its own objective, as in
+the paper's Nash conditions (eq. def_br), evaluated on closed-loop engine trajectories:
 
-- **controller's best response** to β: r*(β) = argmin_{r_s} stat J(r_s, β) under switching.
-- **detector's best response** to r_s: β*(r_s) = argmin_β stat E_π(r_s, β) under switching, where
-  E_π = Σ_k|π_{k,0} − 1[θ_k = 0]| is the detector's own tracking error (it is not told J).
-- **modular design**: β = 1 (the Bayes detector) and r_s^mod = argmin_{r_s} stat J(r_s, 1) under
-  the *fixed* nominal mode (each module designed alone); evaluated under switching.
-- **co-designed**: (β, r_s)^co = argmin over the grid of stat J under switching (the team optimum).
-- **Stackelberg, controller leads**: r_s^L = argmin_{r_s} stat J(r_s, β*(r_s)), outcome (β*(r_s^L), r_s^L).
-- **Stackelberg, detector leads**: β^L = argmin_β stat E_π(r*(β), β), outcome (β^L, r*(β^L)).
-- **Nash** (pure, on the grid): every (β, r_s) with r_s = r*(β) and β = β*(r_s); there may be none.
-- **price of modularity** = stat J(modular)/stat J(co-designed) ≥ 1, and likewise the ratio of
-  every design to the co-designed one, with a paired bootstrap interval over seeds.
+- **controller**: J_C = Σ_k x_kᵀQ_{θ_k}x_k + u_kᵀR_obj u_k on the switching plant (eq.
+  def_JC_general, truncated at T). The controller *chooses* the design weight r_s of its gain
+  K(π) (R = r_s·I in the DARE); the objective's R_obj = r_obj·I is fixed (default the baseline
+  r_s), so a cheap design weight is not rewarded by a cheap objective.
+- **detector**: J_D = Σ_k ℓ_D(π_k, π_{k-1}) + log Z_k (eq. def_det_prob, truncated at T) with the
+  objective's β_obj (default 1, the Bayesian objective). The detector *chooses* the β it runs
+  with; J_D is evaluated on the data its own belief produced through the control (closed loop).
+  Since ℓ_D + log Z_k = KL(π_k‖π*_k) ≥ 0, with π*_k the β_obj-tempered update, β = β_obj is the
+  best response whatever the controller (up to the floor), and the tables show it.
+- **team (performance)**: the realised state cost J_total = Σ_k‖x_k‖² (eq. J_total_empirical),
+  the paper's measure of the outcome.
 
-Selecting the optimum on the same seeds that evaluate it is optimistic (winner's curse); the
-intervals describe the noise of the evaluation, not of the selection.
+Designs (``stat`` = mean over seeds, or the median; a cell with a diverged seed counts as +∞):
+
+- controller best response r*(β) = argmin_r stat J_C(r, β); detector best response
+  β*(r) = argmin_β stat J_D(r, β); each flagged ``at_edge`` if it is the first or last grid point.
+- **modular**: each module designed alone: β = β_obj and r_s^mod = argmin_r stat J_C(r) under the
+  *fixed* nominal mode; evaluated under switching.
+- **co-designed**: argmin over the grid of stat J_total under switching (the team optimum).
+- **Stackelberg, controller leads**: r^L = argmin_r stat J_C(r, β*(r)); outcome (β*(r^L), r^L).
+- **Stackelberg, detector leads**: β^L = argmin_β stat J_D(r*(β), β); outcome (β^L, r*(β^L)).
+- **Nash** (pure, on the grid): every (β, r) with r = r*(β) and β = β*(r); none is flagged.
+- **price of modularity** = stat J_total(modular)/stat J_total(co-designed) ≥ 1, and likewise for
+  every design (an adaptive detector, off the β grid, may beat the co-designed point: < 1).
+  The interval is a paired percentile bootstrap over seeds in which **every design
+  is re-chosen inside each resample**, so the ratio is ≥ 1 in every resample (the modular point is
+  on the grid the co-designed optimum minimises over): the interval cannot cross 1.
 
 Adaptive detectors (:mod:`dcgame.policies`) run on the same seeds and schedule with base β = 1 and
 are ranked against the fixed-β detectors at every r_s by realised cost and detection delay.
@@ -37,9 +50,10 @@ from ..engine import simulate
 from ..errors import DcgameError
 from ..model import SwitchedLinearModel, paper_model
 from ..policies import EntropyBeta, WeakEvidenceBeta
-from ..schedules import FixedSchedule, PeriodicSchedule
+from ..schedules import FixedSchedule, PeriodicSchedule, Schedule
 from ..studies.paper import PAPER_BASELINE_R_S, PAPER_HORIZON, PAPER_R_S, PART2_SEED_START
-from ..studies.sweep import Scenario, Sweep, run_sweep, tabulate
+from ..studies.sweep import Scenario, Sweep, tabulate
+from .bestresponse import closed_loop_objectives
 
 __all__ = [
     "CodesignConfig",
@@ -56,6 +70,7 @@ __all__ = [
 
 DEFAULT_BETAS = (1.0, 2.0, 4.0, 6.0, 8.0)
 FIXED_SCENARIO = "fixed_beta1"
+DESIGNS = ("modular", "codesigned", "stackelberg_controller_leads", "stackelberg_detector_leads")
 
 
 def _switch_name(beta: float) -> str:
@@ -70,13 +85,13 @@ class CodesignConfig:
     ----------
     model : SwitchedLinearModel
     betas : sequence of float
-        β grid (must contain 1 for the modular design).
+        β grid (must contain ``beta_objective``, the modular detector).
     r_s : sequence of float
-        r_s grid (must contain ``baseline_r_s``).
+        r_s grid of the design weight (must contain ``baseline_r_s``).
     seeds : sequence of int
     horizon : int
     H : int
-        Switching period of the periodic schedule θ_k = ⌊k/H⌋ mod 2.
+        Switching period of the default schedule θ_k = ⌊k/H⌋ mod 2 (used if ``schedule`` is None).
     baseline_r_s : float
         Normalisation of the relative costs in the run table.
     detector : DetectorConfig
@@ -85,11 +100,19 @@ class CodesignConfig:
     statistic : {"mean", "median"}
         How a cell's seeds are summarised for the choices.
     n_boot : int
-        Bootstrap resamples of seeds for the ratio intervals.
+        Bootstrap resamples of seeds for the ratio intervals (designs re-chosen in each).
     boot_seed : int
         Seed of the bootstrap Generator.
     level : float
         Confidence level of the intervals.
+    schedule : Schedule, optional
+        The switching schedule (e.g. from a study file); it must visit every mode.
+    fixed_mode : int
+        The nominal mode of the fixed-mode design of the modular controller.
+    beta_objective : float
+        β of the detector's objective J_D.
+    r_objective : float, optional
+        R_obj = r_objective·I of the controller's objective J_C; default ``baseline_r_s``.
     """
 
     model: SwitchedLinearModel = field(default_factory=paper_model)
@@ -105,6 +128,10 @@ class CodesignConfig:
     n_boot: int = 2000
     boot_seed: int = 0
     level: float = 0.95
+    schedule: Schedule | None = None
+    fixed_mode: int = 0
+    beta_objective: float = 1.0
+    r_objective: float | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "betas", tuple(float(b) for b in self.betas))
@@ -115,15 +142,34 @@ class CodesignConfig:
             raise DcgameError("model: co-design needs at least two modes")
         if not self.betas or any(not np.isfinite(b) or b <= 0 for b in self.betas):
             raise DcgameError(f"betas: expected values > 0, got {list(self.betas)}")
-        if 1.0 not in self.betas:
-            raise DcgameError(f"betas: must contain 1 (the modular Bayes detector), got {list(self.betas)}")
+        if not (np.isfinite(self.beta_objective) and self.beta_objective > 0):
+            raise DcgameError(f"beta_objective: expected a value > 0, got {self.beta_objective}")
+        if self.beta_objective not in self.betas:
+            raise DcgameError(
+                f"betas: must contain {self.beta_objective:g} (the modular detector, beta_objective), "
+                f"got {list(self.betas)}"
+            )
         if len(set(self.betas)) != len(self.betas):
             raise DcgameError("betas: values must be distinct")
+        if self.r_objective is not None and not (np.isfinite(self.r_objective) and self.r_objective > 0):
+            raise DcgameError(f"r_objective: expected a value > 0, got {self.r_objective}")
         if int(self.H) != self.H or self.H <= 0:
             raise DcgameError(f"H: expected a positive integer, got {self.H}")
-        if int(self.horizon) != self.horizon or self.horizon <= self.H:
+        if self.schedule is None and (int(self.horizon) != self.horizon or self.horizon <= self.H):
             raise DcgameError(
                 f"horizon: expected an integer > H = {self.H} (at least one switch), got {self.horizon}"
+            )
+        if int(self.fixed_mode) != self.fixed_mode or not 0 <= self.fixed_mode < self.model.n_modes:
+            raise DcgameError(
+                f"fixed_mode: expected a mode in 0..{self.model.n_modes - 1}, got {self.fixed_mode}"
+            )
+        visited = set(np.unique(self.switching_schedule().modes(int(self.horizon))).tolist())
+        missing = sorted(set(range(self.model.n_modes)) - visited)
+        if missing:
+            raise DcgameError(
+                f"schedule: never visits mode(s) {', '.join(map(str, missing))} of the "
+                f"{self.model.n_modes}-mode plant within the horizon; give a schedule that does "
+                "(e.g. --study with a switching scenario)"
             )
         if len(self.seeds) < 2:
             raise DcgameError("seeds: expected at least two seeds for confidence intervals")
@@ -138,11 +184,21 @@ class CodesignConfig:
             raise DcgameError("policies: each policy needs a distinct string attribute 'name'")
         self.sweep()  # validates r_s, baseline and the detector
 
+    def switching_schedule(self) -> Schedule:
+        """The switching schedule: the given one, or the paper's periodic 0/1 schedule."""
+        return self.schedule if self.schedule is not None else PeriodicSchedule(self.H)
+
+    @property
+    def R_objective(self) -> np.ndarray:
+        """R_obj of the controller's objective J_C, (m, m)."""
+        r = self.baseline_r_s if self.r_objective is None else self.r_objective
+        return float(r) * np.eye(self.model.n_inputs)
+
     def sweep(self) -> Sweep:
-        """The fixed-β sweep: the fixed nominal mode with β = 1, and switching with every β."""
+        """The fixed-β sweep: the fixed nominal mode with β_obj, and switching with every β."""
         scenarios = (
-            Scenario(FIXED_SCENARIO, FixedSchedule(0), 1.0),
-            *(Scenario(_switch_name(b), PeriodicSchedule(self.H), b) for b in self.betas),
+            Scenario(FIXED_SCENARIO, FixedSchedule(self.fixed_mode), self.beta_objective),
+            *(Scenario(_switch_name(b), self.switching_schedule(), b) for b in self.betas),
         )
         return Sweep(
             self.model, scenarios, self.r_s, self.seeds, self.horizon, self.baseline_r_s, self.detector
@@ -150,7 +206,7 @@ class CodesignConfig:
 
     def policy_sweep(self) -> Sweep:
         """Switching with base β = 1, the batch every adaptive policy runs on."""
-        scenario = Scenario(_switch_name(1.0), PeriodicSchedule(self.H), 1.0)
+        scenario = Scenario(_switch_name(1.0), self.switching_schedule(), 1.0)
         return Sweep(
             self.model, (scenario,), self.r_s, self.seeds, self.horizon, self.baseline_r_s, self.detector
         )
@@ -164,16 +220,19 @@ class CodesignResult:
     ----------
     runs : DataFrame
         One row per (detector, seed, r_s): detector (``beta=…`` or a policy name), scenario,
-        beta (base β), r_s, J_total, relative_cost_pct, aggregate_delay, failed_switches, E_pi.
+        regime (``fixed``/``switching``), beta, r_s, J_total, J_C, J_D, relative_cost_pct,
+        aggregate_delay, failed_switches, E_pi.
     cells : DataFrame
-        One row per (detector, schedule, r_s): seed statistics with t intervals.
+        One row per (detector, regime, r_s): seed statistics with t intervals.
     designs : DataFrame
         One row per design: its β (or policy), r_s, cost statistic and interval, ratio to the
-        co-designed cost with a paired bootstrap interval.
+        co-designed cost with a paired bootstrap interval in which the designs are re-chosen.
     ranking : DataFrame
         Per r_s, every detector ranked by realised cost and by median aggregated delay.
     best_responses : DataFrame
-        r*(β) for every β and β*(r_s) for every r_s.
+        r*(β) for every β and β*(r_s) for every r_s, with their costs and grid-edge flags.
+    notes : list of str
+        Flags in words: grid-edge optima, missing equilibria.
     """
 
     runs: pd.DataFrame
@@ -181,6 +240,7 @@ class CodesignResult:
     designs: pd.DataFrame
     ranking: pd.DataFrame
     best_responses: pd.DataFrame
+    notes: list[str] = field(default_factory=list)
 
 
 def mean_ci(values: np.ndarray, level: float) -> tuple[float, float, float]:
@@ -219,9 +279,9 @@ def _stat(values: np.ndarray, statistic: str) -> float:
 
 
 def cell_table(runs: pd.DataFrame, level: float) -> pd.DataFrame:
-    """Seed statistics per (detector, schedule, r_s)."""
+    """Seed statistics per (detector, regime, r_s); the ``schedule`` column holds the regime."""
     rows = []
-    for (detector, schedule, r_s), g in runs.groupby(["detector", "schedule", "r_s"], sort=False):
+    for (detector, schedule, r_s), g in runs.groupby(["detector", "regime", "r_s"], sort=False):
         mean, lo, hi = mean_ci(g["J_total"].to_numpy(), level)
         delay = g["aggregate_delay"].to_numpy()
         ok = delay[~np.isnan(delay)]
@@ -237,6 +297,8 @@ def cell_table(runs: pd.DataFrame, level: float) -> pd.DataFrame:
                 "J_ci_high": hi,
                 "J_median": float(np.median(g["J_total"])),
                 "E_pi_mean": float(g["E_pi"].mean()),
+                "J_C_mean": float(g["J_C"].mean()),
+                "J_D_mean": float(g["J_D"].mean()),
                 "delay_mean": float(ok.mean()) if ok.size else np.nan,
                 "delay_median": float(np.median(ok)) if ok.size else np.nan,
                 "delay_failures": int(np.isnan(delay).sum() - g["J_total"].isna().sum()),
@@ -246,55 +308,167 @@ def cell_table(runs: pd.DataFrame, level: float) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def _pivot(runs: pd.DataFrame, value: str, statistic: str) -> pd.DataFrame:
-    """stat(value) per (β, r_s) over the switching fixed-β cells: index β, columns r_s."""
-    switching = runs[(runs["schedule"] == "periodic") & runs["detector"].str.startswith("beta=")]
+def _stat_array(values: np.ndarray, statistic: str) -> np.ndarray:
+    """stat over the last axis; +inf where any seed is NaN (a diverged seed is unacceptable)."""
+    with np.errstate(invalid="ignore"):
+        f = np.mean(values, axis=-1) if statistic == "mean" else np.median(values, axis=-1)
+    return np.where(np.any(np.isnan(values), axis=-1), np.inf, f)
+
+
+def _choose(
+    J: np.ndarray, JC: np.ndarray, JD: np.ndarray, JC_fixed: np.ndarray, modular_beta: int
+) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Design indices (β index, r index) from cell statistics with leading batch axes.
+
+    J, JC, JD : (..., nβ, nr) under switching; JC_fixed : (..., nr) under the fixed mode.
+    Returns {design: (β index, r index)} with arrays of shape (...), plus the best responses
+    ``r_star`` (..., nβ) and ``beta_star`` (..., nr) and ``nash`` (..., nβ) booleans.
+    """
+    nb, nr = J.shape[-2:]
+    r_star = np.argmin(JC, axis=-1)  # (..., nβ)
+    beta_star = np.argmin(JD, axis=-2)  # (..., nr)
+    flat = np.argmin(J.reshape(*J.shape[:-2], nb * nr), axis=-1)
+    co = (flat // nr, flat % nr)
+    mod = (np.full(J.shape[:-2], modular_beta), np.argmin(JC_fixed, axis=-1))
+    JC_follow = np.take_along_axis(JC, beta_star[..., None, :], axis=-2)[..., 0, :]  # JC(β*(r), r)
+    r_lead = np.argmin(JC_follow, axis=-1)
+    c_lead = (np.take_along_axis(beta_star, r_lead[..., None], axis=-1)[..., 0], r_lead)
+    JD_follow = np.take_along_axis(JD, r_star[..., None], axis=-1)[..., 0]  # JD(β, r*(β))
+    b_lead = np.argmin(JD_follow, axis=-1)
+    d_lead = (b_lead, np.take_along_axis(r_star, b_lead[..., None], axis=-1)[..., 0])
+    nash = np.take_along_axis(beta_star, r_star, axis=-1) == np.arange(nb)  # β*(r*(β)) = β
+    return {
+        "modular": mod,
+        "codesigned": co,
+        "stackelberg_controller_leads": c_lead,
+        "stackelberg_detector_leads": d_lead,
+        "r_star": r_star,
+        "beta_star": beta_star,
+        "nash": nash,
+    }
+
+
+def _cube(runs: pd.DataFrame, value: str, betas, r_s, seeds) -> np.ndarray:
+    """(nβ, nr, nS) array of ``value`` over the switching fixed-β cells, seeds in order."""
+    sw = runs[(runs["regime"] == "switching") & runs["detector"].str.startswith("beta=")]
+    table = sw.pivot_table(index=["beta", "r_s"], columns="seed", values=value, dropna=False)
+    index = pd.MultiIndex.from_product([list(betas), list(r_s)], names=["beta", "r_s"])
     return (
-        switching.groupby(["beta", "r_s"])[value]
-        .apply(lambda v: _stat(v.to_numpy(), statistic))
-        .unstack("r_s")
+        table.reindex(index=index, columns=list(seeds)).to_numpy().reshape(len(betas), len(r_s), len(seeds))
     )
 
 
-def choose_designs(runs: pd.DataFrame, statistic: str) -> tuple[list[dict], pd.DataFrame]:
-    """The (β, r_s) of every design in the module docstring, and the best-response table."""
-    J = _pivot(runs, "J_total", statistic)
-    E = _pivot(runs, "E_pi", statistic)
-    fixed = (
-        runs[(runs["schedule"] == "fixed")]
-        .groupby("r_s")["J_total"]
-        .apply(lambda v: _stat(v.to_numpy(), statistic))
+def choose_designs(runs: pd.DataFrame, statistic: str, *, betas, r_s, seeds, modular_beta: float):
+    """The (β, r_s) of every design of the module docstring, the best responses and the flags."""
+    betas, r_s = list(betas), list(r_s)
+    J, JC, JD = (_stat_array(_cube(runs, v, betas, r_s, seeds), statistic) for v in ("J_total", "J_C", "J_D"))
+    fixed = runs[runs["regime"] == "fixed"].pivot_table(
+        index="r_s", columns="seed", values="J_C", dropna=False
     )
-    r_best = {b: float(J.loc[b].idxmin()) for b in J.index}  # r*(β)
-    b_best = {r: float(E[r].idxmin()) for r in E.columns}  # β*(r_s)
-    designs = [{"design": "modular", "beta": 1.0, "r_s": float(fixed.idxmin())}]
-    flat = J.stack()
-    b_co, r_co = flat.idxmin()
-    designs.append({"design": "codesigned", "beta": float(b_co), "r_s": float(r_co)})
-    r_lead = min(E.columns, key=lambda r: J.loc[b_best[r], r])
-    designs.append({"design": "stackelberg_controller_leads", "beta": b_best[r_lead], "r_s": float(r_lead)})
-    b_lead = min(J.index, key=lambda b: E.loc[b, r_best[b]])
-    designs.append({"design": "stackelberg_detector_leads", "beta": float(b_lead), "r_s": r_best[b_lead]})
-    nash = [(b, r) for b, r in r_best.items() if b_best[r] == b]
+    JC_fixed = _stat_array(fixed.reindex(index=r_s, columns=list(seeds)).to_numpy(), statistic)
+    picked = _choose(J, JC, JD, JC_fixed, betas.index(modular_beta))
+    designs = [
+        {"design": name, "beta": betas[int(picked[name][0])], "r_s": r_s[int(picked[name][1])]}
+        for name in DESIGNS
+    ]
+    nash = [(betas[b], r_s[int(picked["r_star"][b])]) for b in range(len(betas)) if picked["nash"][b]]
     for j, (b, r) in enumerate(nash):
-        designs.append({"design": f"nash_{j + 1}" if len(nash) > 1 else "nash", "beta": float(b), "r_s": r})
-    br = pd.concat(
-        [
-            pd.DataFrame(
-                {"response": "controller r*(beta)", "given": list(r_best), "best": list(r_best.values())}
-            ),
-            pd.DataFrame(
-                {"response": "detector beta*(r_s)", "given": list(b_best), "best": list(b_best.values())}
-            ),
-        ],
-        ignore_index=True,
+        designs.append({"design": f"nash_{j + 1}" if len(nash) > 1 else "nash", "beta": b, "r_s": r})
+    rows, notes = [], []
+    for b in range(len(betas)):
+        k = int(picked["r_star"][b])
+        edge = len(r_s) > 1 and k in (0, len(r_s) - 1)
+        rows.append(
+            {
+                "response": "controller r*(beta) on J_C",
+                "given": betas[b],
+                "best": r_s[k],
+                "cost": JC[b, k],
+                "at_edge": edge,
+            }
+        )
+    for r in range(len(r_s)):
+        k = int(picked["beta_star"][r])
+        # β = β_obj with J_D ≈ 0 is the exact best response (J_D ≥ 0), wherever it sits on the grid.
+        exact = betas[k] == modular_beta and JD[k, r] <= 1e-6
+        edge = len(betas) > 1 and k in (0, len(betas) - 1) and not exact
+        rows.append(
+            {
+                "response": "detector beta*(r_s) on J_D",
+                "given": r_s[r],
+                "best": betas[k],
+                "cost": JD[k, r],
+                "at_edge": edge,
+            }
+        )
+    br = pd.DataFrame(rows)
+    for response, g in br.groupby("response", sort=False):
+        if g["at_edge"].any():
+            at = g[g["at_edge"]]
+            notes.append(
+                f"{response}: grid-edge optimum for given = {', '.join(f'{v:g}' for v in at['given'])} "
+                f"(best = {', '.join(f'{v:g}' for v in at['best'])}); "
+                "the true best response may lie off the grid"
+            )
+    if not nash:
+        notes.append("no pure Nash equilibrium on the grid (no (beta, r_s) is a mutual best response)")
+    return designs, br, notes, picked
+
+
+def _bootstrap_ratios(runs, config: CodesignConfig, designs: list[dict], rng: np.random.Generator) -> dict:
+    """Per design: ratio of stat J_total to the co-designed one, designs re-chosen in every resample.
+
+    Returns {design: (lo, hi, share)} where ``share`` is the fraction of resamples in which the
+    design exists (always 1 except for Nash points).
+    """
+    betas, r_s, seeds = list(config.betas), list(config.r_s), list(config.seeds)
+    cubes = {v: _cube(runs, v, betas, r_s, seeds) for v in ("J_total", "J_C", "J_D")}
+    fixed = runs[runs["regime"] == "fixed"].pivot_table(
+        index="r_s", columns="seed", values="J_C", dropna=False
     )
-    return designs, br
+    JC_fixed = fixed.reindex(index=r_s, columns=seeds).to_numpy()
+    S, B = len(seeds), int(config.n_boot)
+    idx = rng.integers(0, S, size=(B, S))
+    J = _stat_array(cubes["J_total"][:, :, idx].transpose(2, 0, 1, 3), config.statistic)  # (B, nβ, nr)
+    JC = _stat_array(cubes["J_C"][:, :, idx].transpose(2, 0, 1, 3), config.statistic)
+    JD = _stat_array(cubes["J_D"][:, :, idx].transpose(2, 0, 1, 3), config.statistic)
+    JCf = _stat_array(JC_fixed[:, idx].transpose(1, 0, 2), config.statistic)  # (B, nr)
+    picked = _choose(J, JC, JD, JCf, betas.index(config.beta_objective))
+    rows = np.arange(B)
+    co = J[rows, picked["codesigned"][0], picked["codesigned"][1]]
+    policy_J = {}
+    for d in designs:
+        if d["design"].startswith("adaptive:"):
+            g = runs[(runs["detector"] == d["detector"]) & (runs["regime"] == "switching")]
+            table = g.pivot_table(index="r_s", columns="seed", values="J_total", dropna=False)
+            cube = table.reindex(index=r_s, columns=seeds).to_numpy()  # (nr, S)
+            Jp = _stat_array(cube[:, idx].transpose(1, 0, 2), config.statistic)  # (B, nr)
+            policy_J[d["design"]] = Jp.min(axis=1)  # the policy's best r_s, re-chosen
+    q = [0.5 - config.level / 2, 0.5 + config.level / 2]
+    out = {}
+    with np.errstate(invalid="ignore", divide="ignore"):
+        for name in DESIGNS:
+            ratio = J[rows, picked[name][0], picked[name][1]] / co
+            out[name] = (*np.quantile(ratio, q), 1.0)
+        # Nash: the first pure equilibrium of each resample, where there is one.
+        has = picked["nash"].any(axis=1)
+        first = np.argmax(picked["nash"], axis=1)
+        ratio = J[rows, first, picked["r_star"][rows, first]] / co
+        if has.any():
+            lo, hi = np.quantile(ratio[has], q)
+        else:
+            lo = hi = np.nan
+        for d in designs:
+            if d["design"].startswith("nash"):
+                out[d["design"]] = (lo, hi, float(has.mean()))
+        for name, Jp in policy_J.items():
+            out[name] = (*np.quantile(Jp / co, q), 1.0)
+    return out
 
 
 def rank_detectors(cells: pd.DataFrame) -> pd.DataFrame:
     """Per r_s: every switching detector ranked by J_mean (1 = cheapest) and by median delay."""
-    switching = cells[cells["schedule"] == "periodic"].copy()
+    switching = cells[cells["schedule"] == "switching"].copy()
     switching["rank_cost"] = switching.groupby("r_s")["J_mean"].rank(method="min")
     switching["rank_delay"] = switching.groupby("r_s")["delay_median"].rank(method="min")
     columns = [
@@ -311,28 +485,48 @@ def rank_detectors(cells: pd.DataFrame) -> pd.DataFrame:
     return switching[columns].sort_values(["r_s", "rank_cost"]).reset_index(drop=True)
 
 
-def _policy_runs(config: CodesignConfig, policy: BetaPolicy) -> pd.DataFrame:
-    sweep = config.policy_sweep()
+def _with_objectives(config: CodesignConfig, sweep: Sweep, policy: BetaPolicy | None = None) -> pd.DataFrame:
     batch, labels = sweep.batch()
-    result = simulate(sweep.model, batch, detector=sweep.detector, beta_policy=policy)
+    result = simulate(sweep.model, batch, detector=sweep.detector, beta_policy=policy, traces=True)
     runs = tabulate(labels, result, sweep.baseline_r_s).runs
-    runs["detector"] = policy.name  # type: ignore[attr-defined]
+    objectives = closed_loop_objectives(
+        sweep.model,
+        batch,
+        result,
+        detector=sweep.detector,
+        beta_objective=config.beta_objective,
+        R_objective=config.R_objective,
+    )
+    runs["J_C"] = objectives["J_C"].to_numpy()
+    runs["J_D"] = objectives["J_D"].to_numpy()
+    runs["regime"] = np.where(runs["scenario"] == FIXED_SCENARIO, "fixed", "switching")
+    if policy is not None:
+        runs["detector"] = policy.name  # type: ignore[attr-defined]
+    else:
+        runs["detector"] = [f"beta={b:g}" for b in runs["beta"]]
     return runs
 
 
 def run_codesign(config: CodesignConfig) -> CodesignResult:
-    """Run the fixed-β grid (through :func:`run_sweep`) and every adaptive policy; tabulate."""
-    fixed_runs = run_sweep(config.sweep()).runs
-    fixed_runs["detector"] = [f"beta={b:g}" for b in fixed_runs["beta"]]
-    runs = pd.concat([fixed_runs, *(_policy_runs(config, p) for p in config.policies)], ignore_index=True)
+    """Run the fixed-β grid and every adaptive policy in closed loop (with traces for J_C, J_D); tabulate."""
+    runs = pd.concat(
+        [
+            _with_objectives(config, config.sweep()),
+            *(_with_objectives(config, config.policy_sweep(), p) for p in config.policies),
+        ],
+        ignore_index=True,
+    )
     columns = [
         "detector",
         "scenario",
+        "regime",
         "schedule",
         "beta",
         "r_s",
         "seed",
         "J_total",
+        "J_C",
+        "J_D",
         "relative_cost_pct",
         "aggregate_delay",
         "failed_switches",
@@ -340,9 +534,16 @@ def run_codesign(config: CodesignConfig) -> CodesignResult:
     ]
     runs = runs[columns]
     cells = cell_table(runs, config.level)
-    choices, best_responses = choose_designs(runs, config.statistic)
+    choices, best_responses, notes, _ = choose_designs(
+        runs,
+        config.statistic,
+        betas=config.betas,
+        r_s=config.r_s,
+        seeds=config.seeds,
+        modular_beta=config.beta_objective,
+    )
     rng = np.random.default_rng(config.boot_seed)
-    switching = runs[runs["schedule"] == "periodic"]
+    switching = runs[runs["regime"] == "switching"]
 
     def seeds_of(detector: str, r_s: float) -> np.ndarray:
         g = switching[(switching["detector"] == detector) & (switching["r_s"] == r_s)]
@@ -354,6 +555,7 @@ def run_codesign(config: CodesignConfig) -> CodesignResult:
         choices.append(
             {"design": f"adaptive:{name}", "beta": np.nan, "r_s": float(best["r_s"]), "detector": name}
         )
+    reselected = _bootstrap_ratios(runs, config, choices, rng)
     co = next(c for c in choices if c["design"] == "codesigned")
     reference = seeds_of(f"beta={co['beta']:g}", co["r_s"])
     rows = []
@@ -361,11 +563,21 @@ def run_codesign(config: CodesignConfig) -> CodesignResult:
         detector = c.get("detector", f"beta={c['beta']:g}")
         values = seeds_of(detector, c["r_s"])
         mean, lo, hi = mean_ci(values, config.level)
-        ratio, rlo, rhi = paired_ratio_ci(
-            values, reference, statistic=config.statistic, n_boot=config.n_boot, rng=rng, level=config.level
-        )
+        if c["design"] in reselected:
+            ratio = _stat(values, config.statistic) / _stat(reference, config.statistic)
+            rlo, rhi, share = reselected[c["design"]]
+        else:  # adaptive policies: the policy's best r_s, not re-chosen (evaluation noise only)
+            ratio, rlo, rhi = paired_ratio_ci(
+                values,
+                reference,
+                statistic=config.statistic,
+                n_boot=config.n_boot,
+                rng=rng,
+                level=config.level,
+            )
+            share = np.nan
         cell = cells[
-            (cells["detector"] == detector) & (cells["r_s"] == c["r_s"]) & (cells["schedule"] == "periodic")
+            (cells["detector"] == detector) & (cells["r_s"] == c["r_s"]) & (cells["schedule"] == "switching")
         ]
         rows.append(
             {
@@ -380,13 +592,22 @@ def run_codesign(config: CodesignConfig) -> CodesignResult:
                 "ratio_to_codesigned": ratio,
                 "ratio_ci_low": rlo,
                 "ratio_ci_high": rhi,
+                "reselected": c["design"] in reselected,
+                "exists_share": share,
+                "J_C_mean": float(cell["J_C_mean"].iloc[0]),
+                "J_D_mean": float(cell["J_D_mean"].iloc[0]),
                 "delay_median": float(cell["delay_median"].iloc[0]),
                 "E_pi_mean": float(cell["E_pi_mean"].iloc[0]),
             }
         )
     designs = pd.DataFrame(rows)
     return CodesignResult(
-        runs=runs, cells=cells, designs=designs, ranking=rank_detectors(cells), best_responses=best_responses
+        runs=runs,
+        cells=cells,
+        designs=designs,
+        ranking=rank_detectors(cells),
+        best_responses=best_responses,
+        notes=notes,
     )
 
 
