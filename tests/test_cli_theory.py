@@ -109,6 +109,8 @@ def test_margin_honours_a_three_mode_study(tmp_path, capsys):
     assert sorted(grid["r_s"].unique()) == [0.01, 1.0]  # the study's r_s grid
     assert set(grid["edge"]) == {1, 2} and set(grid["mode"]) == {0, 1, 2}
     assert not (out / "theorem1_steps.csv").exists()
+    sens = pd.read_csv(out / "theorem1_sensitivity.csv", dtype={"pair": str})
+    assert set(sens["pair"]) == {"0,1", "0,2"}  # Theorem 1 read on each two-mode sub-plant
     dwell = pd.read_csv(out / "dwell_intervals.csv")
     assert {"H200_beta1", "H200_beta4", "H200_beta8"} <= set(dwell["scenario"])
     assert {(0, 1), (1, 0), (0, 2), (2, 0)} <= set(zip(dwell["mode_from"], dwell["mode_to"]))

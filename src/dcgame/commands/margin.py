@@ -530,6 +530,15 @@ def run(args: argparse.Namespace) -> int:
     pis = np.linspace(0.0, 1.0, args.pi_points)
     grid, summary = margin_tables(model, pis, r_s)
     two_modes = model.n_modes == 2
+    if not two_modes:  # Theorem 1 on each two-mode sub-plant {0, j}
+        from ..theory.resilience import two_mode_subplant
+
+        frames = []
+        for j in range(1, model.n_modes):
+            table = sensitivity_table(two_mode_subplant(model, 0, j), r_s, args.theorem_pi)
+            table.insert(0, "pair", f"0,{j}")
+            frames.append(table)
+        sens = pd.concat(frames, ignore_index=True)
     if two_modes:
         steps_table, t_summary = theorem1_tables(
             model,
@@ -550,7 +559,8 @@ def run(args: argparse.Namespace) -> int:
     files = []
     tables = {"margin_grid": grid, "margin_summary": summary}
     if two_modes:
-        tables |= {"theorem1_steps": steps_table, "theorem1_summary": t_summary, "theorem1_sensitivity": sens}
+        tables |= {"theorem1_steps": steps_table, "theorem1_summary": t_summary}
+    tables["theorem1_sensitivity"] = sens
     if not intervals.empty:
         tables |= {"dwell_intervals": intervals, "dwell_summary": d_summary}
     for name, frame in tables.items():
@@ -639,10 +649,13 @@ def run(args: argparse.Namespace) -> int:
                 print(line)
         else:
             print(
-                f"Theorem 1 is stated for two modes; its local rollouts and sensitivity are skipped "
-                f"for this {model.n_modes}-mode plant "
-                "(the dwell tables apply its chain to each switch's mode pair)"
+                f"Theorem 1 is stated for two modes; its local rollouts are skipped for this "
+                f"{model.n_modes}-mode plant, its sensitivity is read on each two-mode sub-plant {{0, j}} "
+                "and the dwell tables apply its chain to each switch's mode pair"
             )
+            for pair, g in sens.groupby("pair", sort=True):
+                for line in sensitivity_report(g):
+                    print(f"[modes {pair}] {line}")
         print()
         for line in dwell_report(d_summary):
             print(line)

@@ -62,6 +62,7 @@ __all__ = [
     "margin_sensitivity",
     "observer_error_covariances",
     "a2_radius",
+    "two_mode_subplant",
     "STATUS_OK",
 ]
 
@@ -689,3 +690,27 @@ def a2_radius(covariances: np.ndarray, *, steps: int, confidence: float) -> tupl
     bad = np.any(np.isnan(cov), axis=(-3, -2, -1))
     lam = np.linalg.eigvalsh(np.where(np.isnan(cov), 0.0, cov))[..., -1].max(axis=-1)
     return np.where(bad, np.nan, np.sqrt(chi2.ppf(level, n) * lam)), float(level)
+
+
+def two_mode_subplant(model: SwitchedLinearModel, a: int, b: int) -> SwitchedLinearModel:
+    """The plant restricted to modes (a, b), renumbered (0, 1): where Theorem 1 (two modes) applies.
+
+    For an M-mode plant Theorem 1 is read on one pair at a time, e.g. the nominal mode and one
+    fault; the belief, the averaged model and K(π) then live on that pair only.
+    """
+    M = model.n_modes
+    if not (0 <= a < M and 0 <= b < M) or a == b:
+        raise DcgameError(f"modes: expected two distinct modes in 0..{M - 1}, got ({a}, {b})")
+    pick = [a, b]
+    names = tuple(model.mode_names[i] for i in pick) if model.mode_names else ()
+    return SwitchedLinearModel(
+        A=model.A[pick],
+        B=model.B[pick],
+        C=model.C[pick],
+        W=model.W,
+        V=model.V,
+        likelihood_cov=model.likelihood_cov[pick],
+        Q=model.Q[pick],
+        x0=model.x0,
+        mode_names=names,
+    )
