@@ -80,7 +80,7 @@ def margin_heatmap(
         grid = grid.assign(edge=1)
     edges = sorted(grid["edge"].unique())
     panels = [(e, m) for e in edges for m in sorted(grid["mode"].unique()) if m in (0, e)]
-    ncols = min(len(panels), 2 if len(edges) == 1 else 4)
+    ncols = min(len(panels), 2)
     nrows = -(-len(panels) // ncols)
     radius_all = grid["spectral_radius"].to_numpy()
     lo, hi = float(np.nanmin(radius_all)), float(np.nanmax(radius_all))
@@ -132,11 +132,11 @@ def margin_heatmap(
                 fontsize=6,
                 bbox={"fc": "white", "ec": "none", "alpha": 0.85},
             )
-            other = "" if len(edges) == 1 else f", beliefs on edge 0–{edge}"
+            other = "" if len(edges) == 1 else f"\nbeliefs on the edge 0–{edge}"
             ax.set_title(f"mode {mode} ({mode_names[mode]}) active{other}")
             ax.set_xlabel(r"belief $\pi_0$" + ("" if len(edges) == 1 else f" (rest on mode {edge})"))
-            ticks = np.arange(np.ceil(y.min()), np.floor(y.max()) + 1)
-            ax.set_yticks(ticks, [f"{2.0**t:g}" for t in ticks])
+            shown = rss if len(rss) <= 9 else rss[:: int(np.ceil(len(rss) / 9))]
+            ax.set_yticks(np.log2(shown), [f"{v:g}" for v in shown])
         for ax in axes.ravel()[len(panels) :]:
             ax.set_visible(False)
         for row in axes:
