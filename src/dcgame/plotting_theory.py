@@ -42,12 +42,12 @@ def _rc() -> dict:
     }
 
 
-def _rs_axis(ax, values) -> None:
+def _rs_axis(ax, values, max_ticks: int = 9) -> None:
     """log2 r_s axis labelled with the r_s values themselves (not powers of two)."""
     values = np.unique(np.asarray(values, dtype=float))
     ax.set_xscale("log", base=2)
-    if len(values) > 9:
-        values = values[:: int(np.ceil(len(values) / 9))]
+    if len(values) > max_ticks:
+        values = values[:: int(np.ceil(len(values) / max_ticks))]
     ax.set_xticks(values, [f"{v:g}" for v in values])
     ax.minorticks_off()
 
@@ -242,7 +242,8 @@ def dwell_figure(summary: pd.DataFrame, path_stem: Path, *, plant: str = "paper 
             c = f"C{k % 10}"
             ax_a.plot(g["r_s"], g["abs_evidence"], "-o", ms=3, color=c)
             ax_a.plot(g["r_s"], g["bound_state"], "--s", ms=3, mfc="none", color=c)
-            ax_a.plot(g["r_s"], g["needed"], ":", color=c)
+            # Where the belief already sits on the new mode nothing is needed (≤ 0): not drawn on a log axis.
+            ax_a.plot(g["r_s"], g["needed"].where(g["needed"] > 0), ":", color=c)
             ax_b.plot(g["r_s"], g["delay"], "-o", ms=3, color=c)
             ax_b.plot(g["r_s"], g["delay_bound_state"], "--s", ms=3, mfc="none", color=c)
             name = f"switch {a}→{b}" if one_scenario else f"{scenario}, {a}→{b}"
@@ -335,8 +336,8 @@ def codesign_figure(
             marker = markers.get(names[0], "D")
             label = " = ".join(n.replace("stackelberg_", "Stack. ").replace("_", " ") for n in names)
             ax_c.plot(r, j, marker, ms=9, mfc="none", mec="k", mew=1.0, label=label)
-        for ax in (ax_c, ax_f, ax_d):
-            _rs_axis(ax, cells["r_s"])
+        for ax, ticks in ((ax_c, 9), (ax_f, 4), (ax_d, 9)):
+            _rs_axis(ax, cells["r_s"], ticks)
             ax.set_xlabel(r"$r_s$")
             ax.grid(alpha=0.3)
         ax_c.set_ylabel(r"mean $J_{\rm total}$ (95% t interval)")
