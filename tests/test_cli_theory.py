@@ -239,3 +239,24 @@ def test_codesign_refuses_a_schedule_name_the_study_lacks(tmp_path, capsys):
     study = small_motor_study(tmp_path)
     assert main(["codesign", "--out", str(tmp_path / "c"), "--study", str(study), "--schedule", "nope"]) == 2
     assert "--schedule: no switching scenario 'nope'" in capsys.readouterr().err
+
+
+def test_theorem1_tables_bank_wide_e_bar_where_it_exists():
+    """With the belief on the active mode every observer has a stationary error covariance."""
+    from dcgame.commands.margin import theorem1_tables
+
+    steps, summary = theorem1_tables(
+        paper_model(), np.array([0.5, 4.0]), pi0=1.0, true_mode=0, steps=5, confidence=0.99
+    )
+    bank = steps[steps["variant"] == "true margin, e_bar of the whole bank"]
+    assert len(bank) == 10
+    ok = bank[bank["status"] == "ok"]
+    assert ok["holds_trajectory"].all()
+    # It covers the active mode's matched filter (the same per-step level 1 − 0.01/(2·5)) and more.
+    from dcgame.theory.resilience import e_bar_from_covariance, kalman_error_covariance
+
+    own = e_bar_from_covariance(kalman_error_covariance(paper_model())[0], 1 - 0.01 / 10)
+    assert (bank["e_bar"] >= own * (1 - 1e-12)).all() and (bank["e_bar"] > own * 1.01).any()
+    _, blind = theorem1_tables(paper_model(), np.array([1.0]), pi0=0.0, true_mode=0, steps=3, confidence=0.99)
+    row = blind[blind["variant"] == "true margin, e_bar of the whole bank"]
+    assert row["status"].iloc[0].startswith("no stationary covariance")

@@ -302,9 +302,13 @@ def theorem1_tables(
     steps: int,
     confidence: float,
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """Theorem 1 on local closed-loop trajectories, three variants per r_s: Lemma 1's m_i; the
-    true margin with ē = 0; the true margin with ē from the matched Kalman covariance at the
-    per-step level that gives ``confidence`` over the rollout (union bound, errors drawn in the ball)."""
+    """Theorem 1 on local closed-loop trajectories, four variants per r_s: Lemma 1's m_i; the true
+    margin with ē = 0; the true margin with ē from the matched Kalman covariances only; the true
+    margin with ē covering every observer of the bank (stationary matched and mismatched error
+    covariances at this belief and r_s; skipped where the augmented loop has none). Both ē are at
+    the per-step level that gives ``confidence`` over the rollout (union bound); errors are drawn
+    in the ball."""
+    from ..theory.resilience import a2_radius, observer_error_covariances
     from ..theory.rollout import theorem1_check, theorem1_summary
 
     belief = belief_grid(np.full(len(r_s), pi0))
@@ -312,21 +316,48 @@ def theorem1_tables(
     level = 1 - (1 - confidence) / (2 * steps)
     e_bar = e_bar_from_covariance(kalman_error_covariance(model), level)
     variants = [
-        ("lemma1 margin, e_bar=0", dict(margin="lemma1")),
-        ("true margin, e_bar=0", dict(margin="true")),
+        ("lemma1 margin, e_bar=0", None, dict(margin="lemma1")),
+        ("true margin, e_bar=0", None, dict(margin="true")),
         (
-            f"true margin, e_bar={e_bar:.3g}",
+            f"true margin, e_bar={e_bar:.3g} (matched filters only)",
+            None,
             dict(margin="true", e_bar=e_bar, e_bar_level=level, rng=np.random.default_rng(0)),
         ),
     ]
+    bank = a2_radius(
+        observer_error_covariances(model, belief, r_s, true_mode), steps=steps, confidence=confidence
+    )[0]
+    for g in np.flatnonzero(np.isfinite(bank)):
+        variants.append(
+            (
+                "true margin, e_bar of the whole bank",
+                g,
+                dict(margin="true", e_bar=float(bank[g]), e_bar_level=level, rng=np.random.default_rng(1)),
+            )
+        )
     steps_frames, summaries = [], []
-    for name, kw in variants:
-        table = theorem1_check(model, belief, r_s, true_mode=true_mode, steps=steps, labels=labels, **kw)
+    for name, point, kw in variants:
+        sel = slice(None) if point is None else slice(point, point + 1)
+        table = theorem1_check(
+            model, belief[sel], r_s[sel], true_mode=true_mode, steps=steps, labels=labels.iloc[sel], **kw
+        )
         table.insert(0, "variant", name)
         steps_frames.append(table)
         summary = theorem1_summary(table, ["r_s"])
         summary.insert(0, "variant", name)
+        summary["e_bar"] = kw.get("e_bar", 0.0)
         summaries.append(summary)
+    missing = [f"{r:g}" for r in r_s[~np.isfinite(bank)]]
+    if missing:
+        summaries.append(
+            pd.DataFrame(
+                {
+                    "variant": "true margin, e_bar of the whole bank",
+                    "r_s": r_s[~np.isfinite(bank)],
+                    "status": "no stationary covariance (mismatched observer's loop unstable)",
+                }
+            )
+        )
     steps_table = pd.concat(steps_frames, ignore_index=True)
     steps_table.insert(1, "pi0", pi0)
     summary = pd.concat(summaries, ignore_index=True)
