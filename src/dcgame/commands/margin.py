@@ -408,9 +408,14 @@ def dwell_tables(
     sweep = Sweep(inputs.model, scenarios, tuple(r_s), seeds, inputs.horizon, float(r_s[0]), inputs.detector)
     batch, labels = sweep.batch()
     labels = labels[["seed", "scenario", "beta", "r_s"]]
+    from ..engine import simulate
+
+    result = simulate(inputs.model, batch, detector=inputs.detector, traces=True)
     tables = []
     for e_name, conf in (("realised", None), (f"confidence {confidence:g}", confidence)):
-        table, _ = dwell_study(inputs.model, batch, labels, detector=inputs.detector, confidence=conf)
+        table, _ = dwell_study(
+            inputs.model, batch, labels, detector=inputs.detector, confidence=conf, result=result
+        )
         if not table.empty:
             table.insert(0, "e_bar", e_name)
             tables.append(table)

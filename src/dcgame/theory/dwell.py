@@ -344,8 +344,9 @@ def dwell_study(
     *,
     detector: DetectorConfig,
     confidence: float | None = None,
+    result: SimulationResult | None = None,
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """Simulate ``batch`` with traces and tabulate every dwell interval (per switch, per step).
+    """Simulate ``batch`` with traces (unless ``result`` is given) and tabulate every dwell interval.
 
     With ``confidence`` the bounds use the (A2) radius of :func:`dwell_e_bar` for each
     trajectory's R (the union bound over its whole horizon); otherwise the realised errors.
@@ -353,7 +354,8 @@ def dwell_study(
     """
     from ..engine import simulate
 
-    result = simulate(model, batch, detector=detector, traces=True)
+    if result is None:
+        result = simulate(model, batch, detector=detector, traces=True)
     if confidence is None:
         steps = dwell_steps(model, batch, result, detector=detector)
     else:
