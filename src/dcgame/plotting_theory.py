@@ -176,7 +176,9 @@ def theorem1_figure(
         for k, (variant, g) in enumerate(summary.groupby("variant", sort=False)):
             color, marker = f"C{k}", markers[k % len(markers)]
             realised = g["sum_abs_ell"].to_numpy()
-            if not any(len(d) == len(realised) and np.allclose(d, realised) for d in drawn):
+            if np.all(np.isnan(realised)):
+                pass  # no trajectory for this variant (its status says why)
+            elif not any(len(d) == len(realised) and np.allclose(d, realised) for d in drawn):
                 same = [
                     v
                     for v, h in summary.groupby("variant", sort=False)
@@ -216,7 +218,9 @@ def theorem1_figure(
         ax.set_ylabel(r"sum over the rollout")
         ax.set_title(f"{plant}: mode {true_mode} active, belief $\\pi_0$ = {pi0:g}, {steps} steps")
         ax.grid(alpha=0.3)
-        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=1, frameon=False)
+        n_entries = len(ax.get_legend_handles_labels()[0])
+        fig.set_size_inches(COLUMN_IN, 2.4 + 0.14 * n_entries)  # room for the legend below the axes
+        fig.legend(loc="outside lower center", ncol=1, frameon=False)
         paths = _save(fig, path_stem)
     plt.close(fig)
     return paths
