@@ -1,0 +1,632 @@
+"""What the explorer computes, through the same sweep, runner and summary as the CLI.
+
+This is the only module of :mod:`dcgame.explore` that imports the experiment layer
+(:mod:`dcgame.studies.sweep`, :mod:`dcgame.studies.campaign`, :mod:`dcgame.studies.paper`,
+:mod:`dcgame.study`, :mod:`dcgame.studyfile`); the server and the page only see plain data.
+
+A *view* is two scenarios on one plant, crossed with an r_s grid and a block of seeds — the
+paper's Part II cut down to one switching scenario:
+
+- the reference: a fixed-mode schedule with sensitivity β_fixed (paper: ``fixed_beta1``);
+- the switching scenario: a schedule (paper: periodic with period H) with sensitivity β.
+
+Every (scenario, chunk of seeds) is one :func:`~dcgame.studies.sweep.run_sweep` call, cached, so
+moving β or H recomputes only the switching scenario, and raising more seeds only the new chunks.
+Trajectories are independent and every relative cost is normalised within its own seed and
+scenario, so the assembled table (:func:`~dcgame.studies.campaign.assemble`) is the table of
+one ``run_sweep`` over the whole view, row for row; the summary is
+:func:`~dcgame.studies.paper.summarise_part2` of it, i.e. the columns of ``part2_summary.csv``.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections import OrderedDict
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from ..detector import DetectorConfig
+from ..engine import simulate
+from ..errors import DcgameError
+from ..model import SwitchedLinearModel
+from ..schedules import FixedSchedule, PeriodicSchedule, Schedule
+from ..studies.campaign import assemble
+from ..studies.paper import PART2_SUMMARY_COLUMNS, part2_sweep, summarise_part2
+from ..studies.sweep import Scenario, Sweep, SweepResult, run_sweep
+
+__all__ = [
+    "LIMITS",
+    "CHUNK_SEEDS",
+    "Cancelled",
+    "ExplorerBase",
+    "ViewParams",
+    "RunCache",
+    "paper_base",
+    "study_base",
+    "parse_params",
+    "view_scenarios",
+    "view_sweep",
+    "compute_runs",
+    "compute_summary",
+    "summary_json",
+    "trajectory",
+    "study_toml",
+    "command_text",
+    "SUMMARY_COLUMNS",
+]
+
+SUMMARY_COLUMNS = list(PART2_SUMMARY_COLUMNS)
+CHUNK_SEEDS = 50  # seeds per cached engine call: the grain of caching, cancellation and progress
+VIEW_FILE = "explorer_view.toml"
+VIEW_OUT = "explorer_view"
+
+# What a request may ask for; beyond these it is refused with HTTP 400, not queued.
+LIMITS: dict[str, Any] = {
+    "seeds": (1, 2000),
+    "r_s_values": 20,
+    "r_s": (1e-6, 1e6),
+    "beta": (0.01, 100.0),
+    "floor": (0.0, 0.01),
+    "seed_start_max": 2**62,
+}
+PARAM_NAMES = ("beta", "beta_fixed", "H", "schedule", "seeds", "seed_start", "r_s", "threshold", "floor")
+
+
+class Cancelled(Exception):
+    """Raised inside a computation whose result nobody wants any more (a superseded job)."""
+
+
+# --------------------------------------------------------------------------- the base of all views
+
+
+@dataclass(frozen=True, eq=False)
+class ExplorerBase:
+    """The plant and settings every view of one explorer session shares.
+
+    Attributes
+    ----------
+    model : SwitchedLinearModel
+    horizon : int
+        T.
+    baseline_r_s : float
+        r_base of the relative cost; every r_s grid must contain it.
+    r_s : tuple of float
+        The default grid.
+    detector : DetectorConfig
+        Default floor ε, threshold, initial weight and transition prior.
+    observer_gains : array (T_c, M, n, p) or None
+        ``None``: the engine's time-varying Kalman bank.
+    observer_table : dict
+        The ``[observer]`` section that reproduces ``observer_gains`` in a study file.
+    reference : (name, Schedule, table)
+        The fixed-mode reference schedule and its ``[[schedules]]`` table.
+    schedules : dict name -> (Schedule, table)
+        The switching schedules offered (study-file order).
+    defaults : dict
+        Default query parameters of the page.
+    title : str
+    """
+
+    model: SwitchedLinearModel
+    horizon: int
+    baseline_r_s: float
+    r_s: tuple[float, ...]
+    detector: DetectorConfig
+    observer_gains: np.ndarray | None
+    observer_table: dict[str, Any]
+    reference: tuple[str, Schedule, dict[str, Any]]
+    schedules: dict[str, tuple[Schedule, dict[str, Any]]]
+    defaults: dict[str, Any]
+    title: str = "the paper's plant (Section IV)"
+    paper: bool = False
+
+    def describe(self) -> dict[str, Any]:
+        """Plain data for the page: schedules offered, defaults, limits."""
+        return {
+            "title": self.title,
+            "horizon": self.horizon,
+            "baseline_r_s": self.baseline_r_s,
+            "modes": list(self.model.mode_names),
+            "reference": self.reference[0],
+            "schedules": [
+                {"name": name, "kind": s.kind, "H": s.period if isinstance(s, PeriodicSchedule) else None}
+                for name, (s, _) in self.schedules.items()
+            ],
+            "defaults": dict(self.defaults),
+            "limits": {"seeds": list(LIMITS["seeds"]), "r_s_values": LIMITS["r_s_values"],
+                       "beta": list(LIMITS["beta"]), "floor": list(LIMITS["floor"])},  # fmt: skip
+        }
+
+
+def paper_base() -> ExplorerBase:
+    """The paper's Part II preset: fixed β = 1 against periodic H = 200 (default β = 4)."""
+    sweep = part2_sweep(1)
+    fixed = next(s for s in sweep.scenarios if s.schedule.kind == "fixed")
+    mode0 = sweep.model.mode_names[0]
+    return ExplorerBase(
+        model=sweep.model, horizon=sweep.horizon, baseline_r_s=sweep.baseline_r_s, r_s=sweep.r_s,
+        detector=sweep.detector, observer_gains=sweep.observer_gains, observer_table={"kind": "kalman"},
+        reference=("fixed", fixed.schedule, {"name": "fixed", "kind": "fixed", "mode": mode0}),
+        schedules={"periodic": (PeriodicSchedule(200), {"kind": "periodic", "H": 200})},
+        defaults={"beta": 4.0, "beta_fixed": fixed.beta, "H": 200, "schedule": "periodic", "seeds": 200,
+                  "seed_start": sweep.seeds[0], "r_s": list(sweep.r_s),
+                  "threshold": sweep.detector.threshold, "floor": sweep.detector.floor},
+        paper=True,
+    )  # fmt: skip
+
+
+def study_base(path: str | Path) -> ExplorerBase:
+    """The base of a study file: its plant, observer, detector, r_s grid and named schedules.
+
+    The reference is the study's first fixed schedule (else a fixed schedule in mode 0). Markov
+    schedules redrawn per seed are not offered (a sweep shares one schedule across seeds).
+
+    Raises
+    ------
+    DcgameError
+        If the file is invalid, its control weight is not R = r_s·I, or it has no switching
+        schedule the explorer can run.
+    """
+    from ..study import Study
+
+    study = Study.from_toml(path)
+    cfg = study.config
+    if not np.array_equal(cfg.R0, np.eye(cfg.model.n_inputs)):
+        raise DcgameError(f"{path}: controller.R: the explorer supports R = r_s·I only")
+    tables = {t.get("name"): dict(t) for t in cfg.source.get("schedules", []) if isinstance(t, Mapping)}
+    reference = None
+    schedules: dict[str, tuple[Schedule, dict[str, Any]]] = {}
+    betas: list[float] = []
+    for s in cfg.scenarios:
+        name = s.schedule_name
+        if name not in tables or s.redraw_per_seed:
+            continue
+        table = {k: v for k, v in tables[name].items() if k != "name"}
+        if s.schedule.kind == "fixed":
+            reference = reference or (name, s.schedule, {"name": name, **table})
+        elif name not in schedules:
+            schedules[name] = (s.schedule, table)
+            betas.append(s.beta)
+    if not schedules:
+        raise DcgameError(f"{path}: schedules: no switching schedule the explorer can run (named, not per-seed)")
+    if reference is None:
+        taken = set(schedules)
+        name = next(n for n in ("fixed", "fixed_mode0", "explorer_fixed") if n not in taken)
+        reference = (name, FixedSchedule(0), {"name": name, "kind": "fixed", "mode": cfg.model.mode_names[0]})
+    first = next(iter(schedules))
+    seeds = next((p.seeds for p in cfg.parts if len(p.seeds) > 1), cfg.parts[0].seeds)
+    first_schedule = schedules[first][0]
+    return ExplorerBase(
+        model=cfg.model, horizon=cfg.horizon, baseline_r_s=cfg.baseline_r_s, r_s=cfg.r_s,
+        detector=cfg.detector, observer_gains=cfg.observer.gains(cfg.model, cfg.horizon),
+        observer_table=dict(cfg.source.get("observer", {"kind": "kalman"})), reference=reference,
+        schedules=schedules,
+        defaults={"beta": betas[0], "beta_fixed": 1.0,
+                  "H": first_schedule.period if isinstance(first_schedule, PeriodicSchedule) else None,
+                  "schedule": first, "seeds": min(max(len(seeds), 20), 200), "seed_start": int(seeds[0]),
+                  "r_s": list(cfg.r_s), "threshold": cfg.detector.threshold, "floor": cfg.detector.floor},
+        title=cfg.title or str(path),
+    )  # fmt: skip
+
+
+# --------------------------------------------------------------------------- the parameters of a view
+
+
+@dataclass(frozen=True)
+class ViewParams:
+    """One view: the query parameters of ``/api/summary`` after validation.
+
+    Attributes
+    ----------
+    beta, beta_fixed : float
+        Detector sensitivity β of the switching scenario and of the fixed-mode reference.
+    H : int or None
+        Period of a periodic switching schedule (``None``: the schedule's own).
+    schedule : str
+        Name of the switching schedule (a key of :attr:`ExplorerBase.schedules`).
+    seeds, seed_start : int
+        Noise seeds seed_start … seed_start + seeds − 1.
+    r_s : tuple of float
+        The control-weight grid; contains the baseline.
+    threshold, floor : float
+        Detection threshold on π_{k,θ_k} and the probability floor ε.
+    """
+
+    beta: float
+    beta_fixed: float
+    H: int | None
+    schedule: str
+    seeds: int
+    seed_start: int
+    r_s: tuple[float, ...]
+    threshold: float
+    floor: float
+
+    def query(self) -> dict[str, str]:
+        """The parameters as a query (the page's URL and ``/api/summary``)."""
+        out = {"beta": f"{self.beta:g}", "beta_fixed": f"{self.beta_fixed:g}", "schedule": self.schedule,
+               "seeds": str(self.seeds), "seed_start": str(self.seed_start),
+               "r_s": ",".join(f"{r:g}" for r in self.r_s), "threshold": repr(self.threshold),
+               "floor": repr(self.floor)}  # fmt: skip
+        if self.H is not None:
+            out["H"] = str(self.H)
+        return out
+
+
+def _one(query: Mapping[str, Any], name: str) -> str | None:
+    value = query.get(name)
+    if isinstance(value, list | tuple):
+        if len(value) > 1:
+            raise DcgameError(f"{name}: given {len(value)} times, expected once")
+        value = value[0] if value else None
+    if value is None:
+        return None
+    text = str(value).strip()
+    if not text:
+        raise DcgameError(f"{name}: empty value")
+    return text
+
+
+def _number(name: str, text: str, low: float, high: float, *, open_low: bool = False) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise DcgameError(f"{name}: expected a number, got {text[:40]!r}") from None
+    bad_low = value <= low if open_low else value < low
+    if not math.isfinite(value) or bad_low or value > high:
+        left = "(" if open_low else "["
+        raise DcgameError(f"{name}: expected a number in {left}{low:g}, {high:g}], got {text[:40]}")
+    return value
+
+
+def _integer(name: str, text: str, low: int, high: int) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise DcgameError(f"{name}: expected an integer, got {text[:40]!r}") from None
+    if value < low or value > high:
+        raise DcgameError(f"{name}: expected an integer from {low} to {high}, got {text[:40]}")
+    return value
+
+
+def parse_params(
+    query: Mapping[str, Any], base: ExplorerBase, *, allowed_extra: Sequence[str] = ()
+) -> ViewParams:
+    """Validate query parameters (strings or one-element lists) into a :class:`ViewParams`.
+
+    Missing parameters take the base's defaults. Every problem raises :class:`DcgameError`
+    with one line naming the parameter (the server answers it with HTTP 400); absurd sizes
+    (more than 2,000 seeds, more than 20 r_s values) are refused here, before any work.
+    """
+    unknown = [k for k in query if k not in PARAM_NAMES and k not in allowed_extra]
+    if unknown:
+        raise DcgameError(f"{unknown[0]}: unknown parameter; expected one of {', '.join(PARAM_NAMES)}")
+    d = base.defaults
+
+    def get(name: str) -> str | None:
+        return _one(query, name)
+
+    b_lo, b_hi = LIMITS["beta"]
+    beta = _number("beta", get("beta") or repr(d["beta"]), b_lo, b_hi)
+    beta_fixed = _number("beta_fixed", get("beta_fixed") or repr(d["beta_fixed"]), b_lo, b_hi)
+    schedule = get("schedule") or d["schedule"]
+    if schedule not in base.schedules:
+        raise DcgameError(f"schedule: no schedule {schedule[:40]!r}; expected one of {', '.join(base.schedules)}")
+    periodic = isinstance(base.schedules[schedule][0], PeriodicSchedule)
+    H_text = get("H")
+    if H_text is not None and not periodic:
+        raise DcgameError(f"H: schedule {schedule!r} is not periodic")
+    H = _integer("H", H_text, 1, base.horizon) if H_text is not None else None
+    if periodic and H is None:
+        H = int(base.schedules[schedule][0].period)
+    s_lo, s_hi = LIMITS["seeds"]
+    seeds = _integer("seeds", get("seeds") or str(d["seeds"]), s_lo, s_hi)
+    seed_start = _integer("seed_start", get("seed_start") or str(d["seed_start"]), 0, LIMITS["seed_start_max"])
+    r_text = get("r_s")
+    if r_text is None:
+        r_s = tuple(float(r) for r in d["r_s"])
+    else:
+        parts = [p for p in r_text.replace(";", ",").split(",") if p.strip()]
+        if not parts or len(parts) > LIMITS["r_s_values"]:
+            raise DcgameError(f"r_s: expected 1 to {LIMITS['r_s_values']} comma-separated values, got {len(parts)}")
+        r_lo, r_hi = LIMITS["r_s"]
+        r_s = tuple(_number("r_s", p.strip(), r_lo, r_hi) for p in parts)
+        if len(set(r_s)) != len(r_s):
+            raise DcgameError("r_s: values must be distinct")
+    if base.baseline_r_s not in r_s:
+        raise DcgameError(f"r_s: must contain the baseline r_s = {base.baseline_r_s:g}")
+    threshold = _number("threshold", get("threshold") or repr(d["threshold"]), 0.0, 1.0, open_low=True)
+    if threshold >= 1.0:
+        raise DcgameError(f"threshold: expected a number in (0, 1), got {threshold:g}")
+    f_lo, f_hi = LIMITS["floor"]
+    floor = _number("floor", get("floor") or repr(d["floor"]), f_lo, f_hi)
+    return ViewParams(beta, beta_fixed, H, schedule, seeds, seed_start, r_s, threshold, floor)
+
+
+# --------------------------------------------------------------------------- views as sweeps
+
+
+def _switching(base: ExplorerBase, params: ViewParams) -> tuple[str, Schedule, dict[str, Any]]:
+    """Name, schedule and study-file table of the view's switching schedule (H applied)."""
+    schedule, table = base.schedules[params.schedule]
+    table = dict(table)
+    name = params.schedule
+    if isinstance(schedule, PeriodicSchedule) and params.H is not None:
+        if base.paper:
+            name = f"H{params.H}"  # the paper's names: H200_beta4
+        elif params.H != schedule.period:
+            name = f"{params.schedule}_H{params.H}"
+        schedule = replace(schedule, H=params.H)
+        table["H"] = params.H
+    return name, schedule, {"name": name, **table}
+
+
+def view_scenarios(base: ExplorerBase, params: ViewParams) -> tuple[Scenario, Scenario]:
+    """(reference, switching) scenarios, named ``<schedule>_beta<β>`` as study files name them."""
+    ref_name, ref_schedule, _ = base.reference
+    name, schedule, _ = _switching(base, params)
+    return (
+        Scenario(f"{ref_name}_beta{params.beta_fixed:g}", ref_schedule, params.beta_fixed),
+        Scenario(f"{name}_beta{params.beta:g}", schedule, params.beta),
+    )
+
+
+def _detector(base: ExplorerBase, params: ViewParams) -> DetectorConfig:
+    return replace(base.detector, floor=params.floor, threshold=params.threshold)
+
+
+def view_sweep(base: ExplorerBase, params: ViewParams) -> Sweep:
+    """The whole view as one :class:`~dcgame.studies.sweep.Sweep` (what the cached chunks add up to)."""
+    seeds = tuple(range(params.seed_start, params.seed_start + params.seeds))
+    return Sweep(
+        base.model, view_scenarios(base, params), params.r_s, seeds, base.horizon, base.baseline_r_s,
+        _detector(base, params), observer_gains=base.observer_gains, kernel="lanes",
+    )  # fmt: skip
+
+
+class RunCache:
+    """A thread-safe LRU store of sweep results per (scenario, seed chunk, grid, detector).
+
+    Parameters
+    ----------
+    max_entries : int
+        Entries kept (one entry: one scenario × up to :data:`CHUNK_SEEDS` seeds × the r_s grid).
+    """
+
+    def __init__(self, max_entries: int = 4096) -> None:
+        self._store: OrderedDict[tuple, SweepResult] = OrderedDict()
+        self._lock = threading.Lock()
+        self.max_entries = max_entries
+        self.hits = 0
+        self.misses = 0
+
+    def get(self, key: tuple) -> SweepResult | None:
+        with self._lock:
+            found = self._store.get(key)
+            if found is not None:
+                self._store.move_to_end(key)
+                self.hits += 1
+            else:
+                self.misses += 1
+            return found
+
+    def put(self, key: tuple, value: SweepResult) -> None:
+        with self._lock:
+            self._store[key] = value
+            self._store.move_to_end(key)
+            while len(self._store) > self.max_entries:
+                self._store.popitem(last=False)
+
+    def __len__(self) -> int:
+        with self._lock:
+            return len(self._store)
+
+
+def _chunk_key(sweep: Sweep, scenario: Scenario, seeds: tuple[int, ...]) -> tuple:
+    d = sweep.detector
+    transition = None if d.transition is None else np.asarray(d.transition).tobytes()
+    return (scenario.name, repr(scenario.schedule), scenario.beta, sweep.r_s, sweep.baseline_r_s,
+            sweep.horizon, d.floor, d.threshold, d.initial_weight, transition, seeds)  # fmt: skip
+
+
+def compute_runs(
+    base: ExplorerBase,
+    params: ViewParams,
+    *,
+    cache: RunCache | None = None,
+    should_stop: Callable[[], bool] | None = None,
+    progress: Callable[[float], None] | None = None,
+) -> SweepResult:
+    """The runs and delays tables of a view, equal to ``run_sweep(view_sweep(base, params))``.
+
+    Parameters
+    ----------
+    cache : RunCache, optional
+        Reuse and store the (scenario, seed chunk) results.
+    should_stop : callable, optional
+        Polled before each chunk and, through the engine's ``progress`` callback, after each
+        time block; when it returns True the computation raises :class:`Cancelled`.
+    progress : callable, optional
+        Called with the fraction of chunks done, in [0, 1].
+
+    Raises
+    ------
+    Cancelled
+        When ``should_stop()`` turned True.
+    """
+    sweep = view_sweep(base, params)
+    stop = should_stop or (lambda: False)
+
+    def engine_progress(_steps: int) -> None:
+        if stop():
+            raise Cancelled
+
+    chunks = [sweep.seeds[i : i + CHUNK_SEEDS] for i in range(0, len(sweep.seeds), CHUNK_SEEDS)]
+    work = [(scenario, chunk) for chunk in chunks for scenario in sweep.scenarios]
+    parts: list[SweepResult] = []
+    for done, (scenario, chunk) in enumerate(work):
+        key = _chunk_key(sweep, scenario, chunk)
+        part = cache.get(key) if cache is not None else None
+        if part is None:
+            if stop():
+                raise Cancelled
+            part = run_sweep(replace(sweep, scenarios=(scenario,), seeds=chunk), progress=engine_progress)
+            if cache is not None:
+                cache.put(key, part)
+        parts.append(part)
+        if progress is not None:
+            progress((done + 1) / len(work))
+    return assemble(parts, sweep)
+
+
+def compute_summary(runs: pd.DataFrame, base: ExplorerBase) -> pd.DataFrame:
+    """``part2_summary`` of a view's runs (:func:`~dcgame.studies.paper.summarise_part2`)."""
+    return summarise_part2(runs, baseline_r_s=base.baseline_r_s)[SUMMARY_COLUMNS].reset_index(drop=True)
+
+
+def _plain(value: Any) -> Any:
+    if value is None or value is pd.NA:
+        return None
+    if isinstance(value, np.integer | int) and not isinstance(value, bool):
+        return int(value)
+    if isinstance(value, np.floating | float):
+        return float(value) if math.isfinite(value) else None
+    return value
+
+
+def summary_json(summary: pd.DataFrame) -> dict[str, Any]:
+    """The summary as ``{"columns": [...], "rows": [[...], ...]}``; NaN and ``<NA>`` become null."""
+    rows = [[_plain(v) for v in row] for row in summary.astype(object).itertuples(index=False, name=None)]
+    return {"columns": list(summary.columns), "rows": rows}
+
+
+def trajectory(base: ExplorerBase, params: ViewParams, seed: int, r_s: float) -> dict[str, Any]:
+    """One seed's trajectories of both scenarios at one r_s, with full traces (engine ``traces``).
+
+    Returns per scenario the true mode θ_k, the belief in it π_{k,θ_k}, ‖x_k‖ and ‖K(π_k)‖_F,
+    with J_total, the aggregated delay and the relative cost against the baseline r_s.
+    """
+    if r_s not in params.r_s:
+        raise DcgameError(f"traj_r_s: {r_s:g} is not in the r_s grid")
+    grid = (base.baseline_r_s,) if r_s == base.baseline_r_s else (base.baseline_r_s, r_s)
+    sweep = replace(view_sweep(base, params), r_s=grid, seeds=(int(seed),))
+    batch, labels = sweep.batch()
+    result = simulate(sweep.model, batch, detector=sweep.detector, observer_gains=sweep.observer_gains,
+                      traces=True, kernel="lanes")  # fmt: skip
+    tr = result.traces
+    out: dict[str, Any] = {"seed": int(seed), "r_s": r_s, "k": list(range(base.horizon)), "scenarios": []}
+    for scenario in sweep.scenarios:
+        rows = np.flatnonzero(labels["scenario"].to_numpy() == scenario.name)
+        row = int(rows[labels["r_s"].to_numpy()[rows] == r_s][0])
+        base_row = int(rows[labels["r_s"].to_numpy()[rows] == base.baseline_r_s][0])
+        mode = tr["mode"][row]
+        belief_true = tr["belief"][row][np.arange(base.horizon), mode]
+        out["scenarios"].append({
+            "name": scenario.name,
+            "mode": mode.tolist(),
+            "belief_true": [_plain(v) for v in belief_true],
+            "norm_x": [_plain(v) for v in np.linalg.norm(tr["state"][row], axis=-1)],
+            "gain_norm": [_plain(v) for v in np.linalg.norm(tr["gain"][row], axis=(-2, -1))],
+            "J_total": _plain(result.J_total[row]),
+            "relative_cost_pct": _plain(100.0 * result.J_total[row] / result.J_total[base_row]),
+            "aggregate_delay": _plain(result.aggregate_delay[row]),
+        })  # fmt: skip
+    return out
+
+
+# --------------------------------------------------------------------------- reproducing a view
+
+
+def _plant_table(model: SwitchedLinearModel) -> dict[str, Any]:
+    """The ``[plant]`` section of ``model``, every matrix written out (floats round-trip)."""
+    d = model.to_dict()
+    modes = [{"name": name, "A": d["A"][i], "B": d["B"][i], "C": d["C"][i], "Q": d["Q"][i],
+              "likelihood_cov": d["likelihood_cov"][i]} for i, name in enumerate(d["mode_names"])]  # fmt: skip
+    return {"W": d["W"], "V": d["V"], "x0": d["x0"], "modes": modes}
+
+
+def study_toml(base: ExplorerBase, params: ViewParams) -> str:
+    """A study file whose ``dcgame run`` writes the view's summary as ``part2_summary.csv``."""
+    from ..studyfile import dumps_toml
+
+    reference, switching = view_scenarios(base, params)
+    _, _, ref_table = base.reference
+    _, _, sw_table = _switching(base, params)
+    detector: dict[str, Any] = {"floor": params.floor, "threshold": params.threshold,
+                                "initial_weight": base.detector.initial_weight}  # fmt: skip
+    if base.detector.transition is not None:
+        detector["transition"] = np.asarray(base.detector.transition).tolist()
+    data = {
+        "title": f"dcgame explore view: {switching.name} against {reference.name}",
+        "horizon": base.horizon,
+        "divergence_bound": 1e8,  # the engine's default, which the explorer's sweeps use
+        "plant": _plant_table(base.model),
+        "observer": base.observer_table,
+        "detector": detector,
+        "controller": {"r_s": list(params.r_s), "baseline_r_s": base.baseline_r_s},
+        "schedules": [ref_table, sw_table],
+        "scenarios": [{"schedule": ref_table["name"], "beta": reference.beta},
+                      {"schedule": sw_table["name"], "beta": switching.beta}],
+        "parts": [{"name": "part2", "scenarios": [reference.name, switching.name],
+                   "seeds": {"start": params.seed_start, "count": params.seeds},
+                   "tables": ["summary"], "figure": "none"}],
+        "outputs": {"columns": "paper", "figures": False},
+    }  # fmt: skip
+    return dumps_toml(data)
+
+
+def command_text(base: ExplorerBase, params: ViewParams) -> str:
+    """Shell text that writes the view's study file and runs it: ``explorer_view/part2_summary.csv``."""
+    return (
+        f"cat > {VIEW_FILE} <<'EOF'\n{study_toml(base, params)}EOF\n"
+        f"dcgame run {VIEW_FILE} --out {VIEW_OUT} --no-figures\n"
+    )
+
+
+@dataclass
+class ViewResult:
+    """What a finished view job hands to the page."""
+
+    params: ViewParams
+    summary: pd.DataFrame
+    command: str
+    scenarios: tuple[str, str]
+    n_trajectories: int
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "params": self.params.query(),
+            "summary": summary_json(self.summary),
+            "command": self.command,
+            "scenarios": {"reference": self.scenarios[0], "switching": self.scenarios[1]},
+            "n_trajectories": self.n_trajectories,
+            **self.extra,
+        }
+
+
+def compute_view(
+    base: ExplorerBase,
+    params: ViewParams,
+    *,
+    cache: RunCache | None = None,
+    should_stop: Callable[[], bool] | None = None,
+    progress: Callable[[float], None] | None = None,
+) -> ViewResult:
+    """Runs → summary → reproducing command, for one view (see :func:`compute_runs`)."""
+    runs = compute_runs(base, params, cache=cache, should_stop=should_stop, progress=progress)
+    if should_stop is not None and should_stop():
+        raise Cancelled
+    summary = compute_summary(runs.runs, base)
+    reference, switching = view_scenarios(base, params)
+    return ViewResult(params, summary, command_text(base, params), (reference.name, switching.name),
+                      len(runs.runs))  # fmt: skip
+
+
+__all__ += ["ViewResult", "compute_view"]
