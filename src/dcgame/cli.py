@@ -18,6 +18,7 @@ __all__ = ["main", "build_parser", "OneLineArgumentParser"]
 
 # Subcommand modules under dcgame.commands, in the order shown by --help.
 COMMANDS = ["reproduce", "run", "init", "margin", "codesign"]
+COMMANDS.append("explore")  # issue 12: the live explorer
 
 
 class OneLineArgumentParser(argparse.ArgumentParser):

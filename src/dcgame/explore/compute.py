@@ -139,8 +139,12 @@ class ExplorerBase:
                 for name, (s, _) in self.schedules.items()
             ],
             "defaults": dict(self.defaults),
-            "limits": {"seeds": list(LIMITS["seeds"]), "r_s_values": LIMITS["r_s_values"],
-                       "beta": list(LIMITS["beta"]), "floor": list(LIMITS["floor"])},  # fmt: skip
+            "limits": {
+                "seeds": list(LIMITS["seeds"]),
+                "r_s_values": LIMITS["r_s_values"],
+                "beta": list(LIMITS["beta"]),
+                "floor": list(LIMITS["floor"]),
+            },  # fmt: skip
         }
 
 
@@ -194,7 +198,9 @@ def study_base(path: str | Path) -> ExplorerBase:
             schedules[name] = (s.schedule, table)
             betas.append(s.beta)
     if not schedules:
-        raise DcgameError(f"{path}: schedules: no switching schedule the explorer can run (named, not per-seed)")
+        raise DcgameError(
+            f"{path}: schedules: no switching schedule the explorer can run (named, not per-seed)"
+        )
     if reference is None:
         taken = set(schedules)
         name = next(n for n in ("fixed", "fixed_mode0", "explorer_fixed") if n not in taken)
@@ -317,7 +323,9 @@ def parse_params(
     beta_fixed = _number("beta_fixed", get("beta_fixed") or repr(d["beta_fixed"]), b_lo, b_hi)
     schedule = get("schedule") or d["schedule"]
     if schedule not in base.schedules:
-        raise DcgameError(f"schedule: no schedule {schedule[:40]!r}; expected one of {', '.join(base.schedules)}")
+        raise DcgameError(
+            f"schedule: no schedule {schedule[:40]!r}; expected one of {', '.join(base.schedules)}"
+        )
     periodic = isinstance(base.schedules[schedule][0], PeriodicSchedule)
     H_text = get("H")
     if H_text is not None and not periodic:
@@ -327,14 +335,18 @@ def parse_params(
         H = int(base.schedules[schedule][0].period)
     s_lo, s_hi = LIMITS["seeds"]
     seeds = _integer("seeds", get("seeds") or str(d["seeds"]), s_lo, s_hi)
-    seed_start = _integer("seed_start", get("seed_start") or str(d["seed_start"]), 0, LIMITS["seed_start_max"])
+    seed_start = _integer(
+        "seed_start", get("seed_start") or str(d["seed_start"]), 0, LIMITS["seed_start_max"]
+    )
     r_text = get("r_s")
     if r_text is None:
         r_s = tuple(float(r) for r in d["r_s"])
     else:
         parts = [p for p in r_text.replace(";", ",").split(",") if p.strip()]
         if not parts or len(parts) > LIMITS["r_s_values"]:
-            raise DcgameError(f"r_s: expected 1 to {LIMITS['r_s_values']} comma-separated values, got {len(parts)}")
+            raise DcgameError(
+                f"r_s: expected 1 to {LIMITS['r_s_values']} comma-separated values, got {len(parts)}"
+            )
         r_lo, r_hi = LIMITS["r_s"]
         r_s = tuple(_number("r_s", p.strip(), r_lo, r_hi) for p in parts)
         if len(set(r_s)) != len(r_s):
@@ -546,8 +558,8 @@ def trajectory(base: ExplorerBase, params: ViewParams, seed: int, r_s: float) ->
 def _plant_table(model: SwitchedLinearModel) -> dict[str, Any]:
     """The ``[plant]`` section of ``model``, every matrix written out (floats round-trip)."""
     d = model.to_dict()
-    modes = [{"name": name, "A": d["A"][i], "B": d["B"][i], "C": d["C"][i], "Q": d["Q"][i],
-              "likelihood_cov": d["likelihood_cov"][i]} for i, name in enumerate(d["mode_names"])]  # fmt: skip
+    keys = ("A", "B", "C", "Q", "likelihood_cov")
+    modes = [{"name": name, **{k: d[k][i] for k in keys}} for i, name in enumerate(d["mode_names"])]
     return {"W": d["W"], "V": d["V"], "x0": d["x0"], "modes": modes}
 
 
@@ -629,4 +641,11 @@ def compute_view(
                       len(runs.runs))  # fmt: skip
 
 
-__all__ += ["ViewResult", "compute_view"]
+def warm_up(base: ExplorerBase) -> None:
+    """Compile the engine's kernels (once per installation) on a one-seed view of ``base``."""
+    params = parse_params({"seeds": "1"}, base)
+    run_sweep(view_sweep(base, params))
+    trajectory(base, params, params.seed_start, params.r_s[-1])
+
+
+__all__ += ["ViewResult", "compute_view", "warm_up"]

@@ -1,0 +1,410 @@
+"""The explorer's local web server: the standard library's ThreadingHTTPServer, no network at run time.
+
+Routes (all answers JSON unless noted; errors are one line of ``text/plain``):
+
+- ``GET /`` the page, ``GET /static/NAME`` its script, style and the vendored uPlot;
+- ``GET /api/info`` the base: schedules offered, defaults, limits;
+- ``GET /api/summary?beta=…&H=…&seeds=…&seed_start=…`` computes a view at once and returns
+  the summary rows the page draws (the columns of ``part2_summary.csv``);
+- ``POST /api/jobs?session=S&…`` starts a view job for browser session S (one per tab) and
+  cancels S's previous job; ``GET /api/jobs/ID?session=S`` polls it (state, progress, result);
+- ``POST /api/cancel?session=S`` cancels S's job (the page sends it when the tab closes);
+- ``GET /api/trajectory?…&seed=…&traj_r_s=…`` one seed's traces;
+- ``GET /api/health``.
+
+A job whose session stopped polling for :data:`ORPHAN_SECONDS` is abandoned as if cancelled,
+so a tab closed without a goodbye never keeps a core busy. Bad parameters get HTTP 400 naming
+the parameter; absurd sizes are refused before anything is queued.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import sys
+import threading
+import time
+import traceback
+from dataclasses import dataclass, field
+from http import HTTPStatus
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from importlib import resources
+from typing import Any
+from urllib.parse import parse_qs, urlsplit
+
+from ..errors import DcgameError
+from .compute import (
+    Cancelled,
+    ExplorerBase,
+    RunCache,
+    ViewParams,
+    compute_view,
+    parse_params,
+    trajectory,
+    warm_up,
+)
+
+__all__ = ["ExplorerServer", "JobManager", "Job", "ORPHAN_SECONDS", "MAX_SESSIONS", "MAX_RUNNING"]
+
+ORPHAN_SECONDS = 5.0  # a job nobody polled for this long is abandoned
+MAX_SESSIONS = 32  # live sessions (tabs) with a job; more are refused with 503
+MAX_RUNNING = 2  # jobs computing at once (the engine threads over trajectories inside each)
+STATIC_FILES = {
+    "index.html": "text/html; charset=utf-8",
+    "app.js": "text/javascript; charset=utf-8",
+    "app.css": "text/css; charset=utf-8",
+    "vendor/uPlot.iife.min.js": "text/javascript; charset=utf-8",
+    "vendor/uPlot.min.css": "text/css; charset=utf-8",
+    "vendor/uPlot.LICENSE": "text/plain; charset=utf-8",
+}
+
+
+class HttpError(Exception):
+    """An HTTP error with a one-line message."""
+
+    def __init__(self, status: int, message: str) -> None:
+        super().__init__(message)
+        self.status = status
+
+
+@dataclass
+class Job:
+    """One view computation for one browser session."""
+
+    id: str
+    session: str
+    params: ViewParams
+    state: str = "queued"  # queued, running, done, error, cancelled
+    progress: float = 0.0
+    result: dict[str, Any] | None = None
+    error: str | None = None
+    started: float = field(default_factory=time.monotonic)
+    last_seen: float = field(default_factory=time.monotonic)
+    elapsed_s: float | None = None
+    cancel: threading.Event = field(default_factory=threading.Event)
+
+    def should_stop(self) -> bool:
+        """True once cancelled, superseded, or orphaned (no poll for ORPHAN_SECONDS)."""
+        if not self.cancel.is_set() and time.monotonic() - self.last_seen > ORPHAN_SECONDS:
+            self.cancel.set()
+        return self.cancel.is_set()
+
+    def to_json(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"job": self.id, "state": self.state, "progress": self.progress}
+        if self.result is not None:
+            out["result"] = self.result
+        if self.error is not None:
+            out["error"] = self.error
+        if self.elapsed_s is not None:
+            out["elapsed_s"] = self.elapsed_s
+        return out
+
+
+class JobManager:
+    """One job per session; a new job supersedes (cancels) the session's previous one.
+
+    Parameters
+    ----------
+    base : ExplorerBase
+    cache : RunCache
+    max_running : int
+        Jobs that compute at once; the others wait (and may be cancelled while waiting).
+    """
+
+    def __init__(self, base: ExplorerBase, cache: RunCache, max_running: int = MAX_RUNNING) -> None:
+        self.base = base
+        self.cache = cache
+        self._jobs: dict[str, Job] = {}  # by id, finished ones kept until superseded
+        self._by_session: dict[str, Job] = {}
+        self._lock = threading.Lock()
+        self._slots = threading.Semaphore(max_running)
+        self._ids = itertools.count(1)
+        self.completed = 0
+        self.cancelled = 0
+
+    def submit(self, session: str, params: ViewParams) -> Job:
+        """Start a job for ``session``; cancel its previous one."""
+        with self._lock:
+            old = self._by_session.get(session)
+            if old is None and len(self._by_session) >= MAX_SESSIONS:
+                self._forget_idle()
+                if len(self._by_session) >= MAX_SESSIONS:
+                    raise HttpError(503, f"session: too many open sessions ({MAX_SESSIONS}); close a tab")
+            if old is not None:
+                old.cancel.set()
+                self._jobs.pop(old.id, None)
+            job = Job(id=f"{next(self._ids)}", session=session, params=params)
+            self._jobs[job.id] = job
+            self._by_session[session] = job
+        threading.Thread(target=self._run, args=(job,), name=f"explore-job-{job.id}", daemon=True).start()
+        return job
+
+    def _forget_idle(self) -> None:
+        """Drop sessions whose job ended and that stopped polling (lock held)."""
+        now = time.monotonic()
+        for session, job in list(self._by_session.items()):
+            if job.state not in ("queued", "running") and now - job.last_seen > ORPHAN_SECONDS:
+                del self._by_session[session]
+                self._jobs.pop(job.id, None)
+
+    def get(self, job_id: str, session: str) -> Job:
+        """The job ``job_id`` of ``session`` (a poll: marks the job as still wanted)."""
+        with self._lock:
+            job = self._jobs.get(job_id)
+        if job is None or job.session != session:
+            raise HttpError(404, f"job: no job {job_id[:20]!r} for this session (superseded or unknown)")
+        job.last_seen = time.monotonic()
+        return job
+
+    def cancel(self, session: str) -> bool:
+        """Cancel the session's job; True if one was running or queued."""
+        with self._lock:
+            job = self._by_session.pop(session, None)
+            if job is not None:
+                self._jobs.pop(job.id, None)
+        if job is None or job.state not in ("queued", "running"):
+            return False
+        job.cancel.set()
+        return True
+
+    def running(self) -> int:
+        with self._lock:
+            return sum(j.state == "running" for j in self._jobs.values())
+
+    def _run(self, job: Job) -> None:
+        with self._slots:
+            if job.should_stop():
+                job.state = "cancelled"
+                self.cancelled += 1
+                return
+            job.state = "running"
+            started = time.perf_counter()
+
+            def progress(fraction: float) -> None:
+                job.progress = fraction
+
+            try:
+                view = compute_view(self.base, job.params, cache=self.cache, should_stop=job.should_stop,
+                                    progress=progress)  # fmt: skip
+                job.elapsed_s = time.perf_counter() - started
+                view.extra["elapsed_s"] = job.elapsed_s
+                job.result = view.to_json()
+                job.state = "done"
+                self.completed += 1
+            except Cancelled:
+                job.state = "cancelled"
+                self.cancelled += 1
+            except DcgameError as exc:
+                job.error = str(exc)
+                job.state = "error"
+            except Exception as exc:  # noqa: BLE001 - a job's crash must not take the server down
+                job.error = f"internal error: {type(exc).__name__}: {exc}".splitlines()[0]
+                job.state = "error"
+                traceback.print_exc(file=sys.stderr)
+
+
+def _json_bytes(data: Any) -> bytes:
+    return json.dumps(data, allow_nan=False, separators=(",", ":")).encode("utf-8")
+
+
+class _Handler(BaseHTTPRequestHandler):
+    server: _Server
+    protocol_version = "HTTP/1.1"
+
+    def log_message(self, format: str, *args: Any) -> None:  # noqa: A002 - the stdlib's signature
+        if self.server.verbose:
+            super().log_message(format, *args)
+
+    # ---- answers --------------------------------------------------------------------------
+
+    def _send(self, status: int, body: bytes, content_type: str) -> None:
+        self.send_response(status)
+        self.send_header("Content-Type", content_type)
+        self.send_header("Content-Length", str(len(body)))
+        self.send_header("Cache-Control", "no-store")
+        self.send_header("X-Content-Type-Options", "nosniff")
+        self.end_headers()
+        if self.command != "HEAD":
+            self.wfile.write(body)
+
+    def _json(self, data: Any, status: int = 200) -> None:
+        self._send(status, _json_bytes(data), "application/json")
+
+    def _error(self, status: int, message: str) -> None:
+        line = message.splitlines()[0] if message else HTTPStatus(status).phrase
+        self._send(status, (line + "\n").encode("utf-8"), "text/plain; charset=utf-8")
+
+    # ---- dispatch -------------------------------------------------------------------------
+
+    def do_GET(self) -> None:  # noqa: N802 - the stdlib's name
+        self._dispatch("GET")
+
+    def do_HEAD(self) -> None:  # noqa: N802
+        self._dispatch("GET")
+
+    def do_POST(self) -> None:  # noqa: N802
+        length = int(self.headers.get("Content-Length") or 0)
+        if length:
+            self.rfile.read(min(length, 1 << 16))  # parameters travel in the query; a body is ignored
+        self._dispatch("POST")
+
+    def _dispatch(self, method: str) -> None:
+        url = urlsplit(self.path)
+        query = parse_qs(url.query, keep_blank_values=True)
+        try:
+            if len(url.query) > 4096:
+                raise HttpError(414, "query: too long")
+            route = (method, url.path)
+            if route in (("GET", "/"), ("GET", "/index.html")):
+                return self._static("index.html")
+            if method == "GET" and url.path.startswith("/static/"):
+                return self._static(url.path[len("/static/") :])
+            if route == ("GET", "/favicon.ico"):
+                return self._send(204, b"", "image/x-icon")
+            if route == ("GET", "/api/health"):
+                app = self.server.app
+                return self._json({"ok": True, "running": app.jobs.running(), "completed": app.jobs.completed,
+                                   "cancelled": app.jobs.cancelled, "cached_chunks": len(app.cache)})  # fmt: skip
+            if route == ("GET", "/api/info"):
+                return self._json(self.server.app.base.describe())
+            if route == ("GET", "/api/summary"):
+                return self._summary(query)
+            if route == ("GET", "/api/trajectory"):
+                return self._trajectory(query)
+            if route == ("POST", "/api/jobs"):
+                session = self._session(query)
+                params = self._params({k: v for k, v in query.items() if k != "session"})
+                job = self.server.app.jobs.submit(session, params)
+                return self._json(job.to_json(), 202)
+            if method == "GET" and url.path.startswith("/api/jobs/"):
+                job = self.server.app.jobs.get(url.path[len("/api/jobs/") :], self._session(query))
+                return self._json(job.to_json())
+            if route == ("POST", "/api/cancel"):
+                return self._json({"cancelled": self.server.app.jobs.cancel(self._session(query))})
+            if url.path.startswith("/api/"):
+                raise HttpError(404, f"{url.path[:60]}: no such endpoint")
+            raise HttpError(404, f"{url.path[:60]}: not found")
+        except HttpError as exc:
+            self._error(exc.status, str(exc))
+        except DcgameError as exc:
+            self._error(400, str(exc))
+        except (BrokenPipeError, ConnectionResetError):
+            pass  # the browser went away; nothing to answer
+        except Exception as exc:  # noqa: BLE001 - one bad request must not stop the server
+            traceback.print_exc(file=sys.stderr)
+            self._error(500, f"internal error: {type(exc).__name__}")
+
+    # ---- routes ---------------------------------------------------------------------------
+
+    def _static(self, name: str) -> None:
+        if name not in STATIC_FILES:
+            raise HttpError(404, f"/static/{name[:60]}: not found")
+        body = resources.files("dcgame.explore").joinpath("static", *name.split("/")).read_bytes()
+        self._send(200, body, STATIC_FILES[name])
+
+    def _params(self, query: dict[str, list[str]], extra: tuple[str, ...] = ()) -> ViewParams:
+        return parse_params(query, self.server.app.base, allowed_extra=extra)
+
+    @staticmethod
+    def _session(query: dict[str, list[str]]) -> str:
+        values = query.get("session") or [""]
+        session = values[0]
+        if not session or len(session) > 64 or not all(c.isalnum() or c in "-_" for c in session):
+            raise HttpError(400, "session: expected 1 to 64 letters, digits, '-' or '_'")
+        return session
+
+    def _summary(self, query: dict[str, list[str]]) -> None:
+        params = self._params(query)
+        view = compute_view(self.server.app.base, params, cache=self.server.app.cache)
+        self._json({"columns": view.summary.columns.tolist(), **view.to_json()["summary"],
+                    "scenarios": {"reference": view.scenarios[0], "switching": view.scenarios[1]},
+                    "command": view.command})  # fmt: skip
+
+    def _trajectory(self, query: dict[str, list[str]]) -> None:
+        params = self._params(query, ("seed", "traj_r_s"))
+        seed_text = (query.get("seed") or [str(params.seed_start)])[0]
+        r_text = (query.get("traj_r_s") or [repr(params.r_s[-1])])[0]
+        try:
+            seed = int(seed_text)
+        except ValueError:
+            raise HttpError(400, f"seed: expected an integer, got {seed_text[:40]!r}") from None
+        if not 0 <= seed <= 2**63 - 1:
+            raise HttpError(400, f"seed: expected an integer from 0 to 2^63 - 1, got {seed_text[:40]}")
+        try:
+            r_s = float(r_text)
+        except ValueError:
+            raise HttpError(400, f"traj_r_s: expected a number, got {r_text[:40]!r}") from None
+        if not math.isfinite(r_s):
+            raise HttpError(400, f"traj_r_s: expected a number, got {r_text[:40]}")
+        self._json(trajectory(self.server.app.base, params, seed, r_s))
+
+
+class _Server(ThreadingHTTPServer):
+    daemon_threads = True
+    allow_reuse_address = True
+    app: ExplorerServer
+    verbose: bool = False
+
+
+class ExplorerServer:
+    """The explorer app on ``host:port`` (port 0: any free port), served from a background thread.
+
+    Parameters
+    ----------
+    base : ExplorerBase
+        The plant and settings (:func:`~dcgame.explore.compute.paper_base` or ``study_base``).
+    host : str
+        Interface to bind; loopback by default.
+    port : int
+    verbose : bool
+        Log every request to stderr.
+
+    Examples
+    --------
+    >>> server = ExplorerServer(paper_base(), port=0).start()      # doctest: +SKIP
+    >>> server.url                                                   # doctest: +SKIP
+    'http://127.0.0.1:38121/'
+    >>> server.stop()                                                # doctest: +SKIP
+    """
+
+    def __init__(self, base: ExplorerBase, host: str = "127.0.0.1", port: int = 8765, *, verbose: bool = False):
+        self.base = base
+        self.cache = RunCache()
+        self.jobs = JobManager(base, self.cache)
+        try:
+            self.httpd = _Server((host, port), _Handler)
+        except OSError as exc:
+            raise DcgameError(f"--port: cannot listen on {host}:{port} ({exc.strerror})") from None
+        self.httpd.app = self
+        self.httpd.verbose = verbose
+        self._thread: threading.Thread | None = None
+
+    @property
+    def url(self) -> str:
+        host, port = self.httpd.server_address[:2]
+        host = f"[{host}]" if ":" in str(host) else host
+        return f"http://{host}:{port}/"
+
+    def warm_up(self) -> None:
+        """Compile the engine's kernels (once per installation) with a tiny view of the base."""
+        warm_up(self.base)
+
+    def start(self) -> ExplorerServer:
+        """Serve from a daemon thread; returns self."""
+        self._thread = threading.Thread(target=self.httpd.serve_forever, name="explore-http", daemon=True)
+        self._thread.start()
+        return self
+
+    def serve_forever(self) -> None:
+        """Serve in this thread until interrupted."""
+        self.httpd.serve_forever()
+
+    def stop(self) -> None:
+        """Stop serving and close the socket; cancel every job."""
+        for session in list(self.jobs._by_session):
+            self.jobs.cancel(session)
+        self.httpd.shutdown()
+        self.httpd.server_close()
+        if self._thread is not None:
+            self._thread.join(timeout=5)

@@ -1,0 +1,314 @@
+// dcgame explore: controls -> one job per tab on the local server -> uPlot views.
+// Every number drawn comes from the server's summary (the part2_summary.csv columns) or traces.
+"use strict";
+
+(function () {
+  const $ = (sel) => document.querySelector(sel);
+  const byTestId = (id) => document.querySelector(`[data-testid="${id}"]`);
+  const session = (window.crypto && crypto.randomUUID)
+    ? crypto.randomUUID().replace(/[^A-Za-z0-9-]/g, "")
+    : "s" + Math.random().toString(36).slice(2) + Date.now().toString(36);
+  const controls = Array.from(document.querySelectorAll("[data-param]"));
+  const statusEl = byTestId("status");
+  const progressEl = byTestId("progress");
+  const plots = {};
+  let info = null;
+  let lastResult = null;
+  let jobToken = 0;
+  let trajToken = 0;
+  let debounce = null;
+
+  function setStatus(state, text) {
+    statusEl.dataset.state = state;
+    statusEl.textContent = text;
+  }
+
+  function fmt(v, digits) {
+    if (v === null || v === undefined) return "";
+    if (typeof v !== "number") return String(v);
+    return Number.isInteger(v) ? String(v) : String(Number(v.toPrecision(digits || 6)));
+  }
+
+  // ---------------------------------------------------------------- controls and the URL
+
+  function currentQuery() {
+    const q = new URLSearchParams();
+    for (const el of controls) {
+      if (el.closest(".hidden")) continue;
+      if (el.dataset.param === "H" && $("#H-row").hidden) continue;
+      q.set(el.dataset.param, el.value.trim());
+    }
+    return q;
+  }
+
+  function showOutputs() {
+    $("#beta-out").textContent = byTestId("beta").value;
+    $("#H-out").textContent = byTestId("H").value;
+    $("#seeds-out").textContent = byTestId("seeds").value;
+  }
+
+  function scheduleChanged() {
+    const name = byTestId("schedule").value;
+    const s = info.schedules.find((x) => x.name === name);
+    $("#H-row").hidden = !(s && s.H !== null);
+    if (s && s.H !== null && !byTestId("H").dataset.touched) byTestId("H").value = s.H;
+  }
+
+  function applyDefaults() {
+    const d = info.defaults;
+    const sel = byTestId("schedule");
+    for (const s of info.schedules) {
+      const opt = document.createElement("option");
+      opt.value = s.name;
+      opt.textContent = s.name + " (" + s.kind + ")";
+      sel.appendChild(opt);
+    }
+    $("#schedule-row").hidden = info.schedules.length < 2;
+    byTestId("H").max = info.horizon;
+    const url = new URLSearchParams(window.location.search);
+    for (const el of controls) {
+      const name = el.dataset.param;
+      let value = d[name];
+      if (name === "r_s") value = d.r_s.join(", ");
+      if (url.has(name)) value = url.get(name);
+      if (value === null || value === undefined) continue;
+      if (el.type === "range") {
+        // a value outside the slider's range widens it, so a shared URL shows what it asked for
+        const x = Number(value);
+        if (Number.isFinite(x) && x > Number(el.max)) el.max = x;
+        if (Number.isFinite(x) && x < Number(el.min)) el.min = x;
+      }
+      el.value = value;
+      if (url.has(name)) el.dataset.touched = "1";
+    }
+    scheduleChanged();
+    showOutputs();
+    byTestId("traj-seed").value = url.get("seed") || byTestId("seed_start").value;
+  }
+
+  // ---------------------------------------------------------------- jobs
+
+  async function startJob() {
+    const token = ++jobToken;
+    const q = currentQuery();
+    history.replaceState(null, "", "?" + q.toString());
+    setStatus("running", "computing… 0 %");
+    progressEl.value = 0;
+    let response;
+    try {
+      response = await fetch("/api/jobs?session=" + session + "&" + q.toString(), { method: "POST" });
+    } catch (err) {
+      if (token === jobToken) setStatus("error", "server unreachable");
+      return;
+    }
+    if (token !== jobToken) return;
+    if (!response.ok) {
+      setStatus("error", (await response.text()).trim());
+      return;
+    }
+    const job = await response.json();
+    poll(job.job, token);
+  }
+
+  async function poll(id, token) {
+    while (token === jobToken) {
+      let data;
+      try {
+        const r = await fetch("/api/jobs/" + id + "?session=" + session);
+        if (!r.ok) {
+          if (token === jobToken) setStatus("error", (await r.text()).trim());
+          return;
+        }
+        data = await r.json();
+      } catch (err) {
+        if (token === jobToken) setStatus("error", "server unreachable");
+        return;
+      }
+      if (token !== jobToken) return;
+      progressEl.value = data.progress;
+      if (data.state === "done") {
+        progressEl.value = 1;
+        render(data.result);
+        setStatus("done", `done: ${data.result.n_trajectories} trajectories in ${data.elapsed_s.toFixed(2)} s`);
+        return;
+      }
+      if (data.state === "error") {
+        setStatus("error", data.error);
+        return;
+      }
+      if (data.state === "cancelled") return;
+      setStatus("running", `computing… ${Math.round(100 * data.progress)} %`);
+      await new Promise((ok) => setTimeout(ok, 80));
+    }
+  }
+
+  function schedule() {
+    showOutputs();
+    clearTimeout(debounce);
+    debounce = setTimeout(startJob, 120);
+  }
+
+  // ---------------------------------------------------------------- drawing
+
+  function columns(summary) {
+    const idx = {};
+    summary.columns.forEach((c, i) => { idx[c] = i; });
+    return idx;
+  }
+
+  function seriesOf(summary, scenario, column) {
+    const idx = columns(summary);
+    return summary.rows.filter((r) => r[idx.scenario] === scenario).map((r) => r[idx[column]]);
+  }
+
+  function draw(testid, opts, data) {
+    const el = byTestId(testid);
+    if (plots[testid]) plots[testid].destroy();
+    el.textContent = "";
+    opts.width = Math.max(300, el.clientWidth || 430);
+    opts.height = 260;
+    opts.legend = { live: false };
+    plots[testid] = new uPlot(opts, data, el);
+    el.dataset.values = JSON.stringify(data);
+    el.dataset.version = String((Number(el.dataset.version) || 0) + 1);
+  }
+
+  // r_s on a log axis, spanning the grid (not whole decades)
+  const logX = { x: { time: false, distr: 3, range: (u, lo, hi) => [lo / 1.2, hi * 1.2] } };
+  const line = (label, stroke, extra) => Object.assign({ label, stroke, width: 2, spanGaps: true }, extra || {});
+  const dash = (label, stroke) => line(label, stroke, { width: 1, dash: [6, 4] });
+  const dots = (label, stroke) => line(label, stroke, { width: 1, dash: [2, 3] });
+
+  function render(result) {
+    lastResult = result;
+    const s = result.summary;
+    const ref = result.scenarios.reference;
+    const sw = result.scenarios.switching;
+    const x = seriesOf(s, ref, "r_s");
+    const hundred = x.map(() => 100);
+    const get = (scen, col) => seriesOf(s, scen, col);
+    draw("cost-plot", {
+      scales: logX,
+      axes: [{ label: "r_s" }, { label: "relative cost %" }],
+      series: [{ label: "r_s" },
+        line(ref + " median", "#1f77b4"), dash("q25", "#1f77b4"), dash("q75", "#1f77b4"),
+        dots("CI low", "#1f77b4"), dots("CI high", "#1f77b4"),
+        line(sw + " median", "#d62728"), dash("q25", "#d62728"), dash("q75", "#d62728"),
+        dots("CI low", "#d62728"), dots("CI high", "#d62728"),
+        line("100 %", "#888", { width: 1 })],
+    }, [x, get(ref, "cost_median"), get(ref, "cost_q25"), get(ref, "cost_q75"),
+      get(ref, "cost_median_ci_low"), get(ref, "cost_median_ci_high"),
+      get(sw, "cost_median"), get(sw, "cost_q25"), get(sw, "cost_q75"),
+      get(sw, "cost_median_ci_low"), get(sw, "cost_median_ci_high"), hundred]);
+    draw("delay-plot", {
+      scales: logX,
+      axes: [{ label: "r_s" }, { label: "steps" }],
+      series: [{ label: "r_s" }, line(sw + " median", "#d62728"), dash("q25", "#d62728"), dash("q75", "#d62728"),
+        dots("CI low", "#555"), dots("CI high", "#555")],
+    }, [x, get(sw, "delay_median"), get(sw, "delay_q25"), get(sw, "delay_q75"),
+      get(sw, "delay_median_ci_low"), get(sw, "delay_median_ci_high")]);
+    const pct = (col) => get(sw, col).map((v) => (v === null ? null : 100 * v));
+    draw("reversal-plot", {
+      scales: Object.assign({ y: { range: [0, 100] } }, logX),
+      axes: [{ label: "r_s" }, { label: "% of seeds" }],
+      series: [{ label: "r_s" }, line(sw + " share", "#2ca02c", { points: { show: true, size: 6 } }),
+        dots("CI low", "#2ca02c"), dots("CI high", "#2ca02c")],
+    }, [x, pct("reversal_share"), pct("reversal_share_ci_low"), pct("reversal_share_ci_high")]);
+    renderTable(s);
+    byTestId("command").textContent = result.command;
+    const sel = byTestId("traj-rs");
+    const keep = sel.value;
+    sel.textContent = "";
+    for (const r of x) {
+      const opt = document.createElement("option");
+      opt.value = String(r);
+      opt.textContent = String(r);
+      sel.appendChild(opt);
+    }
+    sel.value = x.map(String).includes(keep) ? keep : String(x[x.length - 1]);
+    fetchTrajectory();
+  }
+
+  function renderTable(summary) {
+    const table = byTestId("summary-table");
+    table.textContent = "";
+    const head = table.insertRow();
+    for (const c of summary.columns) {
+      const th = document.createElement("th");
+      th.textContent = c;
+      head.appendChild(th);
+    }
+    for (const row of summary.rows) {
+      const tr = table.insertRow();
+      for (const v of row) tr.insertCell().textContent = fmt(v, 6);
+    }
+  }
+
+  async function fetchTrajectory() {
+    if (!lastResult) return;
+    const token = ++trajToken;
+    const q = new URLSearchParams(lastResult.params);
+    q.set("seed", byTestId("traj-seed").value || lastResult.params.seed_start);
+    q.set("traj_r_s", byTestId("traj-rs").value);
+    let data;
+    try {
+      const r = await fetch("/api/trajectory?" + q.toString());
+      if (token !== trajToken) return;
+      if (!r.ok) {
+        setStatus("error", (await r.text()).trim());
+        return;
+      }
+      data = await r.json();
+    } catch (err) {
+      return;
+    }
+    if (token !== trajToken) return;
+    const [ref, sw] = data.scenarios;
+    const M = Math.max(1, info.modes.length - 1);
+    $("#traj-caption").textContent =
+      `Seed ${data.seed}, r_s = ${data.r_s}: ${sw.name} (relative cost ${fmt(sw.relative_cost_pct, 4)} %, ` +
+      `delay ${fmt(sw.aggregate_delay, 4)}) and ${ref.name} (relative cost ${fmt(ref.relative_cost_pct, 4)} %)`;
+    draw("trajectory-plot", {
+      scales: { x: { time: false }, p: { range: [0, 1.05] }, n: { distr: 3 } },
+      axes: [{ label: "step k" }, { scale: "p", label: "belief / mode" },
+        { scale: "n", side: 1, label: "‖x‖, ‖K‖", grid: { show: false } }],
+      series: [{ label: "k" },
+        line("π(θ_k)", "#d62728", { scale: "p", width: 1.5 }),
+        line(M === 1 ? "θ_k" : "θ_k / " + M, "#444", { scale: "p", width: 1, paths: uPlot.paths.stepped({ align: 1 }) }),
+        line("‖x‖ " + sw.name, "#9467bd", { scale: "n", width: 1 }),
+        line("‖x‖ " + ref.name, "#1f77b4", { scale: "n", width: 1 }),
+        line("‖K‖", "#ff7f0e", { scale: "n", width: 1 })],
+    }, [data.k, sw.belief_true, sw.mode.map((m) => m / M), sw.norm_x, ref.norm_x, sw.gain_norm]);
+  }
+
+  // ---------------------------------------------------------------- wiring
+
+  async function init() {
+    try {
+      const r = await fetch("/api/info");
+      info = await r.json();
+    } catch (err) {
+      setStatus("error", "server unreachable");
+      return;
+    }
+    $("#title").textContent = info.title;
+    applyDefaults();
+    for (const el of controls) {
+      el.addEventListener(el.type === "range" ? "input" : "change", () => {
+        el.dataset.touched = "1";
+        if (el.dataset.param === "schedule") scheduleChanged();
+        schedule();
+      });
+    }
+    byTestId("traj-seed").addEventListener("change", fetchTrajectory);
+    byTestId("traj-rs").addEventListener("change", fetchTrajectory);
+    window.addEventListener("pagehide", () => navigator.sendBeacon("/api/cancel?session=" + session));
+    window.addEventListener("resize", () => {
+      for (const [id, u] of Object.entries(plots)) u.setSize({ width: byTestId(id).clientWidth, height: 260 });
+    });
+    startJob();
+  }
+
+  window.dcgameExplore = { session, current: () => lastResult };
+  init();
+})();
