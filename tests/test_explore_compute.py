@@ -1,0 +1,166 @@
+"""dcgame.explore.compute: views equal the CLI's sweep and study runs; parameters are checked."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from dcgame.cli import main
+from dcgame.errors import DcgameError
+from dcgame.explore import compute
+from dcgame.io import read_csv
+from dcgame.studies.paper import PART2_SUMMARY_COLUMNS, summarise_part2
+from dcgame.studies.sweep import run_sweep
+
+
+@pytest.fixture(scope="module")
+def base():
+    return compute.paper_base()
+
+
+def params(base, **query):
+    return compute.parse_params({k: str(v) for k, v in query.items()}, base)
+
+
+def test_view_runs_equal_one_sweep_over_the_view(base, monkeypatch):
+    # Chunks of 3 seeds, cached per scenario: the assembled table is the one-batch table.
+    monkeypatch.setattr(compute, "CHUNK_SEEDS", 3)
+    p = params(base, seeds=7, beta=6, H=150, r_s="0.25,2,16")
+    got = compute.compute_runs(base, p, cache=compute.RunCache())
+    want = run_sweep(compute.view_sweep(base, p))
+    pd.testing.assert_frame_equal(got.runs, want.runs)
+    pd.testing.assert_frame_equal(got.delays, want.delays, check_dtype=False)
+    assert list(got.runs["scenario"].unique()) == ["fixed_beta1", "H150_beta6"]
+
+
+def test_summary_is_the_part2_summary_of_the_runs(base):
+    p = params(base, seeds=6, r_s="0.25,1,8")
+    view = compute.compute_view(base, p)
+    runs = run_sweep(compute.view_sweep(base, p)).runs
+    pd.testing.assert_frame_equal(view.summary, summarise_part2(runs)[PART2_SUMMARY_COLUMNS])
+    assert list(view.summary.columns) == PART2_SUMMARY_COLUMNS
+
+
+def test_moving_beta_reuses_the_reference_and_changes_the_switching_rows(base):
+    cache = compute.RunCache()
+    first = compute.compute_view(base, params(base, seeds=5, beta=2, r_s="0.25,4"), cache=cache)
+    misses = cache.misses
+    second = compute.compute_view(base, params(base, seeds=5, beta=8, r_s="0.25,4"), cache=cache)
+    assert cache.misses == misses + 1 and cache.hits >= 1  # only the switching scenario ran
+    ref_a = first.summary[first.summary["scenario"] == "fixed_beta1"].reset_index(drop=True)
+    ref_b = second.summary[second.summary["scenario"] == "fixed_beta1"].reset_index(drop=True)
+    pd.testing.assert_frame_equal(ref_a.iloc[:, :10], ref_b.iloc[:, :10])
+    sw_a = first.summary.loc[first.summary["scenario"] == "H200_beta2", "cost_median"].to_numpy()
+    sw_b = second.summary.loc[second.summary["scenario"] == "H200_beta8", "cost_median"].to_numpy()
+    assert sw_a[0] == sw_b[0] == 100.0  # the baseline
+    assert sw_a[1] != sw_b[1]
+
+
+def test_the_command_reproduces_the_view_through_dcgame_run(base, tmp_path, capsys):
+    p = params(base, seeds=4, beta=3, H=120, r_s="0.25,2,8", threshold=0.95, floor=1e-9, seed_start=77)
+    view = compute.compute_view(base, p)
+    study = tmp_path / "view.toml"
+    study.write_text(compute.study_toml(base, p), encoding="utf-8")
+    assert main(["run", str(study), "--out", str(tmp_path / "out"), "--no-figures"]) == 0
+    capsys.readouterr()
+    cli = read_csv(tmp_path / "out" / "part2_summary.csv")
+    assert list(cli.columns) == PART2_SUMMARY_COLUMNS
+    pd.testing.assert_frame_equal(cli, view.summary, check_dtype=False)
+    assert view.command.startswith(f"cat > {compute.VIEW_FILE} <<'EOF'\n")
+    assert view.command.endswith(f"dcgame run {compute.VIEW_FILE} --out {compute.VIEW_OUT} --no-figures\n")
+
+
+def test_a_study_file_base_offers_its_runnable_schedules(tmp_path, capsys):
+    sbase = compute.study_base("examples/motor.toml")
+    # The Markov schedule is redrawn per seed (not a shared sweep schedule): not offered.
+    assert list(sbase.schedules) == ["H200"]
+    assert sbase.reference[0] == "fixed" and sbase.baseline_r_s == 0.01
+    p = compute.parse_params({"seeds": "2", "beta": "4", "H": "300", "r_s": "0.01,1"}, sbase)
+    view = compute.compute_view(sbase, p)
+    assert view.scenarios == ("fixed_beta1", "H200_H300_beta4")
+    study = tmp_path / "view.toml"
+    study.write_text(compute.study_toml(sbase, p), encoding="utf-8")
+    assert main(["run", str(study), "--out", str(tmp_path / "out"), "--no-figures"]) == 0
+    capsys.readouterr()
+    cli = read_csv(tmp_path / "out" / "part2_summary.csv")[PART2_SUMMARY_COLUMNS]
+    # dcgame run's summary leaves out the reversal at r_s = 0.25 (the paper's baseline), not at the
+    # study's baseline (0.01 here): a reported CLI bug, so the baseline rows' reversal columns differ.
+    reversal = [c for c in PART2_SUMMARY_COLUMNS if c.startswith("reversal")]
+    pd.testing.assert_frame_equal(cli.drop(columns=reversal), view.summary.drop(columns=reversal),
+                                  check_dtype=False)  # fmt: skip
+    off_baseline = cli["r_s"] != sbase.baseline_r_s
+    pd.testing.assert_frame_equal(cli.loc[off_baseline, reversal], view.summary.loc[off_baseline, reversal],
+                                  check_dtype=False)  # fmt: skip
+    assert view.summary.loc[~off_baseline, "reversal_share"].isna().all()
+
+
+def test_trajectory_matches_the_runs_table_and_the_schedule(base):
+    p = params(base, seeds=3, beta=4, H=100, r_s="0.25,4")
+    runs = run_sweep(compute.view_sweep(base, p)).runs
+    tr = compute.trajectory(base, p, 1019, 4.0)
+    for scenario in tr["scenarios"]:
+        row = runs[(runs["seed"] == 1019) & (runs["r_s"] == 4.0) & (runs["scenario"] == scenario["name"])]
+        np.testing.assert_allclose(scenario["J_total"], row["J_total"].iloc[0], rtol=1e-12)
+        np.testing.assert_allclose(
+            scenario["relative_cost_pct"], row["relative_cost_pct"].iloc[0], rtol=1e-12
+        )
+        belief = np.array(scenario["belief_true"])
+        assert np.all((belief >= 0) & (belief <= 1))
+        assert np.sum(np.array(scenario["norm_x"]) ** 2) == pytest.approx(scenario["J_total"], rel=1e-12)
+    k = np.arange(base.horizon)
+    assert tr["scenarios"][1]["mode"] == ((k // 100) % 2).tolist()
+    assert tr["scenarios"][0]["mode"] == [0] * base.horizon
+    with pytest.raises(DcgameError, match=r"^traj_r_s: 3 is not in the r_s grid$"):
+        compute.trajectory(base, p, 1019, 3.0)
+
+
+def test_a_superseded_computation_stops_at_the_next_chunk(base, monkeypatch):
+    monkeypatch.setattr(compute, "CHUNK_SEEDS", 2)
+    calls = []
+
+    def stop() -> bool:
+        calls.append(1)
+        return len(calls) > 2
+
+    cache = compute.RunCache()
+    with pytest.raises(compute.Cancelled):
+        compute.compute_runs(base, params(base, seeds=8, r_s="0.25,1"), cache=cache, should_stop=stop)
+    assert 1 <= len(cache) < 8  # it stopped before the 8 (scenario, chunk) pieces were all run
+
+
+@pytest.mark.parametrize(
+    ("query", "message"),
+    [
+        ({"seeds": "1000000000"}, "seeds: expected an integer from 1 to 2000, got 1000000000"),
+        ({"seeds": "ten"}, "seeds: expected an integer, got 'ten'"),
+        ({"beta": "-1"}, "beta: expected a number in [0.01, 100], got -1"),
+        ({"beta": "nan"}, "beta: expected a number in [0.01, 100], got nan"),
+        ({"H": "0"}, "H: expected an integer from 1 to 600, got 0"),
+        ({"r_s": ",".join(str(0.25 * (i + 1)) for i in range(21))},
+         "r_s: expected 1 to 20 comma-separated values, got 21"),
+        ({"r_s": "1,2"}, "r_s: must contain the baseline r_s = 0.25"),
+        ({"r_s": "0.25,1,1"}, "r_s: values must be distinct"),
+        ({"threshold": "1"}, "threshold: expected a number in (0, 1), got 1"),
+        ({"floor": "0.5"}, "floor: expected a number in [0, 0.01], got 0.5"),
+        ({"schedule": "markov"}, "schedule: no schedule 'markov'; expected one of periodic"),
+        ({"bta": "2"}, "bta: unknown parameter; expected one of beta, beta_fixed, H, schedule, seeds, "
+                       "seed_start, r_s, threshold, floor"),
+        ({"beta": ["1", "2"]}, "beta: given 2 times, expected once"),
+        ({"seed_start": "-3"}, "seed_start: expected an integer from 0 to 4611686018427387904, got -3"),
+    ],
+)  # fmt: skip
+def test_bad_parameters_are_refused_with_one_line_naming_them(base, query, message):
+    with pytest.raises(DcgameError) as info:
+        compute.parse_params(query, base)
+    assert str(info.value) == message
+
+
+def test_defaults_are_the_papers_part2_setting(base):
+    p = compute.parse_params({}, base)
+    assert (p.beta, p.beta_fixed, p.H, p.seeds, p.seed_start) == (4.0, 1.0, 200, 200, 1018)
+    assert p.r_s == (0.25, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0) and (p.threshold, p.floor) == (0.99, 1e-12)
+    assert compute.parse_params(p.query(), base) == p  # the page's URL round-trips
+    assert replace(p, beta=6.0).query()["beta"] == "6"
