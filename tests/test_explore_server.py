@@ -1,0 +1,160 @@
+"""dcgame.explore.server over real HTTP on loopback: endpoints, 400s, jobs per session, cancellation."""
+
+from __future__ import annotations
+
+import json
+import time
+import urllib.error
+import urllib.request
+
+import pytest
+
+from dcgame.explore import compute, server
+from dcgame.studies.paper import PART2_SUMMARY_COLUMNS
+
+
+@pytest.fixture(scope="module")
+def app():
+    s = server.ExplorerServer(compute.paper_base(), port=0).start()
+    yield s
+    s.stop()
+
+
+def request(app, path, method="GET"):
+    """(status, content type, body) of one request; HTTP errors are answers too."""
+    req = urllib.request.Request(
+        app.url.rstrip("/") + path, method=method, data=b"" if method == "POST" else None
+    )
+    try:
+        with urllib.request.urlopen(req, timeout=120) as r:
+            return r.status, r.headers["Content-Type"], r.read().decode("utf-8")
+    except urllib.error.HTTPError as exc:
+        return exc.code, exc.headers["Content-Type"], exc.read().decode("utf-8")
+
+
+def get_json(app, path, method="GET"):
+    status, kind, body = request(app, path, method)
+    assert status in (200, 202), body
+    assert kind == "application/json"
+    return json.loads(body)
+
+
+def wait_job(app, job, session, timeout=120.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        data = get_json(app, f"/api/jobs/{job}?session={session}")
+        if data["state"] in ("done", "error", "cancelled"):
+            return data
+        time.sleep(0.05)
+    raise AssertionError(f"job {job} did not finish")
+
+
+def expected_rows(app, **query):
+    p = compute.parse_params({k: str(v) for k, v in query.items()}, app.base)
+    return compute.summary_json(compute.compute_view(app.base, p).summary)["rows"]
+
+
+def test_summary_endpoint_returns_the_part2_summary_rows(app):
+    data = get_json(app, "/api/summary?beta=6&H=250&seeds=5&seed_start=1018&r_s=0.25,1,4")
+    assert data["columns"] == PART2_SUMMARY_COLUMNS
+    assert data["rows"] == expected_rows(app, beta=6, H=250, seeds=5, seed_start=1018, r_s="0.25,1,4")
+    assert [r[0] for r in data["rows"]] == ["fixed_beta1"] * 3 + ["H250_beta6"] * 3
+    assert data["command"].startswith("cat > explorer_view.toml")
+
+
+@pytest.mark.parametrize(
+    ("query", "message"),
+    [
+        ("seeds=1000000000", "seeds: expected an integer from 1 to 2000, got 1000000000"),
+        ("beta=abc", "beta: expected a number, got 'abc'"),
+        ("H=-5", "H: expected an integer from 1 to 600, got -5"),
+        ("r_s=" + ",".join(str(i + 1) for i in range(30)), "r_s: expected 1 to 20 comma-separated values, got 30"),
+        ("sedes=20", "sedes: unknown parameter; expected one of beta, beta_fixed, H, schedule, seeds, "
+                     "seed_start, r_s, threshold, floor"),
+    ],
+)  # fmt: skip
+def test_bad_queries_get_400_with_one_line_naming_the_parameter(app, query, message):
+    status, kind, body = request(app, f"/api/summary?{query}")
+    assert (status, kind, body) == (400, "text/plain; charset=utf-8", message + "\n")
+    # refused, not queued: a job request with the same query is refused alike
+    status, _, body = request(app, f"/api/jobs?session=s1&{query}", "POST")
+    assert (status, body) == (400, message + "\n")
+    assert get_json(app, "/api/health")["running"] == 0
+
+
+def test_session_and_routes_are_checked(app):
+    assert request(app, "/api/jobs?seeds=2", "POST")[:3:2] == (400, "session: expected 1 to 64 letters, "
+                                                                     "digits, '-' or '_'\n")  # fmt: skip
+    assert request(app, "/api/jobs/999?session=nobody")[0] == 404
+    assert request(app, "/api/nothing")[0] == 404
+    assert request(app, "/static/../server.py")[0] == 404
+
+
+def test_page_and_vendored_files_are_served_offline(app):
+    status, kind, page = request(app, "/")
+    assert status == 200 and kind.startswith("text/html")
+    for testid in ("beta", "H", "seeds", "cost-plot", "delay-plot", "reversal-plot", "trajectory-plot",
+                   "status", "command"):  # fmt: skip
+        assert f'data-testid="{testid}"' in page
+    assert "http://" not in page and "https://" not in page  # nothing from the network
+    status, _, licence = request(app, "/static/vendor/uPlot.LICENSE")
+    assert status == 200 and "MIT License" in licence
+    status, kind, script = request(app, "/static/vendor/uPlot.iife.min.js")
+    assert status == 200 and kind.startswith("text/javascript") and "uPlot" in script
+
+
+def test_two_sessions_get_their_own_results(app):
+    a = get_json(app, "/api/jobs?session=tabA&beta=2&seeds=4&r_s=0.25,2", "POST")
+    b = get_json(app, "/api/jobs?session=tabB&beta=7&seeds=4&r_s=0.25,2", "POST")
+    ra, rb = wait_job(app, a["job"], "tabA"), wait_job(app, b["job"], "tabB")
+    assert ra["state"] == rb["state"] == "done"
+    assert ra["result"]["summary"]["rows"] == expected_rows(app, beta=2, seeds=4, r_s="0.25,2")
+    assert rb["result"]["summary"]["rows"] == expected_rows(app, beta=7, seeds=4, r_s="0.25,2")
+    assert ra["result"]["scenarios"]["switching"] == "H200_beta2"
+    # a session cannot read another's job
+    assert request(app, f"/api/jobs/{a['job']}?session=tabB")[0] == 404
+
+
+def test_a_new_job_supersedes_the_sessions_previous_one(app):
+    first = get_json(app, "/api/jobs?session=tabC&beta=3&seeds=2000&seed_start=5000", "POST")
+    second = get_json(app, "/api/jobs?session=tabC&beta=5&seeds=3&r_s=0.25,1", "POST")
+    assert request(app, f"/api/jobs/{first['job']}?session=tabC")[0] == 404
+    done = wait_job(app, second["job"], "tabC")
+    assert done["state"] == "done"
+    assert done["result"]["summary"]["rows"] == expected_rows(app, beta=5, seeds=3, r_s="0.25,1")
+    deadline = time.monotonic() + 60
+    while app.jobs.running() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert app.jobs.running() == 0  # the superseded 2000-seed job stopped, it did not run on
+
+
+def test_a_job_nobody_polls_is_abandoned_and_the_server_stays_healthy(app, monkeypatch):
+    monkeypatch.setattr(server, "ORPHAN_SECONDS", 0.5)
+    cancelled = app.jobs.cancelled
+    get_json(app, "/api/jobs?session=closedtab&seeds=2000&seed_start=9000&beta=2.5", "POST")
+    deadline = time.monotonic() + 60
+    while app.jobs.cancelled == cancelled and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert app.jobs.cancelled == cancelled + 1
+    health = get_json(app, "/api/health")
+    assert health["ok"] and health["running"] == 0
+    assert get_json(app, "/api/summary?seeds=2&r_s=0.25,1")["columns"] == PART2_SUMMARY_COLUMNS
+
+
+def test_cancel_endpoint_stops_the_sessions_job(app):
+    cancelled = app.jobs.cancelled
+    get_json(app, "/api/jobs?session=tabD&seeds=2000&seed_start=20000&beta=3.5", "POST")
+    assert get_json(app, "/api/cancel?session=tabD", "POST") == {"cancelled": True}
+    deadline = time.monotonic() + 60
+    while app.jobs.cancelled == cancelled and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert app.jobs.cancelled == cancelled + 1
+    assert get_json(app, "/api/cancel?session=tabD", "POST") == {"cancelled": False}
+
+
+def test_trajectory_endpoint(app):
+    data = get_json(app, "/api/trajectory?beta=4&seeds=2&r_s=0.25,4&seed=1019&traj_r_s=4")
+    assert [s["name"] for s in data["scenarios"]] == ["fixed_beta1", "H200_beta4"]
+    assert len(data["k"]) == len(data["scenarios"][1]["belief_true"]) == 600
+    status, _, body = request(app, "/api/trajectory?seeds=2&r_s=0.25,4&seed=x")
+    assert (status, body) == (400, "seed: expected an integer, got 'x'\n")
