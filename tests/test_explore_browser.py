@@ -1,0 +1,226 @@
+"""The explorer page in a real headless browser: Debian's chromium driven by Selenium.
+
+Skipped only where no chromium (or its driver) is installed AND ``CI=true`` is not set; under CI
+the tests run (``.ci/run`` installs chromium and chromium-driver), and a missing browser fails.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+from dcgame.explore import compute, server
+from dcgame.io import read_csv
+
+IN_CI = os.environ.get("CI") == "true"
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+CHROMEDRIVER = shutil.which("chromedriver")
+
+pytestmark = [
+    pytest.mark.browser,
+    pytest.mark.skipif(
+        not (CHROMIUM and CHROMEDRIVER) and not IN_CI,
+        reason="no chromium/chromedriver here (apt-get install chromium chromium-driver); CI runs these",
+    ),
+]
+
+if not IN_CI:
+    pytest.importorskip("selenium")
+
+SMALL = "seeds=20&r_s=0.25,1,4,16"
+
+
+@pytest.fixture(scope="module")
+def app():
+    s = server.ExplorerServer(compute.paper_base(), port=0).start()
+    s.warm_up()
+    yield s
+    s.stop()
+
+
+@pytest.fixture(scope="module")
+def driver():
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    assert CHROMIUM and CHROMEDRIVER, "CI=true but chromium or chromedriver is missing"
+    options = webdriver.ChromeOptions()
+    options.binary_location = CHROMIUM
+    for arg in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
+                "--window-size=1400,1100", "--no-first-run", "--disable-background-networking"):  # fmt: skip
+        options.add_argument(arg)
+    options.set_capability("goog:loggingPrefs", {"browser": "ALL"})
+    d = webdriver.Chrome(service=Service(CHROMEDRIVER), options=options)
+    d.set_page_load_timeout(60)
+    yield d
+    d.quit()
+
+
+def by_testid(driver, name):
+    from selenium.webdriver.common.by import By
+
+    return driver.find_element(By.CSS_SELECTOR, f'[data-testid="{name}"]')
+
+
+def wait_for(predicate, timeout=120.0, what="condition"):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def wait_done(driver, timeout=120.0):
+    def state():
+        s = by_testid(driver, "status").get_attribute("data-state")
+        return s if s in ("done", "error") else None
+
+    state = wait_for(state, timeout, "the status to say done")
+    assert state == "done", by_testid(driver, "status").text
+    return by_testid(driver, "status").text
+
+
+def plot_values(driver, name):
+    return json.loads(by_testid(driver, name).get_attribute("data-values"))
+
+
+def expected_summary(app, query: str):
+    pairs = dict(p.split("=", 1) for p in query.split("&"))
+    p = compute.parse_params(pairs, app.base)
+    return compute.compute_view(app.base, p).summary
+
+
+def medians(summary, scenario):
+    return summary.loc[summary["scenario"] == scenario, "cost_median"].tolist()
+
+
+def test_page_loads_with_no_console_errors(app, driver):
+    driver.get(app.url + "?" + SMALL)
+    wait_done(driver)
+    wait_for(lambda: by_testid(driver, "trajectory-plot").get_attribute("data-values"), what="the trajectory")
+    errors = [e for e in driver.get_log("browser") if e["level"] in ("SEVERE", "ERROR")]
+    assert errors == []
+    for name in ("cost-plot", "delay-plot", "reversal-plot", "trajectory-plot"):
+        assert plot_values(driver, name)[0], name
+    for name in ("beta", "H", "seeds", "status", "command"):
+        assert by_testid(driver, name).is_displayed()
+
+
+def test_moving_beta_changes_the_cost_plot(app, driver):
+    from selenium.webdriver.common.keys import Keys
+
+    driver.get(app.url + "?beta=4&" + SMALL)
+    wait_done(driver)
+    before = plot_values(driver, "cost-plot")
+    version = by_testid(driver, "cost-plot").get_attribute("data-version")
+    slider = by_testid(driver, "beta")
+    slider.send_keys(Keys.ARROW_RIGHT, Keys.ARROW_RIGHT)  # β 4 → 4.5, as a user's keyboard does
+    wait_for(lambda: by_testid(driver, "cost-plot").get_attribute("data-version") != version, what="a redraw")
+    wait_done(driver)
+    after = plot_values(driver, "cost-plot")
+    assert after[0] == before[0]  # the same r_s grid
+    assert after[1] == before[1]  # the fixed-mode reference (β_fixed = 1) is unchanged
+    assert after[6] != before[6]  # the switching medians moved
+    want = expected_summary(app, "beta=4.5&" + SMALL)
+    assert after[6] == medians(want, "H200_beta4.5")
+    assert "beta=4.5" in driver.current_url
+
+
+def test_the_command_text_reproduces_the_page_on_the_cli(app, driver, tmp_path):
+    driver.get(app.url + "?beta=6&H=150&seed_start=2024&threshold=0.98&" + SMALL)
+    wait_done(driver)
+    command = by_testid(driver, "command").text
+    assert command.strip().endswith("dcgame run explorer_view.toml --out explorer_view --no-figures")
+    env = dict(os.environ)
+    env["PATH"] = str(Path(sys.executable).parent) + os.pathsep + env.get("PATH", "")
+    out = subprocess.run(["bash", "-e", "-c", command], cwd=tmp_path, env=env, capture_output=True, text=True,
+                         timeout=600)  # fmt: skip
+    assert out.returncode == 0, out.stderr[-2000:]
+    cli = read_csv(tmp_path / "explorer_view" / "part2_summary.csv")
+    shown = plot_values(driver, "cost-plot")
+    assert shown[0] == cli.loc[cli["scenario"] == "fixed_beta1", "r_s"].tolist()
+    assert shown[1] == medians(cli, "fixed_beta1")
+    assert shown[6] == medians(cli, "H150_beta6")
+    sw = cli[cli["scenario"] == "H150_beta6"]
+    assert shown[7] == sw["cost_q25"].tolist() and shown[10] == sw["cost_median_ci_high"].tolist()
+    delays = plot_values(driver, "delay-plot")
+    assert delays[1] == sw["delay_median"].tolist()
+    share = plot_values(driver, "reversal-plot")[1]
+    assert share[1:] == pytest.approx((100 * sw["reversal_share"]).tolist()[1:], rel=1e-15)
+
+
+def test_a_bad_query_gets_400_and_the_page_names_the_parameter(app, driver):
+    try:
+        urllib.request.urlopen(app.url + "api/summary?seeds=1000000000", timeout=30)
+        raise AssertionError("expected HTTP 400")
+    except urllib.error.HTTPError as exc:
+        assert exc.code == 400
+        assert exc.read().decode() == "seeds: expected an integer from 1 to 2000, got 1000000000\n"
+    driver.get(app.url + "?r_s=1,2,4")
+    status = wait_for(
+        lambda: (
+            by_testid(driver, "status").get_attribute("data-state") == "error" and by_testid(driver, "status")
+        ),
+        what="an error status",
+    )
+    assert status.text == "r_s: must contain the baseline r_s = 0.25"
+
+
+def test_two_tabs_at_once_each_get_their_own_results(app, driver):
+    first = driver.current_window_handle
+    queries = {first: "beta=2&seed_start=3000&" + SMALL}
+    driver.get(app.url + "?" + queries[first])
+    driver.switch_to.new_window("tab")
+    second = driver.current_window_handle
+    queries[second] = "beta=7&H=100&seed_start=4000&" + SMALL
+    driver.get(app.url + "?" + queries[second])  # while the first tab may still compute
+    try:
+        names = {first: "H200_beta2", second: "H100_beta7"}
+        for handle in (second, first):
+            driver.switch_to.window(handle)
+            wait_done(driver)
+            want = expected_summary(app, queries[handle])
+            values = plot_values(driver, "cost-plot")
+            assert values[6] == medians(want, names[handle])
+            assert values[1] == medians(want, "fixed_beta1")
+    finally:
+        driver.switch_to.window(second)
+        driver.close()
+        driver.switch_to.window(first)
+
+
+def test_closing_a_tab_mid_computation_leaves_the_server_healthy(app, driver):
+    from selenium.webdriver.common.keys import Keys
+
+    first = driver.current_window_handle
+    cancelled = app.jobs.cancelled
+    driver.switch_to.new_window("tab")
+    driver.get(app.url + "?seeds=2000&seed_start=70000&beta=3.25")
+    wait_for(
+        lambda: by_testid(driver, "status").get_attribute("data-state") == "running", what="a running job"
+    )
+    wait_for(lambda: app.jobs.running() > 0, what="the job to start")
+    driver.close()
+    driver.switch_to.window(first)
+    wait_for(lambda: app.jobs.cancelled > cancelled, timeout=60, what="the closed tab's job to be cancelled")
+    wait_for(lambda: app.jobs.running() == 0, timeout=60, what="no job running")
+    with urllib.request.urlopen(app.url + "api/health", timeout=30) as r:
+        assert json.loads(r.read())["ok"] is True
+    # the other tab still works
+    driver.get(app.url + "?" + SMALL)
+    wait_done(driver)
+    version = by_testid(driver, "cost-plot").get_attribute("data-version")
+    by_testid(driver, "beta").send_keys(Keys.ARROW_LEFT)
+    wait_for(lambda: by_testid(driver, "cost-plot").get_attribute("data-version") != version, what="a redraw")
+    wait_done(driver)
