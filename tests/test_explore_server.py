@@ -158,3 +158,20 @@ def test_trajectory_endpoint(app):
     assert len(data["k"]) == len(data["scenarios"][1]["belief_true"]) == 600
     status, _, body = request(app, "/api/trajectory?seeds=2&r_s=0.25,4&seed=x")
     assert (status, body) == (400, "seed: expected an integer, got 'x'\n")
+
+
+def test_idle_prefetch_caches_the_views_one_slider_step_away(app):
+    before = app.jobs.prefetched
+    job = get_json(app, "/api/jobs?session=tabE&beta=2.5&H=230&seeds=3&r_s=0.25,2", "POST")
+    assert wait_job(app, job["job"], "tabE")["state"] == "done"
+    deadline = time.monotonic() + 120
+    while app.jobs.prefetched < before + 4 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert app.jobs.prefetched == before + 4  # beta 2.75 and 2.25, H 240 and 220
+    misses = app.cache.misses
+    for query in ("beta=2.75&H=230", "beta=2.25&H=230", "beta=2.5&H=240", "beta=2.5&H=220"):
+        p = compute.parse_params(
+            dict(q.split("=") for q in f"{query}&seeds=3&r_s=0.25,2".split("&")), app.base
+        )
+        compute.compute_runs(app.base, p, cache=app.cache)
+    assert app.cache.misses == misses  # every chunk of the four neighbours was already there

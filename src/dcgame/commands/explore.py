@@ -32,7 +32,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``dcgame explore``."""
     parser = subparsers.add_parser(
         "explore",
-        help="serve a live explorer in the browser: move beta, H, seeds, r_s and watch the Monte Carlo redraw",
+        help="serve a live explorer in the browser: move beta, H, seeds, r_s; the Monte Carlo redraws",
         description=(
             "Serve a local web page that recomputes the paired Monte Carlo (fixed mode against a "
             "switching schedule) through the engine whenever a control moves, and shows the command "
@@ -41,11 +41,15 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     )
     parser.add_argument("--study", default=None, metavar="FILE",
                         help="explore the plant, detector and schedules of this study file")  # fmt: skip
-    parser.add_argument("--host", default="127.0.0.1", help="interface to bind (default: 127.0.0.1, loopback)")
+    parser.add_argument(
+        "--host", default="127.0.0.1", help="interface to bind (default: 127.0.0.1, loopback)"
+    )
     parser.add_argument("--port", type=_port, default=8765, help="port (default: 8765; 0: any free port)")
     parser.add_argument("--open", action="store_true", help="open the page in the default web browser")
     parser.add_argument("--no-warmup", action="store_true",
                         help="do not compile the engine before the first request")  # fmt: skip
+    parser.add_argument("--no-prefetch", action="store_true",
+                        help="do not compute the views one slider step away while idle")  # fmt: skip
     parser.add_argument("--verbose", action="store_true", help="log every request on stderr")
     return parser
 
@@ -67,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
     if not args.host.strip():
         raise DcgameError("--host: expected an interface address such as 127.0.0.1")
     base = study_base(args.study) if args.study else paper_base()
-    server = ExplorerServer(base, args.host, args.port, verbose=args.verbose)
+    server = ExplorerServer(base, args.host, args.port, verbose=args.verbose, prefetch=not args.no_prefetch)
     if not _is_loopback(args.host):
         print(f"dcgame explore: warning: listening on {args.host}, not loopback: anyone who can reach "
               "this machine can use the page", file=sys.stderr)  # fmt: skip

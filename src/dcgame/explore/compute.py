@@ -480,20 +480,28 @@ def compute_runs(
             raise Cancelled
 
     chunks = [sweep.seeds[i : i + CHUNK_SEEDS] for i in range(0, len(sweep.seeds), CHUNK_SEEDS)]
-    work = [(scenario, chunk) for chunk in chunks for scenario in sweep.scenarios]
     parts: list[SweepResult] = []
-    for done, (scenario, chunk) in enumerate(work):
-        key = _chunk_key(sweep, scenario, chunk)
-        part = cache.get(key) if cache is not None else None
-        if part is None:
+    for done, chunk in enumerate(chunks):
+        keys = {s.name: _chunk_key(sweep, s, chunk) for s in sweep.scenarios}
+        found = {name: cache.get(key) if cache is not None else None for name, key in keys.items()}
+        missing = tuple(s for s in sweep.scenarios if found[s.name] is None)
+        if missing:
             if stop():
                 raise Cancelled
-            part = run_sweep(replace(sweep, scenarios=(scenario,), seeds=chunk), progress=engine_progress)
-            if cache is not None:
-                cache.put(key, part)
-        parts.append(part)
+            # The missing scenarios of a chunk share one engine batch; each is cached on its own
+            # (rows of a scenario depend on nothing else in the batch).
+            result = run_sweep(replace(sweep, scenarios=missing, seeds=chunk), progress=engine_progress)
+            for scenario in missing:
+                part = SweepResult(
+                    runs=result.runs[result.runs["scenario"] == scenario.name].reset_index(drop=True),
+                    delays=result.delays[result.delays["scenario"] == scenario.name].reset_index(drop=True),
+                )
+                found[scenario.name] = part
+                if cache is not None:
+                    cache.put(keys[scenario.name], part)
+        parts.extend(found[s.name] for s in sweep.scenarios)
         if progress is not None:
-            progress((done + 1) / len(work))
+            progress((done + 1) / len(chunks))
     return assemble(parts, sweep)
 
 

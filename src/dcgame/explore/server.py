@@ -26,7 +26,7 @@ import sys
 import threading
 import time
 import traceback
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from http import HTTPStatus
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from importlib import resources
@@ -35,10 +35,12 @@ from urllib.parse import parse_qs, urlsplit
 
 from ..errors import DcgameError
 from .compute import (
+    LIMITS,
     Cancelled,
     ExplorerBase,
     RunCache,
     ViewParams,
+    compute_runs,
     compute_view,
     parse_params,
     trajectory,
@@ -110,11 +112,20 @@ class JobManager:
     cache : RunCache
     max_running : int
         Jobs that compute at once; the others wait (and may be cancelled while waiting).
+    prefetch : bool
+        After a job, while no job is waiting or running, compute the views one slider step away
+        (β ± 0.25, H ± 10) into the cache, so that the next step only summarises. Stopped at the
+        next chunk as soon as any job arrives; it never delays the job it follows.
     """
 
-    def __init__(self, base: ExplorerBase, cache: RunCache, max_running: int = MAX_RUNNING) -> None:
+    def __init__(
+        self, base: ExplorerBase, cache: RunCache, max_running: int = MAX_RUNNING, *, prefetch: bool = True
+    ) -> None:
         self.base = base
         self.cache = cache
+        self.prefetch = prefetch
+        self.prefetched = 0  # neighbouring views computed ahead
+        self.prefetching = 0  # prefetches in progress
         self._jobs: dict[str, Job] = {}  # by id, finished ones kept until superseded
         self._by_session: dict[str, Job] = {}
         self._lock = threading.Lock()
@@ -163,16 +174,50 @@ class JobManager:
             job = self._by_session.pop(session, None)
             if job is not None:
                 self._jobs.pop(job.id, None)
-        if job is None or job.state not in ("queued", "running"):
+        if job is None:
             return False
-        job.cancel.set()
-        return True
+        live = job.state in ("queued", "running")
+        job.cancel.set()  # also stops the job's prefetch
+        return live
 
     def running(self) -> int:
         with self._lock:
             return sum(j.state == "running" for j in self._jobs.values())
 
+    def _busy(self) -> bool:
+        with self._lock:
+            return any(j.state in ("queued", "running") for j in self._jobs.values())
+
+    def _neighbours(self, params: ViewParams) -> list[ViewParams]:
+        """The views one slider step away (the page's steps: β by 0.25, H by 10)."""
+        lo, hi = LIMITS["beta"]
+        out = [replace(params, beta=b) for b in (params.beta + 0.25, params.beta - 0.25) if lo <= b <= hi]
+        if params.H is not None:
+            out += [
+                replace(params, H=h) for h in (params.H + 10, params.H - 10) if 1 <= h <= self.base.horizon
+            ]
+        return out
+
+    def _prefetch(self, job: Job) -> None:
+        def stop() -> bool:
+            return job.cancel.is_set() or self._busy()
+
+        with self._lock:
+            self.prefetching += 1
+        try:
+            for params in self._neighbours(job.params):
+                compute_runs(self.base, params, cache=self.cache, should_stop=stop)
+                self.prefetched += 1
+        except Cancelled:
+            pass
+        except Exception:  # noqa: BLE001 - a guess ahead that fails is simply not cached
+            pass
+        finally:
+            with self._lock:
+                self.prefetching -= 1
+
     def _run(self, job: Job) -> None:
+        finished = False
         with self._slots:
             if job.should_stop():
                 job.state = "cancelled"
@@ -192,6 +237,7 @@ class JobManager:
                 job.result = view.to_json()
                 job.state = "done"
                 self.completed += 1
+                finished = True
             except Cancelled:
                 job.state = "cancelled"
                 self.cancelled += 1
@@ -202,6 +248,8 @@ class JobManager:
                 job.error = f"internal error: {type(exc).__name__}: {exc}".splitlines()[0]
                 job.state = "error"
                 traceback.print_exc(file=sys.stderr)
+        if finished and self.prefetch:
+            self._prefetch(job)
 
 
 def _json_bytes(data: Any) -> bytes:
@@ -265,7 +313,8 @@ class _Handler(BaseHTTPRequestHandler):
             if route == ("GET", "/api/health"):
                 app = self.server.app
                 return self._json({"ok": True, "running": app.jobs.running(), "completed": app.jobs.completed,
-                                   "cancelled": app.jobs.cancelled, "cached_chunks": len(app.cache)})  # fmt: skip
+                                   "cancelled": app.jobs.cancelled, "prefetched": app.jobs.prefetched,
+                                   "cached_chunks": len(app.cache)})  # fmt: skip
             if route == ("GET", "/api/info"):
                 return self._json(self.server.app.base.describe())
             if route == ("GET", "/api/summary"):
@@ -359,6 +408,8 @@ class ExplorerServer:
     port : int
     verbose : bool
         Log every request to stderr.
+    prefetch : bool
+        Compute the views one slider step away while idle (see :class:`JobManager`).
 
     Examples
     --------
@@ -368,10 +419,18 @@ class ExplorerServer:
     >>> server.stop()                                                # doctest: +SKIP
     """
 
-    def __init__(self, base: ExplorerBase, host: str = "127.0.0.1", port: int = 8765, *, verbose: bool = False):
+    def __init__(
+        self,
+        base: ExplorerBase,
+        host: str = "127.0.0.1",
+        port: int = 8765,
+        *,
+        verbose: bool = False,
+        prefetch: bool = True,
+    ) -> None:
         self.base = base
         self.cache = RunCache()
-        self.jobs = JobManager(base, self.cache)
+        self.jobs = JobManager(base, self.cache, prefetch=prefetch)
         try:
             self.httpd = _Server((host, port), _Handler)
         except OSError as exc:
