@@ -1,4 +1,4 @@
-"""Explorer latency: a slider change to the redrawn plot, and ``/api/summary``, at 200 seeds × 7 r_s × 2 schedules.
+"""Explorer latency: slider change to redrawn plot, and ``/api/summary``; 200 seeds × 7 r_s × 2 schedules.
 
 Everything runs in this process against an :class:`~dcgame.explore.server.ExplorerServer` on a
 free loopback port, after a warm-up that compiles (or loads) the engine's kernels:
@@ -117,9 +117,7 @@ def main() -> None:
             time.sleep(0.05)
         slider = [redraw_after(lambda: el("beta").send_keys(Keys.ARROW_RIGHT)) for _ in range(args.repeats)]
         ratio = statistics.median(slider) / statistics.median(direct)
-        print(
-            f"browser: beta slider key at once after the last redraw: {_median(slider)}  = {ratio:.2f} x direct"
-        )
+        print(f"browser: beta slider key at once after a redraw: {_median(slider)} = {ratio:.2f} x direct")
 
         def after_pause():
             # the user looks at the plot while the idle prefetch fills the cache (up to 60 s)

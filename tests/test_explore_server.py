@@ -68,7 +68,8 @@ def test_summary_endpoint_returns_the_part2_summary_rows(app):
         ("seeds=1000000000", "seeds: expected an integer from 1 to 2000, got 1000000000"),
         ("beta=abc", "beta: expected a number, got 'abc'"),
         ("H=-5", "H: expected an integer from 1 to 600, got -5"),
-        ("r_s=" + ",".join(str(i + 1) for i in range(30)), "r_s: expected 1 to 20 comma-separated values, got 30"),
+        ("r_s=" + ",".join(str(i + 1) for i in range(30)),
+         "r_s: expected 1 to 20 comma-separated values, got 30"),
         ("sedes=20", "sedes: unknown parameter; expected one of beta, beta_fixed, H, schedule, seeds, "
                      "seed_start, r_s, threshold, floor"),
     ],

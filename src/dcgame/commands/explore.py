@@ -8,7 +8,6 @@ style, the vendored uPlot) is package data, so it works offline.
 from __future__ import annotations
 
 import argparse
-import ipaddress
 import sys
 import threading
 from typing import Any
@@ -54,25 +53,16 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     return parser
 
 
-def _is_loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
-
-
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``dcgame explore``; serves until Ctrl-C."""
     from ..explore.compute import paper_base, study_base
-    from ..explore.server import ExplorerServer
+    from ..explore.server import ExplorerServer, is_loopback
 
     if not args.host.strip():
         raise DcgameError("--host: expected an interface address such as 127.0.0.1")
     base = study_base(args.study) if args.study else paper_base()
     server = ExplorerServer(base, args.host, args.port, verbose=args.verbose, prefetch=not args.no_prefetch)
-    if not _is_loopback(args.host):
+    if not is_loopback(args.host):
         print(f"dcgame explore: warning: listening on {args.host}, not loopback: anyone who can reach "
               "this machine can use the page", file=sys.stderr)  # fmt: skip
     if not args.no_warmup:

@@ -19,6 +19,7 @@ the parameter; absurd sizes are refused before anything is queued.
 
 from __future__ import annotations
 
+import ipaddress
 import itertools
 import json
 import math
@@ -47,7 +48,15 @@ from .compute import (
     warm_up,
 )
 
-__all__ = ["ExplorerServer", "JobManager", "Job", "ORPHAN_SECONDS", "MAX_SESSIONS", "MAX_RUNNING"]
+__all__ = [
+    "ExplorerServer",
+    "JobManager",
+    "Job",
+    "ORPHAN_SECONDS",
+    "MAX_SESSIONS",
+    "MAX_RUNNING",
+    "is_loopback",
+]
 
 ORPHAN_SECONDS = 5.0  # a job nobody polled for this long is abandoned
 MAX_SESSIONS = 32  # live sessions (tabs) with a job; more are refused with 503
@@ -252,6 +261,16 @@ class JobManager:
             self._prefetch(job)
 
 
+def is_loopback(host: str) -> bool:
+    """True for ``localhost`` and loopback addresses (127.0.0.0/8, ::1)."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
 def _json_bytes(data: Any) -> bytes:
     return json.dumps(data, allow_nan=False, separators=(",", ":")).encode("utf-8")
 
@@ -303,6 +322,7 @@ class _Handler(BaseHTTPRequestHandler):
         try:
             if len(url.query) > 4096:
                 raise HttpError(414, "query: too long")
+            self._check_host()
             route = (method, url.path)
             if route in (("GET", "/"), ("GET", "/index.html")):
                 return self._static("index.html")
@@ -343,6 +363,15 @@ class _Handler(BaseHTTPRequestHandler):
         except Exception as exc:  # noqa: BLE001 - one bad request must not stop the server
             traceback.print_exc(file=sys.stderr)
             self._error(500, f"internal error: {type(exc).__name__}")
+
+    def _check_host(self) -> None:
+        """On loopback, answer only requests addressed to loopback names (no DNS rebinding)."""
+        if not self.server.loopback:
+            return
+        host = (self.headers.get("Host") or "").strip().lower()
+        name = host.rsplit(":", 1)[0] if not host.startswith("[") else host.split("]")[0] + "]"
+        if name not in ("127.0.0.1", "localhost", "[::1]", self.server.server_address[0]):
+            raise HttpError(403, f"host: {host[:60]!r} is not this loopback server")
 
     # ---- routes ---------------------------------------------------------------------------
 
@@ -394,6 +423,7 @@ class _Server(ThreadingHTTPServer):
     allow_reuse_address = True
     app: ExplorerServer
     verbose: bool = False
+    loopback: bool = True
 
 
 class ExplorerServer:
@@ -437,6 +467,7 @@ class ExplorerServer:
             raise DcgameError(f"--port: cannot listen on {host}:{port} ({exc.strerror})") from None
         self.httpd.app = self
         self.httpd.verbose = verbose
+        self.httpd.loopback = is_loopback(host)
         self._thread: threading.Thread | None = None
 
     @property
