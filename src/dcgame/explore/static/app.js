@@ -17,6 +17,13 @@
   let jobToken = 0;
   let trajToken = 0;
   let debounce = null;
+  let pendingRestart = false;
+
+  function restart() {
+    if (!pendingRestart) return;
+    pendingRestart = false;
+    startJob();
+  }
 
   function setStatus(state, text) {
     statusEl.dataset.state = state;
@@ -136,7 +143,14 @@
         setStatus("error", data.error);
         return;
       }
-      if (data.state === "cancelled") return;
+      if (data.state === "cancelled") {
+        // Not superseded by this page (the token is current): the server abandoned it because a
+        // hidden tab's throttled timers stopped polling. Start it again once the tab is visible.
+        pendingRestart = true;
+        setStatus("idle", "paused while the tab was hidden");
+        if (document.visibilityState === "visible") restart();
+        return;
+      }
       setStatus("running", `computing… ${Math.round(100 * data.progress)} %`);
       await new Promise((ok) => setTimeout(ok, 80));
     }
@@ -302,6 +316,9 @@
     }
     byTestId("traj-seed").addEventListener("change", fetchTrajectory);
     byTestId("traj-rs").addEventListener("change", fetchTrajectory);
+    document.addEventListener("visibilitychange", () => {
+      if (document.visibilityState === "visible") restart();
+    });
     window.addEventListener("pagehide", () => navigator.sendBeacon("/api/cancel?session=" + session));
     window.addEventListener("resize", () => {
       for (const [id, u] of Object.entries(plots)) u.setSize({ width: byTestId(id).clientWidth, height: 260 });
