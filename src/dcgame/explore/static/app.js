@@ -281,7 +281,7 @@
     const M = Math.max(1, info.modes.length - 1);
     $("#traj-caption").textContent =
       `Seed ${data.seed}, r_s = ${data.r_s}: ${sw.name} (relative cost ${fmt(sw.relative_cost_pct, 4)} %, ` +
-      `delay ${fmt(sw.aggregate_delay, 4)}) and ${ref.name} (relative cost ${fmt(ref.relative_cost_pct, 4)} %)`;
+      `delay ${sw.aggregate_delay === null ? "— (a switch was not detected)" : fmt(sw.aggregate_delay, 4)}) and ${ref.name} (relative cost ${fmt(ref.relative_cost_pct, 4)} %)`;
     draw("trajectory-plot", {
       scales: { x: { time: false }, p: { range: [0, 1.05] }, n: { distr: 3 } },
       axes: [{ label: "step k" }, { scale: "p", label: "belief / mode" },
