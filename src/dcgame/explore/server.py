@@ -41,6 +41,7 @@ from .compute import (
     ExplorerBase,
     RunCache,
     ViewParams,
+    ViewResult,
     compute_runs,
     compute_view,
     parse_params,
@@ -193,6 +194,11 @@ class JobManager:
         with self._lock:
             return sum(j.state == "running" for j in self._jobs.values())
 
+    def compute_now(self, params: ViewParams) -> ViewResult:
+        """Compute a view in the calling thread (``/api/summary``), within the same job slots."""
+        with self._slots:
+            return compute_view(self.base, params, cache=self.cache)
+
     def _busy(self) -> bool:
         with self._lock:
             return any(j.state in ("queued", "running") for j in self._jobs.values())
@@ -278,6 +284,7 @@ def _json_bytes(data: Any) -> bytes:
 class _Handler(BaseHTTPRequestHandler):
     server: _Server
     protocol_version = "HTTP/1.1"
+    timeout = 120  # seconds an idle keep-alive connection may hold its thread
 
     def log_message(self, format: str, *args: Any) -> None:  # noqa: A002 - the stdlib's signature
         if self.server.verbose:
@@ -394,7 +401,7 @@ class _Handler(BaseHTTPRequestHandler):
 
     def _summary(self, query: dict[str, list[str]]) -> None:
         params = self._params(query)
-        view = compute_view(self.server.app.base, params, cache=self.server.app.cache)
+        view = self.server.app.jobs.compute_now(params)
         self._json({"columns": view.summary.columns.tolist(), **view.to_json()["summary"],
                     "scenarios": {"reference": view.scenarios[0], "switching": view.scenarios[1]},
                     "command": view.command})  # fmt: skip
