@@ -224,3 +224,31 @@ def test_closing_a_tab_mid_computation_leaves_the_server_healthy(app, driver):
     by_testid(driver, "beta").send_keys(Keys.ARROW_LEFT)
     wait_for(lambda: by_testid(driver, "cost-plot").get_attribute("data-version") != version, what="a redraw")
     wait_done(driver)
+
+
+def test_picking_a_trajectory_seed_and_r_s_redraws_that_seed(app, driver):
+    from selenium.webdriver.common.keys import Keys
+    from selenium.webdriver.support.ui import Select
+
+    driver.get(app.url + "?beta=6&" + SMALL)
+    wait_done(driver)
+    wait_for(lambda: by_testid(driver, "trajectory-plot").get_attribute("data-values"), what="the trajectory")
+    version = by_testid(driver, "trajectory-plot").get_attribute("data-version")
+    box = by_testid(driver, "traj-seed")
+    box.clear()
+    box.send_keys("1030", Keys.TAB)
+    wait_for(
+        lambda: by_testid(driver, "trajectory-plot").get_attribute("data-version") != version, what="a redraw"
+    )
+    version = by_testid(driver, "trajectory-plot").get_attribute("data-version")
+    Select(by_testid(driver, "traj-rs")).select_by_value("4")
+    wait_for(
+        lambda: by_testid(driver, "trajectory-plot").get_attribute("data-version") != version, what="a redraw"
+    )
+    shown = plot_values(driver, "trajectory-plot")
+    p = compute.parse_params(dict(q.split("=", 1) for q in ("beta=6&" + SMALL).split("&")), app.base)
+    want = compute.trajectory(app.base, p, 1030, 4.0)
+    ref, sw = want["scenarios"]
+    assert shown[0] == want["k"]
+    assert shown[1] == sw["belief_true"] and shown[3] == sw["norm_x"] and shown[4] == ref["norm_x"]
+    assert "Seed 1030, r_s = 4" in driver.find_element("id", "traj-caption").text
