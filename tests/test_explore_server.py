@@ -166,9 +166,9 @@ def test_idle_prefetch_caches_the_views_one_slider_step_away(app):
     job = get_json(app, "/api/jobs?session=tabE&beta=2.5&H=230&seeds=3&r_s=0.25,2", "POST")
     assert wait_job(app, job["job"], "tabE")["state"] == "done"
     deadline = time.monotonic() + 120
-    while app.jobs.prefetched < before + 4 and time.monotonic() < deadline:
+    while (app.jobs.prefetched < before + 4 or app.jobs.prefetching) and time.monotonic() < deadline:
         time.sleep(0.05)
-    assert app.jobs.prefetched == before + 4  # beta 2.75 and 2.25, H 240 and 220
+    assert app.jobs.prefetched >= before + 4  # beta 2.75 and 2.25, H 240 and 220 (and earlier tests')
     misses = app.cache.misses
     for query in ("beta=2.75&H=230", "beta=2.25&H=230", "beta=2.5&H=240", "beta=2.5&H=220"):
         p = compute.parse_params(
