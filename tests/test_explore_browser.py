@@ -210,10 +210,13 @@ def test_closing_a_tab_mid_computation_leaves_the_server_healthy(app, driver):
     wait_for(
         lambda: by_testid(driver, "status").get_attribute("data-state") == "running", what="a running job"
     )
-    wait_for(lambda: app.jobs.running() > 0, what="the job to start")
+    session = driver.execute_script("return window.dcgameExplore.session")
+    job = wait_for(lambda: app.jobs._by_session.get(session), what="the tab's job")
+    wait_for(lambda: job.state == "running", what="the job to start")
     driver.close()
     driver.switch_to.window(first)
-    wait_for(lambda: app.jobs.cancelled > cancelled, timeout=60, what="the closed tab's job to be cancelled")
+    wait_for(lambda: job.state == "cancelled", timeout=60, what="the closed tab's job to be cancelled")
+    assert job.result is None and app.jobs.cancelled > cancelled
     wait_for(lambda: app.jobs.running() == 0, timeout=60, what="no job running")
     with urllib.request.urlopen(app.url + "api/health", timeout=30) as r:
         assert json.loads(r.read())["ok"] is True

@@ -131,25 +131,25 @@ def test_a_new_job_supersedes_the_sessions_previous_one(app):
 
 def test_a_job_nobody_polls_is_abandoned_and_the_server_stays_healthy(app, monkeypatch):
     monkeypatch.setattr(server, "ORPHAN_SECONDS", 0.5)
-    cancelled = app.jobs.cancelled
-    get_json(app, "/api/jobs?session=closedtab&seeds=2000&seed_start=9000&beta=2.5", "POST")
+    data = get_json(app, "/api/jobs?session=closedtab&seeds=2000&seed_start=9000&beta=2.5", "POST")
+    job = app.jobs._jobs[data["job"]]
     deadline = time.monotonic() + 60
-    while app.jobs.cancelled == cancelled and time.monotonic() < deadline:
+    while job.state != "cancelled" and time.monotonic() < deadline:
         time.sleep(0.1)
-    assert app.jobs.cancelled == cancelled + 1
+    assert job.state == "cancelled" and job.result is None
     health = get_json(app, "/api/health")
     assert health["ok"] and health["running"] == 0
     assert get_json(app, "/api/summary?seeds=2&r_s=0.25,1")["columns"] == PART2_SUMMARY_COLUMNS
 
 
 def test_cancel_endpoint_stops_the_sessions_job(app):
-    cancelled = app.jobs.cancelled
-    get_json(app, "/api/jobs?session=tabD&seeds=2000&seed_start=20000&beta=3.5", "POST")
+    data = get_json(app, "/api/jobs?session=tabD&seeds=2000&seed_start=20000&beta=3.5", "POST")
+    job = app.jobs._jobs[data["job"]]
     assert get_json(app, "/api/cancel?session=tabD", "POST") == {"cancelled": True}
     deadline = time.monotonic() + 60
-    while app.jobs.cancelled == cancelled and time.monotonic() < deadline:
+    while job.state != "cancelled" and time.monotonic() < deadline:
         time.sleep(0.1)
-    assert app.jobs.cancelled == cancelled + 1
+    assert job.state == "cancelled" and job.result is None
     assert get_json(app, "/api/cancel?session=tabD", "POST") == {"cancelled": False}
 
 
