@@ -125,16 +125,16 @@ def test_moving_beta_changes_the_cost_plot(app, driver):
     before = plot_values(driver, "cost-plot")
     version = by_testid(driver, "cost-plot").get_attribute("data-version")
     slider = by_testid(driver, "beta")
-    slider.send_keys(Keys.ARROW_RIGHT, Keys.ARROW_RIGHT)  # β 4 → 4.5, as a user's keyboard does
+    slider.send_keys(Keys.ARROW_RIGHT)  # β 4 → 4.25, as a user's keyboard does
     wait_for(lambda: by_testid(driver, "cost-plot").get_attribute("data-version") != version, what="a redraw")
     wait_done(driver)
     after = plot_values(driver, "cost-plot")
     assert after[0] == before[0]  # the same r_s grid
     assert after[1] == before[1]  # the fixed-mode reference (β_fixed = 1) is unchanged
     assert after[6] != before[6]  # the switching medians moved
-    want = expected_summary(app, "beta=4.5&" + SMALL)
-    assert after[6] == medians(want, "H200_beta4.5")
-    assert "beta=4.5" in driver.current_url
+    want = expected_summary(app, "beta=4.25&" + SMALL)
+    assert after[6] == medians(want, "H200_beta4.25")
+    assert "beta=4.25" in driver.current_url
 
 
 def test_the_command_text_reproduces_the_page_on_the_cli(app, driver, tmp_path):
@@ -236,22 +236,16 @@ def test_picking_a_trajectory_seed_and_r_s_redraws_that_seed(app, driver):
     driver.get(app.url + "?beta=6&" + SMALL)
     wait_done(driver)
     wait_for(lambda: by_testid(driver, "trajectory-plot").get_attribute("data-values"), what="the trajectory")
-    version = by_testid(driver, "trajectory-plot").get_attribute("data-version")
+    caption = driver.find_element("id", "traj-caption")
     box = by_testid(driver, "traj-seed")
-    box.clear()
+    box.clear()  # (clearing may itself redraw the first seed: wait for the caption, not a redraw)
     box.send_keys("1030", Keys.TAB)
-    wait_for(
-        lambda: by_testid(driver, "trajectory-plot").get_attribute("data-version") != version, what="a redraw"
-    )
-    version = by_testid(driver, "trajectory-plot").get_attribute("data-version")
+    wait_for(lambda: "Seed 1030, r_s = 16:" in caption.text, what="seed 1030 drawn")
     Select(by_testid(driver, "traj-rs")).select_by_value("4")
-    wait_for(
-        lambda: by_testid(driver, "trajectory-plot").get_attribute("data-version") != version, what="a redraw"
-    )
+    wait_for(lambda: "Seed 1030, r_s = 4:" in caption.text, what="seed 1030 at r_s = 4 drawn")
     shown = plot_values(driver, "trajectory-plot")
     p = compute.parse_params(dict(q.split("=", 1) for q in ("beta=6&" + SMALL).split("&")), app.base)
     want = compute.trajectory(app.base, p, 1030, 4.0)
     ref, sw = want["scenarios"]
     assert shown[0] == want["k"]
     assert shown[1] == sw["belief_true"] and shown[3] == sw["norm_x"] and shown[4] == ref["norm_x"]
-    assert "Seed 1030, r_s = 4" in driver.find_element("id", "traj-caption").text
