@@ -40,9 +40,8 @@ def _measure(executor: str, n_seeds: int, chunk_size: int) -> dict[str, float]:
     import resource
     import tracemalloc
 
-    from dcgame.studies.campaign import run_campaign
-    from dcgame.studies.paper import part2_sweep
-    from dcgame.studies.sweep import run_sweep
+    from dcgame.experiment.presets import part2_sweep
+    from dcgame.experiment.runner import run_campaign, run_sweep
 
     sweep = part2_sweep(n_seeds)
     run_sweep(part2_sweep(1, seed_start=1))  # load the compiled kernel before the clock

@@ -1,4 +1,4 @@
-"""Campaigns (dcgame.studies.campaign): invariance to chunking/workers/Dask, resume after a kill, refusals."""
+"""The one runner (dcgame.experiment.runner): invariance to chunking/workers/Dask, resume, refusals."""
 
 from __future__ import annotations
 
@@ -18,8 +18,8 @@ import pytest
 
 from dcgame import paper_model
 from dcgame.errors import DcgameError
-from dcgame.schedules import FixedSchedule, PeriodicSchedule
-from dcgame.studies.campaign import (
+from dcgame.experiment import Scenario, Sweep, SweepResult, run_sweep
+from dcgame.experiment.runner import (
     CAMPAIGN_FILE,
     CHUNK_DIR,
     LOCK_FILE,
@@ -27,7 +27,7 @@ from dcgame.studies.campaign import (
     plan_chunks,
     run_campaign,
 )
-from dcgame.studies.sweep import Scenario, Sweep, SweepResult, run_sweep
+from dcgame.schedules import FixedSchedule, PeriodicSchedule
 
 TESTS_DIR = Path(__file__).resolve().parent
 SEEDS = tuple(range(1018, 1024))
@@ -127,14 +127,14 @@ def test_dask_worker_with_several_threads_runs_chunks_safely(tmp_path: Path, ref
 _KILLED_CAMPAIGN = """
 import sys, time
 sys.path.insert(0, {tests!r})
-import dcgame.studies.campaign as campaign
+import dcgame.experiment.runner as campaign
 from test_campaign import tiny_sweep
 
 real_run_sweep = campaign.run_sweep
 
-def slow_run_sweep(sweep):  # a slow chunk, so that the kill lands inside one
+def slow_run_sweep(sweep, progress=None):  # a slow chunk, so that the kill lands inside one
     time.sleep(0.3)
-    return real_run_sweep(sweep)
+    return real_run_sweep(sweep, progress=progress)
 
 campaign.run_sweep = slow_run_sweep
 campaign.run_campaign(tiny_sweep(), {out!r}, chunk_size=1, progress=False)
@@ -169,7 +169,7 @@ def test_resume_after_a_kill_in_the_middle_of_a_chunk(
     resumed = run_campaign(tiny_sweep(), out, chunk_size=1, progress=seen.append)
     _assert_same(resumed, reference)
     assert resumed.chunks_reused == len(finished)
-    per_seed = 2 * 3
+    per_seed = 2 * 3 * 60  # trajectory-steps: scenarios x r_s x horizon
     assert seen[0] == len(finished) * per_seed and sum(seen) == len(SEEDS) * per_seed
     assert _chunk_files(out) == sorted(f"{c.name}.{k}.parquet" for c in plan_chunks(SEEDS, 1)
                                        for k in ("runs", "delays"))  # fmt: skip
@@ -282,17 +282,19 @@ def test_assembly_detects_a_lost_or_doubly_counted_seed(reference: SweepResult) 
 
 
 def test_reproduce_resumes_part2_after_a_crash_and_matches_a_clean_run(tmp_path: Path, monkeypatch) -> None:
-    import dcgame.studies.campaign as campaign
+    import dcgame.experiment.runner as campaign
     from dcgame.cli import main
 
     real_run_sweep = campaign.run_sweep
     calls = {"n": 0}
 
-    def crashing_run_sweep(sweep: Sweep) -> SweepResult:
+    def crashing_run_sweep(sweep: Sweep, progress=None) -> SweepResult:
+        if len(sweep.scenarios) != 5:  # Part I, or a one-trajectory compilation warm-up
+            return real_run_sweep(sweep, progress=progress)
         calls["n"] += 1
         if calls["n"] == 3:  # the third Part II chunk: the "machine" goes down
             raise KeyboardInterrupt
-        return real_run_sweep(sweep)
+        return real_run_sweep(sweep, progress=progress)
 
     out = tmp_path / "resumed"
     args = ["reproduce", "--out", str(out), "--mc", "6", "--chunk-size", "2", "--no-figures"]
@@ -336,9 +338,92 @@ def test_a_campaign_that_finished_no_chunk_may_be_replaced(tmp_path: Path) -> No
 
 
 def test_reproduce_checks_the_scheduler_before_any_work(tmp_path: Path) -> None:
-    from dcgame.commands.reproduce import _check_scheduler
+    from dcgame.experiment.runner import check_scheduler
 
     with pytest.raises(
         DcgameError, match=r"--scheduler: cannot reach a Dask scheduler at 'tcp://127.0.0.1:1'"
     ):
-        _check_scheduler("tcp://127.0.0.1:1", timeout_s=1.0)
+        check_scheduler("tcp://127.0.0.1:1", timeout_s=1.0)
+
+
+# --------------------------------------------------------------------------- dcgame run
+
+_RUN_SEEDS = 10
+
+
+def _run_study_file(tmp_path: Path, horizon: int = 2500) -> Path:
+    """The paper plant, a fixed and a periodic scenario, three r_s, ten seeds: ten chunks of one seed."""
+    from dcgame.experiment.presets import paper_study_data
+    from dcgame.experiment.toml import dumps_toml
+
+    data = paper_study_data()
+    data.update(horizon=horizon, outputs={"columns": "extended", "figures": False})
+    data["controller"] = {"r_s": [0.25, 1.0, 4.0], "baseline_r_s": 0.25}
+    data["schedules"] = [{"name": "fixed", "kind": "fixed", "mode": "nominal"},
+                         {"name": "H50", "kind": "periodic", "H": 50}]  # fmt: skip
+    data["scenarios"] = [{"schedule": "fixed", "beta": 1}, {"schedule": "H50", "beta": 4}]
+    data["parts"] = [
+        {"name": "mc", "seeds": {"start": 1018, "count": _RUN_SEEDS}, "tables": ["runs", "summary", "delays"]}
+    ]
+    path = tmp_path / "study.toml"
+    path.write_text(dumps_toml(data))
+    return path
+
+
+def _tables(folder: Path) -> dict[str, bytes]:
+    return {name: (folder / name).read_bytes() for name in ("mc_runs.csv", "mc_summary.csv", "mc_delays.csv")}
+
+
+def test_run_with_workers_killed_half_way_resumes_to_identical_tables(tmp_path: Path, capsys) -> None:
+    from dcgame.cli import main
+
+    study = _run_study_file(tmp_path)
+    out = tmp_path / "killed"
+    args = ["run", str(study), "--out", str(out), "--workers", "2", "--chunk-size", "1", "--no-figures"]
+    proc = subprocess.Popen([sys.executable, "-m", "dcgame", *args], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE)  # fmt: skip
+    chunk_dir = out / "mc_campaign" / CHUNK_DIR
+    try:
+        deadline = time.monotonic() + 120
+        while not list(chunk_dir.glob("*.runs.parquet")):
+            assert proc.poll() is None, proc.stderr.read().decode() if proc.stderr else ""
+            assert time.monotonic() < deadline, "no chunk written within 120 s"
+            time.sleep(0.01)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == -signal.SIGKILL
+    finished = list(chunk_dir.glob("*.runs.parquet"))
+    assert 1 <= len(finished) < _RUN_SEEDS
+    assert not (out / "manifest.json").exists()
+
+    assert main(args) == 0
+    captured = capsys.readouterr()
+    reused = json.loads((out / "manifest.json").read_text())["chunks_reused"]
+    assert reused >= len(finished)
+    assert f"resumed: reused {reused} finished chunks" in captured.out
+    assert f"reused {reused} of {_RUN_SEEDS} chunks" in captured.err
+    assert not (out / "mc_campaign").exists()  # removed once the run is complete
+    clean = tmp_path / "clean"
+    assert main(["run", str(study), "--out", str(clean), "--no-figures"]) == 0
+    assert _tables(out) == _tables(clean)
+
+
+def test_run_on_a_dask_local_cluster_gives_identical_tables(tmp_path: Path) -> None:
+    distributed = pytest.importorskip("distributed")
+    from dcgame.cli import main
+
+    study = _run_study_file(tmp_path, horizon=200)
+    inline = tmp_path / "inline"
+    assert main(["run", str(study), "--out", str(inline), "--no-figures"]) == 0
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0", silence_logs=logging.ERROR
+    ) as cluster:
+        out = tmp_path / "dask"
+        args = ["run", str(study), "--out", str(out), "--chunk-size", "3", "--no-figures",
+                "--scheduler", cluster.scheduler_address]  # fmt: skip
+        assert main(args) == 0
+    assert _tables(out) == _tables(inline)

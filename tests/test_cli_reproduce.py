@@ -13,13 +13,13 @@ import pandas as pd
 import pytest
 
 from dcgame.cli import main
-from dcgame.commands.reproduce import reproduce, run_in_chunks
+from dcgame.commands.reproduce import reproduce
 from dcgame.errors import DcgameError
+from dcgame.experiment.presets import part1_scenarios, part1_sweep, part2_scenarios, part2_sweep
+from dcgame.experiment.runner import run_sweep
 from dcgame.io import atomic_open, prepare_output_dir, read_csv, write_csv, write_json
 from dcgame.model import paper_model
 from dcgame.schedules import switch_times
-from dcgame.studies.paper import part1_scenarios, part1_sweep, part2_scenarios, part2_sweep
-from dcgame.studies.sweep import run_sweep
 
 TABLE_COLUMNS = {
     "part1_costs.csv": "scenario,schedule,H,beta,r_s,J_total,relative_cost_pct,aggregate_delay,E_pi,E_K",
@@ -135,17 +135,20 @@ def test_manifest_holds_the_full_configuration(reproduced):
     _, out = reproduced
     manifest = json.loads((out / "manifest.json").read_text())
     model = paper_model()
-    np.testing.assert_array_equal(manifest["model"]["A"], model.A)
-    np.testing.assert_array_equal(manifest["model"]["likelihood_cov"], model.likelihood_cov)
-    assert manifest["part1"]["seeds"] == [1]
-    assert manifest["part2"]["seeds"] == [1018, 1019]
-    assert manifest["part2"]["r_s"] == R_S and manifest["part2"]["baseline_r_s"] == 0.25
-    assert manifest["part2"]["horizon"] == 600
-    assert manifest["part2"]["detector"] == {
+    resolved = manifest["resolved"]
+    np.testing.assert_array_equal(resolved["model"]["A"], model.A)
+    np.testing.assert_array_equal(resolved["model"]["likelihood_cov"], model.likelihood_cov)
+    parts = {p["name"]: p for p in resolved["parts"]}
+    assert parts["part1"]["seeds"] == [1]
+    assert parts["part2"]["seeds"] == [1018, 1019]
+    assert parts["part2"]["scenarios"] == PART2_NAMES
+    assert resolved["r_s"] == R_S and resolved["baseline_r_s"] == 0.25
+    assert resolved["horizon"] == 600
+    assert resolved["detector"] == {
         "floor": 1e-12, "threshold": 0.99, "initial_weight": 0.6, "transition": None,
     }  # fmt: skip
-    assert [s["name"] for s in manifest["part1"]["scenarios"]] == PART1_NAMES
-    assert manifest["part1"]["scenarios"][1]["schedule"] == {"kind": "periodic", "H": 200, "cycle": [0, 1]}
+    assert [s["name"] for s in resolved["scenarios"]] == PART1_NAMES
+    assert resolved["scenarios"][1]["schedule"] == {"kind": "periodic", "H": 200, "cycle": [0, 1]}
     assert manifest["versions"]["numpy"] == np.__version__
     assert manifest["versions"]["pandas"] == pd.__version__
     assert manifest["command"] == ["dcgame", "reproduce", "--out", str(out), "--mc", "2",
@@ -166,11 +169,13 @@ def test_stdout_summary_names_the_folder_and_the_reversal(tmp_path, capsys):
 
 
 def test_chunked_part2_equals_one_batch():
+    from dcgame.experiment.runner import run_campaign
+
     sweep = part2_sweep(3, seed_start=2000)
     whole = run_sweep(sweep)
     done = []
-    chunked = run_in_chunks(sweep, done.append, chunk_seeds=2)
-    assert done == [2 * 35, 35]
+    chunked = run_campaign(sweep, None, chunk_size=2, progress=done.append, announce=None)
+    assert sum(done) == 3 * 35 * 600  # trajectory-steps
     pd.testing.assert_frame_equal(chunked.runs, whole.runs, check_exact=True)
     pd.testing.assert_frame_equal(chunked.delays, whole.delays, check_exact=True)
 
@@ -273,18 +278,22 @@ def test_unwritable_folder(tmp_path, capsys):
         locked.chmod(stat.S_IRWXU)
 
 
-def test_failed_run_leaves_no_manifest(tmp_path):
+def test_failed_run_leaves_no_manifest(tmp_path, monkeypatch):
+    import dcgame.experiment.runner as runner
+
     out = tmp_path / "res"
     out.mkdir()
     write_json({"old": True}, out / "manifest.json")
 
-    def broken_runner(sweep, progress):
+    def broken_run_sweep(sweep, progress=None):
         raise RuntimeError("worker lost")
 
+    monkeypatch.setattr(runner, "run_sweep", broken_run_sweep)
     with pytest.raises(RuntimeError, match="worker lost"):
-        reproduce(out, n_seeds=1, figures=False, part2_runner=broken_runner, progress=False)
+        reproduce(out, n_seeds=1, figures=False, progress=False)
     assert not (out / "manifest.json").exists()
-    assert [p.name for p in out.iterdir()] == []
+    assert not [p for p in out.rglob("*") if p.is_file() and p.suffix in (".csv", ".json", ".png")
+                and p.parent == out]  # fmt: skip
 
 
 def test_atomic_writes_leave_old_file_and_no_temporary_on_error(tmp_path):

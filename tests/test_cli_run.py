@@ -13,8 +13,8 @@ import pytest
 
 from dcgame.cli import main
 from dcgame.commands.init import template_text
-from dcgame.study import Study
-from dcgame.studyfile import dumps_toml, load_study_file
+from dcgame.experiment.api import Study
+from dcgame.experiment.toml import dumps_toml, load_study_file
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 TABLES = ["part1_costs.csv", "part1_delays.csv", "part2_runs.csv", "part2_summary.csv"]

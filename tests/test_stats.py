@@ -1,4 +1,4 @@
-"""Bootstrap and Wilson intervals (dcgame.stats) against exact distributions and published values."""
+"""Bootstrap and Wilson intervals (dcgame.experiment.stats) against exact distributions, published values."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 from scipy import stats as sps
 
 from dcgame.errors import DcgameError
-from dcgame.stats import (
+from dcgame.experiment.stats import (
     CI_COLUMNS,
     bootstrap_medians,
     median_ci,
@@ -18,7 +18,7 @@ from dcgame.stats import (
     summarise_part2_ci,
     wilson_interval,
 )
-from dcgame.studies.paper import summarise_part2
+from dcgame.experiment.tables import summarise_part2
 
 
 def _dkw(n_draws: int, alpha: float = 1e-6) -> float:

@@ -11,16 +11,13 @@ import pandas as pd
 import pytest
 
 from dcgame.engine import simulate
+from dcgame.experiment.api import Study, summarise_runs
+from dcgame.experiment.presets import part1_sweep, part2_sweep
+from dcgame.experiment.runner import _batch as engine_batch
+from dcgame.experiment.runner import run_sweep
+from dcgame.experiment.tables import part1_tables, part2_tables
+from dcgame.experiment.toml import load_study_file
 from dcgame.model import paper_model
-from dcgame.studies.paper import (
-    part1_sweep,
-    part1_tables,
-    part2_sweep,
-    part2_tables,
-    run_sweep,
-)
-from dcgame.study import Study, summarise_runs
-from dcgame.studyfile import load_study_file
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
@@ -144,7 +141,7 @@ def test_divergence_is_marked_at_its_step_and_counted() -> None:
     # The step: re-simulate the same batch with no bound and find where ||x_k|| first exceeds 1e8.
     part = study.config.parts[0]
     cfg = study.config
-    batch, labels = study._batch(list(cfg.scenarios), part.seeds)
+    batch, labels = engine_batch(cfg.sweep(part), list(cfg.scenarios))
     # With the wild scenario's detector settings, only the wild rows are compared below.
     free = simulate(
         cfg.model, batch, detector=cfg.scenarios[1].detector, traces=True, divergence_bound=np.inf

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from dcgame.errors import DcgameError
+from dcgame.experiment.toml import belief_grid, check_model, dumps_toml, load_study_file, parse_study
 from dcgame.model import paper_model
 from dcgame.schedules import MarkovSchedule
-from dcgame.studyfile import belief_grid, check_model, dumps_toml, load_study_file, parse_study
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 

@@ -13,8 +13,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from dcgame.errors import DcgameError
-from dcgame.study import Study
-from dcgame.studyfile import dumps_toml, parse_study
+from dcgame.experiment.api import Study
+from dcgame.experiment.toml import dumps_toml, parse_study
 
 SETTINGS = settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 

@@ -2,8 +2,10 @@
 
 The study is read and validated completely before anything is written: a bad file gives one
 line on stderr naming the field, exit status 2, and no output folder. Then the output folder is
-checked, the study runs (progress on stderr), and the files are written atomically:
-``<part>_<table>.csv`` (or ``.parquet``), ``figure_<part>.png``/``.pdf`` and, last,
+checked and the study runs through the one runner (progress in trajectory-steps on stderr), with
+the finished chunks of each part kept in ``DIR/<part>_campaign/`` until the run completes: an
+interrupted run resumes when started again with the same command. The files are written
+atomically: ``<part>_<table>.csv`` (or ``.parquet``), ``figure_<part>.png``/``.pdf`` and, last,
 ``manifest.json`` (removed first, so a folder holding a manifest holds a complete run).
 ``examples/paper.toml`` gives exactly the files of ``dcgame reproduce``.
 """
@@ -12,15 +14,19 @@ from __future__ import annotations
 
 import argparse
 import platform
+import shutil
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
-from ..io import package_versions, prepare_output_dir, write_csv, write_json, write_parquet
-from ..study import Study, StudyResult
+from ..errors import DcgameError
+from ..experiment.api import CAMPAIGN_SUFFIX, Study, StudyResult
+from ..experiment.runner import DEFAULT_CHUNK_SIZE, CampaignInterrupted, check_scheduler
+from ..io import package_versions, prepare_output_dir, write_json
+from .reproduce import _positive_int, resume_hint
 
-__all__ = ["add_parser", "run", "run_study", "write_outputs"]
+__all__ = ["add_parser", "run"]
 
 MANIFEST_FILE = "manifest.json"
 
@@ -33,7 +39,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         description=(
             "Run the study described by STUDY (a TOML file; start from `dcgame init`) and write its "
             "tables (<part>_<table>.csv), figures (figure_<part>.png/.pdf) and manifest.json to DIR. "
-            "The file is validated first: errors name the field and nothing is written."
+            "The file is validated first: errors name the field and nothing is written. An "
+            "interrupted run resumes when the same command is started again."
         ),
     )
     parser.add_argument("study", metavar="STUDY.toml", help="the study file")
@@ -42,61 +49,19 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     parser.add_argument("--no-figures", action="store_true", help="write tables and manifest only")
     parser.add_argument("--check", action="store_true",
                         help="validate the study file, describe it, and write nothing")  # fmt: skip
+    parser.add_argument("--workers", type=_positive_int, default=1, metavar="N",
+                        help="local worker processes (default: 1, in this process)")  # fmt: skip
+    parser.add_argument("--chunk-size", type=_positive_int, default=DEFAULT_CHUNK_SIZE, metavar="N",
+                        help=f"seeds per chunk; finished chunks survive an interruption in "
+                             f"DIR/<part>{CAMPAIGN_SUFFIX}/ and a rerun of the same command resumes "
+                             f"(default: {DEFAULT_CHUNK_SIZE})")  # fmt: skip
+    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                        help="run the chunks on an existing Dask cluster (tcp://host:8786)")  # fmt: skip
     return parser
 
 
-def _progress_bar(total: int, enabled: bool) -> Any:
-    from tqdm.auto import tqdm
-
-    return tqdm(total=total, unit="scenario", desc="dcgame run", file=sys.stderr, disable=not enabled,
-                dynamic_ncols=True, leave=False)  # fmt: skip
-
-
-def run_study(study: Study, *, progress: bool = True) -> StudyResult:
-    """Run ``study`` with a progress bar (scenario batches finished) on stderr."""
-    total = sum(len(p.scenarios) for p in study.config.parts)
-    bar = _progress_bar(total, progress)
-    try:
-        return study.run(progress=bar.update)
-    finally:
-        bar.close()
-
-
-def write_outputs(result: StudyResult, folder: Path, *, figures: bool = True) -> list[str]:
-    """Write the tables and figures of ``result`` into ``folder`` (atomically); return the file names."""
-    cfg = result.study.config
-    files = []
-    for name, frame in result.tables.items():
-        if cfg.outputs.format == "parquet":
-            write_parquet(frame, folder / f"{name}.parquet")
-            files.append(f"{name}.parquet")
-        else:
-            write_csv(frame, folder / f"{name}.csv")
-            files.append(f"{name}.csv")
-    for part in cfg.parts:
-        # The large tables in full (every column, every switch) beside the CSVs, as reproduce does.
-        if "runs" in part.tables and cfg.outputs.format != "parquet":
-            part_result = result.parts[part.name]
-            for kind, frame in (("runs", part_result.runs), ("delays", part_result.delays)):
-                write_parquet(frame.reset_index(drop=True), folder / f"{part.name}_{kind}.parquet")
-                files.append(f"{part.name}_{kind}.parquet")
-    if figures and cfg.outputs.figures:
-        from ..plotting import figure_part1, figure_part2, save_figure
-
-        for part in cfg.parts:
-            part_result = result.parts[part.name]
-            if part.figure == "costs":
-                fig = figure_part1(part_result.table("costs", "paper"), part_result.table("delays", "paper"))
-            elif part.figure == "summary":
-                fig = figure_part2(part_result.table("summary", "extended"))
-            else:
-                continue
-            files += save_figure(fig, folder, f"figure_{part.name}")
-    return files
-
-
 def _reversal_lines(result: StudyResult) -> list[str]:
-    from ..studies.paper import reversal_report
+    from ..experiment.tables import reversal_report
 
     cfg = result.study.config
     fixed = [s.name for s in cfg.scenarios if s.schedule.kind == "fixed"]
@@ -118,6 +83,18 @@ def _reversal_lines(result: StudyResult) -> list[str]:
     return lines
 
 
+def _command_line(args: argparse.Namespace) -> list[str]:
+    line = ["dcgame", "run", str(args.study), "--out", str(args.out)]
+    line += ["--workers", str(args.workers)] if args.workers != 1 else []
+    line += ["--chunk-size", str(args.chunk_size)] if args.chunk_size != DEFAULT_CHUNK_SIZE else []
+    line += ["--scheduler", args.scheduler] if args.scheduler else []
+    return line + (["--no-figures"] if args.no_figures else [])
+
+
+def _stderr(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
+
+
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``dcgame run``; raises :class:`~dcgame.errors.DcgameError` on bad input."""
     started = time.perf_counter()
@@ -126,17 +103,30 @@ def run(args: argparse.Namespace) -> int:
         print(study.describe())
         print("study file is valid")
         return 0
+    if args.scheduler is not None and args.workers != 1:
+        raise DcgameError("--workers: the Dask cluster decides the workers; do not combine with --scheduler")
+    if args.scheduler is not None and not args.scheduler.strip():
+        raise DcgameError("--scheduler: expected a Dask scheduler address such as tcp://127.0.0.1:8786")
+    if args.scheduler is not None:
+        check_scheduler(args.scheduler)  # before any work or any file
     folder = prepare_output_dir(args.out)
     (folder / MANIFEST_FILE).unlink(missing_ok=True)
-    result = run_study(study)
-    files = write_outputs(result, folder, figures=not args.no_figures)
+    command = _command_line(args)
+    try:
+        result = study.run(folder, chunk_size=args.chunk_size, workers=args.workers, scheduler=args.scheduler,
+                           progress=True, announce=_stderr)  # fmt: skip
+    except CampaignInterrupted as exc:
+        _stderr(resume_hint(command, folder, exc))
+        raise
+    files = result.to_files(folder, figures=not args.no_figures)
     elapsed = time.perf_counter() - started
     manifest = {
-        "command": ["dcgame", "run", str(args.study), "--out", str(args.out)]
-        + (["--no-figures"] if args.no_figures else []),
+        "command": command,
         "study_file": str(Path(args.study).resolve()),
         "study": study.config.source,
         "resolved": study.to_manifest(),
+        "chunk_size": args.chunk_size,
+        "chunks_reused": result.chunks_reused,
         "n_diverged": result.n_diverged,
         "files": files,
         "versions": package_versions(),
@@ -147,7 +137,11 @@ def run(args: argparse.Namespace) -> int:
     if study.config.outputs.manifest:
         write_json(manifest, folder / MANIFEST_FILE)
         files.append(MANIFEST_FILE)
+    for part in study.config.parts:  # complete: the chunks are in the tables now
+        shutil.rmtree(folder / f"{part.name}{CAMPAIGN_SUFFIX}", ignore_errors=True)
     print(f"wrote {len(files)} files to {folder}/ in {elapsed:.1f} s: " + ", ".join(files))
+    if result.chunks_reused:
+        print(f"resumed: reused {result.chunks_reused} finished chunks")
     if result.n_diverged:
         print(f"{result.n_diverged} trajectories diverged (see diverged_at / n_diverged in the tables)")
     print("\n".join(_reversal_lines(result)))

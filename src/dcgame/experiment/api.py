@@ -1,0 +1,318 @@
+"""A study of a user's own system, from a TOML file or Python, to tidy pandas tables and figures.
+
+    >>> study = Study.from_toml("examples/motor.toml")          # doctest: +SKIP
+    >>> result = study.run()                                     # doctest: +SKIP
+    >>> result.summary                                           # doctest: +SKIP
+    >>> result.plot()                                            # doctest: +SKIP
+    >>> result.to_files("results-motor")                         # doctest: +SKIP
+
+A :class:`Study` wraps the validated specification (:class:`~dcgame.experiment.spec.StudyConfig`);
+:meth:`Study.run` runs every part through the one runner,
+:func:`~dcgame.experiment.runner.run_campaign` — in memory, or chunked and resumable in a folder,
+inline, on worker processes or on a Dask cluster — and returns a :class:`StudyResult`.
+
+Diverged trajectories (‖x_k‖ above the bound, or non-finite) have NaN costs and delays. The
+summaries never fold them silently into a quantile: cost and delay quantiles are taken over the
+seeds with a finite value, and ``n_diverged`` counts the seeds whose run diverged.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from ..model import SwitchedLinearModel
+from .runner import (
+    DEFAULT_CHUNK_SIZE,
+    CampaignInterrupted,
+    progress_bar,
+    run_campaign,
+    warm_up,
+)
+from .spec import PartConfig, StudyConfig
+from .tables import PartResult, SweepResult, summarise_runs, table_columns
+from .toml import load_study_file, parse_study
+
+__all__ = ["Study", "StudyResult", "PartResult", "summarise_runs", "table_columns", "CAMPAIGN_SUFFIX"]
+
+CAMPAIGN_SUFFIX = "_campaign"  # OUT/<part>_campaign/ holds a part's chunks while a run is unfinished
+
+
+@dataclass
+class StudyResult:
+    """Every table of one run, as pandas frames, with its figures and files one call away.
+
+    Attributes
+    ----------
+    study : Study
+    parts : dict of str to PartResult
+        Raw tables per part.
+    tables : dict of str to DataFrame
+        The output tables, keyed ``"<part>_<kind>"`` (e.g. ``part1_costs``), with the study's
+        column set.
+    chunks_reused : int
+        Chunks found finished in the folder (a resumed run has ``chunks_reused > 0``).
+    """
+
+    study: Study
+    parts: dict[str, PartResult]
+    tables: dict[str, pd.DataFrame]
+    chunks_reused: int = 0
+
+    def __getitem__(self, name: str) -> pd.DataFrame:
+        try:
+            return self.tables[name]
+        except KeyError:
+            raise KeyError(f"no table {name!r}; tables: {', '.join(self.tables)}") from None
+
+    def __iter__(self):
+        return iter(self.tables)
+
+    def _stacked(self, frames: dict[str, pd.DataFrame]) -> pd.DataFrame:
+        return pd.concat([f.assign(part=name)[["part", *f.columns]] for name, f in frames.items()],
+                         ignore_index=True)  # fmt: skip
+
+    @property
+    def runs(self) -> pd.DataFrame:
+        """One row per (part, seed, scenario, r_s): costs, delays, errors, ``diverged_at``."""
+        return self._stacked({name: p.runs for name, p in self.parts.items()})
+
+    @property
+    def delays(self) -> pd.DataFrame:
+        """One row per (part, seed, scenario, r_s, switch): switch time, direction, delay, failed."""
+        return self._stacked({name: p.delays for name, p in self.parts.items()})
+
+    @property
+    def summary(self) -> pd.DataFrame:
+        """Per (part, scenario, r_s): quartiles across seeds, bootstrap intervals, reversal shares."""
+        return self._stacked({name: p.table("summary", "extended") for name, p in self.parts.items()})
+
+    @property
+    def n_diverged(self) -> int:
+        """Diverged trajectories over all parts."""
+        return sum(p.n_diverged for p in self.parts.values())
+
+    def plot(self) -> dict[str, Any]:
+        """The figures of the parts that ask for one, ``{part name: matplotlib Figure}``.
+
+        A single-seed part (``figure = "costs"``) gets the relative cost and detection delays per
+        r_s (the paper's Fig. 2); a Monte Carlo part (``"summary"``) the medians with
+        interquartile bands and bootstrap intervals (Fig. 3).
+        """
+        from ..plotting import figure_part1, figure_part2
+
+        figures = {}
+        for part in self.study.config.parts:
+            result = self.parts[part.name]
+            if part.figure == "costs":
+                figures[part.name] = figure_part1(
+                    result.table("costs", "paper"), result.table("delays", "paper")
+                )
+            elif part.figure == "summary":
+                figures[part.name] = figure_part2(result.table("summary", "extended"))
+        return figures
+
+    def to_files(self, folder: str | os.PathLike[str], *, figures: bool = True) -> list[str]:
+        """Write the tables (CSV or Parquet), the full Parquet tables of Monte Carlo parts and the
+        figures (``figure_<part>.png``/``.pdf``) into ``folder``, atomically; return the file names.
+        """
+        from ..io import prepare_output_dir, write_csv, write_parquet
+
+        folder = prepare_output_dir(folder)
+        cfg = self.study.config
+        files = []
+        for name, frame in self.tables.items():
+            if cfg.outputs.format == "parquet":
+                write_parquet(frame, folder / f"{name}.parquet")
+                files.append(f"{name}.parquet")
+            else:
+                write_csv(frame, folder / f"{name}.csv")
+                files.append(f"{name}.csv")
+        for part in cfg.parts:
+            # The large tables in full (every column, every switch) beside the CSVs.
+            if "runs" in part.tables and cfg.outputs.format != "parquet":
+                result = self.parts[part.name]
+                for kind, frame in (("runs", result.runs), ("delays", result.delays)):
+                    write_parquet(frame.reset_index(drop=True), folder / f"{part.name}_{kind}.parquet")
+                    files.append(f"{part.name}_{kind}.parquet")
+        if figures and cfg.outputs.figures:
+            from ..plotting import save_figure
+
+            for name, fig in self.plot().items():
+                files += save_figure(fig, folder, f"figure_{name}")
+        return files
+
+
+@dataclass(frozen=True, eq=False)
+class Study:
+    """A validated study, ready to run. Build it with :meth:`from_toml`, :meth:`from_dict` or
+    :meth:`from_state_space`; run it with :meth:`run`.
+
+    Attributes
+    ----------
+    config : StudyConfig
+        Every setting, validated once (see :mod:`dcgame.experiment.toml`).
+    """
+
+    config: StudyConfig
+
+    # ---- construction ---------------------------------------------------------------------
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> Study:
+        """Read and validate a TOML study file."""
+        return cls(parse_study(load_study_file(path)))
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], *, model: SwitchedLinearModel | None = None) -> Study:
+        """Validate a study given as a dict (the TOML structure); ``model`` replaces ``[plant]``."""
+        return cls(parse_study(data, model=model))
+
+    @classmethod
+    def from_state_space(
+        cls,
+        systems: Sequence[Any],
+        data: Mapping[str, Any] | None = None,
+        *,
+        W: Any,
+        V: Any,
+        likelihood_cov: Any,
+        Q: Any,
+        x0: Any,
+        mode_names: Sequence[str] = (),
+    ) -> Study:
+        """A study whose plant is one discrete-time system per mode (python-control ``StateSpace``
+        or any object with ``.A .B .C .D .dt``); ``data`` holds the other sections of a study file.
+        """
+        model = SwitchedLinearModel.from_state_space(
+            systems, W=W, V=V, likelihood_cov=likelihood_cov, Q=Q, x0=x0, mode_names=mode_names
+        )
+        return cls.from_dict(dict(data or {}), model=model)
+
+    @property
+    def model(self) -> SwitchedLinearModel:
+        """The plant."""
+        return self.config.model
+
+    # ---- running --------------------------------------------------------------------------
+
+    def n_steps(self) -> int:
+        """Trajectory-steps of the whole study (what the progress bar counts)."""
+        cfg = self.config
+        return sum(len(p.scenarios) * len(cfg.r_s) * len(p.seeds) for p in cfg.parts) * cfg.horizon
+
+    def run_part(
+        self,
+        part: PartConfig | str,
+        *,
+        out_dir: str | os.PathLike[str] | None = None,
+        chunk_size: int = DEFAULT_CHUNK_SIZE,
+        workers: int = 1,
+        scheduler: Any = None,
+        progress: bool | Callable[[int], None] = False,
+        announce: Callable[[str], None] | None = None,
+    ) -> tuple[PartResult, int]:
+        """Run one part through :func:`~dcgame.experiment.runner.run_campaign`; return its raw
+        tables and the number of chunks reused from ``out_dir``."""
+        part = self.config.part(part) if isinstance(part, str) else part
+        outcome = run_campaign(
+            self.config.sweep(part), out_dir, chunk_size=chunk_size, workers=workers, scheduler=scheduler,
+            progress=progress, tables_prefix=None, announce=announce,
+        )  # fmt: skip
+        return PartResult(part, outcome.runs, outcome.delays), outcome.chunks_reused
+
+    def run(
+        self,
+        out_dir: str | os.PathLike[str] | None = None,
+        *,
+        chunk_size: int = DEFAULT_CHUNK_SIZE,
+        workers: int = 1,
+        scheduler: Any = None,
+        progress: bool | Callable[[int], None] = False,
+        announce: Callable[[str], None] | None = None,
+    ) -> StudyResult:
+        """Run every part; return the tables named ``<part>_<kind>`` with the study's column set.
+
+        Parameters
+        ----------
+        out_dir : path, optional
+            Keep each part's finished chunks in ``out_dir/<part>_campaign/`` so that a rerun with
+            the same arguments resumes (the caller removes them once the outputs are written).
+            ``None``: run in memory.
+        chunk_size, workers, scheduler
+            As for :func:`~dcgame.experiment.runner.run_campaign`; they never change a number.
+        progress : bool or callable
+            ``True``: one tqdm bar on stderr over all parts, counting trajectory-steps; a callable
+            is called with the trajectory-steps just finished.
+        announce : callable, optional
+            Receives one-line notices (kernel compilation, chunks reused).
+
+        Raises
+        ------
+        CampaignInterrupted
+            On Ctrl-C; the chunks finished so far stay in ``out_dir``.
+        """
+        cfg = self.config
+        # Compile every kernel the parts need before the bar starts, so the ETA excludes it.
+        for part in cfg.parts:
+            warm_up(cfg.sweep(part), announce=announce)
+        bar = None
+        if not callable(progress):
+            bar = progress_bar(self.n_steps(), enabled=bool(progress), desc="dcgame run")
+            progress = bar.update
+        parts: dict[str, PartResult] = {}
+        tables: dict[str, pd.DataFrame] = {}
+        reused = 0
+        try:
+            for part in cfg.parts:
+                folder = None if out_dir is None else Path(out_dir) / f"{part.name}{CAMPAIGN_SUFFIX}"
+                if bar is not None:
+                    bar.set_postfix_str(part.name)
+                result, n = self.run_part(
+                    part, out_dir=folder, chunk_size=chunk_size, workers=workers, scheduler=scheduler,
+                    progress=progress, announce=announce,
+                )  # fmt: skip
+                reused += n
+                parts[part.name] = result
+                for kind in part.tables:
+                    tables[f"{part.name}_{kind}"] = result.table(kind, cfg.outputs.columns)
+        finally:
+            if bar is not None:
+                bar.close()
+        return StudyResult(self, parts, tables, reused)
+
+    def describe(self) -> str:
+        """A few lines saying what the study contains (for ``dcgame run --check``)."""
+        cfg = self.config
+        model = cfg.model
+        lines = [
+            f"study: {cfg.title or '(untitled)'}",
+            f"plant: M={model.n_modes} modes ({', '.join(model.mode_names)}), n={model.n_states}, "
+            f"m={model.n_inputs}, p={model.n_outputs}",
+            f"observer: {cfg.observer.kind}; horizon T={cfg.horizon}; r_s={list(cfg.r_s)} "
+            f"(baseline {cfg.baseline_r_s:g})",
+        ]
+        for part in cfg.parts:
+            n = len(part.scenarios) * len(cfg.r_s) * len(part.seeds)
+            lines.append(
+                f"part {part.name}: {len(part.scenarios)} scenarios x {len(cfg.r_s)} r_s x "
+                f"{len(part.seeds)} seeds = {n} trajectories; tables {', '.join(part.tables)}"
+            )
+        return "\n".join(lines)
+
+    def to_manifest(self) -> dict[str, Any]:
+        """The resolved specification as plain JSON-able data (derived from its fields)."""
+        return self.config.to_plain()
+
+
+def as_sweep_result(part: PartResult) -> SweepResult:
+    """The part's tables as a :class:`~dcgame.experiment.tables.SweepResult` (for the paper helpers)."""
+    return SweepResult(runs=part.runs, delays=part.delays)
+
+
+__all__ += ["CampaignInterrupted", "as_sweep_result"]

@@ -1,0 +1,880 @@
+"""The one runner: chunked, resumable, distributed campaigns over a :class:`~dcgame.experiment.spec.Sweep`.
+
+:func:`run_sweep` runs one batch of a sweep through :func:`dcgame.engine.simulate`;
+:func:`run_campaign` is how everything runs (``dcgame run``, ``dcgame reproduce``, the Python API),
+with a folder (resumable) or without one (inline, in memory).
+
+A campaign splits the sweep's seeds into chunks of ``chunk_size`` consecutive seeds. Each chunk is
+an independent ``run_sweep(sweep.with_seeds(chunk))``: every (scenario, r_s) of a seed lies in the
+same chunk, so relative costs are normalised within the seed exactly as in one big batch, and the
+engine treats trajectories independently, so the assembled tables are bit-identical to
+``run_sweep(sweep)`` whatever the chunk size, the worker count or the executor.
+
+Executors (the same API for all three):
+
+- ``workers=1``: chunks run inline, in this process;
+- ``workers>1``: a pool of ``workers`` spawned processes, BLAS/OpenMP/numba limited to one
+  thread each (parallelism is over chunks, not inside 3×3 algebra);
+- ``scheduler="tcp://host:port"`` (or a ``dask.distributed.Client``): chunks run as tasks on an
+  existing Dask cluster; results come back to this process, which alone writes files.
+
+Nothing is lost. The output folder holds::
+
+    OUT/campaign.json                         configuration + fingerprint, written before any chunk
+    OUT/chunks/chunk000000_seeds1018-1067.delays.parquet
+    OUT/chunks/chunk000000_seeds1018-1067.runs.parquet   (written last: the chunk's commit mark)
+    OUT/<prefix>_runs.parquet, OUT/<prefix>_delays.parquet   the assembled tables
+
+Each file is written under a temporary dot-name in the same folder, flushed, fsync-ed and renamed
+(:func:`os.replace`), so a chunk is either complete or absent; temporary leftovers of a killed run
+are never taken for chunks and are removed on the next start. Started again with the same
+configuration, a campaign reads the finished chunks and runs only the missing ones; a different
+configuration in the same folder is refused (:class:`~dcgame.errors.DcgameError` naming the folder
+and what differs). On assembly every seed is checked to appear exactly once, with all its
+(scenario, r_s) rows. Memory is O(N) in the number of trajectories: chunks carry per-trajectory
+results only, never traces.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import multiprocessing
+import os
+import sys
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from ..engine import LANES_MIN_STEPS, StreamingBatch, simulate
+from ..errors import DcgameError
+from ..schedules import MarkovSchedule, Schedule
+from .spec import Scenario, Sweep, canonical_json, fingerprint, to_plain
+from .tables import SweepResult, tabulate
+
+__all__ = [
+    "DEFAULT_CHUNK_SIZE",
+    "CAMPAIGN_FILE",
+    "CHUNK_DIR",
+    "Chunk",
+    "CampaignResult",
+    "campaign_config",
+    "config_fingerprint",
+    "sweep_fingerprint",
+    "plan_chunks",
+    "run_campaign",
+    "run_sweep",
+    "detector_groups",
+    "assemble",
+    "warm_up",
+    "kernels_cold",
+    "resolved_kernel",
+    "progress_bar",
+    "CampaignInterrupted",
+    "check_scheduler",
+]
+
+DEFAULT_CHUNK_SIZE = 50
+CAMPAIGN_FILE = "campaign.json"
+CHUNK_DIR = "chunks"
+LOCK_FILE = ".campaign.lock"
+FORMAT_VERSION = 1
+_META_KEY = b"dcgame_campaign"
+_THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS",
+               "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")  # fmt: skip
+
+ProgressArg = bool | Callable[[int], None]
+
+
+# --------------------------------------------------------------------------- configuration
+
+
+def campaign_config(sweep: Sweep, chunk_size: int) -> dict[str, Any]:
+    """The canonical, plain-data configuration of a campaign (what its fingerprint hashes).
+
+    Every field of the sweep, derived by :func:`~dcgame.experiment.spec.to_plain` (large
+    arrays such as observer gains by shape and SHA-256), plus the chunk size, the file format
+    and the dcgame version.
+    """
+    from .. import __version__
+
+    return {
+        "format": FORMAT_VERSION,
+        "dcgame_version": __version__,
+        **to_plain(sweep, for_fingerprint=True),
+        "chunk_size": int(chunk_size),
+    }
+
+
+def config_fingerprint(config: dict[str, Any]) -> str:
+    """SHA-256 (hex) of the canonical JSON (sorted keys, no spaces) of a campaign configuration."""
+    return fingerprint(config)
+
+
+def sweep_fingerprint(sweep: Sweep) -> str:
+    """Fingerprint of the sweep alone: :func:`campaign_config` without the chunk size."""
+    config = campaign_config(sweep, 1)
+    del config["chunk_size"]
+    return config_fingerprint(config)
+
+
+# --------------------------------------------------------------------------- one batch of a sweep
+
+
+def _batch(sweep: Sweep, scenarios: Sequence[Scenario]) -> tuple[StreamingBatch, pd.DataFrame]:
+    """The engine batch of some scenarios × the sweep's seeds × r_s, rows seed-major, then
+    scenario, then r_s; noise and schedules stream in time blocks. A Markov schedule redrawn per
+    seed gets one schedule row per (scenario, seed)."""
+    seeds = sweep.seeds
+    rows: list[Schedule] = []
+    row_of: dict[tuple[int, int], int] = {}  # (scenario j, seed i) -> schedule row
+    for j, scenario in enumerate(scenarios):
+        if scenario.redraw_per_seed and isinstance(scenario.schedule, MarkovSchedule):
+            for i, seed in enumerate(seeds):
+                row_of[j, i] = len(rows)
+                rows.append(scenario.schedule.for_noise_seed(seed))
+        else:
+            shared = len(rows)
+            rows.append(scenario.schedule)
+            for i in range(len(seeds)):
+                row_of[j, i] = shared
+    n_seed, n_scen, n_r = len(seeds), len(scenarios), len(sweep.r_s)
+    seed_i, scen_i, r_i = (a.ravel() for a in np.meshgrid(
+        np.arange(n_seed), np.arange(n_scen), np.arange(n_r), indexing="ij"))  # fmt: skip
+    r_s = np.asarray(sweep.r_s)[r_i]
+    beta = np.array([s.beta for s in scenarios])[scen_i]
+    batch = StreamingBatch(
+        schedules=tuple(rows),
+        schedule_index=np.array([row_of[j, i] for j, i in zip(scen_i, seed_i)], dtype=np.int64),
+        seeds=seeds,
+        noise_index=seed_i,
+        R=sweep.weights(r_s),
+        beta=beta,
+        horizon=sweep.horizon,
+    )
+    labels = pd.DataFrame({
+        "seed": np.asarray(seeds)[seed_i],
+        "scenario": [scenarios[j].name for j in scen_i],
+        "schedule": [scenarios[j].schedule.kind for j in scen_i],
+        "H": pd.array([scenarios[j].schedule.period for j in scen_i], dtype="Int64"),
+        "beta": beta,
+        "r_s": r_s,
+    })  # fmt: skip
+    return batch, labels
+
+
+def detector_groups(sweep: Sweep) -> list[list[int]]:
+    """Indices of the sweep's scenarios grouped by detector settings (one engine batch each).
+
+    Two scenarios share a batch when their detectors have the same plain data (every field,
+    :func:`~dcgame.experiment.spec.to_plain`), so a new detector field can never be ignored.
+    """
+    groups: dict[str, list[int]] = {}
+    for j, scenario in enumerate(sweep.scenarios):
+        key = canonical_json(to_plain(scenario.detector or sweep.detector))
+        groups.setdefault(key, []).append(j)
+    return list(groups.values())
+
+
+def run_sweep(sweep: Sweep, *, progress: Callable[[int], None] | None = None) -> SweepResult:
+    """Run every trajectory of ``sweep`` through :func:`dcgame.engine.simulate` and tabulate them.
+
+    Scenarios with the same detector settings share one engine batch; the rows come out
+    seed-major, then scenario (in the sweep's order), then r_s. ``runs`` has a ``diverged_at``
+    column (``<NA>`` for a trajectory that did not diverge).
+
+    Parameters
+    ----------
+    progress : callable, optional
+        Called with the number of trajectory-steps just finished (after each time block).
+    """
+    table = sweep.build_gain_table()
+    run_frames, delay_frames = [], []
+    for members in detector_groups(sweep):
+        scenarios = [sweep.scenarios[j] for j in members]
+        batch, labels = _batch(sweep, scenarios)
+        step = None
+        if progress is not None:
+            done = [0]
+
+            def step(stop: int, size: int = batch.size, done: list[int] = done) -> None:
+                progress((stop - done[0]) * size)
+                done[0] = stop
+
+        result = simulate(
+            sweep.model, batch, detector=scenarios[0].detector or sweep.detector,
+            observer_gains=sweep.observer_gains, divergence_bound=sweep.divergence_bound,
+            gain_table=table, kernel=sweep.kernel, progress=step,
+        )  # fmt: skip
+        tables = tabulate(labels, result, sweep.baseline_r_s)
+        tables.runs["diverged_at"] = pd.array(
+            np.where(result.diverged_at >= 0, result.diverged_at, None), dtype="Int64"
+        )
+        run_frames.append(tables.runs)
+        delay_frames.append(tables.delays)
+    if len(run_frames) == 1:
+        return SweepResult(runs=run_frames[0], delays=delay_frames[0])
+    return SweepResult(
+        runs=_sorted(pd.concat(run_frames, ignore_index=True), sweep),
+        delays=_sorted(pd.concat(delay_frames, ignore_index=True), sweep, "switch_time"),
+    )
+
+
+def _describe_seeds(seeds: Sequence[int]) -> str:
+    if not seeds:
+        return "none"
+    return f"{len(seeds)} seeds {seeds[0]}..{seeds[-1]}"
+
+
+def _config_differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
+    out = []
+    for key in sorted(set(old) | set(new)):
+        a, b = old.get(key), new.get(key)
+        if a == b:
+            continue
+        if key == "seeds" and isinstance(a, list) and isinstance(b, list):
+            out.append(f"seeds ({_describe_seeds(a)} in the folder, {_describe_seeds(b)} requested)")
+        elif isinstance(a, dict | list) or isinstance(b, dict | list):
+            out.append(key)
+        else:
+            out.append(f"{key} ({a!r} in the folder, {b!r} requested)")
+    return out
+
+
+# --------------------------------------------------------------------------- chunks
+
+
+@dataclass(frozen=True)
+class Chunk:
+    """One chunk of a campaign: its index and its seeds (consecutive in the sweep's order)."""
+
+    index: int
+    seeds: tuple[int, ...]
+
+    @property
+    def name(self) -> str:
+        """File stem, e.g. ``chunk000003_seeds1168-1217``."""
+        return f"chunk{self.index:06d}_seeds{self.seeds[0]}-{self.seeds[-1]}"
+
+
+def plan_chunks(seeds: Sequence[int], chunk_size: int) -> list[Chunk]:
+    """Split ``seeds`` into consecutive chunks of ``chunk_size`` (the last may be shorter)."""
+    seeds = tuple(int(s) for s in seeds)
+    return [Chunk(i, seeds[start : start + chunk_size])
+            for i, start in enumerate(range(0, len(seeds), chunk_size))]  # fmt: skip
+
+
+def _chunk_paths(folder: Path, chunk: Chunk) -> tuple[Path, Path]:
+    return folder / f"{chunk.name}.runs.parquet", folder / f"{chunk.name}.delays.parquet"
+
+
+def _write_parquet(frame: pd.DataFrame, path: Path, meta: dict[str, Any]) -> None:
+    """Atomic Parquet: temporary dot-name beside ``path``, fsync, :func:`os.replace`, fsync folder."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from ..io import atomic_open
+
+    table = pa.Table.from_pandas(frame, preserve_index=False)
+    metadata = dict(table.schema.metadata or {})
+    metadata[_META_KEY] = json.dumps(meta, sort_keys=True).encode()
+    table = table.replace_schema_metadata(metadata)
+    with atomic_open(path, "wb") as handle:
+        pq.write_table(table, handle, compression="zstd")
+    with contextlib.suppress(OSError):  # make the rename itself durable (POSIX)
+        fd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+def _read_parquet(path: Path) -> tuple[pd.DataFrame, dict[str, Any]]:
+    import pyarrow.parquet as pq
+
+    try:
+        table = pq.read_table(path)
+    except Exception as exc:  # pyarrow raises several types for a damaged file
+        raise DcgameError(f"{path}: cannot read this campaign file ({exc}); delete it to recompute") from None
+    raw = (table.schema.metadata or {}).get(_META_KEY)
+    meta = json.loads(raw) if raw else {}
+    return table.to_pandas(), meta
+
+
+def _task(task: tuple[int, Sweep]) -> tuple[int, SweepResult]:
+    """Run one chunk in a worker: BLAS/OpenMP and numba limited to one thread meanwhile."""
+    from threadpoolctl import threadpool_limits
+
+    index, sweep = task
+    # The compiled kernels release the GIL and use no threading layer, so several chunks may
+    # run at once in the threads of one Dask worker; each uses one thread (numba's count, which
+    # the engine follows, is per thread).
+    with threadpool_limits(limits=1), _numba_threads(1):
+        return index, run_sweep(sweep)
+
+
+def _task_inline(
+    task: tuple[int, Sweep], step: Callable[[int], None] | None = None
+) -> tuple[int, SweepResult]:
+    """Run one chunk in this process: one BLAS thread, numba's threads over trajectories;
+    ``step`` hears the trajectory-steps as each time block finishes."""
+    from threadpoolctl import threadpool_limits
+
+    index, sweep = task
+    with threadpool_limits(limits=1):
+        return index, run_sweep(sweep, progress=step)
+
+
+@contextlib.contextmanager
+def _numba_threads(n: int) -> Iterator[None]:
+    try:
+        import numba
+    except ImportError:  # pragma: no cover - numba is a dependency
+        yield
+        return
+    previous = numba.get_num_threads()
+    numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
+    try:
+        yield
+    finally:
+        numba.set_num_threads(previous)
+
+
+def _init_worker() -> None:
+    """Process-pool initializer: one BLAS thread, and Ctrl-C handled by the parent only."""
+    import signal
+
+    from threadpoolctl import threadpool_limits
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    threadpool_limits(limits=1)
+
+
+@contextlib.contextmanager
+def _single_thread_environment() -> Iterator[None]:
+    """Set the thread-count variables to 1 while worker processes are spawned (they inherit them)."""
+    saved = {name: os.environ.get(name) for name in _THREAD_ENV}
+    os.environ.update({name: "1" for name in _THREAD_ENV})
+    try:
+        yield
+    finally:
+        for name, value in saved.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
+
+
+def _run_inline(
+    tasks: list[tuple[int, Sweep]], step: Callable[[int], None] | None = None
+) -> Iterator[tuple[int, SweepResult]]:
+    for task in tasks:
+        yield _task_inline(task, step)
+
+
+def _run_processes(tasks: list[tuple[int, Sweep]], workers: int) -> Iterator[tuple[int, SweepResult]]:
+    context = multiprocessing.get_context("spawn")
+    with _single_thread_environment():
+        pool = context.Pool(min(workers, len(tasks)), initializer=_init_worker)
+    try:
+        yield from pool.imap_unordered(_task, tasks, chunksize=1)
+        pool.close()
+    except BaseException:
+        pool.terminate()
+        raise
+    finally:
+        pool.join()
+
+
+def _run_dask(
+    tasks: list[tuple[int, Sweep]], scheduler: Any, label: str
+) -> Iterator[tuple[int, SweepResult]]:
+    try:
+        from dask.distributed import Client, as_completed
+    except ImportError:  # pragma: no cover - dask is a dependency
+        raise DcgameError("scheduler: dask.distributed is not installed") from None
+    own = isinstance(scheduler, str)
+    if own:
+        try:
+            client = Client(scheduler, timeout=30, set_as_default=False)
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise DcgameError(
+                f"scheduler: cannot connect to the Dask scheduler at {scheduler!r} ({exc})"
+            ) from None
+    else:
+        client = scheduler
+    futures = None
+    try:
+        futures = client.map(_task, tasks, key=[f"dcgame-chunk-{label}-{i}" for i, _ in tasks], pure=False)
+        completed = as_completed(futures, with_results=True, loop=client.loop)
+        futures = None  # as_completed holds them; each is released once yielded
+        for _, result in completed:
+            yield result
+    except BaseException:
+        if futures is not None:
+            client.cancel(futures)
+        raise
+    finally:
+        if own:
+            client.close()
+
+
+# --------------------------------------------------------------------------- assembly
+
+
+@dataclass
+class CampaignResult:
+    """The assembled tables of a campaign and what it did.
+
+    Attributes
+    ----------
+    runs, delays : DataFrame
+        Exactly the tables of ``run_sweep(sweep)`` (:class:`~dcgame.experiment.tables.SweepResult`).
+    out_dir : Path or None
+        ``None`` for a campaign run without a folder.
+    fingerprint : str
+        SHA-256 of the configuration (see :func:`campaign_config`).
+    n_chunks : int
+    chunks_reused : int
+        Chunks found finished in the folder (a resumed campaign has ``chunks_reused > 0``).
+    files : list of str
+        The assembled Parquet tables written, relative to ``out_dir``.
+    """
+
+    runs: pd.DataFrame
+    delays: pd.DataFrame
+    out_dir: Path | None
+    fingerprint: str
+    n_chunks: int
+    chunks_reused: int
+    files: list[str]
+
+    def sweep_result(self) -> SweepResult:
+        """The tables as a :class:`~dcgame.studies.sweep.SweepResult`."""
+        return SweepResult(runs=self.runs, delays=self.delays)
+
+
+def _positions(values: pd.Series, order: Sequence[Any], what: str) -> np.ndarray:
+    pos = pd.Index(list(order)).get_indexer(values.to_numpy())
+    if np.any(pos < 0):
+        raise DcgameError(f"campaign tables: unexpected {what} {values.to_numpy()[pos < 0][0]!r}")
+    return pos
+
+
+def _sorted(frame: pd.DataFrame, sweep: Sweep, extra: str | None = None) -> pd.DataFrame:
+    """Rows by seed (the sweep's order), scenario order, r_s order[, ``extra``]; stable."""
+    keys = [_positions(frame["seed"], sweep.seeds, "seed"),
+            _positions(frame["scenario"], [s.name for s in sweep.scenarios], "scenario"),
+            _positions(frame["r_s"], sweep.r_s, "r_s")]  # fmt: skip
+    if extra is not None:
+        keys.append(frame[extra].to_numpy())
+    order = np.lexsort(keys[::-1])
+    return frame.iloc[order].reset_index(drop=True)
+
+
+def _check_chunk(runs: pd.DataFrame, delays: pd.DataFrame, chunk: Chunk, sweep: Sweep, path: Path) -> None:
+    per_seed = len(sweep.scenarios) * len(sweep.r_s)
+    counts = runs["seed"].value_counts()
+    if set(counts.index) != set(chunk.seeds) or np.any(counts.to_numpy() != per_seed):
+        raise DcgameError(
+            f"{path}: holds seeds {sorted(counts.index)[:5]}... with {sorted(set(counts))} rows each, "
+            f"expected seeds {chunk.seeds[0]}..{chunk.seeds[-1]} with {per_seed} rows each; "
+            "delete it to recompute"
+        )
+    if runs.duplicated(["seed", "scenario", "r_s"]).any():
+        raise DcgameError(f"{path}: duplicate (seed, scenario, r_s) rows; delete it to recompute")
+    if not set(delays["seed"]).issubset(chunk.seeds):
+        raise DcgameError(f"{path}: delay rows of seeds outside the chunk; delete it to recompute")
+
+
+def _load_chunk(folder: Path, chunk: Chunk, fingerprint: str, sweep: Sweep) -> SweepResult:
+    runs_path, delays_path = _chunk_paths(folder, chunk)
+    if not delays_path.exists():
+        raise DcgameError(
+            f"{delays_path}: missing although {runs_path.name} exists; delete both to recompute"
+        )
+    runs, meta_r = _read_parquet(runs_path)
+    delays, meta_d = _read_parquet(delays_path)
+    for path, meta in ((runs_path, meta_r), (delays_path, meta_d)):
+        if meta.get("fingerprint") != fingerprint or meta.get("chunk") != chunk.index:
+            raise DcgameError(f"{path}: written by another campaign configuration; delete it to recompute")
+    _check_chunk(runs, delays, chunk, sweep, runs_path)
+    return SweepResult(runs=runs, delays=delays)
+
+
+def assemble(parts: Sequence[SweepResult], sweep: Sweep) -> SweepResult:
+    """Concatenate chunk tables, check every seed appears exactly once, order as ``run_sweep``.
+
+    Raises
+    ------
+    DcgameError
+        If a seed is missing or counted twice, or a (seed, scenario, r_s) row is missing.
+    """
+    runs = pd.concat([p.runs for p in parts], ignore_index=True)
+    delays = pd.concat([p.delays for p in parts], ignore_index=True)
+    per_seed = len(sweep.scenarios) * len(sweep.r_s)
+    counts = runs["seed"].value_counts()
+    missing = [s for s in sweep.seeds if s not in counts.index]
+    if missing:
+        raise DcgameError(f"campaign: seed {missing[0]} is missing ({len(missing)} missing seeds)")
+    extra = [s for s in counts.index if s not in set(sweep.seeds)]
+    twice = counts[counts != per_seed]
+    if extra or len(twice):
+        bad = extra[0] if extra else twice.index[0]
+        raise DcgameError(
+            f"campaign: seed {bad} has {counts[bad]} rows, expected {per_seed} (counted twice?)"
+        )
+    if runs.duplicated(["seed", "scenario", "r_s"]).any():
+        raise DcgameError("campaign: duplicate (seed, scenario, r_s) rows")
+    if delays.duplicated(["seed", "scenario", "r_s", "switch_time"]).any():
+        raise DcgameError("campaign: duplicate (seed, scenario, r_s, switch_time) delay rows")
+    return SweepResult(runs=_sorted(runs, sweep), delays=_sorted(delays, sweep, "switch_time"))
+
+
+# --------------------------------------------------------------------------- the campaign
+
+
+@contextlib.contextmanager
+def _folder_lock(folder: Path) -> Iterator[None]:
+    """An exclusive advisory lock on the folder (released by the OS even on SIGKILL)."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX
+        yield
+        return
+    handle = open(folder / LOCK_FILE, "a")  # noqa: SIM115 - held for the whole campaign
+    try:
+        try:
+            fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise DcgameError(f"{folder}: another campaign is running in this folder") from None
+        yield
+    finally:
+        handle.close()
+
+
+def _prepare_folder(out_dir: str | os.PathLike[str]) -> Path:
+    folder = Path(out_dir)
+    if folder.exists() and not folder.is_dir():
+        raise DcgameError(f"out_dir: {str(folder)!r} is a file, expected a folder")
+    try:
+        (folder / CHUNK_DIR).mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise DcgameError(f"out_dir: cannot create folder {str(folder)!r} ({exc.strerror})") from None
+    return folder
+
+
+def _check_or_write_config(folder: Path, config: dict[str, Any], fingerprint: str, n_chunks: int) -> None:
+    from ..io import write_json
+
+    path = folder / CAMPAIGN_FILE
+    chunk_files = sorted(p.name for p in (folder / CHUNK_DIR).glob("chunk*.parquet"))
+    if path.exists():
+        try:
+            stored = json.loads(path.read_text(encoding="utf-8"))
+            old_fp, old_config = stored["fingerprint"], stored["config"]
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise DcgameError(f"{path}: not a readable campaign description ({exc})") from None
+        if old_fp != fingerprint and not chunk_files:
+            # An earlier campaign here finished no chunk (it failed at once): nothing to mix in.
+            write_json({"format": FORMAT_VERSION, "fingerprint": fingerprint, "n_chunks": n_chunks,
+                        "config": config}, path)  # fmt: skip
+            return
+        if old_fp != fingerprint:
+            differs = _config_differences(old_config, config) or ["fingerprint"]
+            raise DcgameError(
+                f"{folder}: holds a campaign with a different configuration ({'; '.join(differs)}); "
+                f"use another folder, or delete {CAMPAIGN_FILE} and {CHUNK_DIR}/ there to start over"
+            )
+        return
+    if chunk_files:
+        raise DcgameError(
+            f"{folder}: {CHUNK_DIR}/ holds chunk files ({chunk_files[0]}, ...) but there is no "
+            f"{CAMPAIGN_FILE}; refusing to mix them in: use another folder or delete {CHUNK_DIR}/"
+        )
+    write_json({"format": FORMAT_VERSION, "fingerprint": fingerprint, "n_chunks": n_chunks,
+                "config": config}, path)  # fmt: skip
+
+
+def _remove_temporaries(chunk_dir: Path) -> None:
+    for leftover in chunk_dir.glob(".*.tmp"):
+        with contextlib.suppress(FileNotFoundError):
+            leftover.unlink()
+
+
+def _progress(
+    progress: ProgressArg, total: int, done: int
+) -> tuple[Callable[[int], None], Callable[[], None]]:
+    if callable(progress):
+        if done:
+            progress(done)
+        return progress, lambda: None
+    bar = progress_bar(total, enabled=bool(progress), initial=done)
+    return bar.update, bar.close
+
+
+def progress_bar(total: int, *, enabled: bool = True, initial: int = 0, desc: str = "dcgame") -> Any:
+    """A tqdm bar on stderr counting trajectory-steps (one trajectory advanced by one step k)."""
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, initial=initial, unit="step", unit_scale=True, desc=desc, file=sys.stderr,
+                disable=not enabled, dynamic_ncols=True, smoothing=0.1, leave=False)  # fmt: skip
+
+
+# --------------------------------------------------------------------------- compilation
+
+# Rough cold compile time of each compiled kernel family on a small machine, for the announcement.
+COMPILE_SECONDS = {"scalar": 15, "lanes": 25}
+_KERNEL_MODULES = {"scalar": "kernel", "lanes": "kernel_lanes"}
+
+
+def resolved_kernel(sweep: Sweep, chunk_size: int | None = None) -> str:
+    """The compiled kernel family the runner uses for ``sweep`` (never changes a number).
+
+    ``auto``: the lanes kernel once the whole sweep has :data:`~dcgame.engine.LANES_MIN_STEPS`
+    trajectory-steps (its longer first compilation then pays), else the scalar kernel. One
+    family for every chunk, so one compilation serves the run.
+    """
+    if sweep.kernel != "auto":
+        return sweep.kernel
+    return "lanes" if sweep.n_trajectories * sweep.horizon >= LANES_MIN_STEPS else "scalar"
+
+
+def kernels_cold(kernel: str) -> bool:
+    """True when numba's on-disk cache holds nothing for the kernel family ``kernel`` (the first
+    run after installing): the next call will compile for ~:data:`COMPILE_SECONDS` seconds.
+
+    The one place that knows where the compiled kernels live; swap it when the engine changes.
+    """
+    import importlib.util
+
+    module = _KERNEL_MODULES.get(kernel)
+    try:
+        spec = importlib.util.find_spec(f"dcgame.{module}") if module else None
+    except ImportError:
+        spec = None
+    if spec is None or spec.origin is None:
+        return False
+    try:
+        import numba
+
+        cache_dir = numba.config.CACHE_DIR
+    except ImportError:  # pragma: no cover - numba is a dependency
+        return False
+    folders = [Path(spec.origin).parent / "__pycache__"]
+    if cache_dir:
+        folders = list(Path(cache_dir).rglob("__pycache__")) + [Path(cache_dir)]
+    return not any(any(folder.glob(f"{module}.*.nbi")) for folder in folders if folder.is_dir())
+
+
+def warm_up(sweep: Sweep, *, announce: Callable[[str], None] | None = None) -> bool:
+    """Compile (or load from the cache) the kernels ``sweep`` needs, before any timed work.
+
+    Runs one trajectory of the sweep's first scenario (baseline r_s, first seed) with the same
+    kernel family and gain-table setting. When the cache is cold, ``announce`` is called first
+    with ``"compiling kernels, once per installation: ~N s"``. Returns whether it was cold.
+    Run in the parent before spawning workers, the workers then load the cache.
+    """
+    kernel = resolved_kernel(sweep)
+    cold = kernels_cold(kernel)
+    if cold and announce is not None:
+        announce(f"compiling kernels, once per installation: ~{COMPILE_SECONDS.get(kernel, 20)} s")
+    tiny = dataclasses.replace(sweep, scenarios=sweep.scenarios[:1], seeds=sweep.seeds[:1],
+                               r_s=(sweep.baseline_r_s,), kernel=kernel)  # fmt: skip
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1):
+        run_sweep(tiny)
+    return cold
+
+
+def _stderr_line(text: str) -> None:
+    print(text, file=sys.stderr, flush=True)
+
+
+# --------------------------------------------------------------------------- the campaign
+
+
+class CampaignInterrupted(KeyboardInterrupt):
+    """Ctrl-C during a campaign with a folder: the finished chunks are kept there.
+
+    Attributes: ``folder``, ``chunks_done`` and ``n_chunks``.
+    """
+
+    def __init__(self, folder: Path | None, chunks_done: int, n_chunks: int) -> None:
+        super().__init__(f"{chunks_done} of {n_chunks} chunks finished")
+        self.folder = folder
+        self.chunks_done = chunks_done
+        self.n_chunks = n_chunks
+
+
+def _check_arguments(sweep: Any, chunk_size: Any, workers: Any, scheduler: Any, tables_prefix: Any) -> None:
+    if not isinstance(sweep, Sweep):
+        raise DcgameError("sweep: expected a dcgame Sweep")
+    if isinstance(chunk_size, bool) or int(chunk_size) != chunk_size or chunk_size < 1:
+        raise DcgameError(f"chunk_size: expected a positive integer, got {chunk_size}")
+    if isinstance(workers, bool) or int(workers) != workers or workers < 1:
+        raise DcgameError(f"workers: expected a positive integer, got {workers}")
+    if scheduler is not None and workers != 1:
+        raise DcgameError("workers: the Dask cluster decides the workers; pass workers=1 with a scheduler")
+    if isinstance(scheduler, str) and not scheduler.strip():
+        raise DcgameError("scheduler: expected a Dask scheduler address such as tcp://127.0.0.1:8786")
+    if len(set(sweep.seeds)) != len(sweep.seeds):
+        dup = pd.Series(sweep.seeds)[pd.Series(sweep.seeds).duplicated()].iloc[0]
+        raise DcgameError(f"seeds: seed {dup} appears twice; a campaign counts each seed once")
+    if tables_prefix is not None and (not tables_prefix or os.sep in tables_prefix):
+        raise DcgameError(f"tables_prefix: expected a file-name prefix, got {tables_prefix!r}")
+
+
+def run_campaign(
+    sweep: Sweep,
+    out_dir: str | os.PathLike[str] | None = None,
+    *,
+    chunk_size: int = DEFAULT_CHUNK_SIZE,
+    workers: int = 1,
+    scheduler: Any = None,
+    progress: ProgressArg = True,
+    tables_prefix: str | None = "campaign",
+    announce: Callable[[str], None] | None = _stderr_line,
+) -> CampaignResult:
+    """Run ``sweep`` as a chunked campaign; the tables equal ``run_sweep(sweep)`` exactly.
+
+    This is the only way anything runs: ``dcgame run``, ``dcgame reproduce`` and the Python API
+    all come here, with a folder (resumable) or without one (inline, nothing written).
+
+    Parameters
+    ----------
+    sweep : Sweep
+        Seeds must be distinct (each seed is counted once).
+    out_dir : path, optional
+        Campaign folder (created if missing): finished chunks are kept there, and a rerun with
+        the same arguments resumes. ``None``: run without files (nothing to resume).
+    chunk_size : int
+        Seeds per chunk (each chunk is one engine batch of chunk_size × scenarios × r_s
+        trajectories). Part of the configuration: resuming needs the same value.
+    workers : int
+        1: run inline; > 1: a pool of that many spawned processes, one BLAS thread each.
+        Does not change any result, and is not part of the configuration. Processes are
+        started with the ``spawn`` method, so a script must guard its entry point with
+        ``if __name__ == "__main__":`` (as for any multiprocessing or Dask program).
+    scheduler : str or dask.distributed.Client, optional
+        Address of a Dask scheduler (``"tcp://host:port"``) or a connected client: run the chunks
+        there instead (``workers`` must then be 1). The client is closed at the end only if it
+        was created here.
+    progress : bool or callable
+        ``True``: a tqdm bar on stderr counting trajectory-steps; ``False``: silent; a callable is
+        called with the number of trajectory-steps just finished (first once with those of the
+        chunks found finished). Inline, it hears every time block; with workers, every chunk.
+    tables_prefix : str or None
+        Write the assembled tables as ``<prefix>_runs.parquet`` and ``<prefix>_delays.parquet``
+        in ``out_dir``; ``None``: write no assembled table.
+    announce : callable or None
+        Receives one-line notices (kernel compilation, chunks reused); default: stderr.
+
+    Returns
+    -------
+    CampaignResult
+
+    Raises
+    ------
+    DcgameError
+        Bad arguments (before anything is written), a folder holding another configuration or a
+        running campaign, an unreadable chunk, or a seed lost or counted twice on assembly.
+    CampaignInterrupted
+        On Ctrl-C (a :class:`KeyboardInterrupt`), saying how many chunks were kept.
+    """
+    _check_arguments(sweep, chunk_size, workers, scheduler, tables_prefix)
+    chunk_size = int(chunk_size)
+    chunks = plan_chunks(sweep.seeds, chunk_size)
+    config = campaign_config(sweep, chunk_size)
+    fingerprint = config_fingerprint(config)
+    per_seed = len(sweep.scenarios) * len(sweep.r_s) * sweep.horizon  # trajectory-steps per seed
+    by_index = {c.index: c for c in chunks}
+    folder = None if out_dir is None else _prepare_folder(out_dir)
+    lock = contextlib.nullcontext() if folder is None else _folder_lock(folder)
+    with lock:
+        finished: set[int] = set()
+        if folder is not None:
+            chunk_dir = folder / CHUNK_DIR
+            _check_or_write_config(folder, config, fingerprint, len(chunks))
+            _remove_temporaries(chunk_dir)
+            finished = {c.index for c in chunks if _chunk_paths(chunk_dir, c)[0].exists()}
+        todo = [c for c in chunks if c.index not in finished]
+        if finished and announce is not None:
+            announce(f"resuming from {folder}: reused {len(finished)} of {len(chunks)} chunks")
+        runner = dataclasses.replace(sweep, kernel=resolved_kernel(sweep))
+        if todo:
+            warm_up(runner, announce=announce)  # compile here, before the bar and the workers
+        results_in_memory: dict[int, SweepResult] = {}
+        total = len(sweep.seeds) * per_seed
+        step, close = _progress(progress, total, sum(len(by_index[i].seeds) for i in finished) * per_seed)
+        done = len(finished)
+        try:
+            tasks = [(c.index, runner.with_seeds(c.seeds)) for c in todo]
+            inline = False
+            if scheduler is not None and tasks:
+                results = _run_dask(tasks, scheduler, fingerprint[:12])
+            elif workers > 1 and len(tasks) > 1:
+                results = _run_processes(tasks, workers)
+            else:
+                results, inline = _run_inline(tasks, step), True
+            with contextlib.closing(results):  # stops workers at once on error or Ctrl-C
+                for index, result in results:
+                    chunk = by_index[index]
+                    if folder is None:
+                        results_in_memory[index] = result
+                    else:
+                        runs_path, delays_path = _chunk_paths(chunk_dir, chunk)
+                        meta = {"fingerprint": fingerprint, "chunk": index,
+                                "seeds": [chunk.seeds[0], chunk.seeds[-1], len(chunk.seeds)]}  # fmt: skip
+                        _write_parquet(result.delays, delays_path, meta)
+                        _write_parquet(result.runs, runs_path, meta)  # the commit mark: written last
+                    del result
+                    done += 1
+                    if not inline:
+                        step(len(chunk.seeds) * per_seed)
+        except KeyboardInterrupt:
+            raise CampaignInterrupted(folder, done, len(chunks)) from None
+        finally:
+            close()
+
+        if folder is None:
+            parts = [results_in_memory[c.index] for c in chunks]
+        else:
+            parts = [_load_chunk(chunk_dir, c, fingerprint, sweep) for c in chunks]
+        assembled = assemble(parts, sweep)
+        files = []
+        if tables_prefix is not None and folder is not None:
+            # Only the sweep's fingerprint (without chunk_size): the assembled files are then
+            # byte-identical whatever the chunk size, the worker count or the executor.
+            meta = {"sweep_fingerprint": sweep_fingerprint(sweep)}
+            for kind, frame in (("runs", assembled.runs), ("delays", assembled.delays)):
+                name = f"{tables_prefix}_{kind}.parquet"
+                _write_parquet(frame, folder / name, meta)
+                files.append(name)
+    return CampaignResult(
+        runs=assembled.runs,
+        delays=assembled.delays,
+        out_dir=folder,
+        fingerprint=fingerprint,
+        n_chunks=len(chunks),
+        chunks_reused=len(finished),
+        files=files,
+    )
+
+
+def check_scheduler(address: str, timeout_s: float = 15.0) -> None:
+    """Connect to the Dask scheduler once, or raise :class:`DcgameError` naming ``--scheduler``."""
+    from distributed import Client
+
+    try:
+        Client(address, timeout=timeout_s, set_as_default=False).close()
+    except Exception as exc:  # distributed raises OSError, TimeoutError, ValueError, …
+        raise DcgameError(
+            f"--scheduler: cannot reach a Dask scheduler at {address!r} ({type(exc).__name__})"
+        ) from None

@@ -1,0 +1,417 @@
+"""The one experiment specification: frozen dataclasses experiment → parts → scenarios.
+
+:class:`StudyConfig` (the experiment) holds the plant, the observer, the default detector, the
+control-weight grid, the horizon, the scenarios and the parts; a :class:`PartConfig` names some
+scenarios and seeds and the tables it writes; a :class:`Scenario` is a schedule θ_k, a detector
+sensitivity β and detector settings. A :class:`Sweep` is what the runner executes: one part,
+resolved (its scenarios, seeds, r_s grid, observer gains …).
+
+Everything derived from a specification — the campaign fingerprint, the manifest, the TOML study
+file — walks :func:`dataclasses.fields` (:func:`to_plain`), so a field added to any of these
+classes is fingerprinted, written and compared without editing a list of fields anywhere. A
+field whose value never changes a number (the compiled kernel family) says so in its metadata
+(``metadata={"fingerprint": False}``) and is left out of the fingerprint only.
+
+Component-valued fields (:class:`dcgame.components.base.Component`) serialise as
+``{"name": …, "params": {…}}`` so that a scenario's detector, control law or excitation can be a
+registered component once the engine provides them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from ..components.base import Component, component_params
+from ..controller import weight_matrices
+from ..detector import DetectorConfig
+from ..errors import DcgameError
+from ..gaintable import GainTable, build_gain_table
+from ..model import SwitchedLinearModel
+from ..observers import fixed_gains, kalman_gain_sequence, steady_state_kalman_gains
+from ..schedules import Schedule
+
+__all__ = [
+    "Scenario",
+    "ScenarioConfig",
+    "Sweep",
+    "ObserverConfig",
+    "OutputConfig",
+    "PartConfig",
+    "StudyConfig",
+    "to_plain",
+    "fingerprint",
+    "DIGEST_ABOVE",
+]
+
+# Arrays with more entries than this are fingerprinted by shape and SHA-256 instead of listed.
+DIGEST_ABOVE = 256
+
+
+# --------------------------------------------------------------------------------------------
+# Deriving plain data from the fields
+
+
+def _array_digest(array: np.ndarray) -> dict[str, Any]:
+    a = np.ascontiguousarray(array, dtype=np.float64)
+    return {"shape": list(a.shape), "sha256": hashlib.sha256(a.tobytes()).hexdigest()}
+
+
+def to_plain(value: Any, *, for_fingerprint: bool = False) -> Any:
+    """Plain JSON-able data from a specification value, derived from its dataclass fields.
+
+    Dataclasses become ``{field: value}`` over :func:`dataclasses.fields` (plus ``"kind"`` for a
+    class that defines one, e.g. schedules); components become ``{"name", "params"}``; arrays
+    become nested lists; non-finite floats become ``"nan"``, ``"inf"``, ``"-inf"`` (strict JSON).
+
+    Parameters
+    ----------
+    for_fingerprint : bool
+        Leave out fields marked ``metadata={"fingerprint": False}``, and replace arrays of more
+        than :data:`DIGEST_ABOVE` entries by their shape and SHA-256.
+    """
+    if isinstance(value, Component):
+        params = component_params(value)
+        return {"name": type(value).name, "params": to_plain(params, for_fingerprint=for_fingerprint)}
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        out: dict[str, Any] = {}
+        kind = getattr(type(value), "kind", None)
+        if isinstance(kind, str) and kind:
+            out["kind"] = kind
+        for f in dataclasses.fields(value):
+            if for_fingerprint and not f.metadata.get("fingerprint", True):
+                continue
+            if not f.metadata.get("plain", True):
+                continue
+            out[f.name] = to_plain(getattr(value, f.name), for_fingerprint=for_fingerprint)
+        return out
+    if isinstance(value, np.ndarray):
+        if for_fingerprint and value.size > DIGEST_ABOVE:
+            return _array_digest(value)
+        return to_plain(value.tolist(), for_fingerprint=for_fingerprint)
+    if isinstance(value, dict):
+        return {str(k): to_plain(v, for_fingerprint=for_fingerprint) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [to_plain(v, for_fingerprint=for_fingerprint) for v in value]
+    if isinstance(value, np.bool_ | bool):
+        return bool(value)
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.floating | float):
+        value = float(value)
+        return value if math.isfinite(value) else repr(value)
+    return value
+
+
+def canonical_json(data: Any) -> str:
+    """Sorted keys, no spaces, ASCII: the text a fingerprint hashes."""
+    return json.dumps(data, sort_keys=True, separators=(",", ":"), allow_nan=False, ensure_ascii=True)
+
+
+def fingerprint(value: Any) -> str:
+    """SHA-256 (hex) of the canonical JSON of ``to_plain(value, for_fingerprint=True)``."""
+    data = value if isinstance(value, dict) else to_plain(value, for_fingerprint=True)
+    return hashlib.sha256(canonical_json(data).encode("ascii")).hexdigest()
+
+
+# --------------------------------------------------------------------------------------------
+# Scenarios and the runnable part
+
+
+@dataclass(frozen=True, eq=False)
+class Scenario:
+    """A named (schedule θ_k, sensitivity β, detector settings) triple.
+
+    Parameters
+    ----------
+    name : str
+    schedule : Schedule
+    beta : float
+        β > 0 of the tempered update π_k ∝ π_{k-1}·𝓛_k^β.
+    detector : DetectorConfig, optional
+        This scenario's detector; ``None``: the sweep's.
+    schedule_name : str
+        The name of the schedule in the study file (``""``: its kind).
+    redraw_per_seed : bool
+        Markov schedules only: each noise seed gets its own realisation of the chain, seeded by
+        (schedule seed, noise seed).
+    """
+
+    name: str
+    schedule: Schedule
+    beta: float = 1.0
+    detector: DetectorConfig | None = None
+    schedule_name: str = ""
+    redraw_per_seed: bool = False
+
+    def __post_init__(self) -> None:
+        if not np.isfinite(self.beta) or self.beta <= 0:
+            raise DcgameError(f"scenario {self.name!r}: beta must be > 0, got {self.beta}")
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Scenario) and to_plain(self) == to_plain(other)
+
+    def __hash__(self) -> int:
+        return hash(canonical_json(to_plain(self)))
+
+
+ScenarioConfig = Scenario  # the name study files used in 0.1
+
+
+@dataclass(frozen=True, eq=False)
+class Sweep:
+    """One runnable part: scenarios × r_s × seeds on one model.
+
+    Parameters
+    ----------
+    model : SwitchedLinearModel
+    scenarios : sequence of Scenario
+    r_s : sequence of float
+        Control weights R = r_s·R₀; must contain ``baseline_r_s``.
+    seeds : sequence of int
+        Noise seeds (common random numbers, see :mod:`dcgame.noise`).
+    horizon : int
+        T.
+    baseline_r_s : float
+        The r_s that relative costs are normalised by (paper: 0.25).
+    detector : DetectorConfig
+        The detector of scenarios that do not set their own.
+    observer_gains : array (T_c, M, n, p), optional
+        Default: the time-varying Kalman filters.
+    gain_table : (intervals, degree), optional
+        Approximate K(π) by a piecewise-Chebyshev table (two-mode plants; see
+        :mod:`dcgame.gaintable`) instead of solving the DARE at every step. ``None``: exact.
+    kernel : {"auto", "lanes", "scalar"}
+        The compiled block kernel (see :func:`dcgame.engine.simulate`); it never changes a
+        result, only the speed, so it is not part of the fingerprint.
+    divergence_bound : float
+        ‖x_k‖ above this (or non-finite) marks a trajectory diverged at step k.
+    R0 : array (m, m), optional
+        Base control weight (positive definite); default I.
+    """
+
+    model: SwitchedLinearModel
+    scenarios: tuple[Scenario, ...]
+    r_s: tuple[float, ...]
+    seeds: tuple[int, ...]
+    horizon: int
+    baseline_r_s: float
+    detector: DetectorConfig = field(default_factory=DetectorConfig)
+    observer_gains: np.ndarray | None = None
+    gain_table: tuple[int, int] | None = None
+    kernel: str = field(default="auto", metadata={"fingerprint": False})
+    divergence_bound: float = 1e8
+    R0: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "scenarios", tuple(self.scenarios))
+        object.__setattr__(self, "r_s", tuple(float(r) for r in self.r_s))
+        object.__setattr__(self, "seeds", tuple(int(s) for s in self.seeds))
+        if int(self.horizon) != self.horizon or self.horizon <= 0:
+            raise DcgameError(f"horizon: expected a positive integer, got {self.horizon}")
+        if not self.scenarios:
+            raise DcgameError("scenarios: expected at least one scenario")
+        names = [s.name for s in self.scenarios]
+        if len(set(names)) != len(names):
+            raise DcgameError("scenarios: names must be unique")
+        if not self.r_s or any(not np.isfinite(r) or r <= 0 for r in self.r_s):
+            raise DcgameError(f"r_s: expected values > 0, got {list(self.r_s)}")
+        if self.baseline_r_s not in self.r_s:
+            raise DcgameError(f"baseline_r_s: {self.baseline_r_s} is not in r_s {list(self.r_s)}")
+        if not self.seeds:
+            raise DcgameError("seeds: expected at least one seed")
+        if min(self.seeds) < 0 or max(self.seeds) > 2**63 - 1:
+            raise DcgameError(
+                f"seeds: expected integers from 0 to 2^63 - 1, got {min(self.seeds)}..{max(self.seeds)}"
+            )
+        if not self.divergence_bound > 0:
+            raise DcgameError(f"divergence_bound: expected a positive number, got {self.divergence_bound}")
+        for s in self.scenarios:
+            if s.schedule.max_mode() >= self.model.n_modes:
+                raise DcgameError(
+                    f"scenario {s.name!r}: schedule visits mode {s.schedule.max_mode()}, "
+                    f"but the model has {self.model.n_modes} modes"
+                )
+            (s.detector or self.detector).validate(self.model.n_modes)
+        self.detector.validate(self.model.n_modes)
+        if self.R0 is not None:
+            R0 = np.asarray(self.R0, dtype=float)
+            m = self.model.n_inputs
+            if R0.shape != (m, m):
+                raise DcgameError(f"R0: expected {m}x{m}, got {'x'.join(map(str, R0.shape))}")
+            object.__setattr__(self, "R0", R0)
+        if self.gain_table is not None:
+            intervals, degree = self.gain_table
+            if self.model.n_modes != 2 or intervals < 1 or degree < 0:
+                raise DcgameError(
+                    "gain_table: needs a two-mode plant, intervals >= 1 and degree >= 0, "
+                    f"got {self.model.n_modes} modes and {self.gain_table}"
+                )
+            object.__setattr__(self, "gain_table", (int(intervals), int(degree)))
+
+    @property
+    def n_trajectories(self) -> int:
+        """Seeds × scenarios × r_s."""
+        return len(self.seeds) * len(self.scenarios) * len(self.r_s)
+
+    def weights(self, r_s: np.ndarray) -> np.ndarray:
+        """R = r_s·R₀ for each entry of ``r_s`` (N,), shape (N, m, m)."""
+        if self.R0 is None:
+            return weight_matrices(r_s, self.model.n_inputs)
+        return np.asarray(r_s, dtype=float)[:, None, None] * self.R0
+
+    def build_gain_table(self) -> GainTable | None:
+        """The gain table for this sweep's r_s values, or None for the exact engine."""
+        if self.gain_table is None:
+            return None
+        intervals, degree = self.gain_table
+        R = self.weights(np.asarray(self.r_s))
+        return build_gain_table(self.model, R, intervals=intervals, degree=degree)
+
+    def with_seeds(self, seeds: Sequence[int]) -> Sweep:
+        """The same sweep on other seeds (chunks of a campaign)."""
+        return replace(self, seeds=tuple(seeds))
+
+
+# --------------------------------------------------------------------------------------------
+# The experiment: observer, outputs, parts
+
+
+@dataclass(frozen=True, eq=False)
+class ObserverConfig:
+    """Observer bank (paper eq. mode_observer): ``kind`` and, for fixed gains, L_i (M, n, p).
+
+    ``kalman``: time-varying Kalman filters from P_0 (default I); ``steady_kalman``: their
+    steady-state gains; ``fixed``: user gains L_i with (I − L_iC_i)A_i Schur stable.
+    """
+
+    kind: str = "kalman"
+    L: np.ndarray | None = None
+    P0: np.ndarray | None = None
+
+    def gains(self, model: SwitchedLinearModel, horizon: int) -> np.ndarray | None:
+        """The gain sequence (T_c, M, n, p) for the engine; ``None`` is the engine's default Kalman bank."""
+        if self.kind == "kalman":
+            return None if self.P0 is None else kalman_gain_sequence(model, horizon, P0=self.P0)
+        if self.kind == "steady_kalman":
+            return steady_state_kalman_gains(model)
+        return fixed_gains(model, self.L)
+
+
+@dataclass(frozen=True)
+class PartConfig:
+    """One block of output tables: some scenarios on some seeds (``part1`` of the paper, say)."""
+
+    name: str
+    scenarios: tuple[str, ...]
+    seeds: tuple[int, ...]
+    tables: tuple[str, ...]
+    figure: str
+
+
+@dataclass(frozen=True)
+class OutputConfig:
+    """What ``dcgame run`` writes: figures, the column set (``extended`` or ``paper``), the format."""
+
+    figures: bool = True
+    columns: str = "extended"
+    format: str = "csv"
+    manifest: bool = True
+
+
+@dataclass(frozen=True, eq=False)
+class StudyConfig:
+    """A fully validated experiment (from a study file: :func:`dcgame.experiment.toml.parse_study`).
+
+    Attributes
+    ----------
+    model : SwitchedLinearModel
+        The plant (A_i, B_i, C_i, Σ_w, Σ_v, Σ_i, Q_i, x_0).
+    observer : ObserverConfig
+    detector : DetectorConfig
+        Default detector (ε, threshold, initial weight, transition prior Π).
+    r_s : tuple of float
+        Control-weight grid: R = r_s·R₀.
+    baseline_r_s : float
+        r_base of the relative cost 𝒥(r_s) = 100·J_total(r_s)/J_total(r_base).
+    R0 : array (m, m)
+        Positive definite base control weight (paper: I).
+    horizon : int
+        T.
+    divergence_bound : float
+        ‖x_k‖ above this (or non-finite) marks a trajectory diverged at step k.
+    scenarios : tuple of Scenario
+    parts : tuple of PartConfig
+    outputs : OutputConfig
+    title : str
+    gain_table : (intervals, degree), optional
+        Run with the interpolated gain table instead of the exact DARE (an approximation).
+    source : dict
+        The parsed study file (for manifests); not part of the specification's plain data.
+    """
+
+    model: SwitchedLinearModel
+    observer: ObserverConfig
+    detector: DetectorConfig
+    r_s: tuple[float, ...]
+    baseline_r_s: float
+    R0: np.ndarray
+    horizon: int
+    divergence_bound: float
+    scenarios: tuple[Scenario, ...]
+    parts: tuple[PartConfig, ...]
+    outputs: OutputConfig = field(default_factory=OutputConfig)
+    title: str = ""
+    gain_table: tuple[int, int] | None = None
+    source: dict[str, Any] = field(default_factory=dict, metadata={"plain": False, "fingerprint": False})
+
+    def scenario(self, name: str) -> Scenario:
+        """The scenario called ``name``."""
+        for s in self.scenarios:
+            if s.name == name:
+                return s
+        raise DcgameError(f"scenarios: no scenario named {name!r}")
+
+    def part(self, name: str) -> PartConfig:
+        """The part called ``name``."""
+        for p in self.parts:
+            if p.name == name:
+                return p
+        raise DcgameError(f"parts: no part named {name!r}")
+
+    def sweep(self, part: PartConfig | str) -> Sweep:
+        """The runnable :class:`Sweep` of one part (validated once, here)."""
+        part = self.part(part) if isinstance(part, str) else part
+        return Sweep(
+            model=self.model,
+            scenarios=tuple(self.scenario(name) for name in part.scenarios),
+            r_s=self.r_s,
+            seeds=part.seeds,
+            horizon=self.horizon,
+            baseline_r_s=self.baseline_r_s,
+            detector=self.detector,
+            observer_gains=self.observer.gains(self.model, self.horizon),
+            gain_table=self.gain_table,
+            divergence_bound=self.divergence_bound,
+            R0=self.R0,
+        )
+
+    def to_plain(self) -> dict[str, Any]:
+        """The whole specification as plain data (the manifest's ``resolved`` entry)."""
+        return to_plain(self)
+
+    def fingerprint(self) -> str:
+        """SHA-256 of the specification (see :func:`fingerprint`)."""
+        return fingerprint(self)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, StudyConfig) and to_plain(self) == to_plain(other)
+
+    __hash__ = None  # type: ignore[assignment]

@@ -1,0 +1,299 @@
+"""Tables of an experiment: engine output → tidy pandas frames, summaries and the paper's column sets.
+
+:func:`tabulate` turns one engine batch into ``runs`` (one row per trajectory) and ``delays``
+(one row per switch); :func:`summarise_part2` gives the per (scenario, r_s) quartiles, bootstrap
+intervals and reversal shares; :func:`table_columns` picks the columns of each output table;
+:class:`PartResult` holds the raw tables of one part.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+import pandas as pd
+
+from ..engine import SimulationResult
+from ..metrics import relative_cost
+from .stats import CI_COLUMNS, DEFAULT_RESAMPLES, PART2_BOOTSTRAP_SEED, summarise_part2_ci
+
+if TYPE_CHECKING:
+    from .spec import PartConfig
+
+__all__ = [
+    "SweepResult",
+    "tabulate",
+    "PART1_COST_COLUMNS",
+    "PART1_DELAY_COLUMNS",
+    "SUMMARY_COLUMNS",
+    "PART2_SUMMARY_COLUMNS",
+    "PART2_RUN_COLUMNS",
+    "EXTRA_COLUMNS",
+    "part1_tables",
+    "part2_tables",
+    "summarise_part2",
+    "summarise_runs",
+    "table_columns",
+    "reversal_report",
+    "PaperTables",
+    "PartResult",
+]
+
+PAPER_BASELINE_R_S = 0.25
+
+PART1_COST_COLUMNS = ["scenario", "schedule", "H", "beta", "r_s", "J_total", "relative_cost_pct",
+                      "aggregate_delay", "E_pi", "E_K"]  # fmt: skip
+PART1_DELAY_COLUMNS = ["scenario", "beta", "H", "r_s", "switch_time", "direction", "delay", "failed"]
+SUMMARY_COLUMNS = ["scenario", "r_s", "n_seeds", "cost_q25", "cost_median", "cost_q75",
+                   "delay_q25", "delay_median", "delay_q75", "delay_failures"]  # fmt: skip
+PART2_SUMMARY_COLUMNS = [*SUMMARY_COLUMNS, *CI_COLUMNS]
+PART2_RUN_COLUMNS = ["seed", "scenario", "beta", "H", "r_s", "J_total", "relative_cost_pct",
+                     "aggregate_delay", "failed_switches"]  # fmt: skip
+
+
+@dataclass
+class SweepResult:
+    """Tidy tables of a sweep.
+
+    Attributes
+    ----------
+    runs : DataFrame
+        One row per (seed, scenario, r_s): seed, scenario, schedule, H, beta, r_s, J_total,
+        relative_cost_pct, aggregate_delay, failed_switches, E_pi, E_K.
+    delays : DataFrame
+        One row per (seed, scenario, r_s, switch): seed, scenario, beta, H, r_s, switch_time,
+        direction, delay, failed.
+    """
+
+    runs: pd.DataFrame
+    delays: pd.DataFrame
+
+
+def tabulate(labels: pd.DataFrame, result: SimulationResult, baseline_r_s: float) -> SweepResult:
+    """Turn engine output into the tidy tables of :class:`SweepResult`.
+
+    Parameters
+    ----------
+    labels : DataFrame
+        One row per trajectory of the batch (seed, scenario, schedule, H, beta, r_s), as
+        :meth:`Sweep.batch` returns it.
+    result : SimulationResult
+        The engine's output for that batch (it carries the modes before and after each switch).
+    baseline_r_s : float
+        The r_s each relative cost is normalised by, within its seed and scenario.
+    """
+    runs = labels.copy()
+    runs["J_total"] = result.J_total
+    baseline = runs[runs["r_s"] == baseline_r_s].set_index(["seed", "scenario"])["J_total"]
+    runs["relative_cost_pct"] = relative_cost(
+        runs["J_total"].to_numpy(),
+        baseline.reindex(pd.MultiIndex.from_frame(runs[["seed", "scenario"]])).to_numpy(),
+    )
+    runs["aggregate_delay"] = result.aggregate_delay
+    runs["failed_switches"] = result.failed_switches
+    runs["E_pi"] = result.E_pi
+    runs["E_K"] = result.E_K
+
+    row, col = np.nonzero(np.arange(result.delays.shape[1])[None, :] < result.n_switches[:, None])
+    times = result.switch_times[row, col]
+    before = result.switch_from[row, col]
+    after = result.switch_to[row, col]
+    delay_values = result.delays[row, col]
+    delays = pd.DataFrame({
+        "seed": labels["seed"].to_numpy()[row],
+        "scenario": labels["scenario"].to_numpy()[row],
+        "beta": labels["beta"].to_numpy()[row],
+        "H": labels["H"].array[row],
+        "r_s": labels["r_s"].to_numpy()[row],
+        "switch_time": times,
+        "direction": [f"{a}->{b}" for a, b in zip(before, after)],
+        "delay": delay_values,
+        # a diverged run's delays are NaN because it stopped: not a failed detection
+        "failed": np.isnan(delay_values) & ~result.diverged[row],
+    })  # fmt: skip
+    return SweepResult(runs=runs, delays=delays)
+
+
+def part1_tables(result: SweepResult) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """``part1_costs`` and ``part1_delays`` tables from a Part I sweep result."""
+    costs = result.runs[PART1_COST_COLUMNS].reset_index(drop=True)
+    delays = result.delays[PART1_DELAY_COLUMNS].reset_index(drop=True)
+    return costs, delays
+
+
+def summarise_part2(
+    runs: pd.DataFrame,
+    *,
+    bootstrap_seed: int | None = PART2_BOOTSTRAP_SEED,
+    n_resamples: int = DEFAULT_RESAMPLES,
+    fixed: str | None = None,
+    baseline_r_s: float = PAPER_BASELINE_R_S,
+) -> pd.DataFrame:
+    """``part2_summary``: per (scenario, r_s), quartiles across seeds, intervals and reversals.
+
+    - ``cost_q25, cost_median, cost_q75``: quartiles (linear interpolation) of the relative
+      cost over the seeds whose run did not diverge;
+    - ``delay_q25, delay_median, delay_q75``: quartiles of the aggregated delay over the seeds
+      without a failed switch (and not diverged); ``delay_failures`` is the number of seeds with
+      at least one failed switch, ``n_diverged`` the number whose run diverged
+      (``diverged_at`` ≥ 0, if that column is present). A quantile over no seeds is NaN.
+    - with ``bootstrap_seed`` (default :data:`~dcgame.stats.PART2_BOOTSTRAP_SEED`): the
+      columns :data:`~dcgame.stats.CI_COLUMNS` of :func:`~dcgame.stats.summarise_part2_ci` —
+      percentile-bootstrap intervals of both medians and the share of seeds whose fixed-mode
+      ordering reverses. ``None`` leaves them out.
+
+    Parameters
+    ----------
+    runs : DataFrame
+        One row per (seed, scenario, r_s) with relative_cost_pct and aggregate_delay.
+    fixed : str, optional
+        The fixed-mode scenario the reversal share refers to; default the first scenario whose
+        ``schedule`` is ``fixed`` (``fixed_beta1`` in the paper).
+    """
+    rows = []
+    for (scenario, r_s), group in runs.groupby(["scenario", "r_s"], sort=False):
+        diverged = (
+            group["diverged_at"].to_numpy(dtype=float) >= 0
+            if "diverged_at" in group
+            else np.zeros(len(group), dtype=bool)
+        )
+        cost = group["relative_cost_pct"].to_numpy(dtype=float)
+        cost = cost[np.isfinite(cost)]
+        delay = group["aggregate_delay"].to_numpy(dtype=float)
+        ok = delay[np.isfinite(delay) & ~diverged]
+        cq = np.quantile(cost, [0.25, 0.5, 0.75]) if cost.size else np.full(3, np.nan)
+        dq = np.quantile(ok, [0.25, 0.5, 0.75]) if ok.size else np.full(3, np.nan)
+        rows.append({
+            "scenario": scenario, "r_s": r_s, "n_seeds": len(group),
+            "cost_q25": cq[0], "cost_median": cq[1], "cost_q75": cq[2],
+            "delay_q25": dq[0], "delay_median": dq[1], "delay_q75": dq[2],
+            "delay_failures": int(np.sum(np.isnan(delay) & ~diverged)), "n_diverged": int(np.sum(diverged)),
+        })  # fmt: skip
+    summary = pd.DataFrame(rows, columns=[*SUMMARY_COLUMNS, "n_diverged"])
+    if bootstrap_seed is None:
+        return summary
+    if fixed is None:
+        fixed_rows = runs.loc[runs["schedule"] == "fixed", "scenario"] if "schedule" in runs else []
+        fixed = next(iter(fixed_rows), "fixed_beta1")
+    return summarise_part2_ci(
+        runs, rng=np.random.default_rng(bootstrap_seed), n_resamples=n_resamples, fixed=fixed,
+        baseline_r_s=baseline_r_s, summary=summary,
+    )  # fmt: skip
+
+
+def part2_tables(result: SweepResult) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """``part2_runs`` and ``part2_summary`` tables from a Part II sweep result."""
+    runs = result.runs[PART2_RUN_COLUMNS].reset_index(drop=True)
+    return runs, summarise_part2(result.runs)[PART2_SUMMARY_COLUMNS]
+
+
+@dataclass
+class PaperTables:
+    """The tables of ``dcgame reproduce``: four CSV tables, and the large Part II tables in full.
+
+    ``part2_runs_full`` has every column of a sweep's runs (schedule, E_pi, E_K …) and
+    ``part2_delays`` one row per (seed, scenario, r_s, switch); both go to Parquet.
+    """
+
+    part1_costs: pd.DataFrame
+    part1_delays: pd.DataFrame
+    part2_runs: pd.DataFrame
+    part2_summary: pd.DataFrame
+    part2_runs_full: pd.DataFrame | None = None
+    part2_delays: pd.DataFrame | None = None
+
+
+def reversal_report(
+    costs: pd.DataFrame,
+    value: str = "relative_cost_pct",
+    fixed: str = "fixed_beta1",
+    baseline_r_s: float = PAPER_BASELINE_R_S,
+    scenarios: Sequence[str] | None = None,
+) -> list[str]:
+    """Lines saying, per switching scenario, at which r_s the fixed-mode cost ordering reverses.
+
+    The ordering reverses at r_s when the fixed-mode relative cost is ≥ 100% there but the
+    switching scenario's is < 100% (a less aggressive controller beats the baseline).
+    """
+    table = costs.set_index(["scenario", "r_s"])[value]
+    lines = []
+    names = scenarios or [s for s in dict.fromkeys(costs["scenario"]) if s != fixed]
+    for name in names:
+        reversed_at = [
+            r for r in sorted(set(costs["r_s"])) if r != baseline_r_s
+            and table.get((fixed, r), np.nan) >= 100.0 and table.get((name, r), np.nan) < 100.0
+        ]  # fmt: skip
+        if reversed_at:
+            lines.append(f"{name}: reverses at r_s = {', '.join(f'{r:g}' for r in reversed_at)}")
+        else:
+            lines.append(f"{name}: no reversal")
+    return lines
+
+
+EXTRA_COLUMNS = {
+    "costs": ["diverged_at"],
+    "runs": ["E_pi", "E_K", "diverged_at"],
+    "summary": ["n_diverged"],
+    "delays": [],
+}
+
+
+def summarise_runs(runs: pd.DataFrame) -> pd.DataFrame:
+    """Per (scenario, r_s): quartiles, bootstrap intervals, reversal shares, divergence counted.
+
+    The paper's ``part2_summary`` (:func:`dcgame.studies.paper.summarise_part2`), which leaves
+    diverged runs out of the quartiles and counts them in ``n_diverged``.
+    """
+    return summarise_part2(runs)
+
+
+def table_columns(kind: str, n_seeds: int, columns: str, any_diverged: bool) -> list[str]:
+    """Column list of a table ``kind`` for a part with ``n_seeds`` seeds.
+
+    ``paper`` gives exactly the columns of ``dcgame reproduce``; ``extended`` adds
+    ``diverged_at`` (costs, runs), ``E_pi``/``E_K`` (runs) and ``n_diverged`` (summary). The
+    divergence columns are added in the ``paper`` set too as soon as some run diverged, so a
+    divergence is never hidden.
+    """
+    base = {
+        "costs": PART1_COST_COLUMNS,
+        "delays": PART1_DELAY_COLUMNS,
+        "runs": PART2_RUN_COLUMNS,
+        "summary": PART2_SUMMARY_COLUMNS,
+    }[kind]
+    base = list(base)
+    if kind in ("costs", "delays") and n_seeds > 1:
+        base = ["seed", *base]
+    if columns == "extended":
+        return base + [c for c in EXTRA_COLUMNS[kind] if c not in base]
+    if any_diverged:
+        return base + [c for c in EXTRA_COLUMNS[kind] if c in ("diverged_at", "n_diverged")]
+    return base
+
+
+@dataclass
+class PartResult:
+    """Raw results of one part: ``runs`` (one row per seed, scenario, r_s) and ``delays``."""
+
+    part: PartConfig
+    runs: pd.DataFrame
+    delays: pd.DataFrame
+
+    @property
+    def n_diverged(self) -> int:
+        """Number of diverged trajectories in the part."""
+        return int(np.sum(self.runs["diverged_at"].to_numpy() >= 0))
+
+    def table(self, kind: str, columns: str = "extended") -> pd.DataFrame:
+        """The output table ``kind`` (costs, delays, runs or summary) with the chosen column set."""
+        any_diverged = self.n_diverged > 0
+        cols = table_columns(kind, len(self.part.seeds), columns, any_diverged)
+        if kind == "summary":
+            frame = summarise_runs(self.runs)
+        elif kind == "delays":
+            frame = self.delays
+        else:
+            frame = self.runs
+        return frame[cols].reset_index(drop=True)

@@ -1,0 +1,846 @@
+"""Study files: TOML in, a validated :class:`~dcgame.experiment.spec.StudyConfig` out (and back).
+
+A study file describes a plant (M ≥ 2 modes), the observer, the detector, the controller, the
+mode schedules, the scenarios (schedule × β), the noise seeds, the horizon and the outputs; see
+``docs/study-files.md`` for every key. Parsing never trusts its input: each problem raises one
+:class:`~dcgame.errors.DcgameError` whose message starts with the path of the offending field,
+e.g. ``plant.modes[1].A: expected 3x3, got 3x2`` or ``horizn: unknown key; did you mean
+'horizon'?``. Indices in paths count from 0, like TOML arrays read by Python.
+
+Besides the per-field checks, the whole plant is checked once: every (A_i, C_i) must be
+observable, and the belief-averaged pair (Ā(π), B̄(π)) of the controller (paper eq. def_LQR_av)
+must be stabilisable at every belief π of a grid on the simplex; the first failing belief is
+named.
+"""
+
+from __future__ import annotations
+
+import difflib
+import itertools
+import math
+import re
+import tomllib
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..detector import DetectorConfig
+from ..errors import DcgameError
+from ..model import SwitchedLinearModel, check_covariance
+from ..observers import fixed_gains, steady_state_kalman_gains
+from ..schedules import (
+    FixedSchedule,
+    MarkovSchedule,
+    PeriodicSchedule,
+    Schedule,
+    SwitchTimesSchedule,
+    check_transition_matrix,
+)
+from .spec import ObserverConfig, OutputConfig, PartConfig, ScenarioConfig, StudyConfig
+
+__all__ = [
+    "StudyConfig",
+    "ScenarioConfig",
+    "PartConfig",
+    "ObserverConfig",
+    "OutputConfig",
+    "load_study_file",
+    "parse_study",
+    "check_model",
+    "belief_grid",
+    "dumps_toml",
+    "TABLE_KINDS",
+    "FIGURE_KINDS",
+    "DEFAULT_R_S",
+]
+
+DEFAULT_R_S = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0)
+TABLE_KINDS = ("costs", "delays", "runs", "summary")
+FIGURE_KINDS = ("costs", "summary", "none")
+
+MAX_HORIZON = 10**9  # steps; beyond this a run would take days on any machine
+MAX_SEED = 2**63 - 1  # seeds are stored as int64 in the tables
+
+TOP_KEYS = ("title", "description", "horizon", "divergence_bound", "plant", "observer", "detector",
+            "controller", "schedules", "scenarios", "parts", "seeds", "outputs")  # fmt: skip
+PLANT_KEYS = ("modes", "W", "V", "x0", "Q", "likelihood_cov")
+MODE_KEYS = ("name", "A", "B", "C", "Q", "likelihood_cov")
+OBSERVER_KEYS = ("kind", "L", "P0")
+OBSERVER_KINDS = ("kalman", "steady_kalman", "fixed")
+DETECTOR_KEYS = ("beta", "floor", "threshold", "initial_weight", "transition")
+SCENARIO_DETECTOR_KEYS = ("floor", "threshold", "initial_weight", "transition")
+CONTROLLER_KEYS = ("r_s", "baseline_r_s", "R")
+SCHEDULE_KINDS = {
+    "fixed": ("mode",),
+    "periodic": ("H", "cycle"),
+    "switch_times": ("times", "modes", "initial"),
+    "markov": ("transition", "seed", "initial", "redraw"),
+}
+_ALL_SCHEDULE_KEYS = tuple(dict.fromkeys(k for keys in SCHEDULE_KINDS.values() for k in keys))
+SCENARIO_KEYS = ("name", "schedule", "beta", "detector")
+PART_KEYS = ("name", "scenarios", "seeds", "tables", "figure")
+SEEDS_KEYS = ("list", "start", "count")
+OUTPUT_KEYS = ("figures", "columns", "format", "manifest")
+NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+
+
+# --------------------------------------------------------------------------------------------
+# Reading
+
+
+def load_study_file(path: str | Path) -> dict[str, Any]:
+    """Read a TOML study file into a dict; unreadable files and TOML syntax errors raise DcgameError."""
+    path = Path(path)
+    try:
+        with path.open("rb") as handle:
+            return tomllib.load(handle)
+    except FileNotFoundError:
+        raise DcgameError(f"{path}: no such study file") from None
+    except IsADirectoryError:
+        raise DcgameError(f"{path}: is a directory, expected a TOML study file") from None
+    except OSError as exc:
+        raise DcgameError(f"{path}: cannot read ({exc.strerror})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise DcgameError(f"{path}: invalid TOML ({exc})") from None
+    except UnicodeDecodeError:
+        raise DcgameError(f"{path}: not UTF-8 text") from None
+
+
+# --------------------------------------------------------------------------------------------
+# Small typed readers; every one takes the field path for its messages
+
+
+def _join(path: str, key: str) -> str:
+    return f"{path}.{key}" if path else key
+
+
+def check_keys(table: Mapping[str, Any], allowed: Sequence[str], path: str) -> None:
+    """Raise for the first key of ``table`` not in ``allowed``, suggesting the closest allowed key."""
+    for key in table:
+        if key not in allowed:
+            close = difflib.get_close_matches(key, list(allowed), n=1, cutoff=0.6)
+            hint = f"did you mean {close[0]!r}?" if close else f"expected one of {', '.join(allowed)}"
+            raise DcgameError(f"{_join(path, key)}: unknown key; {hint}")
+
+
+def _table(path: str, value: Any) -> Mapping[str, Any]:
+    if not isinstance(value, Mapping):
+        raise DcgameError(f"{path}: expected a table, got {_type_name(value)}")
+    return value
+
+
+def _array_of_tables(path: str, value: Any) -> list[Mapping[str, Any]]:
+    if isinstance(value, Mapping) or not isinstance(value, list):
+        raise DcgameError(f"{path}: expected an array of tables ([[{path}]]), got {_type_name(value)}")
+    for i, item in enumerate(value):
+        _table(f"{path}[{i}]", item)
+    return value
+
+
+def _type_name(value: Any) -> str:
+    if isinstance(value, bool):
+        return "a boolean"
+    if isinstance(value, int | float):
+        return f"the number {value!r}"
+    if isinstance(value, str):
+        return f"the string {value!r}"
+    if isinstance(value, list):
+        return "an array"
+    if isinstance(value, Mapping):
+        return "a table"
+    return type(value).__name__
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def _number(path: str, value: Any) -> float:
+    if not _is_number(value):
+        raise DcgameError(f"{path}: expected a number, got {_type_name(value)}")
+    number = float(value)
+    if not math.isfinite(number):
+        raise DcgameError(f"{path}: expected a finite number, got {value}")
+    return number
+
+
+def _positive(path: str, value: Any) -> float:
+    number = _number(path, value)
+    if number <= 0:
+        raise DcgameError(f"{path}: expected a value > 0, got {value}")
+    return number
+
+
+def _integer(
+    path: str, value: Any, *, minimum: int | None = None, maximum: int | None = None, what: str = "an integer"
+) -> int:
+    if isinstance(value, float) and value.is_integer():
+        value = int(value)
+    if not isinstance(value, int) or isinstance(value, bool):
+        raise DcgameError(f"{path}: expected {what}, got {_type_name(value)}")
+    if minimum is not None and value < minimum:
+        raise DcgameError(f"{path}: expected {what}, got {value}")
+    if maximum is not None and value > maximum:
+        raise DcgameError(f"{path}: expected {what} of at most {maximum}, got {value}")
+    return value
+
+
+def _string(path: str, value: Any, choices: Sequence[str] | None = None) -> str:
+    if not isinstance(value, str):
+        raise DcgameError(f"{path}: expected a string, got {_type_name(value)}")
+    if choices is not None and value not in choices:
+        close = difflib.get_close_matches(value, list(choices), n=1, cutoff=0.6)
+        hint = f"; did you mean {close[0]!r}?" if close else ""
+        raise DcgameError(f"{path}: expected one of {', '.join(map(repr, choices))}, got {value!r}{hint}")
+    return value
+
+
+def _name(path: str, value: Any) -> str:
+    name = _string(path, value)
+    if not NAME_PATTERN.match(name):
+        raise DcgameError(f"{path}: {name!r} is not a valid name (letters, digits, '_', '-', '.')")
+    return name
+
+
+def _boolean(path: str, value: Any) -> bool:
+    if not isinstance(value, bool):
+        raise DcgameError(f"{path}: expected true or false, got {_type_name(value)}")
+    return value
+
+
+def _numeric_array(path: str, value: Any) -> np.ndarray:
+    """A nested list of numbers → float array, with messages for ragged rows and non-numbers."""
+
+    def shape_of(item: Any, where: str) -> tuple[int, ...]:
+        if _is_number(item):
+            return ()
+        if isinstance(item, list):
+            if not item:
+                return (0,)
+            shapes = [shape_of(x, where) for x in item]
+            if any(s != shapes[0] for s in shapes):
+                raise DcgameError(f"{where}: rows have different lengths")
+            return (len(item), *shapes[0])
+        raise DcgameError(f"{where}: expected numbers, got {_type_name(item)}")
+
+    shape_of(value, path)
+    array = np.array(value, dtype=float)
+    if not np.all(np.isfinite(array)):
+        raise DcgameError(f"{path}: contains non-finite values (nan or inf)")
+    return array
+
+
+def _shape_text(shape: Sequence[int | None]) -> str:
+    return "x".join("?" if s is None else str(s) for s in shape) or "scalar"
+
+
+def _matrix(path: str, value: Any, shape: tuple[int | None, ...]) -> np.ndarray:
+    array = _numeric_array(path, value)
+    if array.ndim != len(shape) or any(w is not None and g != w for g, w in zip(array.shape, shape)):
+        raise DcgameError(f"{path}: expected {_shape_text(shape)}, got {_shape_text(array.shape)}")
+    return array
+
+
+def _square_spec(path: str, value: Any, dim: int) -> np.ndarray:
+    """A dim×dim matrix given as a number c (c·I), a list of numbers (a diagonal) or a matrix."""
+    if _is_number(value):
+        return _number(path, value) * np.eye(dim)
+    array = _numeric_array(path, value)
+    if array.ndim == 1:
+        if array.shape != (dim,):
+            raise DcgameError(f"{path}: expected a diagonal of {dim} numbers, got {array.shape[0]}")
+        return np.diag(array)
+    return _matrix(path, value, (dim, dim))
+
+
+def _covariance(path: str, value: Any, dim: int, *, definite: bool) -> np.ndarray:
+    matrix = _square_spec(path, value, dim)
+    check_covariance(path, matrix, definite=definite)
+    return matrix
+
+
+def _scalar_or_list(path: str, value: Any) -> list[float]:
+    if _is_number(value):
+        return [_positive(path, value)]
+    if not isinstance(value, list) or not value:
+        raise DcgameError(
+            f"{path}: expected a number or a non-empty array of numbers, got {_type_name(value)}"
+        )
+    out = [_positive(f"{path}[{i}]", v) for i, v in enumerate(value)]
+    if len(set(out)) != len(out):
+        raise DcgameError(f"{path}: contains duplicate values")
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Sections
+
+
+def _parse_plant(data: Mapping[str, Any]) -> SwitchedLinearModel:
+    plant = _table("plant", data)
+    check_keys(plant, PLANT_KEYS, "plant")
+    for key in ("modes", "W", "V"):
+        if key not in plant:
+            raise DcgameError(f"plant.{key}: missing (required)")
+    modes = _array_of_tables("plant.modes", plant["modes"])
+    if len(modes) < 2:
+        raise DcgameError(f"plant.modes: expected at least 2 modes, got {len(modes)}")
+    M = len(modes)
+    for i, mode in enumerate(modes):
+        check_keys(mode, MODE_KEYS, f"plant.modes[{i}]")
+        for key in ("A", "B", "C"):
+            if key not in mode:
+                raise DcgameError(f"plant.modes[{i}].{key}: missing (required)")
+    A0 = _numeric_array("plant.modes[0].A", modes[0]["A"])
+    if A0.ndim != 2 or A0.shape[0] != A0.shape[1] or A0.shape[0] < 1:
+        raise DcgameError(f"plant.modes[0].A: expected a square matrix, got {_shape_text(A0.shape)}")
+    n = A0.shape[0]
+    B0 = _matrix("plant.modes[0].B", modes[0]["B"], (n, None))
+    C0 = _matrix("plant.modes[0].C", modes[0]["C"], (None, n))
+    m, p = B0.shape[1], C0.shape[0]
+    if m < 1:
+        raise DcgameError("plant.modes[0].B: expected at least one input column")
+    if p < 1:
+        raise DcgameError("plant.modes[0].C: expected at least one output row")
+    A, B, C, Q, S, names = [], [], [], [], [], []
+    shared_Q = _covariance("plant.Q", plant["Q"], n, definite=False) if "Q" in plant else np.eye(n)
+    shared_S = (
+        _covariance("plant.likelihood_cov", plant["likelihood_cov"], p, definite=True)
+        if "likelihood_cov" in plant
+        else None
+    )
+    for i, mode in enumerate(modes):
+        where = f"plant.modes[{i}]"
+        A.append(_matrix(f"{where}.A", mode["A"], (n, n)))
+        B.append(_matrix(f"{where}.B", mode["B"], (n, m)))
+        C.append(_matrix(f"{where}.C", mode["C"], (p, n)))
+        Q.append(_covariance(f"{where}.Q", mode["Q"], n, definite=False) if "Q" in mode else shared_Q)
+        if "likelihood_cov" in mode:
+            S.append(_covariance(f"{where}.likelihood_cov", mode["likelihood_cov"], p, definite=True))
+        elif shared_S is not None:
+            S.append(shared_S)
+        else:
+            raise DcgameError(
+                f"{where}.likelihood_cov: missing (give it per mode or as plant.likelihood_cov)"
+            )
+        names.append(_name(f"{where}.name", mode["name"]) if "name" in mode else f"mode{i}")
+    if len(set(names)) != M:
+        raise DcgameError("plant.modes: mode names must be unique")
+    W = _covariance("plant.W", plant["W"], n, definite=False)
+    V = _covariance("plant.V", plant["V"], p, definite=True)
+    x0 = _matrix("plant.x0", plant["x0"], (n,)) if "x0" in plant else np.zeros(n)
+    model = SwitchedLinearModel(
+        A=np.stack(A), B=np.stack(B), C=np.stack(C), W=W, V=V,
+        likelihood_cov=np.stack(S), Q=np.stack(Q), x0=x0, mode_names=tuple(names),
+    )  # fmt: skip
+    return model
+
+
+def belief_grid(n_modes: int, resolution: int | None = None) -> np.ndarray:
+    """Beliefs π on the simplex with entries in {0, 1/r, …, 1}, shape (G, M).
+
+    ``resolution`` r defaults to 10, reduced for many modes so that G stays below about 5000.
+    """
+    if resolution is None:
+        resolution = 10
+        while resolution > 2 and math.comb(resolution + n_modes - 1, n_modes - 1) > 5000:
+            resolution -= 1
+    points = [c for c in itertools.product(range(resolution + 1), repeat=n_modes - 1) if sum(c) <= resolution]
+    grid = np.array([(*c, resolution - sum(c)) for c in points], dtype=float) / resolution
+    return grid
+
+
+def _uncontrollable_modes(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """PBH test, batched over (G, n, n), (G, n, m): per grid point the largest |λ| ≥ 1 that
+    [A − λI, B] fails to reach (rank deficient), else NaN."""
+    G, n, _ = A.shape
+    eigenvalues = np.linalg.eigvals(A)  # (G, n)
+    eye = np.eye(n)
+    scale = 1.0 + np.linalg.norm(A, axis=(-2, -1)) + np.linalg.norm(B, axis=(-2, -1))
+    pencil = np.concatenate(
+        [A[:, None] - eigenvalues[..., None, None] * eye, np.broadcast_to(B[:, None], (G, n, *B.shape[1:]))],
+        axis=-1,
+    )  # (G, n, n, n + m)
+    smallest = np.linalg.svd(pencil, compute_uv=False)[..., -1]  # (G, n)
+    bad = (np.abs(eigenvalues) >= 1.0 - 1e-9) & (smallest <= 1e-9 * scale[:, None])
+    worst = np.where(bad, np.abs(eigenvalues), -np.inf).max(axis=1)
+    return np.where(np.isfinite(worst), worst, np.nan), eigenvalues, bad
+
+
+def _format_belief(pi: np.ndarray) -> str:
+    return "(" + ", ".join(f"{v:.3g}" for v in pi) + ")"
+
+
+def _format_eigenvalue(lam: complex) -> str:
+    if abs(lam.imag) < 1e-12:
+        return f"{lam.real:.4g}"
+    return f"{lam.real:.4g}{lam.imag:+.4g}j"
+
+
+def check_model(model: SwitchedLinearModel, path: str = "plant", *, resolution: int | None = None) -> None:
+    """Raise :class:`DcgameError` unless the plant satisfies the controller's and observers' assumptions.
+
+    1. Every pair (A_i, C_i) is observable (PBH test: rank [A_i − λI; C_i] = n for every
+       eigenvalue λ of A_i), so every mode-conditioned observer can track its mode.
+    2. The belief-averaged pair (Ā(π), B̄(π)) = (Σ π_i A_i, Σ π_i B_i) of paper eq. def_LQR_av is
+       stabilisable at every belief π of :func:`belief_grid`, so the DARE for P(π) has a
+       stabilising solution wherever the detector may take the belief. The message names the
+       first failing belief.
+    """
+    n = model.n_states
+    eye = np.eye(n)
+    for i in range(model.n_modes):
+        A, C = model.A[i], model.C[i]
+        scale = 1.0 + np.linalg.norm(A) + np.linalg.norm(C)
+        for lam in np.linalg.eigvals(A):
+            pencil = np.vstack([A - lam * eye, C.astype(complex)])
+            if np.linalg.svd(pencil, compute_uv=False)[-1] <= 1e-9 * scale:
+                raise DcgameError(
+                    f"{path}.modes[{i}]: (A, C) is not observable "
+                    f"(the eigenvalue {_format_eigenvalue(lam)} of A is invisible through C)"
+                )
+    grid = belief_grid(model.n_modes, resolution)
+    A_bar = np.einsum("gm,mij->gij", grid, model.A)
+    B_bar = np.einsum("gm,mij->gij", grid, model.B)
+    worst, eigenvalues, bad = _uncontrollable_modes(A_bar, B_bar)
+    failing = np.flatnonzero(~np.isnan(worst))
+    if failing.size:
+        g = failing[0]
+        lam = eigenvalues[g][np.flatnonzero(bad[g])[0]]
+        raise DcgameError(
+            f"{path}: the belief-averaged model (A_bar, B_bar) is not stabilisable at belief "
+            f"{_format_belief(grid[g])} (eigenvalue {_format_eigenvalue(lam)} cannot be moved by B_bar)"
+        )
+
+
+def _mode_index(path: str, value: Any, names: Sequence[str]) -> int:
+    if isinstance(value, str):
+        if value not in names:
+            close = difflib.get_close_matches(value, list(names), n=1, cutoff=0.6)
+            hint = f"; did you mean {close[0]!r}?" if close else f" (modes: {', '.join(names)})"
+            raise DcgameError(f"{path}: no mode named {value!r}{hint}")
+        return list(names).index(value)
+    index = _integer(path, value, minimum=0, what="a mode name or an index >= 0")
+    if index >= len(names):
+        raise DcgameError(f"{path}: mode index {index} is out of range 0..{len(names) - 1}")
+    return index
+
+
+def _transition(path: str, value: Any, M: int) -> np.ndarray:
+    matrix = _numeric_array(path, value)
+    if matrix.shape != (M, M):
+        raise DcgameError(f"{path}: expected {M}x{M}, got {_shape_text(matrix.shape)}")
+    return check_transition_matrix(path, matrix)
+
+
+def _parse_schedule(
+    path: str, table: Mapping[str, Any], names: Sequence[str], horizon: int
+) -> tuple[Schedule, bool]:
+    if "kind" not in table:
+        raise DcgameError(f"{path}.kind: missing (one of {', '.join(map(repr, SCHEDULE_KINDS))})")
+    kind = _string(f"{path}.kind", table["kind"], tuple(SCHEDULE_KINDS))
+    check_keys(table, ("name", "kind", *SCHEDULE_KINDS[kind]), path)
+    M = len(names)
+    if kind == "fixed":
+        return FixedSchedule(_mode_index(f"{path}.mode", table.get("mode", 0), names)), False
+    if kind == "periodic":
+        if "H" not in table:
+            raise DcgameError(f"{path}.H: missing (the period, a positive integer)")
+        H = _integer(f"{path}.H", table["H"], minimum=1, what="a positive integer")
+        cycle_value = table.get("cycle", [0, 1])
+        if not isinstance(cycle_value, list) or not cycle_value:
+            raise DcgameError(f"{path}.cycle: expected a non-empty array of modes")
+        cycle = tuple(_mode_index(f"{path}.cycle[{j}]", c, names) for j, c in enumerate(cycle_value))
+        return PeriodicSchedule(H, cycle), False
+    if kind == "switch_times":
+        for key in ("times", "modes"):
+            if key not in table or not isinstance(table[key], list):
+                raise DcgameError(f"{path}.{key}: missing or not an array")
+        times = [
+            _integer(f"{path}.times[{j}]", t, minimum=1, what="a time >= 1")
+            for j, t in enumerate(table["times"])
+        ]
+        for j in range(1, len(times)):
+            if times[j] <= times[j - 1]:
+                raise DcgameError(f"{path}.times: expected strictly increasing times, got {times}")
+        for j, t in enumerate(times):
+            if t >= horizon:
+                raise DcgameError(f"{path}.times[{j}]: switch time {t} is not below the horizon {horizon}")
+        modes_after = [_mode_index(f"{path}.modes[{j}]", v, names) for j, v in enumerate(table["modes"])]
+        if len(modes_after) != len(times):
+            raise DcgameError(
+                f"{path}.modes: expected one mode per switch time ({len(times)}), got {len(modes_after)}"
+            )
+        initial = _mode_index(f"{path}.initial", table.get("initial", 0), names)
+        return SwitchTimesSchedule(tuple(times), tuple(modes_after), initial), False
+    # markov
+    for key in ("transition", "seed"):
+        if key not in table:
+            raise DcgameError(f"{path}.{key}: missing (required for a markov schedule)")
+    transition = _transition(f"{path}.transition", table["transition"], M)
+    seed = _integer(f"{path}.seed", table["seed"], minimum=0, what="a non-negative integer")
+    initial = _mode_index(f"{path}.initial", table.get("initial", 0), names)
+    redraw = _string(f"{path}.redraw", table.get("redraw", "once"), ("once", "per_seed"))
+    return MarkovSchedule(transition, seed, initial), redraw == "per_seed"
+
+
+def _parse_seeds(path: str, value: Any) -> tuple[int, ...]:
+    if isinstance(value, list):
+        seeds = [
+            _integer(f"{path}[{i}]", s, minimum=0, what="a non-negative integer") for i, s in enumerate(value)
+        ]
+    elif isinstance(value, Mapping):
+        check_keys(value, SEEDS_KEYS, path)
+        if "list" in value:
+            if "start" in value or "count" in value:
+                raise DcgameError(f"{path}: give either list or start and count, not both")
+            return _parse_seeds(f"{path}.list", value["list"])
+        if "start" not in value or "count" not in value:
+            raise DcgameError(f"{path}: expected list = [...] or start and count")
+        start = _integer(f"{path}.start", value["start"], minimum=0, what="a non-negative integer")
+        count = _integer(f"{path}.count", value["count"], minimum=1, what="a positive integer")
+        seeds = list(range(start, start + count))
+    elif _is_number(value) and not isinstance(value, bool):
+        seeds = [_integer(path, value, minimum=0, what="a non-negative integer")]
+    else:
+        raise DcgameError(f"{path}: expected an array of seeds or a table with start and count")
+    if not seeds:
+        raise DcgameError(f"{path}: expected at least one seed")
+    if max(seeds) > MAX_SEED:
+        raise DcgameError(f"{path}: seeds must be at most {MAX_SEED} (2^63 - 1), got {max(seeds)}")
+    if len(set(seeds)) != len(seeds):
+        raise DcgameError(f"{path}: contains duplicate seeds")
+    return tuple(seeds)
+
+
+def _parse_detector(path: str, table: Mapping[str, Any], M: int, base: DetectorConfig,
+                    markov: MarkovSchedule | None = None) -> DetectorConfig:  # fmt: skip
+    floor = _number(f"{path}.floor", table["floor"]) if "floor" in table else base.floor
+    if not 0.0 <= floor < 1.0 / M:
+        raise DcgameError(f"{path}.floor: expected a value in [0, 1/M) = [0, {1.0 / M:.4g}), got {floor:g}")
+    threshold = _number(f"{path}.threshold", table["threshold"]) if "threshold" in table else base.threshold
+    if not 0.0 < threshold < 1.0:
+        raise DcgameError(f"{path}.threshold: expected a value in (0, 1), got {threshold:g}")
+    weight = base.initial_weight
+    if "initial_weight" in table:
+        weight = _positive(f"{path}.initial_weight", table["initial_weight"])
+    transition = base.transition
+    if "transition" in table:
+        value = table["transition"]
+        if value == "schedule":
+            if markov is None:
+                raise DcgameError(f"{path}.transition: 'schedule' needs a markov schedule")
+            transition = markov.transition
+        elif value == "none":
+            transition = None
+        else:
+            transition = _transition(f"{path}.transition", value, M)
+    return DetectorConfig(floor=floor, threshold=threshold, initial_weight=weight, transition=transition)
+
+
+def _beta_name(beta: float) -> str:
+    return f"beta{beta:g}"
+
+
+def _parse_scenarios(data: Mapping[str, Any], names: Sequence[str], horizon: int, detector: DetectorConfig,
+                     betas: Sequence[float]) -> tuple[ScenarioConfig, ...]:  # fmt: skip
+    M = len(names)
+    schedules: dict[str, tuple[Schedule, bool]] = {}
+    if "schedules" in data:
+        for i, table in enumerate(_array_of_tables("schedules", data["schedules"])):
+            path = f"schedules[{i}]"
+            kind = table.get("kind")
+            extra = SCHEDULE_KINDS[kind] if isinstance(kind, str) and kind in SCHEDULE_KINDS else ()
+            check_keys(
+                table, ("name", "kind", *extra) if extra else ("name", "kind", *_ALL_SCHEDULE_KEYS), path
+            )
+            if "name" not in table:
+                raise DcgameError(f"{path}.name: missing (scenarios refer to schedules by name)")
+            name = _name(f"{path}.name", table["name"])
+            if name in schedules:
+                raise DcgameError(f"{path}.name: duplicate schedule name {name!r}")
+            schedules[name] = _parse_schedule(path, table, names, horizon)
+    scenario_tables = (
+        _array_of_tables("scenarios", data["scenarios"])
+        if "scenarios" in data
+        else [{"schedule": s} for s in schedules]
+    )
+    if not scenario_tables:
+        raise DcgameError(
+            "schedules: expected at least one schedule (or [[scenarios]] with inline schedules)"
+        )
+    scenarios: list[ScenarioConfig] = []
+    implicit = "scenarios" not in data
+    for i, table in enumerate(scenario_tables):
+        path = "schedules" if implicit else f"scenarios[{i}]"
+        check_keys(table, SCENARIO_KEYS, path)
+        if "schedule" not in table:
+            raise DcgameError(f"{path}.schedule: missing (a schedule name or an inline table)")
+        ref = table["schedule"]
+        if isinstance(ref, str):
+            if ref not in schedules:
+                close = difflib.get_close_matches(ref, list(schedules), n=1, cutoff=0.6)
+                hint = f"; did you mean {close[0]!r}?" if close else ""
+                raise DcgameError(f"{path}.schedule: no schedule named {ref!r}{hint}")
+            schedule, per_seed = schedules[ref]
+            schedule_name = ref
+        else:
+            inline = _table(f"{path}.schedule", ref)
+            schedule, per_seed = _parse_schedule(f"{path}.schedule", inline, names, horizon)
+            schedule_name = (
+                _name(f"{path}.schedule.name", inline["name"]) if "name" in inline else schedule.kind
+            )
+        scenario_betas = _scalar_or_list(f"{path}.beta", table["beta"]) if "beta" in table else list(betas)
+        markov = schedule if isinstance(schedule, MarkovSchedule) else None
+        scenario_detector = detector
+        if "detector" in table:
+            sub = _table(f"{path}.detector", table["detector"])
+            check_keys(sub, SCENARIO_DETECTOR_KEYS, f"{path}.detector")
+            scenario_detector = _parse_detector(f"{path}.detector", sub, M, detector, markov)
+        base_name = _name(f"{path}.name", table["name"]) if "name" in table else None
+        for beta in scenario_betas:
+            if base_name is None:
+                name = f"{schedule_name}_{_beta_name(beta)}"
+            elif len(scenario_betas) > 1:
+                name = f"{base_name}_{_beta_name(beta)}"
+            else:
+                name = base_name
+            if any(s.name == name for s in scenarios):
+                raise DcgameError(f"{path}.name: duplicate scenario name {name!r}")
+            scenarios.append(
+                ScenarioConfig(
+                    name, schedule, beta, scenario_detector, schedule_name, per_seed and markov is not None
+                )
+            )
+    return tuple(scenarios)
+
+
+def _parse_parts(data: Mapping[str, Any], scenarios: Sequence[ScenarioConfig],
+                 default_seeds: tuple[int, ...]) -> tuple[PartConfig, ...]:  # fmt: skip
+    names = [s.name for s in scenarios]
+    tables = [{}] if "parts" not in data else _array_of_tables("parts", data["parts"])
+    if not tables:
+        raise DcgameError("parts: expected at least one part")
+    parts = []
+    for i, table in enumerate(tables):
+        path = f"parts[{i}]"
+        check_keys(table, PART_KEYS, path)
+        name = (
+            _name(f"{path}.name", table["name"])
+            if "name" in table
+            else ("study" if len(tables) == 1 else f"part{i + 1}")
+        )
+        if any(p.name == name for p in parts):
+            raise DcgameError(f"{path}.name: duplicate part name {name!r}")
+        chosen = names
+        if "scenarios" in table:
+            value = table["scenarios"]
+            if not isinstance(value, list) or not value:
+                raise DcgameError(f"{path}.scenarios: expected a non-empty array of scenario names")
+            chosen = []
+            for j, ref in enumerate(value):
+                where = f"{path}.scenarios[{j}]"
+                ref = _string(where, ref)
+                if ref not in names:
+                    close = difflib.get_close_matches(ref, names, n=1, cutoff=0.6)
+                    hint = f"; did you mean {close[0]!r}?" if close else ""
+                    raise DcgameError(f"{where}: no scenario named {ref!r}{hint}")
+                if ref in chosen:
+                    raise DcgameError(f"{where}: scenario {ref!r} listed twice")
+                chosen.append(ref)
+        seeds = _parse_seeds(f"{path}.seeds", table["seeds"]) if "seeds" in table else default_seeds
+        if "tables" in table:
+            value = table["tables"]
+            if not isinstance(value, list):
+                raise DcgameError(f"{path}.tables: expected an array of table names")
+            kinds = tuple(_string(f"{path}.tables[{j}]", t, TABLE_KINDS) for j, t in enumerate(value))
+        else:
+            kinds = ("costs", "delays") if len(seeds) == 1 else ("runs", "summary", "delays")
+        default_figure = "costs" if len(seeds) == 1 else "summary"
+        figure = (
+            _string(f"{path}.figure", table["figure"], FIGURE_KINDS) if "figure" in table else default_figure
+        )
+        if figure == "costs" and len(seeds) != 1:
+            raise DcgameError(
+                f"{path}.figure: 'costs' plots a single seed, this part has {len(seeds)}; use 'summary'"
+            )
+        parts.append(PartConfig(name, tuple(chosen), seeds, kinds, figure))
+    return tuple(parts)
+
+
+def _parse_outputs(data: Any) -> OutputConfig:
+    table = _table("outputs", data)
+    check_keys(table, OUTPUT_KEYS, "outputs")
+    defaults = OutputConfig()
+    return OutputConfig(
+        figures=_boolean("outputs.figures", table["figures"]) if "figures" in table else defaults.figures,
+        columns=_string("outputs.columns", table["columns"], ("extended", "paper"))
+        if "columns" in table
+        else defaults.columns,
+        format=_string("outputs.format", table["format"], ("csv", "parquet"))
+        if "format" in table
+        else defaults.format,
+        manifest=_boolean("outputs.manifest", table["manifest"])
+        if "manifest" in table
+        else defaults.manifest,
+    )
+
+
+def _parse_observer(data: Any, model: SwitchedLinearModel) -> ObserverConfig:
+    table = _table("observer", data)
+    check_keys(table, OBSERVER_KEYS, "observer")
+    kind = _string("observer.kind", table.get("kind", "kalman"), OBSERVER_KINDS)
+    M, n, p = model.n_modes, model.n_states, model.n_outputs
+    if kind == "fixed":
+        if "L" not in table:
+            raise DcgameError("observer.L: missing (required for kind = 'fixed'): one n x p gain per mode")
+        if "P0" in table:
+            raise DcgameError("observer.P0: only used by kind = 'kalman'")
+        L = _matrix("observer.L", table["L"], (M, n, p))
+        fixed_gains(model, L)  # raises naming observer.L[i] if (I − L_iC_i)A_i is not Schur stable
+        return ObserverConfig(kind, L=L)
+    if "L" in table:
+        raise DcgameError(f"observer.L: only used by kind = 'fixed', not {kind!r}")
+    if kind == "steady_kalman":
+        if "P0" in table:
+            raise DcgameError("observer.P0: only used by kind = 'kalman'")
+        steady_state_kalman_gains(model)
+        return ObserverConfig(kind)
+    P0 = _covariance("observer.P0", table["P0"], n, definite=False) if "P0" in table else None
+    return ObserverConfig(kind, P0=P0)
+
+
+def _parse_controller(data: Any, m: int) -> tuple[tuple[float, ...], float, np.ndarray]:
+    table = _table("controller", data)
+    check_keys(table, CONTROLLER_KEYS, "controller")
+    R0 = np.eye(m)
+    if "R" in table:
+        R0 = _square_spec("controller.R", table["R"], m)
+        check_covariance("controller.R", R0, definite=True)
+    if "r_s" in table:
+        r_s = tuple(_scalar_or_list("controller.r_s", table["r_s"]))
+    else:
+        r_s = (1.0,) if "R" in table else DEFAULT_R_S
+    baseline = (
+        _positive("controller.baseline_r_s", table["baseline_r_s"]) if "baseline_r_s" in table else r_s[0]
+    )
+    if baseline not in r_s:
+        raise DcgameError(f"controller.baseline_r_s: {baseline:g} is not in r_s {list(r_s)}")
+    return r_s, baseline, R0
+
+
+def parse_study(data: Mapping[str, Any], *, model: SwitchedLinearModel | None = None) -> StudyConfig:
+    """Validate a study dict (as read from TOML) and build its :class:`StudyConfig`.
+
+    Parameters
+    ----------
+    data : mapping
+        The study file's contents.
+    model : SwitchedLinearModel, optional
+        A plant built in Python (for instance with :meth:`SwitchedLinearModel.from_state_space`);
+        then ``data`` must not contain ``[plant]``. The same plant checks apply.
+    """
+    data = _table("study", data)
+    check_keys(data, TOP_KEYS, "")
+    title = _string("title", data["title"]) if "title" in data else ""
+    if "description" in data:
+        _string("description", data["description"])
+    horizon = _integer(
+        "horizon", data.get("horizon", 600), minimum=1, maximum=MAX_HORIZON, what="a positive integer"
+    )
+    bound = _positive("divergence_bound", data["divergence_bound"]) if "divergence_bound" in data else 1e8
+    if model is None:
+        if "plant" not in data:
+            raise DcgameError("plant: missing (required)")
+        model = _parse_plant(data["plant"])
+    elif "plant" in data:
+        raise DcgameError("plant: given both in the study and as a model object")
+    elif model.n_modes < 2:
+        raise DcgameError(f"plant.modes: expected at least 2 modes, got {model.n_modes}")
+    check_model(model)
+    M = model.n_modes
+    observer = _parse_observer(data.get("observer", {}), model)
+    detector_table = _table("detector", data.get("detector", {}))
+    check_keys(detector_table, DETECTOR_KEYS, "detector")
+    betas = _scalar_or_list("detector.beta", detector_table["beta"]) if "beta" in detector_table else [1.0]
+    detector = _parse_detector("detector", detector_table, M, DetectorConfig())
+    r_s, baseline, R0 = _parse_controller(data.get("controller", {}), model.n_inputs)
+    scenarios = _parse_scenarios(data, model.mode_names, horizon, detector, betas)
+    seeds = _parse_seeds("seeds", data["seeds"]) if "seeds" in data else (1,)
+    parts = _parse_parts(data, scenarios, seeds)
+    outputs = _parse_outputs(data.get("outputs", {}))
+    return StudyConfig(
+        model=model, observer=observer, detector=detector, r_s=r_s, baseline_r_s=baseline, R0=R0,
+        horizon=horizon, divergence_bound=bound, scenarios=scenarios, parts=parts, outputs=outputs,
+        title=title, source=dict(data),
+    )  # fmt: skip
+
+
+# --------------------------------------------------------------------------------------------
+# Writing TOML (the standard library only reads it)
+
+
+def _toml_key(key: str) -> str:
+    return key if re.fullmatch(r"[A-Za-z0-9_-]+", key) else _toml_string(key)
+
+
+def _toml_string(text: str) -> str:
+    escaped = text.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n").replace("\t", "\\t")
+    return f'"{escaped}"'
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "nan"
+        if math.isinf(value):
+            return "inf" if value > 0 else "-inf"
+        return repr(value)
+    if isinstance(value, str):
+        return _toml_string(value)
+    if isinstance(value, np.generic):
+        return _toml_value(value.item())
+    if isinstance(value, np.ndarray):
+        return _toml_value(value.tolist())
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    if isinstance(value, Mapping):
+        return "{" + ", ".join(f"{_toml_key(k)} = {_toml_value(v)}" for k, v in value.items()) + "}"
+    raise DcgameError(f"cannot write {type(value).__name__} to TOML")
+
+
+def _is_table_array(value: Any) -> bool:
+    return isinstance(value, list) and bool(value) and all(isinstance(v, Mapping) for v in value)
+
+
+def dumps_toml(data: Mapping[str, Any]) -> str:
+    """Write a nested dict as TOML that :mod:`tomllib` reads back to an equal dict.
+
+    Tables become ``[a.b]`` sections and arrays of tables ``[[a.b]]``; nested arrays of numbers
+    are written inline. NaN and infinities are written as TOML's ``nan``/``inf``.
+    """
+    lines: list[str] = []
+
+    def emit(table: Mapping[str, Any], prefix: Iterable[str]) -> None:
+        prefix = list(prefix)
+        simple = [(k, v) for k, v in table.items() if not isinstance(v, Mapping) and not _is_table_array(v)]
+        for key, value in simple:
+            lines.append(f"{_toml_key(key)} = {_toml_value(value)}")
+        for key, value in table.items():
+            path = ".".join(_toml_key(p) for p in (*prefix, key))
+            if isinstance(value, Mapping):
+                lines.extend(["", f"[{path}]"])
+                emit(value, (*prefix, key))
+            elif _is_table_array(value):
+                for item in value:
+                    lines.extend(["", f"[[{path}]]"])
+                    emit(item, (*prefix, key))
+
+    emit(data, ())
+    return "\n".join(lines).lstrip("\n") + "\n"
