@@ -6,7 +6,7 @@ A schedule is a small frozen object that produces the mode sequence θ_0..θ_{T-
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -128,7 +128,7 @@ class SwitchTimesSchedule(Schedule):
     """
 
     times: tuple[int, ...]
-    modes_after: tuple[int, ...]
+    modes_after: tuple[int, ...] = field(metadata={"toml": "modes"})  # the study-file key
     initial: int = 0
     kind = "switch_times"
 

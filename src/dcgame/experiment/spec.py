@@ -12,6 +12,10 @@ classes is fingerprinted, written and compared without editing a list of fields 
 field whose value never changes a number (the compiled kernel family) says so in its metadata
 (``metadata={"fingerprint": False}``) and is left out of the fingerprint only.
 
+A field's place in a study file is its name, or ``metadata={"toml": "section.key"}`` when the
+file spells it differently (``R0`` is ``controller.R``); :func:`dcgame.experiment.toml.study_data`
+reads nothing else.
+
 Component-valued fields (:class:`dcgame.components.base.Component`) serialise as
 ``{"name": …, "params": {…}}`` so that a scenario's detector, control law or excitation can be a
 registered component once the engine provides them.
@@ -28,10 +32,12 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
+import pandas as pd
 
 from ..components.base import Component, component_params
 from ..controller import weight_matrices
 from ..detector import DetectorConfig
+from ..engine import StreamingBatch, TrajectoryBatch
 from ..errors import DcgameError
 from ..gaintable import GainTable, build_gain_table
 from ..model import SwitchedLinearModel
@@ -279,6 +285,19 @@ class Sweep:
         """The same sweep on other seeds (chunks of a campaign)."""
         return replace(self, seeds=tuple(seeds))
 
+    def streaming_batch(self) -> tuple[StreamingBatch, pd.DataFrame]:
+        """The engine batch of every scenario (schedules and noise produced block by block) and a
+        frame labelling its rows, seed-major, then scenario, then r_s. The runner groups
+        scenarios by detector instead; this is the whole sweep as one batch."""
+        from .runner import _batch
+
+        return _batch(self, self.scenarios)
+
+    def batch(self) -> tuple[TrajectoryBatch, pd.DataFrame]:
+        """Like :meth:`streaming_batch`, with the noise and schedules materialised as arrays."""
+        streaming, labels = self.streaming_batch()
+        return streaming.materialise(self.model), labels
+
 
 # --------------------------------------------------------------------------------------------
 # The experiment: observer, outputs, parts
@@ -357,19 +376,19 @@ class StudyConfig:
         The parsed study file (for manifests); not part of the specification's plain data.
     """
 
-    model: SwitchedLinearModel
+    model: SwitchedLinearModel = field(metadata={"toml": "plant"})
     observer: ObserverConfig
     detector: DetectorConfig
-    r_s: tuple[float, ...]
-    baseline_r_s: float
-    R0: np.ndarray
+    r_s: tuple[float, ...] = field(metadata={"toml": "controller.r_s"})
+    baseline_r_s: float = field(metadata={"toml": "controller.baseline_r_s"})
+    R0: np.ndarray = field(metadata={"toml": "controller.R"})
     horizon: int
     divergence_bound: float
     scenarios: tuple[Scenario, ...]
     parts: tuple[PartConfig, ...]
     outputs: OutputConfig = field(default_factory=OutputConfig)
     title: str = ""
-    gain_table: tuple[int, int] | None = None
+    gain_table: tuple[int, int] | None = field(default=None, metadata={"toml": "controller.gain_table"})
     source: dict[str, Any] = field(default_factory=dict, metadata={"plain": False, "fingerprint": False})
 
     def scenario(self, name: str) -> Scenario:

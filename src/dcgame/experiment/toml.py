@@ -15,6 +15,7 @@ named.
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import itertools
 import math
@@ -38,7 +39,7 @@ from ..schedules import (
     SwitchTimesSchedule,
     check_transition_matrix,
 )
-from .spec import ObserverConfig, OutputConfig, PartConfig, ScenarioConfig, StudyConfig
+from .spec import ObserverConfig, OutputConfig, PartConfig, ScenarioConfig, StudyConfig, to_plain
 
 __all__ = [
     "StudyConfig",
@@ -51,6 +52,8 @@ __all__ = [
     "check_model",
     "belief_grid",
     "dumps_toml",
+    "dumps_study",
+    "study_data",
     "TABLE_KINDS",
     "FIGURE_KINDS",
     "DEFAULT_R_S",
@@ -71,7 +74,7 @@ OBSERVER_KEYS = ("kind", "L", "P0")
 OBSERVER_KINDS = ("kalman", "steady_kalman", "fixed")
 DETECTOR_KEYS = ("beta", "floor", "threshold", "initial_weight", "transition")
 SCENARIO_DETECTOR_KEYS = ("floor", "threshold", "initial_weight", "transition")
-CONTROLLER_KEYS = ("r_s", "baseline_r_s", "R")
+CONTROLLER_KEYS = ("r_s", "baseline_r_s", "R", "gain_table")
 SCHEDULE_KINDS = {
     "fixed": ("mode",),
     "periodic": ("H", "cycle"),
@@ -712,6 +715,14 @@ def _parse_observer(data: Any, model: SwitchedLinearModel) -> ObserverConfig:
     return ObserverConfig(kind, P0=P0)
 
 
+def _parse_gain_table(path: str, value: Any) -> tuple[int, int]:
+    if not isinstance(value, list) or len(value) != 2:
+        raise DcgameError(f"{path}: expected [intervals, degree], got {_type_name(value)}")
+    intervals = _integer(f"{path}[0]", value[0], minimum=1, what="a positive number of intervals")
+    degree = _integer(f"{path}[1]", value[1], minimum=0, what="a degree >= 0")
+    return intervals, degree
+
+
 def _parse_controller(data: Any, m: int) -> tuple[tuple[float, ...], float, np.ndarray]:
     table = _table("controller", data)
     check_keys(table, CONTROLLER_KEYS, "controller")
@@ -766,7 +777,13 @@ def parse_study(data: Mapping[str, Any], *, model: SwitchedLinearModel | None = 
     check_keys(detector_table, DETECTOR_KEYS, "detector")
     betas = _scalar_or_list("detector.beta", detector_table["beta"]) if "beta" in detector_table else [1.0]
     detector = _parse_detector("detector", detector_table, M, DetectorConfig())
-    r_s, baseline, R0 = _parse_controller(data.get("controller", {}), model.n_inputs)
+    controller = data.get("controller", {})
+    r_s, baseline, R0 = _parse_controller(controller, model.n_inputs)
+    gain_table = None
+    if isinstance(controller, Mapping) and "gain_table" in controller:
+        gain_table = _parse_gain_table("controller.gain_table", controller["gain_table"])
+        if M != 2:
+            raise DcgameError(f"controller.gain_table: needs a two-mode plant, this one has {M} modes")
     scenarios = _parse_scenarios(data, model.mode_names, horizon, detector, betas)
     seeds = _parse_seeds("seeds", data["seeds"]) if "seeds" in data else (1,)
     parts = _parse_parts(data, scenarios, seeds)
@@ -774,7 +791,7 @@ def parse_study(data: Mapping[str, Any], *, model: SwitchedLinearModel | None = 
     return StudyConfig(
         model=model, observer=observer, detector=detector, r_s=r_s, baseline_r_s=baseline, R0=R0,
         horizon=horizon, divergence_bound=bound, scenarios=scenarios, parts=parts, outputs=outputs,
-        title=title, source=dict(data),
+        title=title, gain_table=gain_table, source=dict(data),
     )  # fmt: skip
 
 
@@ -844,3 +861,104 @@ def dumps_toml(data: Mapping[str, Any]) -> str:
 
     emit(data, ())
     return "\n".join(lines).lstrip("\n") + "\n"
+
+
+# --------------------------------------------------------------------------------------------
+# The specification back to a study file
+
+
+def _toml_key_of(f: dataclasses.Field) -> str:
+    return f.metadata.get("toml", f.name)
+
+
+def _fields_data(value: Any) -> dict[str, Any]:
+    """``{study-file key: plain value}`` over a dataclass's fields, ``None`` values left out (absent)."""
+    out = {}
+    for f in dataclasses.fields(value):
+        if not f.metadata.get("plain", True):
+            continue
+        item = to_plain(getattr(value, f.name))
+        if item is not None:
+            out[_toml_key_of(f)] = item
+    return out
+
+
+def _plant_data(model: SwitchedLinearModel) -> dict[str, Any]:
+    """``[plant]``: the per-mode arrays (leading mode axis) go to ``[[plant.modes]]``, the rest stay."""
+    plant: dict[str, Any] = {}
+    modes: list[dict[str, Any]] = [{"name": name} for name in model.mode_names]
+    for f in dataclasses.fields(model):
+        value = getattr(model, f.name)
+        if f.name == "mode_names":
+            continue
+        if isinstance(value, np.ndarray) and value.ndim == 3:  # (M, ., .): one entry per mode
+            for i, mode in enumerate(modes):
+                mode[_toml_key_of(f)] = to_plain(value[i])
+        else:
+            plant[_toml_key_of(f)] = to_plain(value)
+    plant["modes"] = modes
+    return plant
+
+
+def _schedule_data(scenario: ScenarioConfig) -> dict[str, Any]:
+    schedule = scenario.schedule
+    data = {"name": scenario.schedule_name or schedule.kind, "kind": schedule.kind}
+    data.update(_fields_data(schedule))
+    if isinstance(schedule, MarkovSchedule):
+        data["redraw"] = "per_seed" if scenario.redraw_per_seed else "once"
+    return data
+
+
+def _scenario_data(scenario: ScenarioConfig, default: DetectorConfig) -> dict[str, Any]:
+    data: dict[str, Any] = {
+        "name": scenario.name,
+        "schedule": _schedule_data(scenario),
+        "beta": scenario.beta,
+    }
+    detector = scenario.detector or default
+    table = _fields_data(detector)
+    if detector.transition is None and default.transition is not None:
+        table["transition"] = "none"
+    data["detector"] = table
+    for f in dataclasses.fields(scenario):  # every other field must have a place in the file
+        if f.name not in ("name", "schedule", "beta", "detector", "schedule_name", "redraw_per_seed"):
+            raise DcgameError(f"scenario.{f.name}: has no study-file form yet")
+    return data
+
+
+def study_data(config: StudyConfig) -> dict[str, Any]:
+    """The study file (as a dict) of a specification; :func:`parse_study` reads it back to an equal one.
+
+    Walks the fields of :class:`~dcgame.experiment.spec.StudyConfig`: each goes to the key its
+    metadata names (``"toml"``, default the field name, ``section.key`` inside a section);
+    dataclass values become tables of their fields, the plant is split into shared entries and
+    ``[[plant.modes]]``, each scenario is written with an inline schedule and detector.
+    """
+    data: dict[str, Any] = {}
+    for f in dataclasses.fields(config):
+        if not f.metadata.get("plain", True):
+            continue
+        value = getattr(config, f.name)
+        if value is None:
+            continue
+        if isinstance(value, SwitchedLinearModel):
+            item: Any = _plant_data(value)
+        elif f.name == "scenarios":
+            item = [_scenario_data(s, config.detector) for s in value]
+        elif dataclasses.is_dataclass(value):
+            item = _fields_data(value)
+        elif isinstance(value, tuple) and value and dataclasses.is_dataclass(value[0]):
+            item = [_fields_data(v) for v in value]
+        else:
+            item = to_plain(value)
+        *sections, key = _toml_key_of(f).split(".")
+        target = data
+        for section in sections:
+            target = target.setdefault(section, {})
+        target[key] = item
+    return data
+
+
+def dumps_study(config: StudyConfig) -> str:
+    """The specification as TOML study-file text (see :func:`study_data`)."""
+    return dumps_toml(study_data(config))
