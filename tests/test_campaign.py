@@ -281,7 +281,9 @@ def test_assembly_detects_a_lost_or_doubly_counted_seed(reference: SweepResult) 
 # --------------------------------------------------------------------------- dcgame reproduce
 
 
-def test_reproduce_resumes_part2_after_a_crash_and_matches_a_clean_run(tmp_path: Path, monkeypatch) -> None:
+def test_reproduce_resumes_part2_after_a_crash_and_matches_a_clean_run(
+    tmp_path: Path, monkeypatch, capsys
+) -> None:
     import dcgame.experiment.runner as campaign
     from dcgame.cli import main
 
@@ -300,6 +302,12 @@ def test_reproduce_resumes_part2_after_a_crash_and_matches_a_clean_run(tmp_path:
     args = ["reproduce", "--out", str(out), "--mc", "6", "--chunk-size", "2", "--no-figures"]
     monkeypatch.setattr(campaign, "run_sweep", crashing_run_sweep)
     assert main(args) == 130
+    err = capsys.readouterr().err
+    assert (
+        f"interrupted: 2 of 3 chunks of this part are kept under {out}/; run `dcgame reproduce --out {out} "
+        in err
+    )
+    assert "again to resume" in err
     chunks = sorted(p.name for p in (out / "part2_campaign" / CHUNK_DIR).glob("*.runs.parquet"))
     assert chunks == ["chunk000000_seeds1018-1019.runs.parquet", "chunk000001_seeds1020-1021.runs.parquet"]
     assert not (out / "manifest.json").exists()
@@ -427,3 +435,45 @@ def test_run_on_a_dask_local_cluster_gives_identical_tables(tmp_path: Path) -> N
                 "--scheduler", cluster.scheduler_address]  # fmt: skip
         assert main(args) == 0
     assert _tables(out) == _tables(inline)
+
+
+# --------------------------------------------------------------------------- progress
+
+
+def test_progress_counts_every_trajectory_step_across_parts_and_chunks(tmp_path: Path) -> None:
+    from dcgame.experiment.api import Study
+    from dcgame.experiment.toml import load_study_file
+
+    data = load_study_file(_run_study_file(tmp_path, horizon=50))
+    data["parts"].append({"name": "single", "seeds": [3], "scenarios": ["fixed_beta1"]})
+    study = Study.from_dict(data)
+    seen: list[int] = []
+    study.run(chunk_size=3, progress=seen.append)
+    assert sum(seen) == (2 * 3 * _RUN_SEEDS + 1 * 3 * 1) * 50 == study.n_steps()
+    assert len(seen) >= 4 + 1  # at least once per chunk: 4 chunks of part mc, 1 of part single
+    seen.clear()
+    study.run(tmp_path / "workers", chunk_size=3, workers=2, progress=seen.append)
+    assert sum(seen) == study.n_steps()
+
+
+def test_compilation_is_announced_before_any_progress_when_the_cache_is_cold(monkeypatch) -> None:
+    import dcgame.experiment.runner as runner
+
+    events: list[str] = []
+    monkeypatch.setattr(runner, "kernels_cold", lambda kernel: True)
+    runner.run_campaign(tiny_sweep(), None, chunk_size=2, progress=lambda n: events.append("step"),
+                        announce=events.append)  # fmt: skip
+    assert events[0] == f"compiling kernels, once per installation: ~{runner.COMPILE_SECONDS['scalar']} s"
+    assert set(events[1:]) == {"step"}
+    events.clear()
+    monkeypatch.setattr(runner, "kernels_cold", lambda kernel: False)
+    runner.run_campaign(tiny_sweep(), None, chunk_size=2, progress=lambda n: None, announce=events.append)
+    assert events == []
+
+
+def test_kernels_cold_looks_at_the_numba_cache_of_the_kernel_module() -> None:
+    import dcgame.experiment.runner as runner
+
+    runner.run_sweep(tiny_sweep(seeds=(1,)))  # compiled and cached by now (numba cache=True)
+    assert runner.kernels_cold("scalar") is False
+    assert runner.kernels_cold("no-such-kernel") is False  # unknown layout: never claims a compile
