@@ -17,4 +17,16 @@ try:
 except PackageNotFoundError:  # running from a source tree without installation
     __version__ = "0.0.0+unknown"
 
-__all__ = ["DcgameError", "SwitchedLinearModel", "paper_model", "__version__"]
+__all__ = ["DcgameError", "SwitchedLinearModel", "paper_model", "Study", "trajectory", "__version__"]
+
+
+def __getattr__(name: str):  # lazily: pandas and the experiment layer only when asked for
+    if name == "trajectory":
+        from .experiment.trajectory import trajectory
+
+        return trajectory
+    if name == "Study":
+        from .experiment.api import Study
+
+        return Study
+    raise AttributeError(f"module 'dcgame' has no attribute {name!r}")

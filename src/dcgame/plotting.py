@@ -20,7 +20,14 @@ if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
-__all__ = ["figure_part1", "figure_part2", "save_figure", "scenario_style", "FIGURE_WIDTH_IN"]
+__all__ = [
+    "figure_part1",
+    "figure_part2",
+    "figure_trajectory",
+    "save_figure",
+    "scenario_style",
+    "FIGURE_WIDTH_IN",
+]
 
 FIGURE_WIDTH_IN = 7.0
 FIGURE_HEIGHT_IN = 2.7
@@ -320,6 +327,41 @@ def figure_part2(summary: pd.DataFrame) -> Figure:
             ax_c.set_ylim(0, 100)
             ax_c.set_ylabel("seeds with reversed ordering [%]")
             _panel_tag(ax_c, "(c)  reversals, 95% CI")
+    return fig
+
+
+def figure_trajectory(frame: pd.DataFrame, mode_names: tuple[str, ...] | list[str]) -> Figure:
+    """One trajectory: (a) the belief π_{k,i} of each mode with the true mode θ_k shaded,
+    (b) ‖x_k‖ (log scale), (c) ‖K(π_k) − K_true(θ_k)‖_F (log scale).
+
+    Parameters
+    ----------
+    frame : DataFrame
+        The tidy traces of :class:`dcgame.experiment.trajectory.Trajectory` (columns ``k``,
+        ``mode``, ``pi_<name>``, ``state_norm``, ``gain_error``).
+    mode_names : sequence of str
+    """
+    plt = _pyplot()
+    k = frame["k"].to_numpy()
+    with plt.rc_context(_rc()):
+        fig, (ax_a, ax_b, ax_c) = plt.subplots(3, 1, figsize=(FIGURE_WIDTH_IN, 1.25 * FIGURE_HEIGHT_IN),
+                                               sharex=True, constrained_layout=True)  # fmt: skip
+        modes = frame["mode"].to_numpy()
+        for i, name in enumerate(mode_names):
+            colour = _USER_COLOURS[i % len(_USER_COLOURS)]
+            ax_a.plot(k, frame[f"pi_{name}"].to_numpy(), color=colour, label=f"belief {name}")
+            ax_a.fill_between(k, 0, 1, where=modes == i, step="post", color=colour, alpha=0.12, linewidth=0)
+        ax_a.set_ylim(-0.02, 1.02)
+        ax_a.set_ylabel("belief")
+        ax_a.legend(loc="upper right", ncols=min(len(mode_names), 4), frameon=False)
+        _panel_tag(ax_a, "(a)  belief, true mode shaded")
+        ax_b.semilogy(k, np.maximum(frame["state_norm"].to_numpy(), 1e-300), color=_USER_COLOURS[0])
+        ax_b.set_ylabel(r"$\|x_k\|$")
+        _panel_tag(ax_b, "(b)  state norm")
+        ax_c.semilogy(k, np.maximum(frame["gain_error"].to_numpy(), 1e-16), color=_USER_COLOURS[3])
+        ax_c.set_ylabel(r"$\|K - K_{true}\|_F$")
+        ax_c.set_xlabel("step k")
+        _panel_tag(ax_c, "(c)  gain error")
     return fig
 
 
