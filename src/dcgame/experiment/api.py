@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
 from ..model import SwitchedLinearModel
@@ -182,17 +183,59 @@ class Study:
         W: Any,
         V: Any,
         likelihood_cov: Any,
-        Q: Any,
-        x0: Any,
+        Q: Any = 1.0,
+        x0: Any = None,
         mode_names: Sequence[str] = (),
+        dt: float | None = None,
     ) -> Study:
-        """A study whose plant is one discrete-time system per mode (python-control ``StateSpace``
-        or any object with ``.A .B .C .D .dt``); ``data`` holds the other sections of a study file.
+        """A study whose plant is one system per mode (python-control ``StateSpace`` or any object
+        with ``.A .B .C .D .dt``); ``data`` holds the other sections of a study file.
+
+        The arguments take what a study file's ``[plant]`` takes, and are validated by the same
+        code: ``W``, ``V``, ``likelihood_cov`` and ``Q`` may be a number (c·I), a diagonal or a
+        matrix (``likelihood_cov`` and ``Q`` also one per mode); ``mode_names`` names the modes.
+        Continuous-time systems (``.dt == 0``) need ``dt``: they are sampled with a zero-order
+        hold (``plant.dt`` in a study file), and the sampled matrices go to the manifest.
         """
-        model = SwitchedLinearModel.from_state_space(
-            systems, W=W, V=V, likelihood_cov=likelihood_cov, Q=Q, x0=x0, mode_names=mode_names
-        )
-        return cls.from_dict(dict(data or {}), model=model)
+        from ..errors import DcgameError
+
+        if not systems:
+            raise DcgameError("systems: expected at least one mode")
+        if mode_names and len(mode_names) != len(systems):
+            raise DcgameError(f"mode_names: expected {len(systems)} names, got {len(mode_names)}")
+        modes, continuous = [], []
+        for i, system in enumerate(systems):
+            for attr in ("A", "B", "C", "D", "dt"):
+                if not hasattr(system, attr):
+                    raise DcgameError(f"systems[{i}]: has no attribute {attr!r}")
+            if np.any(np.asarray(system.D, dtype=float) != 0):
+                raise DcgameError(f"systems[{i}].D: feedthrough is not supported, expected zero")
+            continuous.append(system.dt is None or system.dt is False or system.dt == 0)
+            mode = {k: np.asarray(getattr(system, k), dtype=float).tolist() for k in ("A", "B", "C")}
+            for key, value in (("Q", Q), ("likelihood_cov", likelihood_cov)):
+                per_mode = np.ndim(value) == 3  # (M, d, d): one matrix per mode, else shared
+                mode[key] = (
+                    np.asarray(value, dtype=float)[i].tolist() if per_mode else _plain_number_or_list(value)
+                )
+            if mode_names:
+                mode["name"] = mode_names[i]
+            modes.append(mode)
+        plant: dict[str, Any] = {"modes": modes, "W": _plain_number_or_list(W), "V": _plain_number_or_list(V)}
+        if x0 is not None:
+            plant["x0"] = _plain_number_or_list(x0)
+        if any(continuous):
+            if not all(continuous):
+                raise DcgameError("systems: mix continuous-time (dt = 0) and discrete-time modes")
+            if dt is None:
+                raise DcgameError("dt: the systems are continuous-time; give the sample time dt > 0")
+            plant["dt"] = dt
+        else:
+            times = {float(s.dt) for s in systems if s.dt is not True}
+            if len(times) > 1:
+                raise DcgameError(f"systems: modes have different sample times dt {sorted(times)}")
+            if dt is not None and times and dt != next(iter(times)):
+                raise DcgameError(f"dt: the systems are sampled every {next(iter(times))}, not {dt}")
+        return cls.from_dict({**dict(data or {}), "plant": plant})
 
     @property
     def model(self) -> SwitchedLinearModel:
@@ -308,6 +351,13 @@ class Study:
     def to_manifest(self) -> dict[str, Any]:
         """The resolved specification as plain JSON-able data (derived from its fields)."""
         return self.config.to_plain()
+
+
+def _plain_number_or_list(value: Any) -> Any:
+    """A number stays a number (c·I in a study file); arrays become nested lists."""
+    if isinstance(value, int | float) and not isinstance(value, bool):
+        return value
+    return np.asarray(value, dtype=float).tolist()
 
 
 def as_sweep_result(part: PartResult) -> SweepResult:

@@ -49,6 +49,8 @@ __all__ = [
     "ScenarioConfig",
     "Sweep",
     "ObserverConfig",
+    "SampledPlant",
+    "zero_order_hold",
     "OutputConfig",
     "PartConfig",
     "StudyConfig",
@@ -300,7 +302,39 @@ class Sweep:
 
 
 # --------------------------------------------------------------------------------------------
-# The experiment: observer, outputs, parts
+# The experiment: plant sampling, observer, outputs, parts
+
+
+def zero_order_hold(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Sample dx/dt = A_c x + B_c u with a zero-order hold every ``dt``: per mode (M, n, n), (M, n, m).
+
+    A_d = exp(A_c·dt), B_d = ∫_0^dt exp(A_c·s) ds·B_c, through :func:`scipy.signal.cont2discrete`.
+    """
+    from scipy.signal import cont2discrete
+
+    Ad, Bd = [], []
+    for Ac, Bc in zip(A, B):
+        n, m = Bc.shape
+        a, b, *_ = cont2discrete((Ac, Bc, np.eye(n), np.zeros((n, m))), dt, method="zoh")
+        Ad.append(a)
+        Bd.append(b)
+    return np.stack(Ad), np.stack(Bd)
+
+
+@dataclass(frozen=True, eq=False)
+class SampledPlant:
+    """Continuous-time mode dynamics dx/dt = A_c,i x + B_c,i u, sampled every ``dt`` (zero-order hold).
+
+    The covariances Σ_w, Σ_v and weights Q_i of the model are per sample, as given (not converted).
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    dt: float
+
+    def discretise(self) -> tuple[np.ndarray, np.ndarray]:
+        """(A_d, B_d) per mode (see :func:`zero_order_hold`)."""
+        return zero_order_hold(self.A, self.B, self.dt)
 
 
 @dataclass(frozen=True, eq=False)
@@ -372,6 +406,9 @@ class StudyConfig:
     title : str
     gain_table : (intervals, degree), optional
         Run with the interpolated gain table instead of the exact DARE (an approximation).
+    sampled : SampledPlant, optional
+        The continuous-time plant the model was sampled from (``plant.dt`` in a study file);
+        ``model`` then holds the zero-order-hold matrices.
     source : dict
         The parsed study file (for manifests); not part of the specification's plain data.
     """
@@ -389,6 +426,7 @@ class StudyConfig:
     outputs: OutputConfig = field(default_factory=OutputConfig)
     title: str = ""
     gain_table: tuple[int, int] | None = field(default=None, metadata={"toml": "controller.gain_table"})
+    sampled: SampledPlant | None = field(default=None, metadata={"toml": "plant"})
     source: dict[str, Any] = field(default_factory=dict, metadata={"plain": False, "fingerprint": False})
 
     def scenario(self, name: str) -> Scenario:

@@ -39,7 +39,15 @@ from ..schedules import (
     SwitchTimesSchedule,
     check_transition_matrix,
 )
-from .spec import ObserverConfig, OutputConfig, PartConfig, ScenarioConfig, StudyConfig, to_plain
+from .spec import (
+    ObserverConfig,
+    OutputConfig,
+    PartConfig,
+    SampledPlant,
+    ScenarioConfig,
+    StudyConfig,
+    to_plain,
+)
 
 __all__ = [
     "StudyConfig",
@@ -68,7 +76,7 @@ MAX_SEED = 2**63 - 1  # seeds are stored as int64 in the tables
 
 TOP_KEYS = ("title", "description", "horizon", "divergence_bound", "plant", "observer", "detector",
             "controller", "schedules", "scenarios", "parts", "seeds", "outputs")  # fmt: skip
-PLANT_KEYS = ("modes", "W", "V", "x0", "Q", "likelihood_cov")
+PLANT_KEYS = ("modes", "W", "V", "x0", "Q", "likelihood_cov", "dt")
 MODE_KEYS = ("name", "A", "B", "C", "Q", "likelihood_cov")
 OBSERVER_KEYS = ("kind", "L", "P0")
 OBSERVER_KINDS = ("kalman", "steady_kalman", "fixed")
@@ -97,8 +105,10 @@ def load_study_file(path: str | Path) -> dict[str, Any]:
     """Read a TOML study file into a dict; unreadable files and TOML syntax errors raise DcgameError."""
     path = Path(path)
     try:
-        with path.open("rb") as handle:
-            return tomllib.load(handle)
+        raw = path.read_bytes()
+        # A UTF-8 byte-order mark (Windows editors write one) is not TOML; CRLF line ends are.
+        text = raw.removeprefix(b"\xef\xbb\xbf").decode("utf-8")
+        return tomllib.loads(text)
     except FileNotFoundError:
         raise DcgameError(f"{path}: no such study file") from None
     except IsADirectoryError:
@@ -281,7 +291,8 @@ def _scalar_or_list(path: str, value: Any) -> list[float]:
 # Sections
 
 
-def _parse_plant(data: Mapping[str, Any]) -> SwitchedLinearModel:
+def _parse_plant(data: Mapping[str, Any]) -> tuple[SwitchedLinearModel, SampledPlant | None]:
+    """The plant, and with ``dt`` its continuous-time matrices (the model holds the ZOH samples)."""
     plant = _table("plant", data)
     check_keys(plant, PLANT_KEYS, "plant")
     for key in ("modes", "W", "V"):
@@ -334,11 +345,16 @@ def _parse_plant(data: Mapping[str, Any]) -> SwitchedLinearModel:
     W = _covariance("plant.W", plant["W"], n, definite=False)
     V = _covariance("plant.V", plant["V"], p, definite=True)
     x0 = _matrix("plant.x0", plant["x0"], (n,)) if "x0" in plant else np.zeros(n)
+    sampled = None
+    A_stack, B_stack = np.stack(A), np.stack(B)
+    if "dt" in plant:
+        sampled = SampledPlant(A=A_stack, B=B_stack, dt=_positive("plant.dt", plant["dt"]))
+        A_stack, B_stack = sampled.discretise()
     model = SwitchedLinearModel(
-        A=np.stack(A), B=np.stack(B), C=np.stack(C), W=W, V=V,
+        A=A_stack, B=B_stack, C=np.stack(C), W=W, V=V,
         likelihood_cov=np.stack(S), Q=np.stack(Q), x0=x0, mode_names=tuple(names),
     )  # fmt: skip
-    return model
+    return model, sampled
 
 
 def belief_grid(n_modes: int, resolution: int | None = None) -> np.ndarray:
@@ -762,10 +778,11 @@ def parse_study(data: Mapping[str, Any], *, model: SwitchedLinearModel | None = 
         "horizon", data.get("horizon", 600), minimum=1, maximum=MAX_HORIZON, what="a positive integer"
     )
     bound = _positive("divergence_bound", data["divergence_bound"]) if "divergence_bound" in data else 1e8
+    sampled = None
     if model is None:
         if "plant" not in data:
             raise DcgameError("plant: missing (required)")
-        model = _parse_plant(data["plant"])
+        model, sampled = _parse_plant(data["plant"])
     elif "plant" in data:
         raise DcgameError("plant: given both in the study and as a model object")
     elif model.n_modes < 2:
@@ -791,7 +808,7 @@ def parse_study(data: Mapping[str, Any], *, model: SwitchedLinearModel | None = 
     return StudyConfig(
         model=model, observer=observer, detector=detector, r_s=r_s, baseline_r_s=baseline, R0=R0,
         horizon=horizon, divergence_bound=bound, scenarios=scenarios, parts=parts, outputs=outputs,
-        title=title, gain_table=gain_table, source=dict(data),
+        title=title, gain_table=gain_table, sampled=sampled, source=dict(data),
     )  # fmt: skip
 
 
@@ -943,6 +960,11 @@ def study_data(config: StudyConfig) -> dict[str, Any]:
             continue
         if isinstance(value, SwitchedLinearModel):
             item: Any = _plant_data(value)
+        elif isinstance(value, SampledPlant):  # the file holds the continuous-time A, B and dt
+            for i, mode in enumerate(data["plant"]["modes"]):
+                mode.update(A=to_plain(value.A[i]), B=to_plain(value.B[i]))
+            data["plant"]["dt"] = value.dt
+            continue
         elif f.name == "scenarios":
             item = [_scenario_data(s, config.detector) for s in value]
         elif dataclasses.is_dataclass(value):
