@@ -22,15 +22,22 @@ from typing import Any
 from ..errors import DcgameError
 from ..experiment.api import CAMPAIGN_SUFFIX, Study, StudyResult
 from ..experiment.presets import PART2_SEED_START, paper_study
-from ..experiment.runner import DEFAULT_CHUNK_SIZE, CampaignInterrupted, check_scheduler
+from ..experiment.runner import DEFAULT_CHUNK_SIZE, CampaignInterrupted
 from ..experiment.tables import PaperTables, reversal_report
 from ..io import package_versions, prepare_output_dir, write_json
+from .runner_options import (
+    add_runner_options,
+    check_runner_options,
+    int_at_least,
+    positive_int,
+    resume_hint,
+    runner_command,
+)
 
 __all__ = [
     "add_parser",
     "run",
     "reproduce",
-    "resume_hint",
     "ReproduceOutcome",
     "TABLE_FILES",
     "PARQUET_FILES",
@@ -45,23 +52,7 @@ CAMPAIGN_DIR = f"part2{CAMPAIGN_SUFFIX}"  # resumable Part II chunks while a run
 DEFAULT_GAIN_TABLE = (16, 8)  # intervals, Chebyshev degree: K error ~1e-13 on the paper plant
 
 
-def _int_at_least(minimum: int, what: str) -> Callable[[str], int]:
-    """An argparse type: an integer >= ``minimum``, else an error saying ``what`` was expected."""
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            value = None
-        if value is None or value < minimum:
-            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
-        return value
-
-    return parse
-
-
-_positive_int = _int_at_least(1, "a positive integer")
-_non_negative_int = _int_at_least(0, "an integer >= 0")
+_non_negative_int = int_at_least(0, "an integer >= 0")
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -77,22 +68,15 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     )
     parser.add_argument("--out", default="results", metavar="DIR",
                         help="output folder, created if missing (default: results)")  # fmt: skip
-    parser.add_argument("--mc", type=_positive_int, default=20, metavar="N",
+    parser.add_argument("--mc", type=positive_int, default=20, metavar="N",
                         help="number of Monte Carlo seeds in Part II (default: 20)")  # fmt: skip
     parser.add_argument("--seed-start", type=_non_negative_int, default=PART2_SEED_START, metavar="S",
                         help=f"first Part II seed (default: {PART2_SEED_START})")  # fmt: skip
     parser.add_argument("--no-figures", action="store_true", help="write the tables and manifest only")
-    parser.add_argument("--workers", type=_positive_int, default=1, metavar="N",
-                        help="local worker processes for Part II (default: 1, in this process)")  # fmt: skip
-    parser.add_argument("--chunk-size", type=_positive_int, default=DEFAULT_CHUNK_SIZE, metavar="N",
-                        help=f"Part II seeds per chunk; finished chunks survive an interruption in "
-                             f"OUT/{CAMPAIGN_DIR}/ and a rerun of the same command resumes "
-                             f"(default: {DEFAULT_CHUNK_SIZE})")  # fmt: skip
     parser.add_argument("--gain-table", action="store_true",
                         help="approximate K(pi) by an interpolated gain table instead of solving the DARE "
                              "each step (faster; its maximum gain error is reported)")  # fmt: skip
-    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                        help="run Part II chunks on an existing Dask cluster (tcp://host:8786)")  # fmt: skip
+    add_runner_options(parser)
     return parser
 
 
@@ -198,10 +182,7 @@ def reproduce(
 def _command_line(args: argparse.Namespace) -> list[str]:
     line = ["dcgame", "reproduce", "--out", str(args.out), "--mc", str(args.mc),
             "--seed-start", str(args.seed_start)]  # fmt: skip
-    # Campaign options only when not the default (they never change the numbers).
-    line += ["--workers", str(args.workers)] if args.workers != 1 else []
-    line += ["--chunk-size", str(args.chunk_size)] if args.chunk_size != DEFAULT_CHUNK_SIZE else []
-    line += ["--scheduler", args.scheduler] if args.scheduler else []
+    line += runner_command(args)  # only where not the default (they never change the numbers)
     line += ["--gain-table"] if args.gain_table else []
     return line + (["--no-figures"] if args.no_figures else [])
 
@@ -225,20 +206,9 @@ def summary_lines(outcome: ReproduceOutcome) -> list[str]:
     return lines
 
 
-def resume_hint(command: Sequence[str], folder: Path, exc: CampaignInterrupted) -> str:
-    """The line printed on Ctrl-C: what is kept and how to resume."""
-    return (f"interrupted: {exc.chunks_done} of {exc.n_chunks} chunks of this part are kept under {folder}/; "
-            f"run `{' '.join(command)}` again to resume")  # fmt: skip
-
-
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``dcgame reproduce``; raises :class:`DcgameError` on bad input."""
-    if args.scheduler is not None and args.workers != 1:
-        raise DcgameError("--workers: the Dask cluster decides the workers; do not combine with --scheduler")
-    if args.scheduler is not None and not args.scheduler.strip():
-        raise DcgameError("--scheduler: expected a Dask scheduler address such as tcp://127.0.0.1:8786")
-    if args.scheduler is not None:
-        check_scheduler(args.scheduler)  # before any work or any file
+    check_runner_options(args)  # before any work or any file
     command = _command_line(args)
     try:
         outcome = reproduce(

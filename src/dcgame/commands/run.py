@@ -20,11 +20,10 @@ import time
 from pathlib import Path
 from typing import Any
 
-from ..errors import DcgameError
 from ..experiment.api import CAMPAIGN_SUFFIX, Study, StudyResult
-from ..experiment.runner import DEFAULT_CHUNK_SIZE, CampaignInterrupted, check_scheduler
+from ..experiment.runner import CampaignInterrupted
 from ..io import package_versions, prepare_output_dir, write_json
-from .reproduce import _positive_int, resume_hint
+from .runner_options import add_runner_options, check_runner_options, resume_hint, runner_command
 
 __all__ = ["add_parser", "run"]
 
@@ -49,14 +48,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     parser.add_argument("--no-figures", action="store_true", help="write tables and manifest only")
     parser.add_argument("--check", action="store_true",
                         help="validate the study file, describe it, and write nothing")  # fmt: skip
-    parser.add_argument("--workers", type=_positive_int, default=1, metavar="N",
-                        help="local worker processes (default: 1, in this process)")  # fmt: skip
-    parser.add_argument("--chunk-size", type=_positive_int, default=DEFAULT_CHUNK_SIZE, metavar="N",
-                        help=f"seeds per chunk; finished chunks survive an interruption in "
-                             f"DIR/<part>{CAMPAIGN_SUFFIX}/ and a rerun of the same command resumes "
-                             f"(default: {DEFAULT_CHUNK_SIZE})")  # fmt: skip
-    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                        help="run the chunks on an existing Dask cluster (tcp://host:8786)")  # fmt: skip
+    add_runner_options(parser)
     return parser
 
 
@@ -84,10 +76,7 @@ def _reversal_lines(result: StudyResult) -> list[str]:
 
 
 def _command_line(args: argparse.Namespace) -> list[str]:
-    line = ["dcgame", "run", str(args.study), "--out", str(args.out)]
-    line += ["--workers", str(args.workers)] if args.workers != 1 else []
-    line += ["--chunk-size", str(args.chunk_size)] if args.chunk_size != DEFAULT_CHUNK_SIZE else []
-    line += ["--scheduler", args.scheduler] if args.scheduler else []
+    line = ["dcgame", "run", str(args.study), "--out", str(args.out), *runner_command(args)]
     return line + (["--no-figures"] if args.no_figures else [])
 
 
@@ -103,12 +92,7 @@ def run(args: argparse.Namespace) -> int:
         print(study.describe())
         print("study file is valid")
         return 0
-    if args.scheduler is not None and args.workers != 1:
-        raise DcgameError("--workers: the Dask cluster decides the workers; do not combine with --scheduler")
-    if args.scheduler is not None and not args.scheduler.strip():
-        raise DcgameError("--scheduler: expected a Dask scheduler address such as tcp://127.0.0.1:8786")
-    if args.scheduler is not None:
-        check_scheduler(args.scheduler)  # before any work or any file
+    check_runner_options(args)  # before any work or any file
     folder = prepare_output_dir(args.out)
     (folder / MANIFEST_FILE).unlink(missing_ok=True)
     command = _command_line(args)
