@@ -22,15 +22,6 @@ import time
 from pathlib import Path
 
 
-def _median_time(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=20, help="Part II seeds (default 20)")
@@ -58,17 +49,25 @@ def main() -> None:
         sweep = dataclasses.replace(sweep, kernel=resolved_kernel(sweep))
         with threadpool_limits(limits=1):
             run_sweep(sweep)  # compile / load the kernels outside the clock
-        with threadpool_limits(limits=1):
-            bare = _median_time(lambda sweep=sweep: run_sweep(sweep), args.repeats)
-        memory = _median_time(
-            lambda sweep=sweep: run_campaign(sweep, None, progress=False, announce=None), args.repeats
-        )
 
         def in_folder(sweep=sweep) -> None:
             with tempfile.TemporaryDirectory() as folder:
                 run_campaign(sweep, folder, progress=False, announce=None)
 
-        folder = _median_time(in_folder, args.repeats)
+        runs = {
+            "bare": lambda sweep=sweep: run_sweep(sweep),
+            "memory": lambda sweep=sweep: run_campaign(sweep, None, progress=False, announce=None),
+            "folder": in_folder,
+        }
+        # Interleaved repeats, so that a change in the machine's load hits all three alike.
+        times: dict[str, list[float]] = {name: [] for name in runs}
+        for _ in range(args.repeats):
+            for name, fn in runs.items():
+                with threadpool_limits(limits=1):
+                    start = time.perf_counter()
+                    fn()
+                    times[name].append(time.perf_counter() - start)
+        bare, memory, folder = (statistics.median(times[name]) for name in runs)
         row = f"{bare:9.3f}s {memory:9.3f}s {memory / bare:6.3f} {folder:9.3f}s {folder / bare:6.3f}"
         print(f"{label:28s} {row}")
 

@@ -460,12 +460,16 @@ def test_compilation_is_announced_before_any_progress_when_the_cache_is_cold(mon
     import dcgame.experiment.runner as runner
 
     events: list[str] = []
+    monkeypatch.setattr(runner, "_WARMED", set())  # as in a fresh process
     monkeypatch.setattr(runner, "kernels_cold", lambda kernel: True)
     runner.run_campaign(tiny_sweep(), None, chunk_size=2, progress=lambda n: events.append("step"),
                         announce=events.append)  # fmt: skip
     assert events[0] == f"compiling kernels, once per installation: ~{runner.COMPILE_SECONDS['scalar']} s"
     assert set(events[1:]) == {"step"}
     events.clear()
+    runner.run_campaign(tiny_sweep(), None, chunk_size=2, progress=lambda n: None, announce=events.append)
+    assert events == []  # warmed up in this process already: no second announcement
+    monkeypatch.setattr(runner, "_WARMED", set())
     monkeypatch.setattr(runner, "kernels_cold", lambda kernel: False)
     runner.run_campaign(tiny_sweep(), None, chunk_size=2, progress=lambda n: None, announce=events.append)
     assert events == []

@@ -631,6 +631,7 @@ def progress_bar(total: int, *, enabled: bool = True, initial: int = 0, desc: st
 # Rough cold compile time of each compiled kernel family on a small machine, for the announcement.
 COMPILE_SECONDS = {"scalar": 15, "lanes": 25}
 _KERNEL_MODULES = {"scalar": "kernel", "lanes": "kernel_lanes"}
+_WARMED: set[tuple[str, bool]] = set()  # (kernel family, gain table?) warmed up in this process
 
 
 def resolved_kernel(sweep: Sweep, chunk_size: int | None = None) -> str:
@@ -681,6 +682,9 @@ def warm_up(sweep: Sweep, *, announce: Callable[[str], None] | None = None) -> b
     Run in the parent before spawning workers, the workers then load the cache.
     """
     kernel = resolved_kernel(sweep)
+    key = (kernel, sweep.gain_table is not None)
+    if key in _WARMED:  # compiled (or loaded) in this process already: nothing to do
+        return False
     cold = kernels_cold(kernel)
     if cold and announce is not None:
         announce(f"compiling kernels, once per installation: ~{COMPILE_SECONDS.get(kernel, 20)} s")
@@ -690,6 +694,7 @@ def warm_up(sweep: Sweep, *, announce: Callable[[str], None] | None = None) -> b
 
     with threadpool_limits(limits=1):
         run_sweep(tiny)
+    _WARMED.add(key)
     return cold
 
 
