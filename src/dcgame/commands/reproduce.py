@@ -22,11 +22,12 @@ from typing import Any
 from ..errors import DcgameError
 from ..experiment.api import CAMPAIGN_SUFFIX, Study, StudyResult
 from ..experiment.presets import PART2_SEED_START, paper_study
-from ..experiment.runner import DEFAULT_CHUNK_SIZE, CampaignInterrupted
+from ..experiment.runner import DEFAULT_CHUNK_SIZE
 from ..experiment.tables import PaperTables, reversal_report
 from ..io import package_versions, prepare_output_dir, write_json
 from .runner_options import (
     add_runner_options,
+    announce,
     check_runner_options,
     int_at_least,
     positive_int,
@@ -221,9 +222,9 @@ def run(args: argparse.Namespace) -> int:
             chunk_size=args.chunk_size,
             workers=args.workers,
             scheduler=args.scheduler,
-            announce=lambda line: print(line, file=sys.stderr, flush=True),
+            announce=announce,
         )
-    except CampaignInterrupted as exc:
+    except KeyboardInterrupt as exc:  # CampaignInterrupted knows how many chunks are kept
         print(resume_hint(command, Path(args.out), exc), file=sys.stderr)
         raise
     print("\n".join(summary_lines(outcome)))

@@ -21,9 +21,8 @@ from pathlib import Path
 from typing import Any
 
 from ..experiment.api import CAMPAIGN_SUFFIX, Study, StudyResult
-from ..experiment.runner import CampaignInterrupted
 from ..io import package_versions, prepare_output_dir, write_json
-from .runner_options import add_runner_options, check_runner_options, resume_hint, runner_command
+from .runner_options import add_runner_options, announce, check_runner_options, resume_hint, runner_command
 
 __all__ = ["add_parser", "run"]
 
@@ -98,8 +97,8 @@ def run(args: argparse.Namespace) -> int:
     command = _command_line(args)
     try:
         result = study.run(folder, chunk_size=args.chunk_size, workers=args.workers, scheduler=args.scheduler,
-                           progress=True, announce=_stderr)  # fmt: skip
-    except CampaignInterrupted as exc:
+                           progress=True, announce=announce)  # fmt: skip
+    except KeyboardInterrupt as exc:  # CampaignInterrupted knows how many chunks are kept
         _stderr(resume_hint(command, folder, exc))
         raise
     files = result.to_files(folder, figures=not args.no_figures)

@@ -4,6 +4,7 @@ their one check, and the line that says how to resume. Translation only: the run
 from __future__ import annotations
 
 import argparse
+import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -12,7 +13,7 @@ from ..experiment.api import CAMPAIGN_SUFFIX
 from ..experiment.runner import DEFAULT_CHUNK_SIZE, CampaignInterrupted, check_scheduler
 
 __all__ = ["int_at_least", "positive_int", "add_runner_options", "check_runner_options", "runner_command",
-           "resume_hint"]  # fmt: skip
+           "resume_hint", "announce"]  # fmt: skip
 
 
 def int_at_least(minimum: int, what: str) -> Callable[[str], int]:
@@ -62,7 +63,17 @@ def runner_command(args: argparse.Namespace) -> list[str]:
     return line + (["--scheduler", args.scheduler] if args.scheduler else [])
 
 
-def resume_hint(command: Sequence[str], folder: Path, exc: CampaignInterrupted) -> str:
+def resume_hint(command: Sequence[str], folder: Path, exc: KeyboardInterrupt) -> str:
     """The line printed on Ctrl-C: what is kept and how to resume."""
-    return (f"interrupted: {exc.chunks_done} of {exc.n_chunks} chunks of this part are kept under {folder}/; "
-            f"run `{' '.join(command)}` again to resume")  # fmt: skip
+    again = f"run `{' '.join(command)}` again to resume"
+    if isinstance(exc, CampaignInterrupted):
+        kept = f"{exc.chunks_done} of {exc.n_chunks} chunks of this part"
+        return f"interrupted: {kept} are kept under {folder}/; {again}"
+    return f"interrupted: the chunks finished so far are kept under {folder}/; {again}"
+
+
+def announce(line: str) -> None:
+    """One notice on stderr that a progress bar on the same stream does not overwrite."""
+    from tqdm.auto import tqdm
+
+    tqdm.write(line, file=sys.stderr)
