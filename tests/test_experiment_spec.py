@@ -197,3 +197,24 @@ def test_random_specifications_round_trip_through_toml_and_run_to_identical_tabl
     first = Study(config).run()
     second = Study(again).run()
     _frames_equal(first.tables, second.tables)
+
+
+def test_component_valued_fields_serialise_as_name_and_params() -> None:
+    from dcgame.components.base import Component
+
+    @dataclasses.dataclass(frozen=True)
+    class ToyRule(Component):
+        kind = "detector"
+        name = "toy_rule_for_spec_test"
+        gain: float = 0.5
+        window: tuple[int, ...] = (1, 2)
+
+    assert to_plain(ToyRule()) == {
+        "name": "toy_rule_for_spec_test",
+        "params": {"gain": 0.5, "window": [1, 2]},
+    }
+    sweep = paper_study(2).sweep("part2")
+    scenario = dataclasses.replace(sweep.scenarios[1], detector=ToyRule(gain=2.0))
+    plain = to_plain(scenario)
+    assert plain["detector"] == {"name": "toy_rule_for_spec_test", "params": {"gain": 2.0, "window": [1, 2]}}
+    assert fingerprint(scenario) != fingerprint(dataclasses.replace(scenario, detector=ToyRule(gain=3.0)))
