@@ -2,7 +2,11 @@
 
 Each subcommand lives in :mod:`dcgame.commands` as a module with ``add_parser(subparsers)`` and
 ``run(args) -> int``. Bad input raises :class:`~dcgame.errors.DcgameError`; here it becomes one
-line on stderr and exit status 2.
+line on stderr and exit status 2. Any other exception is a bug: the last-resort handler of
+:func:`main` prints one line ("internal error: … — please report, details in LOG") and exits 1,
+with the traceback only in the log file (see :func:`dcgame.preflight.write_error_log`). Warnings
+raised while a command runs go through :func:`dcgame.preflight.capture_warnings`: the package's
+own warnings become one stderr line each, numpy/scipy warnings are recorded for the manifest.
 """
 
 from __future__ import annotations
@@ -47,16 +51,26 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the exit status."""
+    from . import preflight
+
     parser = build_parser()
     args = parser.parse_args(argv)
+    prefix = f"dcgame {args.command}"
     try:
-        return int(args._run(args) or 0)
+        with preflight.capture_warnings(prefix):
+            return int(args._run(args) or 0)
     except DcgameError as exc:
-        print(f"dcgame {args.command}: error: {exc}", file=sys.stderr)
+        print(f"{prefix}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"dcgame {args.command}: interrupted", file=sys.stderr)
+        print(f"{prefix}: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:  # last resort: a bug, never a traceback on the terminal
+        log = preflight.write_error_log(
+            exc, argv if argv is not None else sys.argv[1:], getattr(args, "out", None)
+        )
+        print(f"{prefix}: {preflight.internal_error_line(exc, log)}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":  # pragma: no cover

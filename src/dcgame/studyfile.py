@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from . import preflight
 from .detector import DetectorConfig
 from .errors import DcgameError
 from .model import SwitchedLinearModel, check_covariance
@@ -614,6 +615,7 @@ def _parse_seeds(path: str, value: Any) -> tuple[int, ...]:
             raise DcgameError(f"{path}: expected list = [...] or start and count")
         start = _integer(f"{path}.start", value["start"], minimum=0, what="a non-negative integer")
         count = _integer(f"{path}.count", value["count"], minimum=1, what="a positive integer")
+        preflight.check_seed_count(f"{path}.count", count)  # before a list of them is built
         seeds = list(range(start, start + count))
     elif _is_number(value) and not isinstance(value, bool):
         seeds = [_integer(path, value, minimum=0, what="a non-negative integer")]
@@ -812,6 +814,7 @@ def _parse_observer(data: Any, model: SwitchedLinearModel) -> ObserverConfig:
         if "P0" in table:
             raise DcgameError("observer.P0: only used by kind = 'kalman'")
         L = _matrix("observer.L", table["L"], (M, n, p))
+        preflight.check_entries("observer.L", L)
         fixed_gains(model, L)  # raises naming observer.L[i] if (I − L_iC_i)A_i is not Schur stable
         return ObserverConfig(kind, L=L)
     if "L" in table:
@@ -822,6 +825,8 @@ def _parse_observer(data: Any, model: SwitchedLinearModel) -> ObserverConfig:
         steady_state_kalman_gains(model)
         return ObserverConfig(kind)
     P0 = _covariance("observer.P0", table["P0"], n, definite=False) if "P0" in table else None
+    if P0 is not None:
+        preflight.check_entries("observer.P0", P0)
     return ObserverConfig(kind, P0=P0)
 
 
@@ -872,14 +877,16 @@ def parse_study(data: Mapping[str, Any], *, model: SwitchedLinearModel | None = 
         raise DcgameError("plant: given both in the study and as a model object")
     elif model.n_modes < 2:
         raise DcgameError(f"plant.modes: expected at least 2 modes, got {model.n_modes}")
-    check_model(model)
+    r_s, baseline, R0 = _parse_controller(data.get("controller", {}), model.n_inputs)
+    # Magnitudes and conditioning first, then check_model, then the weights against the plant.
+    plant_source = data.get("plant") if isinstance(data.get("plant"), Mapping) else None
+    preflight.check_study_numerics(model, r_s, R0, source=plant_source, structural_check=check_model)
     M = model.n_modes
     observer = _parse_observer(data.get("observer", {}), model)
     detector_table = _table("detector", data.get("detector", {}))
     check_keys(detector_table, DETECTOR_KEYS, "detector")
     betas = _scalar_or_list("detector.beta", detector_table["beta"]) if "beta" in detector_table else [1.0]
     detector = _parse_detector("detector", detector_table, M, DetectorConfig())
-    r_s, baseline, R0 = _parse_controller(data.get("controller", {}), model.n_inputs)
     scenarios = _parse_scenarios(data, model.mode_names, horizon, detector, betas)
     seeds = _parse_seeds("seeds", data["seeds"]) if "seeds" in data else (1,)
     parts = _parse_parts(data, scenarios, seeds)

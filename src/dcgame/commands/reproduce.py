@@ -23,6 +23,7 @@ from typing import Any
 
 import pandas as pd
 
+from .. import preflight
 from ..errors import DcgameError
 from ..io import package_versions, prepare_output_dir, write_csv, write_json, write_parquet
 from ..studies.campaign import DEFAULT_CHUNK_SIZE, run_campaign
@@ -321,6 +322,7 @@ def reproduce(
         "part2": sweep_config(sweep2),
         "part2_chunk_seeds": chunk_seeds if part2_runner is None else None,
         "gain_table": table_report,
+        "numerical_warnings": preflight.recorded_warnings(),
         "reversal": {"part1": part1_reversal, "part2_median": part2_reversal},
         "files": files,
         "versions": package_versions(),
@@ -383,6 +385,11 @@ def run(args: argparse.Namespace) -> int:
         raise DcgameError("--scheduler: expected a Dask scheduler address such as tcp://127.0.0.1:8786")
     if args.scheduler is not None:
         _check_scheduler(args.scheduler)  # before any work or any file
+    _, notes = preflight.check_reproduce_run(
+        n_seeds=args.mc, chunk_size=args.chunk_size, workers=args.workers, figures=not args.no_figures
+    )
+    for note in notes:
+        print(f"dcgame reproduce: {note}", file=sys.stderr)
     campaign = Path(args.out) / CAMPAIGN_DIR
     runner = campaign_runner(
         campaign, chunk_size=args.chunk_size, workers=args.workers, scheduler=args.scheduler

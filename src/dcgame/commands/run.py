@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from .. import preflight
 from ..io import package_versions, prepare_output_dir, write_csv, write_json, write_parquet
 from ..study import Study, StudyResult
 
@@ -122,8 +123,13 @@ def run(args: argparse.Namespace) -> int:
     """Entry point of ``dcgame run``; raises :class:`~dcgame.errors.DcgameError` on bad input."""
     started = time.perf_counter()
     study = Study.from_toml(args.study)  # validates everything before anything is written
+    figures = study.config.outputs.figures and not args.no_figures
+    estimate, notes = preflight.check_study_run(study.config, figures=figures)  # memory, time
+    for note in notes:
+        print(f"dcgame run: {note}", file=sys.stderr)
     if args.check:
         print(study.describe())
+        print(f"estimate: {estimate.describe()}")
         print("study file is valid")
         return 0
     folder = prepare_output_dir(args.out)
@@ -138,6 +144,8 @@ def run(args: argparse.Namespace) -> int:
         "study": study.config.source,
         "resolved": study.to_manifest(),
         "n_diverged": result.n_diverged,
+        "numerical_warnings": preflight.recorded_warnings(),
+        "estimate": {"peak_bytes": estimate.peak_bytes, "seconds": estimate.seconds},
         "files": files,
         "versions": package_versions(),
         "platform": platform.platform(),
