@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from collections.abc import Sequence
 
@@ -56,11 +57,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     prefix = f"dcgame {args.command}"
+    out = getattr(args, "out", None)
+    out_existed = out is None or os.path.lexists(out)
     try:
         with preflight.capture_warnings(prefix):
             return int(args._run(args) or 0)
     except DcgameError as exc:
         print(f"{prefix}: error: {exc}", file=sys.stderr)
+        if not out_existed:  # a refusal during the run leaves no empty output folder behind
+            preflight.remove_if_empty(out)
         return 2
     except KeyboardInterrupt:
         print(f"{prefix}: interrupted", file=sys.stderr)

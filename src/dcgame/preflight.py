@@ -71,6 +71,7 @@ __all__ = [
     "write_error_log",
     "internal_error_line",
     "format_bytes",
+    "remove_if_empty",
 ]
 
 MAX_ENTRY = 1e150  # sqrt(max double) = 1.34e154: beyond, the square of an entry overflows
@@ -80,6 +81,7 @@ R_RATIO_RANGE = (1e-10, 1e14)
 MAX_DARE_RESIDUAL = 1e-9
 INDISTINGUISHABLE_RTOL = 1e-9
 LONG_RUN_S = 3600.0  # a run estimated to take longer says so on stderr before it starts
+DEFAULT_CHUNK_SEEDS = 50  # dcgame.studies.campaign.DEFAULT_CHUNK_SIZE
 
 
 class DcgameWarning(UserWarning):
@@ -581,14 +583,16 @@ def check_study_run(config: Any, *, figures: bool) -> tuple[RunEstimate, list[st
         + engine_bytes_per_trajectory(config.model.n_states, config.model.n_inputs, config.model.n_outputs,
                                       config.model.n_modes, parts[largest][2])
     ) + engine_bytes_per_seed(config.model.n_states, config.model.n_outputs, config.horizon)  # fmt: skip
-    fit = _max_seeds_that_fit(estimate, per_seed, available) if available is not None else 0
-    remedy = (
-        f"use at most {fit} seeds in part {part.name!r} (split the seeds over several study files), "
-        "or fewer scenarios or r_s values"
-        if fit > 0
-        else "shorten the horizon or use fewer scenarios, r_s values and seeds"
-    )
-    notes = check_run_fits(estimate, field_name=f"parts[{largest}].seeds", remedy=remedy)
+    fit = int(0.9 * _max_seeds_that_fit(estimate, per_seed, available)) if available is not None else 0
+    if fit > 0 or available is None:
+        where = "seeds" if "parts" not in config.source else f"parts[{largest}].seeds"
+        remedy = (
+            f"use at most {fit} seeds in part {part.name!r} (split the seeds over several study files), "
+            "or fewer scenarios or r_s values"
+        )
+    else:  # not even one seed fits: the horizon (its switches and noise blocks) is the cause
+        where, remedy = "horizon", "shorten the horizon (or use fewer scenarios and r_s values)"
+    notes = check_run_fits(estimate, field_name=where, remedy=remedy)
     return estimate, notes
 
 
@@ -622,15 +626,21 @@ def check_reproduce_run(
     estimate.details["horizon"] = PAPER_HORIZON
     available = available_memory()
     remedy = "use fewer seeds (--mc)"
-    if available is not None:
-        per_seed = per_seed2 * (TABLE_BYTES_PER_TRAJECTORY + sw2 * TABLE_BYTES_PER_SWITCH)
-        if estimate.base_bytes + estimate.batch_bytes > 0.5 * available and chunk > 1:
-            smaller = max(1, int(chunk * 0.25 * available / max(1.0, estimate.batch_bytes)))
-            remedy = (
-                f"use --chunk-size {min(smaller, chunk - 1)} (each chunk of {chunk} seeds is held in memory)"
+    if available is not None and estimate.peak_bytes > available:
+        per_seed_kept = per_seed2 * (TABLE_BYTES_PER_TRAJECTORY + sw2 * TABLE_BYTES_PER_SWITCH)
+        per_seed_batch = estimate.batch_bytes / max(1, chunk)
+        small_chunk = min(chunk, DEFAULT_CHUNK_SEEDS)
+        room_tables = available - estimate.base_bytes - small_chunk * per_seed_batch
+        if estimate.base_bytes + estimate.kept_bytes + small_chunk * per_seed_batch > available:
+            # the tables themselves do not fit: fewer seeds (10 % margin for what the estimate misses)
+            fit = max(0, int(0.9 * room_tables / per_seed_kept))
+            remedy = f"use --mc {fit} or fewer" + (
+                f" with --chunk-size {small_chunk}" if chunk > small_chunk else ""
             )
-        else:
-            remedy = f"use --mc {_max_seeds_that_fit(estimate, per_seed, available)} or fewer"
+        else:  # the tables fit, the chunk held in memory does not
+            room_batch = available - estimate.base_bytes - estimate.kept_bytes
+            smaller = max(1, int(0.9 * room_batch / per_seed_batch))
+            remedy = f"use --chunk-size {smaller} or less (each chunk of {chunk} seeds is held in memory)"
     notes = check_run_fits(estimate, field_name="--mc", remedy=remedy)
     return estimate, notes
 
@@ -725,6 +735,12 @@ def recorded_warnings() -> list[dict[str, Any]]:
         return []
     recorded.taken = True
     return [dict(r) for r in recorded.entries]
+
+
+def remove_if_empty(folder: Any) -> None:
+    """Remove ``folder`` if it is an empty directory (one a failed command created), else nothing."""
+    with contextlib.suppress(OSError, TypeError):
+        os.rmdir(os.fspath(folder))  # fails (and is ignored) unless it exists and is empty
 
 
 def _log_folder(out: Any) -> Path:
