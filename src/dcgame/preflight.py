@@ -372,17 +372,18 @@ def format_seconds(s: float) -> str:
     return f"{s / 86400:.1f} days"
 
 
-# Bytes kept per trajectory in the result tables once it has finished (the run table's row, its
-# share of the delay table, the label frame and the copies made while concatenating and sorting),
-# and per switch row of the delay table. Measured with `dcgame reproduce` (docs/hardening.md):
-# peak RSS grows by this much per Part II trajectory at fixed chunk size.
-TABLE_BYTES_PER_TRAJECTORY = 1100
-TABLE_BYTES_PER_SWITCH = 220
-# Interpreter, numpy, scipy, pandas, numba and its compiled kernels: measured peak of the
-# smallest run, beyond the RSS at the time of the estimate.
-RUNTIME_BYTES = 260e6
-FIGURE_BYTES = 90e6  # matplotlib and the two figures
-# Wall time per trajectory-step of the compiled exact engine on one core (measured, paper plant
+# Bytes kept per trajectory in the result tables once it has finished (its run row, the label
+# frame and the copies made while concatenating, sorting and writing), and per switch row of the
+# delay table; the interpreter, numpy, scipy, pandas, numba and its cached kernels beyond the
+# RSS at the time of the estimate; matplotlib and the two figures. Fitted to the peak RSS of
+# `dcgame reproduce --mc 1000` (with and without figures), `--mc 3000 --no-figures` and
+# `--mc 10000 --no-figures` (docs/hardening.md); a first run that compiles the kernels peaks
+# about 120 MB higher (LLVM), which the estimate leaves out.
+TABLE_BYTES_PER_TRAJECTORY = 400
+TABLE_BYTES_PER_SWITCH = 120
+RUNTIME_BYTES = 235e6
+FIGURE_BYTES = 50e6
+# Wall time per trajectory-step of the compiled exact engine on one unloaded core (paper plant,
 # n = 3); scaled by (n/3)^3 for other state sizes (the DARE per step is O(n^3)).
 SECONDS_PER_TRAJECTORY_STEP = 1.5e-6
 
