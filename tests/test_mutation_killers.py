@@ -217,3 +217,45 @@ def test_the_engine_gain_is_the_lqr_gain_of_the_belief_weighted_model(backend: s
     assert len(mixed) >= 2  # steps where Q̄ differs from both Q_0 and Q_1
     for k in mixed + [0, 29]:
         np.testing.assert_allclose(gain[k], _scipy_gain(model, belief[k], 0.5 * np.eye(1)), rtol=1e-8)
+
+
+# Survivors of the mutmut run on dcgame.metrics (docs/mutation-results.md) ---------------------
+
+
+def test_belief_error_of_three_modes_is_the_total_variation_per_trajectory() -> None:
+    from dcgame.metrics import belief_error_step
+
+    belief = np.array([[0.2, 0.5, 0.3], [0.1, 0.1, 0.8]])
+    # TV(π, e_θ) = ½ Σ_i |π_i − 1[θ = i]|: ½(0.2 + 0.5 + 0.3) and ½(0.1 + 0.1 + 0.2)
+    np.testing.assert_allclose(belief_error_step(belief, np.array([1, 2])), [0.5, 0.2], rtol=1e-15)
+
+
+def test_the_delay_tracker_keeps_its_own_copy_of_the_modes() -> None:
+    from dcgame.metrics import DelayTracker
+
+    tracker = DelayTracker(1, 2, 0.9)
+    buffer = np.array([0])
+    for k, (mode, pi) in enumerate([(0, 1.0), (1, 0.5), (1, 0.95)]):
+        buffer[0] = mode  # the caller reuses one buffer for θ_k, as a block loop would
+        tracker.update(k, buffer, np.array([pi]))
+    assert tracker.n_switches[0] == 1 and tracker.switch_times[0, 0] == 1 and tracker.delays[0, 0] == 1.0
+
+
+def test_detection_delays_has_one_column_per_switch_of_the_busiest_trajectory() -> None:
+    from dcgame.metrics import detection_delays
+
+    modes = np.array([[0, 0, 1, 1, 1, 1], [0, 1, 1, 0, 0, 0]])  # 1 and 2 switches
+    pi = np.ones_like(modes, dtype=float)
+    times, delays = detection_delays(modes, pi, 0.99)
+    assert times.shape == (2, 2) and delays.shape == (2, 2)
+    np.testing.assert_array_equal(times, [[2, -1], [1, 3]])
+    np.testing.assert_array_equal(delays, [[0.0, np.nan], [0.0, 0.0]])
+
+
+def test_a_failed_switch_makes_only_its_own_trajectory_nan() -> None:
+    from dcgame.metrics import aggregate_delay
+
+    np.testing.assert_array_equal(aggregate_delay(np.array([[1.0, np.nan], [2.0, 3.0]])), [np.nan, 5.0])
+    np.testing.assert_array_equal(
+        aggregate_delay(np.array([[1.0, np.nan], [2.0, np.nan]]), n_switches=np.array([1, 2])), [1.0, np.nan]
+    )
