@@ -695,7 +695,9 @@ def capture_warnings(prefix: str) -> Iterator[list[dict[str, Any]]]:
     ``LinAlgWarning``, …) never reaches the terminal raw: it is recorded (category, message,
     file and line, count) for the command's manifest (:func:`recorded_warnings`); if the command
     did not take them, one stderr line at the end says how many there were. numpy floating-point
-    errors are set to ``warn`` inside the block so that they are recorded rather than lost.
+    errors (overflow, division by zero, invalid) are set to ``warn`` inside the block so that they
+    are recorded rather than lost; underflow stays ignored (it is benign: exp of a very negative
+    log-weight).
     """
     recorded = _Recorded()
     token = _RECORDED.set(recorded)
@@ -709,7 +711,10 @@ def capture_warnings(prefix: str) -> Iterator[list[dict[str, Any]]]:
                           "where": f"{Path(filename).name}:{lineno}"})  # fmt: skip
 
     try:
-        with warnings.catch_warnings(), np.errstate(all="warn"):
+        with (
+            warnings.catch_warnings(),
+            np.errstate(over="warn", divide="warn", invalid="warn", under="ignore"),
+        ):
             warnings.simplefilter("always")
             warnings.showwarning = show
             yield recorded.entries
