@@ -254,3 +254,24 @@ def test_check_entries_names_the_offending_entry() -> None:
     with pytest.raises(DcgameError, match=r"^plant\.modes\[0\]\.A\[2\]\[1\]: the entry 1e-200 is too small"):
         preflight.check_entries("plant.modes[0].A", A)
     preflight.check_entries("x", [0.0, 1e149, -1e-149, math.pi])
+
+
+def test_a_study_that_cannot_fit_names_its_seeds_and_a_count_that_fits(
+    tmp_path: Path, capsys, monkeypatch
+) -> None:
+    monkeypatch.setenv("DCGAME_MEMORY_LIMIT", str(int(2e9)))
+
+    def with_count(count: int) -> Path:
+        def edit(d):
+            d["parts"][1]["seeds"] = {"start": 1018, "count": count}
+
+        return paper_with(tmp_path, edit)
+
+    out = tmp_path / "out"
+    assert main(["run", str(with_count(100_000)), "--out", str(out), "--check"]) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert line.startswith("dcgame run: error: parts[1].seeds: the run needs about ")
+    fit = int(line.split("use at most ")[1].split()[0])
+    assert 0 < fit < 100_000 and not out.exists()
+    assert main(["run", str(with_count(fit)), "--out", str(out), "--check"]) == 0
+    assert "study file is valid" in capsys.readouterr().out

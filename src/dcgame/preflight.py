@@ -554,11 +554,6 @@ def _dims(model: Any) -> dict[str, int]:
             "n_modes": model.n_modes}  # fmt: skip
 
 
-def _max_seeds_that_fit(estimate: RunEstimate, per_seed_bytes: float, available: int) -> int:
-    room = available - estimate.base_bytes - estimate.batch_bytes
-    return max(0, int(room // per_seed_bytes)) if per_seed_bytes > 0 else 0
-
-
 def check_study_run(config: Any, *, figures: bool) -> tuple[RunEstimate, list[str]]:
     """Estimate a study's run (:class:`~dcgame.studyfile.StudyConfig`) and refuse it if it cannot fit.
 
@@ -584,7 +579,11 @@ def check_study_run(config: Any, *, figures: bool) -> tuple[RunEstimate, list[st
         + engine_bytes_per_trajectory(config.model.n_states, config.model.n_inputs, config.model.n_outputs,
                                       config.model.n_modes, parts[largest][2])
     ) + engine_bytes_per_seed(config.model.n_states, config.model.n_outputs, config.horizon)  # fmt: skip
-    fit = int(0.9 * _max_seeds_that_fit(estimate, per_seed, available)) if available is not None else 0
+    fit = 0
+    if available is not None:  # the largest part is also the largest batch: both scale with its seeds
+        t, _, sw = parts[largest]
+        others = estimate.kept_bytes - t * (TABLE_BYTES_PER_TRAJECTORY + sw * TABLE_BYTES_PER_SWITCH)
+        fit = max(0, int(0.9 * (available - estimate.base_bytes - others) / per_seed))
     if fit > 0 or available is None:
         where = "seeds" if "parts" not in config.source else f"parts[{largest}].seeds"
         remedy = (
