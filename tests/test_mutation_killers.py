@@ -259,3 +259,23 @@ def test_a_failed_switch_makes_only_its_own_trajectory_nan() -> None:
     np.testing.assert_array_equal(
         aggregate_delay(np.array([[1.0, np.nan], [2.0, np.nan]]), n_switches=np.array([1, 2])), [1.0, np.nan]
     )
+
+
+# Survivors of the mutmut run on dcgame.controller --------------------------------------------
+
+
+def test_true_mode_gains_with_two_inputs_and_repeated_weights_match_scipy() -> None:
+    from dcgame.controller import true_mode_gains
+
+    m = paper_model()
+    B = np.stack([np.column_stack([m.B[i][:, 0], [0.0, 1.0, 0.2]]) for i in range(2)])  # m = 2 inputs
+    model = SwitchedLinearModel(A=m.A, B=B, C=m.C, W=m.W, V=m.V, likelihood_cov=m.likelihood_cov, Q=m.Q,
+                                x0=m.x0)  # fmt: skip
+    R = np.array([np.diag([1.0, 2.0]), [[2.0, 0.5], [0.5, 1.0]], np.diag([1.0, 2.0]), np.diag([2.0, 1.0])])
+    K = true_mode_gains(model, R)
+    assert K.shape == (4, 2, 2, 3)
+    for n, Rn in enumerate(R):
+        for i in range(2):
+            P = scipy.linalg.solve_discrete_are(model.A[i], model.B[i], model.Q[i], Rn)
+            expected = np.linalg.solve(Rn + model.B[i].T @ P @ model.B[i], model.B[i].T @ P @ model.A[i])
+            np.testing.assert_allclose(K[n, i], expected, rtol=1e-9, atol=1e-12)
