@@ -279,3 +279,50 @@ def test_true_mode_gains_with_two_inputs_and_repeated_weights_match_scipy() -> N
             P = scipy.linalg.solve_discrete_are(model.A[i], model.B[i], model.Q[i], Rn)
             expected = np.linalg.solve(Rn + model.B[i].T @ P @ model.B[i], model.B[i].T @ P @ model.A[i])
             np.testing.assert_allclose(K[n, i], expected, rtol=1e-9, atol=1e-12)
+
+
+# Survivors of the mutmut run on dcgame.detector ----------------------------------------------
+
+
+def test_detector_config_accepts_its_boundary_values_and_refuses_the_rest_in_one_line() -> None:
+    ok = np.array([[1.0, 0.0, 0.0], [0.5, 0.5, 0.0], [0.0, 0.25, 0.75]])  # zeros are probabilities too
+    DetectorConfig(floor=0.0, transition=ok).validate(3)
+    DetectorConfig().validate(2)  # the paper preset: ε = 1e-12, threshold 0.99, initial weight 0.6
+    cases = [
+        (DetectorConfig(transition=np.array([[1.2, -0.2], [0.0, 1.0]])),
+         "detector.transition: expected finite, non-negative probabilities"),
+        (DetectorConfig(transition=np.array([[0.5, 0.4], [0.0, 1.0]])),
+         "detector.transition: row 0 sums to 0.9, expected 1"),
+        (DetectorConfig(floor=0.5), "detector.floor: expected a value in [0, 1/M) = [0, 0.5), got 0.5"),
+        (DetectorConfig(threshold=0.0), "detector.threshold: expected a value in (0, 1), got 0.0"),
+        (DetectorConfig(initial_weight=np.inf),
+         "detector.initial_weight: expected a positive number, got inf"),
+        (DetectorConfig(initial_weight=0.0), "detector.initial_weight: expected a positive number, got 0.0"),
+    ]  # fmt: skip
+    for config, message in cases:
+        with pytest.raises(DcgameError) as info:
+            config.validate(2)
+        assert str(info.value) == message
+
+
+def test_a_zero_floor_with_a_zero_belief_stays_zero_without_a_warning() -> None:
+    import warnings
+
+    from dcgame.detector import tempered_update
+
+    belief = np.array([[0.0, 1.0], [0.5, 0.5]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # log 0 = −inf is intended here, not a numerical accident
+        posterior = tempered_update(belief, np.array([[0.0, -1.0], [0.0, -1.0]]), np.array([1.0, 1.0]), 0.0)
+    assert posterior[0, 0] == 0.0 and posterior[0, 1] == 1.0
+    np.testing.assert_allclose(posterior[1], [1 / (1 + np.exp(-1.0)), np.exp(-1.0) / (1 + np.exp(-1.0))])
+
+
+def test_initial_beliefs_of_a_batch_are_normalised_row_by_row() -> None:
+    from dcgame.detector import initial_belief
+
+    belief = initial_belief(np.array([0, 2]), 3, DetectorConfig(initial_weight=0.6))
+    third = 1.0 / 3.0
+    np.testing.assert_allclose(
+        belief, np.array([[0.6, third, third], [third, third, 0.6]]) / (0.6 + 2 * third)
+    )
