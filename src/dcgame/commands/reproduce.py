@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .. import preflight
 from ..errors import DcgameError
 from ..experiment.api import CAMPAIGN_SUFFIX, Study, StudyResult
 from ..experiment.presets import PART2_SEED_START, paper_study
@@ -165,6 +166,7 @@ def reproduce(
         "chunk_size": chunk_size,
         "chunks_reused": result.chunks_reused,
         "gain_table": table_report,
+        "numerical_warnings": preflight.recorded_warnings(),
         "reversal": {"part1": part1_reversal, "part2_median": part2_reversal},
         "files": files,
         "versions": package_versions(),
@@ -210,6 +212,11 @@ def summary_lines(outcome: ReproduceOutcome) -> list[str]:
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``dcgame reproduce``; raises :class:`DcgameError` on bad input."""
     check_runner_options(args)  # before any work or any file
+    _, notes = preflight.check_reproduce_run(
+        n_seeds=args.mc, chunk_size=args.chunk_size, workers=args.workers, figures=not args.no_figures
+    )
+    for note in notes:
+        print(f"dcgame reproduce: {note}", file=sys.stderr)
     command = _command_line(args)
     try:
         outcome = reproduce(

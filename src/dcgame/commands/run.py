@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from .. import preflight
 from ..experiment.api import CAMPAIGN_SUFFIX, Study, StudyResult
 from ..io import package_versions, prepare_output_dir, write_json
 from .runner_options import add_runner_options, announce, check_runner_options, resume_hint, runner_command
@@ -87,8 +88,13 @@ def run(args: argparse.Namespace) -> int:
     """Entry point of ``dcgame run``; raises :class:`~dcgame.errors.DcgameError` on bad input."""
     started = time.perf_counter()
     study = Study.from_toml(args.study)  # validates everything before anything is written
+    figures = study.config.outputs.figures and not args.no_figures
+    estimate, notes = preflight.check_study_run(study.config, figures=figures)  # memory, time
+    for note in notes:
+        print(f"dcgame run: {note}", file=sys.stderr)
     if args.check:
         print(study.describe())
+        print(f"estimate: {estimate.describe()}")
         print("study file is valid")
         return 0
     check_runner_options(args)  # before any work or any file
@@ -111,6 +117,8 @@ def run(args: argparse.Namespace) -> int:
         "chunk_size": args.chunk_size,
         "chunks_reused": result.chunks_reused,
         "n_diverged": result.n_diverged,
+        "numerical_warnings": preflight.recorded_warnings(),
+        "estimate": {"peak_bytes": estimate.peak_bytes, "seconds": estimate.seconds},
         "files": files,
         "versions": package_versions(),
         "platform": platform.platform(),
