@@ -326,3 +326,58 @@ def test_initial_beliefs_of_a_batch_are_normalised_row_by_row() -> None:
     np.testing.assert_allclose(
         belief, np.array([[0.6, third, third], [third, third, 0.6]]) / (0.6 + 2 * third)
     )
+
+
+# Survivors of the mutmut run on dcgame.model -------------------------------------------------
+
+
+def test_a_model_from_lists_holds_read_only_float_arrays_and_allows_one_mode_and_one_output() -> None:
+    model = SwitchedLinearModel(
+        A=[[[0.5, 0.0], [0.0, 0.2]]], B=[[[1], [0]]], C=[[[1, 1]]], W=[[0.1, 0], [0, 0.1]], V=[[0.2]],
+        likelihood_cov=[[[0.3]]], Q=[[[1.0, 0.0], [0.0, 0.0]]], x0=[1, 2],
+    )  # fmt: skip
+    assert (model.n_modes, model.n_states, model.n_inputs, model.n_outputs) == (1, 2, 1, 1)
+    for name in ("A", "B", "C", "W", "V", "likelihood_cov", "Q", "x0"):
+        value = getattr(model, name)
+        assert isinstance(value, np.ndarray) and value.dtype == float and not value.flags.writeable, name
+    assert model.mode_names == ("mode0",)
+    with pytest.raises(DcgameError, match=r"^B, C: need at least one input and one output$"):
+        SwitchedLinearModel(A=model.A, B=np.zeros((1, 2, 0)), C=model.C, W=model.W, V=model.V,
+                            likelihood_cov=model.likelihood_cov, Q=model.Q, x0=model.x0)  # fmt: skip
+
+
+def test_covariance_checks_at_their_tolerances() -> None:
+    from dcgame.model import check_covariance
+
+    S = np.array([[2.0, 1.0], [1.0 + 1e-13, 2.0]])
+    check_covariance("S", S, definite=True)  # asymmetric within 1e-12 * max(1, max|S|)
+    with pytest.raises(DcgameError, match=r"^S: not symmetric$"):
+        check_covariance("S", np.array([[2.0, 1.0], [1.0 + 1e-9, 2.0]]), definite=True)
+    big = 1e6 * np.array([[1.0, 0.5], [0.5, 1.0]])
+    big[1, 0] += 1e-7  # the tolerance scales with the entries: 1e-12 * 1e6
+    check_covariance("S", big, definite=True)
+    check_covariance("Q", np.diag([1.0, -1e-13]), definite=False)  # rounding below zero is PSD
+    check_covariance("Q", np.diag([1e6, -1e-7]), definite=False)  # ... relative to the entries
+    with pytest.raises(DcgameError, match=r"^Q: not positive semidefinite \(smallest eigenvalue -1e-09\)$"):
+        check_covariance("Q", np.diag([1.0, -1e-9]), definite=False)
+    check_covariance("Q", np.diag([1.0, 0.0]), definite=False)
+    with pytest.raises(DcgameError, match=r"^V: not positive definite \(smallest eigenvalue 0\)$"):
+        check_covariance("V", np.diag([1.0, 0.0]), definite=True)
+
+
+def test_from_state_space_accepts_dt_true_and_refuses_feedthrough_in_one_line() -> None:
+    from types import SimpleNamespace
+
+    m = paper_model()
+
+    def system(i, dt=0.1, D=None):
+        return SimpleNamespace(A=m.A[i], B=m.B[i], C=m.C[i], D=np.zeros((2, 1)) if D is None else D, dt=dt)
+
+    common = dict(W=m.W, V=m.V, likelihood_cov=0.12 * np.eye(2), Q=2.0 * np.eye(3), x0=m.x0)
+    model = SwitchedLinearModel.from_state_space([system(0, dt=True), system(1, dt=0.1)], **common)
+    np.testing.assert_array_equal(model.Q, m.Q)
+    np.testing.assert_array_equal(model.likelihood_cov, m.likelihood_cov)
+    with pytest.raises(DcgameError, match=r"^systems\[1\]\.D: feedthrough is not supported, expected zero$"):
+        SwitchedLinearModel.from_state_space([system(0), system(1, D=np.ones((2, 1)))], **common)
+    with pytest.raises(DcgameError, match=r"^systems: expected at least one mode$"):
+        SwitchedLinearModel.from_state_space([], **common)
