@@ -106,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
     from dcgame.engine import simulate  # noqa: F401 - report which backend "auto" means here
 
     try:
-        from dcgame.kernel import numba_threads
+        from dcgame.engine import numba_threads
 
         backend = f"numba kernel (auto backend), {numba_threads()} numba threads in the parent"
     except ImportError:

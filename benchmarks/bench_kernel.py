@@ -26,9 +26,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_engine import load_oracle, timed  # noqa: E402
-from dcgame.engine import simulate  # noqa: E402
+from dcgame.engine import (  # noqa: E402
+    flops_per_step,
+    numba_threads,
+    simulate,  # noqa: E402
+)
 from dcgame.gaintable import build_gain_table  # noqa: E402
-from dcgame.kernel import flops_per_step, numba_threads  # noqa: E402
 from dcgame.studies.paper import part2_sweep  # noqa: E402
 
 

@@ -23,11 +23,11 @@ import time
 
 import numpy as np
 
-from dcgame.engine import simulate
+from dcgame.engine import LANE_WIDTHS, flops_per_step, numba_threads, simulate
 from dcgame.gaintable import build_gain_table
-from dcgame.kernel import flops_per_step, numba_threads
-from dcgame.kernel_lanes import LANES
 from dcgame.studies.paper import part2_sweep
+
+LANES = LANE_WIDTHS["lanes"]
 
 
 def run(name: str, model, batch, **kwargs):

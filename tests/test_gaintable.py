@@ -69,8 +69,17 @@ def test_table_refuses_other_than_two_modes_and_missing_R(paper_table):
     small = build_gain_table(model, weight_matrices(np.array([0.25]), 1))
     with pytest.raises(DcgameError, match="not in the table"):
         simulate(model, batch, gain_table=small)
-    with pytest.raises(DcgameError, match="numba"):
-        simulate(model, batch, gain_table=table, backend="numpy")
+
+
+def test_gain_table_law_has_a_numpy_reference_equal_to_the_compiled_kernel(paper_table):
+    """The GainTableLQR component's numpy reference (Clenshaw in numpy) and its compiled form."""
+    model, table = paper_table
+    batch, _ = part1_sweep().batch()
+    reference = simulate(model, batch, gain_table=table, backend="numpy")
+    compiled = simulate(model, batch, gain_table=table, backend="numba")
+    for name in ("J_total", "E_pi", "E_K"):
+        np.testing.assert_allclose(getattr(compiled, name), getattr(reference, name), rtol=1e-12, err_msg=name)
+    np.testing.assert_array_equal(compiled.delays, reference.delays)
 
 
 def test_reproduce_with_gain_table_reports_its_error_and_keeps_the_delays(tmp_path):

@@ -219,12 +219,12 @@ def test_results_do_not_depend_on_the_number_of_threads(paper_batch):
 
 
 def test_thread_slices_cover_every_trajectory_once():
-    from dcgame.engine import _thread_slices
+    from dcgame.engine import thread_slices
 
     for N in (0, 1, 7, 8, 49, 70, 1001):
         for threads in (1, 2, 3, 16):
             for align in (1, 8):
-                parts = _thread_slices(N, threads, align)
+                parts = thread_slices(N, threads, align)
                 covered = np.concatenate([np.arange(N)[p] for p in parts]) if parts else np.array([])
                 np.testing.assert_array_equal(covered, np.arange(N))
                 assert len(parts) <= max(1, threads)

@@ -1,7 +1,9 @@
-"""The SIMD lanes kernel against the scalar compiled kernel, through the engine's own state setup.
+"""The 8-lane layout of the composed kernel against the 1-lane layout, through the engine's own state setup.
 
-Both kernels are driven by ``engine._simulate_compiled`` (``simulate(kernel="scalar")`` and
-``simulate(kernel="lanes")``), so they see identical state, accumulator and noise arrays.
+Both layouts are generated from the same component code and driven by
+``engine.compiled.simulate_compiled`` (``simulate(kernel="scalar")`` and ``simulate(kernel="lanes")``),
+so they see identical state, accumulator and noise arrays; both are also compared with the numpy
+reference driver in tests/test_kernel.py.
 """
 
 from __future__ import annotations
@@ -11,13 +13,11 @@ import contextlib
 import numpy as np
 import pytest
 
-import dcgame.kernel as kernel_module
-import dcgame.kernel_lanes as lanes_module
+import dcgame.engine.api as api_module
 from dcgame.controller import weight_matrices
 from dcgame.detector import DetectorConfig
 from dcgame.engine import TrajectoryBatch, simulate
 from dcgame.gaintable import build_gain_table
-from dcgame.kernel_lanes import LANES
 from dcgame.model import SwitchedLinearModel
 from dcgame.noise import noise_for_seeds
 from dcgame.schedules import FixedSchedule, SwitchTimesSchedule
@@ -25,30 +25,31 @@ from dcgame.studies.paper import part1_sweep, part2_sweep
 from test_kernel import random_three_mode_model, three_mode_schedules
 
 RTOL = 1e-12
+LANES = 8
 
 
 @contextlib.contextmanager
-def counting(module, name: str):
-    """Count calls of ``module.name``; fails the test if the engine never called it."""
+def counting(lanes: int):
+    """Fails the test unless the engine ran the compiled kernel of width ``lanes``."""
     calls = []
-    original = getattr(module, name)
+    original = api_module.simulate_compiled
 
     def counted(*args):
-        calls.append(1)
+        calls.append(args[-1])
         return original(*args)
 
-    setattr(module, name, counted)
+    api_module.simulate_compiled = counted
     try:
         yield
     finally:
-        setattr(module, name, original)
-    assert calls, f"the engine did not call {module.__name__}.{name}"
+        api_module.simulate_compiled = original
+    assert calls and set(calls) == {lanes}, f"the engine ran kernels of widths {calls}, expected {lanes}"
 
 
 def run_both(model, batch, **kwargs):
-    with counting(kernel_module, "run_block"):
+    with counting(1):
         scalar = simulate(model, batch, backend="numba", kernel="scalar", **kwargs)
-    with counting(lanes_module, "run_block_lanes"):
+    with counting(LANES):
         lanes = simulate(model, batch, backend="numba", kernel="lanes", **kwargs)
     return scalar, lanes
 
@@ -112,7 +113,7 @@ def test_traces_equal_scalar_kernel(part1):
 
 def test_blocks_of_seven_steps_equal_one_block(part2):
     model, batch = part2
-    with counting(lanes_module, "run_block_lanes"):
+    with counting(LANES):
         one = simulate(model, batch, backend="numba", kernel="lanes")
         split = simulate(model, batch, backend="numba", kernel="lanes", block_steps=7)
     assert_same(one, split, rtol=0)
@@ -165,7 +166,7 @@ def test_a_trajectory_does_not_depend_on_its_lane_mates(part2):
     # The same trajectories placed in other groups, lanes and neighbours give bit-identical numbers.
     model, streaming = part2
     batch = streaming.materialise(model)
-    with counting(lanes_module, "run_block_lanes"):
+    with counting(LANES):
         whole = simulate(model, batch, backend="numba", kernel="lanes")
         rng = np.random.default_rng(7)
         for size in (5, 13, 29):

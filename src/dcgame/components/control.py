@@ -1,0 +1,219 @@
+"""Control law components: belief-weighted LQR (paper eqs. def_LQR_av, riccati_eq, lqr_gain_compact_hatx).
+
+For a belief π: Ā = Σ_i π_i A_i, B̄ = Σ_i π_i B_i, Q̄ = Σ_i π_i Q_i; P(π) solves the DARE on
+(Ā, B̄, Q̄, R); K(π) = (R + B̄ᵀPB̄)⁻¹B̄ᵀPĀ; u = −K(π) x̂ with x̂ = Σ_i π_i x̂^(i) (eq. def_mode_est).
+
+- :class:`BeliefLQR` solves the DARE exactly every step. Numpy reference: batched doubling + one
+  Newton polish (:func:`dcgame.controller.belief_gain`). Compiled: Newton–Kleinman warm-started
+  from P_{k−1}, accepted at relative change ≤ 1e-11 with P positive definite, else doubling from
+  scratch plus one Newton polish. State per trajectory: R (m·m, read-only) and P (n·n) as floats;
+  warm-start flag, the step of a DARE failure, Newton iterations and doubling fallbacks as integers.
+- :class:`GainTableLQR` reads K(π) from a piecewise-Chebyshev :class:`~dcgame.gaintable.GainTable`
+  (two-mode plants; an approximation, its error measured by ``GainTable.max_gain_error``). State:
+  the table row of each trajectory's R.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, ClassVar
+
+import numpy as np
+
+from ..controller import belief_gain
+from ..errors import DcgameError
+from ..gaintable import GainTable
+from .kinds import ControlLaw, RunInfo, Setup
+
+__all__ = ["BeliefLQR", "GainTableLQR", "HAVE_WARM", "DARE_FAILED_AT", "NEWTON_ITERATIONS", "DOUBLINGS"]
+
+# Integer state columns of BeliefLQR.
+HAVE_WARM, DARE_FAILED_AT, NEWTON_ITERATIONS, DOUBLINGS = range(4)
+
+_KERNEL_IMPORTS = ("from dcgame.engine.kernels.dense import DARE_FAILED, upper_triangle",)
+
+
+def lqr_input_lanes(belief, x_hat, K, est, u):
+    """x̂ = Σ_i π_i x̂^(i) into est (n, L) and u = −K x̂ into u (m, L)."""
+    M = x_hat.shape[0]
+    n = x_hat.shape[1]
+    m = u.shape[0]
+    Lq = u.shape[1]
+    for a in range(n):
+        for q in range(Lq):
+            est[a, q] = 0.0
+        for i in range(M):
+            for q in range(Lq):
+                est[a, q] += belief[i, q] * x_hat[i, a, q]
+    for a in range(m):
+        for q in range(Lq):
+            u[a, q] = 0.0
+        for j in range(n):
+            for q in range(Lq):
+                u[a, q] += K[a, j, q] * est[j, q]
+        for q in range(Lq):
+            u[a, q] = -u[a, q]
+
+
+def belief_lqr_workspace(const):
+    """Scratch of the warm-started DARE: lane arrays, and the scalar ones of the doubling fallback."""
+    A = const[0]
+    Lq = LANES  # noqa: F821 - bound in the kernel module
+    n = A.shape[1]
+    m = const[1].shape[2]
+    nu = n * (n + 1) // 2
+    iu, ju = upper_triangle(n)  # noqa: F821
+    averaged = (np.empty((n, n, Lq)), np.empty((n, m, Lq)), np.empty((n, n, Lq)))
+    lanes = (
+        np.empty((n, n, Lq)), np.empty((m, n, Lq)), np.empty((n, n, Lq)), np.empty((n, n, Lq)),
+        np.empty((nu, nu, Lq)), np.empty((nu, 1, Lq)), np.empty((m, m, Lq)), np.empty((m, n, Lq)),
+        np.empty((m, n, Lq)), np.zeros((n, n, Lq)), np.empty((8, Lq)), np.empty(Lq, dtype=np.int64),
+        np.empty(Lq, dtype=np.bool_), np.empty(Lq, dtype=np.bool_), np.empty(Lq, dtype=np.bool_),
+        np.empty(Lq, dtype=np.bool_), np.empty(Lq), np.empty(Lq, dtype=np.bool_),
+    )  # fmt: skip
+    single = (
+        np.empty((n, n)), np.empty((n, m)), np.empty((n, n)), np.empty((m, m)), np.empty((n, n)),
+        np.empty((n, n)), np.empty((m, n)), np.empty((n, n)), np.empty((n, n)), np.empty((nu, nu)),
+        np.empty((nu, 1)), np.empty((m, m)), np.empty((m, n)), np.empty((m, n)), np.zeros((n, n)),
+    )  # fmt: skip
+    gain = (np.empty((m, m, Lq)), np.empty((m, n, Lq)), np.empty((m, n, Lq)), np.empty((8, Lq)),
+            np.empty(Lq, dtype=np.int64), np.empty(Lq, dtype=np.bool_))  # fmt: skip
+    flags = (np.empty(Lq, dtype=np.bool_), np.empty(Lq, dtype=np.int64))
+    return averaged, lanes, single, gain, flags, iu, ju
+
+
+def belief_lqr_step(k, belief, x_hat, est, u, K, const, fs, is_, ws):
+    """Compiled exact belief LQR: averaged model, warm-started DARE, gain, input."""
+    A, B, Qm = const
+    (A_bar, B_bar, Q_bar), sc, single, gain, flags, iu, ju = ws
+    sa, sb, sq, sr, sp, sscr, sK, sAcl, sS, sstein, srhs, swmm, swmn, sBtP, schol = single
+    wmm, wmn, BtP, ws8, piv, ok = gain
+    have_warm, iters = flags
+    M = A.shape[0]
+    n = A.shape[1]
+    m = B.shape[2]
+    Lq = belief.shape[1]
+    Rl = fs[0 : m * m].reshape((m, m, Lq))
+    P = fs[m * m : m * m + n * n].reshape((n, n, Lq))
+    for a in range(n):
+        for j in range(n):
+            va = _vfill(0.0)  # noqa: F821
+            vq = _vfill(0.0)  # noqa: F821
+            for i in range(M):
+                bi = _ld1(belief, i)  # noqa: F821
+                va = _vaddcm(va, A[i, a, j], bi)  # noqa: F821
+                vq = _vaddcm(vq, Qm[i, a, j], bi)  # noqa: F821
+            _st(A_bar, a, j, va)  # noqa: F821
+            _st(Q_bar, a, j, vq)  # noqa: F821
+        for j in range(m):
+            vb = _vfill(0.0)  # noqa: F821
+            for i in range(M):
+                vb = _vaddcm(vb, B[i, a, j], _ld1(belief, i))  # noqa: F821
+            _st(B_bar, a, j, vb)  # noqa: F821
+    for q in range(Lq):
+        have_warm[q] = is_[0, q] != 0
+    _dare_lanes(A_bar, B_bar, Q_bar, Rl, P, have_warm, iters, sc, iu, ju, sa, sb, sq, sr, sp, sscr,  # noqa: F821
+                sK, sAcl, sS, sstein, srhs, swmm, swmn, sBtP, schol)  # fmt: skip
+    for q in range(Lq):
+        if iters[q] > 0:
+            is_[2, q] += iters[q]
+        else:
+            is_[3, q] += 1
+            if iters[q] == DARE_FAILED and is_[1, q] < 0:  # noqa: F821
+                is_[1, q] = k
+        is_[0, q] = 1
+    _gain_lanes(A_bar, B_bar, Rl, P, K, wmm, wmn, BtP, ok, ws8, piv)  # noqa: F821
+    lqr_input_lanes(belief, x_hat, K, est, u)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class BeliefLQR(ControlLaw):
+    """Belief-weighted LQR with the exact DARE every step (no parameters: R comes per trajectory)."""
+
+    name: ClassVar[str] = "belief_lqr"
+    compiled_step = belief_lqr_step
+    compiled_workspace = belief_lqr_workspace
+    compiled_functions = (lqr_input_lanes,)
+    compiled_imports = _KERNEL_IMPORTS
+
+    def setup(self, model: Any, run: RunInfo) -> Setup:
+        N, n, m = run.n_trajectories, model.n_states, model.n_inputs
+        fstate = np.concatenate([run.R.reshape(N, m * m), np.zeros((N, n * n))], axis=1)
+        istate = np.zeros((N, 4), dtype=np.int64)
+        istate[:, DARE_FAILED_AT] = -1
+        f64 = np.ascontiguousarray
+        return Setup(const=(f64(model.A), f64(model.B), f64(model.Q)), fstate=fstate, istate=istate,
+                     data={"model": model, "R": run.R})  # fmt: skip
+
+    def reference_step(self, k, setup, state, belief, x_hat):
+        K, _ = belief_gain(belief, setup.data["model"], setup.data["R"])
+        estimate = np.einsum("nm,nmi->ni", belief, x_hat)
+        return estimate, -(K @ estimate[..., None])[..., 0], K, state
+
+    def finish(self, setup: Setup, fstate: np.ndarray, istate: np.ndarray) -> dict[str, Any]:
+        failed = np.flatnonzero(istate[:, DARE_FAILED_AT] >= 0)
+        if failed.size:
+            t = int(failed[0])
+            raise DcgameError(
+                f"DARE: no stabilising solution for trajectory {t} at step {int(istate[t, DARE_FAILED_AT])} "
+                f"({failed.size} trajectories affected); is the belief-averaged pair (A_bar, B_bar) "
+                "stabilisable at every belief?"
+            )
+        return {"dare_stats": istate[:, [NEWTON_ITERATIONS, DOUBLINGS]].copy()}
+
+    def reference_finish(self, setup: Setup, state: Any) -> dict[str, Any]:
+        return {}
+
+
+def gain_table_lqr_workspace(const):
+    """No scratch."""
+    return (np.empty(1),)
+
+
+def gain_table_lqr_step(k, belief, x_hat, est, u, K, const, fs, is_, ws):
+    """Compiled gain-table LQR: K(π) by Clenshaw on the trajectory's table row, then the input."""
+    table_K = const[0]
+    _table_gain_lanes(table_K, is_[0], belief, K)  # noqa: F821
+    lqr_input_lanes(belief, x_hat, K, est, u)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class GainTableLQR(ControlLaw):
+    """Belief-weighted LQR with K(π) from an interpolated gain table (two-mode plants).
+
+    Parameters
+    ----------
+    table : GainTable
+        Built by :func:`dcgame.gaintable.build_gain_table` for every R of the batch.
+    """
+
+    name: ClassVar[str] = "gain_table_lqr"
+    compiled_step = gain_table_lqr_step
+    compiled_workspace = gain_table_lqr_workspace
+    compiled_functions = (lqr_input_lanes,)
+
+    table: GainTable | None = None
+
+    def validate(self, model: Any) -> None:
+        if not isinstance(self.table, GainTable):
+            raise DcgameError("control.table: expected a GainTable (dcgame.gaintable.build_gain_table)")
+        if model.n_modes != 2:
+            raise DcgameError(f"gain_table: only for two-mode plants, this model has {model.n_modes} modes")
+
+    def setup(self, model: Any, run: RunInfo) -> Setup:
+        index = self.table.index_of(run.R)
+        return Setup(
+            const=(np.ascontiguousarray(self.table.K_coeffs),), istate=index[:, None], data={"index": index}
+        )
+
+    def reference_step(self, k, setup, state, belief, x_hat):
+        index = setup.data["index"]
+        K = np.empty((len(belief), *self.table.K_coeffs.shape[-2:]))
+        for row in np.unique(index):
+            rows = np.flatnonzero(index == row)
+            K[rows] = self.table.evaluate(belief[rows, 0], int(row))[0]
+        estimate = np.einsum("nm,nmi->ni", belief, x_hat)
+        return estimate, -(K @ estimate[..., None])[..., 0], K, state
+
+    def reference_finish(self, setup: Setup, state: Any) -> dict[str, Any]:
+        return {}

@@ -1,0 +1,201 @@
+"""The simulation contract of each kind of step component.
+
+Every component is a frozen dataclass (its parameters, see :mod:`dcgame.components.base`) with
+two forms of the same step maths:
+
+**numpy reference** — readable, batched over N trajectories (batch axis first):
+
+- ``setup(model, run) -> Setup``: once per simulation; ``run`` is a :class:`RunInfo`. The
+  :class:`Setup` holds whatever the component derived (constants, initial per-trajectory state).
+- ``reference_state(setup) -> Any``: the mutable state of the numpy path;
+- ``reference_step(k, setup, state, …) -> (outputs…, state)``, inputs and outputs per kind below.
+
+**compiled form** — for the composed kernel (:mod:`dcgame.engine.compose`):
+
+- ``compiled_step`` and ``compiled_workspace`` (class attributes): plain Python functions, written
+  with the lane helpers of :mod:`dcgame.engine.kernels.lanes` on arrays with a trailing lane axis
+  of length ``LANES``. The driver calls ``compiled_workspace(const)`` once per lane group and
+  time block (it allocates the step's scratch arrays, returned as a tuple ``ws``) and
+  ``compiled_step(k, …, const, fs, is_, ws)`` every step. ``compiled_functions``: helpers they
+  call. Names must be unique across components (prefix them with the component's name);
+  ``compiled_imports``: import lines the functions need (numpy as ``np`` and ``math`` are there).
+- ``Setup.const`` (a tuple of arrays and numbers shared by all trajectories), ``Setup.fstate``
+  (N, F) float64 and ``Setup.istate`` (N, G) int64: the per-trajectory state carried between time
+  blocks (read-only per-trajectory parameters such as β or R live there too). The driver gathers
+  rows into lane arrays (F, LANES), (G, LANES), calls the hook every step, scatters them back.
+
+Per-step data, lane layout (numpy layout: the same with the batch axis first instead of last):
+
+=========== ================================================ =====================================
+kind        compiled hook ``f(k, …, const, fs, is_, ws)``         in → out
+=========== ================================================ =====================================
+observer    ``(k, y, u, x_hat, r, …)``                        y (p,L), u_{k−1} (m,L) → x̂ bank
+                                                              (M,n,L) in place, innovations r (M,p,L)
+detector    ``(k, r, belief, loglik, …)``                     r → π_k (M,L) in place (enters as
+                                                              π_{k−1}), log 𝓛_k (M,L)
+control     ``(k, belief, x_hat, est, u, K, …)``              π_k, x̂ bank → x̂_k (n,L), u_k (m,L), K (m,n,L)
+excitation  ``(k, u, …)``                                     u_k → u_k + excitation, in place
+metric      ``(k, x, mode, belief, K, diverged_at, …)``       x_k (n,L), θ_k (L,), π_k, K,
+                                                              divergence step (L,) → accumulators
+=========== ================================================ =====================================
+
+After the run, ``finish(setup, fstate, istate)`` (compiled) or ``reference_finish(setup, state)``
+(numpy) turns the final state into result fields (a dict merged into the
+:class:`~dcgame.engine.SimulationResult`); a control law may raise there (e.g. an unsolvable DARE).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+
+from .base import Component
+
+__all__ = [
+    "RunInfo",
+    "Setup",
+    "StepComponent",
+    "ObserverBank",
+    "DetectorRule",
+    "ControlLaw",
+    "Excitation",
+    "MetricSet",
+    "empty_state",
+]
+
+
+@dataclass(frozen=True)
+class RunInfo:
+    """What a component may know about the run when it sets up.
+
+    Attributes
+    ----------
+    n_trajectories, horizon : int
+        N and T.
+    R : array (N, m, m)
+        Control weights.
+    beta : array (N,)
+        Configured detector sensitivities β.
+    initial_modes : array (N,) of int
+        θ_0 of each trajectory.
+    max_switches : int
+        The largest number of schedule switches of any trajectory.
+    """
+
+    n_trajectories: int
+    horizon: int
+    R: np.ndarray
+    beta: np.ndarray
+    initial_modes: np.ndarray
+    max_switches: int
+
+
+@dataclass
+class Setup:
+    """What a component derived for one simulation: constants and initial state.
+
+    ``const`` / ``fstate`` / ``istate`` feed the compiled kernel (see the module docstring);
+    ``data`` holds anything else the numpy reference needs.
+    """
+
+    const: tuple = ()
+    fstate: np.ndarray | None = None
+    istate: np.ndarray | None = None
+    data: dict[str, Any] = field(default_factory=dict)
+
+    def normalise(self, n_trajectories: int) -> None:
+        """Make ``fstate`` / ``istate`` contiguous (N, ·) arrays (empty (N, 0) where none) and
+        ``const`` a non-empty tuple, as the kernel's signature wants."""
+        fstate, istate = empty_state(n_trajectories)
+        if self.fstate is not None:
+            fstate = np.ascontiguousarray(self.fstate, dtype=np.float64).reshape(n_trajectories, -1)
+        if self.istate is not None:
+            istate = np.ascontiguousarray(self.istate, dtype=np.int64).reshape(n_trajectories, -1)
+        self.fstate, self.istate = fstate, istate
+        self.const = tuple(self.const) if self.const else (np.zeros(1),)
+
+
+def empty_state(n_trajectories: int) -> tuple[np.ndarray, np.ndarray]:
+    """Float and integer per-trajectory state arrays with no columns, (N, 0)."""
+    return np.zeros((n_trajectories, 0)), np.zeros((n_trajectories, 0), dtype=np.int64)
+
+
+@dataclasses.dataclass(frozen=True)
+class StepComponent(Component):
+    """Common simulation interface of the five kinds (abstract; see the module docstring)."""
+
+    compiled_step: ClassVar[Callable | None] = None
+    compiled_workspace: ClassVar[Callable | None] = None
+    compiled_functions: ClassVar[tuple[Callable, ...]] = ()
+    compiled_imports: ClassVar[tuple[str, ...]] = ()
+
+    def setup(self, model: Any, run: RunInfo) -> Setup:
+        """Constants and initial state for one simulation (default: none)."""
+        return Setup()
+
+    def reference_state(self, setup: Setup) -> Any:
+        """The numpy path's mutable state (default: copies of the initial state arrays, which the
+        engine has normalised to (N, F) and (N, G) arrays)."""
+        return {
+            "fstate": np.array(setup.fstate, dtype=float),
+            "istate": np.array(setup.istate, dtype=np.int64),
+        }
+
+    def finish(self, setup: Setup, fstate: np.ndarray, istate: np.ndarray) -> dict[str, Any]:
+        """Result fields from the final compiled state (default: none)."""
+        return {}
+
+    def reference_finish(self, setup: Setup, state: Any) -> dict[str, Any]:
+        """Result fields from the final numpy state (default: :meth:`finish` on its arrays)."""
+        return self.finish(setup, state["fstate"], state["istate"])
+
+    def compiled_key(self) -> tuple:
+        """What selects this component's compiled code: its class (parameters are data)."""
+        return (type(self).__module__, type(self).__qualname__)
+
+
+@dataclasses.dataclass(frozen=True)
+class ObserverBank(StepComponent):
+    """``reference_step(k, setup, state, y (N,p), u (N,m), x_hat (N,M,n)) -> (x_hat, innovation
+    (N,M,p), state)``."""
+
+    kind: ClassVar[str] = "observer"
+
+
+@dataclasses.dataclass(frozen=True)
+class DetectorRule(StepComponent):
+    """``reference_step(k, setup, state, innovation (N,M,p), belief (N,M)) -> (belief, loglik
+    (N,M), state)``; ``initial_belief(initial_modes, n_modes) -> (N, M)``."""
+
+    kind: ClassVar[str] = "detector"
+
+    def initial_belief(self, initial_modes: np.ndarray, n_modes: int) -> np.ndarray:
+        """π_{−1}: uniform by default."""
+        return np.full((len(initial_modes), n_modes), 1.0 / n_modes)
+
+
+@dataclasses.dataclass(frozen=True)
+class ControlLaw(StepComponent):
+    """``reference_step(k, setup, state, belief (N,M), x_hat (N,M,n)) -> (estimate (N,n), u (N,m),
+    K (N,m,n), state)``."""
+
+    kind: ClassVar[str] = "control"
+
+
+@dataclasses.dataclass(frozen=True)
+class Excitation(StepComponent):
+    """``reference_step(k, setup, state, u (N,m)) -> (u, state)``."""
+
+    kind: ClassVar[str] = "excitation"
+
+
+@dataclasses.dataclass(frozen=True)
+class MetricSet(StepComponent):
+    """``reference_step(k, setup, state, x (N,n), modes (N,), belief (N,M), K (N,m,n), alive (N,))
+    -> state``."""
+
+    kind: ClassVar[str] = "metric"

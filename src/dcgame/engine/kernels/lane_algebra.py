@@ -1,0 +1,296 @@
+"""Lane algebra of the composed kernel: the DARE and the gain, L trajectories at a time.
+
+Undecorated source, written with the lane helpers of :mod:`dcgame.engine.kernels.lanes`;
+:mod:`dcgame.engine.compose` pastes it into each generated kernel module (so ``LANES``, ``_ld``,
+``_st`` … are bound there) and jit-compiles it. Exactness and grouping invariance:
+
+- partial pivoting of the small LU solves is done per lane with selects (each lane swaps its own
+  rows), and the scalar elimination's skip of zero multipliers is reproduced by a select;
+- the Newton–Kleinman iterations of the warm-started DARE (eq. riccati_eq on (Ā(π), B̄(π),
+  Q̄(π), R)) run while *some* lane is still iterating, but a lane whose iterate has been accepted
+  (or has failed) is frozen: later iterations compute on it and discard the result, so each lane
+  does exactly the iterations it would do alone;
+- lanes that need the doubling fallback (no warm start, failed or non-convergent Newton, P not
+  positive definite) are solved one by one with the scalar :func:`dcgame.engine.kernels.dense._sda`
+  and one Newton polish.
+
+Division by zero inside a frozen or failed lane yields inf/NaN instead of an exception
+(``error_model="numpy"``); such values stay in their lane.
+"""
+
+# ruff: noqa: F821 - LANES and the lane helpers are bound in the generated kernel module
+
+import math
+
+import numpy as np
+
+from .dense import DARE_FAILED, NEWTON_MAX_ITER, NEWTON_RTOL, _newton_step, _sda
+
+__all__ = ["FUNCTIONS"]
+
+
+def _lu_solve_lanes(a, b, n, nrhs, ok, ws, piv):
+    """Solve a x = b per lane in place (a (n, n, L), b (n, nrhs, L)); ok[l] cleared if singular.
+
+    The same partial pivoting and operation order as :func:`dcgame.engine.kernels.dense._lu_solve`, made
+    branch-free across lanes (each lane swaps its own rows). ``ws``, ``piv`` are unused scratch
+    kept for a stable signature.
+    """
+    for col in range(n):
+        big = _vabs(_ld(a, col, col))
+        pv = _vfilli(col)
+        for r in range(col + 1, n):
+            v = _vabs(_ld(a, r, col))
+            gt = _vgt(v, big)
+            big = _vsel(gt, v, big)
+            pv = _vseli(gt, r, pv)
+        swap = False
+        for q in range(LANES):
+            bq = big[q]
+            ok[q] = ok[q] and not (bq == 0.0 or not np.isfinite(bq))
+            swap = swap or pv[q] != col
+        # Row swaps by selects, skipped when no lane pivots (a swap with itself is the identity).
+        for r in range(col + 1, n if swap else col + 1):
+            s = _veqi(pv, r)
+            for c in range(n):
+                x = _ld(a, r, c)
+                y = _ld(a, col, c)
+                _st(a, r, c, _vsel(s, y, x))
+                _st(a, col, c, _vsel(s, x, y))
+            for c in range(nrhs):
+                x = _ld(b, r, c)
+                y = _ld(b, col, c)
+                _st(b, r, c, _vsel(s, y, x))
+                _st(b, col, c, _vsel(s, x, y))
+        inv = _vrecip(_ld(a, col, col))
+        for r in range(col + 1, n):
+            f = _vmul(_ld(a, r, col), inv)
+            for c in range(col + 1, n):
+                _st(a, r, c, _velim(_ld(a, r, c), f, _ld(a, col, c)))
+            for c in range(nrhs):
+                _st(b, r, c, _velim(_ld(b, r, c), f, _ld(b, col, c)))
+    for c in range(nrhs):
+        for r in range(n - 1, -1, -1):
+            s = _ld(b, r, c)
+            for k in range(r + 1, n):
+                s = _vsubmul(s, _ld(a, r, k), _ld(b, k, c))
+            _st(b, r, c, _vdiv(s, _ld(a, r, r)))
+
+
+def _gain_lanes(A, B, R, P, K, wmm, wmn, BtP, ok, ws, piv):
+    """K = (R + BᵀPB)⁻¹BᵀPA per lane (eq. of K(π)); ok[l] cleared where R + BᵀPB is singular."""
+    n = A.shape[0]
+    m = B.shape[1]
+    for a in range(m):
+        for j in range(n):
+            s = _vfill(0.0)
+            for i in range(n):
+                s = _vaddmul(s, _ld(B, i, a), _ld(P, i, j))
+            _st(BtP, a, j, s)
+    for a in range(m):
+        for b in range(m):
+            s = _ld(R, a, b)
+            for i in range(n):
+                s = _vaddmul(s, _ld(BtP, a, i), _ld(B, i, b))
+            _st(wmm, a, b, s)
+        for j in range(n):
+            s = _vfill(0.0)
+            for i in range(n):
+                s = _vaddmul(s, _ld(BtP, a, i), _ld(A, i, j))
+            _st(wmn, a, j, s)
+    _lu_solve_lanes(wmm, wmn, m, n, ok, ws, piv)
+    for a in range(m):
+        for j in range(n):
+            _st(K, a, j, _ld(wmn, a, j))
+
+
+def _newton_lanes(A, B, Q, R, P, P_new, K, Acl, S, stein, rhs, iu, ju, wmm, wmn, BtP, ok, ws, piv, change):
+    """One Newton–Kleinman iterate P_new from P in every lane; change[l] = relative change or −1."""
+    n = A.shape[0]
+    m = B.shape[1]
+    for q in range(LANES):
+        ok[q] = True
+    _gain_lanes(A, B, R, P, K, wmm, wmn, BtP, ok, ws, piv)
+    for i in range(n):
+        for j in range(n):
+            s = _ld(A, i, j)
+            for a in range(m):
+                s = _vsubmul(s, _ld(B, i, a), _ld(K, a, j))
+            _st(Acl, i, j, s)
+    # S = Q + KᵀRK
+    for i in range(n):
+        for j in range(n):
+            s = _ld(Q, i, j)
+            for a in range(m):
+                t = _vfill(0.0)
+                for b in range(m):
+                    t = _vaddmul(t, _ld(R, a, b), _ld(K, b, j))
+                s = _vaddmul(s, _ld(K, a, i), t)
+            _st(S, i, j, s)
+    # Stein equation on the upper triangle: X_ij − Σ_kl Acl_ki X_kl Acl_lj = S_ij.
+    nu = iu.shape[0]
+    for e in range(nu):
+        i = iu[e]
+        j = ju[e]
+        for f in range(nu):
+            k = iu[f]
+            l = ju[f]
+            if k != l:
+                c = _vnegprod2(_ld(Acl, k, i), _ld(Acl, l, j), _ld(Acl, l, i), _ld(Acl, k, j))
+            else:
+                c = _vnegprod(_ld(Acl, k, i), _ld(Acl, l, j))
+            _st(stein, e, f, c if f != e else _vaddc(c, 1.0))
+        _st(rhs, e, 0, _ld(S, i, j))
+    # The scalar kernel stops at a singular gain; here the lane continues on garbage and is failed.
+    gain_ok = ws[4]
+    for q in range(LANES):
+        gain_ok[q] = 1.0 if ok[q] else 0.0
+    _lu_solve_lanes(stein, rhs, nu, 1, ok, ws, piv)
+    ch = _vfill(0.0)
+    nm = _vfill(0.0)
+    for e in range(nu):
+        i = iu[e]
+        j = ju[e]
+        weight = 1.0 if i == j else 2.0
+        x = _ld(rhs, e, 0)
+        _st(P_new, i, j, x)
+        _st(P_new, j, i, x)
+        d = _vsub(x, _ld(P, i, j))
+        ch = _vaddwsq(ch, weight, d)
+        nm = _vaddwsq(nm, weight, x)
+    for q in range(LANES):
+        good = ok[q] and gain_ok[q] != 0.0 and np.isfinite(nm[q])
+        value = math.sqrt(ch[q] / nm[q]) if nm[q] > 0.0 else math.sqrt(ch[q])
+        change[q] = value if good else -1.0
+
+
+def _positive_definite_lanes(P, chol, pd):
+    """pd[l] = P[..., l] is positive definite (Cholesky succeeds with positive pivots)."""
+    n = P.shape[0]
+    for q in range(LANES):
+        pd[q] = True
+    for j in range(n):
+        for q in range(LANES):
+            s = P[j, j, q]
+            for k in range(j):
+                s -= chol[j, k, q] * chol[j, k, q]
+            pos = s > 0.0
+            pd[q] = pd[q] and pos
+            d = math.sqrt(s if pos else 1.0)
+            chol[j, j, q] = d
+            for i in range(j + 1, n):
+                t = P[i, j, q]
+                for k in range(j):
+                    t -= chol[i, k, q] * chol[j, k, q]
+                chol[i, j, q] = t / d
+
+
+def _dare_lanes(Ab, Bb, Qb, Rl, P, have_warm, iters, sc, iu, ju, sa, sb, sq, sr, sp, sscr, sK, sAcl, sS,
+                sstein, srhs, swmm, swmn, sBtP, schol):  # fmt: skip
+    """DARE into P per lane, warm-started Newton–Kleinman with per-lane freeze, else doubling.
+
+    ``iters[l]`` is the Newton count used (> 0), −1 where the doubling fallback ran, or
+    ``DARE_FAILED`` where even the doubling failed. ``sc`` bundles the lane scratch.
+    """
+    scratch_P, K, Acl, S, stein, rhs, wmm, wmn, BtP, chol, ws, piv, ok, pd, active, sda, change, commit = sc
+    n = Ab.shape[0]
+    for q in range(LANES):
+        active[q] = have_warm[q]
+        sda[q] = not have_warm[q]
+        iters[q] = 0
+    for it in range(NEWTON_MAX_ITER):
+        anyact = False
+        for q in range(LANES):
+            anyact = anyact or active[q]
+        if not anyact:
+            break
+        _newton_lanes(Ab, Bb, Qb, Rl, P, scratch_P, K, Acl, S, stein, rhs, iu, ju, wmm, wmn, BtP, ok, ws, piv,
+                      change)  # fmt: skip
+        for q in range(LANES):
+            act = active[q]
+            failed = act and change[q] < 0.0
+            cm = act and not failed
+            commit[q] = cm
+            sda[q] = sda[q] or failed
+            done = cm and change[q] <= NEWTON_RTOL
+            active[q] = cm and not done
+            pd[q] = done  # lanes to test for positive definiteness
+        for i in range(n):
+            for j in range(n):
+                for q in range(LANES):
+                    P[i, j, q] = scratch_P[i, j, q] if commit[q] else P[i, j, q]
+        anytest = False
+        for q in range(LANES):
+            anytest = anytest or pd[q]
+        if anytest:
+            # pd is reused: save which lanes are being tested in ``ok``.
+            for q in range(LANES):
+                ok[q] = pd[q]
+            _positive_definite_lanes(P, chol, pd)
+            for q in range(LANES):
+                if ok[q]:
+                    if pd[q]:
+                        iters[q] = it + 1
+                    else:
+                        sda[q] = True
+    for q in range(LANES):
+        if active[q]:
+            sda[q] = True
+        if sda[q]:
+            iters[q] = -1
+            m = Bb.shape[1]
+            for i in range(n):
+                for j in range(n):
+                    sa[i, j] = Ab[i, j, q]
+                    sq[i, j] = Qb[i, j, q]
+                for a in range(m):
+                    sb[i, a] = Bb[i, a, q]
+            for a in range(m):
+                for b in range(m):
+                    sr[a, b] = Rl[a, b, q]
+            if _sda(sa, sb, sq, sr, sp):
+                c = _newton_step(
+                    sa, sb, sq, sr, sp, sscr, sK, sAcl, sS, sstein, srhs, iu, ju, swmm, swmn, sBtP
+                )
+                if c >= 0.0:
+                    for i in range(n):
+                        for j in range(n):
+                            sp[i, j] = sscr[i, j]
+            else:
+                iters[q] = DARE_FAILED
+            for i in range(n):
+                for j in range(n):
+                    P[i, j, q] = sp[i, j]
+
+
+def _table_gain_lanes(table_K, ti, belief, K):
+    """K(π) per lane from the piecewise-Chebyshev table rows ``ti`` at π_0 (Clenshaw)."""
+    J = table_K.shape[1]
+    d1 = table_K.shape[2]
+    m = table_K.shape[3]
+    n = table_K.shape[4]
+    for q in range(LANES):
+        x = min(max(belief[0, q], 0.0), 1.0) * J
+        j = min(int(x), J - 1)
+        tt = 2.0 * (x - j) - 1.0
+        coeffs = table_K[ti[q], j]
+        for a in range(m):
+            for c in range(n):
+                b1 = 0.0
+                b2 = 0.0
+                for r in range(d1 - 1, 0, -1):
+                    tmp = 2.0 * tt * b1 - b2 + coeffs[r, a, c]
+                    b2 = b1
+                    b1 = tmp
+                K[a, c, q] = tt * b1 - b2 + coeffs[0, a, c]
+
+
+# The functions the composer pastes into every kernel module, in order.
+FUNCTIONS = (
+    _lu_solve_lanes,
+    _gain_lanes,
+    _newton_lanes,
+    _positive_definite_lanes,
+    _dare_lanes,
+    _table_gain_lanes,
+)

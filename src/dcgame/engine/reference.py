@@ -1,0 +1,76 @@
+"""The numpy reference driver: every step as batched array operations over the N trajectories.
+
+Readable, and the oracle the compiled kernels are tested against. It calls each component's
+``reference_step`` in the order of DESIGN §2 (see :mod:`dcgame.components.kinds`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from ..components.kinds import RunInfo, Setup, StepComponent
+from ..model import SwitchedLinearModel
+from .batches import TrajectoryBatch
+from .results import SimulationResult, allocate_traces, assemble_result
+
+__all__ = ["simulate_reference"]
+
+
+def simulate_reference(
+    model: SwitchedLinearModel,
+    batch: TrajectoryBatch,
+    components: Sequence[StepComponent],
+    setups: Sequence[Setup],
+    run: RunInfo,
+    traces: bool,
+    divergence_bound: float,
+) -> SimulationResult:
+    """Simulate ``batch`` with (observer, detector, control, excitation, metric) ``components``."""
+    observer, detector, control, excitation, metric = components
+    s_obs, s_det, s_ctl, s_exc, s_met = setups
+    N, T = batch.size, batch.horizon
+    n, m, M = model.n_states, model.n_inputs, model.n_modes
+    x = np.broadcast_to(model.x0, (N, n)).copy()
+    x_hat = np.zeros((N, M, n))
+    u = np.zeros((N, m))
+    belief = detector.initial_belief(run.initial_modes, M)
+    states = [c.reference_state(s) for c, s in zip(components, setups, strict=True)]
+    st_obs, st_det, st_ctl, st_exc, st_met = states
+    with_beta = (
+        isinstance(st_det, dict) and "beta" in st_det and getattr(detector, "beta_policy", None) is not None
+    )
+    record = allocate_traces(N, T, model, with_beta) if traces else None
+    diverged_at = np.full(N, -1, dtype=np.int64)
+
+    for k in range(T):
+        modes = batch.schedules[batch.schedule_index, k]
+        runaway = np.flatnonzero((diverged_at < 0) & ~(np.linalg.norm(x, axis=1) <= divergence_bound))
+        if runaway.size:
+            # Freeze diverged trajectories at a harmless finite state so that nothing overflows.
+            diverged_at[runaway] = k
+            x[runaway], x_hat[runaway], u[runaway] = 0.0, 0.0, 0.0
+        y = (model.C[modes] @ x[..., None])[..., 0] + batch.v[batch.noise_index, k]
+        x_hat, innovation, st_obs = observer.reference_step(k, s_obs, st_obs, y, u, x_hat)
+        belief, loglik, st_det = detector.reference_step(k, s_det, st_det, innovation, belief)
+        estimate, u, K, st_ctl = control.reference_step(k, s_ctl, st_ctl, belief, x_hat)
+        u, st_exc = excitation.reference_step(k, s_exc, st_exc, u)
+        st_met = metric.reference_step(k, s_met, st_met, x, modes, belief, K, diverged_at < 0)
+        if record is not None:
+            for name, value in (
+                ("state", x), ("input", u), ("estimate", estimate), ("belief", belief),
+                ("loglik", loglik), ("gain", K), ("mode", modes),
+            ):  # fmt: skip
+                record[name][:, k] = value
+            if with_beta:
+                record["beta"][:, k] = st_det["beta"]
+        x = (model.A[modes] @ x[..., None])[..., 0] + (model.B[modes] @ u[..., None])[..., 0]
+        x += batch.w[batch.noise_index, k]
+
+    fields: dict = {}
+    for component, setup, state in zip(
+        components, setups, (st_obs, st_det, st_ctl, st_exc, st_met), strict=True
+    ):
+        fields.update(component.reference_finish(setup, state))
+    return assemble_result(N, fields, diverged_at, record)
