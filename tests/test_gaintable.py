@@ -15,6 +15,10 @@ from dcgame.studies.paper import PAPER_R_S, part1_sweep, part2_sweep
 from test_kernel import random_three_mode_model
 
 
+def assert_close(actual, desired, **kwargs):
+    np.testing.assert_allclose(actual, desired, **kwargs)
+
+
 @pytest.fixture(scope="module")
 def paper_table():
     model = paper_model()
@@ -78,7 +82,9 @@ def test_gain_table_law_has_a_numpy_reference_equal_to_the_compiled_kernel(paper
     reference = simulate(model, batch, gain_table=table, backend="numpy")
     compiled = simulate(model, batch, gain_table=table, backend="numba")
     for name in ("J_total", "E_pi", "E_K"):
-        np.testing.assert_allclose(getattr(compiled, name), getattr(reference, name), rtol=1e-12, err_msg=name)
+        np.testing.assert_allclose(
+            getattr(compiled, name), getattr(reference, name), rtol=1e-12, err_msg=name
+        )
     np.testing.assert_array_equal(compiled.delays, reference.delays)
 
 

@@ -273,3 +273,24 @@ def test_a_diverged_run_is_not_counted_as_a_failed_detection():
     assert result.diverged_at[0] > 50  # after the first switch, which it never detects
     assert result.n_switches[0] == 3 and np.isnan(result.delays[0, :3]).all()
     assert result.failed_switches[0] == 0 and np.isnan(result.aggregate_delay[0])
+
+
+def test_compile_status_and_ensure_compiled_announce_only_what_is_not_cached(paper_batch, monkeypatch):
+    import dcgame.engine.api as api
+    from dcgame.engine import compile_status, ensure_compiled, resolve_components
+
+    model, batch = paper_batch
+    components = resolve_components(model)
+    simulate(model, batch, kernel="scalar")  # loads (or compiles) the default 1-lane kernel
+    status = compile_status(components, 1)
+    assert status["loaded"] and status["cached"] and status["estimate_s"] == 0.0
+    assert status["path"].endswith(".py") and "dcgame_kernel_l1_" in status["path"]
+    said = []
+    done = ensure_compiled(model, announce=lambda message, seconds: said.append(message))
+    assert said == [] and done["compiled_s"] == 0.0
+    # As a fresh installation would see it: not loaded, not on disk -> announced, then compiled.
+    fresh = dict(status, loaded=False, cached=False, estimate_s=15.0)
+    monkeypatch.setattr(api, "compile_status", lambda *args: fresh if not said else status)
+    done = ensure_compiled(model, announce=lambda message, seconds: said.append((message, seconds)))
+    assert said == [("compiling kernels, once per installation: ~15 s", 15.0)]
+    assert done["loaded"] and done["compiled_s"] > 0.0

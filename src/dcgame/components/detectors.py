@@ -16,9 +16,17 @@ from typing import Any, ClassVar
 import numpy as np
 
 from ..detector import DetectorConfig, GaussianLikelihood, initial_belief, predict_belief, tempered_update
+from ..errors import DcgameError
+from ..policies import EntropyBeta, WeakEvidenceBeta
 from .kinds import DetectorRule, RunInfo, Setup
 
-__all__ = ["TemperedBayes", "gaussian_loglik_lanes"]
+__all__ = [
+    "TemperedBayes",
+    "WeakEvidenceBayes",
+    "EntropyBayes",
+    "gaussian_loglik_lanes",
+    "tempered_update_lanes",
+]
 
 
 def gaussian_loglik_lanes(r, whitener, log_norm, loglik):
@@ -35,9 +43,8 @@ def gaussian_loglik_lanes(r, whitener, log_norm, loglik):
         _st1(loglik, i, _vcsubhalf(log_norm[i], sq2))  # noqa: F821
 
 
-def tempered_update_lanes(belief, loglik, beta, floor, transition, use_transition, prior, logw, acc, qq, s2):
-    """π_k (M, L) in place from π_{k−1}: optional prediction π⁻ = πΠ, then the floored, tempered
-    update in log space with β (L,)."""
+def predict_lanes(belief, transition, use_transition, prior, acc):
+    """π⁻ = π_{k−1}Π (or π_{k−1} without a transition prior) into prior (M, L)."""
     M = belief.shape[0]
     Lq = belief.shape[1]
     for i in range(M):
@@ -53,6 +60,12 @@ def tempered_update_lanes(belief, loglik, beta, floor, transition, use_transitio
         else:
             for q in range(Lq):
                 prior[i, q] = belief[i, q]
+
+
+def tempered_posterior_lanes(prior, loglik, beta, floor, belief, logw, acc, qq, s2):
+    """π_k into belief (M, L): the floored, tempered update of π⁻ in log space with β (L,)."""
+    M = belief.shape[0]
+    Lq = belief.shape[1]
     for q in range(Lq):
         acc[q] = -np.inf
     for i in range(M):
@@ -77,6 +90,13 @@ def tempered_update_lanes(belief, loglik, beta, floor, transition, use_transitio
     for i in range(M):
         for q in range(Lq):
             belief[i, q] /= s2[q]
+
+
+def tempered_update_lanes(belief, loglik, beta, floor, transition, use_transition, prior, logw, acc, qq, s2):
+    """π_k (M, L) in place from π_{k−1}: optional prediction π⁻ = πΠ, then the floored, tempered
+    update in log space with β (L,)."""
+    predict_lanes(belief, transition, use_transition, prior, acc)
+    tempered_posterior_lanes(prior, loglik, beta, floor, belief, logw, acc, qq, s2)
 
 
 def tempered_bayes_workspace(const):
@@ -112,7 +132,12 @@ class TemperedBayes(DetectorRule):
     name: ClassVar[str] = "tempered_bayes"
     compiled_step = tempered_bayes_step
     compiled_workspace = tempered_bayes_workspace
-    compiled_functions = (gaussian_loglik_lanes, tempered_update_lanes)
+    compiled_functions = (
+        gaussian_loglik_lanes,
+        predict_lanes,
+        tempered_posterior_lanes,
+        tempered_update_lanes,
+    )
 
     floor: float = 1e-12
     initial_weight: float = 0.6
@@ -151,22 +176,165 @@ class TemperedBayes(DetectorRule):
         return Setup(const=const, fstate=np.asarray(run.beta, dtype=float)[:, None],
                      data={"likelihood": likelihood, "beta": np.asarray(run.beta, dtype=float)})  # fmt: skip
 
+    def policy(self) -> Any:
+        """The context-dependent β of the numpy reference, or ``None`` for a fixed β."""
+        return self.beta_policy
+
     def reference_state(self, setup: Setup) -> Any:
-        N = len(setup.data["beta"])
-        return {
-            "policy": self.beta_policy.initial_state(N) if self.beta_policy is not None else None,
-            "beta": None,
-        }
+        N, policy = len(setup.data["beta"]), self.policy()
+        initial = policy.initial_state(N) if policy is not None else None
+        return {"policy": initial, "beta": None, "records_beta": policy is not None}
 
     def reference_step(self, k, setup, state, innovation, belief):
         """π_k (N, M) and log 𝓛_k (N, M) from innovations (N, M, p) and π_{k−1} (N, M)."""
         loglik = setup.data["likelihood"](innovation)
         prior = predict_belief(belief, self.transition)
-        beta = setup.data["beta"]
-        if self.beta_policy is not None:
-            beta, state["policy"] = self.beta_policy(k, beta, prior, loglik, state["policy"])
+        beta, policy = setup.data["beta"], self.policy()
+        if policy is not None:
+            beta, state["policy"] = policy(k, beta, prior, loglik, state["policy"])
             state["beta"] = beta
         return tempered_update(prior, loglik, beta, self.floor), loglik, state
 
     def reference_finish(self, setup: Setup, state: Any) -> dict[str, Any]:
         return {}
+
+
+# --- context-dependent β (dcgame.policies), compiled -------------------------------------------
+
+
+def weak_evidence_workspace(const):
+    """Scratch: the tempered rule's, plus β_k (L,)."""
+    M = const[0].shape[0]
+    return (np.empty((M, LANES)), np.empty((M, LANES)), np.empty(LANES), np.empty(LANES), np.empty(LANES),  # noqa: F821
+            np.empty(LANES))  # noqa: F821  # fmt: skip
+
+
+def weak_evidence_step(k, r, belief, loglik, const, fs, is_, ws):
+    """Compiled :class:`~dcgame.policies.WeakEvidenceBeta`: β_k = base·boost while the mean
+    log-likelihood spread of the last ``window`` steps (ring buffer fs[1:]) is below ``level``."""
+    whitener, log_norm, transition, floor, use_transition, window, level, boost = const
+    prior, logw, acc, qq, s2, beta = ws
+    M = belief.shape[0]
+    Lq = belief.shape[1]
+    gaussian_loglik_lanes(r, whitener, log_norm, loglik)
+    predict_lanes(belief, transition, use_transition, prior, acc)
+    filled = min(k, window)
+    for q in range(Lq):
+        base = fs[0, q]
+        if filled == 0:
+            beta[q] = base
+        else:
+            s = 0.0
+            for j in range(filled):
+                s += fs[1 + j, q]
+            beta[q] = base * boost if s / filled < level else base
+    slot = 1 + k % window
+    for q in range(Lq):
+        big = loglik[0, q]
+        small = loglik[0, q]
+        for i in range(1, M):
+            big = max(big, loglik[i, q])
+            small = min(small, loglik[i, q])
+        fs[slot, q] = big - small
+    tempered_posterior_lanes(prior, loglik, beta, floor, belief, logw, acc, qq, s2)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class WeakEvidenceBayes(TemperedBayes):
+    """Tempered Bayes with β_k raised while evidence is weak (:class:`~dcgame.policies.WeakEvidenceBeta`).
+
+    Parameters
+    ----------
+    window, level, boost
+        As for :class:`~dcgame.policies.WeakEvidenceBeta` (20, 1.0, 6.0).
+    """
+
+    name: ClassVar[str] = "weak_evidence"
+    compiled_step = weak_evidence_step
+    compiled_workspace = weak_evidence_workspace
+
+    window: int = 20
+    level: float = 1.0
+    boost: float = 6.0
+
+    def policy(self) -> WeakEvidenceBeta:
+        return WeakEvidenceBeta(window=self.window, level=self.level, boost=self.boost)
+
+    def validate(self, model: Any) -> None:
+        super().validate(model)
+        _checked_policy(self)
+
+    def setup(self, model: Any, run: RunInfo) -> Setup:
+        setup = super().setup(model, run)
+        setup.const = (*setup.const, int(self.window), float(self.level), float(self.boost))
+        setup.fstate = np.concatenate(
+            [setup.fstate, np.zeros((run.n_trajectories, int(self.window)))], axis=1
+        )
+        return setup
+
+
+def entropy_step(k, r, belief, loglik, const, fs, is_, ws):
+    """Compiled :class:`~dcgame.policies.EntropyBeta`: β_k = base·(boost − (boost − 1)·H(π⁻)/log M)."""
+    whitener, log_norm, transition, floor, use_transition, boost = const
+    prior, logw, acc, qq, s2, beta = ws
+    M = belief.shape[0]
+    Lq = belief.shape[1]
+    gaussian_loglik_lanes(r, whitener, log_norm, loglik)
+    predict_lanes(belief, transition, use_transition, prior, acc)
+    for q in range(Lq):
+        s = 0.0
+        for i in range(M):
+            pi = prior[i, q]
+            if pi > 0.0:
+                s += pi * np.log(pi)
+        fraction = min(max(-s / np.log(M), 0.0), 1.0)
+        beta[q] = fs[0, q] * (boost - (boost - 1.0) * fraction)
+    tempered_posterior_lanes(prior, loglik, beta, floor, belief, logw, acc, qq, s2)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class EntropyBayes(TemperedBayes):
+    """Tempered Bayes, β_k high when the prior belief is confident (:class:`~dcgame.policies.EntropyBeta`).
+
+    Parameters
+    ----------
+    boost : float
+        As for :class:`~dcgame.policies.EntropyBeta` (6.0).
+    """
+
+    name: ClassVar[str] = "entropy"
+    compiled_step = entropy_step
+    compiled_workspace = weak_evidence_workspace
+
+    boost: float = 6.0
+
+    def policy(self) -> EntropyBeta:
+        return EntropyBeta(boost=self.boost)
+
+    def validate(self, model: Any) -> None:
+        super().validate(model)
+        _checked_policy(self)
+
+    def setup(self, model: Any, run: RunInfo) -> Setup:
+        setup = super().setup(model, run)
+        setup.const = (*setup.const, float(self.boost))
+        return setup
+
+
+def _checked_policy(rule: TemperedBayes) -> None:
+    """The policy's own checks, with the field named as ``detector.<parameter>``."""
+    try:
+        rule.policy()
+    except DcgameError as exc:
+        raise DcgameError(f"detector.{exc}") from None
+
+
+def compiled_policy_rule(config: DetectorConfig, policy: Any) -> TemperedBayes | None:
+    """The compiled detector component equivalent to ``policy`` with ``config``, or ``None`` if
+    the policy is an arbitrary Python callable."""
+    common = {"floor": config.floor, "initial_weight": config.initial_weight, "transition": config.transition}
+    if type(policy) is WeakEvidenceBeta:
+        return WeakEvidenceBayes(**common, window=policy.window, level=policy.level, boost=policy.boost)
+    if type(policy) is EntropyBeta:
+        return EntropyBayes(**common, boost=policy.boost)
+    return None

@@ -116,7 +116,17 @@ class Setup:
         if self.istate is not None:
             istate = np.ascontiguousarray(self.istate, dtype=np.int64).reshape(n_trajectories, -1)
         self.fstate, self.istate = fstate, istate
-        self.const = tuple(self.const) if self.const else (np.zeros(1),)
+        self.const = _writable(tuple(self.const)) if self.const else (np.zeros(1),)
+
+
+def _writable(value: Any) -> Any:
+    """``value`` with read-only arrays (a frozen model's) copied: numba types read-only arrays
+    differently, and one kernel signature per combination means one compilation, not two."""
+    if isinstance(value, tuple):
+        return tuple(_writable(v) for v in value)
+    if isinstance(value, np.ndarray) and not value.flags.writeable:
+        return np.array(value, order="C")
+    return value
 
 
 def empty_state(n_trajectories: int) -> tuple[np.ndarray, np.ndarray]:

@@ -6,7 +6,7 @@ from collections.abc import Callable
 from typing import Any
 
 from ..components.control import BeliefLQR, GainTableLQR
-from ..components.detectors import TemperedBayes
+from ..components.detectors import TemperedBayes, compiled_policy_rule
 from ..components.excitation import NoExcitation
 from ..components.kinds import (
     ControlLaw,
@@ -32,8 +32,8 @@ from .results import SimulationResult
 
 __all__ = ["simulate", "resolve_components", "ensure_compiled", "LANES_MIN_STEPS"]
 
-# From this much work in one call the 8-lane kernel's longer first compilation (~40 s against
-# ~15 s for the 1-lane kernel, once per installation) pays for itself.
+# From this much work in one call the 8-lane kernel's longer first compilation (several times
+# the 1-lane kernel's, once per installation) pays for itself.
 LANES_MIN_STEPS = 4_000_000
 
 
@@ -48,11 +48,14 @@ def resolve_components(
     control: ControlLaw | None = None,
     excitation: Excitation | None = None,
     metrics: MetricSet | None = None,
+    compiled_policies: bool = True,
 ) -> tuple[StepComponent, ...]:
     """(observer, detector, control, excitation, metric) from :func:`simulate`'s arguments, each
     validated against ``model``. The keyword arguments of version 0.1 (``detector`` as a
     :class:`DetectorConfig`, ``observer_gains``, ``beta_policy``, ``gain_table``) map onto the
-    default components; a component given explicitly wins."""
+    default components; a component given explicitly wins. With ``compiled_policies``, a
+    :class:`~dcgame.policies.WeakEvidenceBeta` or :class:`~dcgame.policies.EntropyBeta` policy
+    becomes its compiled detector component (:class:`WeakEvidenceBayes`, :class:`EntropyBayes`)."""
     if observer is not None and observer_gains is not None:
         raise DcgameError("observer_gains: give either observer_gains or an observer component, not both")
     if control is not None and gain_table is not None:
@@ -60,7 +63,9 @@ def resolve_components(
     config = detector if isinstance(detector, DetectorConfig) else DetectorConfig()
     if isinstance(detector, DetectorConfig) or detector is None:
         config.validate(model.n_modes)
-        rule: StepComponent = TemperedBayes.from_config(config, beta_policy)
+        rule: StepComponent = (compiled_policies and compiled_policy_rule(config, beta_policy)) or (
+            TemperedBayes.from_config(config, beta_policy)
+        )
     elif isinstance(detector, DetectorRule):
         if beta_policy is not None:
             raise DcgameError("beta_policy: give the policy to the detector component, not to simulate")
@@ -129,11 +134,14 @@ def simulate(
     divergence_bound : float
         A trajectory with ‖x_k‖ above this (or non-finite) is marked diverged at step k.
     beta_policy : BetaPolicy, optional
-        A Python context-dependent β for the default rule (numpy path; traces include ``beta``).
+        A context-dependent β for the default rule. :class:`~dcgame.policies.WeakEvidenceBeta` and
+        :class:`~dcgame.policies.EntropyBeta` run compiled (as the detector components
+        ``weak_evidence``, ``entropy``); other Python callables, and any policy with
+        ``traces=True`` (whose traces then include ``beta``), run on the numpy path.
     backend : {"auto", "numba", "numpy"}
         ``numba``: the kernel composed of the components (:mod:`dcgame.engine.compose`);
         ``numpy``: the batched reference driver. ``auto``: numba whenever every component has a
-        compiled form and no Python ``beta_policy`` is given. Both agree to rounding.
+        compiled form (every default one has). Both agree to rounding.
     gain_table : GainTable, optional
         Use the :class:`~dcgame.components.control.GainTableLQR` control law with this table (an
         approximation; its error is measured by :meth:`GainTable.max_gain_error`).
@@ -154,15 +162,17 @@ def simulate(
     -------
     SimulationResult
     """
+    # A known β policy runs compiled, except where its per-step β trace is asked for (numpy path).
     components = resolve_components(
         model, detector=detector, observer_gains=observer_gains, beta_policy=beta_policy,
         gain_table=gain_table, observer=observer, control=control, excitation=excitation, metrics=metrics,
+        compiled_policies=backend != "numpy" and not traces,
     )  # fmt: skip
     batch.validate(model)
     if backend not in ("auto", "numba", "numpy"):
         raise DcgameError(f"backend: expected 'auto', 'numba' or 'numpy', got {backend!r}")
-    if backend == "numba" and beta_policy is not None:
-        raise DcgameError("backend: a beta_policy runs only on the numpy backend")
+    if backend == "numba" and not _compilable(components) and beta_policy is not None:
+        raise DcgameError("backend: this beta_policy (a Python callable, or with traces) runs only on numpy")
     if backend == "numba" and not _compilable(components):
         raise DcgameError("backend: a component has no compiled form; use backend='numpy'")
     if not divergence_bound > 0:
@@ -219,7 +229,7 @@ def ensure_compiled(
         :func:`simulate` does.
     announce : callable, optional
         Called as ``announce(message, estimate_seconds)`` before a compilation that is not cached,
-        e.g. to print "compiling kernels, once per installation: ~15 s".
+        e.g. to print "compiling kernels, once per installation: ~30 s".
 
     Returns
     -------

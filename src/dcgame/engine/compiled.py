@@ -58,7 +58,9 @@ def simulate_compiled(
     for s in setups:
         per_trajectory += [s.fstate, s.istate]
     noise = batch.noise_blocks_for(model) if isinstance(batch, StreamingBatch) else batch.noise_blocks()
-    A, B, C = f64(model.A), f64(model.B), f64(model.C)
+    A, B, C = (
+        np.array(a, dtype=float, order="C") for a in (model.A, model.B, model.C)
+    )  # writable: one signature
     slices = thread_slices(N, compiled_threads(), lanes)
     kernel = _loaded(module.run_block, lanes)
 

@@ -20,6 +20,7 @@ driver gives a new module instead of a stale cache. Adding a component never edi
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import importlib.util
 import inspect
@@ -53,7 +54,7 @@ __all__ = [
 HOOK_KINDS = ("observer", "detector", "control", "excitation", "metric")
 
 # Rough first-compilation times (s) on the 2-core reference machine, for announcements.
-COMPILE_SECONDS = {1: 15.0, 8: 40.0}
+COMPILE_SECONDS = {1: 30.0, 8: 80.0}
 
 # What the lane algebra uses from the scalar dense algebra (an ordinary cached jitted module).
 _DENSE_IMPORT = (
@@ -82,7 +83,7 @@ def _component_functions(
     hooks: dict[str, str] = {}
     by_name: dict[str, Callable] = {}
     for kind, component in zip(HOOK_KINDS, components, strict=True):
-        cls = type(component)
+        cls = component if isinstance(component, type) else type(component)
         if cls.kind != kind:
             raise DcgameError(
                 f"{kind}: expected a {kind} component, got a {cls.kind or 'plain'} {cls.__name__}"
@@ -90,7 +91,9 @@ def _component_functions(
         step, workspace = cls.compiled_step, cls.compiled_workspace
         if step is None or workspace is None:
             raise DcgameError(f"{kind}: {cls.__name__} has no compiled form; use backend='numpy'")
-        for fn in (*cls.compiled_functions, workspace, step):
+        # The helpers of every class in the MRO: a subclass that lists its own keeps its base's.
+        inherited = [f for klass in reversed(cls.__mro__) for f in vars(klass).get("compiled_functions", ())]
+        for fn in (*inherited, workspace, step):
             seen = by_name.get(fn.__name__)
             if seen is None:
                 by_name[fn.__name__] = fn
@@ -106,9 +109,9 @@ def _component_functions(
     return functions, imports, hooks
 
 
-def kernel_source(components: Sequence[StepComponent], lanes: int) -> str:
+def kernel_source(components: Sequence[StepComponent | type], lanes: int) -> str:
     """The Python source of the kernel module for ``components`` (observer, detector, control,
-    excitation, metric) at lane width ``lanes``."""
+    excitation, metric; instances or classes) at lane width ``lanes``."""
     functions, imports, hooks = _component_functions(components)
     library = [*lane_algebra.FUNCTIONS, *functions, *driver.FUNCTIONS]
     names = [fn.__name__ for fn in library]
@@ -162,7 +165,13 @@ def kernel_directory() -> Path:
 
 
 def _module_path(components: Sequence[StepComponent], lanes: int) -> tuple[Path, str, str]:
-    source = kernel_source(components, lanes)
+    # The source depends only on the component classes and L: generate it once per process.
+    return _module_path_of(tuple(c if isinstance(c, type) else type(c) for c in components), lanes)
+
+
+@functools.lru_cache(maxsize=64)
+def _module_path_of(classes: tuple[type, ...], lanes: int) -> tuple[Path, str, str]:
+    source = kernel_source(classes, lanes)
     name = f"dcgame_kernel_l{lanes}_{_digest(source)}"
     return kernel_directory() / f"{name}.py", name, source
 

@@ -38,9 +38,7 @@ def simulate_reference(
     belief = detector.initial_belief(run.initial_modes, M)
     states = [c.reference_state(s) for c, s in zip(components, setups, strict=True)]
     st_obs, st_det, st_ctl, st_exc, st_met = states
-    with_beta = (
-        isinstance(st_det, dict) and "beta" in st_det and getattr(detector, "beta_policy", None) is not None
-    )
+    with_beta = isinstance(st_det, dict) and bool(st_det.get("records_beta"))
     record = allocate_traces(N, T, model, with_beta) if traces else None
     diverged_at = np.full(N, -1, dtype=np.int64)
 
