@@ -461,16 +461,17 @@ def test_compilation_is_announced_before_any_progress_when_the_cache_is_cold(mon
 
     events: list[str] = []
     monkeypatch.setattr(runner, "_WARMED", set())  # as in a fresh process
-    monkeypatch.setattr(runner, "kernels_cold", lambda kernel: True)
+    monkeypatch.setattr(runner, "kernels_cold", lambda kernel, sweep=None: True)
     runner.run_campaign(tiny_sweep(), None, chunk_size=2, progress=lambda n: events.append("step"),
                         announce=events.append)  # fmt: skip
-    assert events[0] == f"compiling kernels, once per installation: ~{runner.COMPILE_SECONDS['scalar']} s"
+    seconds = runner.compile_estimate("scalar")
+    assert events[0] == f"compiling kernels, once per installation: ~{seconds:.0f} s"
     assert set(events[1:]) == {"step"}
     events.clear()
     runner.run_campaign(tiny_sweep(), None, chunk_size=2, progress=lambda n: None, announce=events.append)
     assert events == []  # warmed up in this process already: no second announcement
     monkeypatch.setattr(runner, "_WARMED", set())
-    monkeypatch.setattr(runner, "kernels_cold", lambda kernel: False)
+    monkeypatch.setattr(runner, "kernels_cold", lambda kernel, sweep=None: False)
     runner.run_campaign(tiny_sweep(), None, chunk_size=2, progress=lambda n: None, announce=events.append)
     assert events == []
 
@@ -478,6 +479,7 @@ def test_compilation_is_announced_before_any_progress_when_the_cache_is_cold(mon
 def test_kernels_cold_looks_at_the_numba_cache_of_the_kernel_module() -> None:
     import dcgame.experiment.runner as runner
 
-    runner.run_sweep(tiny_sweep(seeds=(1,)))  # compiled and cached by now (numba cache=True)
-    assert runner.kernels_cold("scalar") is False
+    sweep = tiny_sweep(seeds=(1,))
+    runner.run_sweep(sweep)  # compiled and cached by now (numba cache=True)
+    assert runner.kernels_cold("scalar", sweep) is False
     assert runner.kernels_cold("no-such-kernel") is False  # unknown layout: never claims a compile

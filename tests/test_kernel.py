@@ -219,12 +219,12 @@ def test_results_do_not_depend_on_the_number_of_threads(paper_batch):
 
 
 def test_thread_slices_cover_every_trajectory_once():
-    from dcgame.engine import _thread_slices
+    from dcgame.engine import thread_slices
 
     for N in (0, 1, 7, 8, 49, 70, 1001):
         for threads in (1, 2, 3, 16):
             for align in (1, 8):
-                parts = _thread_slices(N, threads, align)
+                parts = thread_slices(N, threads, align)
                 covered = np.concatenate([np.arange(N)[p] for p in parts]) if parts else np.array([])
                 np.testing.assert_array_equal(covered, np.arange(N))
                 assert len(parts) <= max(1, threads)
@@ -273,3 +273,24 @@ def test_a_diverged_run_is_not_counted_as_a_failed_detection():
     assert result.diverged_at[0] > 50  # after the first switch, which it never detects
     assert result.n_switches[0] == 3 and np.isnan(result.delays[0, :3]).all()
     assert result.failed_switches[0] == 0 and np.isnan(result.aggregate_delay[0])
+
+
+def test_compile_status_and_ensure_compiled_announce_only_what_is_not_cached(paper_batch, monkeypatch):
+    import dcgame.engine.api as api
+    from dcgame.engine import compile_status, ensure_compiled, resolve_components
+
+    model, batch = paper_batch
+    components = resolve_components(model)
+    simulate(model, batch, kernel="scalar")  # loads (or compiles) the default 1-lane kernel
+    status = compile_status(components, 1)
+    assert status["loaded"] and status["cached"] and status["estimate_s"] == 0.0
+    assert status["path"].endswith(".py") and "dcgame_kernel_l1_" in status["path"]
+    said = []
+    done = ensure_compiled(model, announce=lambda message, seconds: said.append(message))
+    assert said == [] and done["compiled_s"] == 0.0
+    # As a fresh installation would see it: not loaded, not on disk -> announced, then compiled.
+    fresh = dict(status, loaded=False, cached=False, estimate_s=15.0)
+    monkeypatch.setattr(api, "compile_status", lambda *args: fresh if not said else status)
+    done = ensure_compiled(model, announce=lambda message, seconds: said.append((message, seconds)))
+    assert said == [("compiling kernels, once per installation: ~15 s", 15.0)]
+    assert done["loaded"] and done["compiled_s"] > 0.0

@@ -628,10 +628,16 @@ def progress_bar(total: int, *, enabled: bool = True, initial: int = 0, desc: st
 
 # --------------------------------------------------------------------------- compilation
 
-# Rough cold compile time of each compiled kernel family on a small machine, for the announcement.
-COMPILE_SECONDS = {"scalar": 15, "lanes": 25}
-_KERNEL_MODULES = {"scalar": "kernel", "lanes": "kernel_lanes"}
 _WARMED: set[tuple[str, bool]] = set()  # (kernel family, gain table?) warmed up in this process
+
+
+def compile_estimate(kernel: str) -> float:
+    """Rough cold compile time in seconds of the ``kernel`` layout ("scalar" or "lanes"), as the
+    engine's composer estimates it (:data:`dcgame.engine.compose.COMPILE_SECONDS`)."""
+    from ..engine.compose import COMPILE_SECONDS
+    from ..engine.kernels.lanes import LANE_WIDTHS
+
+    return COMPILE_SECONDS.get(LANE_WIDTHS.get(kernel, 8), max(COMPILE_SECONDS.values()))
 
 
 def resolved_kernel(sweep: Sweep, chunk_size: int | None = None) -> str:
@@ -646,31 +652,30 @@ def resolved_kernel(sweep: Sweep, chunk_size: int | None = None) -> str:
     return "lanes" if sweep.n_trajectories * sweep.horizon >= LANES_MIN_STEPS else "scalar"
 
 
-def kernels_cold(kernel: str) -> bool:
-    """True when numba's on-disk cache holds nothing for the kernel family ``kernel`` (the first
-    run after installing): the next call will compile for ~:data:`COMPILE_SECONDS` seconds.
-
-    The one place that knows where the compiled kernels live; swap it when the engine changes.
+def kernels_cold(kernel: str, sweep: Sweep | None = None) -> bool:
+    """True when neither this process nor numba's on-disk cache holds the kernel that ``sweep``
+    needs in layout ``kernel`` (the first run after installing, or a new component combination):
+    the next call will compile for ~:func:`compile_estimate` seconds. Without a sweep, the
+    paper's default components are asked about. An unknown layout never claims a compile.
     """
-    import importlib.util
+    from ..engine import resolve_components
+    from ..engine.compose import compile_status
+    from ..engine.kernels.lanes import LANE_WIDTHS
 
-    module = _KERNEL_MODULES.get(kernel)
-    try:
-        spec = importlib.util.find_spec(f"dcgame.{module}") if module else None
-    except ImportError:
-        spec = None
-    if spec is None or spec.origin is None:
+    if kernel not in LANE_WIDTHS:
         return False
-    try:
-        import numba
+    if sweep is None:
+        from ..model import paper_model
 
-        cache_dir = numba.config.CACHE_DIR
-    except ImportError:  # pragma: no cover - numba is a dependency
-        return False
-    folders = [Path(spec.origin).parent / "__pycache__"]
-    if cache_dir:
-        folders = list(Path(cache_dir).rglob("__pycache__")) + [Path(cache_dir)]
-    return not any(any(folder.glob(f"{module}.*.nbi")) for folder in folders if folder.is_dir())
+        components = resolve_components(paper_model())
+    else:
+        first = sweep.scenarios[0]
+        components = resolve_components(
+            sweep.model, detector=first.detector or sweep.detector, observer_gains=sweep.observer_gains,
+            gain_table=sweep.build_gain_table(),
+        )  # fmt: skip
+    status = compile_status(components, LANE_WIDTHS[kernel])
+    return not (status["loaded"] or status["cached"])
 
 
 def warm_up(sweep: Sweep, *, announce: Callable[[str], None] | None = None) -> bool:
@@ -685,9 +690,9 @@ def warm_up(sweep: Sweep, *, announce: Callable[[str], None] | None = None) -> b
     key = (kernel, sweep.gain_table is not None)
     if key in _WARMED:  # compiled (or loaded) in this process already: nothing to do
         return False
-    cold = kernels_cold(kernel)
+    cold = kernels_cold(kernel, sweep)
     if cold and announce is not None:
-        announce(f"compiling kernels, once per installation: ~{COMPILE_SECONDS.get(kernel, 20)} s")
+        announce(f"compiling kernels, once per installation: ~{compile_estimate(kernel):.0f} s")
     tiny = dataclasses.replace(sweep, scenarios=sweep.scenarios[:1], seeds=sweep.seeds[:1],
                                r_s=(sweep.baseline_r_s,), kernel=kernel)  # fmt: skip
     from threadpoolctl import threadpool_limits

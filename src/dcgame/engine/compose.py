@@ -1,0 +1,233 @@
+"""Compose a compiled kernel from step components: one generated module per combination.
+
+numba caches a jitted function on disk only when its code is fixed by its source file: closures
+over jitted functions and jitted functions passed as arguments are recompiled in every process
+(their cache key includes a per-process identity; measured, see docs/engine.md). So the composer
+writes, for each combination of component classes and lane width L, one plain module:
+
+    lane helpers for L (:mod:`.kernels.lanes`) + lane algebra (:mod:`.kernels.lane_algebra`)
+    + each component's compiled functions (their source, by :func:`inspect.getsource`)
+    + the driver (:mod:`.kernels.driver`) + hook bindings (``observer_step = kalman_bank_step`` …)
+
+and jit-compiles its functions there, the entry point ``run_block`` with ``cache=True``. numba
+inlines the components into the driver and caches the result next to the generated file. The file
+name is a hash of the whole source (and the numba version), so editing any component or the
+driver gives a new module instead of a stale cache. Adding a component never edits the driver.
+
+:func:`compile_status` tells whether a combination is already compiled on disk;
+:func:`ensure_compiled` compiles (or loads) it before work, announcing the expected time.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import importlib.util
+import inspect
+import os
+import sys
+import tempfile
+import textwrap
+import threading
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+import numba
+
+from ..components.kinds import StepComponent
+from ..errors import DcgameError
+from .kernels import driver, lane_algebra
+from .kernels.lanes import helpers_source
+
+__all__ = [
+    "HOOK_KINDS",
+    "kernel_source",
+    "kernel_module",
+    "kernel_directory",
+    "compile_status",
+    "COMPILE_SECONDS",
+]
+
+# The driver's hook prefixes, in call order, and the component kind bound to each.
+HOOK_KINDS = ("observer", "detector", "control", "excitation", "metric")
+
+# Rough first-compilation times (s) on the 2-core reference machine, for announcements.
+COMPILE_SECONDS = {1: 30.0, 8: 80.0}
+
+# What the lane algebra uses from the scalar dense algebra (an ordinary cached jitted module).
+_DENSE_IMPORT = (
+    "from dcgame.engine.kernels.dense import DARE_FAILED, NEWTON_MAX_ITER, NEWTON_RTOL, _newton_step, _sda"
+)
+
+_LOCK = threading.Lock()
+_MODULES: dict[str, ModuleType] = {}
+
+
+def _function_source(fn: Callable) -> str:
+    try:
+        return textwrap.dedent(inspect.getsource(fn))
+    except (OSError, TypeError) as exc:
+        raise DcgameError(
+            f"compiled component function {fn.__qualname__}: source not available ({exc})"
+        ) from None
+
+
+def _component_functions(
+    components: Sequence[StepComponent],
+) -> tuple[list[Callable], list[str], dict[str, str]]:
+    """The functions to paste (deduplicated, in order), the import lines, and the hook bindings."""
+    functions: list[Callable] = []
+    imports: list[str] = []
+    hooks: dict[str, str] = {}
+    by_name: dict[str, Callable] = {}
+    for kind, component in zip(HOOK_KINDS, components, strict=True):
+        cls = component if isinstance(component, type) else type(component)
+        if cls.kind != kind:
+            raise DcgameError(
+                f"{kind}: expected a {kind} component, got a {cls.kind or 'plain'} {cls.__name__}"
+            )
+        step, workspace = cls.compiled_step, cls.compiled_workspace
+        if step is None or workspace is None:
+            raise DcgameError(f"{kind}: {cls.__name__} has no compiled form; use backend='numpy'")
+        # The helpers of every class in the MRO: a subclass that lists its own keeps its base's.
+        inherited = [f for klass in reversed(cls.__mro__) for f in vars(klass).get("compiled_functions", ())]
+        for fn in (*inherited, workspace, step):
+            seen = by_name.get(fn.__name__)
+            if seen is None:
+                by_name[fn.__name__] = fn
+                functions.append(fn)
+            elif seen is not fn:
+                raise DcgameError(
+                    f"{kind}: compiled function name {fn.__name__!r} of {cls.__name__} is already used by "
+                    "another component; prefix it with the component's name"
+                )
+        imports.extend(line for line in cls.compiled_imports if line not in imports)
+        hooks[f"{kind}_step"] = step.__name__
+        hooks[f"{kind}_workspace"] = workspace.__name__
+    return functions, imports, hooks
+
+
+def kernel_source(components: Sequence[StepComponent | type], lanes: int) -> str:
+    """The Python source of the kernel module for ``components`` (observer, detector, control,
+    excitation, metric; instances or classes) at lane width ``lanes``."""
+    functions, imports, hooks = _component_functions(components)
+    library = [*lane_algebra.FUNCTIONS, *functions, *driver.FUNCTIONS]
+    names = [fn.__name__ for fn in library]
+    parts = [
+        '"""Generated by dcgame.engine.compose; do not edit (any change of the sources gives a new file)."""',
+        "# ruff: noqa",
+        "import math\n\nimport numpy as np\nfrom numba import njit\n",
+        _DENSE_IMPORT,
+        *imports,
+        helpers_source(lanes),
+        *(_function_source(fn) for fn in library),
+        "# Compile: helpers and components are inlined into the cached entry point.",
+        f"for _name in {[*_helper_names(), *names[:-1]]!r}:",
+        '    globals()[_name] = njit(error_model="numpy")(globals()[_name])',
+        'run_block = njit(cache=True, nogil=True, error_model="numpy")(run_block)',
+        "# Hooks of the driver.",
+        *(f"{hook} = {target}" for hook, target in hooks.items()),
+    ]
+    return "\n\n".join(parts) + "\n"
+
+
+def _helper_names() -> list[str]:
+    from .kernels.lanes import HELPERS
+
+    return [*HELPERS, "_st", "_st1"]
+
+
+def _digest(source: str) -> str:
+    return hashlib.sha256(f"{numba.__version__}\n{source}".encode()).hexdigest()[:20]
+
+
+def kernel_directory() -> Path:
+    """Where generated kernel modules (and numba's cache of them) live: ``__pycache__/kernels``
+    beside this package if writable, else ``$NUMBA_CACHE_DIR/dcgame-kernels`` or the user cache."""
+    here = Path(__file__).resolve().parent / "__pycache__" / "kernels"
+    for candidate in (
+        here,
+        Path(os.environ["NUMBA_CACHE_DIR"]) / "dcgame-kernels" if os.environ.get("NUMBA_CACHE_DIR") else None,
+        Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "dcgame" / "kernels",
+        Path(tempfile.gettempdir()) / "dcgame-kernels",
+    ):
+        if candidate is None:
+            continue
+        try:
+            candidate.mkdir(parents=True, exist_ok=True)
+        except OSError:
+            continue
+        if os.access(candidate, os.W_OK):
+            return candidate
+    raise DcgameError("kernel cache: no writable directory for the generated kernels")
+
+
+def _module_path(components: Sequence[StepComponent], lanes: int) -> tuple[Path, str, str]:
+    # The source depends only on the component classes and L: generate it once per process.
+    return _module_path_of(tuple(c if isinstance(c, type) else type(c) for c in components), lanes)
+
+
+@functools.lru_cache(maxsize=64)
+def _module_path_of(classes: tuple[type, ...], lanes: int) -> tuple[Path, str, str]:
+    source = kernel_source(classes, lanes)
+    name = f"dcgame_kernel_l{lanes}_{_digest(source)}"
+    return kernel_directory() / f"{name}.py", name, source
+
+
+def kernel_module(components: Sequence[StepComponent], lanes: int) -> ModuleType:
+    """The generated kernel module (written once, imported once per process)."""
+    path, name, source = _module_path(components, lanes)
+    with _LOCK:
+        module = _MODULES.get(name)
+        if module is not None:
+            return module
+        if not path.exists():
+            # Write beside, then link into place: concurrent processes never see a partial file,
+            # and an existing file (whose mtime numba's cache index records) is never rewritten.
+            fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+            try:
+                with os.fdopen(fd, "w", encoding="utf-8") as handle:
+                    handle.write(source)
+                try:
+                    os.link(tmp, path)
+                except FileExistsError:
+                    pass
+            finally:
+                os.unlink(tmp)
+        spec = importlib.util.spec_from_file_location(name, path)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+        _MODULES[name] = module
+        return module
+
+
+def compile_status(components: Sequence[StepComponent], lanes: int) -> dict[str, Any]:
+    """Whether the kernel for ``components`` at width ``lanes`` is ready.
+
+    Returns
+    -------
+    dict
+        ``loaded`` (compiled in this process), ``cached`` (numba's on-disk cache has an entry for
+        the generated module), ``path`` of the generated module and ``estimate_s``, the rough
+        first-compilation time if it is neither.
+    """
+    path, _, _ = _module_path(components, lanes)
+    module = kernel_module(components, lanes)  # writes and imports the module; compiles nothing
+    loaded = bool(module.run_block.signatures)
+    cached = loaded or _has_cache_index(module.run_block)
+    return {"loaded": loaded, "cached": cached, "path": str(path), "lanes": lanes,
+            "estimate_s": 0.0 if cached else COMPILE_SECONDS.get(lanes, COMPILE_SECONDS[8])}  # fmt: skip
+
+
+def _has_cache_index(dispatcher: Any) -> bool:
+    """True if numba's on-disk cache holds an index for ``dispatcher`` (wherever numba puts it:
+    ``__pycache__`` beside the source, or ``NUMBA_CACHE_DIR``). The index is keyed by the source
+    file's stamp, which the composer never rewrites."""
+    cache = getattr(dispatcher, "_cache", None)
+    try:
+        return os.path.exists(os.path.join(cache._cache_path, cache._index_name))
+    except AttributeError:  # caching disabled or numba internals changed: unknown, say not cached
+        return False
