@@ -75,10 +75,10 @@ class SmoothedBayes(TemperedBayes):
 # --- extending.md: control law
 
 
-def scaled_lqr_step(k, belief, x_hat, est, u, K, const, fs, is_, ws):
+def scaled_lqr_step(k, mode, belief, x_hat, est, u, K, const, fs, is_, ws):
     """Compiled: the exact belief LQR, then the gain scaled, K ← c·K(π) and u = −K x̂."""
     lqr_const, factor = const
-    belief_lqr_step(k, belief, x_hat, est, u, K, lqr_const, fs, is_, ws)
+    belief_lqr_step(k, mode, belief, x_hat, est, u, K, lqr_const, fs, is_, ws)
     m = K.shape[0]
     n = K.shape[1]
     Lq = K.shape[2]
@@ -110,8 +110,8 @@ class ScaledLQR(BeliefLQR):
         setup.const = (setup.const, float(self.factor))
         return setup
 
-    def reference_step(self, k, setup, state, belief, x_hat):
-        estimate, _, K, state = super().reference_step(k, setup, state, belief, x_hat)
+    def reference_step(self, k, setup, state, modes, belief, x_hat):
+        estimate, _, K, state = super().reference_step(k, setup, state, modes, belief, x_hat)
         K = self.factor * K
         return estimate, -(K @ estimate[..., None])[..., 0], K, state
 

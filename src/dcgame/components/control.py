@@ -82,7 +82,7 @@ def belief_lqr_workspace(const):
     return averaged, lanes, single, gain, flags, iu, ju
 
 
-def belief_lqr_step(k, belief, x_hat, est, u, K, const, fs, is_, ws):
+def belief_lqr_step(k, mode, belief, x_hat, est, u, K, const, fs, is_, ws):
     """Compiled exact belief LQR: averaged model, warm-started DARE, gain, input."""
     A, B, Qm = const
     (A_bar, B_bar, Q_bar), sc, single, gain, flags, iu, ju = ws
@@ -145,7 +145,7 @@ class BeliefLQR(ControlLaw):
         return Setup(const=(f64(model.A), f64(model.B), f64(model.Q)), fstate=fstate, istate=istate,
                      data={"model": model, "R": run.R})  # fmt: skip
 
-    def reference_step(self, k, setup, state, belief, x_hat):
+    def reference_step(self, k, setup, state, modes, belief, x_hat):
         K, _ = belief_gain(belief, setup.data["model"], setup.data["R"])
         estimate = np.einsum("nm,nmi->ni", belief, x_hat)
         return estimate, -(K @ estimate[..., None])[..., 0], K, state
@@ -170,7 +170,7 @@ def gain_table_lqr_workspace(const):
     return (np.empty(1),)
 
 
-def gain_table_lqr_step(k, belief, x_hat, est, u, K, const, fs, is_, ws):
+def gain_table_lqr_step(k, mode, belief, x_hat, est, u, K, const, fs, is_, ws):
     """Compiled gain-table LQR: K(π) by Clenshaw on the trajectory's table row, then the input."""
     table_K = const[0]
     _table_gain_lanes(table_K, is_[0], belief, K)  # noqa: F821
@@ -206,7 +206,7 @@ class GainTableLQR(ControlLaw):
             const=(np.ascontiguousarray(self.table.K_coeffs),), istate=index[:, None], data={"index": index}
         )
 
-    def reference_step(self, k, setup, state, belief, x_hat):
+    def reference_step(self, k, setup, state, modes, belief, x_hat):
         index = setup.data["index"]
         K = np.empty((len(belief), *self.table.K_coeffs.shape[-2:]))
         for row in np.unique(index):

@@ -1,8 +1,9 @@
 """Input excitation components: what is added to the control input u_k before it is applied.
 
-:class:`NoExcitation` is the identity (the paper's protocol). Dither and probing inputs (issue
-"remedies") are further components of this kind: ``reference_step`` returns the excited input,
-the compiled hook adds to ``u`` (m, L) in place.
+:class:`NoExcitation` is the identity (the paper's protocol). Dither, belief-triggered probing and
+the active input design (:mod:`dcgame.remedies`) are further components of this kind:
+``reference_step`` returns the excited input and the probe δ_k it added, the compiled hook adds δ_k
+to ``u`` (m, L) in place and writes it to ``delta`` (m, L).
 """
 
 from __future__ import annotations
@@ -22,8 +23,8 @@ def no_excitation_workspace(const):
     return (np.empty(1),)
 
 
-def no_excitation_step(k, u, const, fs, is_, ws):
-    """The identity: u_k unchanged."""
+def no_excitation_step(k, belief, loglik, x_hat, xi, u, delta, const, fs, is_, ws):
+    """The identity: u_k unchanged, δ_k left at the driver's zero."""
     return
 
 
@@ -35,5 +36,5 @@ class NoExcitation(Excitation):
     compiled_step = no_excitation_step
     compiled_workspace = no_excitation_workspace
 
-    def reference_step(self, k, setup, state, u):
-        return u, state
+    def reference_step(self, k, setup, state, belief, loglik, x_hat, xi, u):
+        return u, np.zeros_like(u), state

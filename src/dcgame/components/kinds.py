@@ -33,11 +33,21 @@ observer    ``(k, y, u, x_hat, r, …)``                        y (p,L), u_{k−
                                                               (M,n,L) in place, innovations r (M,p,L)
 detector    ``(k, r, belief, loglik, …)``                     r → π_k (M,L) in place (enters as
                                                               π_{k−1}), log 𝓛_k (M,L)
-control     ``(k, belief, x_hat, est, u, K, …)``              π_k, x̂ bank → x̂_k (n,L), u_k (m,L), K (m,n,L)
-excitation  ``(k, u, …)``                                     u_k → u_k + excitation, in place
-metric      ``(k, x, mode, belief, K, diverged_at, …)``       x_k (n,L), θ_k (L,), π_k, K,
-                                                              divergence step (L,) → accumulators
+control     ``(k, mode, belief, x_hat, est, u, K, …)``        θ_k (L,), π_k, x̂ bank → x̂_k (n,L),
+                                                              u_k (m,L), K (m,n,L)
+excitation  ``(k, belief, loglik, x_hat, xi, u, delta, …)``   π_k, log 𝓛_k, x̂ bank, ξ_k (m,L) →
+                                                              u_k += δ_k in place, δ_k (m,L) out
+metric      ``(k, x, mode, belief, K, u, delta,               x_k (n,L), θ_k (L,), π_k, K, u_k, δ_k,
+            diverged_at, …)``                                 divergence step (L,) → accumulators
 =========== ================================================ =====================================
+
+The true mode θ_k reaches the control law for oracle bounds only (the MJLS oracle of the
+remedies); a real control law ignores it. ξ_k is the excitation's own common-random-number stream
+(the dither stream of the trajectory's noise seed, :mod:`dcgame.remedies.probing`), streamed by
+the driver beside w and v when the excitation class sets ``uses_dither = True`` (the batch must then
+know its seeds), and zero otherwise. δ_k is what the excitation added to the control law's input
+(the driver zeroes it once; an excitation that adds nothing may leave it), so the metric can count
+the probing energy apart from the control energy.
 
 After the run, ``finish(setup, fstate, istate)`` (compiled) or ``reference_finish(setup, state)``
 (numpy) turns the final state into result fields (a dict merged into the
@@ -180,22 +190,26 @@ class DetectorRule(StepComponent):
 
 @dataclasses.dataclass(frozen=True)
 class ControlLaw(StepComponent):
-    """``reference_step(k, setup, state, belief (N,M), x_hat (N,M,n)) -> (estimate (N,n), u (N,m),
-    K (N,m,n), state)``."""
+    """``reference_step(k, setup, state, modes (N,), belief (N,M), x_hat (N,M,n)) -> (estimate
+    (N,n), u (N,m), K (N,m,n), state)``; ``modes`` are the true θ_k (for oracle bounds only)."""
 
     kind: ClassVar[str] = "control"
 
 
 @dataclasses.dataclass(frozen=True)
 class Excitation(StepComponent):
-    """``reference_step(k, setup, state, u (N,m)) -> (u, state)``."""
+    """``reference_step(k, setup, state, belief (N,M), loglik (N,M), x_hat (N,M,n), xi (N,m),
+    u (N,m)) -> (u, delta (N,m), state)``: the excited input u_k and the probe δ_k it added.
+
+    ``uses_dither``: the driver delivers ξ_k from the dither stream of each noise seed (else 0)."""
 
     kind: ClassVar[str] = "excitation"
+    uses_dither: ClassVar[bool] = False
 
 
 @dataclasses.dataclass(frozen=True)
 class MetricSet(StepComponent):
-    """``reference_step(k, setup, state, x (N,n), modes (N,), belief (N,M), K (N,m,n), alive (N,))
-    -> state``."""
+    """``reference_step(k, setup, state, x (N,n), modes (N,), belief (N,M), K (N,m,n), u (N,m),
+    delta (N,m), alive (N,)) -> state``."""
 
     kind: ClassVar[str] = "metric"

@@ -35,7 +35,7 @@ def paper_metrics_workspace(const):
     return (np.empty(LANES),)  # noqa: F821 - bound in the kernel module
 
 
-def paper_metrics_step(k, x, mode, belief, K, div, const, fs, is_, ws):
+def paper_metrics_step(k, x, mode, belief, K, u, delta, div, const, fs, is_, ws):
     """Compiled accumulators (see the module docstring for the state layout)."""
     threshold, max_sw = const
     acc = ws[0]
@@ -126,7 +126,7 @@ class PaperMetrics(MetricSet):
         return {"J": np.zeros(N), "E_pi": np.zeros(N), "E_K": np.zeros(N),
                 "tracker": DelayTracker(N, setup.data["max_switches"], self.threshold)}  # fmt: skip
 
-    def reference_step(self, k, setup, state, x, modes, belief, K, alive):
+    def reference_step(self, k, setup, state, x, modes, belief, K, u, delta, alive):
         rows = np.arange(len(modes))
         state["J"] += np.where(alive, np.sum(x * x, axis=1), 0.0)
         state["E_pi"] += belief_error_step(belief, modes)

@@ -24,7 +24,7 @@ from ..errors import DcgameError
 from ..gaintable import GainTable
 from ..model import SwitchedLinearModel
 from .batches import StreamingBatch, TrajectoryBatch
-from .compiled import simulate_compiled
+from .compiled import batch_seeds, simulate_compiled
 from .compose import compile_status, kernel_module
 from .kernels.lanes import LANE_WIDTHS
 from .reference import simulate_reference
@@ -159,6 +159,8 @@ def simulate(
         gain_table=gain_table, observer=observer, control=control, excitation=excitation, metrics=metrics,
     )  # fmt: skip
     batch.validate(model)
+    if getattr(components[3], "uses_dither", False):
+        batch_seeds(batch)  # refuse before any work if the dither stream has no seeds
     if backend not in ("auto", "numba", "numpy"):
         raise DcgameError(f"backend: expected 'auto', 'numba' or 'numpy', got {backend!r}")
     if backend == "numba" and beta_policy is not None:

@@ -42,6 +42,9 @@ class TrajectoryBatch:
         Control weight of each trajectory (R = r_s·I in the paper).
     beta : array (N,)
         Detector sensitivity β > 0 of each trajectory.
+    seeds : tuple of int, optional
+        The noise seed of each row of ``w``/``v`` (:func:`~dcgame.noise.noise_for_seeds`); needed
+        only by an excitation that draws from the dither stream of the seed (remedies).
     """
 
     schedules: np.ndarray
@@ -51,6 +54,7 @@ class TrajectoryBatch:
     noise_index: np.ndarray
     R: np.ndarray
     beta: np.ndarray
+    seeds: tuple[int, ...] | None = None
 
     @property
     def size(self) -> int:
@@ -95,6 +99,9 @@ class TrajectoryBatch:
                 raise DcgameError(f"batch.{name}: expected shape {want}, got {tuple(got)}")
         if self.w.shape[0] != self.v.shape[0]:
             raise DcgameError("batch.v: expected as many noise rows as batch.w")
+        if self.seeds is not None and len(self.seeds) != self.w.shape[0]:
+            rows = self.w.shape[0]
+            raise DcgameError(f"batch.seeds: expected one seed per noise row ({rows}), got {len(self.seeds)}")
         if np.any(self.schedules < 0) or np.any(self.schedules >= model.n_modes):
             raise DcgameError(f"batch.schedules: modes must lie in 0..{model.n_modes - 1}")
         _validate_weights(self.R, self.beta)
@@ -191,7 +198,7 @@ class StreamingBatch:
         return TrajectoryBatch(
             schedules=np.stack([s.modes(self.horizon) for s in self.schedules]).astype(np.int64),
             schedule_index=self.schedule_index, w=w, v=v, noise_index=self.noise_index,
-            R=self.R, beta=self.beta,
+            R=self.R, beta=self.beta, seeds=self.seeds,
         )  # fmt: skip
 
     def validate(self, model: SwitchedLinearModel) -> None:

@@ -18,12 +18,13 @@ import numba
 import numpy as np
 
 from ..components.kinds import RunInfo, Setup, StepComponent
+from ..errors import DcgameError
 from ..model import SwitchedLinearModel
 from .batches import StreamingBatch, TrajectoryBatch
 from .compose import kernel_module
 from .results import SimulationResult, allocate_traces, assemble_result
 
-__all__ = ["simulate_compiled", "compiled_threads", "thread_slices"]
+__all__ = ["simulate_compiled", "compiled_threads", "thread_slices", "excitation_blocks", "batch_seeds"]
 
 _SLP_LOCK = threading.Lock()
 
@@ -58,15 +59,17 @@ def simulate_compiled(
     for s in setups:
         per_trajectory += [s.fstate, s.istate]
     noise = batch.noise_blocks_for(model) if isinstance(batch, StreamingBatch) else batch.noise_blocks()
+    excitation_stream = excitation_blocks(batch, components[3], m)
     A, B, C = f64(model.A), f64(model.B), f64(model.C)
     slices = thread_slices(N, compiled_threads(), lanes)
     kernel = _loaded(module.run_block, lanes)
 
-    def call(part: slice, start: int, stop: int, schedules: np.ndarray, w: np.ndarray, v: np.ndarray) -> None:
+    def call(part: slice, start: int, stop: int, schedules: np.ndarray, w: np.ndarray, v: np.ndarray,
+             xi: np.ndarray) -> None:  # fmt: skip
         si, zi, xs, xh, us, bs, dv, *states = (array[part] for array in per_trajectory)
         tr = [array[part] if traces else array for array in trace_arrays]
         kernel(
-            start, stop, A, B, C, schedules, si, w, v, zi, float(divergence_bound), xs, xh, us, bs, dv,
+            start, stop, A, B, C, schedules, si, w, v, xi, zi, float(divergence_bound), xs, xh, us, bs, dv,
             consts[0], states[0], states[1], consts[1], states[2], states[3], consts[2], states[4], states[5],
             consts[3], states[6], states[7], consts[4], states[8], states[9], traces, *tr,
         )  # fmt: skip
@@ -77,10 +80,11 @@ def simulate_compiled(
             stop = min(T, start + block_steps)
             schedules = f64(batch.schedule_block(start, stop), dtype=np.int64)
             w, v = (f64(z) for z in noise(start, stop))
+            xi = f64(excitation_stream(start, stop), dtype=float)
             if pool is None:
-                call(slices[0], start, stop, schedules, w, v)
+                call(slices[0], start, stop, schedules, w, v, xi)
             else:
-                for future in [pool.submit(call, part, start, stop, schedules, w, v) for part in slices]:
+                for future in [pool.submit(call, part, start, stop, schedules, w, v, xi) for part in slices]:
                     future.result()
             if progress is not None:
                 progress(stop)
@@ -92,6 +96,30 @@ def simulate_compiled(
             [batch.schedule_block(a, min(T, a + block_steps)) for a in range(0, T, block_steps)], axis=1
         )[batch.schedule_index]
     return assemble_result(N, fields, diverged_at, record if traces else None)
+
+
+def excitation_blocks(batch: TrajectoryBatch | StreamingBatch, excitation: StepComponent, n_inputs: int):
+    """A callable giving the excitation's stream ξ for steps start..stop−1, (Z, stop − start, m),
+    in consecutive blocks: the dither stream of each noise seed
+    (:class:`~dcgame.remedies.probing.DitherStream`) if the excitation ``uses_dither``, else an
+    empty (0, 1, m) array (the kernel then passes ξ_k = 0)."""
+    if not getattr(excitation, "uses_dither", False):
+        empty = np.zeros((0, 1, n_inputs))
+        return lambda start, stop: empty
+    from ..remedies.probing import DitherStream
+
+    return DitherStream(batch_seeds(batch), n_inputs).block
+
+
+def batch_seeds(batch: TrajectoryBatch | StreamingBatch) -> tuple[int, ...]:
+    """The noise seed of each noise row of ``batch``, or DcgameError if it does not know them."""
+    seeds = batch.seeds
+    if seeds is None:
+        raise DcgameError(
+            "batch.seeds: the excitation draws from the dither stream of each noise seed; "
+            "build the batch with seeds=(one seed per noise row)"
+        )
+    return tuple(int(s) for s in seeds)
 
 
 def _loaded(dispatcher, lanes: int):

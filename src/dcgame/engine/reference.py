@@ -13,6 +13,7 @@ import numpy as np
 from ..components.kinds import RunInfo, Setup, StepComponent
 from ..model import SwitchedLinearModel
 from .batches import TrajectoryBatch
+from .compiled import batch_seeds
 from .results import SimulationResult, allocate_traces, assemble_result
 
 __all__ = ["simulate_reference"]
@@ -43,6 +44,13 @@ def simulate_reference(
     )
     record = allocate_traces(N, T, model, with_beta) if traces else None
     diverged_at = np.full(N, -1, dtype=np.int64)
+    # The excitation's stream ξ (the dither stream of each noise seed), or zeros if it uses none.
+    if getattr(excitation, "uses_dither", False):
+        from ..remedies.probing import dither_for_seeds
+
+        xi, noise_rows = dither_for_seeds(batch_seeds(batch), T, m), batch.noise_index
+    else:
+        xi, noise_rows = np.zeros((1, T, m)), np.zeros(N, dtype=np.int64)
 
     for k in range(T):
         modes = batch.schedules[batch.schedule_index, k]
@@ -54,9 +62,11 @@ def simulate_reference(
         y = (model.C[modes] @ x[..., None])[..., 0] + batch.v[batch.noise_index, k]
         x_hat, innovation, st_obs = observer.reference_step(k, s_obs, st_obs, y, u, x_hat)
         belief, loglik, st_det = detector.reference_step(k, s_det, st_det, innovation, belief)
-        estimate, u, K, st_ctl = control.reference_step(k, s_ctl, st_ctl, belief, x_hat)
-        u, st_exc = excitation.reference_step(k, s_exc, st_exc, u)
-        st_met = metric.reference_step(k, s_met, st_met, x, modes, belief, K, diverged_at < 0)
+        estimate, u, K, st_ctl = control.reference_step(k, s_ctl, st_ctl, modes, belief, x_hat)
+        u, delta, st_exc = excitation.reference_step(
+            k, s_exc, st_exc, belief, loglik, x_hat, xi[noise_rows, k], u
+        )
+        st_met = metric.reference_step(k, s_met, st_met, x, modes, belief, K, u, delta, diverged_at < 0)
         if record is not None:
             for name, value in (
                 ("state", x), ("input", u), ("estimate", estimate), ("belief", belief),

@@ -18,7 +18,17 @@ See docs/remedies.md.
 from __future__ import annotations
 
 from .active import ActiveDesign, active_input_design, apply_probe, divergence_objective, divergence_quadratic
-from .costs import TraceCosts, control_energy, lq_cost, probe_energy, state_cost, trace_costs
+from .costs import (
+    COST_FIELDS,
+    CostMetrics,
+    TraceCosts,
+    control_energy,
+    cost_summary,
+    lq_cost,
+    probe_energy,
+    state_cost,
+    trace_costs,
+)
 from .mjls import (
     MarkovJumpLQR,
     belief_weighted_input,
@@ -61,6 +71,9 @@ __all__ = [
     "apply_probe",
     "divergence_objective",
     "divergence_quadratic",
+    "COST_FIELDS",
+    "CostMetrics",
+    "cost_summary",
     "TraceCosts",
     "control_energy",
     "lq_cost",

@@ -17,11 +17,28 @@ take a median of NaNs.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+import dataclasses
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 
-__all__ = ["state_cost", "control_energy", "probe_energy", "lq_cost", "TraceCosts", "trace_costs"]
+from ..components.kinds import RunInfo, Setup
+from ..components.metrics import PaperMetrics, paper_metrics_step, paper_metrics_workspace
+
+__all__ = [
+    "state_cost",
+    "control_energy",
+    "probe_energy",
+    "lq_cost",
+    "TraceCosts",
+    "trace_costs",
+    "COST_FIELDS",
+    "CostMetrics",
+    "cost_summary",
+]
+
+# The result fields (SimulationResult.extra) the CostMetrics component adds.
+COST_FIELDS = ("control_energy", "probe_energy", "lq_cost")
 
 
 def _flag(values: np.ndarray, diverged_at: np.ndarray | None) -> np.ndarray:
@@ -124,3 +141,122 @@ def trace_costs(
         lq_cost(state, inputs, mode, Q, R, at),
         flagged,
     )
+
+
+# The step component: the paper's metrics plus what a remedy spends, accumulated on the fly.
+
+
+def cost_metrics_workspace(const):
+    """The paper metrics' scratch."""
+    return paper_metrics_workspace(const[0])
+
+
+def cost_metrics_step(k, x, mode, belief, K, u, delta, div, const, fs, is_, ws):
+    """Compiled: the paper's accumulators, then Σ‖u‖², Σ‖δ‖², Σ xᵀQ_θx + uᵀRu in fs[off : off + 3]
+    (R (m·m) read from fs[off + 3 :]); NaN from the step a trajectory diverges."""
+    paper_const, Q, off = const
+    paper_metrics_step(k, x, mode, belief, K, u, delta, div, paper_const, fs, is_, ws)
+    n = x.shape[0]
+    m = u.shape[0]
+    for q in range(x.shape[1]):
+        if div[q] >= 0:
+            fs[off, q] = np.nan
+            fs[off + 1, q] = np.nan
+            fs[off + 2, q] = np.nan
+            continue
+        energy = 0.0
+        probe = 0.0
+        for a in range(m):
+            energy += u[a, q] * u[a, q]
+            probe += delta[a, q] * delta[a, q]
+        theta = mode[q]
+        xqx = 0.0
+        for a in range(n):
+            row = 0.0
+            for b in range(n):
+                row += Q[theta, a, b] * x[b, q]
+            xqx += x[a, q] * row
+        uru = 0.0
+        for a in range(m):
+            row = 0.0
+            for b in range(m):
+                row += fs[off + 3 + a * m + b, q] * u[b, q]
+            uru += u[a, q] * row
+        fs[off, q] += energy
+        fs[off + 1, q] += probe
+        fs[off + 2, q] += xqx + uru
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class CostMetrics(PaperMetrics):
+    """The paper's metrics (J_total, E_π, E_K, delays) plus what a remedy spends, per trajectory:
+    ``control_energy`` Σ_k ‖u_k‖², ``probe_energy`` Σ_k ‖δ_k‖² and ``lq_cost``
+    Σ_k x_kᵀQ_{θ_k}x_k + u_kᵀRu_k (u_k the applied input, δ_k the excitation's part of it, Q_{θ_k} the
+    true mode's weight, R the trajectory's), reported in ``SimulationResult.extra``.
+
+    A trajectory that diverges gets NaN in all three (as in J_total), and ``result.diverged`` flags
+    it: summaries must count it and leave it out of medians (:func:`cost_summary`).
+    """
+
+    name: ClassVar[str] = "costs"
+    compiled_step = cost_metrics_step
+    compiled_workspace = cost_metrics_workspace
+    compiled_functions = (paper_metrics_step, paper_metrics_workspace)
+
+    def setup(self, model: Any, run: RunInfo) -> Setup:
+        setup = super().setup(model, run)
+        N, m = run.n_trajectories, model.n_inputs
+        off = setup.fstate.shape[1]
+        setup.fstate = np.concatenate([setup.fstate, np.zeros((N, 3)), run.R.reshape(N, m * m)], axis=1)
+        setup.const = (setup.const, np.ascontiguousarray(model.Q, dtype=float), off)
+        setup.data.update(offset=off, Q=np.asarray(model.Q, dtype=float), R=np.asarray(run.R, dtype=float))
+        return setup
+
+    def reference_state(self, setup: Setup) -> Any:
+        state = super().reference_state(setup)
+        N = len(setup.data["K_true"])
+        return state | {name: np.zeros(N) for name in COST_FIELDS}
+
+    def reference_step(self, k, setup, state, x, modes, belief, K, u, delta, alive):
+        state = super().reference_step(k, setup, state, x, modes, belief, K, u, delta, alive)
+        Q, R = setup.data["Q"], setup.data["R"]
+        steps = {
+            "control_energy": np.sum(u * u, axis=1),
+            "probe_energy": np.sum(delta * delta, axis=1),
+            "lq_cost": np.einsum("na,nab,nb->n", x, Q[modes], x) + np.einsum("na,nab,nb->n", u, R, u),
+        }
+        for name, value in steps.items():
+            state[name] = np.where(alive, state[name] + value, np.nan)
+        return state
+
+    def reference_finish(self, setup: Setup, state: Any) -> dict[str, Any]:
+        return super().reference_finish(setup, state) | {name: state[name].copy() for name in COST_FIELDS}
+
+    def finish(self, setup: Setup, fstate: np.ndarray, istate: np.ndarray) -> dict[str, Any]:
+        off = setup.data["offset"]
+        fields = super().finish(setup, fstate, istate)
+        return fields | {name: fstate[:, off + i].copy() for i, name in enumerate(COST_FIELDS)}
+
+
+def cost_summary(values: np.ndarray, diverged: np.ndarray) -> dict[str, float | int]:
+    """Median and mean of a per-trajectory cost over the runs that did not diverge, with the
+    count of diverged runs: a diverged run is counted, never a NaN in a median.
+
+    Parameters
+    ----------
+    values : array (N,)
+    diverged : array (N,) of bool
+
+    Returns
+    -------
+    dict with ``median``, ``mean`` (NaN if every run diverged), ``n`` (runs used), ``n_diverged``.
+    """
+    values = np.asarray(values, dtype=float)
+    bad = np.asarray(diverged, dtype=bool) | ~np.isfinite(values)
+    kept = values[~bad]
+    return {
+        "median": float(np.median(kept)) if kept.size else float("nan"),
+        "mean": float(np.mean(kept)) if kept.size else float("nan"),
+        "n": int(kept.size),
+        "n_diverged": int(np.sum(bad)),
+    }

@@ -26,7 +26,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from ..components.base import Component
+from ..components.kinds import ControlLaw, RunInfo, Setup
 from ..errors import DcgameError
 from ..linalg import symmetrise
 from ..schedules import check_transition_matrix
@@ -246,9 +246,62 @@ def belief_weighted_input(gains: np.ndarray, x_hat: np.ndarray, belief: np.ndarr
     return -np.einsum("nab,nb->na", K, x_hat)
 
 
+# Compiled form (lane layout, see dcgame.components.kinds): the gains K_i of each trajectory's R
+# are read-only float state, fs = K (M·m·n, L); const = (use code,), 0 oracle, 1 map, 2 belief.
+MJLS_USES = ("oracle", "map", "belief")
+
+
+def mjls_workspace(const):
+    """No scratch."""
+    return (np.empty(1),)
+
+
+def mjls_step(k, mode, belief, x_hat, est, u, K, const, fs, is_, ws):
+    """Compiled MJLS law: oracle u = −K_θ x̂^(θ), MAP u = −K_θ̂ x̂^(θ̂), belief u = −Σ_i π_i K_i x̂."""
+    use = const[0]
+    M = x_hat.shape[0]
+    n = x_hat.shape[1]
+    m = u.shape[0]
+    for q in range(u.shape[1]):
+        if use == 2:
+            for a in range(n):
+                est[a, q] = 0.0
+                for i in range(M):
+                    est[a, q] += belief[i, q] * x_hat[i, a, q]
+            for a in range(m):
+                for j in range(n):
+                    acc = 0.0
+                    for i in range(M):
+                        acc += belief[i, q] * fs[(i * m + a) * n + j, q]
+                    K[a, j, q] = acc
+        else:
+            sel = mode[q]
+            if use == 1:  # argmax π_k, ties to the lowest index
+                sel = 0
+                for i in range(1, M):
+                    if belief[i, q] > belief[sel, q]:
+                        sel = i
+            for a in range(n):
+                est[a, q] = x_hat[sel, a, q]
+            for a in range(m):
+                for j in range(n):
+                    K[a, j, q] = fs[(sel * m + a) * n + j, q]
+        for a in range(m):
+            acc = 0.0
+            for j in range(n):
+                acc += K[a, j, q] * est[j, q]
+            u[a, q] = -acc
+
+
 @dataclass(frozen=True, eq=False)
-class MarkovJumpLQR(Component):
+class MarkovJumpLQR(ControlLaw):
     """Markov-jump LQR control law with gains from :func:`coupled_riccati`.
+
+    A step component (control law): the coupled Riccati equations are solved in ``setup``, once
+    per distinct R of the batch (refused there, before any simulation, without a mean-square
+    stabilising solution). ``oracle`` and ``map`` act on that mode's own filter estimate x̂^(i),
+    ``belief`` on the belief-weighted x̂_k; ``oracle`` reads the true θ_k the engine hands to the
+    control law for bounds.
 
     Parameters
     ----------
@@ -262,6 +315,8 @@ class MarkovJumpLQR(Component):
 
     kind: ClassVar[str] = "control"
     name: ClassVar[str] = "mjls"
+    compiled_step = mjls_step
+    compiled_workspace = mjls_workspace
 
     transition: np.ndarray = field(default_factory=lambda: np.array([[0.99, 0.01], [0.01, 0.99]]))
     use: str = "belief"
@@ -303,3 +358,22 @@ class MarkovJumpLQR(Component):
         if mode is None:
             raise DcgameError("mjls.use: 'oracle' needs the true mode θ_k")
         return mode_input(gains, x_hat, mode)
+
+    def setup(self, model, run: RunInfo) -> Setup:
+        gains = self.gains(model, run.R)  # (N, M, m, n); DcgameError without a stabilising solution
+        N = run.n_trajectories
+        return Setup(const=(MJLS_USES.index(self.use),), fstate=gains.reshape(N, -1), data={"gains": gains})
+
+    def reference_step(self, k, setup, state, modes, belief, x_hat):
+        gains = setup.data["gains"]
+        rows = np.arange(len(belief))
+        if self.use == "belief":
+            estimate = np.einsum("ni,nia->na", belief, x_hat)
+            K = np.einsum("ni,niab->nab", belief, gains)
+            return estimate, belief_weighted_input(gains, estimate, belief), K, state
+        sel = modes if self.use == "oracle" else map_mode(belief)
+        estimate = mode_estimate(x_hat, sel)
+        return estimate, mode_input(gains, estimate, sel), gains[rows, sel], state
+
+    def reference_finish(self, setup: Setup, state) -> dict:
+        return {}

@@ -30,13 +30,14 @@ Triggers
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import ClassVar, NamedTuple
 
 import numpy as np
 
-from ..components.base import Component
+from ..components.kinds import Excitation, RunInfo, Setup
 from ._checks import choice, nonnegative, positive, positive_int
 
 __all__ = [
@@ -160,9 +161,80 @@ def evidence_window_step(state: EvidenceWindow, loglik: np.ndarray) -> tuple[Evi
     return EvidenceWindow(buffer, (state.position + 1) % W), gap
 
 
+# Compiled forms (lane layout, see dcgame.components.kinds). Names carry the component's name.
+
+
+def dither_excite_lanes(u, delta, xi, sigma, q):
+    """Lane q: δ = σ ξ_k into ``delta``, and u ← u + δ unless σ = 0 (then u is kept bit for bit,
+    as :func:`excite` does)."""
+    m = u.shape[0]
+    for a in range(m):
+        d = sigma * xi[a, q]
+        delta[a, q] = d
+        if sigma != 0.0:
+            u[a, q] = u[a, q] + d
+
+
+def dither_workspace(const):
+    """No scratch."""
+    return (np.empty(1),)
+
+
+def dither_step(k, belief, loglik, x_hat, xi, u, delta, const, fs, is_, ws):
+    """Compiled dither: u_k = u₀ + σ ξ_k, δ_k = σ ξ_k, σ = const[0]."""
+    sigma = const[0]
+    for q in range(u.shape[1]):
+        dither_excite_lanes(u, delta, xi, sigma, q)
+
+
+def belief_probing_workspace(const):
+    """No scratch."""
+    return (np.empty(1),)
+
+
+def belief_probing_step(k, belief, loglik, x_hat, xi, u, delta, const, fs, is_, ws):
+    """Compiled belief-triggered probing: σ_k = σ_max g_k, g from the entropy of π_k or from the
+    windowed evidence (window W of log 𝓛 in fs (W·M, L), next slot in is_[0]); then the dither."""
+    sigma_max, evidence, W, scale, log_M = const
+    M = belief.shape[0]
+    Lq = u.shape[1]
+    for q in range(Lq):
+        if evidence:
+            pos = is_[0, q]
+            for i in range(M):
+                fs[pos * M + i, q] = loglik[i, q]
+            is_[0, q] = (pos + 1) % W
+            top = -np.inf
+            second = -np.inf
+            for i in range(M):
+                total = 0.0
+                for t in range(W):
+                    total += fs[t * M + i, q]
+                if total > top:
+                    second = top
+                    top = total
+                elif total > second:
+                    second = total
+            gap = top - second if M > 1 else 0.0
+            g = math.exp(-abs(gap) / scale)
+        elif M == 1:
+            g = 0.0
+        else:
+            h = 0.0
+            for i in range(M):
+                pi = min(max(belief[i, q], 0.0), 1.0)
+                if pi > 0.0:
+                    h += -pi * math.log(pi)
+            g = min(max(h / log_M, 0.0), 1.0)
+        dither_excite_lanes(u, delta, xi, sigma_max * g, q)
+
+
 @dataclass(frozen=True)
-class Dither(Component):
+class Dither(Excitation):
     """Open-loop dither: u_k = −K(π_k)x̂_k + σ ξ_k, ξ from the dither stream.
+
+    A step component (excitation): the driver streams ξ_k of each trajectory's noise seed
+    (``uses_dither``); numpy reference :func:`excite`, compiled :func:`dither_step`.
 
     Parameters
     ----------
@@ -172,6 +244,10 @@ class Dither(Component):
 
     kind: ClassVar[str] = "excitation"
     name: ClassVar[str] = "dither"
+    uses_dither: ClassVar[bool] = True
+    compiled_step = dither_step
+    compiled_workspace = dither_workspace
+    compiled_functions = (dither_excite_lanes,)
 
     sigma: float = 0.05
 
@@ -182,10 +258,21 @@ class Dither(Component):
         """u_k (N, m) from the nominal u₀ (N, m) and this step's ξ_k (N, m)."""
         return excite(u0, self.sigma, xi)
 
+    def setup(self, model, run: RunInfo) -> Setup:
+        return Setup(const=(float(self.sigma),))
+
+    def reference_step(self, k, setup, state, belief, loglik, x_hat, xi, u):
+        """(u_k, δ_k = σ ξ_k, state)."""
+        return self.input(u, xi), self.sigma * xi, state
+
 
 @dataclass(frozen=True)
-class BeliefProbing(Component):
+class BeliefProbing(Excitation):
     """Belief-triggered probing: u_k = u₀ + σ_max g_k ξ_k, probing when the detector is blind.
+
+    A step component (excitation) drawing ξ_k from the dither stream (``uses_dither``). State
+    carried between time blocks (compiled): the evidence window's log-likelihoods (W·M floats)
+    and its next slot (one integer) per trajectory; none for the entropy trigger.
 
     Parameters
     ----------
@@ -201,6 +288,10 @@ class BeliefProbing(Component):
 
     kind: ClassVar[str] = "excitation"
     name: ClassVar[str] = "belief_probing"
+    uses_dither: ClassVar[bool] = True
+    compiled_step = belief_probing_step
+    compiled_workspace = belief_probing_workspace
+    compiled_functions = (dither_excite_lanes,)
 
     sigma_max: float = 0.1
     trigger: str = "entropy"
@@ -229,3 +320,23 @@ class BeliefProbing(Component):
             return self.sigma_max * entropy_trigger(belief), state
         state, gap = evidence_window_step(state, loglik)
         return self.sigma_max * evidence_trigger(gap, self.scale), state
+
+    def setup(self, model, run: RunInfo) -> Setup:
+        N, M = run.n_trajectories, model.n_modes
+        evidence = self.trigger == "evidence"
+        log_M = float(np.log(max(M, 2)))
+        const = (float(self.sigma_max), evidence, int(self.window), float(self.scale), log_M)
+        fstate = np.zeros((N, self.window * M if evidence else 0))
+        return Setup(const=const, fstate=fstate, istate=np.zeros((N, 1), dtype=np.int64),
+                     data={"N": N, "M": M})  # fmt: skip
+
+    def reference_state(self, setup: Setup):
+        return self.initial_state(setup.data["N"], setup.data["M"])
+
+    def reference_step(self, k, setup, state, belief, loglik, x_hat, xi, u):
+        """(u_k, δ_k = σ_k ξ_k, window state)."""
+        sigma, state = self.sigma(belief, loglik, state)
+        return excite(u, sigma, xi), sigma[:, None] * xi, state
+
+    def reference_finish(self, setup: Setup, state) -> dict:
+        return {}

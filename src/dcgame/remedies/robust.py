@@ -30,7 +30,8 @@ from typing import ClassVar
 import numpy as np
 import scipy.optimize
 
-from ..components.base import Component
+from ..components.control import lqr_input_lanes
+from ..components.kinds import ControlLaw, RunInfo, Setup
 from ..errors import DcgameError
 from ..linalg import lqr_gain, solve_dare
 from ._checks import choice
@@ -180,9 +181,29 @@ def robust_gains(model, R: np.ndarray, *, method: str = "minimax") -> np.ndarray
     return gains[inverse.ravel()]
 
 
+def robust_workspace(const):
+    """No scratch."""
+    return (np.empty(1),)
+
+
+def robust_step(k, mode, belief, x_hat, est, u, K, const, fs, is_, ws):
+    """Compiled robust law: K from the read-only state fs (m·n, L), x̂_k = Σ π_i x̂^(i), u = −K x̂_k."""
+    m = K.shape[0]
+    n = K.shape[1]
+    for a in range(m):
+        for j in range(n):
+            for q in range(K.shape[2]):
+                K[a, j, q] = fs[a * n + j, q]
+    lqr_input_lanes(belief, x_hat, K, est, u)
+
+
 @dataclass(frozen=True)
-class RobustGain(Component):
+class RobustGain(ControlLaw):
     """The robust / cautious baseline control law u_k = −K x̂_k with one gain for every mode.
+
+    A step component (control law): the gain is designed in ``setup``, once per distinct R of the
+    batch (refused there, before any simulation, if some mode is not stabilised); x̂_k is the
+    belief-weighted estimate, as for the paper's law.
 
     Parameters
     ----------
@@ -192,6 +213,9 @@ class RobustGain(Component):
 
     kind: ClassVar[str] = "control"
     name: ClassVar[str] = "robust"
+    compiled_step = robust_step
+    compiled_workspace = robust_workspace
+    compiled_functions = (lqr_input_lanes,)
 
     method: str = "minimax"
 
@@ -206,3 +230,15 @@ class RobustGain(Component):
     def input(gains: np.ndarray, x_hat: np.ndarray) -> np.ndarray:
         """u_k = −K x̂_k: gains (N, m, n), x̂ (N, n) → (N, m)."""
         return -np.einsum("nab,nb->na", gains, x_hat)
+
+    def setup(self, model, run: RunInfo) -> Setup:
+        gains = self.gains(model, run.R)  # (N, m, n)
+        return Setup(fstate=gains.reshape(run.n_trajectories, -1), data={"gains": gains})
+
+    def reference_step(self, k, setup, state, modes, belief, x_hat):
+        gains = setup.data["gains"]
+        estimate = np.einsum("nm,nmi->ni", belief, x_hat)
+        return estimate, self.input(gains, estimate), gains, state
+
+    def reference_finish(self, setup: Setup, state) -> dict:
+        return {}

@@ -7,7 +7,8 @@ functions (so numba compiles the driver with the components inlined, and caches 
 driver never changes when a component is added. Each step k (DESIGN §2):
 
     y_k = C_θ x_k + v_k → observer_step (x̂^(i), r^(i)) → detector_step (π_k, log 𝓛_k)
-    → control_step (x̂_k, K, u_k) → excitation_step (u_k) → metric_step (accumulators)
+    → control_step (x̂_k, K, u_k; sees θ_k) → excitation_step (u_k += δ_k, from π_k, log 𝓛_k,
+    the x̂ bank and ξ_k) → metric_step (accumulators; sees u_k and δ_k)
     → traces → x_{k+1} = A_θ x_k + B_θ u_k + w_k
 
 Trajectories are advanced in groups of ``LANES`` (a remainder group is padded by repeating the
@@ -49,7 +50,7 @@ def _scatter(local, state, g, lanes):
 
 
 def _run_group(
-    g, k0, k1, A, B, C, schedules, schedule_index, w, v, noise_index, divergence_bound,
+    g, k0, k1, A, B, C, schedules, schedule_index, w, v, xi, noise_index, divergence_bound,
     x_state, x_hat_state, u_state, belief_state, diverged_at,
     obs_c, obs_f, obs_i, det_c, det_f, det_i, ctl_c, ctl_f, ctl_i, exc_c, exc_f, exc_i, met_c, met_f, met_i,
     record, tr_state, tr_input, tr_estimate, tr_belief, tr_loglik, tr_gain,
@@ -102,6 +103,10 @@ def _run_group(
     est = np.empty((n, Lq))
     K = np.empty((m, n, Lq))
     x_next = np.empty((n, Lq))
+    # The excitation's stream ξ_k (zero without one) and the probe δ_k it adds (zero unless written).
+    with_xi = xi.shape[0] > 0
+    xik = np.zeros((m, Lq))
+    delta = np.zeros((m, Lq))
     ow = observer_workspace(obs_c)
     dw = detector_workspace(det_c)
     cw = control_workspace(ctl_c)
@@ -134,9 +139,12 @@ def _run_group(
             _st1(y, a, sv)
         observer_step(k, y, u, x_hat, r, obs_c, of, oi, ow)
         detector_step(k, r, belief, loglik, det_c, df, di, dw)
-        control_step(k, belief, x_hat, est, u, K, ctl_c, cf, ci, cw)
-        excitation_step(k, u, exc_c, ef, ei, ew)
-        metric_step(k, x, mode, belief, K, div, met_c, mf, mi, mw)
+        control_step(k, mode, belief, x_hat, est, u, K, ctl_c, cf, ci, cw)
+        if with_xi:
+            for a in range(m):
+                _st1(xik, a, _gather_row(xi, zidx, kb, a))
+        excitation_step(k, belief, loglik, x_hat, xik, u, delta, exc_c, ef, ei, ew)
+        metric_step(k, x, mode, belief, K, u, delta, div, met_c, mf, mi, mw)
         if record:
             for q in range(Lq):
                 t = tl[q]
@@ -187,21 +195,22 @@ def _run_group(
 
 
 def run_block(
-    k0, k1, A, B, C, schedules, schedule_index, w, v, noise_index, divergence_bound,
+    k0, k1, A, B, C, schedules, schedule_index, w, v, xi, noise_index, divergence_bound,
     x_state, x_hat_state, u_state, belief_state, diverged_at,
     obs_c, obs_f, obs_i, det_c, det_f, det_i, ctl_c, ctl_f, ctl_i, exc_c, exc_f, exc_i, met_c, met_f, met_i,
     record, tr_state, tr_input, tr_estimate, tr_belief, tr_loglik, tr_gain,
 ):  # fmt: skip
     """Advance every trajectory through steps k0 ≤ k < k1, updating the state arrays in place.
 
-    ``schedules`` (S, k1−k0) and the noise ``w`` (Z, k1−k0, n), ``v`` (Z, k1−k0, p) hold this
+    ``schedules`` (S, k1−k0) and the noise ``w`` (Z, k1−k0, n), ``v`` (Z, k1−k0, p) and the
+    excitation stream ``xi`` (Z, k1−k0, m) — or (0, ·, m) when the excitation uses none — hold this
     block only; traces are indexed by absolute step. ``*_c`` are the components' constants
     (tuples), ``*_f`` / ``*_i`` their per-trajectory float and integer state (N, F), (N, G).
     """
     N = schedule_index.shape[0]
     for g in range((N + LANES - 1) // LANES):
         _run_group(
-            g, k0, k1, A, B, C, schedules, schedule_index, w, v, noise_index, divergence_bound,
+            g, k0, k1, A, B, C, schedules, schedule_index, w, v, xi, noise_index, divergence_bound,
             x_state, x_hat_state, u_state, belief_state, diverged_at,
             obs_c, obs_f, obs_i, det_c, det_f, det_i, ctl_c, ctl_f, ctl_i, exc_c, exc_f, exc_i,
             met_c, met_f, met_i, record, tr_state, tr_input, tr_estimate, tr_belief, tr_loglik, tr_gain,
