@@ -247,7 +247,7 @@ def ensure_compiled(
     tiny = TrajectoryBatch(
         schedules=np.zeros((1, 2), dtype=np.int64), schedule_index=np.zeros(1, dtype=np.int64),
         w=np.zeros((1, 2, model.n_states)), v=np.zeros((1, 2, model.n_outputs)),
-        noise_index=np.zeros(1, dtype=np.int64), R=R, beta=np.ones(1),
+        noise_index=np.zeros(1, dtype=np.int64), R=R, beta=np.ones(1), seeds=(0,),
     )  # fmt: skip
     control = components[2]
     if isinstance(control, GainTableLQR):

@@ -161,7 +161,7 @@ class Sweep:
         w, v = noise_for_seeds(self.seeds, self.model.W, self.model.V, self.horizon)
         batch = TrajectoryBatch(
             schedules=np.stack([s.schedule.modes(self.horizon) for s in self.scenarios]),
-            schedule_index=scen_i, w=w, v=v, noise_index=seed_i, R=R, beta=beta,
+            schedule_index=scen_i, w=w, v=v, noise_index=seed_i, R=R, beta=beta, seeds=self.seeds,
         )  # fmt: skip
         return batch, labels
 
