@@ -223,7 +223,7 @@ def test_known_mode_mjls_has_the_lowest_mean_lq_cost(model):
 @pytest.mark.parametrize("backend", ["numpy", "numba"])
 def test_diverged_runs_are_nan_and_flagged(model, small, backend):
     out = simulate(model, small, excitation=Dither(sigma=0.1), metrics=CostMetrics(), backend=backend,
-                   kernel="scalar", divergence_bound=1.5)  # fmt: skip
+                   kernel="scalar", divergence_bound=7.0)  # fmt: skip
     gone = out.diverged
     assert gone.any() and not gone.all()
     for name, values in [("J_total", out.J_total), *((name, out.extra[name]) for name in COST_FIELDS)]:
