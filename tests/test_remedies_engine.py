@@ -23,6 +23,7 @@ import pytest
 from dcgame.controller import weight_matrices
 from dcgame.engine import TrajectoryBatch, simulate
 from dcgame.errors import DcgameError
+from dcgame.model import SwitchedLinearModel
 from dcgame.noise import noise_for_seeds
 from dcgame.remedies import (
     COST_FIELDS,
@@ -241,3 +242,42 @@ def test_refusals_before_any_work(model, small):
         simulate(model, small, control=MarkovJumpLQR(transition=np.full((3, 3), 1 / 3)))
     with pytest.raises(DcgameError, match=r"^dither\.sigma: expected a non-negative number, got -0\.1$"):
         Dither(sigma=-0.1)
+
+
+def _three_mode_two_input_model():
+    rng = np.random.default_rng(11)
+    n, m, p, M = 3, 2, 2, 3
+    A = np.stack([0.3 * rng.standard_normal((n, n)) + np.diag(rng.uniform(0.7, 1.2, n)) for _ in range(M)])
+    return SwitchedLinearModel(
+        A=A, B=rng.standard_normal((M, n, m)), C=rng.standard_normal((M, p, n)), W=0.02 * np.eye(n),
+        V=0.05 * np.eye(p), likelihood_cov=np.stack([0.1 * np.eye(p), 0.2 * np.eye(p), 0.15 * np.eye(p)]),
+        Q=np.stack([np.eye(n), 2 * np.eye(n), np.diag([1.0, 2.0, 3.0])]), x0=np.array([1.0, -0.5, 0.3]),
+    )  # fmt: skip
+
+
+PI3 = np.array([[0.95, 0.03, 0.02], [0.04, 0.9, 0.06], [0.05, 0.05, 0.9]])
+
+
+@pytest.mark.parametrize(
+    "options",
+    [
+        {"excitation": ActiveDesign(delta_max=0.4, weight=0.05)},
+        {"excitation": ActiveDesign(delta_max=0.2, weight=2.0)},
+        {"control": MarkovJumpLQR(transition=PI3, use="map")},
+        {"excitation": BeliefProbing(sigma_max=0.2)},
+    ],  # fmt: skip
+    ids=["active_wide", "active_dear", "mjls_map", "entropy"],
+)
+def test_two_inputs_three_modes_numpy_and_compiled_agree(options):
+    """m = 2: the compiled active design runs the exact trust-region solve (eigh + secular
+    equation) lane by lane; it must agree with the batched numpy solver."""
+    model = _three_mode_two_input_model()
+    seeds, T = [5, 6], 120
+    chain = MarkovSchedule(PI3, seed=2)
+    modes = np.stack([chain.for_noise_seed(s).modes(T) for s in seeds])
+    batch = _batch(model, modes, seeds, [0.5, 4.0])
+    options = options | {"metrics": CostMetrics(), "traces": True}
+    reference = simulate(model, batch, backend="numpy", **options)
+    compiled = simulate(model, batch, backend="numba", kernel="scalar", **options)
+    _assert_close(compiled, reference)
+    assert np.all(reference.extra["probe_energy"] > 0) or "control" in options

@@ -164,10 +164,6 @@ def apply_probe(u0: np.ndarray, delta: np.ndarray) -> np.ndarray:
 
 # Compiled form (lane layout, see dcgame.components.kinds), one lane at a time.
 
-# Relative size below which an eigenvalue gap or a component of b counts as zero (trust_region).
-_TINY = 64.0 * np.finfo(float).eps
-
-
 def active_design_interval(h, g, radius):
     """m = 1 closed form, as :func:`~dcgame.remedies.trust_region.maximise_on_interval`:
     argmax_{|δ| ≤ Δ} hδ² + 2gδ."""
