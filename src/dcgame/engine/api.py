@@ -24,7 +24,7 @@ from ..errors import DcgameError
 from ..gaintable import GainTable
 from ..model import SwitchedLinearModel
 from .batches import StreamingBatch, TrajectoryBatch
-from .compiled import simulate_compiled
+from .compiled import batch_seeds, simulate_compiled
 from .compose import compile_status, kernel_module
 from .kernels.lanes import LANE_WIDTHS
 from .reference import simulate_reference
@@ -169,6 +169,8 @@ def simulate(
         compiled_policies=backend != "numpy" and not traces,
     )  # fmt: skip
     batch.validate(model)
+    if getattr(components[3], "uses_dither", False):
+        batch_seeds(batch)  # refuse before any work if the dither stream has no seeds
     if backend not in ("auto", "numba", "numpy"):
         raise DcgameError(f"backend: expected 'auto', 'numba' or 'numpy', got {backend!r}")
     if backend == "numba" and not _compilable(components) and beta_policy is not None:
@@ -255,7 +257,7 @@ def ensure_compiled(
     tiny = TrajectoryBatch(
         schedules=np.zeros((1, 2), dtype=np.int64), schedule_index=np.zeros(1, dtype=np.int64),
         w=np.zeros((1, 2, model.n_states)), v=np.zeros((1, 2, model.n_outputs)),
-        noise_index=np.zeros(1, dtype=np.int64), R=R, beta=np.ones(1),
+        noise_index=np.zeros(1, dtype=np.int64), R=R, beta=np.ones(1), seeds=(0,),
     )  # fmt: skip
     control = components[2]
     if isinstance(control, GainTableLQR):
