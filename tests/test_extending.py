@@ -26,7 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 # --- extending.md: detector rule
 
 
-def smoothed_bayes_step(k, r, belief, loglik, const, fs, is_, ws):
+def smoothed_bayes_step(k, r, mode, belief, loglik, const, fs, is_, ws):
     """Compiled: the tempered update, then π_k ← (1 − α)·π_k + α·π_{k−1}, lane by lane."""
     whitener, log_norm, transition, floor, use_transition, alpha = const
     prior, logw, acc, qq, s2, previous = ws
@@ -67,8 +67,8 @@ class SmoothedBayes(TemperedBayes):
         setup.const = (*setup.const, float(self.alpha))
         return setup
 
-    def reference_step(self, k, setup, state, innovation, belief):
-        posterior, loglik, state = super().reference_step(k, setup, state, innovation, belief)
+    def reference_step(self, k, setup, state, innovation, modes, belief):
+        posterior, loglik, state = super().reference_step(k, setup, state, innovation, modes, belief)
         return (1.0 - self.alpha) * posterior + self.alpha * belief, loglik, state
 
 

@@ -1,10 +1,19 @@
-"""The change detectors as registered ``detector`` components: their parameters and checks.
+"""The change detectors as ``detector`` components of the step: parameters, checks, both forms.
 
-Each class holds only parameters (the base :class:`~dcgame.components.base.Component` contract)
-and names the pure step functions of :mod:`dcgame.changedetection.statistics` that implement it,
-so a study file can already name ``cusum``, ``shiryaev_roberts``, ``window_glr`` or ``oracle``
-and have bad values refused before any work. Plugging them into the simulated step (compiled
-form, the belief handed to the controller) waits for the pluggable step of the engine.
+Each rule keeps a decided mode d_k and hands the belief-dependent controller the floored one-hot
+belief of it (:func:`~dcgame.changedetection.statistics.decision_belief`: 1/(1 + (M−1)ε) on d, ε/(1 +
+(M−1)ε) elsewhere, exactly what a saturated tempered Bayes posterior gives). Its log-likelihoods
+are the tempered Bayes rule's, log N(r^(i)_k; 0, Σ_i) with Σ_i = ``model.likelihood_cov``.
+
+- numpy reference: the batched step functions of :mod:`dcgame.changedetection.statistics` (the
+  same ``init``/``step`` that :func:`~dcgame.changedetection.replay.replay_rule` runs on recorded
+  traces, so a closed-loop decision sequence equals the replay of its own log-likelihoods);
+- compiled form: :mod:`dcgame.changedetection.compiled`, the same recursions per lane.
+
+State carried by the driver (compiled and numpy): the statistic, the decision and an alarm count,
+reported after the run as ``result.extra["alarms"]`` (N,) (alarms raised, right or wrong) and
+``result.extra["decision"]`` (N,) (d at the last step). The oracle reads the true mode θ_k, which
+the driver hands every detector (see :mod:`dcgame.components.kinds`).
 """
 
 from __future__ import annotations
@@ -15,9 +24,11 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ..components.base import Component
+from ..components.detectors import gaussian_loglik_lanes
+from ..components.kinds import DetectorRule, RunInfo, Setup
+from ..detector import GaussianLikelihood
 from ..errors import DcgameError
-from . import statistics
+from . import compiled, statistics
 
 __all__ = [
     "ChangeDetector",
@@ -26,6 +37,13 @@ __all__ = [
     "WindowGLRDetector",
     "OracleDetector",
 ]
+
+_COMMON = (
+    gaussian_loglik_lanes,
+    compiled.changedetection_onehot_lanes,
+    compiled.changedetection_alarm_lane,
+    compiled.changedetection_logaddexp0,
+)
 
 
 def _check_positive(field: str, value: Any) -> None:
@@ -44,16 +62,23 @@ def _check_floor(field: str, value: Any, n_modes: int) -> None:
 
 
 @dataclass(frozen=True)
-class ChangeDetector(Component):
+class ChangeDetector(DetectorRule):
     """Base of the decision rules: a decided mode handed to the controller as a floored one-hot belief.
 
     Parameters
     ----------
     floor : float
         ε of :func:`~dcgame.changedetection.statistics.decision_belief`; paper preset 1e-12.
+
+    Subclasses give ``init``/``step`` (the numpy recursion), the compiled hook, and
+    ``_rule_const`` / ``_pack`` (the kernel's constants and the state as (N, F), (N, G) arrays).
     """
 
-    kind: ClassVar[str] = "detector"
+    compiled_workspace = compiled.changedetection_workspace
+    compiled_functions = _COMMON
+    # Row of the alarm count in the integer state (after the decision and any rule rows).
+    alarm_row: ClassVar[int] = compiled.ALARMS
+
     floor: float = 1e-12
 
     def validate(self, model: Any, field: str = "detector") -> None:
@@ -73,12 +98,56 @@ class ChangeDetector(Component):
         """Advance a batch (N, M) of log-likelihoods by one step: (state, alarm (N,))."""
         raise NotImplementedError  # pragma: no cover - abstract
 
+    def _rule_const(self) -> tuple:
+        """The rule's constants after (whitener, log_norm) in the kernel's ``const``."""
+        return (float(self.h), float(self.floor))  # type: ignore[attr-defined]
+
+    def _pack(self, state: Any) -> tuple[np.ndarray, np.ndarray]:
+        """The kernel's per-trajectory state: statistic (N, M); decision and alarm count (N, 2)."""
+        N = state.decision.shape[0]
+        return state.stat, np.stack([state.decision, np.zeros(N, dtype=np.int64)], axis=1)
+
+    # -- the detector contract (dcgame.components.kinds) ------------------------------------------
+
+    def initial_belief(self, initial_modes: np.ndarray, n_modes: int) -> np.ndarray:
+        """π_{−1}: the floored one-hot belief of d_{−1} = θ_0 (the rule starts on the initial mode)."""
+        return statistics.decision_belief(initial_modes, n_modes, self.floor)
+
+    def setup(self, model: Any, run: RunInfo) -> Setup:
+        likelihood = GaussianLikelihood(model.likelihood_cov)
+        modes = np.asarray(run.initial_modes, dtype=np.int64)
+        fstate, istate = self._pack(self.init(modes, model.n_modes))
+        f64 = np.ascontiguousarray
+        const = (f64(likelihood.whitener), f64(likelihood.log_norm), *self._rule_const())
+        data = {"likelihood": likelihood, "initial_modes": modes, "n_modes": int(model.n_modes)}
+        return Setup(const=const, fstate=fstate, istate=istate, data=data)
+
+    def reference_state(self, setup: Setup) -> Any:
+        modes = setup.data["initial_modes"]
+        alarms = np.zeros(len(modes), dtype=np.int64)
+        return {"rule": self.init(modes, setup.data["n_modes"]), "alarms": alarms}
+
+    def reference_step(self, k, setup, state, innovation, modes, belief):
+        """π_k: the floored one-hot belief of d_k, after one step of the rule on log 𝓛_k (N, M);
+        π_{k−1} and the true modes are not used."""
+        loglik = setup.data["likelihood"](innovation)
+        state["rule"], alarm = self.step(state["rule"], loglik)
+        state["alarms"] += alarm
+        return statistics.decision_belief(state["rule"].decision, loglik.shape[1], self.floor), loglik, state
+
+    def reference_finish(self, setup: Setup, state: Any) -> dict[str, Any]:
+        return {"alarms": state["alarms"].copy(), "decision": state["rule"].decision.copy()}
+
+    def finish(self, setup: Setup, fstate: np.ndarray, istate: np.ndarray) -> dict[str, Any]:
+        return {"alarms": istate[:, self.alarm_row].copy(), "decision": istate[:, 0].copy()}
+
 
 @dataclass(frozen=True)
 class CusumDetector(ChangeDetector):
     """Page's CUSUM against the decided mode, one statistic per alternative, threshold ``h``."""
 
     name: ClassVar[str] = "cusum"
+    compiled_step = compiled.cusum_step_lanes
     h: float = 5.0
 
     def validate(self, model: Any, field: str = "detector") -> None:
@@ -97,6 +166,7 @@ class ShiryaevRobertsDetector(ChangeDetector):
     """Shiryaev–Roberts (``rho = 0``) or Bayesian Shiryaev with geometric prior ``rho``; ``h`` = log A."""
 
     name: ClassVar[str] = "shiryaev_roberts"
+    compiled_step = compiled.shiryaev_step_lanes
     h: float = 5.0
     rho: float = 0.0
 
@@ -112,12 +182,18 @@ class ShiryaevRobertsDetector(ChangeDetector):
     def step(self, state: statistics.ShiryaevState, loglik: np.ndarray):
         return statistics.shiryaev_step(state, loglik, self.h, self.rho)
 
+    def _rule_const(self) -> tuple:
+        # log(1 − ρ) by the same numpy call as the reference's, so both subtract the same number.
+        return (float(self.h), float(self.floor), float(np.log1p(-float(self.rho))))
+
 
 @dataclass(frozen=True)
 class WindowGLRDetector(ChangeDetector):
     """Window-limited GLR (``statistic = "glr"``) or sliding-window LR (``"sum"``) of ``window`` steps."""
 
     name: ClassVar[str] = "window_glr"
+    compiled_step = compiled.window_glr_step_lanes
+    alarm_row: ClassVar[int] = 2
     h: float = 5.0
     window: int = 20
     statistic: str = "glr"
@@ -136,9 +212,43 @@ class WindowGLRDetector(ChangeDetector):
     def step(self, state: statistics.WindowState, loglik: np.ndarray):
         return statistics.window_glr_step(state, loglik, self.h, self.statistic)
 
+    def _rule_const(self) -> tuple:
+        return (float(self.h), float(self.floor), int(self.window), self.statistic == "sum")
+
+    def _pack(self, state: statistics.WindowState) -> tuple[np.ndarray, np.ndarray]:
+        """statistic, C, ring (slot-major) as (N, 2M + W·M); decision, position, alarms (N, 3)."""
+        N = state.decision.shape[0]
+        fstate = np.concatenate([state.stat, state.cum, state.ring.reshape(N, -1)], axis=1)
+        position = np.full(N, state.position, dtype=np.int64)
+        return fstate, np.stack([state.decision, position, np.zeros(N, dtype=np.int64)], axis=1)
+
 
 @dataclass(frozen=True)
 class OracleDetector(ChangeDetector):
-    """The true mode handed to the controller (a lower bound on cost and delay); needs the step's θ_k."""
+    """The true mode θ_k handed to the controller as a floored one-hot belief: the lower bound on
+    cost and delay (its delays are 0). It reads the true modes the driver hands every detector."""
 
     name: ClassVar[str] = "oracle"
+    compiled_step = compiled.oracle_step_lanes
+
+    def _rule_const(self) -> tuple:
+        return (float(self.floor),)
+
+    def setup(self, model: Any, run: RunInfo) -> Setup:
+        likelihood = GaussianLikelihood(model.likelihood_cov)
+        f64 = np.ascontiguousarray
+        const = (f64(likelihood.whitener), f64(likelihood.log_norm), float(self.floor))
+        return Setup(const=const, data={"likelihood": likelihood})
+
+    def reference_state(self, setup: Setup) -> Any:
+        return {}
+
+    def reference_step(self, k, setup, state, innovation, modes, belief):
+        loglik = setup.data["likelihood"](innovation)
+        return statistics.decision_belief(modes, loglik.shape[1], self.floor), loglik, state
+
+    def reference_finish(self, setup: Setup, state: Any) -> dict[str, Any]:
+        return {}
+
+    def finish(self, setup: Setup, fstate: np.ndarray, istate: np.ndarray) -> dict[str, Any]:
+        return {}

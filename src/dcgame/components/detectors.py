@@ -85,7 +85,7 @@ def tempered_bayes_workspace(const):
     return (np.empty((M, LANES)), np.empty((M, LANES)), np.empty(LANES), np.empty(LANES), np.empty(LANES))  # noqa: F821
 
 
-def tempered_bayes_step(k, r, belief, loglik, const, fs, is_, ws):
+def tempered_bayes_step(k, r, mode, belief, loglik, const, fs, is_, ws):
     """Compiled detector: log-likelihoods, then the tempered update with β = fs[0]."""
     whitener, log_norm, transition, floor, use_transition = const
     prior, logw, acc, qq, s2 = ws
@@ -158,8 +158,9 @@ class TemperedBayes(DetectorRule):
             "beta": None,
         }
 
-    def reference_step(self, k, setup, state, innovation, belief):
-        """π_k (N, M) and log 𝓛_k (N, M) from innovations (N, M, p) and π_{k−1} (N, M)."""
+    def reference_step(self, k, setup, state, innovation, modes, belief):
+        """π_k (N, M) and log 𝓛_k (N, M) from innovations (N, M, p) and π_{k−1} (N, M) (the true
+        modes θ_k (N,) are not used)."""
         loglik = setup.data["likelihood"](innovation)
         prior = predict_belief(belief, self.transition)
         beta = setup.data["beta"]

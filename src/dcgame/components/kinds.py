@@ -31,8 +31,8 @@ kind        compiled hook ``f(k, …, const, fs, is_, ws)``         in → out
 =========== ================================================ =====================================
 observer    ``(k, y, u, x_hat, r, …)``                        y (p,L), u_{k−1} (m,L) → x̂ bank
                                                               (M,n,L) in place, innovations r (M,p,L)
-detector    ``(k, r, belief, loglik, …)``                     r → π_k (M,L) in place (enters as
-                                                              π_{k−1}), log 𝓛_k (M,L)
+detector    ``(k, r, mode, belief, loglik, …)``               r, θ_k (L,) → π_k (M,L) in place
+                                                              (enters as π_{k−1}), log 𝓛_k (M,L)
 control     ``(k, belief, x_hat, est, u, K, …)``              π_k, x̂ bank → x̂_k (n,L), u_k (m,L), K (m,n,L)
 excitation  ``(k, u, …)``                                     u_k → u_k + excitation, in place
 metric      ``(k, x, mode, belief, K, diverged_at, …)``       x_k (n,L), θ_k (L,), π_k, K,
@@ -168,8 +168,12 @@ class ObserverBank(StepComponent):
 
 @dataclasses.dataclass(frozen=True)
 class DetectorRule(StepComponent):
-    """``reference_step(k, setup, state, innovation (N,M,p), belief (N,M)) -> (belief, loglik
-    (N,M), state)``; ``initial_belief(initial_modes, n_modes) -> (N, M)``."""
+    """``reference_step(k, setup, state, innovation (N,M,p), modes (N,), belief (N,M)) -> (belief,
+    loglik (N,M), state)``; ``initial_belief(initial_modes, n_modes) -> (N, M)``.
+
+    ``modes`` (compiled: ``mode`` (L,)) are the true θ_k of the step. They are there for the oracle
+    detector (the lower bound: the true mode handed to the controller); a real detector ignores
+    them and sees the plant only through the innovations."""
 
     kind: ClassVar[str] = "detector"
 

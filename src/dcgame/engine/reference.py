@@ -53,7 +53,7 @@ def simulate_reference(
             x[runaway], x_hat[runaway], u[runaway] = 0.0, 0.0, 0.0
         y = (model.C[modes] @ x[..., None])[..., 0] + batch.v[batch.noise_index, k]
         x_hat, innovation, st_obs = observer.reference_step(k, s_obs, st_obs, y, u, x_hat)
-        belief, loglik, st_det = detector.reference_step(k, s_det, st_det, innovation, belief)
+        belief, loglik, st_det = detector.reference_step(k, s_det, st_det, innovation, modes, belief)
         estimate, u, K, st_ctl = control.reference_step(k, s_ctl, st_ctl, belief, x_hat)
         u, st_exc = excitation.reference_step(k, s_exc, st_exc, u)
         st_met = metric.reference_step(k, s_met, st_met, x, modes, belief, K, diverged_at < 0)

@@ -133,7 +133,7 @@ def _run_group(
                 sv = _vaddgm(sv, C, mode, a, j, _ld1(x, j))
             _st1(y, a, sv)
         observer_step(k, y, u, x_hat, r, obs_c, of, oi, ow)
-        detector_step(k, r, belief, loglik, det_c, df, di, dw)
+        detector_step(k, r, mode, belief, loglik, det_c, df, di, dw)
         control_step(k, belief, x_hat, est, u, K, ctl_c, cf, ci, cw)
         excitation_step(k, u, exc_c, ef, ei, ew)
         metric_step(k, x, mode, belief, K, div, met_c, mf, mi, mw)
