@@ -1,0 +1,61 @@
+"""Compiled closed-loop speed of each change detector against the tempered-Bayes step.
+
+The whole step (Kalman bank, detector, exact belief LQR, metrics) on the paper's Part II batch
+(seeds × 5 scenarios × 7 r_s, T = 600), once per detector, each in both compiled layouts. Prints
+trajectory-steps per second, medians of repeats, and the ratio of each detector's time to the
+tempered-Bayes run in the same process and layout (the issue's target: within 1.5×). Kernels are
+compiled (or loaded from the disk cache) by a warm-up run first, outside the timings. No pass/fail.
+
+Run: ``python benchmarks/bench_detectors_compiled.py [--seeds 4] [--repeats 5] [--layouts scalar lanes]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+from dcgame.changedetection import CusumDetector, OracleDetector, ShiryaevRobertsDetector, WindowGLRDetector
+from dcgame.engine import simulate
+from dcgame.studies.paper import part2_sweep
+
+DETECTORS = {
+    "tempered_bayes": None,
+    "cusum h=5": CusumDetector(h=5.0),
+    "shiryaev_roberts h=5": ShiryaevRobertsDetector(h=5.0, rho=0.01),
+    "window_glr h=5 W=20": WindowGLRDetector(h=5.0, window=20),
+    "window_glr sum W=20": WindowGLRDetector(h=5.0, window=20, statistic="sum"),
+    "oracle": OracleDetector(),
+}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=4)
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--layouts", nargs="+", default=["scalar", "lanes"], choices=["scalar", "lanes"])
+    args = parser.parse_args()
+    sweep = part2_sweep(args.seeds)
+    batch, _ = sweep.batch()
+    model = sweep.model
+    steps = batch.size * batch.horizon
+    print(f"Part II batch: N = {batch.size} trajectories x T = {batch.horizon} = {steps} trajectory-steps")
+    for layout in args.layouts:
+        for detector in DETECTORS.values():  # compile or load every kernel before timing
+            simulate(model, batch, detector=detector, backend="numba", kernel=layout)
+        medians = {}
+        for name, detector in DETECTORS.items():
+            times = []
+            for _ in range(args.repeats):
+                start = time.perf_counter()
+                simulate(model, batch, detector=detector, backend="numba", kernel=layout)
+                times.append(time.perf_counter() - start)
+            medians[name] = statistics.median(times)
+        base = medians["tempered_bayes"]
+        print(f"layout {layout} (median of {args.repeats})")
+        for name, t in medians.items():
+            print(f"  {name:24s} {steps / t / 1e6:7.3f} M traj-steps/s   ratio {t / base:5.2f}")
+
+
+if __name__ == "__main__":
+    main()
