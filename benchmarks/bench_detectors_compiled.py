@@ -6,7 +6,8 @@ trajectory-steps per second, medians of repeats, and the ratio of each detector'
 tempered-Bayes run in the same process and layout (the issue's target: within 1.5×). Kernels are
 compiled (or loaded from the disk cache) by a warm-up run first, outside the timings. No pass/fail.
 
-Run: ``python benchmarks/bench_detectors_compiled.py [--seeds 4] [--repeats 5] [--layouts scalar lanes]``
+Run: ``python benchmarks/bench_detectors_compiled.py [--seeds 4] [--repeats 5] [--layouts scalar lanes]
+[--gain-table]``
 """
 
 from __future__ import annotations
@@ -34,21 +35,28 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=4)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--layouts", nargs="+", default=["scalar", "lanes"], choices=["scalar", "lanes"])
+    parser.add_argument(
+        "--gain-table", action="store_true",
+        help="control by the Chebyshev gain table (16 intervals, degree 8) instead of a DARE per step, "
+        "so that the detector is a larger share of the step",
+    )  # fmt: skip
     args = parser.parse_args()
-    sweep = part2_sweep(args.seeds)
+    sweep = part2_sweep(args.seeds, gain_table=(16, 8) if args.gain_table else None)
     batch, _ = sweep.batch()
     model = sweep.model
+    table = sweep.build_gain_table()
     steps = batch.size * batch.horizon
-    print(f"Part II batch: N = {batch.size} trajectories x T = {batch.horizon} = {steps} trajectory-steps")
+    control = "gain table" if table is not None else "exact belief LQR (DARE per step)"
+    print(f"Part II batch: N = {batch.size} x T = {batch.horizon} = {steps} trajectory-steps; {control}")
     for layout in args.layouts:
         for detector in DETECTORS.values():  # compile or load every kernel before timing
-            simulate(model, batch, detector=detector, backend="numba", kernel=layout)
+            simulate(model, batch, detector=detector, backend="numba", kernel=layout, gain_table=table)
         medians = {}
         for name, detector in DETECTORS.items():
             times = []
             for _ in range(args.repeats):
                 start = time.perf_counter()
-                simulate(model, batch, detector=detector, backend="numba", kernel=layout)
+                simulate(model, batch, detector=detector, backend="numba", kernel=layout, gain_table=table)
                 times.append(time.perf_counter() - start)
             medians[name] = statistics.median(times)
         base = medians["tempered_bayes"]
