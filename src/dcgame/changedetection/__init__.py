@@ -1,13 +1,15 @@
 """Standard change detectors beside the tempered Bayes rule, and detection metrics that tell the truth.
 
-Pure, batched numpy functions (batch axis first), shaped to become detector components of the
-pluggable step:
+Pure, batched numpy functions (batch axis first); the rules are also detector components of the
+engine's step (numpy reference and compiled form), so ``simulate(model, batch,
+detector=CusumDetector(h=5.0))`` runs them in closed loop:
 
 - :mod:`.statistics` — CUSUM, Shiryaev–Roberts / Bayesian Shiryaev, window-limited GLR and the
   sliding-window LR, one step at a time over a batch of log-likelihoods; a decision as a floored
   one-hot belief.
-- :mod:`.components` — their parameters as registered ``detector`` components (``cusum``,
-  ``shiryaev_roberts``, ``window_glr``, ``oracle``) with field-naming checks.
+- :mod:`.components` — the registered ``detector`` components (``cusum``, ``shiryaev_roberts``,
+  ``window_glr``, ``oracle``): parameters, field-naming checks, numpy reference;
+- :mod:`.compiled` — their compiled lane forms.
 - :mod:`.imm` — the interacting multiple model filter with mixing.
 - :mod:`.metrics` — per-switch delay, missed and anticipated switches, false alarms, ARL₀,
   switch-pooled summaries, operating curves.

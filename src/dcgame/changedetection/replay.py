@@ -4,8 +4,9 @@ A replay feeds the log-likelihoods recorded by :func:`dcgame.engine.simulate` (`
 ``loglik`` (N, T, M)) to another detector or another parameter value. It is exact for the
 detector that produced the traces (the tempered-Bayes replay at the simulated β gives back the
 simulated beliefs) and *open loop* for any other: the controller of the recorded run reacted to
-the recorded detector, so a replayed detector sees the evidence that closed loop generated. The
-closed-loop comparison (each detector feeding the controller) needs the pluggable step.
+the recorded detector, so a replayed detector sees the evidence that closed loop generated. For the
+closed loop, pass the detector component to :func:`dcgame.engine.simulate`; its decisions then
+equal this replay of its own recorded log-likelihoods.
 """
 
 from __future__ import annotations
