@@ -105,7 +105,7 @@ def tempered_bayes_workspace(const):
     return (np.empty((M, LANES)), np.empty((M, LANES)), np.empty(LANES), np.empty(LANES), np.empty(LANES))  # noqa: F821
 
 
-def tempered_bayes_step(k, r, belief, loglik, const, fs, is_, ws):
+def tempered_bayes_step(k, r, mode, belief, loglik, const, fs, is_, ws):
     """Compiled detector: log-likelihoods, then the tempered update with β = fs[0]."""
     whitener, log_norm, transition, floor, use_transition = const
     prior, logw, acc, qq, s2 = ws
@@ -185,8 +185,9 @@ class TemperedBayes(DetectorRule):
         initial = policy.initial_state(N) if policy is not None else None
         return {"policy": initial, "beta": None, "records_beta": policy is not None}
 
-    def reference_step(self, k, setup, state, innovation, belief):
-        """π_k (N, M) and log 𝓛_k (N, M) from innovations (N, M, p) and π_{k−1} (N, M)."""
+    def reference_step(self, k, setup, state, innovation, modes, belief):
+        """π_k (N, M) and log 𝓛_k (N, M) from innovations (N, M, p) and π_{k−1} (N, M) (the true
+        modes θ_k (N,) are not used)."""
         loglik = setup.data["likelihood"](innovation)
         prior = predict_belief(belief, self.transition)
         beta, policy = setup.data["beta"], self.policy()
@@ -209,7 +210,7 @@ def weak_evidence_workspace(const):
             np.empty(LANES))  # noqa: F821  # fmt: skip
 
 
-def weak_evidence_step(k, r, belief, loglik, const, fs, is_, ws):
+def weak_evidence_step(k, r, mode, belief, loglik, const, fs, is_, ws):
     """Compiled :class:`~dcgame.policies.WeakEvidenceBeta`: β_k = base·boost while the mean
     log-likelihood spread of the last ``window`` steps (ring buffer fs[1:]) is below ``level``."""
     whitener, log_norm, transition, floor, use_transition, window, level, boost = const
@@ -273,7 +274,7 @@ class WeakEvidenceBayes(TemperedBayes):
         return setup
 
 
-def entropy_step(k, r, belief, loglik, const, fs, is_, ws):
+def entropy_step(k, r, mode, belief, loglik, const, fs, is_, ws):
     """Compiled :class:`~dcgame.policies.EntropyBeta`: β_k = base·(boost − (boost − 1)·H(π⁻)/log M)."""
     whitener, log_norm, transition, floor, use_transition, boost = const
     prior, logw, acc, qq, s2, beta = ws

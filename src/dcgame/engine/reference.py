@@ -59,7 +59,7 @@ def simulate_reference(
             x[runaway], x_hat[runaway], u[runaway] = 0.0, 0.0, 0.0
         y = (model.C[modes] @ x[..., None])[..., 0] + batch.v[batch.noise_index, k]
         x_hat, innovation, st_obs = observer.reference_step(k, s_obs, st_obs, y, u, x_hat)
-        belief, loglik, st_det = detector.reference_step(k, s_det, st_det, innovation, belief)
+        belief, loglik, st_det = detector.reference_step(k, s_det, st_det, innovation, modes, belief)
         estimate, u, K, st_ctl = control.reference_step(k, s_ctl, st_ctl, modes, belief, x_hat)
         u, delta, st_exc = excitation.reference_step(
             k, s_exc, st_exc, belief, loglik, x_hat, xi[noise_rows, k], u
