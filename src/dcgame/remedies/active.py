@@ -164,6 +164,7 @@ def apply_probe(u0: np.ndarray, delta: np.ndarray) -> np.ndarray:
 
 # Compiled form (lane layout, see dcgame.components.kinds), one lane at a time.
 
+
 def active_design_interval(h, g, radius):
     """m = 1 closed form, as :func:`~dcgame.remedies.trust_region.maximise_on_interval`:
     argmax_{|δ| ≤ Δ} hδ² + 2gδ."""
