@@ -1,6 +1,6 @@
 """The worked comparison of docs/detectors.md: detectors and the pre-check on the paper plant.
 
-Simulates the paper's closed loop (tempered Bayes, β = 1, DESIGN §2) at r_s = 0.25 and 16 on the
+Simulates the paper's closed loop (tempered Bayes, β = 1, docs/protocol.md) at r_s = 0.25 and 16 on the
 periodic schedule H = 200 (T = 600) and on the fixed schedule (mode 0, T = 600), records the
 log-likelihood traces, and replays CUSUM, Shiryaev–Roberts and the window-limited GLR on them
 (open loop: the controller reacted to the Bayes detector). Prints markdown tables: the pre-check

@@ -1,4 +1,4 @@
-"""A plain per-step loop of DESIGN §2, one trajectory at a time, kept only as a test oracle.
+"""A plain per-step loop of docs/protocol.md, one trajectory at a time, kept only as a test oracle.
 
 It shares no code with the engine: it uses scipy's DARE solver at every step, a Kalman filter
 written out in full, and Python scalars where it can.

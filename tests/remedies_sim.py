@@ -1,7 +1,7 @@
 """A per-step closed-loop simulation with the remedies, in numpy, kept in tests/ as an oracle.
 
 It composes the library's observer bank, likelihood and detector with the remedies' pure
-functions, one time step at a time (batched over trajectories), in the step order of DESIGN §2:
+functions, one time step at a time (batched over trajectories), in the step order of docs/protocol.md:
 y_k → observers (with u_{k−1}) → belief → control u_k (+ probe δ_k) → record → x_{k+1}. It is the
 validation study the pluggable step will replace; nothing in src/ imports it.
 
@@ -61,7 +61,7 @@ def simulate_closed_loop(
     detector=None,
     robust_method="minimax",
 ):
-    """Simulate one trajectory per seed (noise of DESIGN §2, dither of the remedies' stream).
+    """Simulate one trajectory per seed (noise of docs/protocol.md, dither of the remedies' stream).
 
     Parameters
     ----------

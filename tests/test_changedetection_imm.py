@@ -83,7 +83,7 @@ def test_every_row_of_a_batch_is_the_single_run():
 
 
 def test_identity_transition_without_mixing_is_the_observer_bank(model):
-    # With Π = I nothing is mixed: every mode-matched filter is DESIGN §2's time-varying Kalman
+    # With Π = I nothing is mixed: every mode-matched filter is docs/protocol.md's time-varying Kalman
     # filter of that mode (x̂_0 = 0, P_0 = I), so the innovations are those of the observer bank.
     from dcgame.observers import kalman_gain_sequence, observer_step
 

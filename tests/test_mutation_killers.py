@@ -84,7 +84,7 @@ def test_a_belief_exactly_at_the_threshold_counts_as_detected_in_the_compiled_ke
     assert 0.0 < at_switch < 1.0
     detector = DetectorConfig(threshold=at_switch)  # the belief equals the threshold exactly
     result = simulate(model, batch, detector=detector, backend="numba", kernel=kernel)
-    assert result.delays[0, 0] == 0.0  # DESIGN §2: the first k with π_{k,θ_k} >= threshold
+    assert result.delays[0, 0] == 0.0  # docs/protocol.md: the first k with π_{k,θ_k} >= threshold
     numpy_result = simulate(model, batch, detector=detector, backend="numpy")
     assert numpy_result.delays[0, 0] == 0.0
 

@@ -3,7 +3,7 @@
     π_k(i) ∝ π_{k-1}(i) · 𝓛_k(i)^β
 
 with 𝓛_k(i) = N(r^(i)_k; 0, Σ_i). The update is done on logarithms, with an explicit probability
-floor ε (DESIGN §2): log w_i = log max(π_{k-1,i}, ε) + β log 𝓛_k(i); normalise; clip at ε again;
+floor ε (docs/protocol.md): log w_i = log max(π_{k-1,i}, ε) + β log 𝓛_k(i); normalise; clip at ε again;
 renormalise. The floor bounds the log-odds, so it changes detection delays; it is a parameter.
 """
 

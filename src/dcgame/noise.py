@@ -1,4 +1,4 @@
-"""Common random numbers, generated exactly as DESIGN §2 fixes.
+"""Common random numbers, generated exactly as docs/protocol.md fixes.
 
 For seed s: ``g = numpy.random.default_rng(s)``; ``w = g.multivariate_normal(0, Σ_w, size=T)``;
 then ``v = g.multivariate_normal(0, Σ_v, size=T)``. One seed gives the same (w, v) to every

@@ -41,7 +41,7 @@ def kalman_gain_sequence(
 ) -> np.ndarray:
     """Gains of the time-varying Kalman filter of every mode, for steps k = 0..horizon-1.
 
-    The recursion follows DESIGN §2: predict P⁻ = A_i P A_iᵀ + Σ_w (symmetrised), gain
+    The recursion follows docs/protocol.md: predict P⁻ = A_i P A_iᵀ + Σ_w (symmetrised), gain
     L = P⁻C_iᵀ(C_i P⁻ C_iᵀ + Σ_v)⁻¹, Joseph update P = (I−LC_i)P⁻(I−LC_i)ᵀ + LΣ_vLᵀ
     (symmetrised), starting from P^(i)_0 = ``P0`` (default I) before the step-0 prediction.
 

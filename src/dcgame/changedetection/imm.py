@@ -2,7 +2,7 @@
 
 Unlike the paper's observer bank, whose mode-conditioned Kalman filters never exchange
 information, the IMM re-initialises each mode-matched filter from a mixture of all of them
-before every prediction. One step, in DESIGN §2's order (predict with u_{k−1}, update with y_k),
+before every prediction. One step, in docs/protocol.md's order (predict with u_{k−1}, update with y_k),
 from the posteriors x̂^(i)_{k−1}, P^(i)_{k−1} and mode probabilities μ_{k−1}, with the transition
 matrix Π (rows *from*, columns *to*):
 
@@ -47,7 +47,7 @@ def _mT(X: np.ndarray) -> np.ndarray:
 
 
 def imm_init(mu: np.ndarray, n_states: int, P0: np.ndarray | None = None) -> IMMState:
-    """x̂^(i)_{−1} = 0 and P^(i)_{−1} = P0 (default I, as DESIGN §2's observers) for beliefs μ (N, M)."""
+    """x̂^(i)_{−1} = 0 and P^(i)_{−1} = P0 (default I, as docs/protocol.md's observers) for beliefs μ (N, M)."""
     mu = np.atleast_2d(np.asarray(mu, dtype=float))
     N, M = mu.shape
     P = np.eye(n_states) if P0 is None else np.asarray(P0, dtype=float)

@@ -3,7 +3,7 @@
 Right after a switch j → i the plant runs in mode i while the controller still acts on the
 believed mode j (the belief-LQR at the one-hot belief e_j, i.e. mode j's LQR gain K_j), and the
 whole observer bank keeps running. With steady-state observer gains L_l this closed loop is a
-linear system driven by the noise. In DESIGN §2's step order, with the augmented state
+linear system driven by the noise. In docs/protocol.md's step order, with the augmented state
 
     z_k = (x_k, x̂^(0)_{k−1}, …, x̂^(M−1)_{k−1})          (dimension n(M + 1))
 

@@ -29,7 +29,7 @@ def replay_tempered_bayes(
     floor: float = 1e-12,
     transition: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Beliefs (N, T, M) of the tempered Bayes detector (DESIGN §2) on log-likelihoods (N, T, M).
+    """Beliefs (N, T, M) of the tempered Bayes detector (docs/protocol.md) on log-likelihoods (N, T, M).
 
     Parameters
     ----------

@@ -1,7 +1,7 @@
 """Sequential change-detection statistics over mode log-likelihoods, batched and one step at a time.
 
 Every rule here watches the log-likelihoods log 𝓛_k(i) of the mode-conditioned innovations (the
-same numbers the tempered Bayes detector uses, DESIGN §2) and keeps a *decided mode* d_k. For
+same numbers the tempered Bayes detector uses, docs/protocol.md) and keeps a *decided mode* d_k. For
 each alternative mode i ≠ d it accumulates the log-likelihood ratio
 
     ℓ_k(i) = log 𝓛_k(i) − log 𝓛_k(d)
@@ -290,7 +290,7 @@ def window_glr_step(
 def decision_belief(decision: np.ndarray, n_modes: int, floor: float) -> np.ndarray:
     """The belief a decision rule hands the belief-LQR: one-hot at d, floored at ε.
 
-    The floor is applied exactly as the tempered Bayes detector applies it (DESIGN §2): clip at
+    The floor is applied exactly as the tempered Bayes detector applies it (docs/protocol.md): clip at
     ε, renormalise, so a decided mode gives the controller the same belief as a saturated Bayes
     posterior, 1/(1 + (M−1)ε) on d and ε/(1 + (M−1)ε) elsewhere.
 

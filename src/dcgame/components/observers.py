@@ -2,7 +2,7 @@
 
 For each mode i, x̂⁻ = A_i x̂ + B_i u_{k−1}, r^(i)_k = y_k − C_i x̂⁻, x̂ = x̂⁻ + L_{i,k} r^(i)_k, with
 the data-independent gains L_{i,k} precomputed once per (model, horizon) by
-:func:`dcgame.observers.kalman_gain_sequence` (DESIGN §2: x̂_0 = 0, P_0 = I, kept until they
+:func:`dcgame.observers.kalman_gain_sequence` (docs/protocol.md: x̂_0 = 0, P_0 = I, kept until they
 converge) or given as a sequence (T_c, M, n, p); step k uses entry min(k, T_c − 1).
 
 State: the x̂ bank is the driver's (it is reset on divergence); the component carries nothing.
@@ -79,7 +79,7 @@ class KalmanBank(ObserverBank):
     Parameters
     ----------
     gains : array (T_c, M, n, p), optional
-        Observer gain sequence; default the time-varying Kalman filters of DESIGN §2.
+        Observer gain sequence; default the time-varying Kalman filters of docs/protocol.md.
     """
 
     name: ClassVar[str] = "kalman"

@@ -1,6 +1,6 @@
 """The simulation engine: a batch of trajectories advanced in lock-step, composed of step components.
 
-Each step k follows DESIGN §2 exactly:
+Each step k follows docs/protocol.md exactly:
 
     y_k = C_{θ_k} x_k + v_k → observer bank → detector rule → control law → excitation
     → metric accumulators → x_{k+1} = A_{θ_k}x_k + B_{θ_k}u_k + w_k

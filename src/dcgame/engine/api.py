@@ -116,7 +116,7 @@ def simulate(
     excitation: Excitation | None = None,
     metrics: MetricSet | None = None,
 ) -> SimulationResult:
-    """Simulate every trajectory of ``batch`` on ``model`` in lock-step (DESIGN §2).
+    """Simulate every trajectory of ``batch`` on ``model`` in lock-step (docs/protocol.md).
 
     Parameters
     ----------
@@ -128,7 +128,7 @@ def simulate(
         threshold goes to the delay metric); a detector component replaces the rule.
     observer_gains : array (T_c, M, n, p), optional
         Gains of the default :class:`~dcgame.components.observers.KalmanBank`; default the
-        time-varying Kalman filters of DESIGN §2 (x̂_0 = 0, P_0 = I), kept until they converge.
+        time-varying Kalman filters of docs/protocol.md (x̂_0 = 0, P_0 = I), kept until they converge.
     traces : bool
         Record full per-step traces (memory O(N·T)).
     divergence_bound : float

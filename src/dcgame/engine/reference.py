@@ -1,7 +1,7 @@
 """The numpy reference driver: every step as batched array operations over the N trajectories.
 
 Readable, and the oracle the compiled kernels are tested against. It calls each component's
-``reference_step`` in the order of DESIGN §2 (see :mod:`dcgame.components.kinds`).
+``reference_step`` in the order of docs/protocol.md (see :mod:`dcgame.components.kinds`).
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ The dither stream
     numpy.random.default_rng(numpy.random.SeedSequence(s, spawn_key=(DITHER_KEY,)))
 
 and ξ_0, ξ_1, … are its consecutive ``standard_normal(m)`` rows. The process and measurement
-noise of DESIGN §2 come from ``default_rng(s)`` (spawn key ``()``); a different spawn key gives a
+noise of docs/protocol.md come from ``default_rng(s)`` (spawn key ``()``); a different spawn key gives a
 different SeedSequence state by construction, so the dither draws nothing from the (w, v)
 stream, leaves it untouched, and is statistically independent of it. ξ depends only on s (not
 on the scenario, r_s, β or schedule), so every scenario of a seed sees the same dither — paired

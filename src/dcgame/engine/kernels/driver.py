@@ -4,7 +4,7 @@ Undecorated source, pasted by :mod:`dcgame.engine.compose` into one generated mo
 combination of components, where the hook names ``observer_step``, ``detector_step``,
 ``control_step``, ``excitation_step`` and ``metric_step`` are bound to the components' compiled
 functions (so numba compiles the driver with the components inlined, and caches it on disk). The
-driver never changes when a component is added. Each step k (DESIGN §2):
+driver never changes when a component is added. Each step k (docs/protocol.md):
 
     y_k = C_θ x_k + v_k → observer_step (x̂^(i), r^(i)) → detector_step (π_k, log 𝓛_k)
     → control_step (x̂_k, K, u_k; sees θ_k) → excitation_step (u_k += δ_k, from π_k, log 𝓛_k,
