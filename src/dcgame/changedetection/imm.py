@@ -47,7 +47,7 @@ def _mT(X: np.ndarray) -> np.ndarray:
 
 
 def imm_init(mu: np.ndarray, n_states: int, P0: np.ndarray | None = None) -> IMMState:
-    """x̂^(i)_{−1} = 0 and P^(i)_{−1} = P0 (default I, as docs/protocol.md's observers) for beliefs μ (N, M)."""
+    """x̂^(i)_{−1} = 0 and P^(i)_{−1} = P0 (default I, as in docs/protocol.md) for beliefs μ (N, M)."""
     mu = np.atleast_2d(np.asarray(mu, dtype=float))
     N, M = mu.shape
     P = np.eye(n_states) if P0 is None else np.asarray(P0, dtype=float)
