@@ -306,7 +306,7 @@ class Study:
             warm_up(cfg.sweep(part), announce=announce)
         bar = None
         if not callable(progress):
-            bar = progress_bar(self.n_steps(), enabled=bool(progress), desc="dcgame run")
+            bar = progress_bar(self.n_steps(), enabled=bool(progress), desc="dcgame")
             progress = bar.update
         parts: dict[str, PartResult] = {}
         tables: dict[str, pd.DataFrame] = {}
