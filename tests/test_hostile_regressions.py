@@ -193,7 +193,7 @@ def test_the_estimate_grows_by_the_documented_bytes_per_trajectory() -> None:
 
 
 def test_the_refusal_names_an_option_that_makes_the_run_fit(monkeypatch) -> None:
-    monkeypatch.setenv("DCGAME_MEMORY_LIMIT", str(int(2e9)))
+    monkeypatch.setenv("DCGAME_MEMORY_LIMIT", str(int(preflight.current_rss() + 2e9)))  # 2 GB beside us
     with pytest.raises(DcgameError, match=r"^--mc: the run needs about .* use --mc (\d+) or fewer$") as info:
         preflight.check_reproduce_run(n_seeds=10**7, chunk_size=50, figures=False)
     suggested = int(str(info.value).rsplit("--mc ", 1)[1].split()[0])
@@ -259,7 +259,7 @@ def test_check_entries_names_the_offending_entry() -> None:
 def test_a_study_that_cannot_fit_names_its_seeds_and_a_count_that_fits(
     tmp_path: Path, capsys, monkeypatch
 ) -> None:
-    monkeypatch.setenv("DCGAME_MEMORY_LIMIT", str(int(2e9)))
+    monkeypatch.setenv("DCGAME_MEMORY_LIMIT", str(int(preflight.current_rss() + 2e9)))  # 2 GB beside us
 
     def with_count(count: int) -> Path:
         def edit(d):

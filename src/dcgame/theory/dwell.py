@@ -393,7 +393,13 @@ def _select(
     fields = {
         f.name: getattr(result, f.name)[one]
         for f in dataclasses.fields(result)
-        if f.name not in ("traces", "dare_stats")
+        if f.name not in ("traces", "dare_stats", "extra")
     }
     traces = {k: v[one] for k, v in result.traces.items()} if result.traces is not None else None
-    return sub_batch, SimulationResult(**fields, traces=traces)
+    # Per-trajectory component outputs (leading axis N) are sliced; anything else is kept as it is.
+    n = len(result.J_total)
+    extra = {
+        k: v[one] if isinstance(v, np.ndarray) and v.ndim and v.shape[0] == n else v
+        for k, v in (getattr(result, "extra", None) or {}).items()
+    }
+    return sub_batch, SimulationResult(**fields, traces=traces, extra=extra)
