@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 from dataclasses import replace
 
 import numpy as np
@@ -164,3 +165,101 @@ def test_defaults_are_the_papers_part2_setting(base):
     assert p.r_s == (0.25, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0) and (p.threshold, p.floor) == (0.99, 1e-12)
     assert compute.parse_params(p.query(), base) == p  # the page's URL round-trips
     assert replace(p, beta=6.0).query()["beta"] == "6"
+
+
+def test_engine_observer_gains_are_the_engines_default_kalman_bank(base):
+    from dcgame.components.kinds import RunInfo
+    from dcgame.components.observers import KalmanBank
+
+    assert base.observer_gains is None  # the paper preset: the engine's default bank
+    gains = base.engine_observer_gains
+    run = RunInfo(n_trajectories=1, horizon=base.horizon, R=np.eye(base.model.n_inputs)[None],
+                  beta=np.ones(1), initial_modes=np.zeros(1, dtype=np.int64), max_switches=0)  # fmt: skip
+    setup = KalmanBank().setup(base.model, run)
+    np.testing.assert_array_equal(gains, setup.data["gains"])
+    assert base.engine_observer_gains is gains  # computed once per base
+
+
+def test_two_computations_of_one_view_run_each_chunk_once(base, monkeypatch):
+    monkeypatch.setattr(compute, "CHUNK_SEEDS", 2)
+    calls = []
+    real = compute.run_sweep
+    gate = threading.Event()
+
+    def counted(sweep, **kw):
+        calls.append((tuple(s.name for s in sweep.scenarios), sweep.seeds))
+        gate.wait(5)  # hold the first chunk until the second computation is waiting for it
+        return real(sweep, **kw)
+
+    monkeypatch.setattr(compute, "run_sweep", counted)
+    p = params(base, seeds=4, beta=5, r_s="0.25,4")
+    cache = compute.RunCache()
+    claim, waiting = cache.claim, threading.Event()
+
+    def watched(key):
+        got = claim(key)
+        if isinstance(got, threading.Event):
+            waiting.set()  # the second computation waits for the first one's chunk
+        return got
+
+    cache.claim = watched
+    out = {}
+
+    def compute_into(i):
+        out[i] = compute.compute_runs(base, p, cache=cache)
+
+    threads = [threading.Thread(target=compute_into, args=(i,)) for i in range(2)]
+    for t in threads:
+        t.start()
+    assert waiting.wait(30)
+    gate.set()
+    for t in threads:
+        t.join(60)
+    assert len(calls) == len(set(calls)) == 2  # (both scenarios) x 2 chunks, none twice
+    assert cache.shared >= 1
+    pd.testing.assert_frame_equal(out[0].runs, out[1].runs)
+    pd.testing.assert_frame_equal(out[0].runs, real(compute.view_sweep(base, p)).runs)
+
+
+def test_a_chunk_finished_when_cancelled_is_kept(base, monkeypatch):
+    monkeypatch.setattr(compute, "CHUNK_SEEDS", 2)
+    flag = []
+    real = compute.run_sweep
+
+    def then_cancel(sweep, progress):
+        def engine_progress(steps):
+            flag.append(1)  # cancelled while the engine reports its last time block (T < 4096: one block)
+            progress(steps)
+
+        return real(sweep, progress=engine_progress)
+
+    monkeypatch.setattr(compute, "run_sweep", then_cancel)
+    cache = compute.RunCache()
+    with pytest.raises(compute.Cancelled):
+        compute.compute_runs(
+            base, params(base, seeds=4, r_s="0.25,1"), cache=cache, should_stop=lambda: bool(flag)
+        )
+    assert len(cache) == 2 and cache.pending() == 0  # chunk 1 of both scenarios kept, not chunk 2
+
+
+def test_a_cancelled_claim_is_released_for_the_next_computation(base, monkeypatch):
+    def cancelled(sweep, **kw):
+        raise compute.Cancelled
+
+    cache = compute.RunCache()
+    p = params(base, seeds=2, r_s="0.25,1")
+    monkeypatch.setattr(compute, "run_sweep", cancelled)
+    with pytest.raises(compute.Cancelled):
+        compute.compute_runs(base, p, cache=cache)
+    assert cache.pending() == 0 and len(cache) == 0
+    monkeypatch.undo()
+    assert len(compute.compute_runs(base, p, cache=cache).runs) == 2 * 2 * 2
+
+
+def test_a_view_cache_returns_the_finished_view(base):
+    views = compute.ViewCache()
+    p = params(base, seeds=3, r_s="0.25,2")
+    first = compute.compute_view(base, p, views=views)
+    progress = []
+    assert compute.compute_view(base, p, views=views, progress=progress.append) is first
+    assert progress == [1.0] and views.hits == 1 and p in views

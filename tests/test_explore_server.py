@@ -6,6 +6,7 @@ import json
 import time
 import urllib.error
 import urllib.request
+from dataclasses import replace
 
 import pytest
 
@@ -176,3 +177,47 @@ def test_idle_prefetch_caches_the_views_one_slider_step_away(app):
         )
         compute.compute_runs(app.base, p, cache=app.cache)
     assert app.cache.misses == misses  # every chunk of the four neighbours was already there
+
+
+def test_a_long_poll_answers_when_the_job_changes(app):
+    job = get_json(app, "/api/jobs?session=tabF&beta=3.75&seeds=3&r_s=0.25,2", "POST")
+    version, seen = job["version"], []
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        data = get_json(app, f"/api/jobs/{job['job']}?session=tabF&since={version}")
+        assert data["version"] != version or data["state"] not in ("queued", "running")
+        seen.append(data["state"])
+        version = data["version"]
+        if data["state"] == "done":
+            break
+    assert seen[-1] == "done" and data["result"]["summary"]["rows"] == expected_rows(
+        app, beta=3.75, seeds=3, r_s="0.25,2"
+    )
+    t = time.monotonic()  # a finished job's poll answers at once, whatever `since` says
+    assert get_json(app, f"/api/jobs/{job['job']}?session=tabF&since={version}")["state"] == "done"
+    assert time.monotonic() - t < server.LONG_POLL_S
+    status, _, body = request(app, f"/api/jobs/{job['job']}?session=tabF&since=x")
+    assert (status, body) == (400, "since: expected an integer, got 'x'\n")
+
+
+def test_the_prefetch_goes_the_way_the_slider_last_moved_first(app):
+    p = compute.parse_params({"beta": "3", "H": "200"}, app.base)
+    order = [(q.beta, q.H) for q in app.jobs._neighbours(p, replace(p, beta=3.25))]
+    assert order == [(2.75, 200), (3.25, 200), (3.0, 210), (3.0, 190)]
+    order = [(q.beta, q.H) for q in app.jobs._neighbours(p, replace(p, H=210))]
+    assert order == [(3.0, 190), (3.0, 210), (3.25, 200), (2.75, 200)]
+    order = [(q.beta, q.H) for q in app.jobs._neighbours(p, None)]
+    assert order == [(3.25, 200), (2.75, 200), (3.0, 210), (3.0, 190)]
+
+
+def test_a_prefetched_neighbour_is_a_finished_view(app):
+    job = get_json(app, "/api/jobs?session=tabG&beta=6.5&H=170&seeds=3&r_s=0.25,2", "POST")
+    assert wait_job(app, job["job"], "tabG")["state"] == "done"
+    deadline = time.monotonic() + 120
+    while app.jobs.prefetching and time.monotonic() < deadline:
+        time.sleep(0.05)
+    nxt = compute.parse_params({"beta": "6.75", "H": "170", "seeds": "3", "r_s": "0.25,2"}, app.base)
+    assert nxt in app.jobs.views  # runs and summary, so the next step is a look-up
+    job = get_json(app, "/api/jobs?session=tabG&beta=6.75&H=170&seeds=3&r_s=0.25,2", "POST")
+    done = wait_job(app, job["job"], "tabG")
+    assert done["result"]["summary"]["rows"] == expected_rows(app, beta=6.75, H=170, seeds=3, r_s="0.25,2")

@@ -25,6 +25,7 @@ import threading
 from collections import OrderedDict
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +36,7 @@ from ..detector import DetectorConfig
 from ..engine import simulate
 from ..errors import DcgameError
 from ..model import SwitchedLinearModel
+from ..observers import kalman_gain_sequence
 from ..schedules import FixedSchedule, PeriodicSchedule, Schedule
 from ..studies.campaign import assemble
 from ..studies.paper import PART2_SUMMARY_COLUMNS, part2_sweep, summarise_part2
@@ -125,6 +127,19 @@ class ExplorerBase:
     defaults: dict[str, Any]
     title: str = "the paper's plant (Section IV)"
     paper: bool = False
+
+    @cached_property
+    def engine_observer_gains(self) -> np.ndarray:
+        """The observer gains every view's sweep hands the engine, computed once per base.
+
+        ``observer_gains`` itself, or, where it is ``None``, the engine's own default (the
+        time-varying Kalman bank of :class:`~dcgame.components.observers.KalmanBank`, by the same
+        call with the same arguments, so the numbers are the same bit for bit): the engine would
+        otherwise recompute them in every chunk's ``run_sweep`` call (about 85 ms each under load).
+        """
+        if self.observer_gains is not None:
+            return self.observer_gains
+        return kalman_gain_sequence(self.model, self.horizon, converged_rtol=1e-15)
 
     def describe(self) -> dict[str, Any]:
         """Plain data for the page: schedules offered, defaults, limits."""
@@ -398,12 +413,16 @@ def view_sweep(base: ExplorerBase, params: ViewParams) -> Sweep:
     seeds = tuple(range(params.seed_start, params.seed_start + params.seeds))
     return Sweep(
         base.model, view_scenarios(base, params), params.r_s, seeds, base.horizon, base.baseline_r_s,
-        _detector(base, params), observer_gains=base.observer_gains, kernel="lanes",
+        _detector(base, params), observer_gains=base.engine_observer_gains, kernel="lanes",
     )  # fmt: skip
 
 
 class RunCache:
     """A thread-safe LRU store of sweep results per (scenario, seed chunk, grid, detector).
+
+    It also knows which entries are being computed right now (by a job or by the idle
+    prefetch), so that two computations never run the same (scenario, chunk): the second one
+    waits for the first one's result instead (:meth:`claim`).
 
     Parameters
     ----------
@@ -413,20 +432,38 @@ class RunCache:
 
     def __init__(self, max_entries: int = 4096) -> None:
         self._store: OrderedDict[tuple, SweepResult] = OrderedDict()
+        self._pending: dict[tuple, threading.Event] = {}
         self._lock = threading.Lock()
         self.max_entries = max_entries
         self.hits = 0
         self.misses = 0
+        self.shared = 0  # entries a computation waited for instead of computing them again
 
     def get(self, key: tuple) -> SweepResult | None:
         with self._lock:
-            found = self._store.get(key)
+            return self._get(key)
+
+    def _get(self, key: tuple) -> SweepResult | None:
+        found = self._store.get(key)
+        if found is not None:
+            self._store.move_to_end(key)
+            self.hits += 1
+        return found
+
+    def claim(self, key: tuple) -> SweepResult | threading.Event | None:
+        """The entry if stored; else, if another computation is producing it, an event that is
+        set when it is stored or given up; else ``None``, and the caller now owns the key: it
+        must :meth:`put` it or :meth:`release` it."""
+        with self._lock:
+            found = self._get(key)
             if found is not None:
-                self._store.move_to_end(key)
-                self.hits += 1
-            else:
-                self.misses += 1
-            return found
+                return found
+            pending = self._pending.get(key)
+            if pending is not None:
+                return pending
+            self.misses += 1
+            self._pending[key] = threading.Event()
+            return None
 
     def put(self, key: tuple, value: SweepResult) -> None:
         with self._lock:
@@ -434,6 +471,21 @@ class RunCache:
             self._store.move_to_end(key)
             while len(self._store) > self.max_entries:
                 self._store.popitem(last=False)
+            pending = self._pending.pop(key, None)
+        if pending is not None:
+            pending.set()
+
+    def release(self, key: tuple) -> None:
+        """Give up a claimed key without a result (the computation was cancelled or failed)."""
+        with self._lock:
+            pending = self._pending.pop(key, None)
+        if pending is not None:
+            pending.set()
+
+    def pending(self) -> int:
+        """Entries being computed now."""
+        with self._lock:
+            return len(self._pending)
 
     def __len__(self) -> int:
         with self._lock:
@@ -445,6 +497,9 @@ def _chunk_key(sweep: Sweep, scenario: Scenario, seeds: tuple[int, ...]) -> tupl
     transition = None if d.transition is None else np.asarray(d.transition).tobytes()
     return (scenario.name, repr(scenario.schedule), scenario.beta, sweep.r_s, sweep.baseline_r_s,
             sweep.horizon, d.floor, d.threshold, d.initial_weight, transition, seeds)  # fmt: skip
+
+
+WAIT_POLL_S = 0.02  # how often a computation waiting for another's chunk checks its own cancellation
 
 
 def compute_runs(
@@ -460,10 +515,13 @@ def compute_runs(
     Parameters
     ----------
     cache : RunCache, optional
-        Reuse and store the (scenario, seed chunk) results.
+        Reuse and store the (scenario, seed chunk) results; a chunk another computation is
+        producing right now is waited for, not computed twice.
     should_stop : callable, optional
-        Polled before each chunk and, through the engine's ``progress`` callback, after each
-        time block; when it returns True the computation raises :class:`Cancelled`.
+        Polled before each chunk, while waiting for another computation's chunk, and, through
+        the engine's ``progress`` callback, after each time block but the last (a chunk whose
+        steps are all done is kept, in the cache, whoever wanted it); when it returns True the
+        computation raises :class:`Cancelled`.
     progress : callable, optional
         Called with the fraction of chunks done, in [0, 1].
 
@@ -474,35 +532,70 @@ def compute_runs(
     """
     sweep = view_sweep(base, params)
     stop = should_stop or (lambda: False)
-
-    def engine_progress(_steps: int) -> None:
-        if stop():
-            raise Cancelled
-
     chunks = [sweep.seeds[i : i + CHUNK_SEEDS] for i in range(0, len(sweep.seeds), CHUNK_SEEDS)]
     parts: list[SweepResult] = []
     for done, chunk in enumerate(chunks):
         keys = {s.name: _chunk_key(sweep, s, chunk) for s in sweep.scenarios}
-        found = {name: cache.get(key) if cache is not None else None for name, key in keys.items()}
-        missing = tuple(s for s in sweep.scenarios if found[s.name] is None)
-        if missing:
-            if stop():
-                raise Cancelled
-            # The missing scenarios of a chunk share one engine batch; each is cached on its own
-            # (rows of a scenario depend on nothing else in the batch).
-            result = run_sweep(replace(sweep, scenarios=missing, seeds=chunk), progress=engine_progress)
-            for scenario in missing:
-                part = SweepResult(
-                    runs=result.runs[result.runs["scenario"] == scenario.name].reset_index(drop=True),
-                    delays=result.delays[result.delays["scenario"] == scenario.name].reset_index(drop=True),
-                )
-                found[scenario.name] = part
+        found: dict[str, SweepResult] = {}
+        while len(found) < len(keys):
+            waiting: list[threading.Event] = []
+            owned: list[Scenario] = []
+            for s in sweep.scenarios:
+                if s.name in found:
+                    continue
+                got = cache.claim(keys[s.name]) if cache is not None else None
+                if isinstance(got, SweepResult):
+                    found[s.name] = got
+                elif isinstance(got, threading.Event):
+                    waiting.append(got)
+                else:
+                    owned.append(s)
+            if owned:
+                try:
+                    found.update(_run_chunk(sweep, tuple(owned), chunk, stop))
+                finally:
+                    for s in owned:  # stored by now, unless cancelled or failed
+                        if cache is not None:
+                            if s.name in found:
+                                cache.put(keys[s.name], found[s.name])
+                            else:
+                                cache.release(keys[s.name])
+            for event in waiting:  # another computation's chunk: wait for it, then look again
+                while not event.wait(WAIT_POLL_S):
+                    if stop():
+                        raise Cancelled
                 if cache is not None:
-                    cache.put(keys[scenario.name], part)
+                    cache.shared += 1
         parts.extend(found[s.name] for s in sweep.scenarios)
         if progress is not None:
             progress((done + 1) / len(chunks))
     return assemble(parts, sweep)
+
+
+def _run_chunk(
+    sweep: Sweep, scenarios: tuple[Scenario, ...], chunk: tuple[int, ...], stop: Callable[[], bool]
+) -> dict[str, SweepResult]:
+    """One ``run_sweep`` of some scenarios on one chunk of seeds, split per scenario."""
+    if stop():
+        raise Cancelled
+    total = len(chunk) * len(scenarios) * len(sweep.r_s) * sweep.horizon
+    steps = [0]
+
+    def engine_progress(n: int) -> None:
+        steps[0] += n
+        if steps[0] < total and stop():  # abandon a run part-way, never a finished one
+            raise Cancelled
+
+    # The scenarios share one engine batch; each is cached on its own (rows of a scenario depend
+    # on nothing else in the batch).
+    result = run_sweep(replace(sweep, scenarios=scenarios, seeds=chunk), progress=engine_progress)
+    out = {}
+    for scenario in scenarios:
+        out[scenario.name] = SweepResult(
+            runs=result.runs[result.runs["scenario"] == scenario.name].reset_index(drop=True),
+            delays=result.delays[result.delays["scenario"] == scenario.name].reset_index(drop=True),
+        )
+    return out
 
 
 def compute_summary(runs: pd.DataFrame, base: ExplorerBase) -> pd.DataFrame:
@@ -620,7 +713,8 @@ class ViewResult:
     n_trajectories: int
     extra: dict[str, Any] = field(default_factory=dict)
 
-    def to_json(self) -> dict[str, Any]:
+    def to_json(self, **extra: Any) -> dict[str, Any]:
+        """Plain data for the page; ``extra`` entries are added (``elapsed_s``)."""
         return {
             "params": self.params.query(),
             "summary": summary_json(self.summary),
@@ -628,7 +722,45 @@ class ViewResult:
             "scenarios": {"reference": self.scenarios[0], "switching": self.scenarios[1]},
             "n_trajectories": self.n_trajectories,
             **self.extra,
+            **extra,
         }
+
+
+class ViewCache:
+    """A thread-safe LRU store of finished views (:class:`ViewResult`) by their parameters.
+
+    Going back to a view, or stepping to a neighbour the idle prefetch summarised, then costs
+    a look-up instead of ``assemble`` + ``summarise_part2`` (about 0.3 s for 2,800 trajectories).
+    """
+
+    def __init__(self, max_entries: int = 256) -> None:
+        self._store: OrderedDict[ViewParams, ViewResult] = OrderedDict()
+        self._lock = threading.Lock()
+        self.max_entries = max_entries
+        self.hits = 0
+
+    def get(self, params: ViewParams) -> ViewResult | None:
+        with self._lock:
+            found = self._store.get(params)
+            if found is not None:
+                self._store.move_to_end(params)
+                self.hits += 1
+            return found
+
+    def put(self, params: ViewParams, view: ViewResult) -> None:
+        with self._lock:
+            self._store[params] = view
+            self._store.move_to_end(params)
+            while len(self._store) > self.max_entries:
+                self._store.popitem(last=False)
+
+    def __contains__(self, params: object) -> bool:
+        with self._lock:
+            return params in self._store
+
+    def __len__(self) -> int:
+        with self._lock:
+            return len(self._store)
 
 
 def compute_view(
@@ -636,17 +768,30 @@ def compute_view(
     params: ViewParams,
     *,
     cache: RunCache | None = None,
+    views: ViewCache | None = None,
     should_stop: Callable[[], bool] | None = None,
     progress: Callable[[float], None] | None = None,
 ) -> ViewResult:
-    """Runs → summary → reproducing command, for one view (see :func:`compute_runs`)."""
+    """Runs → summary → reproducing command, for one view (see :func:`compute_runs`).
+
+    ``views``: reuse and store the finished view (its summary is a function of the parameters).
+    """
+    if views is not None:
+        found = views.get(params)
+        if found is not None:
+            if progress is not None:
+                progress(1.0)
+            return found
     runs = compute_runs(base, params, cache=cache, should_stop=should_stop, progress=progress)
     if should_stop is not None and should_stop():
         raise Cancelled
     summary = compute_summary(runs.runs, base)
     reference, switching = view_scenarios(base, params)
-    return ViewResult(params, summary, command_text(base, params), (reference.name, switching.name),
+    view = ViewResult(params, summary, command_text(base, params), (reference.name, switching.name),
                       len(runs.runs))  # fmt: skip
+    if views is not None:
+        views.put(params, view)
+    return view
 
 
 def warm_up(base: ExplorerBase) -> None:
@@ -656,4 +801,4 @@ def warm_up(base: ExplorerBase) -> None:
     trajectory(base, params, params.seed_start, params.r_s[-1])
 
 
-__all__ += ["ViewResult", "compute_view", "warm_up"]
+__all__ += ["ViewResult", "ViewCache", "compute_view", "warm_up"]

@@ -40,9 +40,9 @@ from .compute import (
     Cancelled,
     ExplorerBase,
     RunCache,
+    ViewCache,
     ViewParams,
     ViewResult,
-    compute_runs,
     compute_view,
     parse_params,
     trajectory,
@@ -62,6 +62,7 @@ __all__ = [
 ORPHAN_SECONDS = 5.0  # a job nobody polled for this long is abandoned
 MAX_SESSIONS = 32  # live sessions (tabs) with a job; more are refused with 503
 MAX_RUNNING = 2  # jobs computing at once (the engine threads over trajectories inside each)
+LONG_POLL_S = 1.0  # a poll with ``since`` waits this long at most for the job to change
 STATIC_FILES = {
     "index.html": "text/html; charset=utf-8",
     "app.js": "text/javascript; charset=utf-8",
@@ -95,6 +96,24 @@ class Job:
     last_seen: float = field(default_factory=time.monotonic)
     elapsed_s: float | None = None
     cancel: threading.Event = field(default_factory=threading.Event)
+    previous: ViewParams | None = None  # the session's view before this one (the prefetch's direction)
+    version: int = 0  # grows with every change of state or progress
+    changed: threading.Condition = field(default_factory=threading.Condition, repr=False)
+
+    def update(self, **changes: Any) -> None:
+        """Set fields (``state``, ``progress``, ``result`` …) and wake the polls waiting for a change."""
+        with self.changed:
+            for name, value in changes.items():
+                setattr(self, name, value)
+            self.version += 1
+            self.changed.notify_all()
+
+    def wait_change(self, since: int, timeout: float) -> None:
+        """Return once :attr:`version` differs from ``since``, the job has ended, or after ``timeout``."""
+        with self.changed:
+            self.changed.wait_for(
+                lambda: self.version != since or self.state not in ("queued", "running"), timeout
+            )
 
     def should_stop(self) -> bool:
         """True once cancelled, superseded, or orphaned (no poll for ORPHAN_SECONDS)."""
@@ -103,7 +122,8 @@ class Job:
         return self.cancel.is_set()
 
     def to_json(self) -> dict[str, Any]:
-        out: dict[str, Any] = {"job": self.id, "state": self.state, "progress": self.progress}
+        out: dict[str, Any] = {"job": self.id, "state": self.state, "progress": self.progress,
+                               "version": self.version}  # fmt: skip
         if self.result is not None:
             out["result"] = self.result
         if self.error is not None:
@@ -124,8 +144,10 @@ class JobManager:
         Jobs that compute at once; the others wait (and may be cancelled while waiting).
     prefetch : bool
         After a job, while no job is waiting or running, compute the views one slider step away
-        (β ± 0.25, H ± 10) into the cache, so that the next step only summarises. Stopped at the
-        next chunk as soon as any job arrives; it never delays the job it follows.
+        (β ± 0.25, H ± 10; the step in the direction the session last moved first), their runs
+        and their summaries, into the caches, so that the next step is a look-up. The prefetch
+        stops before its next chunk as soon as a job arrives; a job that needs the chunk the
+        prefetch is computing waits for it instead of computing it a second time.
     """
 
     def __init__(
@@ -133,14 +155,17 @@ class JobManager:
     ) -> None:
         self.base = base
         self.cache = cache
+        self.views = ViewCache()
         self.prefetch = prefetch
         self.prefetched = 0  # neighbouring views computed ahead
         self.prefetching = 0  # prefetches in progress
+        self.prefetch_rounds = 0  # prefetches finished (or stopped)
         self._jobs: dict[str, Job] = {}  # by id, finished ones kept until superseded
         self._by_session: dict[str, Job] = {}
         self._lock = threading.Lock()
         self._slots = threading.Semaphore(max_running)
         self._ids = itertools.count(1)
+        self._trajectories: dict[tuple, dict[str, Any]] = {}  # a few recent trajectories
         self.completed = 0
         self.cancelled = 0
 
@@ -155,7 +180,8 @@ class JobManager:
             if old is not None:
                 old.cancel.set()
                 self._jobs.pop(old.id, None)
-            job = Job(id=f"{next(self._ids)}", session=session, params=params)
+            job = Job(id=f"{next(self._ids)}", session=session, params=params,
+                      previous=old.params if old is not None else None)  # fmt: skip
             self._jobs[job.id] = job
             self._by_session[session] = job
         threading.Thread(target=self._run, args=(job,), name=f"explore-job-{job.id}", daemon=True).start()
@@ -188,6 +214,7 @@ class JobManager:
             return False
         live = job.state in ("queued", "running")
         job.cancel.set()  # also stops the job's prefetch
+        job.update()  # wake its polls
         return live
 
     def running(self) -> int:
@@ -196,22 +223,47 @@ class JobManager:
 
     def compute_now(self, params: ViewParams) -> ViewResult:
         """Compute a view in the calling thread (``/api/summary``), within the same job slots."""
+        found = self.views.get(params)
+        if found is not None:
+            return found
         with self._slots:
-            return compute_view(self.base, params, cache=self.cache)
+            return compute_view(self.base, params, cache=self.cache, views=self.views)
+
+    def trajectory(self, params: ViewParams, seed: int, r_s: float) -> dict[str, Any]:
+        """One seed's traces (:func:`~dcgame.explore.compute.trajectory`), the last 16 kept."""
+        key = (params, seed, r_s)
+        with self._lock:
+            found = self._trajectories.get(key)
+        if found is not None:
+            return found
+        data = trajectory(self.base, params, seed, r_s)
+        with self._lock:
+            self._trajectories[key] = data
+            while len(self._trajectories) > 16:
+                del self._trajectories[next(iter(self._trajectories))]
+        return data
 
     def _busy(self) -> bool:
         with self._lock:
             return any(j.state in ("queued", "running") for j in self._jobs.values())
 
-    def _neighbours(self, params: ViewParams) -> list[ViewParams]:
-        """The views one slider step away (the page's steps: β by 0.25, H by 10)."""
+    def _neighbours(self, params: ViewParams, previous: ViewParams | None = None) -> list[ViewParams]:
+        """The views one slider step away (the page's steps: β by 0.25, H by 10), the step in the
+        direction of the last move (``previous`` → ``params``) first, then the step back, then
+        the other slider's steps."""
         lo, hi = LIMITS["beta"]
-        out = [replace(params, beta=b) for b in (params.beta + 0.25, params.beta - 0.25) if lo <= b <= hi]
+        up_beta = previous is None or params.beta >= previous.beta
+        step = 0.25 if up_beta else -0.25
+        betas = (params.beta + step, params.beta - step)
+        by_beta = [replace(params, beta=b) for b in betas if lo <= b <= hi]
+        by_H: list[ViewParams] = []
         if params.H is not None:
-            out += [
-                replace(params, H=h) for h in (params.H + 10, params.H - 10) if 1 <= h <= self.base.horizon
-            ]
-        return out
+            up_H = previous is None or previous.H is None or params.H >= previous.H
+            h_step = 10 if up_H else -10
+            Hs = (params.H + h_step, params.H - h_step)
+            by_H = [replace(params, H=h) for h in Hs if 1 <= h <= self.base.horizon]
+        moved_H = previous is not None and previous.H != params.H and previous.beta == params.beta
+        return by_H + by_beta if moved_H else by_beta + by_H
 
     def _prefetch(self, job: Job) -> None:
         def stop() -> bool:
@@ -220,9 +272,12 @@ class JobManager:
         with self._lock:
             self.prefetching += 1
         try:
-            for params in self._neighbours(job.params):
-                compute_runs(self.base, params, cache=self.cache, should_stop=stop)
-                self.prefetched += 1
+            for params in self._neighbours(job.params, job.previous):
+                if stop():
+                    break
+                if params not in self.views:
+                    compute_view(self.base, params, cache=self.cache, views=self.views, should_stop=stop)
+                    self.prefetched += 1
         except Cancelled:
             pass
         except Exception:  # noqa: BLE001 - a guess ahead that fails is simply not cached
@@ -230,38 +285,36 @@ class JobManager:
         finally:
             with self._lock:
                 self.prefetching -= 1
+                self.prefetch_rounds += 1
 
     def _run(self, job: Job) -> None:
         finished = False
         with self._slots:
             if job.should_stop():
-                job.state = "cancelled"
+                job.update(state="cancelled")
                 self.cancelled += 1
                 return
-            job.state = "running"
+            job.update(state="running")
             started = time.perf_counter()
 
             def progress(fraction: float) -> None:
-                job.progress = fraction
+                job.update(progress=fraction)
 
             try:
-                view = compute_view(self.base, job.params, cache=self.cache, should_stop=job.should_stop,
-                                    progress=progress)  # fmt: skip
-                job.elapsed_s = time.perf_counter() - started
-                view.extra["elapsed_s"] = job.elapsed_s
-                job.result = view.to_json()
-                job.state = "done"
+                view = compute_view(self.base, job.params, cache=self.cache, views=self.views,
+                                    should_stop=job.should_stop, progress=progress)  # fmt: skip
+                elapsed = time.perf_counter() - started
+                job.update(elapsed_s=elapsed, result=view.to_json(elapsed_s=elapsed), state="done")
                 self.completed += 1
                 finished = True
             except Cancelled:
-                job.state = "cancelled"
+                job.update(state="cancelled")
                 self.cancelled += 1
             except DcgameError as exc:
-                job.error = str(exc)
-                job.state = "error"
+                job.update(error=str(exc), state="error")
             except Exception as exc:  # noqa: BLE001 - a job's crash must not take the server down
-                job.error = f"internal error: {type(exc).__name__}: {exc}".splitlines()[0]
-                job.state = "error"
+                message = f"internal error: {type(exc).__name__}: {exc}".splitlines()[0]
+                job.update(error=message, state="error")
                 traceback.print_exc(file=sys.stderr)
         if finished and self.prefetch:
             self._prefetch(job)
@@ -338,10 +391,7 @@ class _Handler(BaseHTTPRequestHandler):
             if route == ("GET", "/favicon.ico"):
                 return self._send(204, b"", "image/x-icon")
             if route == ("GET", "/api/health"):
-                app = self.server.app
-                return self._json({"ok": True, "running": app.jobs.running(), "completed": app.jobs.completed,
-                                   "cancelled": app.jobs.cancelled, "prefetched": app.jobs.prefetched,
-                                   "cached_chunks": len(app.cache)})  # fmt: skip
+                return self._json(self.server.app.health())
             if route == ("GET", "/api/info"):
                 return self._json(self.server.app.base.describe())
             if route == ("GET", "/api/summary"):
@@ -355,6 +405,10 @@ class _Handler(BaseHTTPRequestHandler):
                 return self._json(job.to_json(), 202)
             if method == "GET" and url.path.startswith("/api/jobs/"):
                 job = self.server.app.jobs.get(url.path[len("/api/jobs/") :], self._session(query))
+                since = self._since(query)
+                if since is not None:  # a long poll: answer when the job changes (or after 1 s)
+                    job.wait_change(since, LONG_POLL_S)
+                    job.last_seen = time.monotonic()
                 return self._json(job.to_json())
             if route == ("POST", "/api/cancel"):
                 return self._json({"cancelled": self.server.app.jobs.cancel(self._session(query))})
@@ -399,6 +453,16 @@ class _Handler(BaseHTTPRequestHandler):
             raise HttpError(400, "session: expected 1 to 64 letters, digits, '-' or '_'")
         return session
 
+    @staticmethod
+    def _since(query: dict[str, list[str]]) -> int | None:
+        values = query.get("since")
+        if not values:
+            return None
+        try:
+            return int(values[0])
+        except ValueError:
+            raise HttpError(400, f"since: expected an integer, got {values[0][:40]!r}") from None
+
     def _summary(self, query: dict[str, list[str]]) -> None:
         params = self._params(query)
         view = self.server.app.jobs.compute_now(params)
@@ -422,7 +486,7 @@ class _Handler(BaseHTTPRequestHandler):
             raise HttpError(400, f"traj_r_s: expected a number, got {r_text[:40]!r}") from None
         if not math.isfinite(r_s):
             raise HttpError(400, f"traj_r_s: expected a number, got {r_text[:40]}")
-        self._json(trajectory(self.server.app.base, params, seed, r_s))
+        self._json(self.server.app.jobs.trajectory(params, seed, r_s))
 
 
 class _Server(ThreadingHTTPServer):
@@ -482,6 +546,14 @@ class ExplorerServer:
         host, port = self.httpd.server_address[:2]
         host = f"[{host}]" if ":" in str(host) else host
         return f"http://{host}:{port}/"
+
+    def health(self) -> dict[str, Any]:
+        """``/api/health``: job counts, the prefetch and the caches."""
+        jobs = self.jobs
+        return {"ok": True, "running": jobs.running(), "completed": jobs.completed,
+                "cancelled": jobs.cancelled, "prefetched": jobs.prefetched, "prefetching": jobs.prefetching,
+                "prefetch_rounds": jobs.prefetch_rounds, "cached_chunks": len(self.cache),
+                "shared_chunks": self.cache.shared, "cached_views": len(jobs.views)}  # fmt: skip
 
     def warm_up(self) -> None:
         """Compile the engine's kernels (once per installation) with a tiny view of the base."""

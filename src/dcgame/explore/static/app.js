@@ -17,6 +17,8 @@
   let jobToken = 0;
   let trajToken = 0;
   let debounce = null;
+  let lastChange = -1e9;
+  const QUIET_MS = 120; // changes closer together than this are one job (a dragged slider)
   let pendingRestart = false;
 
   function restart() {
@@ -114,14 +116,15 @@
       return;
     }
     const job = await response.json();
-    poll(job.job, token);
+    poll(job.job, job.version, token);
   }
 
-  async function poll(id, token) {
+  // Long polls: the server answers as soon as the job's state or progress changes (or after 1 s).
+  async function poll(id, version, token) {
     while (token === jobToken) {
       let data;
       try {
-        const r = await fetch("/api/jobs/" + id + "?session=" + session);
+        const r = await fetch("/api/jobs/" + id + "?session=" + session + "&since=" + version);
         if (!r.ok) {
           if (token === jobToken) setStatus("error", (await r.text()).trim());
           return;
@@ -152,14 +155,20 @@
         return;
       }
       setStatus("running", `computing… ${Math.round(100 * data.progress)} %`);
-      await new Promise((ok) => setTimeout(ok, 80));
+      version = data.version;
     }
   }
 
+  // A change after a quiet spell starts its job at once (a key press, a click); changes that
+  // follow closely (a dragged slider) start one job when they pause for QUIET_MS.
   function schedule() {
     showOutputs();
     clearTimeout(debounce);
-    debounce = setTimeout(startJob, 120);
+    const now = performance.now();
+    const quiet = now - lastChange > QUIET_MS;
+    lastChange = now;
+    if (quiet) startJob();
+    else debounce = setTimeout(startJob, QUIET_MS);
   }
 
   // ---------------------------------------------------------------- drawing
