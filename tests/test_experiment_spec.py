@@ -115,9 +115,46 @@ def test_sweep_refuses_bad_settings_once_when_built() -> None:
 # --------------------------------------------------------------------------- random specifications
 
 
+def _component(draw: Any, kind: str, allowed: tuple[str, ...]) -> Any:
+    """A random study-file value naming a component of ``kind`` (a name, a flat or a params table)."""
+    name = draw(st.sampled_from(allowed))
+    params: dict[str, Any] = {}
+    if name in ("cusum", "shiryaev_roberts", "window_glr"):
+        params["h"] = draw(st.sampled_from([2, 4.5, 8.0]))
+    if name == "shiryaev_roberts" and draw(st.booleans()):
+        params["rho"] = draw(st.sampled_from([0.0, 0.01]))
+    if name == "window_glr":
+        params["window"] = draw(st.integers(1, 12))
+        params["statistic"] = draw(st.sampled_from(["glr", "sum"]))
+    if name in ("cusum", "oracle", "tempered_bayes") and draw(st.booleans()):
+        params["floor"] = draw(st.sampled_from([1e-12, 1e-6]))
+    if name == "dither":
+        params["sigma"] = draw(st.sampled_from([0.0, 0.05]))
+    if name in ("paper", "costs") and draw(st.booleans()):
+        params["threshold"] = draw(st.sampled_from([0.9, 0.99]))
+    form = (
+        draw(st.sampled_from(["name", "flat", "params"]))
+        if not params
+        else draw(st.sampled_from(["flat", "params"]))
+    )
+    if form == "name":
+        return name
+    return {"name": name, **params} if form == "flat" else {"name": name, "params": params}
+
+
+RULES = ("tempered_bayes", "cusum", "shiryaev_roberts", "window_glr", "oracle")
+
+
 @st.composite
-def study_dicts(draw: Any) -> dict[str, Any]:
-    """A random, small study file: 2–3 modes, every schedule kind, per-scenario detectors, parts."""
+def study_dicts(
+    draw: Any,
+    rules: tuple[str, ...] = (),
+    controls: tuple[str, ...] = (),
+    excitations: tuple[str, ...] = (),
+    metrics: tuple[str, ...] = (),
+) -> dict[str, Any]:
+    """A random, small study file: 2–3 modes, every schedule kind, per-scenario detectors, parts;
+    scenarios name components drawn from ``rules``, ``controls``, ``excitations``, ``metrics``."""
     rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
     M = draw(st.integers(2, 3))
     n, m, p = draw(st.integers(1, 3)), draw(st.integers(1, 2)), draw(st.integers(1, 2))
@@ -157,6 +194,11 @@ def study_dicts(draw: Any) -> dict[str, Any]:
             if kind == "markov" and draw(st.booleans()):
                 detector["transition"] = "schedule"
             scenario["detector"] = detector
+        for key, allowed in (("rule", rules), ("control", controls), ("excitation", excitations),
+                             ("metrics", metrics)):  # fmt: skip
+            kind = {"rule": "detector", "metrics": "metric"}.get(key, key)
+            if allowed and draw(st.booleans()):
+                scenario[key] = _component(draw, kind, allowed)
         scenarios.append(scenario)
     r_s = sorted(draw(st.sets(st.sampled_from([0.1, 0.5, 1.0, 3.0]), min_size=1, max_size=3)))
     seeds = sorted(draw(st.sets(st.integers(0, 5000), min_size=1, max_size=3)))
@@ -183,7 +225,7 @@ def _frames_equal(a: dict[str, pd.DataFrame], b: dict[str, pd.DataFrame]) -> Non
 
 
 @settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(study_dicts())
+@given(study_dicts(rules=("cusum",)))
 def test_random_specifications_round_trip_through_toml_and_run_to_identical_tables(
     data: dict[str, Any],
 ) -> None:
@@ -218,3 +260,27 @@ def test_component_valued_fields_serialise_as_name_and_params() -> None:
     plain = to_plain(scenario)
     assert plain["detector"] == {"name": "toy_rule_for_spec_test", "params": {"gain": 2.0, "window": [1, 2]}}
     assert fingerprint(scenario) != fingerprint(dataclasses.replace(scenario, detector=ToyRule(gain=3.0)))
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    study_dicts(
+        rules=RULES, controls=("belief_lqr",), excitations=("none", "dither"), metrics=("paper", "costs")
+    )
+)
+def test_random_specifications_with_components_round_trip_through_toml(data: dict[str, Any]) -> None:
+    """Every registered detector rule and the other kinds, by name, flat or under params: the
+    written file reads back to an equal specification (same fingerprint), and is a fixed point.
+    (Running equal specifications gives equal tables: the test above runs the CUSUM ones.)"""
+    try:
+        config = parse_study(data)
+    except DcgameError:
+        reject()
+    again = _round_trip(config)
+    assert again == config
+    assert again.fingerprint() == config.fingerprint()
+    assert dumps_study(again) == dumps_study(config)
+    for mine, theirs in zip(config.scenarios, again.scenarios, strict=True):
+        assert mine.components().keys() == theirs.components().keys()
+        for name, component in mine.components().items():
+            assert type(theirs.components()[name]) is type(component)

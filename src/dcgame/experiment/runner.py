@@ -70,6 +70,9 @@ __all__ = [
     "run_campaign",
     "run_sweep",
     "detector_groups",
+    "component_groups",
+    "step_components",
+    "extra_columns",
     "assemble",
     "warm_up",
     "kernels_cold",
@@ -168,25 +171,98 @@ def _batch(sweep: Sweep, scenarios: Sequence[Scenario]) -> tuple[StreamingBatch,
     return batch, labels
 
 
-def detector_groups(sweep: Sweep) -> list[list[int]]:
-    """Indices of the sweep's scenarios grouped by detector settings (one engine batch each).
+def step_components(sweep: Sweep, scenario: Scenario) -> dict[str, Any]:
+    """The keyword arguments of :func:`dcgame.engine.simulate` that choose ``scenario``'s step.
 
-    Two scenarios share a batch when their detectors have the same plain data (every field,
-    :func:`~dcgame.experiment.spec.to_plain`), so a new detector field can never be ignored.
+    Without component fields this is exactly today's call: the tempered Bayes rule of the
+    scenario's (or the sweep's) :class:`~dcgame.detector.DetectorConfig`, belief LQR or the
+    sweep's gain table, no excitation, the paper's metrics with the configured threshold. A
+    ``rule`` replaces the tempered Bayes rule (the settings' threshold still goes to the paper's
+    metrics unless ``metrics`` is set); a ``control`` law replaces belief LQR and the gain table.
+    """
+    config = scenario.detector or sweep.detector
+    kwargs: dict[str, Any] = {"detector": config, "observer_gains": sweep.observer_gains}
+    if scenario.rule is not None:
+        kwargs["detector"] = scenario.rule
+        if scenario.metrics is None:
+            from ..components.metrics import PaperMetrics
+
+            kwargs["metrics"] = PaperMetrics(threshold=config.threshold)
+    if scenario.control is not None:
+        kwargs["control"] = scenario.control
+    if scenario.excitation is not None:
+        kwargs["excitation"] = scenario.excitation
+    if scenario.metrics is not None:
+        kwargs["metrics"] = scenario.metrics
+    return kwargs
+
+
+def _component_key(value: Any) -> Any:
+    """Plain data of a component including its class (two unregistered classes never merge)."""
+    if value is None:
+        return None
+    cls = type(value)
+    return [f"{cls.__module__}.{cls.__qualname__}", to_plain(value)]
+
+
+def _combination_key(sweep: Sweep, scenario: Scenario) -> str:
+    from .spec import SCENARIO_COMPONENTS
+
+    parts = [to_plain(scenario.detector or sweep.detector)]
+    parts += [_component_key(getattr(scenario, name)) for name in SCENARIO_COMPONENTS]
+    return canonical_json(parts)
+
+
+def detector_groups(sweep: Sweep) -> list[list[int]]:
+    """Indices of the sweep's scenarios grouped by step-component combination (one engine batch
+    each), in order of first appearance.
+
+    Two scenarios share a batch when their detector settings and their component fields
+    (``rule``, ``control``, ``excitation``, ``metrics``: class and parameters) have the same
+    plain data (every field, :func:`~dcgame.experiment.spec.to_plain`), so a new field can
+    never be ignored.
     """
     groups: dict[str, list[int]] = {}
     for j, scenario in enumerate(sweep.scenarios):
-        key = canonical_json(to_plain(scenario.detector or sweep.detector))
-        groups.setdefault(key, []).append(j)
+        groups.setdefault(_combination_key(sweep, scenario), []).append(j)
     return list(groups.values())
+
+
+component_groups = detector_groups
+
+
+def extra_columns(runs: pd.DataFrame, extra: dict[str, Any]) -> pd.DataFrame:
+    """Append the per-run outputs a component reported (``SimulationResult.extra``) to ``runs``.
+
+    Every entry that is one value per trajectory (an (N,) array) becomes a column of that name
+    (``extra_<name>`` if the runs table has one already): integers as nullable ``Int64`` and
+    booleans as ``boolean`` (so that concatenating groups with and without the column gives
+    ``<NA>``, not floats), floats as float64. Other shapes are left out.
+    """
+    N = len(runs)
+    for name, value in extra.items():
+        array = np.asarray(value)
+        if array.shape != (N,):
+            continue
+        column = name if name not in runs.columns else f"extra_{name}"
+        if array.dtype.kind == "b":
+            runs[column] = pd.array(array, dtype="boolean")
+        elif array.dtype.kind in "iu":
+            runs[column] = pd.array(array.astype(np.int64), dtype="Int64")
+        elif array.dtype.kind == "f":
+            runs[column] = array.astype(np.float64)
+    return runs
 
 
 def run_sweep(sweep: Sweep, *, progress: Callable[[int], None] | None = None) -> SweepResult:
     """Run every trajectory of ``sweep`` through :func:`dcgame.engine.simulate` and tabulate them.
 
-    Scenarios with the same detector settings share one engine batch; the rows come out
-    seed-major, then scenario (in the sweep's order), then r_s. ``runs`` has a ``diverged_at``
-    column (``<NA>`` for a trajectory that did not diverge).
+    Scenarios with the same step components (detector settings, rule, control law, excitation,
+    metrics; :func:`detector_groups`) share one engine batch; the rows come out seed-major, then
+    scenario (in the sweep's order), then r_s. ``runs`` has a ``diverged_at`` column (``<NA>``
+    for a trajectory that did not diverge) and one column per per-run output of a component
+    (:func:`extra_columns`; e.g. ``alarms`` and ``decision`` of the change detectors,
+    ``control_energy``, ``probe_energy``, ``lq_cost`` of the ``costs`` metrics).
 
     Parameters
     ----------
@@ -206,15 +282,17 @@ def run_sweep(sweep: Sweep, *, progress: Callable[[int], None] | None = None) ->
                 progress((stop - done[0]) * size)
                 done[0] = stop
 
+        components = step_components(sweep, scenarios[0])
+        gain_table = table if "control" not in components else None
         result = simulate(
-            sweep.model, batch, detector=scenarios[0].detector or sweep.detector,
-            observer_gains=sweep.observer_gains, divergence_bound=sweep.divergence_bound,
-            gain_table=table, kernel=sweep.kernel, progress=step,
+            sweep.model, batch, **components, divergence_bound=sweep.divergence_bound,
+            gain_table=gain_table, kernel=sweep.kernel, progress=step,
         )  # fmt: skip
         tables = tabulate(labels, result, sweep.baseline_r_s)
         tables.runs["diverged_at"] = pd.array(
             np.where(result.diverged_at >= 0, result.diverged_at, None), dtype="Int64"
         )
+        extra_columns(tables.runs, result.extra)
         run_frames.append(tables.runs)
         delay_frames.append(tables.delays)
     if len(run_frames) == 1:
@@ -628,7 +706,7 @@ def progress_bar(total: int, *, enabled: bool = True, initial: int = 0, desc: st
 
 # --------------------------------------------------------------------------- compilation
 
-_WARMED: set[tuple[str, bool]] = set()  # (kernel family, gain table?) warmed up in this process
+_WARMED: set[tuple] = set()  # (kernel family, compiled keys of each combination) warmed up in this process
 
 
 def compile_estimate(kernel: str) -> float:
@@ -652,11 +730,25 @@ def resolved_kernel(sweep: Sweep, chunk_size: int | None = None) -> str:
     return "lanes" if sweep.n_trajectories * sweep.horizon >= LANES_MIN_STEPS else "scalar"
 
 
+def _sweep_components(sweep: Sweep) -> list[tuple[Any, ...]]:
+    """The resolved step components of each component combination of ``sweep`` (one per group)."""
+    from ..engine import resolve_components
+
+    table = sweep.build_gain_table()
+    out = []
+    for members in detector_groups(sweep):
+        kwargs = step_components(sweep, sweep.scenarios[members[0]])
+        gain_table = table if "control" not in kwargs else None
+        out.append(resolve_components(sweep.model, **kwargs, gain_table=gain_table))
+    return out
+
+
 def kernels_cold(kernel: str, sweep: Sweep | None = None) -> bool:
-    """True when neither this process nor numba's on-disk cache holds the kernel that ``sweep``
+    """True when neither this process nor numba's on-disk cache holds a kernel that ``sweep``
     needs in layout ``kernel`` (the first run after installing, or a new component combination):
-    the next call will compile for ~:func:`compile_estimate` seconds. Without a sweep, the
-    paper's default components are asked about. An unknown layout never claims a compile.
+    the next call will compile for ~:func:`compile_estimate` seconds. Every component combination
+    of the sweep is asked about; without a sweep, the paper's default components. An unknown
+    layout never claims a compile.
     """
     from ..engine import resolve_components
     from ..engine.compose import compile_status
@@ -667,33 +759,44 @@ def kernels_cold(kernel: str, sweep: Sweep | None = None) -> bool:
     if sweep is None:
         from ..model import paper_model
 
-        components = resolve_components(paper_model())
+        combinations = [resolve_components(paper_model())]
     else:
-        first = sweep.scenarios[0]
-        components = resolve_components(
-            sweep.model, detector=first.detector or sweep.detector, observer_gains=sweep.observer_gains,
-            gain_table=sweep.build_gain_table(),
-        )  # fmt: skip
-    status = compile_status(components, LANE_WIDTHS[kernel])
-    return not (status["loaded"] or status["cached"])
+        combinations = _sweep_components(sweep)
+    for components in combinations:
+        if not all(type(c).compiled_step is not None for c in components):
+            continue  # runs on the numpy path: nothing to compile
+        status = compile_status(components, LANE_WIDTHS[kernel])
+        if not (status["loaded"] or status["cached"]):
+            return True
+    return False
 
 
 def warm_up(sweep: Sweep, *, announce: Callable[[str], None] | None = None) -> bool:
     """Compile (or load from the cache) the kernels ``sweep`` needs, before any timed work.
 
-    Runs one trajectory of the sweep's first scenario (baseline r_s, first seed) with the same
-    kernel family and gain-table setting. When the cache is cold, ``announce`` is called first
-    with ``"compiling kernels, once per installation: ~N s"``. Returns whether it was cold.
-    Run in the parent before spawning workers, the workers then load the cache.
+    Runs one trajectory of the first scenario of each component combination (baseline r_s,
+    first seed) with the same kernel family and gain-table setting. When the cache is cold,
+    ``announce`` is called first with ``"compiling kernels, once per installation: ~N s"``.
+    Returns whether it was cold. Run in the parent before spawning workers, the workers then
+    load the cache.
     """
     kernel = resolved_kernel(sweep)
-    key = (kernel, sweep.gain_table is not None)
+    firsts = tuple(sweep.scenarios[members[0]] for members in detector_groups(sweep))
+    # What selects compiled code: the component classes of each combination (parameters are data).
+    classes = tuple(
+        tuple(
+            None if c is None else (type(c).__module__, type(c).__qualname__)
+            for c in (s.rule, s.control, s.excitation, s.metrics)
+        )
+        for s in firsts
+    )
+    key = (kernel, sweep.gain_table is not None, classes)
     if key in _WARMED:  # compiled (or loaded) in this process already: nothing to do
         return False
     cold = kernels_cold(kernel, sweep)
     if cold and announce is not None:
         announce(f"compiling kernels, once per installation: ~{compile_estimate(kernel):.0f} s")
-    tiny = dataclasses.replace(sweep, scenarios=sweep.scenarios[:1], seeds=sweep.seeds[:1],
+    tiny = dataclasses.replace(sweep, scenarios=firsts, seeds=sweep.seeds[:1],
                                r_s=(sweep.baseline_r_s,), kernel=kernel)  # fmt: skip
     from threadpoolctl import threadpool_limits
 

@@ -3,7 +3,8 @@
 :class:`StudyConfig` (the experiment) holds the plant, the observer, the default detector, the
 control-weight grid, the horizon, the scenarios and the parts; a :class:`PartConfig` names some
 scenarios and seeds and the tables it writes; a :class:`Scenario` is a schedule θ_k, a detector
-sensitivity β and detector settings. A :class:`Sweep` is what the runner executes: one part,
+sensitivity β, detector settings and, optionally, the step components that replace the paper's
+(detector rule, control law, excitation, metrics). A :class:`Sweep` is what the runner executes: one part,
 resolved (its scenarios, seeds, r_s grid, observer gains …).
 
 Everything derived from a specification — the campaign fingerprint, the manifest, the TOML study
@@ -17,8 +18,9 @@ file spells it differently (``R0`` is ``controller.R``); :func:`dcgame.experimen
 reads nothing else.
 
 Component-valued fields (:class:`dcgame.components.base.Component`) serialise as
-``{"name": …, "params": {…}}`` so that a scenario's detector, control law or excitation can be a
-registered component once the engine provides them.
+``{"name": …, "params": {…}}``: a scenario's ``rule``, ``control``, ``excitation`` and
+``metrics`` are registered components, written to and read from study files by name
+(:func:`dcgame.components.base.build_component`).
 """
 
 from __future__ import annotations
@@ -56,6 +58,9 @@ __all__ = [
     "StudyConfig",
     "to_plain",
     "fingerprint",
+    "SCENARIO_COMPONENTS",
+    "validate_component",
+    "field_error",
     "DIGEST_ABOVE",
 ]
 
@@ -133,23 +138,49 @@ def fingerprint(value: Any) -> str:
 # Scenarios and the runnable part
 
 
+# The component fields of a scenario: field name -> component kind (see dcgame.components.kinds).
+SCENARIO_COMPONENTS = {
+    "rule": "detector",
+    "control": "control",
+    "excitation": "excitation",
+    "metrics": "metric",
+}
+
+
 @dataclass(frozen=True, eq=False)
 class Scenario:
-    """A named (schedule θ_k, sensitivity β, detector settings) triple.
+    """A named schedule θ_k with the step components that run on it.
 
     Parameters
     ----------
     name : str
     schedule : Schedule
     beta : float
-        β > 0 of the tempered update π_k ∝ π_{k-1}·𝓛_k^β.
+        β > 0 of the tempered update π_k ∝ π_{k-1}·𝓛_k^β (read by the tempered-Bayes family of
+        detector rules; other rules ignore it).
     detector : DetectorConfig, optional
-        This scenario's detector; ``None``: the sweep's.
+        This scenario's detector settings; ``None``: the sweep's. Without ``rule`` they configure
+        the default tempered Bayes rule; with ``rule`` only their ``threshold`` is used (the
+        delay metric's, unless ``metrics`` is given).
     schedule_name : str
         The name of the schedule in the study file (``""``: its kind).
     redraw_per_seed : bool
         Markov schedules only: each noise seed gets its own realisation of the chain, seeded by
         (schedule seed, noise seed).
+    rule : detector component, optional
+        The detector rule (e.g. :class:`~dcgame.changedetection.CusumDetector`); ``None``: tempered
+        Bayes with β and the detector settings.
+    control : control component, optional
+        The control law; ``None``: belief LQR, or the study's gain table when it has one.
+    excitation : excitation component, optional
+        ``None``: no excitation (u_k as the control law computes it).
+    metrics : metric component, optional
+        One metric component (a richer one extends the paper's, as
+        :class:`~dcgame.remedies.CostMetrics` does); ``None``: the paper's metrics with the
+        detector settings' threshold.
+
+    The kinds of the component fields are checked here; their parameters are checked against the
+    plant (``validate(model)``) when a :class:`Sweep` or a :class:`StudyConfig` is built.
     """
 
     name: str
@@ -158,16 +189,62 @@ class Scenario:
     detector: DetectorConfig | None = None
     schedule_name: str = ""
     redraw_per_seed: bool = False
+    rule: Component | None = None
+    control: Component | None = None
+    excitation: Component | None = None
+    metrics: Component | None = None
 
     def __post_init__(self) -> None:
         if not np.isfinite(self.beta) or self.beta <= 0:
             raise DcgameError(f"scenario {self.name!r}: beta must be > 0, got {self.beta}")
+        for name, kind in SCENARIO_COMPONENTS.items():
+            value = getattr(self, name)
+            if value is not None and (not isinstance(value, Component) or type(value).kind != kind):
+                got = type(value).kind if isinstance(value, Component) else type(value).__name__
+                raise DcgameError(f"scenario {self.name!r}: {name}: expected a {kind} component, got {got}")
+
+    def components(self) -> dict[str, Component]:
+        """The component fields that are set, ``{field: component}``."""
+        return {name: getattr(self, name) for name in SCENARIO_COMPONENTS if getattr(self, name) is not None}
+
+    def validate(self, model: SwitchedLinearModel, where: str | None = None) -> None:
+        """Check every component field against ``model`` (``validate(model)``), naming the field
+        as ``<where>.<field>`` (default ``scenario '<name>'``) in the one-line error."""
+        where = where or f"scenario {self.name!r}"
+        for name, component in self.components().items():
+            validate_component(component, model, f"{where}.{name}")
 
     def __eq__(self, other: object) -> bool:
         return isinstance(other, Scenario) and to_plain(self) == to_plain(other)
 
     def __hash__(self) -> int:
         return hash(canonical_json(to_plain(self)))
+
+
+def validate_component(component: Component, model: SwitchedLinearModel, field: str) -> None:
+    """``component.validate(model)``, its one-line error naming ``field`` (see :func:`field_error`)."""
+    try:
+        component.validate(model)
+    except DcgameError as exc:
+        raise field_error(exc, field, (type(component).kind, type(component).name)) from None
+
+
+def field_error(exc: DcgameError, field: str, heads: Sequence[str]) -> DcgameError:
+    """``exc`` re-worded to name ``field``.
+
+    A component's own messages name its kind or its name (``detector.h: …``, ``mjls.transition:
+    …``) or just the parameter (``sigma: …``); a leading kind or name is replaced by ``field``
+    (``scenarios[0].rule.h: …``), any other message is prefixed with ``field.`` when it starts
+    with a parameter name, else with ``field: ``.
+    """
+    message = str(exc)
+    for head in heads:
+        if head and (message.startswith(f"{head}.") or message.startswith(f"{head}:")):
+            return DcgameError(field + message[len(head) :])
+    first = message.split(":", 1)[0]
+    if first.isidentifier():
+        return DcgameError(f"{field}.{message}")
+    return DcgameError(f"{field}: {message}")
 
 
 ScenarioConfig = Scenario  # the name study files used in 0.1
@@ -248,6 +325,7 @@ class Sweep:
                     f"but the model has {self.model.n_modes} modes"
                 )
             (s.detector or self.detector).validate(self.model.n_modes)
+            s.validate(self.model)
         self.detector.validate(self.model.n_modes)
         if self.R0 is not None:
             R0 = np.asarray(self.R0, dtype=float)
@@ -428,6 +506,10 @@ class StudyConfig:
     gain_table: tuple[int, int] | None = field(default=None, metadata={"toml": "controller.gain_table"})
     sampled: SampledPlant | None = field(default=None, metadata={"toml": "plant"})
     source: dict[str, Any] = field(default_factory=dict, metadata={"plain": False, "fingerprint": False})
+
+    def __post_init__(self) -> None:
+        for scenario in self.scenarios:  # the component fields against the plant, once
+            scenario.validate(self.model)
 
     def scenario(self, name: str) -> Scenario:
         """The scenario called ``name``."""

@@ -41,13 +41,16 @@ from ..schedules import (
     check_transition_matrix,
 )
 from .spec import (
+    SCENARIO_COMPONENTS,
     ObserverConfig,
     OutputConfig,
     PartConfig,
     SampledPlant,
     ScenarioConfig,
     StudyConfig,
+    field_error,
     to_plain,
+    validate_component,
 )
 
 __all__ = [
@@ -91,7 +94,7 @@ SCHEDULE_KINDS = {
     "markov": ("transition", "seed", "initial", "redraw"),
 }
 _ALL_SCHEDULE_KEYS = tuple(dict.fromkeys(k for keys in SCHEDULE_KINDS.values() for k in keys))
-SCENARIO_KEYS = ("name", "schedule", "beta", "detector")
+SCENARIO_KEYS = ("name", "schedule", "beta", "detector", "rule", "control", "excitation", "metrics")
 PART_KEYS = ("name", "scenarios", "seeds", "tables", "figure")
 SEEDS_KEYS = ("list", "start", "count")
 OUTPUT_KEYS = ("figures", "columns", "format", "manifest")
@@ -561,12 +564,81 @@ def _parse_detector(path: str, table: Mapping[str, Any], M: int, base: DetectorC
     return DetectorConfig(floor=floor, threshold=threshold, initial_weight=weight, transition=transition)
 
 
+def register_components() -> None:
+    """Import the packages whose components study files may name (registration is on import)."""
+    from .. import changedetection, remedies  # noqa: F401
+
+
+def parse_component(path: str, value: Any, kind: str, model: SwitchedLinearModel) -> Any:
+    """A registered component of ``kind`` from a study-file value, checked against ``model``.
+
+    ``value`` is the registered name (default parameters), or a table with ``name`` and the
+    parameters, either flat (``{name = "cusum", h = 8}``) or under ``params`` (what
+    :func:`dumps_study` writes). Unknown names and parameters, and parameters out of range, raise
+    one :class:`DcgameError` naming ``path`` (``scenarios[0].rule.h: …``).
+    """
+    from ..components.base import build_component, component_class
+
+    register_components()
+    if isinstance(value, str):
+        name, params = value, {}
+    else:
+        table = _table(path, value)
+        if "name" not in table:
+            raise DcgameError(f"{path}.name: missing (the registered {kind} name)")
+        name = _string(f"{path}.name", table["name"])
+        params = {k: v for k, v in table.items() if k != "name"}
+        if "params" in params and "params" not in _init_fields(kind, name, path):
+            nested = _table(f"{path}.params", params.pop("params"))
+            for key in nested:
+                if key in params:
+                    raise DcgameError(f"{path}.{key}: given both flat and under params")
+            params.update(nested)
+    cls = component_class(kind, name, field=path)
+    params = _typed_params(cls, params, path)
+    try:
+        component = build_component(kind, name, params, field=path)
+    except DcgameError as exc:
+        if str(exc).startswith(path):
+            raise
+        raise field_error(exc, path, (kind, cls.name)) from None
+    except (TypeError, ValueError) as exc:
+        raise DcgameError(f"{path}: {exc}") from None
+    validate_component(component, model, path)
+    return component
+
+
+def _typed_params(cls: type, params: Mapping[str, Any], path: str) -> dict[str, Any]:
+    """TOML values as the component's fields expect them: an integer where the default is a
+    float becomes a float (``h = 5`` and ``h = 5.0`` are one specification), and a nested list of
+    numbers for an array-typed field (annotation naming ``ndarray``) a float array."""
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    out = dict(params)
+    for key, value in params.items():
+        f = fields.get(key)
+        if f is None:
+            continue  # build_component names the unknown parameter
+        if isinstance(f.default, float) and _is_number(value):
+            out[key] = float(value)
+        elif "ndarray" in str(f.type) and isinstance(value, list):
+            out[key] = _numeric_array(f"{path}.{key}", value)
+    return out
+
+
+def _init_fields(kind: str, name: str, path: str) -> list[str]:
+    from ..components.base import component_class
+
+    return [f.name for f in dataclasses.fields(component_class(kind, name, field=path)) if f.init]
+
+
 def _beta_name(beta: float) -> str:
     return f"beta{beta:g}"
 
 
-def _parse_scenarios(data: Mapping[str, Any], names: Sequence[str], horizon: int, detector: DetectorConfig,
+def _parse_scenarios(data: Mapping[str, Any], model: SwitchedLinearModel, horizon: int,
+                     detector: DetectorConfig,
                      betas: Sequence[float]) -> tuple[ScenarioConfig, ...]:  # fmt: skip
+    names = model.mode_names
     M = len(names)
     schedules: dict[str, tuple[Schedule, bool]] = {}
     if "schedules" in data:
@@ -620,6 +692,11 @@ def _parse_scenarios(data: Mapping[str, Any], names: Sequence[str], horizon: int
             sub = _table(f"{path}.detector", table["detector"])
             check_keys(sub, SCENARIO_DETECTOR_KEYS, f"{path}.detector")
             scenario_detector = _parse_detector(f"{path}.detector", sub, M, detector, markov)
+        components = {
+            name: parse_component(f"{path}.{name}", table[name], kind, model)
+            for name, kind in SCENARIO_COMPONENTS.items()
+            if name in table
+        }
         base_name = _name(f"{path}.name", table["name"]) if "name" in table else None
         for beta in scenario_betas:
             if base_name is None:
@@ -630,10 +707,9 @@ def _parse_scenarios(data: Mapping[str, Any], names: Sequence[str], horizon: int
                 name = base_name
             if any(s.name == name for s in scenarios):
                 raise DcgameError(f"{path}.name: duplicate scenario name {name!r}")
+            redraw = per_seed and markov is not None
             scenarios.append(
-                ScenarioConfig(
-                    name, schedule, beta, scenario_detector, schedule_name, per_seed and markov is not None
-                )
+                ScenarioConfig(name, schedule, beta, scenario_detector, schedule_name, redraw, **components)
             )
     return tuple(scenarios)
 
@@ -808,7 +884,7 @@ def parse_study(data: Mapping[str, Any], *, model: SwitchedLinearModel | None = 
         gain_table = _parse_gain_table("controller.gain_table", controller["gain_table"])
         if M != 2:
             raise DcgameError(f"controller.gain_table: needs a two-mode plant, this one has {M} modes")
-    scenarios = _parse_scenarios(data, model.mode_names, horizon, detector, betas)
+    scenarios = _parse_scenarios(data, model, horizon, detector, betas)
     seeds = _parse_seeds("seeds", data["seeds"]) if "seeds" in data else (1,)
     parts = _parse_parts(data, scenarios, seeds)
     outputs = _parse_outputs(data.get("outputs", {}))
@@ -944,10 +1020,33 @@ def _scenario_data(scenario: ScenarioConfig, default: DetectorConfig) -> dict[st
     if detector.transition is None and default.transition is not None:
         table["transition"] = "none"
     data["detector"] = table
+    for name, component in scenario.components().items():
+        data[name] = component_data(component, f"scenario {scenario.name!r}.{name}")
+    written = ("name", "schedule", "beta", "detector", "schedule_name", "redraw_per_seed",
+               *SCENARIO_COMPONENTS)  # fmt: skip
     for f in dataclasses.fields(scenario):  # every other field must have a place in the file
-        if f.name not in ("name", "schedule", "beta", "detector", "schedule_name", "redraw_per_seed"):
+        if f.name not in written:
             raise DcgameError(f"scenario.{f.name}: has no study-file form yet")
     return data
+
+
+def component_data(component: Any, where: str) -> dict[str, Any]:
+    """A component as a study-file table ``{name, params}`` (parameters at ``None`` left out:
+    absent means the default, which must then be ``None``)."""
+    from ..components.base import component_params
+
+    cls = type(component)
+    if not cls.name:
+        raise DcgameError(f"{where}: {cls.__qualname__} is not a registered component (no name)")
+    defaults = {f.name: f.default for f in dataclasses.fields(cls)}
+    params = {}
+    for key, value in component_params(component).items():
+        if value is None:
+            if defaults.get(key, None) is not None:
+                raise DcgameError(f"{where}.{key}: None has no study-file form (its default is not None)")
+            continue
+        params[key] = value
+    return {"name": cls.name, "params": params}
 
 
 def study_data(config: StudyConfig) -> dict[str, Any]:
