@@ -249,3 +249,81 @@ def test_picking_a_trajectory_seed_and_r_s_redraws_that_seed(app, driver):
     ref, sw = want["scenarios"]
     assert shown[0] == want["k"]
     assert shown[1] == sw["belief_true"] and shown[3] == sw["norm_x"] and shown[4] == ref["norm_x"]
+
+
+def _redrawn(driver, action):
+    version = by_testid(driver, "cost-plot").get_attribute("data-version")
+    action()
+    wait_for(lambda: by_testid(driver, "cost-plot").get_attribute("data-version") != version, what="a redraw")
+    wait_done(driver)
+    return plot_values(driver, "cost-plot")
+
+
+def _set(driver, name, value):
+    """Type a value into a control as a user does: the value, then one change event."""
+    driver.execute_script(
+        "arguments[0].value = arguments[1]; arguments[0].dispatchEvent(new Event('change'));",
+        by_testid(driver, name), str(value),
+    )  # fmt: skip
+
+
+def test_choosing_a_detector_changes_the_data_and_its_command_reproduces_it(app, driver, tmp_path):
+    from selenium.webdriver.support.ui import Select
+
+    driver.get(app.url + "?seed_start=700&" + SMALL)
+    wait_done(driver)
+    before = plot_values(driver, "cost-plot")
+    assert not by_testid(driver, "h").is_displayed() and by_testid(driver, "beta").is_displayed()
+    after = _redrawn(driver, lambda: Select(by_testid(driver, "detector")).select_by_value("cusum"))
+    assert by_testid(driver, "h").is_displayed() and not by_testid(driver, "beta").is_displayed()
+    assert "detector=cusum" in driver.current_url and "beta=" not in driver.current_url
+    want = expected_summary(app, "detector=cusum&seed_start=700&" + SMALL)
+    assert after[1] == medians(want, "fixed_cusum") and after[6] == medians(want, "H200_cusum")
+    assert after[6] != before[6]  # the rule changed the switching scenario's costs
+    after_h = _redrawn(driver, lambda: _set(driver, "h", 2.5))
+    assert after_h[6] == medians(
+        expected_summary(app, "detector=cusum&h=2.5&seed_start=700&" + SMALL), "H200_cusum"
+    )
+    assert after_h[6] != after[6]
+
+    command = by_testid(driver, "command").text
+    assert 'name = "cusum"' in command and "h = 2.5" in command
+    env = dict(os.environ)
+    env["PATH"] = str(Path(sys.executable).parent) + os.pathsep + env.get("PATH", "")
+    out = subprocess.run(["bash", "-e", "-c", command], cwd=tmp_path, env=env, capture_output=True, text=True,
+                         timeout=900)  # fmt: skip
+    assert out.returncode == 0, out.stderr[-2000:]
+    cli = read_csv(tmp_path / "explorer_view" / "part2_summary.csv")
+    assert after_h[1] == medians(cli, "fixed_cusum") and after_h[6] == medians(cli, "H200_cusum")
+    delays = plot_values(driver, "delay-plot")
+    assert delays[1] == cli.loc[cli["scenario"] == "H200_cusum", "delay_median"].tolist()
+
+
+def test_choosing_a_remedy_shows_its_parameter_and_changes_the_data(app, driver):
+    from selenium.webdriver.support.ui import Select
+
+    driver.get(app.url + "?seed_start=40&" + SMALL)
+    wait_done(driver)
+    before = plot_values(driver, "cost-plot")
+    assert not by_testid(driver, "sigma").is_displayed()
+    after = _redrawn(driver, lambda: Select(by_testid(driver, "remedy")).select_by_value("dither"))
+    assert by_testid(driver, "sigma").is_displayed() and by_testid(driver, "beta").is_displayed()
+    want = expected_summary(app, "remedy=dither&seed_start=40&" + SMALL)
+    assert after[6] == medians(want, "H200_beta4_dither") and after[6] != before[6]
+
+
+def test_a_bad_detector_parameter_gets_400_and_the_page_names_it(app, driver):
+    try:
+        urllib.request.urlopen(app.url + "api/summary?detector=window_glr&window=0", timeout=30)
+        raise AssertionError("expected HTTP 400")
+    except urllib.error.HTTPError as exc:
+        assert exc.code == 400
+        assert exc.read().decode() == "window: expected an integer from 1 to 200, got 0\n"
+    driver.get(app.url + "?detector=cusum&h=0&" + SMALL)
+    status = wait_for(
+        lambda: (
+            by_testid(driver, "status").get_attribute("data-state") == "error" and by_testid(driver, "status")
+        ),
+        what="an error status",
+    )
+    assert status.text == "h: expected a number in [0.001, 1000], got 0"

@@ -148,7 +148,23 @@ def test_a_superseded_computation_stops_at_the_next_chunk(base, monkeypatch):
         ({"floor": "0.5"}, "floor: expected a number in [0, 0.01], got 0.5"),
         ({"schedule": "markov"}, "schedule: no schedule 'markov'; expected one of periodic"),
         ({"bta": "2"}, "bta: unknown parameter; expected one of beta, beta_fixed, H, schedule, seeds, "
-                       "seed_start, r_s, threshold, floor"),
+                       "seed_start, r_s, threshold, floor, detector, h, window, remedy, sigma, sigma_max, "
+                       "delta_max, use, method"),
+        ({"detector": "bayes"}, "detector: no detector 'bayes'; expected one of tempered_bayes, cusum, "
+                                "shiryaev_roberts, window_glr, oracle"),
+        ({"detector": "cusum", "h": "0"}, "h: expected a number in [0.001, 1000], got 0"),
+        ({"detector": "cusum", "beta": "2"}, "beta: only the tempered_bayes detector reads β, not 'cusum'"),
+        ({"detector": "oracle", "beta_fixed": "2"},
+         "beta_fixed: only the tempered_bayes detector reads β, not 'oracle'"),
+        ({"h": "3"},
+         "h: a parameter of detector cusum / shiryaev_roberts / window_glr, not of 'tempered_bayes'"),
+        ({"detector": "window_glr", "window": "0"}, "window: expected an integer from 1 to 200, got 0"),
+        ({"detector": "cusum", "window": "5"}, "window: a parameter of detector window_glr, not of 'cusum'"),
+        ({"remedy": "probing"}, "remedy: no remedy 'probing'; expected one of none, dither, belief_probing, "
+                                "active_design, mjls, robust"),
+        ({"remedy": "dither", "sigma": "-1"}, "sigma: expected a number in [0, 10], got -1"),
+        ({"remedy": "robust", "sigma": "1"}, "sigma: a parameter of remedy dither, not of 'robust'"),
+        ({"remedy": "mjls", "use": "best"}, "use: expected one of belief, map, oracle, got 'best'"),
         ({"beta": ["1", "2"]}, "beta: given 2 times, expected once"),
         ({"seed_start": "-3"}, "seed_start: expected an integer from 0 to 4611686018427387904, got -3"),
     ],
@@ -263,3 +279,74 @@ def test_a_view_cache_returns_the_finished_view(base):
     progress = []
     assert compute.compute_view(base, p, views=views, progress=progress.append) is first
     assert progress == [1.0] and views.hits == 1 and p in views
+
+
+def _by_hand(base, seeds, r_s, **components):
+    """The view's two scenarios built by hand from the registered components (the oracle)."""
+    from dcgame.experiment.spec import Scenario, Sweep
+    from dcgame.schedules import PeriodicSchedule
+
+    rule = components.get("rule")
+    suffix = "".join(f"_{c.name}" for k, c in components.items() if k != "rule")
+    step = rule.name if rule is not None else None
+    fixed = f"fixed_{step or 'beta1'}{suffix}"
+    switching = f"H200_{step or 'beta4'}{suffix}"
+    beta = 1.0 if rule is not None else 4.0
+    return Sweep(base.model, (Scenario(fixed, base.reference[1], 1.0, **components),
+                              Scenario(switching, PeriodicSchedule(200), beta, **components)),
+                 r_s, seeds, base.horizon, base.baseline_r_s, base.detector)  # fmt: skip
+
+
+def test_a_change_detector_view_is_the_cusum_sweep_and_its_command_on_the_cli(base, tmp_path, capsys):
+    from dcgame.changedetection import CusumDetector
+
+    p = params(base, detector="cusum", h=4, seeds=3, r_s="0.25,4", seed_start=500)
+    view = compute.compute_view(base, p)
+    assert view.scenarios == ("fixed_cusum", "H200_cusum")
+    hand = _by_hand(base, (500, 501, 502), (0.25, 4.0), rule=CusumDetector(h=4.0, floor=1e-12))
+    runs = run_sweep(hand).runs
+    pd.testing.assert_frame_equal(view.summary, summarise_part2(runs)[PART2_SUMMARY_COLUMNS])
+    assert runs["alarms"].notna().all()  # the change detector's own output: it ran
+    tempered = compute.compute_view(base, params(base, seeds=3, r_s="0.25,4", seed_start=500))
+    assert view.summary["cost_median"].iloc[3] != tempered.summary["cost_median"].iloc[3]  # the data changed
+    study = tmp_path / "view.toml"
+    study.write_text(compute.study_toml(base, p), encoding="utf-8")
+    assert main(["run", str(study), "--out", str(tmp_path / "out"), "--no-figures"]) == 0
+    capsys.readouterr()
+    cli = read_csv(tmp_path / "out" / "part2_summary.csv")
+    pd.testing.assert_frame_equal(cli, view.summary, check_dtype=False)
+
+
+def test_a_remedy_view_is_the_dither_sweep_and_its_study_file_names_it(base):
+    import tomllib
+
+    from dcgame.experiment.spec import to_plain
+    from dcgame.experiment.toml import parse_study
+    from dcgame.remedies import Dither
+
+    p = params(base, remedy="dither", sigma=0.2, seeds=2, r_s="0.25,2", seed_start=40)
+    view = compute.compute_view(base, p)
+    assert view.scenarios == ("fixed_beta1_dither", "H200_beta4_dither")
+    runs = run_sweep(_by_hand(base, (40, 41), (0.25, 2.0), excitation=Dither(sigma=0.2))).runs
+    pd.testing.assert_frame_equal(view.summary, summarise_part2(runs)[PART2_SUMMARY_COLUMNS])
+    no_remedy = compute.compute_view(base, params(base, seeds=2, r_s="0.25,2", seed_start=40))
+    assert view.summary["cost_median"].iloc[3] != no_remedy.summary["cost_median"].iloc[3]
+    # the command's study file holds the same scenarios (schedule, β, components and all)
+    cfg = parse_study(tomllib.loads(compute.study_toml(base, p)))
+
+    def steps(sweep):
+        return [(s.name, repr(s.schedule), s.beta, to_plain(s.components()),
+                 to_plain(s.detector or sweep.detector)) for s in sweep.scenarios]  # fmt: skip
+
+    assert steps(cfg.sweep("part2")) == steps(compute.view_sweep(base, p))
+
+
+def test_a_trajectory_runs_the_views_components(base):
+    p = params(base, detector="cusum", h=4, seeds=3, r_s="0.25,4", seed_start=500)
+    runs = compute.compute_runs(base, p).runs
+    tr = compute.trajectory(base, p, 501, 4.0)
+    for scenario in tr["scenarios"]:
+        row = runs[(runs["seed"] == 501) & (runs["r_s"] == 4.0) & (runs["scenario"] == scenario["name"])]
+        assert scenario["J_total"] == row["J_total"].iloc[0]
+        # a change detector hands the controller a floored one-hot belief
+        assert set(np.round(scenario["belief_true"], 9)) <= {0.0, 1.0}

@@ -72,7 +72,11 @@ def test_summary_endpoint_returns_the_part2_summary_rows(app):
         ("r_s=" + ",".join(str(i + 1) for i in range(30)),
          "r_s: expected 1 to 20 comma-separated values, got 30"),
         ("sedes=20", "sedes: unknown parameter; expected one of beta, beta_fixed, H, schedule, seeds, "
-                     "seed_start, r_s, threshold, floor"),
+                     "seed_start, r_s, threshold, floor, detector, h, window, remedy, sigma, sigma_max, "
+                     "delta_max, use, method"),
+        ("detector=cusum&h=-1", "h: expected a number in [0.001, 1000], got -1"),
+        ("remedy=dither&sigma=x", "sigma: expected a number, got 'x'"),
+        ("remedy=robust&method=best", "method: expected one of minimax, averaged, got 'best'"),
     ],
 )  # fmt: skip
 def test_bad_queries_get_400_with_one_line_naming_the_parameter(app, query, message):

@@ -1,8 +1,8 @@
 """What the explorer computes, through the same sweep, runner and summary as the CLI.
 
 This is the only module of :mod:`dcgame.explore` that imports the experiment layer
-(:mod:`dcgame.studies.sweep`, :mod:`dcgame.studies.campaign`, :mod:`dcgame.studies.paper`,
-:mod:`dcgame.study`, :mod:`dcgame.studyfile`); the server and the page only see plain data.
+(:mod:`dcgame.experiment`: spec, runner, tables, presets; :mod:`dcgame.study`,
+:mod:`dcgame.studyfile`); the server and the page only see plain data.
 
 A *view* is two scenarios on one plant, crossed with an r_s grid and a block of seeds — the
 paper's Part II cut down to one switching scenario:
@@ -10,16 +10,17 @@ paper's Part II cut down to one switching scenario:
 - the reference: a fixed-mode schedule with sensitivity β_fixed (paper: ``fixed_beta1``);
 - the switching scenario: a schedule (paper: periodic with period H) with sensitivity β.
 
-Every (scenario, chunk of seeds) is one :func:`~dcgame.studies.sweep.run_sweep` call, cached, so
+Every (scenario, chunk of seeds) is one :func:`~dcgame.experiment.runner.run_sweep` call, cached, so
 moving β or H recomputes only the switching scenario, and raising more seeds only the new chunks.
 Trajectories are independent and every relative cost is normalised within its own seed and
-scenario, so the assembled table (:func:`~dcgame.studies.campaign.assemble`) is the table of
+scenario, so the assembled table (:func:`~dcgame.experiment.runner.assemble`) is the table of
 one ``run_sweep`` over the whole view, row for row; the summary is
-:func:`~dcgame.studies.paper.summarise_part2` of it, i.e. the columns of ``part2_summary.csv``.
+:func:`~dcgame.experiment.tables.summarise_part2` of it, i.e. the columns of ``part2_summary.csv``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 from collections import OrderedDict
@@ -32,15 +33,17 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from ..components.base import Component, component_class
 from ..detector import DetectorConfig
 from ..engine import simulate
 from ..errors import DcgameError
+from ..experiment.presets import part2_sweep
+from ..experiment.runner import assemble, run_sweep, step_components
+from ..experiment.spec import Scenario, Sweep, canonical_json, to_plain, validate_component
+from ..experiment.tables import PART2_SUMMARY_COLUMNS, SweepResult, summarise_part2
 from ..model import SwitchedLinearModel
 from ..observers import kalman_gain_sequence
 from ..schedules import FixedSchedule, PeriodicSchedule, Schedule
-from ..studies.campaign import assemble
-from ..studies.paper import PART2_SUMMARY_COLUMNS, part2_sweep, summarise_part2
-from ..studies.sweep import Scenario, Sweep, SweepResult, run_sweep
 
 __all__ = [
     "LIMITS",
@@ -77,7 +80,87 @@ LIMITS: dict[str, Any] = {
     "floor": (0.0, 0.01),
     "seed_start_max": 2**62,
 }
-PARAM_NAMES = ("beta", "beta_fixed", "H", "schedule", "seeds", "seed_start", "r_s", "threshold", "floor")
+
+
+@dataclass(frozen=True)
+class Knob:
+    """The main parameter of a detector rule or a remedy, as a control and a query parameter.
+
+    Attributes
+    ----------
+    name : str
+        The query parameter and the control's ``data-testid``.
+    field : str
+        The component's dataclass field it sets.
+    label : str
+        The control's label (the paper's or the component's symbol).
+    kind : {"number", "integer", "choice"}
+    low, high : float
+        The accepted range (``number``, ``integer``).
+    choices : tuple of str
+        The accepted values (``choice``).
+    step : float
+        The control's step (``number``, ``integer``).
+    """
+
+    name: str
+    field: str
+    label: str
+    kind: str
+    low: float = 0.0
+    high: float = 0.0
+    choices: tuple[str, ...] = ()
+    step: float = 1.0
+
+    def default(self, component: type[Component]) -> Any:
+        """The component class's own default for this field."""
+        return next(f.default for f in dataclasses.fields(component) if f.name == self.field)
+
+    def parse(self, text: str) -> Any:
+        """The value of a query string, or :class:`DcgameError` naming :attr:`name`."""
+        if self.kind == "number":
+            return _number(self.name, text, self.low, self.high)
+        if self.kind == "integer":
+            return _integer(self.name, text, int(self.low), int(self.high))
+        if text not in self.choices:
+            raise DcgameError(f"{self.name}: expected one of {', '.join(self.choices)}, got {text[:40]!r}")
+        return text
+
+    def describe(self, component: type[Component]) -> dict[str, Any]:
+        out = {"name": self.name, "label": self.label, "kind": self.kind, "default": self.default(component)}
+        if self.kind == "choice":
+            out["choices"] = list(self.choices)
+        else:
+            out.update(low=self.low, high=self.high, step=self.step)
+        return out
+
+
+_H = Knob("h", "h", "h (alarm threshold, nats)", "number", 1e-3, 1e3, step=0.5)
+# Detector rules offered (registered names, docs/detectors.md) and their main parameters; the
+# floor ε of the decision belief is the view's ``floor`` for every rule.
+DETECTORS: dict[str, tuple[Knob, ...]] = {
+    "tempered_bayes": (),
+    "cusum": (_H,),
+    "shiryaev_roberts": (_H,),
+    "window_glr": (_H, Knob("window", "window", "W (window, steps)", "integer", 1, 200)),
+    "oracle": (),
+}
+TEMPERED = "tempered_bayes"  # the paper's rule: reads β, β_fixed and the detector settings
+# Remedies offered (docs/remedies.md): an excitation or a control law, with its main parameter.
+REMEDIES: dict[str, tuple[str, tuple[Knob, ...]]] = {
+    "none": ("", ()),
+    "dither": ("excitation", (Knob("sigma", "sigma", "σ (dither)", "number", 0.0, 10.0, step=0.01),)),
+    "belief_probing": ("excitation", (Knob("sigma_max", "sigma_max", "σ_max (probing)", "number", 0.0, 10.0,
+                                           step=0.01),)),
+    "active_design": ("excitation", (Knob("delta_max", "delta_max", "δ_max (probe radius)", "number", 0.0,
+                                          10.0, step=0.01),)),
+    "mjls": ("control", (Knob("use", "use", "gain used", "choice", choices=("belief", "map", "oracle")),)),
+    "robust": ("control", (Knob("method", "method", "design", "choice", choices=("minimax", "averaged")),)),
+}  # fmt: skip
+DETECTOR_KNOBS = {k.name: k for knobs in DETECTORS.values() for k in knobs}
+REMEDY_KNOBS = {k.name: k for _, knobs in REMEDIES.values() for k in knobs}
+PARAM_NAMES = ("beta", "beta_fixed", "H", "schedule", "seeds", "seed_start", "r_s", "threshold", "floor",
+               "detector", *DETECTOR_KNOBS, "remedy", *REMEDY_KNOBS)  # fmt: skip
 
 
 class Cancelled(Exception):
@@ -154,6 +237,19 @@ class ExplorerBase:
                 for name, (s, _) in self.schedules.items()
             ],
             "defaults": dict(self.defaults),
+            "detectors": [
+                {"name": name, "knobs": [k.describe(_component_class("detector", name)) for k in knobs]}
+                for name, knobs in DETECTORS.items()
+            ],
+            "remedies": [
+                {
+                    "name": name,
+                    "kind": kind,
+                    "knobs": [k.describe(_component_class("remedy", name)) for k in knobs],
+                }
+                for name, (kind, knobs) in REMEDIES.items()
+            ],
+            "tempered": TEMPERED,
             "limits": {
                 "seeds": list(LIMITS["seeds"]),
                 "r_s_values": LIMITS["r_s_values"],
@@ -256,7 +352,16 @@ class ViewParams:
     r_s : tuple of float
         The control-weight grid; contains the baseline.
     threshold, floor : float
-        Detection threshold on π_{k,θ_k} and the probability floor ε.
+        Detection threshold on π_{k,θ_k} and the probability floor ε (of the tempered posterior,
+        or of a change detector's decision belief).
+    detector : str
+        The detector rule of both scenarios, a key of :data:`DETECTORS` (``tempered_bayes``: the
+        paper's step, which alone reads β and β_fixed).
+    detector_params : tuple of (query name, value)
+        The rule's main parameters (:data:`DETECTORS`), every one given.
+    remedy : str
+        The remedy of both scenarios, a key of :data:`REMEDIES` (``none``: the paper's step).
+    remedy_params : tuple of (query name, value)
     """
 
     beta: float
@@ -268,15 +373,24 @@ class ViewParams:
     r_s: tuple[float, ...]
     threshold: float
     floor: float
+    detector: str = TEMPERED
+    detector_params: tuple[tuple[str, Any], ...] = ()
+    remedy: str = "none"
+    remedy_params: tuple[tuple[str, Any], ...] = ()
 
     def query(self) -> dict[str, str]:
         """The parameters as a query (the page's URL and ``/api/summary``)."""
-        out = {"beta": f"{self.beta:g}", "beta_fixed": f"{self.beta_fixed:g}", "schedule": self.schedule,
-               "seeds": str(self.seeds), "seed_start": str(self.seed_start),
+        out = {"schedule": self.schedule, "seeds": str(self.seeds), "seed_start": str(self.seed_start),
                "r_s": ",".join(f"{r:g}" for r in self.r_s), "threshold": repr(self.threshold),
                "floor": repr(self.floor)}  # fmt: skip
+        if self.detector == TEMPERED:
+            out.update(beta=f"{self.beta:g}", beta_fixed=f"{self.beta_fixed:g}")
         if self.H is not None:
             out["H"] = str(self.H)
+        out["detector"] = self.detector
+        out.update((k, v if isinstance(v, str) else repr(v)) for k, v in self.detector_params)
+        out["remedy"] = self.remedy
+        out.update((k, v if isinstance(v, str) else repr(v)) for k, v in self.remedy_params)
         return out
 
 
@@ -373,7 +487,75 @@ def parse_params(
         raise DcgameError(f"threshold: expected a number in (0, 1), got {threshold:g}")
     f_lo, f_hi = LIMITS["floor"]
     floor = _number("floor", get("floor") or repr(d["floor"]), f_lo, f_hi)
-    return ViewParams(beta, beta_fixed, H, schedule, seeds, seed_start, r_s, threshold, floor)
+    detector = get("detector") or TEMPERED
+    if detector not in DETECTORS:
+        raise DcgameError(f"detector: no detector {detector[:40]!r}; expected one of {', '.join(DETECTORS)}")
+    if detector != TEMPERED:
+        for name in ("beta", "beta_fixed"):
+            if get(name) is not None:
+                raise DcgameError(f"{name}: only the {TEMPERED} detector reads β, not {detector!r}")
+        beta = beta_fixed = 1.0  # read by no rule but tempered Bayes; one value, one cache entry
+    remedy = get("remedy") or "none"
+    if remedy not in REMEDIES:
+        raise DcgameError(f"remedy: no remedy {remedy[:40]!r}; expected one of {', '.join(REMEDIES)}")
+    detector_params = _knob_values(query, "detector", detector, DETECTORS[detector], DETECTOR_KNOBS)
+    remedy_params = _knob_values(query, "remedy", remedy, REMEDIES[remedy][1], REMEDY_KNOBS)
+    params = ViewParams(beta, beta_fixed, H, schedule, seeds, seed_start, r_s, threshold, floor,
+                        detector, detector_params, remedy, remedy_params)  # fmt: skip
+    rule, remedy_component = view_components(params)
+    try:  # parameters that do not fit this plant (a 2 x 2 transition matrix for three modes …)
+        if rule is not None:
+            validate_component(rule, base.model, "detector")
+        if remedy_component is not None:
+            validate_component(remedy_component, base.model, "remedy")
+    except DcgameError as exc:
+        raise DcgameError(str(exc).splitlines()[0]) from None
+    return params
+
+
+def _knob_values(
+    query: Mapping[str, Any], what: str, choice: str, knobs: Sequence[Knob], every: Mapping[str, Knob]
+) -> tuple[tuple[str, Any], ...]:
+    """The values of the chosen component's knobs (defaults where not given); a knob of another
+    component in the query is refused, naming it."""
+    mine = {k.name for k in knobs}
+    for name in every:
+        if name not in mine and _one(query, name) is not None:
+            owners = [c for c, ks in (DETECTORS if what == "detector" else
+                                      {r: v[1] for r, v in REMEDIES.items()}).items()
+                      if any(k.name == name for k in ks)]  # fmt: skip
+            raise DcgameError(f"{name}: a parameter of {what} {' / '.join(owners)}, not of {choice!r}")
+    if not knobs:
+        return ()
+    cls = _component_class(what, choice)
+    out = []
+    for knob in knobs:
+        text = _one(query, knob.name)
+        out.append((knob.name, knob.parse(text) if text is not None else knob.default(cls)))
+    return tuple(out)
+
+
+def _component_class(what: str, choice: str) -> type[Component]:
+    from ..experiment.toml import register_components
+
+    register_components()  # the detector rules and remedies register on import
+    if what == "detector":
+        return component_class("detector", choice)
+    return component_class(REMEDIES[choice][0], choice)
+
+
+def view_components(params: ViewParams) -> tuple[Component | None, Component | None]:
+    """(detector rule, remedy) components of a view; ``None`` where it is the paper's step."""
+    rule = None
+    if params.detector != TEMPERED:
+        cls = _component_class("detector", params.detector)
+        fields = {DETECTOR_KNOBS[k].field: v for k, v in params.detector_params}
+        rule = cls(floor=params.floor, **fields)
+    remedy = None
+    if params.remedy != "none":
+        cls = _component_class("remedy", params.remedy)
+        remedy = cls(**{REMEDY_KNOBS[k].field: v for k, v in params.remedy_params})
+    return rule, remedy
 
 
 # --------------------------------------------------------------------------- views as sweeps
@@ -395,12 +577,27 @@ def _switching(base: ExplorerBase, params: ViewParams) -> tuple[str, Schedule, d
 
 
 def view_scenarios(base: ExplorerBase, params: ViewParams) -> tuple[Scenario, Scenario]:
-    """(reference, switching) scenarios, named ``<schedule>_beta<β>`` as study files name them."""
+    """(reference, switching) scenarios, both with the view's detector rule and remedy.
+
+    Named ``<schedule>_beta<β>`` as study files name them with the paper's tempered Bayes rule,
+    ``<schedule>_<rule>`` with another rule (which reads no β), and ``_<remedy>`` appended with
+    a remedy (``H200_beta4``, ``fixed_cusum``, ``H200_beta4_dither``).
+    """
     ref_name, ref_schedule, _ = base.reference
     name, schedule, _ = _switching(base, params)
+    rule, remedy = view_components(params)
+    fields: dict[str, Any] = {"rule": rule}
+    if remedy is not None:
+        fields[REMEDIES[params.remedy][0]] = remedy
+    suffix = "" if remedy is None else f"_{params.remedy}"
+
+    def label(schedule_name: str, beta: float) -> str:
+        step = f"beta{beta:g}" if rule is None else params.detector
+        return f"{schedule_name}_{step}{suffix}"
+
     return (
-        Scenario(f"{ref_name}_beta{params.beta_fixed:g}", ref_schedule, params.beta_fixed),
-        Scenario(f"{name}_beta{params.beta:g}", schedule, params.beta),
+        Scenario(label(ref_name, params.beta_fixed), ref_schedule, params.beta_fixed, **fields),
+        Scenario(label(name, params.beta), schedule, params.beta, **fields),
     )
 
 
@@ -409,7 +606,7 @@ def _detector(base: ExplorerBase, params: ViewParams) -> DetectorConfig:
 
 
 def view_sweep(base: ExplorerBase, params: ViewParams) -> Sweep:
-    """The whole view as one :class:`~dcgame.studies.sweep.Sweep` (what the cached chunks add up to)."""
+    """The whole view as one :class:`~dcgame.experiment.spec.Sweep` (what the cached chunks add up to)."""
     seeds = tuple(range(params.seed_start, params.seed_start + params.seeds))
     return Sweep(
         base.model, view_scenarios(base, params), params.r_s, seeds, base.horizon, base.baseline_r_s,
@@ -495,8 +692,10 @@ class RunCache:
 def _chunk_key(sweep: Sweep, scenario: Scenario, seeds: tuple[int, ...]) -> tuple:
     d = sweep.detector
     transition = None if d.transition is None else np.asarray(d.transition).tobytes()
-    return (scenario.name, repr(scenario.schedule), scenario.beta, sweep.r_s, sweep.baseline_r_s,
-            sweep.horizon, d.floor, d.threshold, d.initial_weight, transition, seeds)  # fmt: skip
+    components = canonical_json(to_plain(scenario.components()))  # rule, control law, excitation
+    return (scenario.name, repr(scenario.schedule), scenario.beta, components, sweep.r_s,
+            sweep.baseline_r_s, sweep.horizon, d.floor, d.threshold, d.initial_weight, transition,
+            seeds)  # fmt: skip
 
 
 WAIT_POLL_S = 0.02  # how often a computation waiting for another's chunk checks its own cancellation
@@ -599,7 +798,7 @@ def _run_chunk(
 
 
 def compute_summary(runs: pd.DataFrame, base: ExplorerBase) -> pd.DataFrame:
-    """``part2_summary`` of a view's runs (:func:`~dcgame.studies.paper.summarise_part2`)."""
+    """``part2_summary`` of a view's runs (:func:`~dcgame.experiment.tables.summarise_part2`)."""
     return summarise_part2(runs, baseline_r_s=base.baseline_r_s)[SUMMARY_COLUMNS].reset_index(drop=True)
 
 
@@ -630,7 +829,9 @@ def trajectory(base: ExplorerBase, params: ViewParams, seed: int, r_s: float) ->
     grid = (base.baseline_r_s,) if r_s == base.baseline_r_s else (base.baseline_r_s, r_s)
     sweep = replace(view_sweep(base, params), r_s=grid, seeds=(int(seed),))
     batch, labels = sweep.batch()
-    result = simulate(sweep.model, batch, detector=sweep.detector, observer_gains=sweep.observer_gains,
+    # both scenarios have the same step components (the view's rule and remedy): one batch
+    components = step_components(sweep, sweep.scenarios[0])
+    result = simulate(sweep.model, batch, **components, divergence_bound=sweep.divergence_bound,
                       traces=True, kernel="lanes")  # fmt: skip
     tr = result.traces
     out: dict[str, Any] = {"seed": int(seed), "r_s": r_s, "k": list(range(base.horizon)), "scenarios": []}
@@ -684,14 +885,24 @@ def study_toml(base: ExplorerBase, params: ViewParams) -> str:
         "detector": detector,
         "controller": {"r_s": list(params.r_s), "baseline_r_s": base.baseline_r_s},
         "schedules": [ref_table, sw_table],
-        "scenarios": [{"schedule": ref_table["name"], "beta": reference.beta},
-                      {"schedule": sw_table["name"], "beta": switching.beta}],
+        "scenarios": [_scenario_table(reference, ref_table["name"]),
+                      _scenario_table(switching, sw_table["name"])],
         "parts": [{"name": "part2", "scenarios": [reference.name, switching.name],
                    "seeds": {"start": params.seed_start, "count": params.seeds},
                    "tables": ["summary"], "figure": "none"}],
         "outputs": {"columns": "paper", "figures": False},
     }  # fmt: skip
     return dumps_toml(data)
+
+
+def _scenario_table(scenario: Scenario, schedule: str) -> dict[str, Any]:
+    """The ``[[scenarios]]`` entry of a view's scenario: its schedule, β and components."""
+    table: dict[str, Any] = {"schedule": schedule, "beta": scenario.beta}
+    if scenario.name != f"{schedule}_beta{scenario.beta:g}":
+        table["name"] = scenario.name
+    for name, component in scenario.components().items():
+        table[name] = to_plain(component)  # {"name": …, "params": {…}}, as dcgame writes them
+    return table
 
 
 def command_text(base: ExplorerBase, params: ViewParams) -> str:

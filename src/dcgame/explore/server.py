@@ -37,6 +37,7 @@ from urllib.parse import parse_qs, urlsplit
 from ..errors import DcgameError
 from .compute import (
     LIMITS,
+    TEMPERED,
     Cancelled,
     ExplorerBase,
     RunCache,
@@ -46,6 +47,7 @@ from .compute import (
     compute_view,
     parse_params,
     trajectory,
+    view_sweep,
     warm_up,
 )
 
@@ -92,6 +94,7 @@ class Job:
     progress: float = 0.0
     result: dict[str, Any] | None = None
     error: str | None = None
+    note: str | None = None  # e.g. that the engine compiles kernels for this view's components
     started: float = field(default_factory=time.monotonic)
     last_seen: float = field(default_factory=time.monotonic)
     elapsed_s: float | None = None
@@ -128,6 +131,8 @@ class Job:
             out["result"] = self.result
         if self.error is not None:
             out["error"] = self.error
+        if self.note is not None:
+            out["note"] = self.note
         if self.elapsed_s is not None:
             out["elapsed_s"] = self.elapsed_s
         return out
@@ -252,6 +257,8 @@ class JobManager:
         direction of the last move (``previous`` → ``params``) first, then the step back, then
         the other slider's steps."""
         lo, hi = LIMITS["beta"]
+        if params.detector != TEMPERED:
+            lo, hi = math.inf, -math.inf  # β is read by the tempered Bayes rule alone: no β steps
         up_beta = previous is None or params.beta >= previous.beta
         step = 0.25 if up_beta else -0.25
         betas = (params.beta + step, params.beta - step)
@@ -294,7 +301,8 @@ class JobManager:
                 job.update(state="cancelled")
                 self.cancelled += 1
                 return
-            job.update(state="running")
+            note = compile_note(self.base, job.params)
+            job.update(state="running", note=note)
             started = time.perf_counter()
 
             def progress(fraction: float) -> None:
@@ -318,6 +326,21 @@ class JobManager:
                 traceback.print_exc(file=sys.stderr)
         if finished and self.prefetch:
             self._prefetch(job)
+
+
+def compile_note(base: ExplorerBase, params: ViewParams) -> str | None:
+    """What to tell the page when the engine must first compile kernels for the view's step
+    components (a detector rule or remedy not run before on this installation), else ``None``."""
+    from ..experiment.runner import compile_estimate, kernels_cold
+
+    try:
+        if not kernels_cold("lanes", view_sweep(base, params)):
+            return None
+    except Exception:  # noqa: BLE001 - only a message; the job reports real errors itself
+        return None
+    seconds = compile_estimate("lanes")
+    return (f"compiling the engine's kernels for {params.detector} / {params.remedy} "
+            f"(once per installation, ~{seconds:.0f} s)")  # fmt: skip
 
 
 def is_loopback(host: str) -> bool:

@@ -8,7 +8,7 @@
   const session = (window.crypto && crypto.randomUUID)
     ? crypto.randomUUID().replace(/[^A-Za-z0-9-]/g, "")
     : "s" + Math.random().toString(36).slice(2) + Date.now().toString(36);
-  const controls = Array.from(document.querySelectorAll("[data-param]"));
+  let controls = []; // every [data-param] element, once the component knobs are built
   const statusEl = byTestId("status");
   const progressEl = byTestId("progress");
   const plots = {};
@@ -56,6 +56,70 @@
     $("#seeds-out").textContent = byTestId("seeds").value;
   }
 
+  // Detector rules and remedies, with one control per main parameter (from /api/info); a
+  // parameter shared by several rules (h) is one control shown for each of them.
+  function buildKnobs(list, containerId) {
+    const box = $(containerId);
+    const rows = {};
+    for (const item of list) {
+      for (const k of item.knobs) {
+        if (!rows[k.name]) {
+          const row = document.createElement("label");
+          row.className = "row knob hidden";
+          row.dataset.for = "";
+          row.append(k.label + " ");
+          let input;
+          if (k.kind === "choice") {
+            input = document.createElement("select");
+            for (const c of k.choices) {
+              const opt = document.createElement("option");
+              opt.value = c;
+              opt.textContent = c;
+              input.appendChild(opt);
+            }
+          } else {
+            input = document.createElement("input");
+            input.type = "number";
+            input.min = k.low;
+            input.max = k.high;
+            input.step = k.step;
+          }
+          input.dataset.param = k.name;
+          input.setAttribute("data-testid", k.name);
+          input.value = k.default;
+          row.appendChild(input);
+          box.appendChild(row);
+          rows[k.name] = row;
+        }
+        rows[k.name].dataset.for += " " + item.name;
+      }
+    }
+  }
+
+  function fillSelect(testid, list) {
+    const sel = byTestId(testid);
+    for (const item of list) {
+      const opt = document.createElement("option");
+      opt.value = item.name;
+      opt.textContent = item.name.replace(/_/g, " ");
+      sel.appendChild(opt);
+    }
+  }
+
+  function componentsChanged() {
+    const detector = byTestId("detector").value;
+    const remedy = byTestId("remedy").value;
+    for (const row of document.querySelectorAll("#detector-knobs .knob")) {
+      row.classList.toggle("hidden", !row.dataset.for.split(" ").includes(detector));
+    }
+    for (const row of document.querySelectorAll("#remedy-knobs .knob")) {
+      row.classList.toggle("hidden", !row.dataset.for.split(" ").includes(remedy));
+    }
+    for (const row of document.querySelectorAll(".tempered-only")) {
+      row.classList.toggle("hidden", detector !== info.tempered);
+    }
+  }
+
   function scheduleChanged() {
     const name = byTestId("schedule").value;
     const s = info.schedules.find((x) => x.name === name);
@@ -65,6 +129,11 @@
 
   function applyDefaults() {
     const d = info.defaults;
+    fillSelect("detector", info.detectors);
+    fillSelect("remedy", info.remedies);
+    buildKnobs(info.detectors, "#detector-knobs");
+    buildKnobs(info.remedies, "#remedy-knobs");
+    controls = Array.from(document.querySelectorAll("[data-param]"));
     const sel = byTestId("schedule");
     for (const s of info.schedules) {
       const opt = document.createElement("option");
@@ -77,8 +146,9 @@
     const url = new URLSearchParams(window.location.search);
     for (const el of controls) {
       const name = el.dataset.param;
-      let value = d[name];
+      let value = name in d ? d[name] : undefined;
       if (name === "r_s") value = d.r_s.join(", ");
+      if (value === undefined && el.tagName === "SELECT" && el.options.length) value = el.options[0].value;
       if (url.has(name)) value = url.get(name);
       if (value === null || value === undefined) continue;
       if (el.type === "range") {
@@ -91,6 +161,7 @@
       if (url.has(name)) el.dataset.touched = "1";
     }
     scheduleChanged();
+    componentsChanged();
     showOutputs();
     byTestId("traj-seed").value = url.get("seed") || byTestId("seed_start").value;
   }
@@ -154,7 +225,7 @@
         if (document.visibilityState === "visible") restart();
         return;
       }
-      setStatus("running", `computing… ${Math.round(100 * data.progress)} %`);
+      setStatus("running", (data.note ? data.note + "; " : "") + `computing… ${Math.round(100 * data.progress)} %`);
       version = data.version;
     }
   }
@@ -320,6 +391,7 @@
       el.addEventListener(el.type === "range" ? "input" : "change", () => {
         el.dataset.touched = "1";
         if (el.dataset.param === "schedule") scheduleChanged();
+        if (el.dataset.param === "detector" || el.dataset.param === "remedy") componentsChanged();
         schedule();
       });
     }
