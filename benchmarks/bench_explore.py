@@ -7,16 +7,17 @@ After a warm-up that compiles (or loads) the engine's kernels:
 - ``/api/summary`` cold (a new first seed each repeat: both schedules computed) and warm (the
   same query again), against an :class:`~dcgame.explore.server.ExplorerServer` in this process;
 - in headless chromium (Selenium, if chromium and chromedriver are installed), against a
-  ``dcgame explore`` server in a child process: the time from a key press on the β slider to
-  the cost plot's new data (it includes the page's debounce and its polls), pressed at once
-  after the last redraw (the switching schedule is recomputed while the idle prefetch runs) and
-  after a pause (the prefetch has finished), and from a new first seed typed in (both schedules
-  recomputed).
+  ``dcgame explore`` server in a child process, in rounds: after a pause (the idle prefetch has
+  finished) a key press on the β slider, then at once another one (while the prefetch that the
+  first started runs), then after a pause a new first seed typed in (both schedules
+  recomputed); each figure is the time from the key press to the cost plot's new data, with the
+  page's debounce and its polls.
 
-With ``--baseline REV`` the browser figures are taken twice in the same run, first for the
-explorer of git revision REV (its ``src`` exported to a temporary folder, the kernel cache of
-this tree copied beside it, so nothing compiles if the engine is the same), then for this
-tree, one server at a time; the last lines print them side by side.
+With ``--baseline REV`` the same rounds run on the explorer of git revision REV too (its ``src``
+exported to a temporary folder, the kernel cache of this tree copied beside it, so nothing
+compiles if the engine is the same), one page and one server per tree, the rounds interleaved
+(REV's, this tree's, REV's …; each server's prefetch ends before the other's round), so that
+a changing machine load weighs on both alike; the last lines print them side by side.
 
 Usage::
 
@@ -79,7 +80,9 @@ class ChildServer:
         while time.perf_counter() < deadline:
             h = self.health()
             if "prefetch_rounds" in h:
-                if h["prefetch_rounds"] > before["prefetch_rounds"] and not h["running"]:
+                # rounds still running at ``before`` were stopped by the job and end first
+                done = h["prefetch_rounds"] > before["prefetch_rounds"] + before["prefetching"]
+                if done and not h["running"] and not h["prefetching"]:
                     return
             elif h["prefetched"] >= before["prefetched"] + 4 and not h["running"]:
                 return
@@ -105,59 +108,78 @@ def export_tree(rev: str, into: Path) -> Path:
     return into / "src"
 
 
-def browser_figures(driver, server: ChildServer, n: int, repeats: int, label: str) -> dict[str, list[float]]:
-    """Slider-to-redraw times (s) on ``server``'s page for one label of the output."""
-    from selenium.webdriver.common.by import By
-    from selenium.webdriver.common.keys import Keys
+class Rig:
+    """One headless chromium page on one explorer server, and the timed steps on it."""
 
-    def el(name: str):
-        return driver.find_element(By.CSS_SELECTOR, f'[data-testid="{name}"]')
+    def __init__(self, label: str, server: ChildServer, n: int) -> None:
+        self.label, self.server, self.n = label, server, n
+        self.driver = _chromium()
+        self.marks: list[dict] = []  # the server's health before each action (for ``idle``)
+        self.times: dict[str, list[float]] = {"after a pause": [], "at once": [], "new first seed": []}
+        self.before = server.health()
+        self.driver.get(server.url + f"?seeds={n}&beta=2")
+        deadline = time.perf_counter() + 900  # a cold kernel cache compiles first
+        while self.el("status").get_attribute("data-state") != "done" and time.perf_counter() < deadline:
+            time.sleep(0.05)
+        self.marks.append(self.before)
 
-    marks: list[dict] = []  # the server's health before each action (for ``idle``)
+    def el(self, name: str):
+        from selenium.webdriver.common.by import By
 
-    def redraw_after(action) -> float:
-        marks.append(server.health())
-        version = el("cost-plot").get_attribute("data-version")
+        return self.driver.find_element(By.CSS_SELECTOR, f'[data-testid="{name}"]')
+
+    def redraw_after(self, action) -> float:
+        self.marks.append(self.server.health())
+        version = self.el("cost-plot").get_attribute("data-version")
         t = time.perf_counter()
         action()
-        while el("cost-plot").get_attribute("data-version") == version:
-            if el("status").get_attribute("data-state") == "error":
-                raise SystemExit(f"page error: {el('status').text}")
+        while self.el("cost-plot").get_attribute("data-version") == version:
+            if self.el("status").get_attribute("data-state") == "error":
+                raise SystemExit(f"page error: {self.el('status').text}")
             time.sleep(0.005)
         return time.perf_counter() - t
 
-    before = server.health()
-    driver.get(server.url + f"?seeds={n}&beta=2")
-    deadline = time.perf_counter() + 900  # a cold kernel cache compiles first
-    while el("status").get_attribute("data-state") != "done" and time.perf_counter() < deadline:
-        time.sleep(0.05)
-    server.idle(before)
-    out: dict[str, list[float]] = {}
-    out["at once"] = [redraw_after(lambda: el("beta").send_keys(Keys.ARROW_RIGHT)) for _ in range(repeats)]
-    print(f"{label}: beta key at once after a redraw:        {_median(out['at once'])}")
+    def beta_key(self) -> None:
+        from selenium.webdriver.common.keys import Keys
 
-    def after_pause(action) -> float:
-        server.idle(marks[-1])  # the user looks at the plot while the idle prefetch fills the cache
-        return redraw_after(action)
+        self.el("beta").send_keys(Keys.ARROW_RIGHT)
 
-    out["after a pause"] = [
-        after_pause(lambda: el("beta").send_keys(Keys.ARROW_RIGHT)) for _ in range(repeats)
-    ]
-    print(f"{label}: beta key after a pause (prefetched):    {_median(out['after a pause'])}")
+    def idle(self) -> None:
+        """The user looks at the plot while the idle prefetch fills the cache."""
+        self.server.idle(self.marks[-1])
 
-    def new_seed(i: int) -> None:
-        # set the value and fire one change event (clearing the box first would fire one too)
-        driver.execute_script(
-            "arguments[0].value = arguments[1]; arguments[0].dispatchEvent(new Event('change'));",
-            el("seed_start"), str(300_000 + i * n),
-        )  # fmt: skip
+    def repeat(self, i: int) -> None:
+        """One round: after a pause a β key, at once another, after a pause a new first seed."""
+        self.idle()
+        self.times["after a pause"].append(self.redraw_after(self.beta_key))
+        self.times["at once"].append(self.redraw_after(self.beta_key))
+        self.idle()
 
-    def seed_step(i: int) -> float:
-        return after_pause(lambda: new_seed(i))
+        def new_seed() -> None:
+            # set the value and fire one change event (clearing the box first would fire one too)
+            self.driver.execute_script(
+                "arguments[0].value = arguments[1]; arguments[0].dispatchEvent(new Event('change'));",
+                self.el("seed_start"), str(300_000 + i * self.n),
+            )  # fmt: skip
 
-    out["new first seed"] = [seed_step(i) for i in range(repeats)]
-    print(f"{label}: new first seed (both schedules):        {_median(out['new first seed'])}")
-    return out
+        self.times["new first seed"].append(self.redraw_after(new_seed))
+        self.idle()
+
+    def close(self) -> None:
+        self.driver.quit()
+        self.server.stop()
+
+
+def _chromium():
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    options = webdriver.ChromeOptions()
+    options.binary_location = shutil.which("chromium")
+    for a in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
+              "--window-size=1400,1100"):  # fmt: skip
+        options.add_argument(a)
+    return webdriver.Chrome(service=Service(shutil.which("chromedriver")), options=options)
 
 
 def main() -> None:
@@ -169,10 +191,10 @@ def main() -> None:
 
     import numba
 
+    from dcgame.experiment.runner import run_sweep
+    from dcgame.experiment.tables import summarise_part2
     from dcgame.explore import compute
     from dcgame.explore.server import ExplorerServer
-    from dcgame.studies.paper import summarise_part2
-    from dcgame.studies.sweep import run_sweep
 
     base = compute.paper_base()
     app = ExplorerServer(base, port=0).start()
@@ -206,37 +228,35 @@ def main() -> None:
     if not (shutil.which("chromium") and shutil.which("chromedriver")):
         print("browser: skipped (no chromium/chromedriver)")
         return
-    from selenium import webdriver
-    from selenium.webdriver.chrome.service import Service
-
-    options = webdriver.ChromeOptions()
-    options.binary_location = shutil.which("chromium")
-    for a in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
-              "--window-size=1400,1100"):  # fmt: skip
-        options.add_argument(a)
-    driver = webdriver.Chrome(service=Service(shutil.which("chromedriver")), options=options)
-    figures: dict[str, dict[str, list[float]]] = {}
-    try:
-        with tempfile.TemporaryDirectory(prefix="bench_explore_") as tmp:
-            trees = []
-            if args.baseline:
-                trees.append((f"before ({args.baseline})", export_tree(args.baseline, Path(tmp))))
+    rigs: list[Rig] = []
+    with tempfile.TemporaryDirectory(prefix="bench_explore_") as tmp:
+        try:
+            trees = (
+                [(f"before ({args.baseline})", export_tree(args.baseline, Path(tmp)))]
+                if args.baseline
+                else []
+            )
             trees.append(("this tree", ROOT / "src"))
             for label, src in trees:
-                server = ChildServer(src)
-                try:
-                    figures[label] = browser_figures(driver, server, n, args.repeats, label)
-                finally:
-                    server.stop()
-    finally:
-        driver.quit()
-    if len(figures) == 2:
-        (before_label, before), (after_label, after) = figures.items()
-        print(
-            f"slider change -> redrawn cost plot, median of {args.repeats} ({before_label} -> {after_label}):"
-        )
-        for what in before:
-            b, a = statistics.median(before[what]), statistics.median(after[what])
+                rigs.append(Rig(label, ChildServer(src), n))
+                rigs[-1].idle()
+            # interleaved: one round on each server in turn (each waits for its own prefetch to
+            # end before the other's round), so that the machine's load weighs on both alike
+            for i in range(args.repeats):
+                for rig in rigs:
+                    rig.repeat(i)
+        finally:
+            for rig in rigs:
+                rig.close()
+    for rig in rigs:
+        for what, values in rig.times.items():
+            print(f"{rig.label}: beta {what:15s} -> redrawn cost plot: {_median(values)}")
+    if len(rigs) == 2:
+        before, after = rigs
+        print(f"slider change -> redrawn cost plot, median of {args.repeats} "
+              f"({before.label} -> {after.label}):")  # fmt: skip
+        for what in before.times:
+            b, a = statistics.median(before.times[what]), statistics.median(after.times[what])
             print(f"  {what:16s} {b:.3f} s -> {a:.3f} s  ({a / b:.2f} x)")
     print(f"load average at the end: {os.getloadavg()[0]:.1f}")
 

@@ -212,6 +212,8 @@ def test_the_prefetch_goes_the_way_the_slider_last_moved_first(app):
     assert order == [(3.0, 190), (3.0, 210), (3.25, 200), (2.75, 200)]
     order = [(q.beta, q.H) for q in app.jobs._neighbours(p, None)]
     assert order == [(3.25, 200), (2.75, 200), (3.0, 210), (3.0, 190)]
+    cusum = compute.parse_params({"detector": "cusum", "H": "200"}, app.base)
+    assert [q.H for q in app.jobs._neighbours(cusum, None)] == [210, 190]  # no β steps: cusum reads no β
 
 
 def test_a_prefetched_neighbour_is_a_finished_view(app):
