@@ -259,6 +259,12 @@ def _redrawn(driver, action):
     return plot_values(driver, "cost-plot")
 
 
+def _compile(app, **query):
+    """Compile (or load) the kernels of a component combination before the page waits for a view
+    (a cold compile takes longer than the page's waits allow)."""
+    compute.compute_view(app.base, compute.parse_params({"seeds": "1", "r_s": "0.25", **query}, app.base))
+
+
 def _set(driver, name, value):
     """Type a value into a control as a user does: the value, then one change event."""
     driver.execute_script(
@@ -270,6 +276,7 @@ def _set(driver, name, value):
 def test_choosing_a_detector_changes_the_data_and_its_command_reproduces_it(app, driver, tmp_path):
     from selenium.webdriver.support.ui import Select
 
+    _compile(app, detector="cusum")
     driver.get(app.url + "?seed_start=700&" + SMALL)
     wait_done(driver)
     before = plot_values(driver, "cost-plot")
@@ -302,6 +309,7 @@ def test_choosing_a_detector_changes_the_data_and_its_command_reproduces_it(app,
 def test_choosing_a_remedy_shows_its_parameter_and_changes_the_data(app, driver):
     from selenium.webdriver.support.ui import Select
 
+    _compile(app, remedy="dither")
     driver.get(app.url + "?seed_start=40&" + SMALL)
     wait_done(driver)
     before = plot_values(driver, "cost-plot")

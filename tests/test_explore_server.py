@@ -188,8 +188,11 @@ def test_a_long_poll_answers_when_the_job_changes(app):
     version, seen = job["version"], []
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:
+        asked = time.monotonic()
         data = get_json(app, f"/api/jobs/{job['job']}?session=tabF&since={version}")
-        assert data["version"] != version or data["state"] not in ("queued", "running")
+        changed = data["version"] != version or data["state"] not in ("queued", "running")
+        # answered at the change, or after waiting LONG_POLL_S for one (a chunk may take longer)
+        assert changed or time.monotonic() - asked >= 0.9 * server.LONG_POLL_S
         seen.append(data["state"])
         version = data["version"]
         if data["state"] == "done":
