@@ -1,8 +1,8 @@
 """What the explorer computes, through the same sweep, runner and summary as the CLI.
 
 This is the only module of :mod:`dcgame.explore` that imports the experiment layer
-(:mod:`dcgame.studies.sweep`, :mod:`dcgame.studies.campaign`, :mod:`dcgame.studies.paper`,
-:mod:`dcgame.study`, :mod:`dcgame.studyfile`); the server and the page only see plain data.
+(:mod:`dcgame.experiment`: spec, runner, tables, presets; :mod:`dcgame.study`,
+:mod:`dcgame.studyfile`); the server and the page only see plain data.
 
 A *view* is two scenarios on one plant, crossed with an r_s grid and a block of seeds — the
 paper's Part II cut down to one switching scenario:
@@ -10,35 +10,40 @@ paper's Part II cut down to one switching scenario:
 - the reference: a fixed-mode schedule with sensitivity β_fixed (paper: ``fixed_beta1``);
 - the switching scenario: a schedule (paper: periodic with period H) with sensitivity β.
 
-Every (scenario, chunk of seeds) is one :func:`~dcgame.studies.sweep.run_sweep` call, cached, so
+Every (scenario, chunk of seeds) is one :func:`~dcgame.experiment.runner.run_sweep` call, cached, so
 moving β or H recomputes only the switching scenario, and raising more seeds only the new chunks.
 Trajectories are independent and every relative cost is normalised within its own seed and
-scenario, so the assembled table (:func:`~dcgame.studies.campaign.assemble`) is the table of
+scenario, so the assembled table (:func:`~dcgame.experiment.runner.assemble`) is the table of
 one ``run_sweep`` over the whole view, row for row; the summary is
-:func:`~dcgame.studies.paper.summarise_part2` of it, i.e. the columns of ``part2_summary.csv``.
+:func:`~dcgame.experiment.tables.summarise_part2` of it, i.e. the columns of ``part2_summary.csv``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 from collections import OrderedDict
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
+from ..components.base import Component, component_class
 from ..detector import DetectorConfig
 from ..engine import simulate
 from ..errors import DcgameError
+from ..experiment.presets import part2_sweep
+from ..experiment.runner import assemble, run_sweep, step_components
+from ..experiment.spec import Scenario, Sweep, canonical_json, to_plain, validate_component
+from ..experiment.tables import PART2_SUMMARY_COLUMNS, SweepResult, summarise_part2
 from ..model import SwitchedLinearModel
+from ..observers import kalman_gain_sequence
 from ..schedules import FixedSchedule, PeriodicSchedule, Schedule
-from ..studies.campaign import assemble
-from ..studies.paper import PART2_SUMMARY_COLUMNS, part2_sweep, summarise_part2
-from ..studies.sweep import Scenario, Sweep, SweepResult, run_sweep
 
 __all__ = [
     "LIMITS",
@@ -75,7 +80,87 @@ LIMITS: dict[str, Any] = {
     "floor": (0.0, 0.01),
     "seed_start_max": 2**62,
 }
-PARAM_NAMES = ("beta", "beta_fixed", "H", "schedule", "seeds", "seed_start", "r_s", "threshold", "floor")
+
+
+@dataclass(frozen=True)
+class Knob:
+    """The main parameter of a detector rule or a remedy, as a control and a query parameter.
+
+    Attributes
+    ----------
+    name : str
+        The query parameter and the control's ``data-testid``.
+    field : str
+        The component's dataclass field it sets.
+    label : str
+        The control's label (the paper's or the component's symbol).
+    kind : {"number", "integer", "choice"}
+    low, high : float
+        The accepted range (``number``, ``integer``).
+    choices : tuple of str
+        The accepted values (``choice``).
+    step : float
+        The control's step (``number``, ``integer``).
+    """
+
+    name: str
+    field: str
+    label: str
+    kind: str
+    low: float = 0.0
+    high: float = 0.0
+    choices: tuple[str, ...] = ()
+    step: float = 1.0
+
+    def default(self, component: type[Component]) -> Any:
+        """The component class's own default for this field."""
+        return next(f.default for f in dataclasses.fields(component) if f.name == self.field)
+
+    def parse(self, text: str) -> Any:
+        """The value of a query string, or :class:`DcgameError` naming :attr:`name`."""
+        if self.kind == "number":
+            return _number(self.name, text, self.low, self.high)
+        if self.kind == "integer":
+            return _integer(self.name, text, int(self.low), int(self.high))
+        if text not in self.choices:
+            raise DcgameError(f"{self.name}: expected one of {', '.join(self.choices)}, got {text[:40]!r}")
+        return text
+
+    def describe(self, component: type[Component]) -> dict[str, Any]:
+        out = {"name": self.name, "label": self.label, "kind": self.kind, "default": self.default(component)}
+        if self.kind == "choice":
+            out["choices"] = list(self.choices)
+        else:
+            out.update(low=self.low, high=self.high, step=self.step)
+        return out
+
+
+_H = Knob("h", "h", "h (alarm threshold, nats)", "number", 1e-3, 1e3, step=0.5)
+# Detector rules offered (registered names, docs/detectors.md) and their main parameters; the
+# floor ε of the decision belief is the view's ``floor`` for every rule.
+DETECTORS: dict[str, tuple[Knob, ...]] = {
+    "tempered_bayes": (),
+    "cusum": (_H,),
+    "shiryaev_roberts": (_H,),
+    "window_glr": (_H, Knob("window", "window", "W (window, steps)", "integer", 1, 200)),
+    "oracle": (),
+}
+TEMPERED = "tempered_bayes"  # the paper's rule: reads β, β_fixed and the detector settings
+# Remedies offered (docs/remedies.md): an excitation or a control law, with its main parameter.
+REMEDIES: dict[str, tuple[str, tuple[Knob, ...]]] = {
+    "none": ("", ()),
+    "dither": ("excitation", (Knob("sigma", "sigma", "σ (dither)", "number", 0.0, 10.0, step=0.01),)),
+    "belief_probing": ("excitation", (Knob("sigma_max", "sigma_max", "σ_max (probing)", "number", 0.0, 10.0,
+                                           step=0.01),)),
+    "active_design": ("excitation", (Knob("delta_max", "delta_max", "δ_max (probe radius)", "number", 0.0,
+                                          10.0, step=0.01),)),
+    "mjls": ("control", (Knob("use", "use", "gain used", "choice", choices=("belief", "map", "oracle")),)),
+    "robust": ("control", (Knob("method", "method", "design", "choice", choices=("minimax", "averaged")),)),
+}  # fmt: skip
+DETECTOR_KNOBS = {k.name: k for knobs in DETECTORS.values() for k in knobs}
+REMEDY_KNOBS = {k.name: k for _, knobs in REMEDIES.values() for k in knobs}
+PARAM_NAMES = ("beta", "beta_fixed", "H", "schedule", "seeds", "seed_start", "r_s", "threshold", "floor",
+               "detector", *DETECTOR_KNOBS, "remedy", *REMEDY_KNOBS)  # fmt: skip
 
 
 class Cancelled(Exception):
@@ -126,6 +211,19 @@ class ExplorerBase:
     title: str = "the paper's plant (Section IV)"
     paper: bool = False
 
+    @cached_property
+    def engine_observer_gains(self) -> np.ndarray:
+        """The observer gains every view's sweep hands the engine, computed once per base.
+
+        ``observer_gains`` itself, or, where it is ``None``, the engine's own default (the
+        time-varying Kalman bank of :class:`~dcgame.components.observers.KalmanBank`, by the same
+        call with the same arguments, so the numbers are the same bit for bit): the engine would
+        otherwise recompute them in every chunk's ``run_sweep`` call (about 85 ms each under load).
+        """
+        if self.observer_gains is not None:
+            return self.observer_gains
+        return kalman_gain_sequence(self.model, self.horizon, converged_rtol=1e-15)
+
     def describe(self) -> dict[str, Any]:
         """Plain data for the page: schedules offered, defaults, limits."""
         return {
@@ -139,6 +237,19 @@ class ExplorerBase:
                 for name, (s, _) in self.schedules.items()
             ],
             "defaults": dict(self.defaults),
+            "detectors": [
+                {"name": name, "knobs": [k.describe(_component_class("detector", name)) for k in knobs]}
+                for name, knobs in DETECTORS.items()
+            ],
+            "remedies": [
+                {
+                    "name": name,
+                    "kind": kind,
+                    "knobs": [k.describe(_component_class("remedy", name)) for k in knobs],
+                }
+                for name, (kind, knobs) in REMEDIES.items()
+            ],
+            "tempered": TEMPERED,
             "limits": {
                 "seeds": list(LIMITS["seeds"]),
                 "r_s_values": LIMITS["r_s_values"],
@@ -241,7 +352,16 @@ class ViewParams:
     r_s : tuple of float
         The control-weight grid; contains the baseline.
     threshold, floor : float
-        Detection threshold on π_{k,θ_k} and the probability floor ε.
+        Detection threshold on π_{k,θ_k} and the probability floor ε (of the tempered posterior,
+        or of a change detector's decision belief).
+    detector : str
+        The detector rule of both scenarios, a key of :data:`DETECTORS` (``tempered_bayes``: the
+        paper's step, which alone reads β and β_fixed).
+    detector_params : tuple of (query name, value)
+        The rule's main parameters (:data:`DETECTORS`), every one given.
+    remedy : str
+        The remedy of both scenarios, a key of :data:`REMEDIES` (``none``: the paper's step).
+    remedy_params : tuple of (query name, value)
     """
 
     beta: float
@@ -253,15 +373,24 @@ class ViewParams:
     r_s: tuple[float, ...]
     threshold: float
     floor: float
+    detector: str = TEMPERED
+    detector_params: tuple[tuple[str, Any], ...] = ()
+    remedy: str = "none"
+    remedy_params: tuple[tuple[str, Any], ...] = ()
 
     def query(self) -> dict[str, str]:
         """The parameters as a query (the page's URL and ``/api/summary``)."""
-        out = {"beta": f"{self.beta:g}", "beta_fixed": f"{self.beta_fixed:g}", "schedule": self.schedule,
-               "seeds": str(self.seeds), "seed_start": str(self.seed_start),
+        out = {"schedule": self.schedule, "seeds": str(self.seeds), "seed_start": str(self.seed_start),
                "r_s": ",".join(f"{r:g}" for r in self.r_s), "threshold": repr(self.threshold),
                "floor": repr(self.floor)}  # fmt: skip
+        if self.detector == TEMPERED:
+            out.update(beta=f"{self.beta:g}", beta_fixed=f"{self.beta_fixed:g}")
         if self.H is not None:
             out["H"] = str(self.H)
+        out["detector"] = self.detector
+        out.update((k, v if isinstance(v, str) else repr(v)) for k, v in self.detector_params)
+        out["remedy"] = self.remedy
+        out.update((k, v if isinstance(v, str) else repr(v)) for k, v in self.remedy_params)
         return out
 
 
@@ -358,7 +487,75 @@ def parse_params(
         raise DcgameError(f"threshold: expected a number in (0, 1), got {threshold:g}")
     f_lo, f_hi = LIMITS["floor"]
     floor = _number("floor", get("floor") or repr(d["floor"]), f_lo, f_hi)
-    return ViewParams(beta, beta_fixed, H, schedule, seeds, seed_start, r_s, threshold, floor)
+    detector = get("detector") or TEMPERED
+    if detector not in DETECTORS:
+        raise DcgameError(f"detector: no detector {detector[:40]!r}; expected one of {', '.join(DETECTORS)}")
+    if detector != TEMPERED:
+        for name in ("beta", "beta_fixed"):
+            if get(name) is not None:
+                raise DcgameError(f"{name}: only the {TEMPERED} detector reads β, not {detector!r}")
+        beta = beta_fixed = 1.0  # read by no rule but tempered Bayes; one value, one cache entry
+    remedy = get("remedy") or "none"
+    if remedy not in REMEDIES:
+        raise DcgameError(f"remedy: no remedy {remedy[:40]!r}; expected one of {', '.join(REMEDIES)}")
+    detector_params = _knob_values(query, "detector", detector, DETECTORS[detector], DETECTOR_KNOBS)
+    remedy_params = _knob_values(query, "remedy", remedy, REMEDIES[remedy][1], REMEDY_KNOBS)
+    params = ViewParams(beta, beta_fixed, H, schedule, seeds, seed_start, r_s, threshold, floor,
+                        detector, detector_params, remedy, remedy_params)  # fmt: skip
+    rule, remedy_component = view_components(params)
+    try:  # parameters that do not fit this plant (a 2 x 2 transition matrix for three modes …)
+        if rule is not None:
+            validate_component(rule, base.model, "detector")
+        if remedy_component is not None:
+            validate_component(remedy_component, base.model, "remedy")
+    except DcgameError as exc:
+        raise DcgameError(str(exc).splitlines()[0]) from None
+    return params
+
+
+def _knob_values(
+    query: Mapping[str, Any], what: str, choice: str, knobs: Sequence[Knob], every: Mapping[str, Knob]
+) -> tuple[tuple[str, Any], ...]:
+    """The values of the chosen component's knobs (defaults where not given); a knob of another
+    component in the query is refused, naming it."""
+    mine = {k.name for k in knobs}
+    for name in every:
+        if name not in mine and _one(query, name) is not None:
+            owners = [c for c, ks in (DETECTORS if what == "detector" else
+                                      {r: v[1] for r, v in REMEDIES.items()}).items()
+                      if any(k.name == name for k in ks)]  # fmt: skip
+            raise DcgameError(f"{name}: a parameter of {what} {' / '.join(owners)}, not of {choice!r}")
+    if not knobs:
+        return ()
+    cls = _component_class(what, choice)
+    out = []
+    for knob in knobs:
+        text = _one(query, knob.name)
+        out.append((knob.name, knob.parse(text) if text is not None else knob.default(cls)))
+    return tuple(out)
+
+
+def _component_class(what: str, choice: str) -> type[Component]:
+    from ..experiment.toml import register_components
+
+    register_components()  # the detector rules and remedies register on import
+    if what == "detector":
+        return component_class("detector", choice)
+    return component_class(REMEDIES[choice][0], choice)
+
+
+def view_components(params: ViewParams) -> tuple[Component | None, Component | None]:
+    """(detector rule, remedy) components of a view; ``None`` where it is the paper's step."""
+    rule = None
+    if params.detector != TEMPERED:
+        cls = _component_class("detector", params.detector)
+        fields = {DETECTOR_KNOBS[k].field: v for k, v in params.detector_params}
+        rule = cls(floor=params.floor, **fields)
+    remedy = None
+    if params.remedy != "none":
+        cls = _component_class("remedy", params.remedy)
+        remedy = cls(**{REMEDY_KNOBS[k].field: v for k, v in params.remedy_params})
+    return rule, remedy
 
 
 # --------------------------------------------------------------------------- views as sweeps
@@ -380,12 +577,27 @@ def _switching(base: ExplorerBase, params: ViewParams) -> tuple[str, Schedule, d
 
 
 def view_scenarios(base: ExplorerBase, params: ViewParams) -> tuple[Scenario, Scenario]:
-    """(reference, switching) scenarios, named ``<schedule>_beta<β>`` as study files name them."""
+    """(reference, switching) scenarios, both with the view's detector rule and remedy.
+
+    Named ``<schedule>_beta<β>`` as study files name them with the paper's tempered Bayes rule,
+    ``<schedule>_<rule>`` with another rule (which reads no β), and ``_<remedy>`` appended with
+    a remedy (``H200_beta4``, ``fixed_cusum``, ``H200_beta4_dither``).
+    """
     ref_name, ref_schedule, _ = base.reference
     name, schedule, _ = _switching(base, params)
+    rule, remedy = view_components(params)
+    fields: dict[str, Any] = {"rule": rule}
+    if remedy is not None:
+        fields[REMEDIES[params.remedy][0]] = remedy
+    suffix = "" if remedy is None else f"_{params.remedy}"
+
+    def label(schedule_name: str, beta: float) -> str:
+        step = f"beta{beta:g}" if rule is None else params.detector
+        return f"{schedule_name}_{step}{suffix}"
+
     return (
-        Scenario(f"{ref_name}_beta{params.beta_fixed:g}", ref_schedule, params.beta_fixed),
-        Scenario(f"{name}_beta{params.beta:g}", schedule, params.beta),
+        Scenario(label(ref_name, params.beta_fixed), ref_schedule, params.beta_fixed, **fields),
+        Scenario(label(name, params.beta), schedule, params.beta, **fields),
     )
 
 
@@ -394,16 +606,20 @@ def _detector(base: ExplorerBase, params: ViewParams) -> DetectorConfig:
 
 
 def view_sweep(base: ExplorerBase, params: ViewParams) -> Sweep:
-    """The whole view as one :class:`~dcgame.studies.sweep.Sweep` (what the cached chunks add up to)."""
+    """The whole view as one :class:`~dcgame.experiment.spec.Sweep` (what the cached chunks add up to)."""
     seeds = tuple(range(params.seed_start, params.seed_start + params.seeds))
     return Sweep(
         base.model, view_scenarios(base, params), params.r_s, seeds, base.horizon, base.baseline_r_s,
-        _detector(base, params), observer_gains=base.observer_gains, kernel="lanes",
+        _detector(base, params), observer_gains=base.engine_observer_gains, kernel="lanes",
     )  # fmt: skip
 
 
 class RunCache:
     """A thread-safe LRU store of sweep results per (scenario, seed chunk, grid, detector).
+
+    It also knows which entries are being computed right now (by a job or by the idle
+    prefetch), so that two computations never run the same (scenario, chunk): the second one
+    waits for the first one's result instead (:meth:`claim`).
 
     Parameters
     ----------
@@ -413,20 +629,38 @@ class RunCache:
 
     def __init__(self, max_entries: int = 4096) -> None:
         self._store: OrderedDict[tuple, SweepResult] = OrderedDict()
+        self._pending: dict[tuple, threading.Event] = {}
         self._lock = threading.Lock()
         self.max_entries = max_entries
         self.hits = 0
         self.misses = 0
+        self.shared = 0  # entries a computation waited for instead of computing them again
 
     def get(self, key: tuple) -> SweepResult | None:
         with self._lock:
-            found = self._store.get(key)
+            return self._get(key)
+
+    def _get(self, key: tuple) -> SweepResult | None:
+        found = self._store.get(key)
+        if found is not None:
+            self._store.move_to_end(key)
+            self.hits += 1
+        return found
+
+    def claim(self, key: tuple) -> SweepResult | threading.Event | None:
+        """The entry if stored; else, if another computation is producing it, an event that is
+        set when it is stored or given up; else ``None``, and the caller now owns the key: it
+        must :meth:`put` it or :meth:`release` it."""
+        with self._lock:
+            found = self._get(key)
             if found is not None:
-                self._store.move_to_end(key)
-                self.hits += 1
-            else:
-                self.misses += 1
-            return found
+                return found
+            pending = self._pending.get(key)
+            if pending is not None:
+                return pending
+            self.misses += 1
+            self._pending[key] = threading.Event()
+            return None
 
     def put(self, key: tuple, value: SweepResult) -> None:
         with self._lock:
@@ -434,6 +668,21 @@ class RunCache:
             self._store.move_to_end(key)
             while len(self._store) > self.max_entries:
                 self._store.popitem(last=False)
+            pending = self._pending.pop(key, None)
+        if pending is not None:
+            pending.set()
+
+    def release(self, key: tuple) -> None:
+        """Give up a claimed key without a result (the computation was cancelled or failed)."""
+        with self._lock:
+            pending = self._pending.pop(key, None)
+        if pending is not None:
+            pending.set()
+
+    def pending(self) -> int:
+        """Entries being computed now."""
+        with self._lock:
+            return len(self._pending)
 
     def __len__(self) -> int:
         with self._lock:
@@ -443,8 +692,13 @@ class RunCache:
 def _chunk_key(sweep: Sweep, scenario: Scenario, seeds: tuple[int, ...]) -> tuple:
     d = sweep.detector
     transition = None if d.transition is None else np.asarray(d.transition).tobytes()
-    return (scenario.name, repr(scenario.schedule), scenario.beta, sweep.r_s, sweep.baseline_r_s,
-            sweep.horizon, d.floor, d.threshold, d.initial_weight, transition, seeds)  # fmt: skip
+    components = canonical_json(to_plain(scenario.components()))  # rule, control law, excitation
+    return (scenario.name, repr(scenario.schedule), scenario.beta, components, sweep.r_s,
+            sweep.baseline_r_s, sweep.horizon, d.floor, d.threshold, d.initial_weight, transition,
+            seeds)  # fmt: skip
+
+
+WAIT_POLL_S = 0.02  # how often a computation waiting for another's chunk checks its own cancellation
 
 
 def compute_runs(
@@ -460,10 +714,13 @@ def compute_runs(
     Parameters
     ----------
     cache : RunCache, optional
-        Reuse and store the (scenario, seed chunk) results.
+        Reuse and store the (scenario, seed chunk) results; a chunk another computation is
+        producing right now is waited for, not computed twice.
     should_stop : callable, optional
-        Polled before each chunk and, through the engine's ``progress`` callback, after each
-        time block; when it returns True the computation raises :class:`Cancelled`.
+        Polled before each chunk, while waiting for another computation's chunk, and, through
+        the engine's ``progress`` callback, after each time block but the last (a chunk whose
+        steps are all done is kept, in the cache, whoever wanted it); when it returns True the
+        computation raises :class:`Cancelled`.
     progress : callable, optional
         Called with the fraction of chunks done, in [0, 1].
 
@@ -474,39 +731,74 @@ def compute_runs(
     """
     sweep = view_sweep(base, params)
     stop = should_stop or (lambda: False)
-
-    def engine_progress(_steps: int) -> None:
-        if stop():
-            raise Cancelled
-
     chunks = [sweep.seeds[i : i + CHUNK_SEEDS] for i in range(0, len(sweep.seeds), CHUNK_SEEDS)]
     parts: list[SweepResult] = []
     for done, chunk in enumerate(chunks):
         keys = {s.name: _chunk_key(sweep, s, chunk) for s in sweep.scenarios}
-        found = {name: cache.get(key) if cache is not None else None for name, key in keys.items()}
-        missing = tuple(s for s in sweep.scenarios if found[s.name] is None)
-        if missing:
-            if stop():
-                raise Cancelled
-            # The missing scenarios of a chunk share one engine batch; each is cached on its own
-            # (rows of a scenario depend on nothing else in the batch).
-            result = run_sweep(replace(sweep, scenarios=missing, seeds=chunk), progress=engine_progress)
-            for scenario in missing:
-                part = SweepResult(
-                    runs=result.runs[result.runs["scenario"] == scenario.name].reset_index(drop=True),
-                    delays=result.delays[result.delays["scenario"] == scenario.name].reset_index(drop=True),
-                )
-                found[scenario.name] = part
+        found: dict[str, SweepResult] = {}
+        while len(found) < len(keys):
+            waiting: list[threading.Event] = []
+            owned: list[Scenario] = []
+            for s in sweep.scenarios:
+                if s.name in found:
+                    continue
+                got = cache.claim(keys[s.name]) if cache is not None else None
+                if isinstance(got, SweepResult):
+                    found[s.name] = got
+                elif isinstance(got, threading.Event):
+                    waiting.append(got)
+                else:
+                    owned.append(s)
+            if owned:
+                try:
+                    found.update(_run_chunk(sweep, tuple(owned), chunk, stop))
+                finally:
+                    for s in owned:  # stored by now, unless cancelled or failed
+                        if cache is not None:
+                            if s.name in found:
+                                cache.put(keys[s.name], found[s.name])
+                            else:
+                                cache.release(keys[s.name])
+            for event in waiting:  # another computation's chunk: wait for it, then look again
+                while not event.wait(WAIT_POLL_S):
+                    if stop():
+                        raise Cancelled
                 if cache is not None:
-                    cache.put(keys[scenario.name], part)
+                    cache.shared += 1
         parts.extend(found[s.name] for s in sweep.scenarios)
         if progress is not None:
             progress((done + 1) / len(chunks))
     return assemble(parts, sweep)
 
 
+def _run_chunk(
+    sweep: Sweep, scenarios: tuple[Scenario, ...], chunk: tuple[int, ...], stop: Callable[[], bool]
+) -> dict[str, SweepResult]:
+    """One ``run_sweep`` of some scenarios on one chunk of seeds, split per scenario."""
+    if stop():
+        raise Cancelled
+    total = len(chunk) * len(scenarios) * len(sweep.r_s) * sweep.horizon
+    steps = [0]
+
+    def engine_progress(n: int) -> None:
+        steps[0] += n
+        if steps[0] < total and stop():  # abandon a run part-way, never a finished one
+            raise Cancelled
+
+    # The scenarios share one engine batch; each is cached on its own (rows of a scenario depend
+    # on nothing else in the batch).
+    result = run_sweep(replace(sweep, scenarios=scenarios, seeds=chunk), progress=engine_progress)
+    out = {}
+    for scenario in scenarios:
+        out[scenario.name] = SweepResult(
+            runs=result.runs[result.runs["scenario"] == scenario.name].reset_index(drop=True),
+            delays=result.delays[result.delays["scenario"] == scenario.name].reset_index(drop=True),
+        )
+    return out
+
+
 def compute_summary(runs: pd.DataFrame, base: ExplorerBase) -> pd.DataFrame:
-    """``part2_summary`` of a view's runs (:func:`~dcgame.studies.paper.summarise_part2`)."""
+    """``part2_summary`` of a view's runs (:func:`~dcgame.experiment.tables.summarise_part2`)."""
     return summarise_part2(runs, baseline_r_s=base.baseline_r_s)[SUMMARY_COLUMNS].reset_index(drop=True)
 
 
@@ -537,7 +829,9 @@ def trajectory(base: ExplorerBase, params: ViewParams, seed: int, r_s: float) ->
     grid = (base.baseline_r_s,) if r_s == base.baseline_r_s else (base.baseline_r_s, r_s)
     sweep = replace(view_sweep(base, params), r_s=grid, seeds=(int(seed),))
     batch, labels = sweep.batch()
-    result = simulate(sweep.model, batch, detector=sweep.detector, observer_gains=sweep.observer_gains,
+    # both scenarios have the same step components (the view's rule and remedy): one batch
+    components = step_components(sweep, sweep.scenarios[0])
+    result = simulate(sweep.model, batch, **components, divergence_bound=sweep.divergence_bound,
                       traces=True, kernel="lanes")  # fmt: skip
     tr = result.traces
     out: dict[str, Any] = {"seed": int(seed), "r_s": r_s, "k": list(range(base.horizon)), "scenarios": []}
@@ -591,14 +885,24 @@ def study_toml(base: ExplorerBase, params: ViewParams) -> str:
         "detector": detector,
         "controller": {"r_s": list(params.r_s), "baseline_r_s": base.baseline_r_s},
         "schedules": [ref_table, sw_table],
-        "scenarios": [{"schedule": ref_table["name"], "beta": reference.beta},
-                      {"schedule": sw_table["name"], "beta": switching.beta}],
+        "scenarios": [_scenario_table(reference, ref_table["name"]),
+                      _scenario_table(switching, sw_table["name"])],
         "parts": [{"name": "part2", "scenarios": [reference.name, switching.name],
                    "seeds": {"start": params.seed_start, "count": params.seeds},
                    "tables": ["summary"], "figure": "none"}],
         "outputs": {"columns": "paper", "figures": False},
     }  # fmt: skip
     return dumps_toml(data)
+
+
+def _scenario_table(scenario: Scenario, schedule: str) -> dict[str, Any]:
+    """The ``[[scenarios]]`` entry of a view's scenario: its schedule, β and components."""
+    table: dict[str, Any] = {"schedule": schedule, "beta": scenario.beta}
+    if scenario.name != f"{schedule}_beta{scenario.beta:g}":
+        table["name"] = scenario.name
+    for name, component in scenario.components().items():
+        table[name] = to_plain(component)  # {"name": …, "params": {…}}, as dcgame writes them
+    return table
 
 
 def command_text(base: ExplorerBase, params: ViewParams) -> str:
@@ -620,7 +924,8 @@ class ViewResult:
     n_trajectories: int
     extra: dict[str, Any] = field(default_factory=dict)
 
-    def to_json(self) -> dict[str, Any]:
+    def to_json(self, **extra: Any) -> dict[str, Any]:
+        """Plain data for the page; ``extra`` entries are added (``elapsed_s``)."""
         return {
             "params": self.params.query(),
             "summary": summary_json(self.summary),
@@ -628,7 +933,45 @@ class ViewResult:
             "scenarios": {"reference": self.scenarios[0], "switching": self.scenarios[1]},
             "n_trajectories": self.n_trajectories,
             **self.extra,
+            **extra,
         }
+
+
+class ViewCache:
+    """A thread-safe LRU store of finished views (:class:`ViewResult`) by their parameters.
+
+    Going back to a view, or stepping to a neighbour the idle prefetch summarised, then costs
+    a look-up instead of ``assemble`` + ``summarise_part2`` (about 0.3 s for 2,800 trajectories).
+    """
+
+    def __init__(self, max_entries: int = 256) -> None:
+        self._store: OrderedDict[ViewParams, ViewResult] = OrderedDict()
+        self._lock = threading.Lock()
+        self.max_entries = max_entries
+        self.hits = 0
+
+    def get(self, params: ViewParams) -> ViewResult | None:
+        with self._lock:
+            found = self._store.get(params)
+            if found is not None:
+                self._store.move_to_end(params)
+                self.hits += 1
+            return found
+
+    def put(self, params: ViewParams, view: ViewResult) -> None:
+        with self._lock:
+            self._store[params] = view
+            self._store.move_to_end(params)
+            while len(self._store) > self.max_entries:
+                self._store.popitem(last=False)
+
+    def __contains__(self, params: object) -> bool:
+        with self._lock:
+            return params in self._store
+
+    def __len__(self) -> int:
+        with self._lock:
+            return len(self._store)
 
 
 def compute_view(
@@ -636,17 +979,30 @@ def compute_view(
     params: ViewParams,
     *,
     cache: RunCache | None = None,
+    views: ViewCache | None = None,
     should_stop: Callable[[], bool] | None = None,
     progress: Callable[[float], None] | None = None,
 ) -> ViewResult:
-    """Runs → summary → reproducing command, for one view (see :func:`compute_runs`)."""
+    """Runs → summary → reproducing command, for one view (see :func:`compute_runs`).
+
+    ``views``: reuse and store the finished view (its summary is a function of the parameters).
+    """
+    if views is not None:
+        found = views.get(params)
+        if found is not None:
+            if progress is not None:
+                progress(1.0)
+            return found
     runs = compute_runs(base, params, cache=cache, should_stop=should_stop, progress=progress)
     if should_stop is not None and should_stop():
         raise Cancelled
     summary = compute_summary(runs.runs, base)
     reference, switching = view_scenarios(base, params)
-    return ViewResult(params, summary, command_text(base, params), (reference.name, switching.name),
+    view = ViewResult(params, summary, command_text(base, params), (reference.name, switching.name),
                       len(runs.runs))  # fmt: skip
+    if views is not None:
+        views.put(params, view)
+    return view
 
 
 def warm_up(base: ExplorerBase) -> None:
@@ -656,4 +1012,4 @@ def warm_up(base: ExplorerBase) -> None:
     trajectory(base, params, params.seed_start, params.r_s[-1])
 
 
-__all__ += ["ViewResult", "compute_view", "warm_up"]
+__all__ += ["ViewResult", "ViewCache", "compute_view", "warm_up"]
