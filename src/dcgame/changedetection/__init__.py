@@ -11,6 +11,8 @@ detector=CusumDetector(h=5.0))`` runs them in closed loop:
   ``window_glr``, ``oracle``): parameters, field-naming checks, numpy reference;
 - :mod:`.compiled` — their compiled lane forms.
 - :mod:`.imm` — the interacting multiple model filter with mixing.
+- :mod:`.runmetrics` — the ``detection`` metric component: the paper's metrics plus false alarms
+  counted in the step (no traces needed).
 - :mod:`.metrics` — per-switch delay, missed and anticipated switches, false alarms, ARL₀,
   switch-pooled summaries, operating curves.
 - :mod:`.replay` — detectors replayed on recorded log-likelihood traces.
@@ -51,6 +53,7 @@ from .precheck import (
     warn_undetectable,
 )
 from .replay import replay_holds, replay_rule, replay_tempered_bayes
+from .runmetrics import FALSE_ALARM_FIELDS, DetectionMetrics
 from .statistics import (
     cusum_init,
     cusum_step,
@@ -66,7 +69,9 @@ __all__ = [
     "ARL0",
     "ChangeDetector",
     "CusumDetector",
+    "DetectionMetrics",
     "DetectionSummary",
+    "FALSE_ALARM_FIELDS",
     "DriftReport",
     "IMMState",
     "OracleDetector",
