@@ -23,6 +23,7 @@ if TYPE_CHECKING:  # pragma: no cover
 __all__ = [
     "figure_part1",
     "figure_part2",
+    "figure_detectors",
     "figure_trajectory",
     "save_figure",
     "scenario_style",
@@ -327,6 +328,76 @@ def figure_part2(summary: pd.DataFrame) -> Figure:
             ax_c.set_ylim(0, 100)
             ax_c.set_ylabel("seeds with reversed ordering [%]")
             _panel_tag(ax_c, "(c)  reversals, 95% CI")
+    return fig
+
+
+def figure_detectors(summary: pd.DataFrame, detectors: pd.DataFrame) -> Figure:
+    """The figure of a study with ``[[detectors]]``: one curve per (scenario, detector).
+
+    (a) median relative cost vs r_s with the 25–75% band; (b) the switch-pooled median delay vs
+    r_s over the switching scenarios (detected switches; the missed share is marked where > 0);
+    (c) the operating curve: switch-pooled median delay against false alarms per 1,000 steps,
+    one point per listed detector (pooled over the part), detectors of the same rule joined in
+    the listed order (e.g. CUSUM thresholds).
+
+    Parameters
+    ----------
+    summary : DataFrame
+        The part's summary (``detector`` column, :data:`~dcgame.experiment.tables.SWITCH_COLUMNS`).
+    detectors : DataFrame
+        The part's ``detectors`` table (:func:`~dcgame.experiment.tables.detector_table`).
+    """
+    plt = _pyplot()
+    names = list(dict.fromkeys(detectors["detector"]))
+    colours = {d: _USER_COLOURS[i % len(_USER_COLOURS)] for i, d in enumerate(names)}
+    scenarios = list(dict.fromkeys(summary["scenario"]))
+    dashes = {s: ("-", "--", ":", "-.")[i % 4] for i, s in enumerate(scenarios)}
+    markers = {d: _MARKERS[i % len(_MARKERS)] for i, d in enumerate(names)}
+    x_label = r"$r_s$  ($R = r_s I$, log scale)"
+    with plt.rc_context(_rc()):
+        fig, (ax_a, ax_b, ax_c) = plt.subplots(1, 3, figsize=(FIGURE_WIDTH_IN, FIGURE_HEIGHT_IN),
+                                               layout="constrained")  # fmt: skip
+        for (scenario, detector), rows in summary.groupby(["scenario", "detector"], sort=False):
+            rows = rows.sort_values("r_s")
+            style = {"color": colours[detector], "linestyle": dashes[scenario], "marker": markers[detector]}
+            ax_a.fill_between(rows["r_s"], rows["cost_q25"], rows["cost_q75"], color=style["color"],
+                              alpha=0.08, linewidth=0)  # fmt: skip
+            ax_a.plot(rows["r_s"], rows["cost_median"], **style, label=f"{scenario} · {detector}")
+            if rows["switches"].sum() > 0:
+                ax_b.plot(rows["r_s"], rows["switch_delay_median"], **style)
+                for _, row in rows[rows["missed_share"] > 0].iterrows():
+                    y = row["switch_delay_median"] if np.isfinite(row["switch_delay_median"]) else 0.0
+                    ax_b.annotate(f"{100 * row['missed_share']:.0f}%✗", (row["r_s"], y), xytext=(3, 3),
+                                  textcoords="offset points", fontsize=FONT_PT - 2,
+                                  color=style["color"])  # fmt: skip
+        ax_a.axhline(100.0, color="0.3", linestyle="--", linewidth=0.8, zorder=1)
+        _log_r_s_axis(ax_a, summary["r_s"].to_numpy(), x_label)
+        ax_a.set_ylabel(r"relative cost $\mathcal{J}(r_s)$ [%]")
+        n_seeds = int(summary["n_seeds"].max()) if len(summary) else 0
+        _panel_tag(ax_a, f"(a)  {n_seeds} seeds")
+        _log_r_s_axis(ax_b, summary["r_s"].to_numpy(), x_label)
+        ax_b.set_ylim(bottom=0)
+        ax_b.set_ylabel("median delay per switch [steps]")
+        _panel_tag(ax_b, "(b)  switch-pooled, n%✗ missed")
+        for _, rows in detectors.groupby("rule", sort=False):
+            ax_c.plot(rows["false_alarms_per_1000"], rows["switch_delay_median"], color="0.6", linewidth=0.7,
+                      zorder=1)  # fmt: skip
+            for _, row in rows.iterrows():
+                point = ([row["false_alarms_per_1000"]], [row["switch_delay_median"]])
+                ax_c.plot(*point, linestyle="none", marker=markers[row["detector"]],
+                          color=colours[row["detector"]], zorder=3)  # fmt: skip
+                ax_c.annotate(row["detector"], (row["false_alarms_per_1000"], row["switch_delay_median"]),
+                              xytext=(3, 2), textcoords="offset points", fontsize=FONT_PT - 2)  # fmt: skip
+        ax_c.set_xlabel("false alarms per 1,000 steps")
+        ax_c.set_ylabel("median delay per switch [steps]")
+        ax_c.set_ylim(bottom=0)
+        ax_c.set_xlim(left=0)
+        ax_c.grid(True, linewidth=0.4, alpha=0.35)
+        _panel_tag(ax_c, "(c)  operating points")
+        handles = [plt.Line2D([], [], color=colours[d], marker=markers[d], label=d) for d in names]
+        handles += [plt.Line2D([], [], color="0.3", linestyle=dashes[s], label=s) for s in scenarios]
+        fig.legend(handles=handles, loc="outside lower center", ncols=min(len(handles), 8), frameon=False,
+                   fontsize=FONT_PT - 1.5)  # fmt: skip
     return fig
 
 

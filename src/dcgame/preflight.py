@@ -568,7 +568,9 @@ def check_study_run(config: Any, *, figures: bool) -> tuple[RunEstimate, list[st
             (schedule_switches(config.scenario(name).schedule, config.horizon) for name in part.scenarios),
             default=0,
         )
-        parts.append((len(part.scenarios) * len(config.r_s) * len(part.seeds), len(part.seeds), switches))
+        per_detector = max(1, len(getattr(config, "detectors", ())))  # [[detectors]] multiplies the runs
+        runs = len(part.scenarios) * per_detector * len(config.r_s) * len(part.seeds)
+        parts.append((runs, len(part.seeds), switches))
     estimate = estimate_run(**_dims(config.model), horizon=config.horizon, parts=parts, figures=figures)
     estimate.details["horizon"] = config.horizon
     largest = max(range(len(parts)), key=lambda k: parts[k][0])

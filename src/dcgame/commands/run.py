@@ -8,6 +8,10 @@ interrupted run resumes when started again with the same command. The files are 
 atomically: ``<part>_<table>.csv`` (or ``.parquet``), ``figure_<part>.png``/``.pdf`` and, last,
 ``manifest.json`` (removed first, so a folder holding a manifest holds a complete run).
 ``examples/paper.toml`` gives exactly the files of ``dcgame reproduce``.
+
+A study with ``[[detectors]]`` first runs the detectability pre-check (no simulation; its table
+goes to ``precheck.csv``, each practically undetectable switch to a warning line on stderr), then
+every scenario once per detector; the tables get a ``detector`` column and ``<part>_detectors``.
 """
 
 from __future__ import annotations
@@ -67,12 +71,32 @@ def _reversal_lines(result: StudyResult) -> list[str]:
             table, value, what = part_result.table("costs", "paper"), "relative_cost_pct", "relative cost"
         else:
             table, value, what = part_result.table("summary"), "cost_median", "median relative cost"
-        lines.append(f"part {part.name} ({len(part.seeds)} seed(s), {what} vs {reference}):")
         others = [s for s in part.scenarios if s not in fixed]
-        report = reversal_report(table, value=value, fixed=reference, baseline_r_s=cfg.baseline_r_s,
-                                 scenarios=others)  # fmt: skip
-        lines += [f"  {line}" for line in report]
+        for detector in [d.name for d in cfg.detectors] or [None]:
+            rows = table if detector is None else table[table["detector"] == detector]
+            label = "" if detector is None else f", detector {detector}"
+            lines.append(f"part {part.name} ({len(part.seeds)} seed(s){label}, {what} vs {reference}):")
+            report = reversal_report(rows, value=value, fixed=reference, baseline_r_s=cfg.baseline_r_s,
+                                     scenarios=others)  # fmt: skip
+            lines += [f"  {line}" for line in report]
     return lines
+
+
+def _precheck(study: Study, folder: Path) -> list[str]:
+    """The detectability pre-check of the listed detectors (before any simulation): its table to
+    ``precheck.csv`` (or ``.parquet``), a warning line on stderr per practically undetectable
+    switch (dcgame.experiment.precheck)."""
+    from ..experiment.precheck import precheck_table, undetectable_lines
+    from ..io import write_csv, write_parquet
+
+    table, notes = precheck_table(study.config)
+    for line in [*notes, *undetectable_lines(table, study.config.model.mode_names)]:
+        _stderr(f"dcgame run: {line}")
+    if study.config.outputs.format == "parquet":
+        write_parquet(table, folder / "precheck.parquet")
+        return ["precheck.parquet"]
+    write_csv(table, folder / "precheck.csv")
+    return ["precheck.csv"]
 
 
 def _command_line(args: argparse.Namespace) -> list[str]:
@@ -100,6 +124,7 @@ def run(args: argparse.Namespace) -> int:
     check_runner_options(args)  # before any work or any file
     folder = prepare_output_dir(args.out)
     (folder / MANIFEST_FILE).unlink(missing_ok=True)
+    precheck_files = _precheck(study, folder) if study.config.detectors else []
     command = _command_line(args)
     try:
         result = study.run(folder, chunk_size=args.chunk_size, workers=args.workers, scheduler=args.scheduler,
@@ -107,7 +132,7 @@ def run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt as exc:  # CampaignInterrupted knows how many chunks are kept
         _stderr(resume_hint(command, folder, exc))
         raise
-    files = result.to_files(folder, figures=not args.no_figures)
+    files = precheck_files + result.to_files(folder, figures=not args.no_figures)
     elapsed = time.perf_counter() - started
     manifest = {
         "command": command,

@@ -36,7 +36,7 @@ from .runner import (
     warm_up,
 )
 from .spec import PartConfig, StudyConfig
-from .tables import PartResult, SweepResult, summarise_runs, table_columns
+from .tables import PartResult, SweepResult, split_detector_labels, summarise_runs, table_columns
 from .toml import load_study_file, parse_study
 
 __all__ = ["Study", "StudyResult", "PartResult", "summarise_runs", "table_columns", "CAMPAIGN_SUFFIX"]
@@ -103,17 +103,23 @@ class StudyResult:
 
         A single-seed part (``figure = "costs"``) gets the relative cost and detection delays per
         r_s (the paper's Fig. 2); a Monte Carlo part (``"summary"``) the medians with
-        interquartile bands and bootstrap intervals (Fig. 3).
+        interquartile bands and bootstrap intervals (Fig. 3), or with ``[[detectors]]`` one curve
+        per (scenario, detector) and the operating-curve panel
+        (:func:`~dcgame.plotting.figure_detectors`).
         """
-        from ..plotting import figure_part1, figure_part2
+        from ..plotting import figure_detectors, figure_part1, figure_part2
 
         figures = {}
         for part in self.study.config.parts:
             result = self.parts[part.name]
             if part.figure == "costs":
-                figures[part.name] = figure_part1(
-                    result.table("costs", "paper"), result.table("delays", "paper")
-                )
+                costs, delays = result.table("costs", "paper"), result.table("delays", "paper")
+                if result.detectors:  # one curve per (scenario, detector)
+                    costs, delays = (_joined_labels(costs), _joined_labels(delays))
+                figures[part.name] = figure_part1(costs, delays)
+            elif part.figure == "summary" and result.detectors:
+                figures[part.name] = figure_detectors(result.table("summary", "extended"),
+                                                      result.table("detectors"))  # fmt: skip
             elif part.figure == "summary":
                 figures[part.name] = figure_part2(result.table("summary", "extended"))
         return figures
@@ -247,7 +253,7 @@ class Study:
     def n_steps(self) -> int:
         """Trajectory-steps of the whole study (what the progress bar counts)."""
         cfg = self.config
-        return sum(len(p.scenarios) * len(cfg.r_s) * len(p.seeds) for p in cfg.parts) * cfg.horizon
+        return sum(len(cfg.part_scenarios(p)) * len(cfg.r_s) * len(p.seeds) for p in cfg.parts) * cfg.horizon
 
     def run_part(
         self,
@@ -262,12 +268,19 @@ class Study:
     ) -> tuple[PartResult, int]:
         """Run one part through :func:`~dcgame.experiment.runner.run_campaign`; return its raw
         tables and the number of chunks reused from ``out_dir``."""
-        part = self.config.part(part) if isinstance(part, str) else part
+        cfg = self.config
+        part = cfg.part(part) if isinstance(part, str) else part
         outcome = run_campaign(
-            self.config.sweep(part), out_dir, chunk_size=chunk_size, workers=workers, scheduler=scheduler,
+            cfg.sweep(part), out_dir, chunk_size=chunk_size, workers=workers, scheduler=scheduler,
             progress=progress, tables_prefix=None, announce=announce,
         )  # fmt: skip
-        return PartResult(part, outcome.runs, outcome.delays), outcome.chunks_reused
+        if not cfg.detectors:
+            return PartResult(part, outcome.runs, outcome.delays, horizon=cfg.horizon), outcome.chunks_reused
+        labels = cfg.detector_labels(part)
+        runs = split_detector_labels(outcome.runs, labels)
+        delays = split_detector_labels(outcome.delays, labels)
+        detectors = tuple((d.name, d.rule) for d in cfg.detectors)
+        return PartResult(part, runs, delays, detectors, cfg.horizon), outcome.chunks_reused
 
     def run(
         self,
@@ -322,7 +335,7 @@ class Study:
                 )  # fmt: skip
                 reused += n
                 parts[part.name] = result
-                for kind in part.tables:
+                for kind in (*part.tables, *(("detectors",) if cfg.detectors else ())):
                     tables[f"{part.name}_{kind}"] = result.table(kind, cfg.outputs.columns)
         finally:
             if bar is not None:
@@ -340,10 +353,14 @@ class Study:
             f"observer: {cfg.observer.kind}; horizon T={cfg.horizon}; r_s={list(cfg.r_s)} "
             f"(baseline {cfg.baseline_r_s:g})",
         ]
+        if cfg.detectors:
+            listed = ", ".join(f"{d.name} ({d.rule})" for d in cfg.detectors)
+            lines.append(f"detectors: {listed}; every scenario runs with each")
         for part in cfg.parts:
-            n = len(part.scenarios) * len(cfg.r_s) * len(part.seeds)
+            n_scenarios = len(cfg.part_scenarios(part))
+            n = n_scenarios * len(cfg.r_s) * len(part.seeds)
             lines.append(
-                f"part {part.name}: {len(part.scenarios)} scenarios x {len(cfg.r_s)} r_s x "
+                f"part {part.name}: {n_scenarios} scenarios x {len(cfg.r_s)} r_s x "
                 f"{len(part.seeds)} seeds = {n} trajectories; tables {', '.join(part.tables)}"
             )
         return "\n".join(lines)
@@ -351,6 +368,13 @@ class Study:
     def to_manifest(self) -> dict[str, Any]:
         """The resolved specification as plain JSON-able data (derived from its fields)."""
         return self.config.to_plain()
+
+
+def _joined_labels(frame: pd.DataFrame) -> pd.DataFrame:
+    """``scenario`` and ``detector`` joined into one label (``H200_beta1 · cusum``) for the figures."""
+    out = frame.drop(columns="detector")
+    out["scenario"] = [f"{s} · {d}" for s, d in zip(frame["scenario"], frame["detector"], strict=True)]
+    return out
 
 
 def _plain_number_or_list(value: Any) -> Any:

@@ -55,6 +55,8 @@ __all__ = [
     "zero_order_hold",
     "OutputConfig",
     "PartConfig",
+    "DetectorEntry",
+    "TEMPERED_FAMILY",
     "StudyConfig",
     "to_plain",
     "fingerprint",
@@ -436,6 +438,66 @@ class ObserverConfig:
         return fixed_gains(model, self.L)
 
 
+# Detector rules that read β and the detector settings (floor, initial weight, transition prior).
+TEMPERED_FAMILY = ("tempered_bayes", "weak_evidence", "entropy")
+
+
+@dataclass(frozen=True, eq=False)
+class DetectorEntry:
+    """One entry of a study's ``[[detectors]]`` table: a named detector rule that every scenario
+    is also run with (on the same noise, common random numbers).
+
+    Parameters
+    ----------
+    name : str
+        The entry's name: the ``detector`` column of the tables.
+    rule : str
+        A registered detector rule (``tempered_bayes``, ``cusum``, ``shiryaev_roberts``,
+        ``window_glr``, ``oracle``, …; :func:`dcgame.components.base.component_names`).
+    params : dict
+        The rule's parameters given in the file; the others take the rule's defaults, except
+        for the tempered-Bayes family, whose ``floor``, ``initial_weight`` and ``transition``
+        default to each scenario's detector settings.
+    beta : float, optional
+        β of the tempered-Bayes family (replaces the scenarios' β); ``None``: the scenarios' β.
+    """
+
+    name: str
+    rule: str
+    params: dict[str, Any] = field(default_factory=dict)
+    beta: float | None = None
+
+    def component(self, settings: DetectorConfig) -> Component | None:
+        """The rule for a scenario with detector ``settings``; ``None`` is the default step
+        (tempered Bayes with exactly the scenario's settings)."""
+        from ..components.base import build_component
+
+        if self.rule in TEMPERED_FAMILY:
+            if self.rule == "tempered_bayes" and not self.params:
+                return None
+            inherited = {"floor": settings.floor, "initial_weight": settings.initial_weight,
+                         "transition": settings.transition}  # fmt: skip
+            return build_component("detector", self.rule, {**inherited, **self.params}, field="detectors")
+        return build_component("detector", self.rule, self.params, field="detectors")
+
+    def expand(self, scenario: Scenario, settings: DetectorConfig) -> Scenario:
+        """``scenario`` run with this detector: named ``<scenario>@<entry>``, its rule replaced,
+        its metrics the ``detection`` set (false alarms counted) unless it has its own."""
+        from ..changedetection.runmetrics import DetectionMetrics
+
+        config = scenario.detector or settings
+        metrics = scenario.metrics or DetectionMetrics(threshold=config.threshold)
+        beta = scenario.beta if self.beta is None else self.beta
+        return replace(scenario, name=f"{scenario.name}@{self.name}", rule=self.component(config),
+                       beta=beta, metrics=metrics)  # fmt: skip
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, DetectorEntry) and to_plain(self) == to_plain(other)
+
+    def __hash__(self) -> int:
+        return hash(canonical_json(to_plain(self)))
+
+
 @dataclass(frozen=True)
 class PartConfig:
     """One block of output tables: some scenarios on some seeds (``part1`` of the paper, say)."""
@@ -487,6 +549,9 @@ class StudyConfig:
     sampled : SampledPlant, optional
         The continuous-time plant the model was sampled from (``plant.dt`` in a study file);
         ``model`` then holds the zero-order-hold matrices.
+    detectors : tuple of DetectorEntry
+        ``[[detectors]]``: every scenario of every part is run once per entry (see
+        :meth:`part_scenarios`); empty: each scenario once, with its own detector.
     source : dict
         The parsed study file (for manifests); not part of the specification's plain data.
     """
@@ -505,11 +570,38 @@ class StudyConfig:
     title: str = ""
     gain_table: tuple[int, int] | None = field(default=None, metadata={"toml": "controller.gain_table"})
     sampled: SampledPlant | None = field(default=None, metadata={"toml": "plant"})
+    detectors: tuple[DetectorEntry, ...] = ()
     source: dict[str, Any] = field(default_factory=dict, metadata={"plain": False, "fingerprint": False})
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "detectors", tuple(self.detectors))
         for scenario in self.scenarios:  # the component fields against the plant, once
             scenario.validate(self.model)
+        names = [d.name for d in self.detectors]
+        if len(set(names)) != len(names):
+            raise DcgameError("detectors: names must be unique")
+        for i, entry in enumerate(self.detectors):
+            for scenario in self.scenarios:
+                try:
+                    rule = entry.component(scenario.detector or self.detector)
+                except DcgameError as exc:
+                    raise field_error(exc, f"detectors[{i}]", ("detectors",)) from None
+                if rule is not None:
+                    validate_component(rule, self.model, f"detectors[{i}]")
+
+    def part_scenarios(self, part: PartConfig | str) -> tuple[Scenario, ...]:
+        """The scenarios a part runs: its own, or with ``[[detectors]]`` each scenario once per
+        listed detector (scenario-major, named ``<scenario>@<detector>``)."""
+        part = self.part(part) if isinstance(part, str) else part
+        scenarios = tuple(self.scenario(name) for name in part.scenarios)
+        if not self.detectors:
+            return scenarios
+        return tuple(entry.expand(s, self.detector) for s in scenarios for entry in self.detectors)
+
+    def detector_labels(self, part: PartConfig | str) -> dict[str, tuple[str, str]]:
+        """``{run scenario name: (scenario, detector)}`` of a part run with ``[[detectors]]``."""
+        part = self.part(part) if isinstance(part, str) else part
+        return {f"{s}@{d.name}": (s, d.name) for s in part.scenarios for d in self.detectors}
 
     def scenario(self, name: str) -> Scenario:
         """The scenario called ``name``."""
@@ -530,7 +622,7 @@ class StudyConfig:
         part = self.part(part) if isinstance(part, str) else part
         return Sweep(
             model=self.model,
-            scenarios=tuple(self.scenario(name) for name in part.scenarios),
+            scenarios=self.part_scenarios(part),
             r_s=self.r_s,
             seeds=part.seeds,
             horizon=self.horizon,

@@ -39,6 +39,12 @@ __all__ = [
     "reversal_report",
     "PaperTables",
     "PartResult",
+    "SWITCH_COLUMNS",
+    "DETECTOR_TABLE_COLUMNS",
+    "split_detector_labels",
+    "switch_pooled",
+    "summarise_detectors",
+    "detector_table",
 ]
 
 PAPER_BASELINE_R_S = 0.25
@@ -273,13 +279,133 @@ def table_columns(kind: str, n_seeds: int, columns: str, any_diverged: bool) -> 
     return base
 
 
+# --------------------------------------------------------------------------- [[detectors]]
+
+#: Switch-pooled detection columns of the summary of a study with ``[[detectors]]``.
+SWITCH_COLUMNS = ["switches", "runs_without_switch", "switch_delay_q25", "switch_delay_median",
+                  "switch_delay_q75", "missed_share", "false_alarms_per_1000", "arl0"]  # fmt: skip
+#: Columns of the ``detectors`` table (one row per listed detector, pooled over the part).
+DETECTOR_TABLE_COLUMNS = ["detector", "rule", "runs", "switches", "runs_without_switch",
+                          "switch_delay_median", "switch_delay_mean", "missed_share",
+                          "false_alarms_per_1000", "cost_median"]  # fmt: skip
+
+
+def split_detector_labels(frame: pd.DataFrame, labels: dict[str, tuple[str, str]]) -> pd.DataFrame:
+    """The run names ``<scenario>@<detector>`` of a study with ``[[detectors]]`` back to the
+    scenario's name, with a ``detector`` column right after ``scenario``."""
+    out = frame.copy()
+    pairs = [labels[name] for name in out["scenario"]]
+    out["scenario"] = pd.array([p[0] for p in pairs], dtype=frame["scenario"].dtype)
+    out.insert(out.columns.get_loc("scenario") + 1, "detector", [p[1] for p in pairs])
+    return out
+
+
+def _alive(runs: pd.DataFrame) -> np.ndarray:
+    if "diverged_at" not in runs:
+        return np.ones(len(runs), dtype=bool)
+    return ~(runs["diverged_at"].to_numpy(dtype=float) >= 0)
+
+
+def switch_pooled(runs: pd.DataFrame, delays: pd.DataFrame, horizon: int) -> dict[str, float]:
+    """Detection metrics of some runs, pooled over their **switches** (changedetection.metrics).
+
+    ``switches``: switches of runs that did not diverge; ``runs_without_switch``: such runs with
+    no switch (counted apart, never as delay 0); ``switch_delay_q25/median/q75/mean``: over the
+    detected switches; ``missed_share``: switches not detected before the next switch or the end;
+    ``false_alarms_per_1000``: false alarms (``n_false_alarms``, counted by the ``detection``
+    metrics) per 1,000 steps of the runs that did not diverge; ``arl0``: the censored mean time
+    to the first false alarm (:func:`dcgame.changedetection.arl0`) when no run has a switch, else
+    NaN. NaN where there is nothing to pool or the false alarms were not counted.
+    """
+    from ..changedetection.metrics import RunRecords, arl0
+
+    alive = _alive(runs)
+    keys = ["seed", "scenario", "r_s"]
+    kept_runs = runs.loc[alive, keys]
+    kept = delays.merge(kept_runs, on=keys, how="inner") if len(delays) else delays
+    if len(kept):
+        per_run = kept.groupby(keys).size()
+        n_switches = per_run.reindex(pd.MultiIndex.from_frame(kept_runs), fill_value=0).to_numpy()
+    else:
+        n_switches = np.zeros(len(kept_runs), dtype=np.int64)
+    failed = kept["failed"].to_numpy(dtype=bool)
+    detected = kept["delay"].to_numpy(dtype=float)[~failed]
+    detected = detected[np.isfinite(detected)]
+    q = np.quantile(detected, [0.25, 0.5, 0.75]) if detected.size else np.full(3, np.nan)
+    out = {
+        "runs": int(alive.sum()),
+        "switches": int(len(kept)),
+        "runs_without_switch": int(np.sum(n_switches == 0)),
+        "switch_delay_q25": q[0], "switch_delay_median": q[1], "switch_delay_q75": q[2],
+        "switch_delay_mean": float(np.mean(detected)) if detected.size else np.nan,
+        "missed_share": float(failed.mean()) if len(kept) else np.nan,
+        "false_alarms_per_1000": np.nan,
+        "arl0": np.nan,
+    }  # fmt: skip
+    if "n_false_alarms" in runs and alive.any():
+        alarms = runs.loc[alive, "n_false_alarms"].to_numpy(dtype=float)
+        if np.all(np.isfinite(alarms)):
+            out["false_alarms_per_1000"] = 1000.0 * float(alarms.sum()) / (horizon * int(alive.sum()))
+            if not np.any(n_switches):
+                first = runs.loc[alive, "first_false_alarm"].to_numpy(dtype=np.int64)
+                records = RunRecords(n_switches=n_switches, n_false_alarms=alarms.astype(np.int64),
+                                     first_false_alarm=first, steps=np.full(first.size, horizon))  # fmt: skip
+                out["arl0"] = arl0(records).estimate
+    return out
+
+
+def summarise_detectors(runs: pd.DataFrame, delays: pd.DataFrame, detectors: Sequence[str],
+                        horizon: int) -> pd.DataFrame:  # fmt: skip
+    """The summary of a study with ``[[detectors]]``: for each detector (in the listed order) the
+    summary a study with that detector alone gives (:func:`summarise_runs`, bootstrap and
+    reversal shares within the detector), a ``detector`` column after ``scenario``, and the
+    switch-pooled :data:`SWITCH_COLUMNS` per (scenario, r_s) (:func:`switch_pooled`)."""
+    frames = []
+    for name in detectors:
+        mine = runs[runs["detector"] == name].drop(columns="detector")
+        theirs = delays[delays["detector"] == name].drop(columns="detector")
+        summary = summarise_runs(mine)
+        summary.insert(1, "detector", name)
+        pooled = []
+        for (scenario, r_s), group in mine.groupby(["scenario", "r_s"], sort=False):
+            sel = theirs[(theirs["scenario"] == scenario) & (theirs["r_s"] == r_s)]
+            pooled.append(switch_pooled(group, sel, horizon))
+        extra = pd.DataFrame(pooled, columns=["runs", *SWITCH_COLUMNS, "switch_delay_mean"])
+        frames.append(pd.concat([summary.reset_index(drop=True), extra[SWITCH_COLUMNS]], axis=1))
+    return pd.concat(frames, ignore_index=True)
+
+
+def detector_table(runs: pd.DataFrame, delays: pd.DataFrame, detectors: Sequence[tuple[str, str]],
+                   horizon: int) -> pd.DataFrame:  # fmt: skip
+    """One row per listed detector, pooled over every scenario and r_s of the part: the points
+    of the operating-curve panel (switch-pooled delay against false alarms per 1,000 steps) and
+    the median relative cost."""
+    rows = []
+    for name, rule in detectors:
+        mine = runs[runs["detector"] == name]
+        pooled = switch_pooled(mine, delays[delays["detector"] == name], horizon)
+        cost = mine["relative_cost_pct"].to_numpy(dtype=float)
+        cost = cost[np.isfinite(cost)]
+        pooled["cost_median"] = float(np.median(cost)) if cost.size else np.nan
+        rows.append({"detector": name, "rule": rule, **pooled})
+    return pd.DataFrame(rows)[DETECTOR_TABLE_COLUMNS]
+
+
 @dataclass
 class PartResult:
-    """Raw results of one part: ``runs`` (one row per seed, scenario, r_s) and ``delays``."""
+    """Raw results of one part: ``runs`` (one row per seed, scenario, r_s) and ``delays``.
+
+    With ``[[detectors]]`` (``detectors``: (name, rule) pairs in the listed order) both tables
+    have a ``detector`` column after ``scenario`` (rows per seed, scenario, detector, r_s), every
+    output table has it, the summary has the switch-pooled :data:`SWITCH_COLUMNS`, and the
+    ``detectors`` table (:func:`detector_table`) is available; ``horizon`` is T.
+    """
 
     part: PartConfig
     runs: pd.DataFrame
     delays: pd.DataFrame
+    detectors: tuple[tuple[str, str], ...] = ()
+    horizon: int = 0
 
     @property
     def n_diverged(self) -> int:
@@ -287,13 +413,34 @@ class PartResult:
         return int(np.sum(self.runs["diverged_at"].to_numpy() >= 0))
 
     def table(self, kind: str, columns: str = "extended") -> pd.DataFrame:
-        """The output table ``kind`` (costs, delays, runs or summary) with the chosen column set."""
+        """The output table ``kind`` (costs, delays, runs, summary, or with ``[[detectors]]``
+        detectors) with the chosen column set."""
+        if kind == "detectors":
+            return detector_table(self.runs, self.delays, self.detectors, self.horizon)
         any_diverged = self.n_diverged > 0
         cols = table_columns(kind, len(self.part.seeds), columns, any_diverged)
         if kind == "summary":
-            frame = summarise_runs(self.runs)
+            if self.detectors:
+                names = [d for d, _ in self.detectors]
+                frame = summarise_detectors(self.runs, self.delays, names, self.horizon)
+            else:
+                frame = summarise_runs(self.runs)
         elif kind == "delays":
             frame = self.delays
         else:
             frame = self.runs
+        if self.detectors:
+            cols = _with_detector(kind, cols, columns, frame)
         return frame[cols].reset_index(drop=True)
+
+
+def _with_detector(kind: str, cols: list[str], columns: str, frame: pd.DataFrame) -> list[str]:
+    """The column set of a study with ``[[detectors]]``: ``detector`` after ``scenario``; the
+    summary's switch-pooled columns; the false-alarm count in the extended runs table."""
+    cols = list(cols)
+    cols.insert(cols.index("scenario") + 1, "detector")
+    if kind == "summary":
+        cols += SWITCH_COLUMNS
+    if kind == "runs" and columns == "extended" and "n_false_alarms" in frame:
+        cols.append("n_false_alarms")
+    return cols

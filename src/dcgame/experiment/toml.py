@@ -42,6 +42,8 @@ from ..schedules import (
 )
 from .spec import (
     SCENARIO_COMPONENTS,
+    TEMPERED_FAMILY,
+    DetectorEntry,
     ObserverConfig,
     OutputConfig,
     PartConfig,
@@ -79,7 +81,7 @@ MAX_HORIZON = 10**9  # steps; beyond this a run would take days on any machine
 MAX_SEED = 2**63 - 1  # seeds are stored as int64 in the tables
 
 TOP_KEYS = ("title", "description", "horizon", "divergence_bound", "plant", "observer", "detector",
-            "controller", "schedules", "scenarios", "parts", "seeds", "outputs")  # fmt: skip
+            "controller", "schedules", "scenarios", "parts", "seeds", "outputs", "detectors")  # fmt: skip
 PLANT_KEYS = ("modes", "W", "V", "x0", "Q", "likelihood_cov", "dt")
 MODE_KEYS = ("name", "A", "B", "C", "Q", "likelihood_cov")
 OBSERVER_KEYS = ("kind", "L", "P0")
@@ -631,6 +633,56 @@ def _init_fields(kind: str, name: str, path: str) -> list[str]:
     return [f.name for f in dataclasses.fields(component_class(kind, name, field=path)) if f.init]
 
 
+def _parse_detectors(data: Any, model: Any, settings: DetectorConfig) -> tuple[DetectorEntry, ...]:
+    """``[[detectors]]``: each entry ``name``, ``rule`` and the rule's parameters (flat or under
+    ``params``), ``beta`` for the tempered-Bayes family; checked against ``model`` (anything with
+    ``n_modes``) with the default detector ``settings``."""
+    from ..components.base import component_class
+
+    register_components()
+    entries: list[DetectorEntry] = []
+    for i, table in enumerate(_array_of_tables("detectors", data)):
+        path = f"detectors[{i}]"
+        if "rule" not in table:
+            raise DcgameError(f"{path}.rule: missing (a registered detector rule, e.g. 'cusum')")
+        rule = _string(f"{path}.rule", table["rule"])
+        cls = component_class("detector", rule, field=f"{path}.rule")
+        name = _name(f"{path}.name", table["name"]) if "name" in table else rule
+        if any(e.name == name for e in entries):
+            raise DcgameError(f"{path}.name: duplicate detector name {name!r}")
+        params = {k: v for k, v in table.items() if k not in ("name", "rule", "beta", "params")}
+        if "params" in table:
+            nested = _table(f"{path}.params", table["params"])
+            for key in nested:
+                if key in params:
+                    raise DcgameError(f"{path}.{key}: given both flat and under params")
+            params.update(nested)
+        beta = None
+        if "beta" in table:
+            if rule not in TEMPERED_FAMILY:
+                raise DcgameError(
+                    f"{path}.beta: only the tempered-Bayes rules ({', '.join(TEMPERED_FAMILY)}) read beta, "
+                    f"not {rule!r}"
+                )
+            beta = _positive(f"{path}.beta", table["beta"])
+        params = _typed_params(cls, params, path)
+        entry = DetectorEntry(name=name, rule=rule, params=params, beta=beta)
+        try:
+            component = entry.component(settings)
+        except DcgameError as exc:
+            if str(exc).startswith(path):
+                raise
+            raise field_error(exc, path, ("detector", "detectors", cls.name)) from None
+        except (TypeError, ValueError) as exc:
+            raise DcgameError(f"{path}: {exc}") from None
+        if component is not None:
+            validate_component(component, model, path)
+        entries.append(entry)
+    if not entries:
+        raise DcgameError("detectors: expected at least one [[detectors]] entry")
+    return tuple(entries)
+
+
 def _beta_name(beta: float) -> str:
     return f"beta{beta:g}"
 
@@ -860,6 +912,13 @@ def parse_study(data: Mapping[str, Any], *, model: SwitchedLinearModel | None = 
     )
     bound = _positive("divergence_bound", data["divergence_bound"]) if "divergence_bound" in data else 1e8
     sampled = None
+    if model is None and "detectors" in data:  # a detector on a one-mode plant, named as such
+        plant = data.get("plant")
+        modes = plant.get("modes") if isinstance(plant, Mapping) else None
+        if isinstance(modes, list) and len(modes) == 1:
+            from types import SimpleNamespace
+
+            _parse_detectors(data["detectors"], SimpleNamespace(n_modes=1), DetectorConfig())
     if model is None:
         if "plant" not in data:
             raise DcgameError("plant: missing (required)")
@@ -885,13 +944,14 @@ def parse_study(data: Mapping[str, Any], *, model: SwitchedLinearModel | None = 
         if M != 2:
             raise DcgameError(f"controller.gain_table: needs a two-mode plant, this one has {M} modes")
     scenarios = _parse_scenarios(data, model, horizon, detector, betas)
+    detectors = _parse_detectors(data["detectors"], model, detector) if "detectors" in data else ()
     seeds = _parse_seeds("seeds", data["seeds"]) if "seeds" in data else (1,)
     parts = _parse_parts(data, scenarios, seeds)
     outputs = _parse_outputs(data.get("outputs", {}))
     return StudyConfig(
         model=model, observer=observer, detector=detector, r_s=r_s, baseline_r_s=baseline, R0=R0,
         horizon=horizon, divergence_bound=bound, scenarios=scenarios, parts=parts, outputs=outputs,
-        title=title, gain_table=gain_table, sampled=sampled, source=dict(data),
+        title=title, gain_table=gain_table, sampled=sampled, detectors=detectors, source=dict(data),
     )  # fmt: skip
 
 
@@ -1062,8 +1122,8 @@ def study_data(config: StudyConfig) -> dict[str, Any]:
         if not f.metadata.get("plain", True):
             continue
         value = getattr(config, f.name)
-        if value is None:
-            continue
+        if value is None or (isinstance(value, tuple) and not value):
+            continue  # absent: the default (no gain table, no [[detectors]], …)
         if isinstance(value, SwitchedLinearModel):
             item: Any = _plant_data(value)
         elif isinstance(value, SampledPlant):  # the file holds the continuous-time A, B and dt
@@ -1073,6 +1133,9 @@ def study_data(config: StudyConfig) -> dict[str, Any]:
             continue
         elif f.name == "scenarios":
             item = [_scenario_data(s, config.detector) for s in value]
+        elif f.name == "detectors":  # flat, as people write them: name, rule, parameters, beta
+            item = [{k: v for k, v in _fields_data(d).items() if k != "params"} | to_plain(d.params)
+                    for d in value]  # fmt: skip
         elif dataclasses.is_dataclass(value):
             item = _fields_data(value)
         elif isinstance(value, tuple) and value and dataclasses.is_dataclass(value[0]):
