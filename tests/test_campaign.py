@@ -483,3 +483,22 @@ def test_kernels_cold_looks_at_the_numba_cache_of_the_kernel_module() -> None:
     runner.run_sweep(sweep)  # compiled and cached by now (numba cache=True)
     assert runner.kernels_cold("scalar", sweep) is False
     assert runner.kernels_cold("no-such-kernel") is False  # unknown layout: never claims a compile
+
+
+def test_a_fresh_process_sees_the_kernel_cache_on_disk() -> None:
+    """compile_status reads numba's on-disk index (no false 'compiling kernels' notice on a warm
+    cache): after a run here, a new process finds the kernel cached without compiling it."""
+    import subprocess
+    import sys
+
+    import dcgame.experiment.runner as runner
+
+    sweep = tiny_sweep(seeds=(1,))
+    runner.run_sweep(sweep)
+    code = ("from dcgame.engine import resolve_components\n"
+            "from dcgame.engine.compose import compile_status\n"
+            "from dcgame.model import paper_model\n"
+            "s = compile_status(resolve_components(paper_model()), 1)\n"
+            "print(s['loaded'], s['cached'])\n")  # fmt: skip
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.split() == ["False", "True"]

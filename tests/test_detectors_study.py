@@ -237,7 +237,7 @@ def test_the_example_study_runs(tmp_path: Path) -> None:
     out = tmp_path / "ex"
     assert main(["run", str(EXAMPLES / "detectors.toml"), "--out", str(out), "--no-figures"]) == 0
     detectors = pd.read_csv(out / "study_detectors.csv")
-    assert list(detectors["detector"]) == ["bayes", "cusum5", "cusum10", "sr", "glr", "oracle"]
+    assert list(detectors["detector"]) == ["bayes", "cusum5", "cusum2", "sr", "glr", "oracle"]
     oracle = detectors.set_index("detector").loc["oracle"]
     assert oracle["switch_delay_median"] == 0 and oracle["false_alarms_per_1000"] == 0
 

@@ -183,3 +183,25 @@ def test_extending_md_shows_exactly_this_code():
     shown = source.split("# --- extending.md: detector rule\n")[1].split("# --- extending.md: end")[0]
     pieces = [p.strip() for p in re.split(r"# --- extending.md: control law\n", shown)]
     assert [b.strip() for b in blocks[:2]] == pieces
+
+
+def test_a_study_file_names_the_toy_components_and_runs_them(runs):
+    """By registered name in a study file (scenario keys ``rule`` and ``control``): the runner's
+    tables equal the direct compiled ``simulate`` call of the same batch, bit for bit."""
+    import tomllib
+
+    from dcgame.experiment.presets import paper_study_data
+    from dcgame.experiment.runner import run_sweep
+    from dcgame.experiment.toml import dumps_study, parse_study
+
+    data = paper_study_data(2)
+    for scenario in data["scenarios"]:
+        scenario["rule"] = {"name": "smoothed_bayes", "alpha": 0.3}
+        scenario["control"] = {"name": "scaled_lqr", "factor": 0.8}
+    config = parse_study(data)
+    assert parse_study(tomllib.loads(dumps_study(config))) == config
+    sweep = dataclasses.replace(config.sweep("part1"), kernel="scalar")
+    assert sweep.scenarios[0].rule == SmoothedBayes(alpha=0.3)
+    result = run_sweep(sweep)
+    np.testing.assert_array_equal(result.runs["J_total"].to_numpy(), runs["scalar"].J_total)
+    np.testing.assert_array_equal(result.runs["E_K"].to_numpy(), runs["scalar"].E_K)

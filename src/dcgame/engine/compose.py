@@ -227,7 +227,10 @@ def _has_cache_index(dispatcher: Any) -> bool:
     ``__pycache__`` beside the source, or ``NUMBA_CACHE_DIR``). The index is keyed by the source
     file's stamp, which the composer never rewrites."""
     cache = getattr(dispatcher, "_cache", None)
-    try:
-        return os.path.exists(os.path.join(cache._cache_path, cache._index_name))
-    except AttributeError:  # caching disabled or numba internals changed: unknown, say not cached
-        return False
+    index = getattr(getattr(cache, "_cache_file", None), "_index_path", None)  # numba ≥ 0.57
+    if index is None:
+        try:  # older numba kept the index name on the cache itself
+            index = os.path.join(cache._cache_path, cache._index_name)
+        except AttributeError:  # caching disabled or numba internals changed: unknown, say not cached
+            return False
+    return os.path.exists(index)

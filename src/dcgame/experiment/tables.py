@@ -287,7 +287,7 @@ SWITCH_COLUMNS = ["switches", "runs_without_switch", "switch_delay_q25", "switch
 #: Columns of the ``detectors`` table (one row per listed detector, pooled over the part).
 DETECTOR_TABLE_COLUMNS = ["detector", "rule", "runs", "switches", "runs_without_switch",
                           "switch_delay_median", "switch_delay_mean", "missed_share",
-                          "false_alarms_per_1000", "cost_median"]  # fmt: skip
+                          "false_alarms_per_1000", "J_total_median"]  # fmt: skip
 
 
 def split_detector_labels(frame: pd.DataFrame, labels: dict[str, tuple[str, str]]) -> pd.DataFrame:
@@ -379,14 +379,15 @@ def detector_table(runs: pd.DataFrame, delays: pd.DataFrame, detectors: Sequence
                    horizon: int) -> pd.DataFrame:  # fmt: skip
     """One row per listed detector, pooled over every scenario and r_s of the part: the points
     of the operating-curve panel (switch-pooled delay against false alarms per 1,000 steps) and
-    the median relative cost."""
+    the median state cost J_total over the runs that did not diverge (the same noise for every
+    detector, so the medians compare)."""
     rows = []
     for name, rule in detectors:
         mine = runs[runs["detector"] == name]
         pooled = switch_pooled(mine, delays[delays["detector"] == name], horizon)
-        cost = mine["relative_cost_pct"].to_numpy(dtype=float)
-        cost = cost[np.isfinite(cost)]
-        pooled["cost_median"] = float(np.median(cost)) if cost.size else np.nan
+        cost = mine["J_total"].to_numpy(dtype=float)
+        cost = cost[np.isfinite(cost)]  # a diverged run's J_total is NaN: left out
+        pooled["J_total_median"] = float(np.median(cost)) if cost.size else np.nan
         rows.append({"detector": name, "rule": rule, **pooled})
     return pd.DataFrame(rows)[DETECTOR_TABLE_COLUMNS]
 
