@@ -284,3 +284,47 @@ def test_random_specifications_with_components_round_trip_through_toml(data: dic
         assert mine.components().keys() == theirs.components().keys()
         for name, component in mine.components().items():
             assert type(theirs.components()[name]) is type(component)
+
+
+# Fingerprints that dcgame 0.2 (commit 5c5f76f) computed for the paper preset and
+# examples/motor.toml, study and per-part sweeps: fields added since (scenario components, the
+# [[detectors]] table) are left out at their defaults, so a campaign folder written by 0.2 resumes.
+_FINGERPRINTS_0_2 = {
+    "paper": (
+        "097e23257ee4cd8cd0fd76ed53d7c7f1c241e27d2ed98eba7483f921f81bef59",
+        ["4ef075d91b4bcf70f3edd7bccf05e10e21edbec89e5df7a226bd3e87711a05fd",
+         "b77374032651193ddf4fc6b182b3d77c0f127955d8fa2249968cf788cdc345b5"],
+    ),
+    "motor": (
+        "e01b9ce44fd88fb45c712e881f11db55e7dc63935db84c4a2673293ca75aed1f",
+        ["25305ecc8de89b1e4c64bb38f3c463e83aef190f0360c0df7451fe26d51371f2"],
+    ),
+}  # fmt: skip
+
+
+def test_fingerprints_of_0_2_specs_are_unchanged():
+    from pathlib import Path
+
+    from dcgame.experiment import toml as study_toml
+    from dcgame.experiment.presets import paper_study
+    from dcgame.experiment.spec import fingerprint as spec_fingerprint
+
+    motor = Path(__file__).resolve().parents[1] / "examples" / "motor.toml"
+    studies = {"paper": paper_study(), "motor": study_toml.parse_study(study_toml.load_study_file(motor))}
+    for name, study in studies.items():
+        want_study, want_parts = _FINGERPRINTS_0_2[name]
+        assert study.fingerprint() == want_study, name
+        assert [spec_fingerprint(study.sweep(p)) for p in study.parts] == want_parts, name
+
+
+def test_a_component_field_set_changes_the_fingerprint():
+    from dataclasses import replace
+
+    from dcgame.changedetection import CusumDetector
+    from dcgame.experiment.presets import paper_study
+    from dcgame.experiment.spec import fingerprint as spec_fingerprint
+
+    sweep = paper_study().sweep(paper_study().parts[1])
+    scenario = sweep.scenarios[0]
+    other = replace(sweep, scenarios=(replace(scenario, rule=CusumDetector()), *sweep.scenarios[1:]))
+    assert spec_fingerprint(other) != spec_fingerprint(sweep)

@@ -79,6 +79,22 @@ def _array_digest(array: np.ndarray) -> dict[str, Any]:
     return {"shape": list(a.shape), "sha256": hashlib.sha256(a.tobytes()).hexdigest()}
 
 
+# Metadata of fields added after 0.2 whose default means "as before": at their default they are
+# left out of the fingerprint, so a campaign folder written by 0.2 still resumes.
+ADDED_IN_0_3 = {"omit_default": True}
+
+
+def _is_default(owner: Any, f: dataclasses.Field) -> bool:
+    value = getattr(owner, f.name)
+    if f.default is not dataclasses.MISSING:
+        default = f.default
+    elif f.default_factory is not dataclasses.MISSING:
+        default = f.default_factory()
+    else:
+        return False
+    return value is default or (type(value) is type(default) and value == default)
+
+
 def to_plain(value: Any, *, for_fingerprint: bool = False) -> Any:
     """Plain JSON-able data from a specification value, derived from its dataclass fields.
 
@@ -103,6 +119,8 @@ def to_plain(value: Any, *, for_fingerprint: bool = False) -> Any:
         for f in dataclasses.fields(value):
             if for_fingerprint and not f.metadata.get("fingerprint", True):
                 continue
+            if for_fingerprint and f.metadata.get("omit_default") and _is_default(value, f):
+                continue  # a field added later, at its default: fingerprints of older specs stay
             if not f.metadata.get("plain", True):
                 continue
             out[f.name] = to_plain(getattr(value, f.name), for_fingerprint=for_fingerprint)
@@ -191,10 +209,10 @@ class Scenario:
     detector: DetectorConfig | None = None
     schedule_name: str = ""
     redraw_per_seed: bool = False
-    rule: Component | None = None
-    control: Component | None = None
-    excitation: Component | None = None
-    metrics: Component | None = None
+    rule: Component | None = field(default=None, metadata=ADDED_IN_0_3)
+    control: Component | None = field(default=None, metadata=ADDED_IN_0_3)
+    excitation: Component | None = field(default=None, metadata=ADDED_IN_0_3)
+    metrics: Component | None = field(default=None, metadata=ADDED_IN_0_3)
 
     def __post_init__(self) -> None:
         if not np.isfinite(self.beta) or self.beta <= 0:
@@ -570,7 +588,7 @@ class StudyConfig:
     title: str = ""
     gain_table: tuple[int, int] | None = field(default=None, metadata={"toml": "controller.gain_table"})
     sampled: SampledPlant | None = field(default=None, metadata={"toml": "plant"})
-    detectors: tuple[DetectorEntry, ...] = ()
+    detectors: tuple[DetectorEntry, ...] = field(default=(), metadata=ADDED_IN_0_3)
     source: dict[str, Any] = field(default_factory=dict, metadata={"plain": False, "fingerprint": False})
 
     def __post_init__(self) -> None:
