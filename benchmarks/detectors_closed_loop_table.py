@@ -4,7 +4,13 @@ Paper plant, β = 1, ε = 1e-12, at r_s = 0.25 and 16: the periodic schedule H =
 delays, missed switches, false alarms per 1,000 steps and cost; the fixed schedule (mode 0,
 T = 3000) for ARL₀. Each detector runs in closed loop through the compiled engine on the same
 noise (seeds 1018…). The tempered rule "holds" a mode when its belief reaches 0.99, a decision
-rule holds its decision (for ε = 1e-12 the same thing). Prints a markdown table.
+rule holds its decision (for ε = 1e-12 the same thing). Prints a markdown table, then a second one
+with 95 % intervals for the main comparisons: every seed of the periodic schedule has exactly one
+0→1 and one 1→0 switch, so per-seed delays, costs and false-alarm counts are i.i.d. over seeds and
+paired across detectors and r_s (common random numbers); the intervals are percentile bootstraps
+over seeds (:func:`seed_bootstrap_ci`, seeded); the false-alarm rate's interval is the exact
+Poisson (Garwood) one of the total count (false alarms are rare, a bootstrap of mostly-zero counts
+degenerates), the missed-switch bound a Wilson interval.
 
     python benchmarks/detectors_closed_loop_table.py [n_seeds] [chunk] [n_fixed]
 """
@@ -15,6 +21,7 @@ import sys
 import time
 
 import numpy as np
+from scipy.stats import chi2
 
 from dcgame.changedetection import (
     CusumDetector,
@@ -29,6 +36,7 @@ from dcgame.changedetection import (
 )
 from dcgame.controller import weight_matrices
 from dcgame.engine import TrajectoryBatch, simulate
+from dcgame.experiment.stats import wilson_interval
 from dcgame.model import paper_model
 from dcgame.noise import noise_for_seeds
 from dcgame.schedules import FixedSchedule, PeriodicSchedule
@@ -46,6 +54,162 @@ DETECTORS = {
     "window GLR W = 20, h = 5": WindowGLRDetector(h=5.0, window=20),
     "oracle": OracleDetector(),
 }
+
+
+BOOTSTRAP_SEED = 20261218
+
+
+def seed_bootstrap_ci(
+    statistic,
+    columns: tuple[np.ndarray, ...],
+    *,
+    rng: np.random.Generator,
+    n_resamples: int = 2000,
+    confidence: float = 0.95,
+    block: int = 250,
+) -> tuple[float, float, float]:
+    """Percentile-bootstrap interval of a statistic of per-seed columns, resampling seeds.
+
+    Parameters
+    ----------
+    statistic : callable
+        ``statistic(*arrays)`` with arrays of shape (b, n) (b resamples of the n seeds, rows
+        paired across the columns) returning shape (b,); applied to ``c[None]`` for the estimate.
+    columns : tuple of arrays (n,)
+        One value per seed each (e.g. a detector's delay and another's on the same seed).
+    rng : numpy.random.Generator
+        The only source of randomness.
+    n_resamples, confidence, block
+        B, the level, and how many resamples are drawn at once (memory b·n).
+
+    Returns
+    -------
+    (estimate, low, high)
+    """
+    cols = [np.asarray(c, dtype=float) for c in columns]
+    n = cols[0].size
+    reps = []
+    for start in range(0, n_resamples, block):
+        idx = rng.integers(0, n, size=(min(block, n_resamples - start), n))
+        reps.append(np.asarray(statistic(*[c[idx] for c in cols]), dtype=float))
+    reps = np.concatenate(reps)
+    alpha = 1.0 - confidence
+    low, high = np.quantile(reps, [alpha / 2.0, 1.0 - alpha / 2.0])
+    return float(statistic(*[c[None] for c in cols])[0]), float(low), float(high)
+
+
+def _mean(x: np.ndarray) -> np.ndarray:
+    return x.mean(axis=1)
+
+
+def _mean_difference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return (a - b).mean(axis=1)
+
+
+def _gap_share(bayes: np.ndarray, det: np.ndarray, oracle: np.ndarray) -> np.ndarray:
+    """(mean J_Bayes − mean J_det) / (mean J_Bayes − mean J_oracle)."""
+    return (bayes - det).mean(axis=1) / (bayes - oracle).mean(axis=1)
+
+
+def _mean_ratio(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return a.mean(axis=1) / b.mean(axis=1)
+
+
+def per_seed_delays(switches, n_runs: int) -> dict[tuple[int, int], np.ndarray]:
+    """Delay of each run's switch per direction (NaN if missed); every run of the periodic
+    schedule has exactly one switch of each direction (checked)."""
+    out = {}
+    for a, b in ((0, 1), (1, 0)):
+        sel = (switches.from_mode == a) & (switches.to_mode == b)
+        if not np.array_equal(np.sort(switches.run[sel]), np.arange(n_runs)):
+            raise RuntimeError(f"expected exactly one {a}->{b} switch per run")
+        d = np.full(n_runs, np.nan)
+        d[switches.run[sel]] = np.where(switches.missed[sel], np.nan, switches.delay[sel])
+        out[(a, b)] = d
+    return out
+
+
+def poisson_rate_ci(count: int, exposure: float, confidence: float = 0.95) -> tuple[float, float]:
+    """Exact (Garwood) interval of a Poisson rate: count events in ``exposure`` units,
+    [χ²_{α/2}(2k)/2, χ²_{1−α/2}(2k+2)/2] / exposure, the lower end 0 for k = 0."""
+    alpha = 1.0 - confidence
+    low = 0.0 if count == 0 else chi2.ppf(alpha / 2.0, 2 * count) / 2.0
+    return float(low / exposure), float(chi2.ppf(1.0 - alpha / 2.0, 2 * count + 2) / 2.0 / exposure)
+
+
+def _fmt(est: float, low: float, high: float, digits: int = 3) -> str:
+    return f"{est:.{digits}g} [{low:.{digits}g}, {high:.{digits}g}]"
+
+
+def interval_table(records: dict, costs: dict) -> None:
+    """Print the 95 % intervals of the main comparisons (see the module docstring)."""
+    rng = np.random.default_rng(BOOTSTRAP_SEED)
+    per_seed: dict = {}
+    for rs in R_S:
+        for name in DETECTORS:
+            switches, runs = _concat(records[("periodic", name, rs)])
+            n = runs.steps.size
+            per_seed[(name, rs)] = {
+                "delay": per_seed_delays(switches, n),
+                "J": np.concatenate(costs[("periodic", name, rs)]),
+                "fa": int(runs.n_false_alarms.sum()),
+                "kilosteps": float(runs.steps.sum()) / 1000.0,
+                "missed": int(switches.missed.sum()),
+                "switches": int(switches.missed.size),
+            }
+    print(
+        "\n95 % intervals (bootstrap over seeds, B = 2000, seed "
+        f"{BOOTSTRAP_SEED}; paired on the same noise). Delay gain = tempered Bayes' delay minus the "
+        "detector's, per switch; cost gain = J_Bayes − J_det per run; gap closed = cost gain / "
+        "(J_Bayes − J_oracle); FA: exact Poisson interval of the count n.\n"
+    )
+    print(
+        "| r_s | detector | delay gain 0→1 | delay gain 1→0 | mean J_total | cost gain | gap closed "
+        "| FA /1000 (periodic) |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
+    for rs in R_S:
+        bayes, oracle = per_seed[("tempered Bayes", rs)], per_seed[("oracle", rs)]
+        for name in DETECTORS:
+            x = per_seed[(name, rs)]
+            gains = [
+                _fmt(*seed_bootstrap_ci(_mean_difference, (bayes["delay"][d], x["delay"][d]), rng=rng))
+                if name != "tempered Bayes" and not np.isnan(x["delay"][d]).any()
+                else "—"
+                for d in ((0, 1), (1, 0))
+            ]
+            J = _fmt(*seed_bootstrap_ci(_mean, (x["J"],), rng=rng), 4)
+            if name == "tempered Bayes":
+                cost_gain = gap = "—"
+            else:
+                cost_gain = _fmt(*seed_bootstrap_ci(_mean_difference, (bayes["J"], x["J"]), rng=rng))
+                gap = _fmt(*seed_bootstrap_ci(_gap_share, (bayes["J"], x["J"], oracle["J"]), rng=rng), 2)
+            rate = x["fa"] / x["kilosteps"]
+            fa = f"{_fmt(rate, *poisson_rate_ci(x['fa'], x['kilosteps']), 2)} (n = {x['fa']})"
+            print(f"| {rs:g} | {name} | {gains[0]} | {gains[1]} | {J} | {cost_gain} | {gap} | {fa} |")
+    missed = max(x["missed"] for x in per_seed.values())
+    switches = min(x["switches"] for x in per_seed.values())
+    _, upper = wilson_interval(missed, switches)
+    print(
+        f"\nMissed switches: at most {missed} of {switches} for every detector and r_s "
+        f"(Wilson 95 % upper bound of the missed share {float(upper):.2g})."
+    )
+    lo, hi = R_S
+    print(
+        f"\nBlindness: mean 1→0 delay at r_s = {hi:g} divided by that at r_s = {lo:g} (same seeds), "
+        "95 % bootstrap interval over seeds\n"
+    )
+    print(f"| detector | mean 1→0 delay r_s = {lo:g} | r_s = {hi:g} | ratio |")
+    print("|---|---|---|---|")
+    for name in DETECTORS:
+        if name == "oracle":
+            continue
+        a, b = per_seed[(name, lo)]["delay"][(1, 0)], per_seed[(name, hi)]["delay"][(1, 0)]
+        print(
+            f"| {name} | {_fmt(*seed_bootstrap_ci(_mean, (a,), rng=rng))} "
+            f"| {_fmt(*seed_bootstrap_ci(_mean, (b,), rng=rng))} "
+            f"| {_fmt(*seed_bootstrap_ci(_mean_ratio, (b, a), rng=rng))} |"
+        )
 
 
 def holds_of(name: str, result) -> np.ndarray:
@@ -110,6 +274,7 @@ def run(n_seeds: int, chunk: int, n_fixed: int) -> None:
                 f"| {rs:g} | {name} | {cells[0]} | {cells[1]} | {s.n_missed} | {s.false_alarms_per_1000:.3g} "
                 f"| {arl} | {np.median(J):.1f} / {np.mean(J):.1f} |"
             )
+    interval_table(records, costs)
     print(f"\n(elapsed {time.perf_counter() - started:.0f} s)")
 
 
