@@ -20,10 +20,12 @@ from __future__ import annotations
 from .active import ActiveDesign, active_input_design, apply_probe, divergence_objective, divergence_quadratic
 from .costs import (
     COST_FIELDS,
+    FALSE_ALARM_FIELD,
     CostMetrics,
     TraceCosts,
     control_energy,
     cost_summary,
+    false_alarm_step,
     lq_cost,
     probe_energy,
     state_cost,
@@ -72,6 +74,8 @@ __all__ = [
     "divergence_objective",
     "divergence_quadratic",
     "COST_FIELDS",
+    "FALSE_ALARM_FIELD",
+    "false_alarm_step",
     "CostMetrics",
     "cost_summary",
     "TraceCosts",
