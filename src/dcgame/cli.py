@@ -24,6 +24,7 @@ __all__ = ["main", "build_parser", "OneLineArgumentParser"]
 # Subcommand modules under dcgame.commands, in the order shown by --help.
 COMMANDS = ["reproduce", "run", "init", "margin", "codesign"]
 COMMANDS.append("explore")  # issue 12: the live explorer
+COMMANDS.append("remedies")  # issue 11: the remedies study
 
 
 class OneLineArgumentParser(argparse.ArgumentParser):

@@ -251,7 +251,9 @@ def false_alarm_step(
     first = state["d"] < 0
     state["d"] = np.where(first, modes, state["d"])
     state["adopted"] = np.where(first, -1, state["adopted"])
-    state["last_switch"] = np.where(~first & (modes != state["prev"]), k, np.where(first, -1, state["last_switch"]))
+    state["last_switch"] = np.where(
+        ~first & (modes != state["prev"]), k, np.where(first, -1, state["last_switch"])
+    )
     state["prev"] = modes.copy()
     d = state["d"]
     holds = belief >= threshold
@@ -286,7 +288,13 @@ class CostMetrics(PaperMetrics):
         ioff = setup.istate.shape[1]
         setup.fstate = np.concatenate([setup.fstate, np.zeros((N, 4)), run.R.reshape(N, m * m)], axis=1)
         setup.istate = np.concatenate([setup.istate, np.full((N, 4), -1, dtype=np.int64)], axis=1)
-        setup.const = (setup.const, np.ascontiguousarray(model.Q, dtype=float), off, ioff, float(self.threshold))
+        setup.const = (
+            setup.const,
+            np.ascontiguousarray(model.Q, dtype=float),
+            off,
+            ioff,
+            float(self.threshold),
+        )
         setup.data.update(offset=off, Q=np.asarray(model.Q, dtype=float), R=np.asarray(run.R, dtype=float))
         return setup
 

@@ -1,0 +1,287 @@
+"""Tables of the remedies study: the runs, the summary with bootstrap intervals, and the verdict.
+
+Pure functions over pandas frames (no I/O):
+
+- :func:`remedies_runs`: the one runner's runs and delays tables of the study's scenarios →
+  ``remedies_runs`` (one row per seed × remedy × parameters × schedule × r_s), with the relative
+  costs normalised by the same seed's remedy-free run at the baseline r_s (paper: 0.25) on the
+  same schedule;
+- :func:`remedies_summary`: per (remedy, params, schedule, r_s), medians with percentile-bootstrap
+  intervals (:func:`dcgame.experiment.stats.median_ci`), the missed share, false alarms per 1,000
+  steps, and the diverged runs counted (never a NaN in a median);
+- :func:`verdict`: per r_s, which remedy restores the baseline loop's detection delay at the lowest
+  extra LQ cost, with its interval, or that none does.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import pandas as pd
+
+from ..errors import DcgameError
+from ..experiment.stats import DEFAULT_RESAMPLES, median_ci
+from .study import NONE
+
+__all__ = [
+    "RUN_COLUMNS",
+    "SUMMARY_COLUMNS",
+    "SUMMARY_EXTRA_COLUMNS",
+    "REMEDIES_BOOTSTRAP_SEED",
+    "remedies_runs",
+    "remedies_summary",
+    "restoring",
+    "verdict",
+]
+
+#: Seed of the bootstrap Generator; every interval is drawn from a fresh Generator with this seed,
+#: so an interval depends only on its own group's values (identical values, identical interval).
+REMEDIES_BOOTSTRAP_SEED = 20261218
+
+RUN_COLUMNS = [
+    "seed", "remedy", "params", "schedule", "H", "beta", "r_s",
+    "J_total", "lq_cost", "control_energy", "probe_energy",
+    "state_cost_pct", "lq_cost_pct", "extra_lq_pct",
+    "aggregate_delay", "n_switches", "failed_switches", "false_alarms", "steps",
+    "diverged_at", "baseline_diverged",
+]  # fmt: skip
+
+#: The columns issue 11 specifies, in its order.
+SUMMARY_COLUMNS = [
+    "remedy", "params", "schedule", "r_s", "n_seeds",
+    "state_cost_median", "state_cost_ci_low", "state_cost_ci_high",
+    "lq_cost_median", "probe_energy_median",
+    "delay_median", "delay_ci_low", "delay_ci_high",
+    "missed_share", "false_alarms_per_1000",
+]  # fmt: skip
+#: Appended after them: diverged runs (left out of every statistic), runs whose baseline diverged
+#: (no relative cost), the mean delay, and the paired extra LQ cost the verdict ranks by.
+SUMMARY_EXTRA_COLUMNS = [
+    "n_diverged", "n_baseline_diverged", "delay_mean",
+    "extra_lq_median", "extra_lq_ci_low", "extra_lq_ci_high",
+]  # fmt: skip
+
+_KEY = ["remedy", "params", "schedule", "r_s"]
+
+
+def remedies_runs(
+    runs: pd.DataFrame,
+    delays: pd.DataFrame,
+    design: pd.DataFrame,
+    *,
+    baseline_r_s: float,
+    horizon: int,
+) -> pd.DataFrame:
+    """The study's runs table from the one runner's runs and delays.
+
+    Relative costs (percent), per seed and schedule, against the remedy-free run (``remedy`` =
+    ``none``) at ``baseline_r_s``:
+
+    - ``state_cost_pct`` = 100·(J_total / J_total(none, baseline)), exactly 100 at the baseline;
+    - ``lq_cost_pct`` = 100·LQ / LQ(none, baseline), LQ = Σ xᵀQ_θx + uᵀRu;
+    - ``extra_lq_pct`` = 100·(LQ − LQ(none, same r_s)) / LQ(none, baseline): what the remedy adds
+      to the LQ cost at the same control weight, in percent of the baseline's.
+
+    A diverged run has NaN costs; ``baseline_diverged`` flags rows whose baseline diverged (their
+    relative costs are NaN too). ``n_switches`` counts the run's switches, ``steps`` is T.
+
+    Parameters
+    ----------
+    runs : DataFrame
+        One row per (seed, scenario, r_s) with J_total, lq_cost, control_energy, probe_energy,
+        false_alarms, aggregate_delay, failed_switches, diverged_at (the runner's runs table of
+        scenarios carrying :class:`~dcgame.remedies.costs.CostMetrics`).
+    delays : DataFrame
+        One row per switch (seed, scenario, r_s, …).
+    design : DataFrame
+        scenario → remedy, params, schedule (:func:`~dcgame.remedies.study.remedy_scenarios`).
+    """
+    for name in ("seed", "scenario", "r_s", "J_total", "lq_cost", "control_energy", "probe_energy",
+                 "false_alarms", "aggregate_delay", "failed_switches", "diverged_at"):  # fmt: skip
+        if name not in runs.columns:
+            raise DcgameError(f"runs: missing column {name!r}")
+    unknown = set(runs["scenario"]) - set(design["scenario"])
+    if unknown:
+        raise DcgameError(f"runs: scenario {sorted(unknown)[0]!r} is not in the design")
+    # The runner's ``schedule`` is the schedule's kind; here it is the base scenario's name.
+    frame = runs.drop(columns=["schedule"], errors="ignore").merge(
+        design, on="scenario", how="left", validate="many_to_one"
+    )
+    counts = delays.groupby(["seed", "scenario", "r_s"], sort=False).size().rename("n_switches")
+    frame = frame.join(counts, on=["seed", "scenario", "r_s"])
+    frame["n_switches"] = frame["n_switches"].fillna(0).astype(np.int64)
+    frame["steps"] = np.int64(horizon)
+    diverged = frame["diverged_at"].to_numpy(dtype=float) >= 0  # <NA> (not diverged) becomes NaN
+    none = frame[frame["remedy"] == NONE]
+    if none.empty:
+        raise DcgameError("runs: no remedy-free rows (remedy 'none') to normalise by")
+    base = none[none["r_s"] == baseline_r_s].set_index(["seed", "schedule"])
+    same = none.set_index(["seed", "schedule", "r_s"])
+    at_base = pd.MultiIndex.from_frame(frame[["seed", "schedule"]])
+    at_same = pd.MultiIndex.from_frame(frame[["seed", "schedule", "r_s"]])
+    J0 = base["J_total"].reindex(at_base).to_numpy(dtype=float)
+    L0 = base["lq_cost"].reindex(at_base).to_numpy(dtype=float)
+    L_same = same["lq_cost"].reindex(at_same).to_numpy(dtype=float)
+    J = frame["J_total"].to_numpy(dtype=float)
+    L = frame["lq_cost"].to_numpy(dtype=float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        frame["state_cost_pct"] = 100.0 * (J / J0)  # the baseline is exactly 100
+        frame["lq_cost_pct"] = 100.0 * (L / L0)
+        frame["extra_lq_pct"] = 100.0 * ((L - L_same) / L0)
+    base_diverged = base["diverged_at"].reindex(at_base).to_numpy(dtype=float) >= 0
+    frame["baseline_diverged"] = base_diverged | ~np.isfinite(J0)
+    for name in ("J_total", "lq_cost", "control_energy", "probe_energy", "false_alarms", "aggregate_delay"):
+        frame.loc[diverged, name] = np.nan
+    return frame[RUN_COLUMNS].reset_index(drop=True)
+
+
+def _ci(values: np.ndarray, seed: int, n_resamples: int) -> tuple[float, float, float]:
+    """(median, low, high) over finite values; NaN for none. A fresh Generator per call."""
+    values = values[np.isfinite(values)]
+    if not values.size:
+        return np.nan, np.nan, np.nan
+    low, high = median_ci(values, rng=np.random.default_rng(seed), n_resamples=n_resamples)[0]
+    return float(np.median(values)), float(low), float(high)
+
+
+def remedies_summary(
+    runs: pd.DataFrame,
+    *,
+    bootstrap_seed: int = REMEDIES_BOOTSTRAP_SEED,
+    n_resamples: int = DEFAULT_RESAMPLES,
+) -> pd.DataFrame:
+    """``remedies_summary``: one row per (remedy, params, schedule, r_s), in first-appearance order.
+
+    Over the group's seeds (``n_seeds``), leaving out diverged runs (counted in ``n_diverged``)
+    and, for relative costs, runs whose baseline diverged (``n_baseline_diverged``):
+
+    - ``state_cost_*``: median of ``state_cost_pct`` with its 95 % percentile-bootstrap interval;
+    - ``lq_cost_median``: median of ``lq_cost_pct``; ``probe_energy_median``: of Σ‖δ_k‖²;
+    - ``delay_*``: median (and interval) of the aggregated delay over the runs without a failed
+      switch; ``delay_mean`` its mean. NaN where the schedule has no switch (never a delay of 0);
+    - ``missed_share``: failed switches / switches, pooled over the runs (NaN without switches);
+    - ``false_alarms_per_1000``: 1000·Σ false alarms / Σ steps;
+    - ``extra_lq_*``: median (and interval) of the paired ``extra_lq_pct``.
+
+    Every interval comes from ``numpy.random.default_rng(bootstrap_seed)`` drawn afresh, so it is
+    a function of its own values only.
+    """
+    rows = []
+    for key, g in runs.groupby(_KEY, sort=False):
+        diverged = g["diverged_at"].to_numpy(dtype=float) >= 0
+        ok = ~diverged
+        rel_ok = ok & ~g["baseline_diverged"].to_numpy(dtype=bool)
+        switches = g["n_switches"].to_numpy()[ok]
+        failed = g["failed_switches"].to_numpy(dtype=float)[ok]
+        delay = g["aggregate_delay"].to_numpy(dtype=float)
+        with_switch = switches.sum() > 0
+        delay_ok = delay[ok & (g["failed_switches"].to_numpy() == 0)] if with_switch else np.zeros(0)
+        state = _ci(g["state_cost_pct"].to_numpy(dtype=float)[rel_ok], bootstrap_seed, n_resamples)
+        lq = g["lq_cost_pct"].to_numpy(dtype=float)[rel_ok]
+        extra = _ci(g["extra_lq_pct"].to_numpy(dtype=float)[rel_ok], bootstrap_seed, n_resamples)
+        d = _ci(delay_ok, bootstrap_seed, n_resamples)
+        probe = g["probe_energy"].to_numpy(dtype=float)[ok]
+        steps = g["steps"].to_numpy(dtype=float)[ok].sum()
+        alarms = g["false_alarms"].to_numpy(dtype=float)[ok].sum()
+        lq = lq[np.isfinite(lq)]
+        probe = probe[np.isfinite(probe)]
+        rows.append({
+            **dict(zip(_KEY, key)), "n_seeds": len(g),
+            "state_cost_median": state[0], "state_cost_ci_low": state[1], "state_cost_ci_high": state[2],
+            "lq_cost_median": float(np.median(lq)) if lq.size else np.nan,
+            "probe_energy_median": float(np.median(probe)) if probe.size else np.nan,
+            "delay_median": d[0], "delay_ci_low": d[1], "delay_ci_high": d[2],
+            "missed_share": float(failed.sum() / switches.sum()) if with_switch else np.nan,
+            "false_alarms_per_1000": 1000.0 * alarms / steps if steps else np.nan,
+            "n_diverged": int(diverged.sum()), "n_baseline_diverged": int((ok & ~rel_ok).sum()),
+            "delay_mean": float(np.mean(delay_ok)) if delay_ok.size else np.nan,
+            "extra_lq_median": extra[0], "extra_lq_ci_low": extra[1], "extra_lq_ci_high": extra[2],
+        })  # fmt: skip
+    return pd.DataFrame(rows, columns=[*SUMMARY_COLUMNS, *SUMMARY_EXTRA_COLUMNS])
+
+
+def restoring(
+    summary: pd.DataFrame, schedule: str, r_s: float, baseline_r_s: float, *, exclude: Sequence[str] = ()
+) -> pd.DataFrame:
+    """The summary rows of ``schedule`` at ``r_s`` whose median delay is at most the remedy-free
+    loop's at ``baseline_r_s`` (and that have one), cheapest extra LQ cost first (stable); rows
+    of the remedies named in ``exclude`` (bounds such as the MJLS oracle) are left out."""
+    rows = summary[summary["schedule"] == schedule]
+    target = rows[(rows["remedy"] == NONE) & (rows["r_s"] == baseline_r_s)]["delay_median"]
+    if target.empty or not np.isfinite(target.iloc[0]):
+        return rows.iloc[0:0]
+    at = rows[(rows["r_s"] == r_s) & np.isfinite(rows["delay_median"]) & ~rows["remedy"].isin(list(exclude))]
+    ok = at[at["delay_median"] <= target.iloc[0]]
+    return ok.sort_values("extra_lq_median", kind="stable")
+
+
+def _interval(median: float, low: float, high: float, unit: str = "") -> str:
+    return f"{median:.3g}{unit} [{low:.3g}, {high:.3g}]"
+
+
+def verdict(
+    summary: pd.DataFrame,
+    *,
+    baseline_r_s: float,
+    schedules: Sequence[str] | None = None,
+    exclude: Sequence[str] = (),
+) -> list[str]:
+    """Stdout lines: for each schedule with switches and each r_s, which remedy restores the detection
+    delay of the remedy-free loop at ``baseline_r_s`` at the lowest extra LQ cost — or that none does.
+
+    "Restores" means a median aggregated delay at most the baseline loop's (the intervals are
+    printed beside it); among those, the lowest median paired extra LQ cost wins (the remedy-free
+    row counts, at extra cost 0: then no remedy is needed). Each line also gives the winner's
+    median relative state cost, against the 100 % of simply lowering r_s to the baseline.
+    Remedies named in ``exclude`` are bounds, not candidates (the MJLS oracle reads the true mode).
+    """
+    lines = []
+    names = schedules or list(dict.fromkeys(summary["schedule"]))
+    for schedule in names:
+        rows = summary[summary["schedule"] == schedule]
+        base = rows[(rows["remedy"] == NONE) & (rows["r_s"] == baseline_r_s)]
+        if base.empty or not np.isfinite(base["delay_median"].iloc[0]):
+            lines.append(f"{schedule}: no switch to detect (or no remedy-free baseline run), no verdict")
+            continue
+        b = base.iloc[0]
+        target = _interval(b.delay_median, b.delay_ci_low, b.delay_ci_high)
+        lines.append(
+            f"{schedule}: target = the remedy-free delay at r_s = {baseline_r_s:g}, median {target} steps"
+        )
+        for r_s in dict.fromkeys(rows["r_s"]):
+            if r_s == baseline_r_s:
+                continue
+            none = rows[(rows["remedy"] == NONE) & (rows["r_s"] == r_s)]
+            if none.empty:
+                free = "no remedy-free row"
+            else:
+                n = none.iloc[0]
+                free = f"remedy-free {_interval(n.delay_median, n.delay_ci_low, n.delay_ci_high)}"
+            ok = restoring(summary, schedule, r_s, baseline_r_s, exclude=exclude)
+            if ok.empty:
+                at = rows[(rows["r_s"] == r_s) & ~rows["remedy"].isin(list(exclude))]
+                best = at.sort_values("delay_median", kind="stable").iloc[0]
+                lines.append(
+                    f"  r_s = {r_s:g}: no remedy restores it ({free}; shortest: {_name(best)} "
+                    f"{_interval(best.delay_median, best.delay_ci_low, best.delay_ci_high)}); "
+                    f"lowering r_s to {baseline_r_s:g} does"
+                )
+                continue
+            w = ok.iloc[0]
+            if w.remedy == NONE:
+                lines.append(f"  r_s = {r_s:g}: no remedy needed, the remedy-free loop keeps it ({free})")
+                continue
+            what = "keeps it more cheaply" if (ok["remedy"] == NONE).any() else "restores it"
+            lines.append(
+                f"  r_s = {r_s:g}: {_name(w)} {what}, delay "
+                f"{_interval(w.delay_median, w.delay_ci_low, w.delay_ci_high)} ({free}), extra LQ cost "
+                f"{_interval(w.extra_lq_median, w.extra_lq_ci_low, w.extra_lq_ci_high, ' %')}, state cost "
+                f"{_interval(w.state_cost_median, w.state_cost_ci_low, w.state_cost_ci_high, ' %')} "
+                f"(lowering r_s to {baseline_r_s:g}: 100 %)"
+            )
+    return lines
+
+
+def _name(row: pd.Series) -> str:
+    return f"{row.remedy}({row.params})" if row.params else str(row.remedy)
