@@ -42,10 +42,25 @@ def pareto_front(delay: np.ndarray, cost: np.ndarray) -> np.ndarray:
     return np.array(sorted(front, key=lambda i: (delay[i], cost[i])), dtype=np.int64)
 
 
-def _label(row: pd.Series) -> str:
-    params = str(row["params"])
-    short = ", ".join(p for p in params.split(", ") if not p.startswith("transition=")) if params else ""
-    return f"{row['remedy']}({short})" if short else str(row["remedy"])
+_SHORT = {
+    "sigma": "σ",
+    "sigma_max": "σ_max",
+    "delta_max": "δ_max",
+    "weight": "λ",
+    "window": "W",
+    "scale": "ℓ₀",
+}
+_HIDDEN = ("transition", "use", "trigger", "method")  # named by the remedy's label already
+
+
+def _label(remedy: str, params: str) -> str:
+    """A legend label: the remedy's name and its numeric parameters in the paper's symbols."""
+    shown = []
+    for item in str(params).split(", ") if params else []:
+        key, _, value = item.partition("=")
+        if key not in _HIDDEN:
+            shown.append(f"{_SHORT.get(key, key)}={value}")
+    return f"{remedy} ({', '.join(shown)})" if shown else str(remedy)
 
 
 def figure_remedies(summary: pd.DataFrame, *, schedule: str | None = None) -> Figure:
@@ -64,6 +79,7 @@ def figure_remedies(summary: pd.DataFrame, *, schedule: str | None = None) -> Fi
         The schedule drawn (default: the first one with a finite delay, i.e. with switches).
     """
     plt = _pyplot()
+    summary = summary.assign(params=summary["params"].fillna("").astype(str))  # "" when read back from CSV
     if schedule is None:
         with_delay = summary[np.isfinite(summary["delay_median"].to_numpy(dtype=float))]
         schedule = (with_delay if not with_delay.empty else summary)["schedule"].iloc[0]
@@ -110,17 +126,18 @@ def figure_remedies(summary: pd.DataFrame, *, schedule: str | None = None) -> Fi
         probe_ax.set_xscale("log", base=2)
         if probing:
             probe_ax.set_yscale("log")
-        probe_ax.set_title("probing energy Σ‖δ‖² (median)", pad=2)
+        probe_ax.set_title("probing energy Σ‖δ‖²", pad=2)
         probe_ax.set_xlabel("r_s")
         probe_ax.grid(alpha=0.3, lw=0.4)
         for ax in flat[n_panels:]:
             ax.set_visible(False)
         handles = [plt.Line2D([], [], linestyle="none", ms=4, **style[k]) for k in keys]
-        labels = [_label(pd.Series({"remedy": k[0], "params": k[1]})) for k in keys]
-        fig.legend(handles, labels, loc="lower center", ncol=min(4, len(keys)), fontsize=FONT_PT - 1.5,
-                   frameon=False, bbox_to_anchor=(0.5, 0.0))  # fmt: skip
+        labels = [_label(*k) for k in keys]
+        ncol = min(4, len(keys))
+        fig.legend(handles, labels, loc="lower center", ncol=ncol, fontsize=FONT_PT - 1.5, frameon=False,
+                   bbox_to_anchor=(0.5, 0.0), columnspacing=1.0, handletextpad=0.3)  # fmt: skip
         fig.suptitle(f"Remedies on {schedule}: cost vs detection delay (95 % bootstrap intervals)",
                      fontsize=FONT_PT)  # fmt: skip
-        legend_rows = math.ceil(len(keys) / min(4, len(keys)))
-        fig.tight_layout(rect=(0, 0.035 * legend_rows + 0.02, 1, 0.97), h_pad=0.6, w_pad=0.4)
+        legend_rows = math.ceil(len(keys) / ncol)
+        fig.tight_layout(rect=(0, 0.028 * legend_rows + 0.015, 1, 0.97), h_pad=0.6, w_pad=0.4)
     return fig

@@ -269,15 +269,18 @@ def verdict(
                 )
                 continue
             w = ok.iloc[0]
-            if w.remedy == NONE:
-                lines.append(f"  r_s = {r_s:g}: no remedy needed, the remedy-free loop keeps it ({free})")
+            extra = _interval(w.extra_lq_median, w.extra_lq_ci_low, w.extra_lq_ci_high, " %")
+            state = _interval(w.state_cost_median, w.state_cost_ci_low, w.state_cost_ci_high, " %")
+            cost = f"extra LQ cost {extra}, state cost {state}"
+            if (ok["remedy"] == NONE).any():
+                line = f"  r_s = {r_s:g}: no remedy needed, the remedy-free loop keeps it ({free})"
+                if w.remedy != NONE:  # a remedy that keeps it too, and lowers the LQ cost
+                    line += f"; {_name(w)} keeps it too at lower LQ cost ({cost})"
+                lines.append(line)
                 continue
-            what = "keeps it more cheaply" if (ok["remedy"] == NONE).any() else "restores it"
             lines.append(
-                f"  r_s = {r_s:g}: {_name(w)} {what}, delay "
-                f"{_interval(w.delay_median, w.delay_ci_low, w.delay_ci_high)} ({free}), extra LQ cost "
-                f"{_interval(w.extra_lq_median, w.extra_lq_ci_low, w.extra_lq_ci_high, ' %')}, state cost "
-                f"{_interval(w.state_cost_median, w.state_cost_ci_low, w.state_cost_ci_high, ' %')} "
+                f"  r_s = {r_s:g}: {_name(w)} restores it, delay "
+                f"{_interval(w.delay_median, w.delay_ci_low, w.delay_ci_high)} ({free}), {cost} "
                 f"(lowering r_s to {baseline_r_s:g}: 100 %)"
             )
     return lines
