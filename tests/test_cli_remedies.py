@@ -135,7 +135,7 @@ def _rows(runs: pd.DataFrame, remedy: str, params: str) -> pd.DataFrame:
     return sel.drop(columns=["remedy", "params"]).reset_index(drop=True)
 
 
-@pytest.mark.parametrize(("remedy", "params"), [("dither", "sigma=0"), ("active", "weight=0.1, delta_max=0")])
+@pytest.mark.parametrize(("remedy", "params"), [("dither", "sigma=0"), ("active", "delta_max=0, weight=0.1")])
 def test_zero_probe_rows_equal_the_remedy_free_rows_bit_for_bit(outcome, remedy, params):
     free = _rows(outcome.runs, "none", "")
     zero = _rows(outcome.runs, remedy, params)
@@ -158,7 +158,7 @@ def test_zero_probe_rows_equal_the_remedy_free_rows_bit_for_bit(outcome, remedy,
     probing = _rows(
         outcome.runs,
         remedy,
-        params.replace("0", "0.3") if remedy == "dither" else "weight=0.1, delta_max=0.5",
+        params.replace("0", "0.3") if remedy == "dither" else "delta_max=0.5, weight=0.1",
     )
     assert (probing["probe_energy"] > 0).all()
 
@@ -332,6 +332,6 @@ def test_resume_after_interruption_equals_an_uninterrupted_run(outcome, study_fi
 def test_mjls_rows_use_the_mjls_law(outcome):
     """A control-law remedy changes the input: MJLS rows differ from the remedy-free ones."""
     free = _rows(outcome.runs, "none", "")
-    mjls = _rows(outcome.runs, "mjls_map", "use=map, transition=[[0.975,0.025],[0.025,0.975]]")
+    mjls = _rows(outcome.runs, "mjls_map", "transition=[[0.975,0.025],[0.025,0.975]], use=map")
     assert len(mjls) == 12 and not np.array_equal(free["J_total"], mjls["J_total"])
     assert MarkovJumpLQR(transition=[[0.975, 0.025], [0.025, 0.975]], use="map")  # the parameters parse

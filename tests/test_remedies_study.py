@@ -45,8 +45,8 @@ def test_grid_expands_in_order_and_labels_name_the_parameters():
         "dither(sigma=0)",
         "dither(sigma=0.05)",
         "dither(sigma=0.2)",
-        "active(weight=0.1, delta_max=0)",
-        "active(weight=0.1, delta_max=0.3)",
+        "active(delta_max=0, weight=0.1)",
+        "active(delta_max=0.3, weight=0.1)",
     ]
     assert remedies[0].component is None and remedies[0].kind is None
     assert remedies[2].component == Dither(sigma=0.05) and remedies[2].kind == "excitation"
@@ -404,3 +404,15 @@ def test_pareto_front_equals_brute_force():
                 for j in range(n)
             )
             assert (i in front) == (not dominated)
+
+
+def test_the_example_study_lists_the_default_set():
+    """examples/remedies.toml writes the default remedy set out as a [[remedies]] table."""
+    from pathlib import Path
+
+    from dcgame.experiment.toml import load_study_file
+
+    path = Path(__file__).resolve().parents[1] / "examples" / "remedies.toml"
+    listed = remedies_from_table(load_study_file(path)["remedies"])
+    assert [r.key for r in listed] == [r.key for r in default_remedies()]
+    assert [r.component for r in listed] == [r.component for r in default_remedies()]

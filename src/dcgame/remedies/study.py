@@ -67,7 +67,8 @@ class Remedy:
     component : Component or None
         The excitation or control-law component; ``None`` for the remedy-free loop.
     params : dict
-        The parameters the entry set (plain values), in the order given: the ``params`` column.
+        The parameters the entry set (plain values), in the component's field order: the
+        ``params`` column (so the label does not depend on how a study file orders them).
     """
 
     name: str
@@ -117,7 +118,8 @@ def build_remedy(name: str, remedy: str, params: Mapping[str, Any], *, field: st
         if str(exc).startswith(field):  # names the field already (an unknown parameter)
             raise
         raise DcgameError(f"{field}: {exc}") from None
-    return Remedy(name, component, {k: plain(v) for k, v in params.items()})
+    order = [f.name for f in dataclasses.fields(component) if f.name in params]  # the component's order
+    return Remedy(name, component, {k: plain(params[k]) for k in order})
 
 
 def _registered(kind: str, name: str) -> bool:
