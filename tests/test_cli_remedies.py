@@ -335,3 +335,11 @@ def test_mjls_rows_use_the_mjls_law(outcome):
     mjls = _rows(outcome.runs, "mjls_map", "transition=[[0.975,0.025],[0.025,0.975]], use=map")
     assert len(mjls) == 12 and not np.array_equal(free["J_total"], mjls["J_total"])
     assert MarkovJumpLQR(transition=[[0.975, 0.025], [0.025, 0.975]], use="map")  # the parameters parse
+
+
+def test_dcgame_run_refuses_a_remedies_table(capsys):
+    example = Path(__file__).resolve().parents[1] / "examples" / "remedies.toml"
+    assert main(["run", str(example), "--check"]) == 2
+    err = capsys.readouterr().err
+    expected = "remedies: a [[remedies]] table is run by `dcgame remedies --study FILE`, not here"
+    assert err == f"dcgame run: error: {expected}\n"

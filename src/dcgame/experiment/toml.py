@@ -851,6 +851,8 @@ def parse_study(data: Mapping[str, Any], *, model: SwitchedLinearModel | None = 
         then ``data`` must not contain ``[plant]``. The same plant checks apply.
     """
     data = _table("study", data)
+    if "remedies" in data:  # read by `dcgame remedies`, which takes it out before parsing the rest
+        raise DcgameError("remedies: a [[remedies]] table is run by `dcgame remedies --study FILE`, not here")
     check_keys(data, TOP_KEYS, "")
     title = _string("title", data["title"]) if "title" in data else ""
     if "description" in data:
