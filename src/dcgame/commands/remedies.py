@@ -210,7 +210,7 @@ def remedies(
         from ..plotting import save_figure
         from ..remedies.figure import figure_remedies
 
-        files += save_figure(figure_remedies(summary), folder, FIGURE_STEM)
+        files += save_figure(figure_remedies(summary, bounds=_excluded(remedy_set)), folder, FIGURE_STEM)
     elapsed = time.perf_counter() - started
     manifest = {
         "command": list(command) if command is not None else None,

@@ -7,6 +7,7 @@ non-dominated). matplotlib is imported inside the functions (Agg backend).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -63,7 +64,9 @@ def _label(remedy: str, params: str) -> str:
     return f"{remedy} ({', '.join(shown)})" if shown else str(remedy)
 
 
-def figure_remedies(summary: pd.DataFrame, *, schedule: str | None = None) -> Figure:
+def figure_remedies(
+    summary: pd.DataFrame, *, schedule: str | None = None, bounds: Sequence[str] = ()
+) -> Figure:
     """The cost–delay plane per r_s and the probing energy per remedy.
 
     One panel per r_s: each remedy's median relative state cost (%) against its median aggregated
@@ -77,6 +80,10 @@ def figure_remedies(summary: pd.DataFrame, *, schedule: str | None = None) -> Fi
         ``remedies_summary``.
     schedule : str, optional
         The schedule drawn (default: the first one with a finite delay, i.e. with switches).
+    bounds : sequence of str
+        Remedies that are bounds, not candidates (the MJLS oracle): drawn hollow, left out of the
+        Pareto front and of the axis limits; one beyond the right edge is marked there with its
+        delay.
     """
     plt = _pyplot()
     summary = summary.assign(params=summary["params"].fillna("").astype(str))  # "" when read back from CSV
@@ -96,14 +103,28 @@ def figure_remedies(summary: pd.DataFrame, *, schedule: str | None = None) -> Fi
         flat = axes.ravel()
         for ax, r_s in zip(flat, r_values):
             at = rows[rows["r_s"] == r_s]
-            for _, row in at.iterrows():
+            bound = at["remedy"].isin(list(bounds)).to_numpy()
+            x_lo = np.nanmin(at["delay_ci_low"].to_numpy(dtype=float)[~bound], initial=np.inf)
+            x_hi = np.nanmax(at["delay_ci_high"].to_numpy(dtype=float)[~bound], initial=-np.inf)
+            pad = max(1.0, 0.15 * (x_hi - x_lo)) if np.isfinite(x_hi - x_lo) else 1.0
+            for is_bound, (_, row) in zip(bound, at.iterrows()):
                 x, y = row["delay_median"], row["state_cost_median"]
                 if not (np.isfinite(x) and np.isfinite(y)):
                     continue
+                st = style[row["remedy"], row["params"]]
+                if is_bound and np.isfinite(x_hi) and x > x_hi + pad:
+                    ax.plot(x_hi + pad, y, marker=">", mfc="none", color=st["color"], ms=4, linestyle="none")
+                    ax.annotate(f"{x:.0f}", (x_hi + pad, y), xytext=(-3, 4), textcoords="offset points",
+                                ha="right", fontsize=FONT_PT - 2, color=st["color"])  # fmt: skip
+                    continue
                 xerr = [[x - row["delay_ci_low"]], [row["delay_ci_high"] - x]]
                 yerr = [[y - row["state_cost_ci_low"]], [row["state_cost_ci_high"] - y]]
+                hollow = {"mfc": "none"} if is_bound else {}
                 ax.errorbar(x, y, xerr=xerr, yerr=yerr, ms=3.5, lw=0.8, capsize=1.5, linestyle="none",
-                            **style[row["remedy"], row["params"]])  # fmt: skip
+                            **st, **hollow)  # fmt: skip
+            if np.isfinite(x_hi):
+                ax.set_xlim(x_lo - pad, x_hi + 1.5 * pad)
+            at = at[~bound]
             front = pareto_front(at["delay_median"].to_numpy(), at["state_cost_median"].to_numpy())
             if front.size:
                 ax.step(at["delay_median"].to_numpy()[front], at["state_cost_median"].to_numpy()[front],
