@@ -416,3 +416,15 @@ def test_the_example_study_lists_the_default_set():
     listed = remedies_from_table(load_study_file(path)["remedies"])
     assert [r.key for r in listed] == [r.key for r in default_remedies()]
     assert [r.component for r in listed] == [r.component for r in default_remedies()]
+
+
+def test_a_scenario_with_its_own_detector_keeps_its_threshold_in_the_metrics():
+    from dcgame.detector import DetectorConfig
+    from dcgame.experiment.spec import Scenario
+
+    base = [
+        Scenario("a", PeriodicSchedule(50)),
+        Scenario("b", PeriodicSchedule(50), detector=DetectorConfig(threshold=0.9)),
+    ]
+    scenarios, _ = remedy_scenarios(base, default_remedies()[:1], threshold=0.99)
+    assert [s.metrics.threshold for s in scenarios] == [0.99, 0.9]

@@ -272,7 +272,8 @@ def remedy_scenarios(
         The schedules and β of the study (the paper: ``fixed_beta1`` and ``H200_beta1``).
     remedies : sequence of Remedy
     threshold : float
-        The detection threshold of the metrics (the detector's).
+        The detection threshold of the metrics: the study's detector's, for the base scenarios
+        that do not set their own detector (those use their own threshold).
 
     Returns
     -------
@@ -282,10 +283,11 @@ def remedy_scenarios(
         :data:`DESIGN_COLUMNS`, one row per scenario: its name, the remedy's ``name``, its
         ``params`` label and the base scenario's name (``schedule``).
     """
-    metrics = CostMetrics(threshold=float(threshold))
     scenarios, rows = [], []
     for remedy in remedies:
         for scenario in base:
+            own = scenario.detector.threshold if scenario.detector is not None else threshold
+            metrics = CostMetrics(threshold=float(own))
             changes: dict[str, Any] = {"name": f"{remedy.key} @ {scenario.name}", "metrics": metrics}
             if remedy.kind is not None:
                 changes[remedy.kind] = remedy.component
