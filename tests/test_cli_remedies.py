@@ -199,7 +199,9 @@ def test_summary_equals_a_hand_computation_from_an_independent_engine_call(outco
         assert row["delay_median"] == np.median(dith.aggregate_delay[at][ok])
         n_switches = dith.n_switches[at]
         assert row["missed_share"] == dith.failed_switches[at].sum() / n_switches.sum()
-        assert row["false_alarms_per_1000"] == 1000 * dith.extra["false_alarms"][at].sum() / (120 * at.sum())
+        assert row["false_alarms_per_1000"] == 1000 * dith.extra["n_false_alarms"][at].sum() / (
+            120 * at.sum()
+        )
         assert row["n_diverged"] == 0
 
 

@@ -1,4 +1,5 @@
-"""CostMetrics counts false alarms exactly as dcgame.changedetection.metrics defines them.
+"""CostMetrics (which extends the ``detection`` metrics) counts false alarms exactly as
+dcgame.changedetection.metrics defines them, with an excitation in the loop.
 
 Oracle: :func:`dcgame.changedetection.metrics.detection_records` on the belief and mode traces of
 the same run (no shared code with the step's counter), for the numpy reference and the compiled
@@ -15,7 +16,7 @@ from dcgame.controller import weight_matrices
 from dcgame.engine import TrajectoryBatch, simulate
 from dcgame.model import SwitchedLinearModel
 from dcgame.noise import noise_for_seeds
-from dcgame.remedies import CostMetrics, Dither, false_alarm_step
+from dcgame.remedies import CostMetrics, Dither
 from dcgame.schedules import MarkovSchedule
 
 
@@ -49,24 +50,4 @@ def test_false_alarms_equal_the_trace_definition(model, backend, threshold):
                    metrics=CostMetrics(threshold=threshold), **options)  # fmt: skip
     _, runs = detection_records(belief_holds(out.traces["belief"], threshold), out.traces["mode"])
     assert runs.n_false_alarms.sum() > 3  # the case is not vacuous
-    np.testing.assert_array_equal(out.extra["false_alarms"], runs.n_false_alarms.astype(float))
-
-
-def test_step_by_step_counter_on_a_hand_sequence():
-    """Two modes, c = 0.9. θ = 0 0 0 1 1 1; held: 0, -, 1, 1, 0, 1.
-
-    k=0: d=0 kept. k=2: holds 1 while θ=0 and d=0 → false alarm (adopted 1 at k=2).
-    k=3: switch to 1; d=1 = θ. k=4: holds 0 → d=0, θ=1, last switch 3 > adoption 2 of d=1?
-    No: d_{k−1}=1 adopted at 2, switch at 3 after it → not a false alarm (the switch's
-    detection came before the switch: anticipation). k=5: d_{4}=0 ≠ θ → not a false alarm.
-    """
-    modes = [0, 0, 0, 1, 1, 1]
-    belief0 = [0.95, 0.5, 0.05, 0.05, 0.95, 0.05]
-    state = {name: np.full(1, -1, dtype=np.int64) for name in ("d", "adopted", "last_switch", "prev")}
-    alarms = []
-    for k, (theta, p0) in enumerate(zip(modes, belief0)):
-        alarms.append(bool(false_alarm_step(k, state, np.array([theta]), np.array([[p0, 1 - p0]]), 0.9)[0]))
-    assert alarms == [False, False, True, False, False, False]
-    holds = np.array([[[p >= 0.9, 1 - p >= 0.9] for p in belief0]])
-    _, runs = detection_records(holds, np.array([modes]))
-    assert runs.n_false_alarms[0] == 1
+    np.testing.assert_array_equal(out.extra["n_false_alarms"], runs.n_false_alarms)

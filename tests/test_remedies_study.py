@@ -192,7 +192,7 @@ def _synthetic(seed: int = 5, n_seeds: int = 7):
                 "lq_cost": np.nan if diverged else rng.uniform(100, 300),
                 "control_energy": rng.uniform(1, 2),
                 "probe_energy": 0.0 if scen.startswith("none") else rng.uniform(),
-                "false_alarms": float(rng.integers(0, 3)),
+                "n_false_alarms": int(rng.integers(0, 3)),
                 "aggregate_delay": np.nan if (failed or diverged) else float(rng.integers(5, 30)),
                 "failed_switches": failed,
                 "diverged_at": pd.NA if not diverged else 17,

@@ -22,8 +22,14 @@ from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 
+from ..changedetection.runmetrics import (
+    FALSE_ALARM_FIELDS,
+    DetectionMetrics,
+    detection_metrics_step,
+    detection_metrics_workspace,
+)
 from ..components.kinds import RunInfo, Setup
-from ..components.metrics import PaperMetrics, paper_metrics_step, paper_metrics_workspace
+from ..components.metrics import paper_metrics_step, paper_metrics_workspace
 
 __all__ = [
     "state_cost",
@@ -34,19 +40,15 @@ __all__ = [
     "trace_costs",
     "COST_FIELDS",
     "FALSE_ALARM_FIELD",
-    "false_alarm_step",
     "CostMetrics",
     "cost_summary",
 ]
 
 # The result fields (SimulationResult.extra) the CostMetrics component adds.
 COST_FIELDS = ("control_energy", "probe_energy", "lq_cost")
-#: The detection field CostMetrics adds beside them: false alarms counted as
-#: :mod:`dcgame.changedetection.metrics` defines them (a float count, NaN for a diverged run).
-FALSE_ALARM_FIELD = "false_alarms"
-# Integer state of the false-alarm counter: decided mode d_{k-1}, step it was adopted, last
-# switch, θ_{k-1}.
-_FA_D, _FA_ADOPTED, _FA_SWITCH, _FA_PREV = range(4)
+#: The false-alarm fields it reports as the ``detection`` metrics do (``n_false_alarms``,
+#: ``first_false_alarm``: :class:`dcgame.changedetection.runmetrics.DetectionMetrics`).
+FALSE_ALARM_FIELD = FALSE_ALARM_FIELDS[0]
 
 
 def _flag(values: np.ndarray, diverged_at: np.ndarray | None) -> np.ndarray:
@@ -155,26 +157,23 @@ def trace_costs(
 
 
 def cost_metrics_workspace(const):
-    """The paper metrics' scratch."""
-    return paper_metrics_workspace(const[0])
+    """The detection (paper) metrics' scratch."""
+    return detection_metrics_workspace(const[0])
 
 
 def cost_metrics_step(k, x, mode, belief, K, u, delta, div, const, fs, is_, ws):
-    """Compiled: the paper's accumulators, then Σ‖u‖², Σ‖δ‖², Σ xᵀQ_θx + uᵀRu and the false-alarm
-    count in fs[off : off + 4] (R (m·m) read from fs[off + 4 :]); NaN from the step a trajectory
-    diverges. The false-alarm counter's integers (d_{k−1}, its adoption step, the last switch,
-    θ_{k−1}) are is_[ioff : ioff + 4]."""
-    paper_const, Q, off, ioff, threshold = const
-    paper_metrics_step(k, x, mode, belief, K, u, delta, div, paper_const, fs, is_, ws)
+    """Compiled: the detection metrics (the paper's accumulators and the false-alarm counter),
+    then Σ‖u‖², Σ‖δ‖², Σ xᵀQ_θx + uᵀRu in fs[off : off + 3] (R (m·m) read from fs[off + 3 :]);
+    NaN from the step a trajectory diverges."""
+    detection_const, Q, off = const
+    detection_metrics_step(k, x, mode, belief, K, u, delta, div, detection_const, fs, is_, ws)
     n = x.shape[0]
     m = u.shape[0]
-    M = belief.shape[0]
     for q in range(x.shape[1]):
         if div[q] >= 0:
             fs[off, q] = np.nan
             fs[off + 1, q] = np.nan
             fs[off + 2, q] = np.nan
-            fs[off + 3, q] = np.nan
             continue
         energy = 0.0
         probe = 0.0
@@ -192,117 +191,52 @@ def cost_metrics_step(k, x, mode, belief, K, u, delta, div, const, fs, is_, ws):
         for a in range(m):
             row = 0.0
             for b in range(m):
-                row += fs[off + 4 + a * m + b, q] * u[b, q]
+                row += fs[off + 3 + a * m + b, q] * u[b, q]
             uru += u[a, q] * row
         fs[off, q] += energy
         fs[off + 1, q] += probe
         fs[off + 2, q] += xqx + uru
-        # False alarms (dcgame.changedetection.metrics): d_{k−1} = θ_k, d_k ≠ θ_k, and no switch
-        # after d_{k−1} was adopted.
-        if is_[ioff, q] < 0:  # step 0: d_{−1} = θ_0, adopted before step 0, no switch yet
-            is_[ioff, q] = theta
-            is_[ioff + 1, q] = -1
-            is_[ioff + 2, q] = -1
-        elif theta != is_[ioff + 3, q]:
-            is_[ioff + 2, q] = k
-        is_[ioff + 3, q] = theta
-        d = is_[ioff, q]
-        new = d
-        if belief[d, q] < threshold:
-            for i in range(M):
-                if belief[i, q] >= threshold:
-                    new = i
-                    break
-        if d == theta and new != theta and is_[ioff + 2, q] <= is_[ioff + 1, q]:
-            fs[off + 3, q] += 1.0
-        if new != d:
-            is_[ioff + 1, q] = k
-        is_[ioff, q] = new
-
-
-def false_alarm_step(
-    k: int, state: dict[str, np.ndarray], modes: np.ndarray, belief: np.ndarray, threshold: float
-) -> np.ndarray:
-    """One step of the false-alarm counter (numpy reference), in place on ``state``.
-
-    The definition of :mod:`dcgame.changedetection.metrics`: the detector holds mode i when
-    π_{k,i} ≥ c; the decided mode d_k is the mode last held (kept while it is held, else the lowest
-    held index, else unchanged), d_{−1} = θ_0; step k is a false alarm when d_{k−1} = θ_k ≠ d_k and
-    no switch happened after d_{k−1} was adopted.
-
-    Parameters
-    ----------
-    k : int
-    state : dict
-        ``d``, ``adopted``, ``last_switch``, ``prev`` (N,) int arrays (``d`` = −1 before step 0).
-    modes : array (N,) of int
-        θ_k.
-    belief : array (N, M)
-        π_k.
-    threshold : float
-        c.
-
-    Returns
-    -------
-    array (N,) of bool
-        Whether step k is a false alarm.
-    """
-    rows = np.arange(len(modes))
-    first = state["d"] < 0
-    state["d"] = np.where(first, modes, state["d"])
-    state["adopted"] = np.where(first, -1, state["adopted"])
-    state["last_switch"] = np.where(
-        ~first & (modes != state["prev"]), k, np.where(first, -1, state["last_switch"])
-    )
-    state["prev"] = modes.copy()
-    d = state["d"]
-    holds = belief >= threshold
-    new = np.where(holds[rows, d], d, np.where(holds.any(axis=1), np.argmax(holds, axis=1), d))
-    alarm = (d == modes) & (new != modes) & (state["last_switch"] <= state["adopted"])
-    state["adopted"] = np.where(new != d, k, state["adopted"])
-    state["d"] = new
-    return alarm
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
-class CostMetrics(PaperMetrics):
+class CostMetrics(DetectionMetrics):
     """The paper's metrics (J_total, E_π, E_K, delays) plus what a remedy spends, per trajectory:
     ``control_energy`` Σ_k ‖u_k‖², ``probe_energy`` Σ_k ‖δ_k‖² and ``lq_cost``
     Σ_k x_kᵀQ_{θ_k}x_k + u_kᵀRu_k (u_k the applied input, δ_k the excitation's part of it, Q_{θ_k} the
-    true mode's weight, R the trajectory's), and ``false_alarms``, the number of false alarms of
-    the belief at the threshold (:func:`false_alarm_step`), reported in ``SimulationResult.extra``.
+    true mode's weight, R the trajectory's), reported in ``SimulationResult.extra`` beside the
+    false alarms of the ``detection`` metrics it extends (``n_false_alarms``,
+    ``first_false_alarm``; :class:`~dcgame.changedetection.runmetrics.DetectionMetrics`).
 
-    A trajectory that diverges gets NaN in all four (as in J_total), and ``result.diverged`` flags
-    it: summaries must count it and leave it out of medians (:func:`cost_summary`).
+    A trajectory that diverges gets NaN in the three costs (as in J_total) and ``result.diverged``
+    flags it (its false alarms are counted until it diverges): summaries must count it and leave
+    it out of medians (:func:`cost_summary`).
     """
 
     name: ClassVar[str] = "costs"
     compiled_step = cost_metrics_step
     compiled_workspace = cost_metrics_workspace
-    compiled_functions = (paper_metrics_step, paper_metrics_workspace)
+    compiled_functions = (
+        detection_metrics_step,
+        detection_metrics_workspace,
+        paper_metrics_step,
+        paper_metrics_workspace,
+    )
 
     def setup(self, model: Any, run: RunInfo) -> Setup:
         setup = super().setup(model, run)
         N, m = run.n_trajectories, model.n_inputs
         off = setup.fstate.shape[1]
-        ioff = setup.istate.shape[1]
-        setup.fstate = np.concatenate([setup.fstate, np.zeros((N, 4)), run.R.reshape(N, m * m)], axis=1)
-        setup.istate = np.concatenate([setup.istate, np.full((N, 4), -1, dtype=np.int64)], axis=1)
-        setup.const = (
-            setup.const,
-            np.ascontiguousarray(model.Q, dtype=float),
-            off,
-            ioff,
-            float(self.threshold),
+        setup.fstate = np.concatenate([setup.fstate, np.zeros((N, 3)), run.R.reshape(N, m * m)], axis=1)
+        setup.const = (setup.const, np.ascontiguousarray(model.Q, dtype=float), off)
+        setup.data.update(
+            cost_offset=off, Q=np.asarray(model.Q, dtype=float), R=np.asarray(run.R, dtype=float)
         )
-        setup.data.update(offset=off, Q=np.asarray(model.Q, dtype=float), R=np.asarray(run.R, dtype=float))
         return setup
 
     def reference_state(self, setup: Setup) -> Any:
         state = super().reference_state(setup)
         N = len(setup.data["K_true"])
-        counter = {name: np.full(N, -1, dtype=np.int64) for name in ("d", "adopted", "last_switch", "prev")}
-        return state | {name: np.zeros(N) for name in (*COST_FIELDS, FALSE_ALARM_FIELD)} | {"fa": counter}
+        return state | {name: np.zeros(N) for name in COST_FIELDS}
 
     def reference_step(self, k, setup, state, x, modes, belief, K, u, delta, alive):
         state = super().reference_step(k, setup, state, x, modes, belief, K, u, delta, alive)
@@ -311,21 +245,18 @@ class CostMetrics(PaperMetrics):
             "control_energy": np.sum(u * u, axis=1),
             "probe_energy": np.sum(delta * delta, axis=1),
             "lq_cost": np.einsum("na,nab,nb->n", x, Q[modes], x) + np.einsum("na,nab,nb->n", u, R, u),
-            FALSE_ALARM_FIELD: false_alarm_step(k, state["fa"], modes, belief, self.threshold).astype(float),
         }
         for name, value in steps.items():
             state[name] = np.where(alive, state[name] + value, np.nan)
         return state
 
     def reference_finish(self, setup: Setup, state: Any) -> dict[str, Any]:
-        names = (*COST_FIELDS, FALSE_ALARM_FIELD)
-        return super().reference_finish(setup, state) | {name: state[name].copy() for name in names}
+        return super().reference_finish(setup, state) | {name: state[name].copy() for name in COST_FIELDS}
 
     def finish(self, setup: Setup, fstate: np.ndarray, istate: np.ndarray) -> dict[str, Any]:
-        off = setup.data["offset"]
+        off = setup.data["cost_offset"]
         fields = super().finish(setup, fstate, istate)
-        names = (*COST_FIELDS, FALSE_ALARM_FIELD)
-        return fields | {name: fstate[:, off + i].copy() for i, name in enumerate(names)}
+        return fields | {name: fstate[:, off + i].copy() for i, name in enumerate(COST_FIELDS)}
 
 
 def cost_summary(values: np.ndarray, diverged: np.ndarray) -> dict[str, float | int]:

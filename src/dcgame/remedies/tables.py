@@ -90,15 +90,16 @@ def remedies_runs(
     ----------
     runs : DataFrame
         One row per (seed, scenario, r_s) with J_total, lq_cost, control_energy, probe_energy,
-        false_alarms, aggregate_delay, failed_switches, diverged_at (the runner's runs table of
-        scenarios carrying :class:`~dcgame.remedies.costs.CostMetrics`).
+        n_false_alarms, aggregate_delay, failed_switches, diverged_at (the runner's runs table of
+        scenarios carrying :class:`~dcgame.remedies.costs.CostMetrics`); ``false_alarms`` is
+        ``n_false_alarms`` as a float, NaN for a diverged run.
     delays : DataFrame
         One row per switch (seed, scenario, r_s, …).
     design : DataFrame
         scenario → remedy, params, schedule (:func:`~dcgame.remedies.study.remedy_scenarios`).
     """
     for name in ("seed", "scenario", "r_s", "J_total", "lq_cost", "control_energy", "probe_energy",
-                 "false_alarms", "aggregate_delay", "failed_switches", "diverged_at"):  # fmt: skip
+                 "n_false_alarms", "aggregate_delay", "failed_switches", "diverged_at"):  # fmt: skip
         if name not in runs.columns:
             raise DcgameError(f"runs: missing column {name!r}")
     unknown = set(runs["scenario"]) - set(design["scenario"])
@@ -112,6 +113,7 @@ def remedies_runs(
     frame = frame.join(counts, on=["seed", "scenario", "r_s"])
     frame["n_switches"] = frame["n_switches"].fillna(0).astype(np.int64)
     frame["steps"] = np.int64(horizon)
+    frame["false_alarms"] = frame["n_false_alarms"].to_numpy(dtype=float, na_value=np.nan)
     diverged = frame["diverged_at"].to_numpy(dtype=float) >= 0  # <NA> (not diverged) becomes NaN
     none = frame[frame["remedy"] == NONE]
     if none.empty:
