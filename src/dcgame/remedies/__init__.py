@@ -20,6 +20,7 @@ from __future__ import annotations
 from .active import ActiveDesign, active_input_design, apply_probe, divergence_objective, divergence_quadratic
 from .costs import (
     COST_FIELDS,
+    FALSE_ALARM_FIELD,
     CostMetrics,
     TraceCosts,
     control_energy,
@@ -72,6 +73,7 @@ __all__ = [
     "divergence_objective",
     "divergence_quadratic",
     "COST_FIELDS",
+    "FALSE_ALARM_FIELD",
     "CostMetrics",
     "cost_summary",
     "TraceCosts",

@@ -22,8 +22,14 @@ from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 
+from ..changedetection.runmetrics import (
+    FALSE_ALARM_FIELDS,
+    DetectionMetrics,
+    detection_metrics_step,
+    detection_metrics_workspace,
+)
 from ..components.kinds import RunInfo, Setup
-from ..components.metrics import PaperMetrics, paper_metrics_step, paper_metrics_workspace
+from ..components.metrics import paper_metrics_step, paper_metrics_workspace
 
 __all__ = [
     "state_cost",
@@ -33,12 +39,16 @@ __all__ = [
     "TraceCosts",
     "trace_costs",
     "COST_FIELDS",
+    "FALSE_ALARM_FIELD",
     "CostMetrics",
     "cost_summary",
 ]
 
 # The result fields (SimulationResult.extra) the CostMetrics component adds.
 COST_FIELDS = ("control_energy", "probe_energy", "lq_cost")
+#: The false-alarm fields it reports as the ``detection`` metrics do (``n_false_alarms``,
+#: ``first_false_alarm``: :class:`dcgame.changedetection.runmetrics.DetectionMetrics`).
+FALSE_ALARM_FIELD = FALSE_ALARM_FIELDS[0]
 
 
 def _flag(values: np.ndarray, diverged_at: np.ndarray | None) -> np.ndarray:
@@ -147,15 +157,16 @@ def trace_costs(
 
 
 def cost_metrics_workspace(const):
-    """The paper metrics' scratch."""
-    return paper_metrics_workspace(const[0])
+    """The detection (paper) metrics' scratch."""
+    return detection_metrics_workspace(const[0])
 
 
 def cost_metrics_step(k, x, mode, belief, K, u, delta, div, const, fs, is_, ws):
-    """Compiled: the paper's accumulators, then Σ‖u‖², Σ‖δ‖², Σ xᵀQ_θx + uᵀRu in fs[off : off + 3]
-    (R (m·m) read from fs[off + 3 :]); NaN from the step a trajectory diverges."""
-    paper_const, Q, off = const
-    paper_metrics_step(k, x, mode, belief, K, u, delta, div, paper_const, fs, is_, ws)
+    """Compiled: the detection metrics (the paper's accumulators and the false-alarm counter),
+    then Σ‖u‖², Σ‖δ‖², Σ xᵀQ_θx + uᵀRu in fs[off : off + 3] (R (m·m) read from fs[off + 3 :]);
+    NaN from the step a trajectory diverges."""
+    detection_const, Q, off = const
+    detection_metrics_step(k, x, mode, belief, K, u, delta, div, detection_const, fs, is_, ws)
     n = x.shape[0]
     m = u.shape[0]
     for q in range(x.shape[1]):
@@ -188,20 +199,28 @@ def cost_metrics_step(k, x, mode, belief, K, u, delta, div, const, fs, is_, ws):
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
-class CostMetrics(PaperMetrics):
+class CostMetrics(DetectionMetrics):
     """The paper's metrics (J_total, E_π, E_K, delays) plus what a remedy spends, per trajectory:
     ``control_energy`` Σ_k ‖u_k‖², ``probe_energy`` Σ_k ‖δ_k‖² and ``lq_cost``
     Σ_k x_kᵀQ_{θ_k}x_k + u_kᵀRu_k (u_k the applied input, δ_k the excitation's part of it, Q_{θ_k} the
-    true mode's weight, R the trajectory's), reported in ``SimulationResult.extra``.
+    true mode's weight, R the trajectory's), reported in ``SimulationResult.extra`` beside the
+    false alarms of the ``detection`` metrics it extends (``n_false_alarms``,
+    ``first_false_alarm``; :class:`~dcgame.changedetection.runmetrics.DetectionMetrics`).
 
-    A trajectory that diverges gets NaN in all three (as in J_total), and ``result.diverged`` flags
-    it: summaries must count it and leave it out of medians (:func:`cost_summary`).
+    A trajectory that diverges gets NaN in the three costs (as in J_total) and ``result.diverged``
+    flags it (its false alarms are counted until it diverges): summaries must count it and leave
+    it out of medians (:func:`cost_summary`).
     """
 
     name: ClassVar[str] = "costs"
     compiled_step = cost_metrics_step
     compiled_workspace = cost_metrics_workspace
-    compiled_functions = (paper_metrics_step, paper_metrics_workspace)
+    compiled_functions = (
+        detection_metrics_step,
+        detection_metrics_workspace,
+        paper_metrics_step,
+        paper_metrics_workspace,
+    )
 
     def setup(self, model: Any, run: RunInfo) -> Setup:
         setup = super().setup(model, run)
@@ -209,7 +228,9 @@ class CostMetrics(PaperMetrics):
         off = setup.fstate.shape[1]
         setup.fstate = np.concatenate([setup.fstate, np.zeros((N, 3)), run.R.reshape(N, m * m)], axis=1)
         setup.const = (setup.const, np.ascontiguousarray(model.Q, dtype=float), off)
-        setup.data.update(offset=off, Q=np.asarray(model.Q, dtype=float), R=np.asarray(run.R, dtype=float))
+        setup.data.update(
+            cost_offset=off, Q=np.asarray(model.Q, dtype=float), R=np.asarray(run.R, dtype=float)
+        )
         return setup
 
     def reference_state(self, setup: Setup) -> Any:
@@ -233,7 +254,7 @@ class CostMetrics(PaperMetrics):
         return super().reference_finish(setup, state) | {name: state[name].copy() for name in COST_FIELDS}
 
     def finish(self, setup: Setup, fstate: np.ndarray, istate: np.ndarray) -> dict[str, Any]:
-        off = setup.data["offset"]
+        off = setup.data["cost_offset"]
         fields = super().finish(setup, fstate, istate)
         return fields | {name: fstate[:, off + i].copy() for i, name in enumerate(COST_FIELDS)}
 
