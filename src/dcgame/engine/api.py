@@ -32,9 +32,11 @@ from .results import SimulationResult
 
 __all__ = ["simulate", "resolve_components", "ensure_compiled", "LANES_MIN_STEPS"]
 
-# From this much work in one call the 8-lane kernel's longer first compilation (several times
-# the 1-lane kernel's, once per installation) pays for itself.
-LANES_MIN_STEPS = 4_000_000
+# ``auto`` uses the 8-lane kernel from this much work on. Since numba inlines the components
+# (docs/engine.md) the 8-lane kernel compiles no longer than the 1-lane one and is faster at every
+# batch size (a remainder group is padded), so ``auto`` always takes it: one layout per component
+# combination to compile, shared by the CLI, the runner and the explorer. 0.2 used 4e6.
+LANES_MIN_STEPS = 0
 
 
 def resolve_components(
@@ -152,8 +154,9 @@ def simulate(
     kernel : {"auto", "lanes", "scalar"}
         Compiled layout: ``lanes`` advances 8 trajectories per SIMD group, ``scalar`` one; both
         are generated from the same component code and give bit-identical results. ``lanes`` is
-        2–3× faster on the exact path but compiles about 2.5× longer the first time, so ``auto``
-        uses it from :data:`LANES_MIN_STEPS` trajectory-steps on.
+        several times faster on the exact path and compiles no longer, so ``auto`` uses it from
+        :data:`LANES_MIN_STEPS` (0) trajectory-steps on, that is always; ``scalar`` stays for
+        tests of the layouts' equality.
     observer, control, excitation, metrics : step components, optional
         Replace the default :class:`KalmanBank`, :class:`BeliefLQR`, :class:`NoExcitation`,
         :class:`PaperMetrics` (see :mod:`dcgame.components`).

@@ -722,7 +722,7 @@ def resolved_kernel(sweep: Sweep, chunk_size: int | None = None) -> str:
     """The compiled kernel family the runner uses for ``sweep`` (never changes a number).
 
     ``auto``: the lanes kernel once the whole sweep has :data:`~dcgame.engine.LANES_MIN_STEPS`
-    trajectory-steps (its longer first compilation then pays), else the scalar kernel. One
+    trajectory-steps (0 since the components are inlined: always), else the scalar kernel. One
     family for every chunk, so one compilation serves the run.
     """
     if sweep.kernel != "auto":

@@ -1,0 +1,115 @@
+"""The composed kernel against dcgame 0.1's hand-written kernels: rates and cold compile times.
+
+Issue 8 asks that the pluggable step be no slower than 0.1 (exact and gain-table paths within 5 %)
+and compile no longer the first time. 0.1's kernels are gone from the tree, so this benchmark
+exports the 0.1 sources from git (``--ref``, default the last commit before the redesign) and the
+working tree's ``src/`` into fresh temporary folders — fresh, so both compile from cold — and
+runs the same measurement in a child process for each, alternating versions round by round (the
+machine is shared: compare the two columns of the same round, and quote medians and ratios).
+
+Each child measures, on the paper's Part II workload (``--seeds`` seeds × 35 trajectories × 600
+steps; numba's default threads):
+
+- the first call of each layout (1 lane = ``kernel="scalar"``, 8 lanes = ``"lanes"``) on a
+  one-seed batch, exact and gain-table: the cold compile (0.1 compiles both paths into one kernel
+  per layout, so its table call costs nothing; the composed engine compiles one kernel per
+  component combination);
+- trajectory-steps per second, median of ``--repeats``, exact and gain-table, per layout.
+
+Run: ``python benchmarks/bench_against_v01.py [--seeds 200] [--rounds 1] [--repeats 5] [--ref REV]``
+(from a git checkout; needs ``git``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+# The last commit with dcgame 0.1's kernels (kernel.py, kernel_lanes.py): the parent of the
+# commit that composed the step from components.
+DEFAULT_REF = "dfebf73^"
+
+CHILD = r"""
+import json, statistics, sys, time
+from dcgame.engine import simulate
+from dcgame.gaintable import build_gain_table
+from dcgame.studies.paper import part2_sweep
+seeds, repeats = int(sys.argv[1]), int(sys.argv[2])
+sweep = part2_sweep(seeds)
+batch, _ = sweep.streaming_batch()
+small = part2_sweep(1).streaming_batch()[0]
+table = build_gain_table(sweep.model, batch.R)
+steps = batch.size * sweep.horizon
+out = {}
+for kernel in ("scalar", "lanes"):
+    for label, kw in (("exact", {}), ("table", {"gain_table": table})):
+        t = time.perf_counter(); simulate(sweep.model, small, kernel=kernel, **kw)
+        out[f"compile_{kernel}_{label}"] = time.perf_counter() - t
+    for label, kw in (("exact", {}), ("table", {"gain_table": table})):
+        ts = []
+        for _ in range(repeats):
+            t = time.perf_counter(); simulate(sweep.model, batch, kernel=kernel, **kw)
+            ts.append(time.perf_counter() - t)
+        out[f"rate_{kernel}_{label}"] = steps / statistics.median(ts)
+print(json.dumps(out))
+"""
+
+
+def export(ref: str | None, into: Path) -> Path:
+    """A fresh copy of ``src/`` at git ``ref`` (None: the working tree) under ``into``."""
+    into.mkdir(parents=True)
+    if ref is None:
+        shutil.copytree(ROOT / "src", into / "src", ignore=shutil.ignore_patterns("__pycache__"))
+    else:
+        command = ["git", "-C", str(ROOT), "archive", ref, "src"]
+        archive = subprocess.run(command, check=True, capture_output=True)
+        subprocess.run(["tar", "-x", "-C", str(into)], input=archive.stdout, check=True)
+    return into / "src"
+
+
+def measure(src: Path, seeds: int, repeats: int) -> dict[str, float]:
+    env = dict(os.environ, PYTHONPATH=str(src))
+    env.pop("NUMBA_CACHE_DIR", None)
+    done = subprocess.run([sys.executable, "-c", CHILD, str(seeds), str(repeats)], env=env, check=True,
+                          capture_output=True, text=True)  # fmt: skip
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=200)
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--rounds", type=int, default=1)
+    parser.add_argument("--ref", default=DEFAULT_REF, help="git revision of the 0.1 baseline")
+    args = parser.parse_args()
+    results: dict[str, list[dict[str, float]]] = {"0.1": [], "now": []}
+    with tempfile.TemporaryDirectory(prefix="dcgame-bench-") as tmp:
+        for r in range(args.rounds):
+            order = ("0.1", "now") if r % 2 == 0 else ("now", "0.1")
+            for version in order:
+                src = export(args.ref if version == "0.1" else None, Path(tmp) / f"{version}-{r}")
+                results[version].append(measure(src, args.seeds, args.repeats))
+                print(f"round {r + 1}: {version} done", file=sys.stderr, flush=True)
+    keys = list(results["now"][0])
+    print(f"Part II workload, {args.seeds} seeds ({args.seeds * 35} trajectories x 600 steps); "
+          f"medians over {args.rounds} round(s), cold caches")  # fmt: skip
+    print(f"{'measure':<22} {'0.1':>12} {'now':>12} {'now/0.1':>8}")
+    for key in keys:
+        old = statistics.median(x[key] for x in results["0.1"])
+        new = statistics.median(x[key] for x in results["now"])
+        unit, scale = ("s", 1.0) if key.startswith("compile") else ("M", 1e-6)
+        print(f"{key:<22} {old * scale:>10.2f}{unit:>2} {new * scale:>10.2f}{unit:>2} {new / old:>8.2f}")
+    print("(s: seconds of the first call; M: million trajectory-steps per second)")
+    print("`dcgame reproduce` (default --mc 20) compiles the 1-lane exact kernel: compile_scalar_exact")
+
+
+if __name__ == "__main__":
+    main()
