@@ -171,14 +171,14 @@ def test_summary_never_folds_divergence_into_a_median() -> None:
         "aggregate_delay": [3.0, np.nan, np.nan, 5.0, 7.0],
         "diverged_at": pd.array([None, None, 12, None, None], dtype="Int64"),
     })  # fmt: skip
-    (row,) = summarise_runs(runs).to_dict("records")
+    (row,) = summarise_runs(runs, baseline_r_s=0.25).to_dict("records")
     assert row["n_seeds"] == 5 and row["n_diverged"] == 1
     assert row["cost_median"] == 110.0  # median of the three finite costs, by hand
     assert row["cost_q25"] == 100.0 and row["cost_q75"] == 120.0
     assert row["delay_median"] == 5.0 and row["delay_failures"] == 1  # seed 2 failed; seed 3 diverged
     no_divergence = runs.assign(diverged_at=pd.array([None] * 5, dtype="Int64"),
                                 relative_cost_pct=[90.0, 110.0, 95.0, 130.0, 80.0])  # fmt: skip
-    (row,) = summarise_runs(no_divergence).to_dict("records")
+    (row,) = summarise_runs(no_divergence, baseline_r_s=0.25).to_dict("records")
     assert row["n_diverged"] == 0 and row["delay_failures"] == 2
     assert row["cost_median"] == 95.0 and row["delay_median"] == 5.0  # by hand
     # the bootstrap interval of the median lies within the range of the finite costs
@@ -203,3 +203,27 @@ def test_long_horizon_beta8_keeps_the_belief_finite() -> None:
     # E_π is a sum of per-step errors in [0, 1]; the detector tracks the mode most of the time.
     assert 0 <= row["E_pi"] < 0.2 * 100_000
     assert delays["failed"].mean() < 0.5
+
+
+def test_reversal_counts_leave_out_the_study_baseline_not_the_paper_one() -> None:
+    """At baseline_r_s ≠ 0.25 the summary has no reversal count at the study's baseline (NA) and
+    a count at r_s = 0.25 equal to a per-seed count done here from the runs table (issue 14's
+    known bug: the summary was given the paper's 0.25, so the baseline row said 0 reversals)."""
+    data = load_study_file(EXAMPLES / "paper.toml")
+    data["horizon"] = 400
+    data["controller"].update(r_s=[0.25, 1.0, 4.0], baseline_r_s=1.0)
+    data["scenarios"] = [s for s in data["scenarios"] if s["schedule"] in ("fixed", "H200")]
+    data["scenarios"][1]["beta"] = 1
+    data["parts"] = [{"name": "mc", "seeds": {"start": 1018, "count": 6}, "tables": ["runs", "summary"]}]
+    result = Study.from_dict(data).run()
+    runs, summary = result["mc_runs"], result["mc_summary"]
+    switching = summary[summary["scenario"] == "H200_beta1"].set_index("r_s")
+    assert switching.loc[1.0, "reversal_seeds"] is pd.NA
+    assert np.isnan(switching.loc[1.0, "reversal_share"])
+    cost = runs.pivot_table(index=["seed", "r_s"], columns="scenario", values="relative_cost_pct")
+    for r_s in (0.25, 4.0):
+        at = cost.xs(r_s, level="r_s")
+        by_hand = int(((at["fixed_beta1"] >= 100.0) & (at["H200_beta1"] < 100.0)).sum())
+        assert switching.loc[r_s, "reversal_seeds"] == by_hand
+        assert switching.loc[r_s, "reversal_share"] == by_hand / 6
+    assert summary.loc[summary["scenario"] == "fixed_beta1", "reversal_seeds"].isna().all()

@@ -267,7 +267,8 @@ class Study:
             self.config.sweep(part), out_dir, chunk_size=chunk_size, workers=workers, scheduler=scheduler,
             progress=progress, tables_prefix=None, announce=announce,
         )  # fmt: skip
-        return PartResult(part, outcome.runs, outcome.delays), outcome.chunks_reused
+        result = PartResult(part, outcome.runs, outcome.delays, self.config.baseline_r_s)
+        return result, outcome.chunks_reused
 
     def run(
         self,

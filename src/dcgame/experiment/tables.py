@@ -240,13 +240,22 @@ EXTRA_COLUMNS = {
 }
 
 
-def summarise_runs(runs: pd.DataFrame) -> pd.DataFrame:
+def summarise_runs(runs: pd.DataFrame, *, baseline_r_s: float) -> pd.DataFrame:
     """Per (scenario, r_s): quartiles, bootstrap intervals, reversal shares, divergence counted.
 
     The paper's ``part2_summary`` (:func:`dcgame.studies.paper.summarise_part2`), which leaves
     diverged runs out of the quartiles and counts them in ``n_diverged``.
+
+    Parameters
+    ----------
+    runs : DataFrame
+        One row per (seed, scenario, r_s).
+    baseline_r_s : float
+        The study's r_base (``controller.baseline_r_s``): its rows get no reversal count
+        (``<NA>``), since the relative cost is 100 % there by construction. Required: a default
+        would silently count reversals at a baseline other than the paper's 0.25.
     """
-    return summarise_part2(runs)
+    return summarise_part2(runs, baseline_r_s=baseline_r_s)
 
 
 def table_columns(kind: str, n_seeds: int, columns: str, any_diverged: bool) -> list[str]:
@@ -275,11 +284,13 @@ def table_columns(kind: str, n_seeds: int, columns: str, any_diverged: bool) -> 
 
 @dataclass
 class PartResult:
-    """Raw results of one part: ``runs`` (one row per seed, scenario, r_s) and ``delays``."""
+    """Raw results of one part: ``runs`` (one row per seed, scenario, r_s) and ``delays``;
+    ``baseline_r_s`` is the study's r_base (the summary's reversal counts leave it out)."""
 
     part: PartConfig
     runs: pd.DataFrame
     delays: pd.DataFrame
+    baseline_r_s: float
 
     @property
     def n_diverged(self) -> int:
@@ -291,7 +302,7 @@ class PartResult:
         any_diverged = self.n_diverged > 0
         cols = table_columns(kind, len(self.part.seeds), columns, any_diverged)
         if kind == "summary":
-            frame = summarise_runs(self.runs)
+            frame = summarise_runs(self.runs, baseline_r_s=self.baseline_r_s)
         elif kind == "delays":
             frame = self.delays
         else:
