@@ -227,3 +227,77 @@ def test_reversal_counts_leave_out_the_study_baseline_not_the_paper_one() -> Non
         assert switching.loc[r_s, "reversal_seeds"] == by_hand
         assert switching.loc[r_s, "reversal_share"] == by_hand / 6
     assert summary.loc[summary["scenario"] == "fixed_beta1", "reversal_seeds"].isna().all()
+
+
+def weak_baseline_study() -> dict:
+    """The baseline r_s = 1e4 diverges in the 'wild' scenario, r_s = 0.01 does not: the belief is
+    held on mode 0 (A = 2.5) while mode 1 (A = 3.2) runs, and mode 0's LQR gain K(r) falls from
+    2.5 (r → 0, closed loop 3.2 − 2.5 = 0.7) to 2.1 (r → ∞, 3.2 − 2.1 = 1.1 > 1)."""
+    return {
+        "horizon": 100,
+        "divergence_bound": 1e3,
+        "plant": {"W": 0.01, "V": 0.01, "likelihood_cov": 0.1, "Q": 1.0, "x0": [1.0],
+                  "modes": [{"A": [[2.5]], "B": [[1.0]], "C": [[1.0]]},
+                            {"A": [[3.2]], "B": [[1.0]], "C": [[1.0]]}]},
+        "detector": {"initial_weight": 0.999},
+        "controller": {"r_s": [0.01, 1e4], "baseline_r_s": 1e4},
+        "schedules": [{"name": "calm", "kind": "fixed", "mode": 0},
+                      {"name": "wild", "kind": "fixed", "mode": 1}],
+        "scenarios": [{"schedule": "calm", "beta": 1e-30},
+                      {"schedule": "wild", "beta": 1e-30, "detector": {"initial_weight": 1e-3}}],
+        "seeds": [1, 2, 3],
+    }  # fmt: skip
+
+
+def test_a_diverged_baseline_is_flagged_in_the_runs_and_counted_in_the_summary() -> None:
+    result = Study.from_dict(weak_baseline_study()).run()
+    runs, summary = result["study_runs"], result["study_summary"]
+    wild = runs[runs["scenario"] == "wild_beta1e-30"].set_index(["seed", "r_s"])
+    calm = runs[runs["scenario"] == "calm_beta1e-30"]
+    # the baseline runs diverged, the r_s = 0.01 runs did not and have a finite cost ...
+    assert wild.xs(1e4, level="r_s")["diverged_at"].notna().all()
+    kept = wild.xs(0.01, level="r_s")
+    assert kept["diverged_at"].isna().all() and np.isfinite(kept["J_total"]).all()
+    # ... but no relative cost: flagged, never 100·J/NaN passed off as a number
+    assert wild["baseline_diverged"].all() and wild["relative_cost_pct"].isna().all()
+    assert not calm["baseline_diverged"].any() and np.isfinite(calm["relative_cost_pct"]).all()
+    row = summary.set_index(["scenario", "r_s"])
+    lost = row.loc[("wild_beta1e-30", 0.01)]
+    assert lost["n_diverged"] == 0 and lost["n_baseline_diverged"] == 3
+    assert pd.isna(lost["cost_median"]) and pd.isna(lost["cost_median_ci_low"])
+    base = row.loc[("wild_beta1e-30", 1e4)]
+    assert base["n_diverged"] == 3 and base["n_baseline_diverged"] == 3
+    # a diverged run's delay (0: a fixed schedule has no switch) enters neither the quartiles
+    # nor their interval (the interval used to read [0, 0] beside a NaN median)
+    assert pd.isna(base["delay_median"]) and pd.isna(base["delay_median_ci_low"])
+    assert (row.loc["calm_beta1e-30", "n_baseline_diverged"] == 0).all()
+
+
+def test_the_paper_column_set_shows_the_baseline_flag_once_a_run_diverged() -> None:
+    data = weak_baseline_study()
+    data["outputs"] = {"columns": "paper"}
+    runs = Study.from_dict(data).run()["study_runs"]
+    assert list(runs.columns[-2:]) == ["diverged_at", "baseline_diverged"]
+    calm = {**data, "scenarios": data["scenarios"][:1]}
+    assert "baseline_diverged" not in Study.from_dict(calm).run()["study_runs"]
+
+
+def test_relative_cost_medians_leave_out_seeds_whose_baseline_diverged() -> None:
+    nan, inf = np.nan, np.inf
+    runs = pd.DataFrame({
+        "seed": [1, 2, 3, 4, 5] * 2, "scenario": ["s"] * 10, "r_s": [1.0] * 5 + [2.0] * 5,
+        "relative_cost_pct": [100.0, 100.0, nan, 100.0, nan, 90.0, 130.0, nan, 110.0, inf],
+        "aggregate_delay": [1.0, 2.0, 3.0, 4.0, 5.0] * 2,
+        "diverged_at": pd.array([None, None, 7, None, 9] + [None] * 5, dtype="Int64"),
+        "baseline_diverged": [False, False, True, False, True] * 2,
+    })  # fmt: skip
+    summary = summarise_runs(runs, baseline_r_s=1.0).set_index("r_s")
+    at2 = summary.loc[2.0]
+    # seeds 3 and 5 lost their baseline: out of the median (even the inf of seed 5), counted
+    assert at2["n_baseline_diverged"] == 2 and at2["n_diverged"] == 0
+    assert at2["cost_median"] == 110.0 and at2["cost_q25"] == 100.0  # of 90, 130, 110 by hand
+    assert 90.0 <= at2["cost_median_ci_low"] <= 110.0 <= at2["cost_median_ci_high"] <= 130.0
+    assert at2["delay_median"] == 3.0  # delays do not depend on the baseline: all five seeds
+    at1 = summary.loc[1.0]
+    assert at1["n_diverged"] == 2 and at1["n_baseline_diverged"] == 2 and at1["cost_median"] == 100.0
+    assert at1["delay_median"] == 2.0  # seeds 1, 2, 4: the diverged seeds 3 and 5 are left out

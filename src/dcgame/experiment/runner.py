@@ -83,7 +83,7 @@ DEFAULT_CHUNK_SIZE = 50
 CAMPAIGN_FILE = "campaign.json"
 CHUNK_DIR = "chunks"
 LOCK_FILE = ".campaign.lock"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: runs tables carry baseline_diverged
 _META_KEY = b"dcgame_campaign"
 _THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS",
                "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")  # fmt: skip

@@ -292,6 +292,17 @@ def reversal_table(
     return table[columns]
 
 
+def _not_diverged(group: pd.DataFrame, *, baseline: bool) -> np.ndarray:
+    """Rows of ``group`` whose run did not diverge (``diverged_at`` missing or NA) and, with
+    ``baseline``, whose baseline run did not either (``baseline_diverged``), where present."""
+    ok = np.ones(len(group), dtype=bool)
+    if "diverged_at" in group:
+        ok &= ~(group["diverged_at"].to_numpy(dtype=float, na_value=np.nan) >= 0)
+    if baseline and "baseline_diverged" in group:
+        ok &= ~group["baseline_diverged"].to_numpy(dtype=bool)
+    return ok
+
+
 def summarise_part2_ci(
     runs: pd.DataFrame,
     *,
@@ -334,11 +345,15 @@ def summarise_part2_ci(
     base = summary.copy()
     groups = {key: g for key, g in runs.groupby(["scenario", "r_s"], sort=False)}
     keys = list(zip(base["scenario"], base["r_s"]))
-    # Costs of diverged runs are NaN and delays of failed or diverged runs too: left out.
-    costs = [groups[key]["relative_cost_pct"].to_numpy(dtype=float) for key in keys]
-    costs = [c[np.isfinite(c)] for c in costs]
-    delays = [groups[key]["aggregate_delay"].to_numpy(dtype=float) for key in keys]
-    delays = [d[np.isfinite(d)] for d in delays]
+    # Costs of diverged runs (or of runs whose baseline diverged) are NaN, delays of failed runs
+    # too; diverged runs are left out of both (a diverged run without a switch has delay 0).
+    costs, delays = [], []
+    for key in keys:
+        group = groups[key]
+        cost = group["relative_cost_pct"].to_numpy(dtype=float)
+        costs.append(cost[np.isfinite(cost) & _not_diverged(group, baseline=True)])
+        delay = group["aggregate_delay"].to_numpy(dtype=float)
+        delays.append(delay[np.isfinite(delay) & _not_diverged(group, baseline=False)])
     cost_ci = median_ci(costs, rng=rng, n_resamples=n_resamples, confidence=confidence)
     delay_ci = median_ci(delays, rng=rng, n_resamples=n_resamples, confidence=confidence)
     base["cost_median_ci_low"], base["cost_median_ci_high"] = cost_ci[:, 0], cost_ci[:, 1]

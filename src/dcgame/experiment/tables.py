@@ -31,6 +31,7 @@ __all__ = [
     "PART2_SUMMARY_COLUMNS",
     "PART2_RUN_COLUMNS",
     "EXTRA_COLUMNS",
+    "DIVERGENCE_COLUMNS",
     "part1_tables",
     "part2_tables",
     "summarise_part2",
@@ -83,14 +84,24 @@ def tabulate(labels: pd.DataFrame, result: SimulationResult, baseline_r_s: float
         The engine's output for that batch (it carries the modes before and after each switch).
     baseline_r_s : float
         The r_s each relative cost is normalised by, within its seed and scenario.
+
+    ``runs`` gets ``baseline_diverged``: True where the baseline run of the row's seed and
+    scenario diverged (the baseline row itself included). Its relative cost is then NaN (there
+    is nothing to normalise by), and the summaries leave it out and count it.
     """
     runs = labels.copy()
     runs["J_total"] = result.J_total
-    baseline = runs[runs["r_s"] == baseline_r_s].set_index(["seed", "scenario"])["J_total"]
-    runs["relative_cost_pct"] = relative_cost(
-        runs["J_total"].to_numpy(),
-        baseline.reindex(pd.MultiIndex.from_frame(runs[["seed", "scenario"]])).to_numpy(),
+    runs["diverged"] = result.diverged
+    keys = pd.MultiIndex.from_frame(runs[["seed", "scenario"]])
+    baseline = runs[runs["r_s"] == baseline_r_s].set_index(["seed", "scenario"])
+    base_diverged = baseline["diverged"].reindex(keys).to_numpy(dtype=bool)
+    runs["relative_cost_pct"] = np.where(
+        base_diverged,
+        np.nan,
+        relative_cost(runs["J_total"].to_numpy(), baseline["J_total"].reindex(keys).to_numpy()),
     )
+    runs["baseline_diverged"] = base_diverged
+    runs = runs.drop(columns="diverged")
     runs["aggregate_delay"] = result.aggregate_delay
     runs["failed_switches"] = result.failed_switches
     runs["E_pi"] = result.E_pi
@@ -139,6 +150,10 @@ def summarise_part2(
       without a failed switch (and not diverged); ``delay_failures`` is the number of seeds with
       at least one failed switch, ``n_diverged`` the number whose run diverged
       (``diverged_at`` ≥ 0, if that column is present). A quantile over no seeds is NaN.
+    - ``n_baseline_diverged``: the seeds whose relative cost is undefined because the baseline
+      run of their seed and scenario diverged (``baseline_diverged``, if that column is
+      present; at the baseline r_s these are the diverged seeds themselves). They are left out
+      of the cost quartiles and intervals, so a median is never taken over a NaN or an inf.
     - with ``bootstrap_seed`` (default :data:`~dcgame.stats.PART2_BOOTSTRAP_SEED`): the
       columns :data:`~dcgame.stats.CI_COLUMNS` of :func:`~dcgame.stats.summarise_part2_ci` —
       percentile-bootstrap intervals of both medians and the share of seeds whose fixed-mode
@@ -159,8 +174,13 @@ def summarise_part2(
             if "diverged_at" in group
             else np.zeros(len(group), dtype=bool)
         )
+        base_lost = (
+            group["baseline_diverged"].to_numpy(dtype=bool)
+            if "baseline_diverged" in group
+            else np.zeros(len(group), dtype=bool)
+        )
         cost = group["relative_cost_pct"].to_numpy(dtype=float)
-        cost = cost[np.isfinite(cost)]
+        cost = cost[np.isfinite(cost) & ~diverged & ~base_lost]
         delay = group["aggregate_delay"].to_numpy(dtype=float)
         ok = delay[np.isfinite(delay) & ~diverged]
         cq = np.quantile(cost, [0.25, 0.5, 0.75]) if cost.size else np.full(3, np.nan)
@@ -170,8 +190,9 @@ def summarise_part2(
             "cost_q25": cq[0], "cost_median": cq[1], "cost_q75": cq[2],
             "delay_q25": dq[0], "delay_median": dq[1], "delay_q75": dq[2],
             "delay_failures": int(np.sum(np.isnan(delay) & ~diverged)), "n_diverged": int(np.sum(diverged)),
+            "n_baseline_diverged": int(np.sum(base_lost)),
         })  # fmt: skip
-    summary = pd.DataFrame(rows, columns=[*SUMMARY_COLUMNS, "n_diverged"])
+    summary = pd.DataFrame(rows, columns=[*SUMMARY_COLUMNS, "n_diverged", "n_baseline_diverged"])
     if bootstrap_seed is None:
         return summary
     if fixed is None:
@@ -238,6 +259,13 @@ EXTRA_COLUMNS = {
     "summary": ["n_diverged"],
     "delays": [],
 }
+# Added to either column set as soon as some run diverged (a divergence is never hidden).
+DIVERGENCE_COLUMNS = {
+    "costs": ["diverged_at", "baseline_diverged"],
+    "runs": ["diverged_at", "baseline_diverged"],
+    "summary": ["n_diverged", "n_baseline_diverged"],
+    "delays": [],
+}
 
 
 def summarise_runs(runs: pd.DataFrame, *, baseline_r_s: float) -> pd.DataFrame:
@@ -262,9 +290,10 @@ def table_columns(kind: str, n_seeds: int, columns: str, any_diverged: bool) -> 
     """Column list of a table ``kind`` for a part with ``n_seeds`` seeds.
 
     ``paper`` gives exactly the columns of ``dcgame reproduce``; ``extended`` adds
-    ``diverged_at`` (costs, runs), ``E_pi``/``E_K`` (runs) and ``n_diverged`` (summary). The
-    divergence columns are added in the ``paper`` set too as soon as some run diverged, so a
-    divergence is never hidden.
+    ``diverged_at`` (costs, runs), ``E_pi``/``E_K`` (runs) and ``n_diverged`` (summary). As
+    soon as some run diverged, both sets also get :data:`DIVERGENCE_COLUMNS`: ``diverged_at``
+    and ``baseline_diverged`` (costs, runs), ``n_diverged`` and ``n_baseline_diverged``
+    (summary), so a divergence, or a relative cost lost to a diverged baseline, is never hidden.
     """
     base = {
         "costs": PART1_COST_COLUMNS,
@@ -276,9 +305,9 @@ def table_columns(kind: str, n_seeds: int, columns: str, any_diverged: bool) -> 
     if kind in ("costs", "delays") and n_seeds > 1:
         base = ["seed", *base]
     if columns == "extended":
-        return base + [c for c in EXTRA_COLUMNS[kind] if c not in base]
+        base += [c for c in EXTRA_COLUMNS[kind] if c not in base]
     if any_diverged:
-        return base + [c for c in EXTRA_COLUMNS[kind] if c in ("diverged_at", "n_diverged")]
+        base += [c for c in DIVERGENCE_COLUMNS[kind] if c not in base]
     return base
 
 
