@@ -6,8 +6,11 @@ For a belief π: Ā = Σ_i π_i A_i, B̄ = Σ_i π_i B_i, Q̄ = Σ_i π_i Q_i; P
 - :class:`BeliefLQR` solves the DARE exactly every step. Numpy reference: batched doubling + one
   Newton polish (:func:`dcgame.controller.belief_gain`). Compiled: Newton–Kleinman warm-started
   from P_{k−1}, accepted at relative change ≤ 1e-11 with P positive definite, else doubling from
-  scratch plus one Newton polish. State per trajectory: R (m·m, read-only) and P (n·n) as floats;
-  warm-start flag, the step of a DARE failure, Newton iterations and doubling fallbacks as integers.
+  scratch plus one Newton polish. State per trajectory: R (m·m, read-only), P (n·n) and the
+  belief π_k at the first DARE failure (M, NaN until one happens) as floats; warm-start flag, the
+  step of a DARE failure, Newton iterations and doubling fallbacks as integers. A failure raises
+  :class:`~dcgame.errors.NumericalBreakdown` after the run, naming the trajectory, the step, the
+  belief and the field held responsible (:func:`dcgame.controller.dare_failure_cause`).
 - :class:`GainTableLQR` reads K(π) from a piecewise-Chebyshev :class:`~dcgame.gaintable.GainTable`
   (two-mode plants; an approximation, its error measured by ``GainTable.max_gain_error``). State:
   the table row of each trajectory's R.
@@ -20,8 +23,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ..controller import belief_gain
-from ..errors import DcgameError
+from ..controller import belief_gain, dare_failure_cause
+from ..errors import DcgameError, NumericalBreakdown
 from ..gaintable import GainTable
 from .kinds import ControlLaw, RunInfo, Setup
 
@@ -121,6 +124,8 @@ def belief_lqr_step(k, mode, belief, x_hat, est, u, K, const, fs, is_, ws):
             is_[3, q] += 1
             if iters[q] == DARE_FAILED and is_[1, q] < 0:  # noqa: F821
                 is_[1, q] = k
+                for i in range(M):  # the belief at the failure, after R and P
+                    fs[m * m + n * n + i, q] = belief[i, q]
         is_[0, q] = 1
     _gain_lanes(A_bar, B_bar, Rl, P, K, wmm, wmn, BtP, ok, ws8, piv)  # noqa: F821
     lqr_input_lanes(belief, x_hat, K, est, u)
@@ -138,7 +143,9 @@ class BeliefLQR(ControlLaw):
 
     def setup(self, model: Any, run: RunInfo) -> Setup:
         N, n, m = run.n_trajectories, model.n_states, model.n_inputs
-        fstate = np.concatenate([run.R.reshape(N, m * m), np.zeros((N, n * n))], axis=1)
+        fstate = np.concatenate(
+            [run.R.reshape(N, m * m), np.zeros((N, n * n)), np.full((N, model.n_modes), np.nan)], axis=1
+        )
         istate = np.zeros((N, 4), dtype=np.int64)
         istate[:, DARE_FAILED_AT] = -1
         f64 = np.ascontiguousarray
@@ -146,23 +153,43 @@ class BeliefLQR(ControlLaw):
                      data={"model": model, "R": run.R})  # fmt: skip
 
     def reference_step(self, k, setup, state, modes, belief, x_hat):
-        K, _ = belief_gain(belief, setup.data["model"], setup.data["R"])
+        model, R = setup.data["model"], setup.data["R"]
+        try:
+            K, _ = belief_gain(belief, model, R)
+        except DcgameError:
+            # Find the trajectories whose equation broke down, one by one (only on failure).
+            failed = []
+            for t in range(len(belief)):
+                try:
+                    belief_gain(belief[t : t + 1], model, R[t : t + 1])
+                except DcgameError:
+                    failed.append(t)
+            t = failed[0] if failed else 0
+            raise _breakdown(model, belief[t], R[t], t, k, max(1, len(failed))) from None
         estimate = np.einsum("nm,nmi->ni", belief, x_hat)
         return estimate, -(K @ estimate[..., None])[..., 0], K, state
 
     def finish(self, setup: Setup, fstate: np.ndarray, istate: np.ndarray) -> dict[str, Any]:
-        failed = np.flatnonzero(istate[:, DARE_FAILED_AT] >= 0)
+        at = istate[:, DARE_FAILED_AT]
+        failed = np.flatnonzero(at >= 0)
         if failed.size:
-            t = int(failed[0])
-            raise DcgameError(
-                f"DARE: no stabilising solution for trajectory {t} at step {int(istate[t, DARE_FAILED_AT])} "
-                f"({failed.size} trajectories affected); is the belief-averaged pair (A_bar, B_bar) "
-                "stabilisable at every belief?"
-            )
+            t = int(failed[np.argmin(at[failed])])  # the earliest failure (the lowest index on a tie)
+            model = setup.data["model"]
+            offset = model.n_inputs**2 + model.n_states**2
+            belief = fstate[t, offset : offset + model.n_modes]
+            raise _breakdown(model, belief, setup.data["R"][t], t, int(at[t]), failed.size)
         return {"dare_stats": istate[:, [NEWTON_ITERATIONS, DOUBLINGS]].copy()}
 
     def reference_finish(self, setup: Setup, state: Any) -> dict[str, Any]:
         return {}
+
+
+def _breakdown(model: Any, belief: np.ndarray, R: np.ndarray, trajectory: int, step: int, affected: int
+               ) -> NumericalBreakdown:  # fmt: skip
+    """The error of a DARE without a stabilising solution, with its cause at that belief."""
+    field, reason = dare_failure_cause(model, belief, R)
+    return NumericalBreakdown(field, "the DARE of the belief LQR has no stabilising solution", trajectory,
+                              step, belief, reason, affected)  # fmt: skip
 
 
 def gain_table_lqr_workspace(const):

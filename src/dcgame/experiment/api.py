@@ -18,8 +18,9 @@ seeds with a finite value, and ``n_diverged`` counts the seeds whose run diverge
 
 from __future__ import annotations
 
+import contextlib
 import os
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -27,6 +28,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from ..errors import NumericalBreakdown
 from ..model import SwitchedLinearModel
 from .runner import (
     DEFAULT_CHUNK_SIZE,
@@ -263,10 +265,11 @@ class Study:
         """Run one part through :func:`~dcgame.experiment.runner.run_campaign`; return its raw
         tables and the number of chunks reused from ``out_dir``."""
         part = self.config.part(part) if isinstance(part, str) else part
-        outcome = run_campaign(
-            self.config.sweep(part), out_dir, chunk_size=chunk_size, workers=workers, scheduler=scheduler,
-            progress=progress, tables_prefix=None, announce=announce,
-        )  # fmt: skip
+        with _in_part(self.config, part):
+            outcome = run_campaign(
+                self.config.sweep(part), out_dir, chunk_size=chunk_size, workers=workers, scheduler=scheduler,
+                progress=progress, tables_prefix=None, announce=announce,
+            )  # fmt: skip
         result = PartResult(part, outcome.runs, outcome.delays, self.config.baseline_r_s)
         return result, outcome.chunks_reused
 
@@ -304,7 +307,8 @@ class Study:
         cfg = self.config
         # Compile every kernel the parts need before the bar starts, so the ETA excludes it.
         for part in cfg.parts:
-            warm_up(cfg.sweep(part), announce=announce)
+            with _in_part(cfg, part):
+                warm_up(cfg.sweep(part), announce=announce)
         bar = None
         if not callable(progress):
             bar = progress_bar(self.n_steps(), enabled=bool(progress), desc="dcgame")
@@ -352,6 +356,16 @@ class Study:
     def to_manifest(self) -> dict[str, Any]:
         """The resolved specification as plain JSON-able data (derived from its fields)."""
         return self.config.to_plain()
+
+
+@contextlib.contextmanager
+def _in_part(config: StudyConfig, part: PartConfig) -> Iterator[None]:
+    """Name the part (``parts[i]`` of the study file) in a numerical breakdown raised inside."""
+    try:
+        yield
+    except NumericalBreakdown as exc:
+        i = [p.name for p in config.parts].index(part.name)
+        raise exc.locate(f"part {part.name!r} (parts[{i}])") from None
 
 
 def _plain_number_or_list(value: Any) -> Any:

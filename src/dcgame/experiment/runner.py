@@ -52,7 +52,7 @@ import numpy as np
 import pandas as pd
 
 from ..engine import LANES_MIN_STEPS, StreamingBatch, simulate
-from ..errors import DcgameError
+from ..errors import DcgameError, NumericalBreakdown
 from ..schedules import MarkovSchedule, Schedule
 from .spec import Scenario, Sweep, canonical_json, fingerprint, to_plain
 from .tables import SweepResult, tabulate
@@ -77,6 +77,7 @@ __all__ = [
     "progress_bar",
     "CampaignInterrupted",
     "check_scheduler",
+    "locate_breakdown",
 ]
 
 DEFAULT_CHUNK_SIZE = 50
@@ -206,11 +207,14 @@ def run_sweep(sweep: Sweep, *, progress: Callable[[int], None] | None = None) ->
                 progress((stop - done[0]) * size)
                 done[0] = stop
 
-        result = simulate(
-            sweep.model, batch, detector=scenarios[0].detector or sweep.detector,
-            observer_gains=sweep.observer_gains, divergence_bound=sweep.divergence_bound,
-            gain_table=table, kernel=sweep.kernel, progress=step,
-        )  # fmt: skip
+        try:
+            result = simulate(
+                sweep.model, batch, detector=scenarios[0].detector or sweep.detector,
+                observer_gains=sweep.observer_gains, divergence_bound=sweep.divergence_bound,
+                gain_table=table, kernel=sweep.kernel, progress=step,
+            )  # fmt: skip
+        except NumericalBreakdown as exc:
+            raise locate_breakdown(exc, labels, sweep) from None
         tables = tabulate(labels, result, sweep.baseline_r_s)
         tables.runs["diverged_at"] = pd.array(
             np.where(result.diverged_at >= 0, result.diverged_at, None), dtype="Int64"
@@ -223,6 +227,19 @@ def run_sweep(sweep: Sweep, *, progress: Callable[[int], None] | None = None) ->
         runs=_sorted(pd.concat(run_frames, ignore_index=True), sweep),
         delays=_sorted(pd.concat(delay_frames, ignore_index=True), sweep, "switch_time"),
     )
+
+
+def locate_breakdown(exc: NumericalBreakdown, labels: pd.DataFrame, sweep: Sweep) -> NumericalBreakdown:
+    """``exc`` with its batch trajectory mapped back to (scenario, r_s, seed) through the batch's
+    ``labels``; a breakdown blamed on the control weight names the grid entry ``controller.r_s[j]``."""
+    row = labels.iloc[exc.trajectory]
+    r_s = float(row["r_s"])
+    j = list(sweep.r_s).index(r_s)
+    scenario = str(row["scenario"])
+    where = (f"scenario {scenario!r} (schedule {row['schedule']!r}, beta {float(row['beta']):g})",
+             f"r_s = {r_s:g} (controller.r_s[{j}])", f"seed {int(row['seed'])}")  # fmt: skip
+    field = f"controller.r_s[{j}]" if exc.field == "controller.r_s" else None
+    return exc.locate(*where, field=field)
 
 
 def _describe_seeds(seeds: Sequence[int]) -> str:
@@ -601,6 +618,21 @@ def _check_or_write_config(folder: Path, config: dict[str, Any], fingerprint: st
                 "config": config}, path)  # fmt: skip
 
 
+def _forget_campaign(folder: Path, *, remove_folder: bool) -> None:
+    """Remove what a campaign that finished no chunk wrote into ``folder`` (its description,
+    the empty chunk folder, the lock), and ``folder`` itself if this campaign created it."""
+    chunk_dir = folder / CHUNK_DIR
+    _remove_temporaries(chunk_dir)
+    if any(chunk_dir.glob("chunk*.parquet")):  # pragma: no cover - done == 0 means none
+        return
+    for path in (folder / CAMPAIGN_FILE, folder / LOCK_FILE):
+        with contextlib.suppress(FileNotFoundError):
+            path.unlink()
+    for path in (chunk_dir, folder) if remove_folder else (chunk_dir,):
+        with contextlib.suppress(OSError):
+            path.rmdir()  # only if empty
+
+
 def _remove_temporaries(chunk_dir: Path) -> None:
     for leftover in chunk_dir.glob(".*.tmp"):
         with contextlib.suppress(FileNotFoundError):
@@ -805,6 +837,7 @@ def run_campaign(
     fingerprint = config_fingerprint(config)
     per_seed = len(sweep.scenarios) * len(sweep.r_s) * sweep.horizon  # trajectory-steps per seed
     by_index = {c.index: c for c in chunks}
+    existed = out_dir is not None and os.path.lexists(out_dir)
     folder = None if out_dir is None else _prepare_folder(out_dir)
     lock = contextlib.nullcontext() if folder is None else _folder_lock(folder)
     with lock:
@@ -850,6 +883,12 @@ def run_campaign(
                         step(len(chunk.seeds) * per_seed)
         except KeyboardInterrupt:
             raise CampaignInterrupted(folder, done, len(chunks)) from None
+        except DcgameError:
+            # A breakdown in the middle of the run: the folder keeps the finished chunks (the
+            # campaign resumes from them); one that finished none is left as it was found.
+            if folder is not None and done == 0:
+                _forget_campaign(folder, remove_folder=not existed)
+            raise
         finally:
             close()
 
