@@ -3,13 +3,20 @@
     python tools/mutation.py                  # every group of tools/mutation.toml
     python tools/mutation.py model metrics    # some groups
     python tools/mutation.py --list
+    python tools/mutation.py preflight --sample 120 --seed 1   # a random sample of the mutants
 
 Each group is run in a scratch copy of the repository (the working tree is never touched): the
 copy gets a ``[tool.mutmut]`` section that mutates only the group's modules and runs only its
 tests, then ``mutmut run`` and ``mutmut results --all true`` are called there. The script prints,
 per group, the mutants by status (killed, survived, timeout, no tests, skipped), the score
-killed / (killed + survived + timeout), and the diff of every survivor, and writes the same as
+(killed + timeout) / (killed + survived + timeout), and the diff of every survivor, and writes the same as
 JSON beside the scratch copy.
+
+``--sample N`` (or ``sample = N`` in a group of tools/mutation.toml) runs a uniform random sample of
+N of the group's mutants, drawn with ``random.Random(seed)`` from the sorted list of every mutant
+mutmut generated: mutmut first generates the mutants and collects which tests cover which
+function (``mutmut run`` with a name that matches no mutant), then runs only the sampled names.
+The score is then over the sampled mutants, and the report says how many were generated.
 
 Needs mutmut (``pip install -e .[mutation]``). The compiled kernels are excluded (mutmut's
 trampolines cannot enter numba-compiled functions); see docs/hardening.md.
@@ -20,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import random
 import re
 import shutil
 import subprocess
@@ -31,19 +39,31 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "tools" / "mutation.toml"
-IGNORE = shutil.ignore_patterns(
-    ".git", ".venv", "mutants", "__pycache__", "*.egg-info", "results*", ".ruff_cache"
+_IGNORE_ANYWHERE = shutil.ignore_patterns(
+    ".git", ".venv", "mutants", "__pycache__", "*.egg-info", ".ruff_cache"
 )
+_IGNORE_AT_TOP = shutil.ignore_patterns("results*")  # output folders, not src/dcgame/engine/results.py
+
+
+def IGNORE(folder: str, names: list[str]) -> set[str]:
+    """What the scratch copy leaves out: caches everywhere, output folders at the top only."""
+    ignored = set(_IGNORE_ANYWHERE(folder, names))
+    if Path(folder).resolve() == ROOT:
+        ignored |= set(_IGNORE_AT_TOP(folder, names))
+    return ignored
 
 
 def load_groups(path: Path = CONFIG) -> dict[str, dict[str, list[str]]]:
-    """The module groups of ``tools/mutation.toml``: name -> {modules, tests}."""
+    """The module groups of ``tools/mutation.toml``: name -> {modules, tests[, sample]}."""
     with path.open("rb") as handle:
         groups = tomllib.load(handle)["groups"]
     for name, group in groups.items():
         for key in ("modules", "tests"):
             if not isinstance(group.get(key), list) or not group[key]:
                 raise SystemExit(f"{path}: groups.{name}.{key}: expected a non-empty list of paths")
+        sample = group.get("sample")
+        if sample is not None and (isinstance(sample, bool) or not isinstance(sample, int) or sample < 1):
+            raise SystemExit(f"{path}: groups.{name}.sample: expected a positive integer, got {sample!r}")
     return groups
 
 
@@ -59,7 +79,7 @@ def prepare(group: str, spec: dict[str, list[str]], workdir: Path) -> Path:
         "", "[tool.mutmut]",
         'source_paths = ["src/dcgame"]',
         f"only_mutate = {_toml_list(spec['modules'])}",
-        'do_not_mutate = ["src/dcgame/kernel.py", "src/dcgame/kernel_lanes.py"]',
+        'do_not_mutate = ["src/dcgame/engine/kernels/*"]',
         f"pytest_add_cli_args_test_selection = {_toml_list(spec['tests'])}",
         'pytest_add_cli_args = ["-p", "no:cacheprovider", "-q"]',
         'also_copy = ["tests", "examples", "pyproject.toml"]',
@@ -77,13 +97,8 @@ def _env() -> dict[str, str]:
     return env
 
 
-def run_group(group: str, spec: dict[str, list[str]], workdir: Path, children: int) -> dict[str, object]:
-    """Run mutmut for one group; return counts, score, survivors (name and diff) and the time taken."""
-    dest = prepare(group, spec, workdir)
-    started = time.perf_counter()
-    run = subprocess.run(["mutmut", "run", "--max-children", str(children)], cwd=dest, env=_env(),
-                         capture_output=True, text=True)  # fmt: skip
-    (dest / "mutmut-run.log").write_text(run.stdout + run.stderr)
+def _statuses(dest: Path) -> dict[str, str]:
+    """mutant name -> status, from ``mutmut results --all true`` in ``dest``."""
     listing = subprocess.run(["mutmut", "results", "--all", "true"], cwd=dest, env=_env(),
                              capture_output=True, text=True).stdout  # fmt: skip
     status: dict[str, str] = {}
@@ -91,6 +106,39 @@ def run_group(group: str, spec: dict[str, list[str]], workdir: Path, children: i
         match = re.match(r"^\s*(\S+):\s*(.+?)\s*$", line)
         if match:
             status[match.group(1)] = match.group(2)
+    return status
+
+
+def sample_names(names: list[str], size: int, seed: int) -> list[str]:
+    """``size`` names drawn uniformly without replacement from the sorted ``names`` (all if fewer)."""
+    ordered = sorted(names)
+    if size >= len(ordered):
+        return ordered
+    return sorted(random.Random(seed).sample(ordered, size))
+
+
+def run_group(
+    group: str, spec: dict, workdir: Path, children: int, sample: int | None = None, seed: int = 0
+) -> dict[str, object]:
+    """Run mutmut for one group (all mutants, or a random ``sample`` of them); return counts,
+    score, survivors (name and diff), the number generated and sampled, and the time taken."""
+    dest = prepare(group, spec, workdir)
+    started = time.perf_counter()
+    sample = sample or spec.get("sample")
+    command = ["mutmut", "run", "--max-children", str(children)]
+    generated = None
+    log = ""
+    if sample:
+        # Generate the mutants and collect the test coverage; the name matches no mutant.
+        first = subprocess.run([*command, "no-such-mutant-dcgame"], cwd=dest, env=_env(),
+                               capture_output=True, text=True)  # fmt: skip
+        log += first.stdout + first.stderr
+        names = list(_statuses(dest))
+        generated = len(names)
+        command += sample_names(names, sample, seed)
+    run = subprocess.run(command, cwd=dest, env=_env(), capture_output=True, text=True)
+    (dest / "mutmut-run.log").write_text(log + run.stdout + run.stderr)
+    status = {name: value for name, value in _statuses(dest).items() if value != "not checked"}
     counts: dict[str, int] = {}
     for value in status.values():
         counts[value] = counts.get(value, 0) + 1
@@ -106,6 +154,7 @@ def run_group(group: str, spec: dict[str, list[str]], workdir: Path, children: i
     return {
         "group": group, "modules": spec["modules"], "tests": spec["tests"], "counts": counts,
         "score": (killed + timeout) / scored if scored else None, "survivors": survivors,
+        "generated": generated, "sample": sample, "seed": seed if sample else None,
         "seconds": time.perf_counter() - started, "returncode": run.returncode, "folder": str(dest),
     }  # fmt: skip
 
@@ -116,6 +165,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--list", action="store_true", help="list the groups and exit")
     parser.add_argument("--children", type=int, default=2, help="parallel mutmut workers (default 2)")
     parser.add_argument("--workdir", default=None, help="scratch folder (default: a new temporary one)")
+    parser.add_argument("--sample", type=int, default=None, help="run a random sample of N mutants per group")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the sample (default 0)")
     args = parser.parse_args(argv)
     groups = load_groups()
     if args.list:
@@ -134,10 +185,12 @@ def main(argv: list[str] | None = None) -> int:
     workdir.mkdir(parents=True, exist_ok=True)
     reports = []
     for name in chosen:
-        report = run_group(name, groups[name], workdir, args.children)
+        report = run_group(name, groups[name], workdir, args.children, args.sample, args.seed)
         reports.append(report)
         score = "n/a" if report["score"] is None else f"{100 * report['score']:.1f} %"
-        print(f"{name}: {report['counts']} score {score} in {report['seconds']:.0f} s ({report['folder']})")
+        sampled = "" if report["generated"] is None else f" (sample of {report['generated']} generated)"
+        took = f"in {report['seconds']:.0f} s ({report['folder']})"
+        print(f"{name}: {report['counts']}{sampled} score {score} {took}")
         for survivor in report["survivors"]:
             print(
                 f"  survived {survivor['name']}\n"
