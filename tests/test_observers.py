@@ -84,3 +84,87 @@ def test_fixed_gains_accept_steady_state_and_reject_unstable_error_dynamics(mode
         fixed_gains(model, np.zeros((2, 3, 2)))
     with pytest.raises(DcgameError, match="observer.L: expected 2x3x2, got 3x2"):
         fixed_gains(model, np.zeros((3, 2)))
+
+
+# ---- mutation killers (docs/mutation-results.md, group "observers") ----------------------------
+
+
+def _scalar_model(modes):
+    """A scalar plant with one (A, C) per mode, Σ_w = 0.1, Σ_v = 1."""
+    from dcgame.model import SwitchedLinearModel
+
+    M = len(modes)
+    return SwitchedLinearModel(
+        A=[[[a]] for a, _ in modes], B=[[[1.0]]] * M, C=[[[c]] for _, c in modes], W=[[0.1]], V=[[1.0]],
+        likelihood_cov=[[[1.0]]] * M, Q=[[[1.0]]] * M, x0=[0.0],
+    )  # fmt: skip
+
+
+def _first_converged(full: np.ndarray, rtol: float) -> int:
+    """The truncated length by a plain loop: 1 + the first k ≥ 1 at which *every* mode's gain
+    changed by at most rtol relative to its own size (len(full) if none)."""
+    for k in range(1, len(full)):
+        if all(
+            np.linalg.norm(full[k, i] - full[k - 1, i]) <= rtol * np.linalg.norm(full[k, i])
+            for i in range(full.shape[1])
+        ):
+            return k + 1
+    return len(full)
+
+
+def test_truncation_waits_for_every_mode_by_its_own_scale() -> None:
+    # mode 0 (C = 1, A = 0.2) settles in a few steps with a gain near 1; mode 1 (C = 0.01, A = 0.999)
+    # has a gain of order 1e-2 that creeps for hundreds of steps: a norm over the whole bank, or a
+    # threshold divided instead of multiplied by the gain's size, stops at the wrong step.
+    model = _scalar_model([(0.2, 1.0), (0.999, 0.01)])
+    full = kalman_gain_sequence(model, 3000)
+    for rtol in (1e-3, 1e-6, 1e-9):
+        expected = _first_converged(full, rtol)
+        assert 10 < expected < 3000
+        short = kalman_gain_sequence(model, 3000, converged_rtol=rtol)
+        assert short.shape[0] == expected
+        np.testing.assert_array_equal(short, full[:expected])
+
+
+def test_a_filter_started_at_its_steady_state_stops_after_two_steps() -> None:
+    # P0 = the steady-state filtered covariance P̄⁺ = (1 − L̄C)P̄⁻ gives L_0 = L_1 = L̄ (closed
+    # form for a scalar plant), so the first comparison (k = 1) already stops the recursion.
+    model = _scalar_model([(0.9, 1.0)])
+    P_pred = scipy.linalg.solve_discrete_are(np.array([[0.9]]), np.array([[1.0]]), model.W, model.V)
+    L_bar = P_pred[0, 0] / (P_pred[0, 0] + 1.0)
+    gains = kalman_gain_sequence(model, 50, P0=[[(1 - L_bar) * P_pred[0, 0]]], converged_rtol=1e-9)
+    assert gains.shape == (2, 1, 1, 1)
+    np.testing.assert_allclose(gains[:, 0, 0, 0], [L_bar, L_bar], rtol=1e-12)
+
+
+def test_no_truncation_without_a_tolerance_even_when_the_gain_stops_changing() -> None:
+    model = _scalar_model([(0.2, 1.0)])
+    gains = kalman_gain_sequence(model, 300)
+    assert np.all(gains[-1] == gains[-2])  # settled to the last bit ...
+    assert gains.shape[0] == 300  # ... and still every step is kept (converged_rtol = 0)
+
+
+def test_a_zero_horizon_gives_an_empty_sequence_of_the_right_shape(model) -> None:
+    gains = kalman_gain_sequence(model, 0)
+    assert gains.shape == (0, model.n_modes, model.n_states, model.n_outputs)
+
+
+def test_a_wrong_P0_is_named() -> None:
+    with pytest.raises(DcgameError, match=r"^P0: expected 1x1, got 2x2$"):
+        kalman_gain_sequence(_scalar_model([(0.9, 1.0)]), 5, P0=np.eye(2))
+
+
+def test_a_mode_without_a_steady_state_filter_is_named() -> None:
+    # mode 1: A = 2 is unstable and C = 0 does not see it: no stabilising filter DARE solution
+    model = _scalar_model([(0.9, 1.0), (2.0, 0.0)])
+    with pytest.raises(DcgameError, match=r"^observer: no steady-state Kalman filter for mode 1 \("):
+        steady_state_kalman_gains(model)
+
+
+def test_fixed_gains_on_the_stability_boundary_are_refused() -> None:
+    # (1 − L C) A = (1 − 0.5)·2 = 1 exactly: marginally stable is not Schur stable
+    model = _scalar_model([(2.0, 1.0)])
+    message = r"^observer.L\[0\]: \(I - L C\) A is not Schur stable \(spectral radius 1\)$"
+    with pytest.raises(DcgameError, match=message):
+        fixed_gains(model, [[[0.5]]])
+    assert fixed_gains(model, [[[0.6]]]).shape == (1, 1, 1, 1)  # radius 0.8
