@@ -90,16 +90,22 @@ def prepare(group: str, spec: dict[str, list[str]], workdir: Path) -> Path:
     return dest
 
 
-def _env() -> dict[str, str]:
+def _env(dest: Path | None = None) -> dict[str, str]:
+    """The environment of mutmut in the scratch copy ``dest``: the mutated sources first on the
+    path, for the test process (mutmut does that itself) and for the processes a test starts
+    (the runner's kill-and-resume tests run ``dcgame`` in a subprocess, which would otherwise
+    import whatever dcgame the virtual environment holds)."""
     env = dict(os.environ)
-    env.pop("PYTHONPATH", None)  # mutmut puts its mutated copy first on the path itself
+    env.pop("PYTHONPATH", None)
+    if dest is not None:
+        env["PYTHONPATH"] = str(dest / "mutants" / "src")
     env.setdefault("NUMBA_NUM_THREADS", "1")
     return env
 
 
 def _statuses(dest: Path) -> dict[str, str]:
     """mutant name -> status, from ``mutmut results --all true`` in ``dest``."""
-    listing = subprocess.run(["mutmut", "results", "--all", "true"], cwd=dest, env=_env(),
+    listing = subprocess.run(["mutmut", "results", "--all", "true"], cwd=dest, env=_env(dest),
                              capture_output=True, text=True).stdout  # fmt: skip
     status: dict[str, str] = {}
     for line in listing.splitlines():
@@ -130,13 +136,13 @@ def run_group(
     log = ""
     if sample:
         # Generate the mutants and collect the test coverage; the name matches no mutant.
-        first = subprocess.run([*command, "no-such-mutant-dcgame"], cwd=dest, env=_env(),
+        first = subprocess.run([*command, "no-such-mutant-dcgame"], cwd=dest, env=_env(dest),
                                capture_output=True, text=True)  # fmt: skip
         log += first.stdout + first.stderr
         names = list(_statuses(dest))
         generated = len(names)
         command += sample_names(names, sample, seed)
-    run = subprocess.run(command, cwd=dest, env=_env(), capture_output=True, text=True)
+    run = subprocess.run(command, cwd=dest, env=_env(dest), capture_output=True, text=True)
     (dest / "mutmut-run.log").write_text(log + run.stdout + run.stderr)
     status = {name: value for name, value in _statuses(dest).items() if value != "not checked"}
     counts: dict[str, int] = {}
@@ -145,7 +151,7 @@ def run_group(
     survivors = []
     for name, value in status.items():
         if value == "survived":
-            diff = subprocess.run(["mutmut", "show", name], cwd=dest, env=_env(), capture_output=True,
+            diff = subprocess.run(["mutmut", "show", name], cwd=dest, env=_env(dest), capture_output=True,
                                   text=True).stdout  # fmt: skip
             survivors.append({"name": name, "diff": diff})
     killed, survived = counts.get("killed", 0), counts.get("survived", 0)

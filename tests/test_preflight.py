@@ -1,0 +1,178 @@
+"""dcgame.preflight, function by function: field names, closed forms and boundaries (the
+mutation run of docs/mutation-results.md found these untested; the CLI-level cases are in
+tests/test_hostile.py and tests/test_hostile_regressions.py)."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+from dcgame import preflight
+from dcgame.errors import DcgameError
+from dcgame.model import SwitchedLinearModel, paper_model
+from dcgame.schedules import FixedSchedule, MarkovSchedule, PeriodicSchedule
+
+
+def scalar_model(a=(0.9, 0.9), b=(1.0, 2.0), W=0.1, V=1.0) -> SwitchedLinearModel:
+    M = len(a)
+    return SwitchedLinearModel(
+        A=[[[x]] for x in a], B=[[[x]] for x in b], C=[[[1.0]]] * M, W=np.atleast_2d(W), V=np.atleast_2d(V),
+        likelihood_cov=[[[1.0]]] * M, Q=[[[1.0]]] * M, x0=[0.0],
+    )  # fmt: skip
+
+
+def test_a_model_given_without_a_study_file_is_checked_with_its_own_field_names() -> None:
+    with pytest.raises(DcgameError, match=r"^plant\.modes\[1\]\.A\[0\]\[0\]: the entry 1e\+200 is too large"):
+        preflight.check_plant_numerics(scalar_model(a=(0.9, 1e200)))
+    with pytest.raises(DcgameError, match=r"^plant\.W\[0\]\[0\]: the entry 1e\+200 is too large"):
+        preflight.check_plant_numerics(scalar_model(W=1e200))
+    ill = np.diag([1.0, 1e-14])
+    two = SwitchedLinearModel(A=[np.eye(2) * 0.5], B=[[[1.0], [0.0]]], C=[np.eye(2)], W=np.eye(2), V=ill,
+                              likelihood_cov=[np.eye(2)], Q=[np.eye(2)], x0=[0.0, 0.0])  # fmt: skip
+    with pytest.raises(DcgameError, match=r"^plant\.V: condition number 1e\+14"):
+        preflight.check_plant_numerics(two)
+
+
+def test_the_relative_difference_of_two_modes_is_symmetric_and_by_hand() -> None:
+    # stacked (A, B, C) = (1, 1, 1) and (1 + d, 1, 1): difference d over the larger norm √(3 + 2d + d²)
+    d = 1.5e-9
+    for a in ((1.0, 1.0 + d), (1.0 + d, 1.0)):
+        ((i, j, rel),) = preflight.indistinguishable_modes(scalar_model(a=a, b=(1.0, 1.0)))
+        assert (i, j) == (0, 1)
+        assert rel == pytest.approx(d / np.sqrt(3 + 2 * d + d * d), rel=1e-6)
+    assert preflight.indistinguishable_modes(scalar_model(a=(1.0, 1.0 + 1e-6), b=(1.0, 1.0))) == []
+
+
+@pytest.mark.parametrize(
+    ("n", "text"),
+    [(999, "999 B"), (1000, "1.0 kB"), (1_234_567, "1.2 MB"), (999_949_999, "999.9 MB"), (1e12, "1.0 TB"),
+     (1e15, "1.0 PB"), (2.5e18, "2500.0 PB")],
+)  # fmt: skip
+def test_format_bytes_in_powers_of_1000(n: float, text: str) -> None:
+    assert preflight.format_bytes(n) == text
+
+
+@pytest.mark.parametrize(
+    ("s", "text"),
+    [(119.4, "119 s"), (120, "2 min"), (7199, "120 min"), (7200, "2.0 h"), (172800, "2.0 days")],
+)
+def test_format_seconds_at_its_boundaries(s: float, text: str) -> None:
+    assert preflight.format_seconds(s) == text
+
+
+def test_the_estimate_adds_the_figures_once_and_takes_the_largest_part_as_the_batch(monkeypatch) -> None:
+    monkeypatch.setattr(preflight, "current_rss", lambda: 0)
+    dims = {"n_states": 3, "n_inputs": 1, "n_outputs": 2, "n_modes": 2, "horizon": 600}
+    parts = [(10, 5, 1), (40, 2, 3)]  # (trajectories, seeds, switches): the second has more trajectories
+    plain = preflight.estimate_run(**dims, parts=parts)
+    drawn = preflight.estimate_run(**dims, parts=parts, figures=True)
+    assert drawn.base_bytes - plain.base_bytes == preflight.FIGURE_BYTES
+    assert plain.base_bytes == preflight.RUNTIME_BYTES
+    per_traj = preflight.engine_bytes_per_trajectory(3, 1, 2, 2, 3)
+    assert plain.batch_trajectories == 40
+    assert plain.batch_bytes == 40 * per_traj + 2 * preflight.engine_bytes_per_seed(3, 2, 600)
+    assert plain.details["switch_rows"] == 10 * 1 + 40 * 3
+    assert "available_bytes" in plain.details
+    assert preflight.estimate_run(**dims, parts=[]).batch_trajectories == 0
+
+
+def test_workers_add_a_runtime_and_a_chunk_each(monkeypatch) -> None:
+    monkeypatch.setattr(preflight, "available_memory", lambda: None)
+    monkeypatch.setattr(preflight, "current_rss", lambda: 100e6)  # the process's own grows meanwhile
+    one, _ = preflight.check_reproduce_run(n_seeds=200, chunk_size=50, workers=1)
+    three, _ = preflight.check_reproduce_run(n_seeds=200, chunk_size=50, workers=3)
+    assert three.base_bytes - one.base_bytes == pytest.approx(2 * (preflight.RUNTIME_BYTES + one.batch_bytes))
+
+
+def test_a_long_run_note_names_trajectories_and_steps(monkeypatch) -> None:
+    monkeypatch.setattr(preflight, "available_memory", lambda: None)
+    _, notes = preflight.check_reproduce_run(n_seeds=200_000, chunk_size=50)  # 35 per seed + 49
+    (note,) = notes
+    assert note.startswith("note: this run is estimated to take ")
+    assert note.endswith("(7000049 trajectories x 600 steps)")
+
+
+def test_switch_counts_in_closed_form_and_by_the_markov_bound() -> None:
+    for H, cycle, T in (
+        (50, (0, 1), 600),
+        (200, (0, 1, 0, 2), 1200),
+        (7, (1, 1, 0), 100),
+        (300, (0, 1), 300),
+    ):
+        schedule = PeriodicSchedule(H, cycle)
+        by_counting = int(np.count_nonzero(np.diff(schedule.modes(T))))
+        assert preflight.schedule_switches(schedule, T) == by_counting
+    assert preflight.schedule_switches(FixedSchedule(1), 10**8) == 0
+    chain = MarkovSchedule(np.array([[0.99, 0.01], [0.02, 0.98]]), seed=3)
+    assert preflight.schedule_switches(chain, 5000) == int(np.count_nonzero(np.diff(chain.modes(5000))))
+    # beyond 10^6 steps the chain is not drawn: (T − 1)·max_i(1 − Π_ii)
+    assert preflight.schedule_switches(chain, 2 * 10**6) == int(np.ceil((2 * 10**6 - 1) * 0.02))
+
+
+def test_repeated_warnings_are_counted_once_each() -> None:
+    with preflight.capture_warnings("dcgame test") as recorded:
+        for _ in range(3):
+            warnings.warn_explicit("overflow encountered", RuntimeWarning, "f.py", 7)
+        warnings.warn_explicit("other", RuntimeWarning, "f.py", 8)
+        entries = preflight.recorded_warnings()
+    assert [e["count"] for e in entries] == [3, 1]
+    assert recorded is not None
+
+
+def test_remove_if_empty_accepts_no_folder_and_keeps_a_full_one(tmp_path) -> None:
+    preflight.remove_if_empty(None)  # no --out: nothing to do, no error
+    (tmp_path / "f").write_text("x")
+    preflight.remove_if_empty(tmp_path)
+    assert tmp_path.exists()
+
+
+def test_an_internal_error_line_is_cut_at_200_characters() -> None:
+    exact = RuntimeError("x" * (200 - len("RuntimeError: ")))
+    assert "x" * 186 + " — please report" in preflight.internal_error_line(exact, None)
+    long = preflight.internal_error_line(RuntimeError("y" * 300), None)
+    assert (
+        long == "internal error: RuntimeError: " + "y" * 183 + "... — please report, no log could be written"
+    )
+
+
+def test_the_paper_plant_passes_every_numerical_check() -> None:
+    preflight.check_plant_numerics(paper_model())
+    preflight.check_control_weights(paper_model(), [0.25, 16.0], np.eye(1))
+
+
+def _paper_study(n_seeds: int):
+    from dcgame.experiment.api import Study
+    from dcgame.studyfile import load_study_file
+
+    data = load_study_file(preflight_examples() / "paper.toml")
+    data["parts"][1]["seeds"] = {"start": 1018, "count": n_seeds}
+    return Study.from_dict(data).config
+
+
+def preflight_examples():
+    from pathlib import Path
+
+    return Path(__file__).resolve().parents[1] / "examples"
+
+
+def test_a_long_study_says_how_many_trajectories_and_steps(monkeypatch) -> None:
+    monkeypatch.setattr(preflight, "available_memory", lambda: None)
+    config = _paper_study(200_000)  # part 2: 5 scenarios x 7 r_s per seed; part 1: 7 x 7; T = 600
+    estimate, notes = preflight.check_study_run(config, figures=False)
+    assert estimate.trajectories == 35 * 200_000 + 49
+    assert notes == [f"note: this run is estimated to take {preflight.format_seconds(estimate.seconds)} "
+                     "(7000049 trajectories x 600 steps)"]  # fmt: skip
+
+
+def test_a_study_too_large_for_memory_names_its_seeds_and_the_other_ways_out(monkeypatch) -> None:
+    config = _paper_study(100_000)
+    monkeypatch.setattr(preflight, "available_memory", lambda: 2e9)
+    with pytest.raises(DcgameError) as caught:
+        preflight.check_study_run(config, figures=False)
+    message = str(caught.value)
+    assert message.startswith("parts[1].seeds: the run needs about ")
+    assert message.endswith(
+        "seeds in part 'part2' (split the seeds over several study files), or fewer scenarios or r_s values"
+    )
