@@ -18,8 +18,9 @@ seeds with a finite value, and ``n_diverged`` counts the seeds whose run diverge
 
 from __future__ import annotations
 
+import contextlib
 import os
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -27,6 +28,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from ..errors import NumericalBreakdown
 from ..model import SwitchedLinearModel
 from .runner import (
     DEFAULT_CHUNK_SIZE,
@@ -270,17 +272,19 @@ class Study:
         tables and the number of chunks reused from ``out_dir``."""
         cfg = self.config
         part = cfg.part(part) if isinstance(part, str) else part
-        outcome = run_campaign(
-            cfg.sweep(part), out_dir, chunk_size=chunk_size, workers=workers, scheduler=scheduler,
-            progress=progress, tables_prefix=None, announce=announce,
-        )  # fmt: skip
+        with _in_part(cfg, part):
+            outcome = run_campaign(
+                cfg.sweep(part), out_dir, chunk_size=chunk_size, workers=workers, scheduler=scheduler,
+                progress=progress, tables_prefix=None, announce=announce,
+            )  # fmt: skip
         if not cfg.detectors:
-            return PartResult(part, outcome.runs, outcome.delays, horizon=cfg.horizon), outcome.chunks_reused
+            result = PartResult(part, outcome.runs, outcome.delays, cfg.baseline_r_s, horizon=cfg.horizon)
+            return result, outcome.chunks_reused
         labels = cfg.detector_labels(part)
         runs = split_detector_labels(outcome.runs, labels)
         delays = split_detector_labels(outcome.delays, labels)
         detectors = tuple((d.name, d.rule) for d in cfg.detectors)
-        return PartResult(part, runs, delays, detectors, cfg.horizon), outcome.chunks_reused
+        return PartResult(part, runs, delays, cfg.baseline_r_s, detectors, cfg.horizon), outcome.chunks_reused
 
     def run(
         self,
@@ -316,7 +320,8 @@ class Study:
         cfg = self.config
         # Compile every kernel the parts need before the bar starts, so the ETA excludes it.
         for part in cfg.parts:
-            warm_up(cfg.sweep(part), announce=announce)
+            with _in_part(cfg, part):
+                warm_up(cfg.sweep(part), announce=announce)
         bar = None
         if not callable(progress):
             bar = progress_bar(self.n_steps(), enabled=bool(progress), desc="dcgame")
@@ -375,6 +380,16 @@ def _joined_labels(frame: pd.DataFrame) -> pd.DataFrame:
     out = frame.drop(columns="detector")
     out["scenario"] = [f"{s} · {d}" for s, d in zip(frame["scenario"], frame["detector"], strict=True)]
     return out
+
+
+@contextlib.contextmanager
+def _in_part(config: StudyConfig, part: PartConfig) -> Iterator[None]:
+    """Name the part (``parts[i]`` of the study file) in a numerical breakdown raised inside."""
+    try:
+        yield
+    except NumericalBreakdown as exc:
+        i = [p.name for p in config.parts].index(part.name)
+        raise exc.locate(f"part {part.name!r} (parts[{i}])") from None
 
 
 def _plain_number_or_list(value: Any) -> Any:
