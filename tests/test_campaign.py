@@ -464,7 +464,7 @@ def test_compilation_is_announced_before_any_progress_when_the_cache_is_cold(mon
     monkeypatch.setattr(runner, "kernels_cold", lambda kernel, sweep=None: True)
     runner.run_campaign(tiny_sweep(), None, chunk_size=2, progress=lambda n: events.append("step"),
                         announce=events.append)  # fmt: skip
-    seconds = runner.compile_estimate("scalar")
+    seconds = runner.compile_estimate(runner.resolved_kernel(tiny_sweep()))  # lanes: auto at any size
     assert events[0] == f"compiling kernels, once per installation: ~{seconds:.0f} s"
     assert set(events[1:]) == {"step"}
     events.clear()
