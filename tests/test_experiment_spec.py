@@ -288,7 +288,7 @@ def test_random_specifications_with_components_round_trip_through_toml(data: dic
 
 # Fingerprints that dcgame 0.2 (commit 5c5f76f) computed for the paper preset and
 # examples/motor.toml, study and per-part sweeps: fields added since (scenario components, the
-# [[detectors]] table) are left out at their defaults, so a campaign folder written by 0.2 resumes.
+# [[detectors]] table) are left out at their defaults, so such a study keeps its 0.2 fingerprint.
 _FINGERPRINTS_0_2 = {
     "paper": (
         "097e23257ee4cd8cd0fd76ed53d7c7f1c241e27d2ed98eba7483f921f81bef59",

@@ -80,7 +80,8 @@ def _array_digest(array: np.ndarray) -> dict[str, Any]:
 
 
 # Metadata of fields added after 0.2 whose default means "as before": at their default they are
-# left out of the fingerprint, so a campaign folder written by 0.2 still resumes.
+# left out of the fingerprint, so a study that 0.2 could express keeps its 0.2 fingerprint
+# (manifests compare; campaign folders also check their format version, which did change).
 ADDED_IN_0_3 = {"omit_default": True}
 
 
