@@ -832,7 +832,9 @@ def warm_up(sweep: Sweep, *, announce: Callable[[str], None] | None = None) -> b
                                r_s=(sweep.baseline_r_s,), kernel=kernel)  # fmt: skip
     from threadpoolctl import threadpool_limits
 
-    with threadpool_limits(limits=1):
+    with threadpool_limits(limits=1), contextlib.suppress(NumericalBreakdown):
+        # A breakdown here comes after the kernel ran, so it is compiled; the run itself reports
+        # the breakdown, for every trajectory of its chunk, not for this one trajectory.
         run_sweep(tiny)
     _WARMED.add(key)
     return cold

@@ -1,0 +1,190 @@
+"""Issue 13's speed picture in one run: three plants, three paths, and the whole command.
+
+For each plant — the paper's Part II workload, ``examples/motor.toml`` (3 states, 3 modes) and a
+random 4-state, 2-input, 3-mode plant (seeded, every mode stabilisable and detectable) — it prints
+trajectory-steps per second (medians of ``--repeats``) of
+
+- the plain per-step loop of ``tests/oracle.py`` (scipy's DARE every step), a few trajectories;
+- the exact compiled engine (``kernel="auto"``: the 8-lane layout), ``--trajectories`` of them;
+- the gain table, on two-mode plants only (``n/a`` otherwise);
+
+the mean Newton–Kleinman iterations per step of the warm-started DARE, the counted flops per
+step (:func:`dcgame.engine.flops_per_step`) and the achieved GFlop/s, so plants of different size
+compare by flop rate. Then it runs ``dcgame reproduce --mc MC --no-figures`` in this process and
+reports its wall time, its trajectory-step rate and the fraction of the process's CPU time spent
+inside the compiled kernel (thread time of the kernel calls, which release the GIL, over the
+process CPU time). Kernels are compiled before anything is timed.
+
+Run: ``python benchmarks/bench_plants.py [--trajectories 4000] [--repeats 3] [--mc 1000]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import resource
+import statistics
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_engine import load_oracle, timed  # noqa: E402
+from dcgame.engine import flops_per_step, simulate  # noqa: E402
+from dcgame.experiment import toml as study_toml  # noqa: E402
+from dcgame.experiment.presets import paper_study  # noqa: E402
+from dcgame.gaintable import build_gain_table  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def random_plant_study(seed: int = 4, n: int = 4, m: int = 2, p: int = 2, modes: int = 3) -> str:
+    """TOML text of a study on a random plant: A_i with spectral radius 1.05 (open-loop unstable,
+    as the paper's), B_i, C_i Gaussian; a periodic schedule cycling through the modes."""
+    rng = np.random.default_rng(seed)
+
+    def matrix(a: np.ndarray) -> str:
+        return "[" + ", ".join("[" + ", ".join(f"{v:.6f}" for v in row) + "]" for row in a) + "]"
+
+    lines = ['title = "random 4-state, 2-input, 3-mode plant (bench_plants.py)"', "horizon = 600", "",
+             "[plant]", f"W = {[0.01] * n}", f"V = {[0.01] * p}", f"likelihood_cov = {[0.04] * p}",
+             f"Q = {[1.0] * n}", f"x0 = {[1.0] * n}"]  # fmt: skip
+    for i in range(modes):
+        a = rng.standard_normal((n, n))
+        a *= 1.05 / max(abs(np.linalg.eigvals(a)))
+        b, c = rng.standard_normal((n, m)), rng.standard_normal((p, n))
+        lines += ["", "[[plant.modes]]", f'name = "mode{i}"', f"A = {matrix(a)}", f"B = {matrix(b)}",
+                  f"C = {matrix(c)}"]  # fmt: skip
+    lines += ["", "[controller]", "r_s = [0.25, 1.0, 4.0, 16.0]", "baseline_r_s = 0.25", "",
+              "[[schedules]]", 'name = "cycle"', 'kind = "periodic"', "period = 200",
+              f"modes = {list(range(modes))}", "", "[[scenarios]]", 'name = "cycle_beta1"',
+              'schedule = "cycle"', "beta = 1", "", "[seeds]", "start = 1018", "count = 1000"]  # fmt: skip
+    return "\n".join(lines) + "\n"
+
+
+def plant_sweeps(trajectories: int):
+    """(label, sweep) with about ``trajectories`` trajectories each."""
+    paper = paper_study()
+    part = paper.parts[-1]
+    sweep = paper.sweep(part)
+    yield "paper (Part II)", sweep.with_seeds(tuple(range(1018, 1018 + max(1, trajectories // 35))))
+    motor = study_toml.parse_study(study_toml.load_study_file(ROOT / "examples" / "motor.toml"))
+    sweep = motor.sweep(motor.parts[-1])
+    per_seed = len(sweep.scenarios) * len(sweep.r_s)
+    yield "examples/motor.toml", sweep.with_seeds(tuple(range(1018, 1018 + max(1, trajectories // per_seed))))
+    with tempfile.NamedTemporaryFile("w", suffix=".toml", delete=False) as handle:
+        handle.write(random_plant_study())
+    try:
+        study = study_toml.parse_study(study_toml.load_study_file(handle.name))
+    finally:
+        os.unlink(handle.name)
+    sweep = study.sweep(study.parts[-1])
+    per_seed = len(sweep.scenarios) * len(sweep.r_s)
+    yield "random n=4 m=2 M=3", sweep.with_seeds(tuple(range(1018, 1018 + max(1, trajectories // per_seed))))
+
+
+@contextlib.contextmanager
+def kernel_clock():
+    """Sum of thread CPU time spent inside compiled kernel calls while the block runs."""
+    from dcgame.engine import compiled
+
+    spent = [0.0]
+    lock = threading.Lock()
+    original = compiled._loaded
+
+    def timed_loaded(dispatcher, lanes):
+        kernel = original(dispatcher, lanes)
+
+        def call(*args):
+            start = time.thread_time()
+            try:
+                return kernel(*args)
+            finally:
+                with lock:
+                    spent[0] += time.thread_time() - start
+
+        return call
+
+    compiled._loaded = timed_loaded
+    try:
+        yield spent
+    finally:
+        compiled._loaded = original
+
+
+def measure_plant(label: str, sweep, oracle, repeats: int, loop_trajectories: int) -> None:
+    """Print the rows of one plant: per-step loop, exact engine, gain table (two modes)."""
+    batch, _ = sweep.streaming_batch()
+    model = sweep.model
+    steps = batch.size * sweep.horizon
+    simulate(model, sweep.with_seeds(sweep.seeds[:1]).streaming_batch()[0])  # compile
+    result = simulate(model, batch)
+    t_exact = statistics.median(timed(lambda: simulate(model, batch), repeats))
+    newton = result.dare_stats[:, 0].sum() / steps
+    n, m, p, M = model.n_states, model.n_inputs, model.n_outputs, model.n_modes
+    scenario = sweep.scenarios[0]
+    modes = scenario.schedule.modes(sweep.horizon)
+    cases = [
+        (sweep.r_s[j % len(sweep.r_s)], sweep.seeds[j % len(sweep.seeds)]) for j in range(loop_trajectories)
+    ]
+
+    def loop() -> None:
+        for r, s in cases:
+            oracle.simulate_one(model, modes, r, scenario.beta, s)
+
+    loop_rate = len(cases) * sweep.horizon / min(timed(loop, 1))
+    rows = [("per-step loop (scipy)", loop_rate, None, None),
+            ("exact engine", steps / t_exact, newton, flops_per_step(n, m, p, M, newton))]  # fmt: skip
+    if M == 2:
+        table = build_gain_table(model, batch.R)
+        simulate(model, batch, gain_table=table)
+        t_table = statistics.median(timed(lambda: simulate(model, batch, gain_table=table), repeats))
+        rows.append(("gain table", steps / t_table, None, flops_per_step(n, m, p, M, 0.0)))
+    else:
+        rows.append(("gain table (two modes only)", None, None, None))
+    for path, rate, iters, fl in rows:
+        rate_s = f"{rate:>13,.0f}" if rate else f"{'n/a':>13}"
+        ratio = f"{rate / loop_rate:>8.0f}" if rate else f"{'':>8}"
+        it = f"{iters:>11.3f}" if iters is not None else f"{'':>11}"
+        fl_s = f"{fl:>10,.0f}" if fl else f"{'':>10}"
+        gf = f"{rate * fl / 1e9:>8.2f}" if fl and rate else f"{'':>8}"
+        print(f"{label:<22} {path:<28} {rate_s} {ratio} {it} {fl_s} {gf}")
+    print(f"{'':<22} ({batch.size} trajectories x T={sweep.horizon}; n={n} m={m} p={p} M={M})")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--trajectories", type=int, default=4000)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--loop-trajectories", type=int, default=2)
+    parser.add_argument("--mc", type=int, default=1000, help="seeds of the whole-command run (0: skip)")
+    args = parser.parse_args()
+    oracle = load_oracle()
+    print(f"{'plant':<22} {'path':<28} {'traj-steps/s':>13} {'x loop':>8} {'Newton/step':>11} "
+          f"{'flops/step':>10} {'GFlop/s':>8}")  # fmt: skip
+    for label, sweep in plant_sweeps(args.trajectories):
+        measure_plant(label, sweep, oracle, args.repeats, args.loop_trajectories)
+    if args.mc:
+        from dcgame.cli import main as cli_main
+
+        with tempfile.TemporaryDirectory() as out, kernel_clock() as spent:
+            cpu0 = resource.getrusage(resource.RUSAGE_SELF)
+            start = time.perf_counter()
+            with contextlib.redirect_stdout(open(os.devnull, "w")):
+                code = cli_main(["reproduce", "--mc", str(args.mc), "--no-figures", "--out", out])
+            wall = time.perf_counter() - start
+            cpu1 = resource.getrusage(resource.RUSAGE_SELF)
+        cpu = (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime)
+        steps = args.mc * 35 * 600
+        print(f"\ndcgame reproduce --mc {args.mc} --no-figures (exit {code}): {wall:.1f} s wall, "
+              f"{cpu:.1f} CPU-s, {steps / wall:,.0f} Part II trajectory-steps/s; "
+              f"{spent[0] / cpu:.0%} of the CPU time inside the kernel")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
