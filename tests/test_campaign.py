@@ -481,7 +481,7 @@ def test_kernels_cold_looks_at_the_numba_cache_of_the_kernel_module() -> None:
 
     sweep = tiny_sweep(seeds=(1,))
     runner.run_sweep(sweep)  # compiled and cached by now (numba cache=True)
-    assert runner.kernels_cold("scalar", sweep) is False
+    assert runner.kernels_cold(runner.resolved_kernel(sweep), sweep) is False
     assert runner.kernels_cold("no-such-kernel") is False  # unknown layout: never claims a compile
 
 
