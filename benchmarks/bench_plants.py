@@ -32,6 +32,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_engine import load_oracle, timed  # noqa: E402
@@ -61,8 +62,8 @@ def random_plant_study(seed: int = 4, n: int = 4, m: int = 2, p: int = 2, modes:
         lines += ["", "[[plant.modes]]", f'name = "mode{i}"', f"A = {matrix(a)}", f"B = {matrix(b)}",
                   f"C = {matrix(c)}"]  # fmt: skip
     lines += ["", "[controller]", "r_s = [0.25, 1.0, 4.0, 16.0]", "baseline_r_s = 0.25", "",
-              "[[schedules]]", 'name = "cycle"', 'kind = "periodic"', "period = 200",
-              f"modes = {list(range(modes))}", "", "[[scenarios]]", 'name = "cycle_beta1"',
+              "[[schedules]]", 'name = "cycle"', 'kind = "periodic"', "H = 200",
+              f"cycle = {[f'mode{i}' for i in range(modes)]}", "", "[[scenarios]]", 'name = "cycle_beta1"',
               'schedule = "cycle"', "beta = 1", "", "[seeds]", "start = 1018", "count = 1000"]  # fmt: skip
     return "\n".join(lines) + "\n"
 
@@ -134,8 +135,11 @@ def measure_plant(label: str, sweep, oracle, repeats: int, loop_trajectories: in
     ]
 
     def loop() -> None:
-        for r, s in cases:
-            oracle.simulate_one(model, modes, r, scenario.beta, s)
+        # One BLAS thread: on 3x3 matrices a threaded BLAS only waits for its threads (measured
+        # 25x slower on the loaded machine).
+        with threadpool_limits(limits=1):
+            for r, s in cases:
+                oracle.simulate_one(model, modes, r, scenario.beta, s)
 
     loop_rate = len(cases) * sweep.horizon / min(timed(loop, 1))
     rows = [("per-step loop (scipy)", loop_rate, None, None),
