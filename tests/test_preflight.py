@@ -169,6 +169,9 @@ def test_a_long_study_says_how_many_trajectories_and_steps(monkeypatch) -> None:
 def test_a_study_too_large_for_memory_names_its_seeds_and_the_other_ways_out(monkeypatch) -> None:
     config = _paper_study(100_000)
     monkeypatch.setattr(preflight, "available_memory", lambda: 2e9)
+    # The estimate counts this process's own memory: fixed here, so that the test does not depend
+    # on what the tests before it left in memory (the full suite's process holds GBs by now).
+    monkeypatch.setattr(preflight, "current_rss", lambda: 200_000_000)
     with pytest.raises(DcgameError) as caught:
         preflight.check_study_run(config, figures=False)
     message = str(caught.value)
