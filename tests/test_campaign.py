@@ -86,6 +86,20 @@ def test_results_and_files_do_not_depend_on_chunk_size_or_workers(
     _assert_same(back, reference)
 
 
+def test_tables_assembled_in_memory_equal_those_read_back_from_the_folder(
+    tmp_path: Path, reference: SweepResult
+) -> None:
+    """A run assembles the chunks it computed from memory and reads back only reused ones: a
+    rerun that reuses every chunk (all read back) gives the same frames, dtypes included."""
+    first = run_campaign(tiny_sweep(), tmp_path / "c", chunk_size=2, progress=False)
+    files = _files(tmp_path / "c")
+    again = run_campaign(tiny_sweep(), tmp_path / "c", chunk_size=2, progress=False, announce=None)
+    assert first.chunks_reused == 0 and again.chunks_reused == again.n_chunks
+    _assert_same(first, reference)
+    _assert_same(again, first)
+    assert _files(tmp_path / "c") == files
+
+
 def test_real_local_dask_cluster_gives_the_same_results(tmp_path: Path, reference: SweepResult) -> None:
     distributed = pytest.importorskip("distributed")
     with distributed.LocalCluster(

@@ -974,15 +974,15 @@ def run_campaign(
             with contextlib.closing(results):  # stops workers at once on error or Ctrl-C
                 for index, result in results:
                     chunk = by_index[index]
-                    if folder is None:
-                        results_in_memory[index] = result
-                    else:
+                    # Kept in memory as well: the tables are assembled from what this process
+                    # computed, and only chunks reused from the folder are read back.
+                    results_in_memory[index] = result
+                    if folder is not None:
                         runs_path, delays_path = _chunk_paths(chunk_dir, chunk)
                         meta = {"fingerprint": fingerprint, "chunk": index,
                                 "seeds": [chunk.seeds[0], chunk.seeds[-1], len(chunk.seeds)]}  # fmt: skip
                         _write_parquet(result.delays, delays_path, meta)
                         _write_parquet(result.runs, runs_path, meta)  # the commit mark: written last
-                    del result
                     done += 1
                     if not inline:
                         step(len(chunk.seeds) * per_seed)
@@ -997,10 +997,11 @@ def run_campaign(
         finally:
             close()
 
-        if folder is None:
-            parts = [results_in_memory[c.index] for c in chunks]
-        else:
-            parts = [_load_chunk(chunk_dir, c, fingerprint, sweep) for c in chunks]
+        parts = [
+            results_in_memory[c.index] if c.index in results_in_memory
+            else _load_chunk(chunk_dir, c, fingerprint, sweep)
+            for c in chunks
+        ]  # fmt: skip
         assembled = assemble(parts, sweep)
         files = []
         if tables_prefix is not None and folder is not None:
