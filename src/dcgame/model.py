@@ -198,7 +198,7 @@ class SwitchedLinearModel:
         except ValueError:
             raise DcgameError("systems: modes have different state, input or output sizes") from None
 
-        def per_mode(name: str, value: Any) -> np.ndarray:
+        def per_mode(value: Any) -> np.ndarray:
             array = np.asarray(value, dtype=float)
             return np.broadcast_to(array, (n_modes, *array.shape)).copy() if array.ndim == 2 else array
 
@@ -208,8 +208,8 @@ class SwitchedLinearModel:
             C=stacked["C"],
             W=W,
             V=V,
-            likelihood_cov=per_mode("likelihood_cov", likelihood_cov),
-            Q=per_mode("Q", Q),
+            likelihood_cov=per_mode(likelihood_cov),
+            Q=per_mode(Q),
             x0=x0,
             mode_names=tuple(mode_names),
         )
