@@ -346,10 +346,13 @@ def test_a_campaign_that_finished_no_chunk_may_be_replaced(tmp_path: Path) -> No
 
 
 def test_reproduce_checks_the_scheduler_before_any_work(tmp_path: Path) -> None:
+    pytest.importorskip("distributed")
     from dcgame.experiment.runner import check_scheduler
 
+    # Nothing listens on port 1: distributed gives up after the timeout with an OSError, whose
+    # type the message names (the only detail it keeps of distributed's long text).
     with pytest.raises(
-        DcgameError, match=r"--scheduler: cannot reach a Dask scheduler at 'tcp://127.0.0.1:1'"
+        DcgameError, match=r"^--scheduler: cannot reach a Dask scheduler at 'tcp://127.0.0.1:1' \(OSError\)$"
     ):
         check_scheduler("tcp://127.0.0.1:1", timeout_s=1.0)
 

@@ -8,17 +8,19 @@ import dataclasses
 import json
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
 from dcgame import paper_model
 from dcgame.detector import DetectorConfig
-from dcgame.errors import NumericalBreakdown
-from dcgame.experiment import Scenario, Sweep, run_sweep
+from dcgame.errors import DcgameError, NumericalBreakdown
+from dcgame.experiment import Scenario, Sweep, SweepResult, run_sweep
 from dcgame.experiment.api import Study
-from dcgame.experiment.runner import CAMPAIGN_FILE, run_campaign
+from dcgame.experiment.runner import CAMPAIGN_FILE, CHUNK_DIR, assemble, plan_chunks, run_campaign
 from dcgame.schedules import FixedSchedule, PeriodicSchedule
 from test_breakdown import breaking_study
+from test_campaign import tiny_sweep
 
 SEEDS = (1018, 1019, 1020)
 
@@ -90,3 +92,185 @@ def test_a_breakdown_leaves_an_existing_empty_campaign_folder_in_place(tmp_path:
     with pytest.raises(NumericalBreakdown):
         run_campaign(config.sweep("broken"), fresh, chunk_size=2, progress=False, announce=None)
     assert not fresh.exists()
+
+
+# --------------------------------------------------------------------------- gain table, fixed observer
+
+
+def test_a_sweep_runs_its_gain_table_and_its_fixed_observer_gains() -> None:
+    """The sweep's gain table and fixed observer gains reach the engine: its costs equal the numpy
+    reference driver's given the same table and gains, and differ from the exact DARE with the
+    time-varying Kalman filters (so dropping either setting is visible)."""
+    from dcgame.engine import simulate
+    from dcgame.observers import steady_state_kalman_gains
+
+    model = paper_model()
+    gains = steady_state_kalman_gains(model)
+    scenarios = (Scenario("H20", PeriodicSchedule(20), 1.0),)
+    exact = Sweep(model, scenarios, (0.25, 1.0), (1018, 1019), 40, 0.25, kernel="scalar")
+    sweep = dataclasses.replace(exact, gain_table=(1, 2), observer_gains=gains)
+    runs = run_sweep(sweep).runs
+    batch, _ = sweep.streaming_batch()
+    built = sweep.build_gain_table()
+    for table, observer, label in (
+        (built, gains, "both"),
+        (None, gains, "gains only"),
+        (built, None, "table only"),
+    ):
+        reference = simulate(model, batch, detector=sweep.detector, observer_gains=observer,
+                             gain_table=table, backend="numpy")  # fmt: skip
+        gap = _relative_gap(runs["J_total"].to_numpy(), reference.J_total)
+        if label == "both":
+            assert gap.max() < 1e-9
+        else:  # each setting alone moves every cost by more than rounding
+            assert gap.min() > 1e-6, label
+    assert _relative_gap(run_sweep(exact).runs["J_total"].to_numpy(), runs["J_total"].to_numpy()).min() > 1e-6
+
+
+def _relative_gap(a, b):
+    return np.abs(np.asarray(a) - np.asarray(b)) / np.abs(np.asarray(b))
+
+
+# --------------------------------------------------------------------------- progress and notices
+
+
+def test_the_progress_bar_starts_at_the_reused_count_on_stderr(capsys: pytest.CaptureFixture[str]) -> None:
+    """What a resumed run shows first: label, the steps already done out of the total (scaled
+    units), nothing on stdout, and no residue once closed (``leave=False``)."""
+    from dcgame.experiment.runner import _progress
+
+    step, close = _progress(True, 1000, 300)
+    first = capsys.readouterr()
+    assert first.out == ""
+    assert first.err.startswith("\rdcgame:  30%|") and " 300/1.00k [" in first.err and "step/s]" in first.err
+    step(200)
+    close()
+    rest = capsys.readouterr()
+    assert rest.out == "" and not rest.err.endswith("\n")
+
+
+def test_a_campaign_notice_goes_to_stderr_and_resumed_progress_counts_reused_chunks(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    sweep = two_detector_sweep()
+    folder = tmp_path / "c"
+    run_campaign(sweep, folder, chunk_size=2, progress=False, announce=None)
+    for path in (folder / CHUNK_DIR).glob("chunk000001_*"):  # lose the second chunk (seed 1020)
+        path.unlink()
+    capsys.readouterr()
+    heard: list[int] = []
+    result = run_campaign(sweep, folder, chunk_size=2, progress=heard.append)  # default notices
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert f"resuming from {folder}: reused 1 of 2 chunks\n" in captured.err
+    per_seed = 3 * 2 * 50  # scenarios x r_s x T
+    assert heard[0] == 2 * per_seed  # the reused chunk's two seeds, first and at once
+    assert sum(heard) == 3 * per_seed and result.chunks_reused == 1
+
+
+def test_an_interrupted_campaign_counts_every_chunk_it_kept(tmp_path: Path) -> None:
+    from dcgame.experiment.runner import CampaignInterrupted
+
+    sweep = dataclasses.replace(two_detector_sweep(), seeds=(1018, 1019, 1020, 1021))
+    per_chunk = 3 * 2 * 50
+    heard: list[int] = []
+
+    def progress(steps: int) -> None:  # Ctrl-C in the third chunk
+        heard.append(steps)
+        if sum(heard) > 2 * per_chunk:
+            raise KeyboardInterrupt
+
+    with pytest.raises(CampaignInterrupted) as caught:
+        run_campaign(sweep, tmp_path / "c", chunk_size=1, progress=progress, announce=None)
+    assert (caught.value.chunks_done, caught.value.n_chunks) == (2, 4)
+    assert str(caught.value) == "2 of 4 chunks finished"
+    assert len(list((tmp_path / "c" / CHUNK_DIR).glob("*.runs.parquet"))) == 2
+
+
+# --------------------------------------------------------------------------- assembly checks
+
+
+@pytest.fixture(scope="module")
+def chunk_parts() -> tuple[Sweep, list[SweepResult], SweepResult]:
+    """tiny_sweep (6 seeds, 2 scenarios, 3 r_s; H = 20 switches at 20 and 40) in chunks of 2."""
+    sweep = tiny_sweep()
+    return (
+        sweep,
+        [run_sweep(sweep.with_seeds(c.seeds)) for c in plan_chunks(sweep.seeds, 2)],
+        run_sweep(sweep),
+    )
+
+
+def _replace(part: SweepResult, runs: pd.DataFrame | None = None, delays: pd.DataFrame | None = None):
+    return SweepResult(
+        runs=part.runs if runs is None else runs, delays=part.delays if delays is None else delays
+    )
+
+
+def test_assembly_sorts_the_delays_of_one_run_by_switch_time(chunk_parts) -> None:
+    sweep, parts, reference = chunk_parts
+    assert reference.delays.groupby(["seed", "scenario", "r_s"]).size().max() == 2  # two switches per run
+    shuffled = [_replace(p, delays=p.delays.iloc[::-1].reset_index(drop=True)) for p in parts]
+    result = assemble(shuffled[::-1], sweep)
+    pd.testing.assert_frame_equal(result.delays, reference.delays, check_exact=True)
+    pd.testing.assert_frame_equal(result.runs, reference.runs, check_exact=True)
+
+
+def test_assembly_refuses_a_seed_of_another_sweep(chunk_parts) -> None:
+    sweep, parts, _ = chunk_parts
+    stranger = run_sweep(sweep.with_seeds((2000,)))
+    with pytest.raises(DcgameError, match=r"^campaign: seed 2000 is not a seed of this sweep \(6 rows\)$"):
+        assemble([*parts, stranger], sweep)
+
+
+def test_assembly_refuses_a_duplicated_key_with_different_values(chunk_parts) -> None:
+    """Each seed has its 6 rows, but two of them claim the same (seed, scenario, r_s): the rows
+    differ (their costs do), so only a check on the key columns sees it."""
+    sweep, parts, _ = chunk_parts
+    runs = parts[0].runs.copy()
+    runs.loc[1, "r_s"] = runs.loc[0, "r_s"]  # seed 1018, fixed_beta1: r_s 1.0 relabelled 0.25
+    assert runs.loc[0, "J_total"] != runs.loc[1, "J_total"]
+    with pytest.raises(DcgameError, match=r"^campaign: duplicate \(seed, scenario, r_s\) rows$"):
+        assemble([_replace(parts[0], runs=runs), *parts[1:]], sweep)
+    delays = parts[0].delays.copy()
+    twin = delays.iloc[[0]].assign(delay=delays["delay"].iloc[0] + 1)
+    with pytest.raises(
+        DcgameError, match=r"^campaign: duplicate \(seed, scenario, r_s, switch_time\) delay rows$"
+    ):
+        assemble([_replace(parts[0], delays=pd.concat([delays, twin], ignore_index=True)), *parts[1:]], sweep)
+
+
+def test_a_chunk_file_with_wrong_rows_is_refused_in_one_line(chunk_parts) -> None:
+    from dcgame.experiment.runner import _check_chunk
+
+    sweep, parts, _ = chunk_parts
+    chunk = plan_chunks(sweep.seeds, 2)[0]  # seeds 1018, 1019
+    runs, delays = parts[0].runs, parts[0].delays
+    path = Path("chunk000000.runs.parquet")
+    _check_chunk(runs, delays, chunk, sweep, path)  # the chunk as written passes
+    with pytest.raises(DcgameError, match=(
+        r"^chunk000000\.runs\.parquet: holds seeds \[1018, 1019\]\.\.\. with \[5, 6\] rows each, "
+        r"expected seeds 1018\.\.1019 with 6 rows each; delete it to recompute$"
+    )):  # fmt: skip
+        _check_chunk(runs.iloc[:-1], delays, chunk, sweep, path)
+    relabelled = runs.copy()
+    relabelled.loc[1, "r_s"] = relabelled.loc[0, "r_s"]
+    with pytest.raises(DcgameError, match=(
+        r"^chunk000000\.runs\.parquet: duplicate \(seed, scenario, r_s\) rows; delete it to recompute$"
+    )):  # fmt: skip
+        _check_chunk(relabelled, delays, chunk, sweep, path)
+    with pytest.raises(DcgameError, match=(
+        r"^chunk000000\.runs\.parquet: delay rows of seeds outside the chunk; delete it to recompute$"
+    )):  # fmt: skip
+        _check_chunk(runs, parts[1].delays, chunk, sweep, path)
+
+
+def test_a_replaced_campaign_that_finished_no_chunk_records_its_own_chunk_count(tmp_path: Path) -> None:
+    out = tmp_path / "c"
+    run_campaign(tiny_sweep(), out, chunk_size=3, progress=False, announce=None)  # 2 chunks
+    for chunk in (out / CHUNK_DIR).glob("*.parquet"):
+        chunk.unlink()
+    result = run_campaign(tiny_sweep(horizon=80), out, chunk_size=2, progress=False, announce=None)
+    stored = json.loads((out / CAMPAIGN_FILE).read_text())
+    assert (stored["n_chunks"], stored["fingerprint"], stored["format"]) == (3, result.fingerprint, 2)
+    assert stored["config"]["horizon"] == 80 and stored["config"]["chunk_size"] == 2

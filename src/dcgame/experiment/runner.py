@@ -608,7 +608,8 @@ def assemble(parts: Sequence[SweepResult], sweep: Sweep) -> SweepResult:
     Raises
     ------
     DcgameError
-        If a seed is missing or counted twice, or a (seed, scenario, r_s) row is missing.
+        If a seed is missing, counted twice or not one of the sweep's, or a (seed, scenario, r_s)
+        row or a (seed, scenario, r_s, switch_time) delay row appears twice.
     """
     runs = pd.concat([p.runs for p in parts], ignore_index=True)
     delays = pd.concat([p.delays for p in parts], ignore_index=True)
@@ -618,9 +619,11 @@ def assemble(parts: Sequence[SweepResult], sweep: Sweep) -> SweepResult:
     if missing:
         raise DcgameError(f"campaign: seed {missing[0]} is missing ({len(missing)} missing seeds)")
     extra = [s for s in counts.index if s not in set(sweep.seeds)]
+    if extra:
+        raise DcgameError(f"campaign: seed {extra[0]} is not a seed of this sweep ({counts[extra[0]]} rows)")
     twice = counts[counts != per_seed]
-    if extra or len(twice):
-        bad = extra[0] if extra else twice.index[0]
+    if len(twice):
+        bad = twice.index[0]
         raise DcgameError(
             f"campaign: seed {bad} has {counts[bad]} rows, expected {per_seed} (counted twice?)"
         )
