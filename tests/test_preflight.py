@@ -179,3 +179,83 @@ def test_a_study_too_large_for_memory_names_its_seeds_and_the_other_ways_out(mon
     assert message.endswith(
         "seeds in part 'part2' (split the seeds over several study files), or fewer scenarios or r_s values"
     )
+
+
+# Survivors of the second preflight mutation run (docs/mutation-results.md) ---------------------
+
+
+def test_a_weight_out_of_scale_for_the_plant_is_refused_with_the_ratio_in_closed_form() -> None:
+    """Paper plant: ‖B₀ᵀQ₀B₀‖ = 2·(1 + 0.35² + 0.15²) = 2.29 (mode 0 is the larger), so r_s = 1e-12
+    gives R/‖BᵀQB‖ = 4.37e-13 < 1e-10 and r_s = 1e15 gives 4.37e14 > 1e14."""
+    assert preflight.control_scale(paper_model()) == pytest.approx(2.29, rel=1e-12)
+    end = "(‖BᵀQB‖ = 2.29), so the Riccati equation cannot be solved accurately; rescale Q or r_s"
+    with pytest.raises(DcgameError) as caught:
+        preflight.check_control_weights(paper_model(), [1e-12, 0.25], np.eye(1))
+    assert str(caught.value) == (
+        "controller.r_s[0]: 1e-12 is too small for this plant: R/‖BᵀQB‖ = 4.37e-13 lies outside "
+        f"[1e-10, 1e+14] {end}"
+    )
+    with pytest.raises(DcgameError) as caught:
+        preflight.check_control_weights(paper_model(), [0.25, 1e15], np.eye(1))
+    assert str(caught.value) == (
+        "controller.r_s[1]: 1e+15 is too large for this plant: R/‖BᵀQB‖ = 4.37e+14 lies outside "
+        f"[1e-10, 1e+14] {end}"
+    )
+
+
+def test_an_unstabilisable_mode_is_named_after_the_riccati_equation_at_the_grid_extremes() -> None:
+    """x₁ grows by 2 per step and B cannot reach it: no stabilising DARE solution at any weight,
+    although the weight is in scale (‖BᵀQB‖ = 1). The extremes are solved in grid order."""
+    model = SwitchedLinearModel(
+        A=[[[2.0, 0.0], [0.0, 0.5]]], B=[[[0.0], [1.0]]], C=[np.eye(2)], W=0.01 * np.eye(2),
+        V=0.1 * np.eye(2), likelihood_cov=[np.eye(2)], Q=[np.eye(2)], x0=[0.0, 0.0], mode_names=("stuck",),
+    )  # fmt: skip
+    with pytest.raises(DcgameError) as caught:
+        preflight.check_control_weights(model, [1.0, 0.5], np.eye(1))
+    assert str(caught.value) == (
+        "controller.r_s[0]: at r_s = 1 the Riccati equation of mode 0 ('stuck') has no accurate "
+        "stabilising solution (relative residual inf); is (A, B) stabilisable and (A, Q) detectable, "
+        "and is the weight in scale?"
+    )
+
+
+def _no_meminfo(monkeypatch) -> None:
+    import builtins
+
+    real_open = builtins.open
+
+    def fake_open(file, *args, **kwargs):
+        if str(file) == "/proc/meminfo":
+            raise FileNotFoundError(2, "No such file or directory", file)
+        return real_open(file, *args, **kwargs)
+
+    monkeypatch.delenv("DCGAME_MEMORY_LIMIT", raising=False)
+    monkeypatch.setattr(builtins, "open", fake_open)
+
+
+def test_available_memory_falls_back_to_sysconf_without_proc_meminfo(monkeypatch) -> None:
+    _no_meminfo(monkeypatch)
+    values = {"SC_AVPHYS_PAGES": 1000, "SC_PAGE_SIZE": 4096}
+
+    def sysconf(name: str) -> int:
+        if name not in values:  # as os.sysconf does for a name it does not know
+            raise ValueError("unrecognized configuration name")
+        return values[name]
+
+    monkeypatch.setattr(preflight.os, "sysconf", sysconf)
+    assert preflight.available_memory() == 4_096_000
+    values.pop("SC_AVPHYS_PAGES")  # e.g. macOS: no such name
+    assert preflight.available_memory() is None
+
+
+def test_reproduce_with_not_even_one_seed_fitting_beside_the_runtime(monkeypatch) -> None:
+    monkeypatch.setattr(preflight, "current_rss", lambda: 0)
+    monkeypatch.setattr(preflight, "available_memory", lambda: int(preflight.RUNTIME_BYTES // 2))
+    with pytest.raises(DcgameError) as caught:
+        preflight.check_reproduce_run(n_seeds=10, chunk_size=50, figures=False)
+    message = str(caught.value)
+    assert message.startswith("--mc: the run needs about ")
+    assert message.endswith(
+        "more than the 117.5 MB available; not even one seed fits beside the runtime (235.0 MB); "
+        "free memory or use a larger machine"
+    )

@@ -133,12 +133,13 @@ def run_group(
     sample = sample or spec.get("sample")
     command = ["mutmut", "run", "--max-children", str(children)]
     generated = None
-    log = ""
+    # Generate the mutants and collect the test coverage first; the name matches no mutant. Needed
+    # for every group: mutmut 3.10's first run after generating records no coverage ("Stopping
+    # early, because we could not find any test case for any mutant"), the second one does.
+    first = subprocess.run([*command, "no-such-mutant-dcgame"], cwd=dest, env=_env(dest),
+                           capture_output=True, text=True)  # fmt: skip
+    log = first.stdout + first.stderr
     if sample:
-        # Generate the mutants and collect the test coverage; the name matches no mutant.
-        first = subprocess.run([*command, "no-such-mutant-dcgame"], cwd=dest, env=_env(dest),
-                               capture_output=True, text=True)  # fmt: skip
-        log += first.stdout + first.stderr
         names = list(_statuses(dest))
         generated = len(names)
         command += sample_names(names, sample, seed)

@@ -636,9 +636,13 @@ def check_reproduce_run(
         if estimate.base_bytes + estimate.kept_bytes + small_chunk * per_seed_batch > available:
             # the tables themselves do not fit: fewer seeds (10 % margin for what the estimate misses)
             fit = max(0, int(0.9 * room_tables / per_seed_kept))
-            remedy = f"use --mc {fit} or fewer" + (
-                f" with --chunk-size {small_chunk}" if chunk > small_chunk else ""
-            )
+            if fit == 0:  # the runtime (and one chunk) alone take what is available
+                remedy = (f"not even one seed fits beside the runtime ({format_bytes(estimate.base_bytes)}); "
+                          "free memory or use a larger machine")  # fmt: skip
+            else:
+                remedy = f"use --mc {fit} or fewer" + (
+                    f" with --chunk-size {small_chunk}" if chunk > small_chunk else ""
+                )
         else:  # the tables fit, the chunk held in memory does not
             room_batch = available - estimate.base_bytes - estimate.kept_bytes
             smaller = max(1, int(0.9 * room_batch / per_seed_batch))
