@@ -123,6 +123,10 @@ def test_a_breakdown_before_any_chunk_finished_leaves_no_folder(tmp_path: Path, 
     assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
 
 
+# Under "error": the numpy reference driver solves the DARE of the unstabilisable belief-averaged
+# pair with numpy, whose overflow used to print a raw RuntimeWarning (overflow in the norm of the
+# doubling's iterate) before the breakdown was reported (issue 14: no raw warnings).
+@pytest.mark.filterwarnings("error")
 @pytest.mark.parametrize("backend", ["numpy", "numba"])
 def test_the_engine_names_the_trajectory_step_and_belief(backend: str) -> None:
     config = Study.from_dict(breaking_study()).config

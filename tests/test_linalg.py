@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import control
 import numpy as np
 import pytest
@@ -164,6 +166,21 @@ def test_the_dare_failures_have_their_exact_messages() -> None:
     with pytest.raises(DcgameError, match=slow):  # batched: one entry still active
         solve_dare(np.array([[[0.0]], [[1.1]]]), np.ones((2, 1, 1)), np.ones((2, 1, 1)), np.ones((2, 1, 1)),
                    max_iter=1)  # fmt: skip
+
+
+def test_an_overflowing_doubling_raises_without_a_raw_numpy_warning() -> None:
+    """Issue 14: warnings from numpy never reach the terminal raw. The doubling of a pair whose
+    unstable mode B cannot reach overflows; that is the DcgameError, and numpy (asked to warn on
+    overflow, division and invalid values as the CLI asks it, each warning an error here) says
+    nothing of its own. Underflow stays ignored, as numpy's default."""
+    A, B = np.array([[1.5, 0.0], [0.0, 0.5]]), np.array([[0.0], [1.0]])
+    overflow = r"^DARE: doubling overflowed; is \(A, B\) stabilisable and \(A, Q\) detectable\?$"
+    with warnings.catch_warnings(), np.errstate(over="warn", divide="warn", invalid="warn", under="ignore"):
+        warnings.simplefilter("error")
+        with pytest.raises(DcgameError, match=overflow):
+            solve_dare(A, B, np.eye(2), np.eye(1))
+        with pytest.raises(DcgameError, match=overflow):  # batched, beside a solvable entry
+            solve_dare(np.stack([A, 0.5 * A]), B, np.eye(2), np.eye(1))
 
 
 def test_the_newton_polish_is_a_newton_step() -> None:

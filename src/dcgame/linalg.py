@@ -75,33 +75,36 @@ def solve_dare(
     Gk = symmetrise(B @ np.linalg.solve(R, _mT(B)))  # B R⁻¹ Bᵀ
     Hk = symmetrise(Q.copy())
     active = np.ones(batch, dtype=bool)
-    for _ in range(max_iter):
-        idx = np.nonzero(active) if batch else ()
-        a, g, h = Ak[idx], Gk[idx], Hk[idx]
-        Wm = eye + g @ h
-        sol = np.linalg.solve(Wm, np.concatenate([a, g], axis=-1))
-        Winv_a, Winv_g = sol[..., :n], sol[..., n:]
-        a_new = a @ Winv_a
-        g_new = symmetrise(g + a @ Winv_g @ _mT(a))
-        h_new = symmetrise(h + _mT(a) @ h @ Winv_a)
-        change = np.linalg.norm(h_new - h, axis=(-2, -1))
-        scale = np.linalg.norm(h_new, axis=(-2, -1))
-        Ak[idx], Gk[idx], Hk[idx] = a_new, g_new, h_new
-        finite = np.isfinite(scale) & np.isfinite(change)
-        if not np.all(finite):  # overflow: (A, B) not stabilisable or (A, Q) not detectable
-            raise DcgameError("DARE: doubling overflowed; is (A, B) stabilisable and (A, Q) detectable?")
-        done = change <= rtol * scale
-        if batch:
-            active[idx] = ~done
-            if not active.any():
+    # The doubling of a non-stabilisable pair overflows: that is detected below (``finite``) and
+    # raised as a DcgameError, so numpy's own overflow warnings would only repeat it, raw.
+    with np.errstate(over="ignore", invalid="ignore"):
+        for _ in range(max_iter):
+            idx = np.nonzero(active) if batch else ()
+            a, g, h = Ak[idx], Gk[idx], Hk[idx]
+            Wm = eye + g @ h
+            sol = np.linalg.solve(Wm, np.concatenate([a, g], axis=-1))
+            Winv_a, Winv_g = sol[..., :n], sol[..., n:]
+            a_new = a @ Winv_a
+            g_new = symmetrise(g + a @ Winv_g @ _mT(a))
+            h_new = symmetrise(h + _mT(a) @ h @ Winv_a)
+            change = np.linalg.norm(h_new - h, axis=(-2, -1))
+            scale = np.linalg.norm(h_new, axis=(-2, -1))
+            Ak[idx], Gk[idx], Hk[idx] = a_new, g_new, h_new
+            finite = np.isfinite(scale) & np.isfinite(change)
+            if not np.all(finite):  # overflow: (A, B) not stabilisable or (A, Q) not detectable
+                raise DcgameError("DARE: doubling overflowed; is (A, B) stabilisable and (A, Q) detectable?")
+            done = change <= rtol * scale
+            if batch:
+                active[idx] = ~done
+                if not active.any():
+                    break
+            elif done:
                 break
-        elif done:
-            break
-    else:
-        if np.any(active):
-            raise DcgameError(
-                "DARE: doubling did not converge; is (A, B) stabilisable and (A, Q) detectable?"
-            )
+        else:
+            if np.any(active):
+                raise DcgameError(
+                    "DARE: doubling did not converge; is (A, B) stabilisable and (A, Q) detectable?"
+                )
     if not np.all(np.isfinite(Hk)):
         raise DcgameError("DARE: non-finite solution; is (A, B) stabilisable?")
     with np.errstate(all="ignore"):
