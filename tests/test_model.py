@@ -19,8 +19,17 @@ def _fields(**changes):
 
 
 def test_paper_model_matches_section_iv():
+    """Every constant as printed in Section IV of the paper (detection_control_games.tex, the
+    equations before eq. J_total_empirical); C_i is printed transposed there."""
     m = paper_model()
     assert (m.n_modes, m.n_states, m.n_inputs, m.n_outputs) == (2, 3, 1, 2)
+    np.testing.assert_array_equal(m.A[0], [[1.04, 0.10, 0], [0, 0.96, 0.08], [0, 0, 0.90]])
+    np.testing.assert_array_equal(m.A[1], [[1.24, 0.12, 0], [0, 1.14, 0.11], [0, 0, 0.96]])
+    np.testing.assert_array_equal(m.B[0], [[1.00], [0.35], [0.15]])
+    np.testing.assert_array_equal(m.B[1], [[0.6500], [0.2275], [0.0975]])
+    np.testing.assert_allclose(m.B[1], 0.65 * m.B[0], rtol=1e-15)  # reduced actuation: 65 % of B_0
+    np.testing.assert_array_equal(m.C[0].T, [[1, 0], [0, 0], [0, 1]])
+    np.testing.assert_array_equal(m.C[1].T, [[0.86, 0], [0, 0], [0, 0.9]])
     np.testing.assert_array_equal(m.W, 0.01 * np.eye(3))
     np.testing.assert_array_equal(m.V, 0.03 * np.eye(2))
     np.testing.assert_array_equal(m.likelihood_cov, [0.12 * np.eye(2)] * 2)
