@@ -149,7 +149,7 @@ def test_the_progress_bar_starts_at_the_reused_count_on_stderr(capsys: pytest.Ca
     assert rest.out == "" and not rest.err.endswith("\n")
 
 
-def test_a_campaign_notice_goes_to_stderr_and_resumed_progress_counts_reused_chunks(
+def test_a_campaign_notice_goes_to_stderr_and_resumed_progress_includes_reused_chunks(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     sweep = two_detector_sweep()
