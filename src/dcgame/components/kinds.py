@@ -29,8 +29,10 @@ Per-step data, lane layout (numpy layout: the same with the batch axis first ins
 =========== ================================================ =====================================
 kind        compiled hook ``f(k, …, const, fs, is_, ws)``         in → out
 =========== ================================================ =====================================
-observer    ``(k, y, u, x_hat, r, …)``                        y (p,L), u_{k−1} (m,L) → x̂ bank
-                                                              (M,n,L) in place, innovations r (M,p,L)
+observer    ``(k, y, u, x_hat, r, belief, loglik, …)``        y (p,L), u_{k−1} (m,L), π_{k−1} (M,L)
+                                                              (read-only) → x̂ bank (M,n,L) in
+                                                              place, innovations r (M,p,L), and
+                                                              log 𝓛_k (M,L) if ``writes_loglik``
 detector    ``(k, r, mode, belief, loglik, …)``               r, θ_k (L,) → π_k (M,L) in place
                                                               (enters as π_{k−1}), log 𝓛_k (M,L)
 control     ``(k, mode, belief, x_hat, est, u, K, …)``        θ_k (L,), π_k, x̂ bank → x̂_k (n,L),
@@ -40,6 +42,17 @@ excitation  ``(k, belief, loglik, x_hat, xi, u, delta, …)``   π_k, log 𝓛_k
 metric      ``(k, x, mode, belief, K, u, delta,               x_k (n,L), θ_k (L,), π_k, K, u_k, δ_k,
             diverged_at, …)``                                 divergence step (L,) → accumulators
 =========== ================================================ =====================================
+
+The observer runs before the detector, so ``belief`` holds π_{k−1} when it runs (the IMM's mixing
+needs it) and it must not write it. An observer that has its own innovation likelihood (the IMM's
+N(r_j; 0, S_j) with a time-varying S_j, :class:`~dcgame.changedetection.imm_components.IMMBank`)
+sets ``writes_loglik = True`` and writes log 𝓛_k into ``loglik``; a detector that sets
+``observer_loglik = True`` reads it there (compiled: ``loglik`` holds it when the detector hook is
+called; numpy: the driver passes it as the keyword ``loglik``) and returns it as its own. Such a
+detector names its observer by :meth:`DetectorRule.pair_observer`, which
+:func:`~dcgame.engine.resolve_components` uses when no observer is given; a pair that does not
+fit is refused with one line. Every other observer ignores both arrays (the driver's ``loglik``
+holds nothing meaningful before the detector runs).
 
 The true mode θ_k reaches the control law for oracle bounds only (the MJLS oracle of the
 remedies); a real control law ignores it. ξ_k is the excitation's own common-random-number stream
@@ -63,6 +76,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from ..errors import DcgameError
 from .base import Component
 
 __all__ = [
@@ -180,10 +194,15 @@ class StepComponent(Component):
 
 @dataclasses.dataclass(frozen=True)
 class ObserverBank(StepComponent):
-    """``reference_step(k, setup, state, y (N,p), u (N,m), x_hat (N,M,n)) -> (x_hat, innovation
-    (N,M,p), state)``."""
+    """``reference_step(k, setup, state, y (N,p), u (N,m), x_hat (N,M,n), belief (N,M), loglik
+    (N,M)) -> (x_hat, innovation (N,M,p), state)``.
+
+    ``belief`` is π_{k−1} (read-only). ``writes_loglik``: the observer writes its innovation
+    log-likelihoods log 𝓛_k into ``loglik`` in place, for a detector with ``observer_loglik``.
+    """
 
     kind: ClassVar[str] = "observer"
+    writes_loglik: ClassVar[bool] = False
 
 
 @dataclasses.dataclass(frozen=True)
@@ -193,9 +212,25 @@ class DetectorRule(StepComponent):
 
     ``modes`` (compiled: ``mode`` (L,)) are the true θ_k of the step. They are there for the oracle
     detector (the lower bound: the true mode handed to the controller); a real detector ignores
-    them and sees the plant only through the innovations."""
+    them and sees the plant only through the innovations.
+
+    ``observer_loglik``: the rule reads log 𝓛_k from its observer instead of computing it; the
+    numpy driver then calls ``reference_step(…, belief, loglik=loglik)``."""
 
     kind: ClassVar[str] = "detector"
+    observer_loglik: ClassVar[bool] = False
+
+    def pair_observer(self, observer: ObserverBank | None, model: Any) -> ObserverBank | None:
+        """The observer this rule runs with: ``observer`` as given (``None``: the engine's default
+        bank). A rule that needs its own observer returns it for ``None`` and refuses, with
+        :class:`~dcgame.errors.DcgameError` naming ``observer``, one that does not fit."""
+        if observer is not None and type(observer).writes_loglik and not self.observer_loglik:
+            raise DcgameError(
+                f"observer: the {type(observer).name or type(observer).__name__} observer writes its own "
+                f"log-likelihoods for a detector that reads them; detector "
+                f"{type(self).name or type(self).__name__!r} does not"
+            )
+        return observer
 
     def initial_belief(self, initial_modes: np.ndarray, n_modes: int) -> np.ndarray:
         """π_{−1}: uniform by default."""

@@ -28,8 +28,9 @@ def kalman_bank_workspace(const):
     return (np.empty((A.shape[1], LANES)),)  # noqa: F821 - bound in the kernel module
 
 
-def kalman_bank_step(k, y, u, x_hat, r, const, fs, is_, ws):
-    """Compiled observer bank: x̂^(i) (M, n, L) in place, innovations r (M, p, L)."""
+def kalman_bank_step(k, y, u, x_hat, r, belief, loglik, const, fs, is_, ws):
+    """Compiled observer bank: x̂^(i) (M, n, L) in place, innovations r (M, p, L); π_{k−1} and
+    log 𝓛 are not used (the gains do not depend on the data)."""
     A, B, C, gains = const
     x_pred = ws[0]
     M = A.shape[0]
@@ -100,8 +101,9 @@ class KalmanBank(ObserverBank):
         f64 = np.ascontiguousarray
         return Setup(const=(f64(model.A), f64(model.B), f64(model.C), f64(gains)), data={"gains": gains})
 
-    def reference_step(self, k, setup, state, y, u, x_hat):
-        """x̂ bank (N, M, n) and innovations (N, M, p) after y_k (N, p) with u_{k−1} (N, m)."""
+    def reference_step(self, k, setup, state, y, u, x_hat, belief, loglik):
+        """x̂ bank (N, M, n) and innovations (N, M, p) after y_k (N, p) with u_{k−1} (N, m);
+        π_{k−1} ``belief`` and ``loglik`` are not used."""
         model_A, model_B, model_C, _ = setup.const
         x_hat, innovation = observer_step(
             x_hat, u, y, model_A, model_B, model_C, gain_at(setup.data["gains"], k)

@@ -57,7 +57,9 @@ def resolve_components(
     :class:`DetectorConfig`, ``observer_gains``, ``beta_policy``, ``gain_table``) map onto the
     default components; a component given explicitly wins. With ``compiled_policies``, a
     :class:`~dcgame.policies.WeakEvidenceBeta` or :class:`~dcgame.policies.EntropyBeta` policy
-    becomes its compiled detector component (:class:`WeakEvidenceBayes`, :class:`EntropyBayes`)."""
+    becomes its compiled detector component (:class:`WeakEvidenceBayes`, :class:`EntropyBayes`).
+    Without an ``observer``, a rule that needs its own (the ``imm`` detector) brings it
+    (:meth:`~dcgame.components.kinds.DetectorRule.pair_observer`)."""
     if observer is not None and observer_gains is not None:
         raise DcgameError("observer_gains: give either observer_gains or an observer component, not both")
     if control is not None and gain_table is not None:
@@ -76,8 +78,16 @@ def resolve_components(
         raise DcgameError(
             f"detector: expected a DetectorConfig or a detector component, got {type(detector).__name__}"
         )
+    # A rule that needs its own observer (the IMM's) brings it; an unfit pair is refused.
+    rule.validate(model)  # first, so that a bad parameter is named on the rule, not on its observer
+    paired = rule.pair_observer(observer, model)
+    if paired is not None and observer is None and observer_gains is not None:
+        raise DcgameError(
+            f"observer_gains: the {type(rule).name} detector runs its own observer "
+            f"({type(paired).name}), which takes no observer gains"
+        )
     components = (
-        observer or KalmanBank(gains=observer_gains),
+        paired or KalmanBank(gains=observer_gains),
         rule,
         control or (GainTableLQR(table=gain_table) if gain_table is not None else BeliefLQR()),
         excitation or NoExcitation(),

@@ -50,6 +50,7 @@ def simulate_reference(
     else:
         xi, noise_rows = np.zeros((1, T, m)), np.zeros(N, dtype=np.int64)
 
+    observer_loglik = bool(getattr(detector, "observer_loglik", False))
     for k in range(T):
         modes = batch.schedules[batch.schedule_index, k]
         runaway = np.flatnonzero((diverged_at < 0) & ~(np.linalg.norm(x, axis=1) <= divergence_bound))
@@ -58,8 +59,15 @@ def simulate_reference(
             diverged_at[runaway] = k
             x[runaway], x_hat[runaway], u[runaway] = 0.0, 0.0, 0.0
         y = (model.C[modes] @ x[..., None])[..., 0] + batch.v[batch.noise_index, k]
-        x_hat, innovation, st_obs = observer.reference_step(k, s_obs, st_obs, y, u, x_hat)
-        belief, loglik, st_det = detector.reference_step(k, s_det, st_det, innovation, modes, belief)
+        # The observer sees π_{k−1} and may write its own innovation log-likelihoods (the IMM's).
+        loglik = np.full((N, M), np.nan)
+        x_hat, innovation, st_obs = observer.reference_step(k, s_obs, st_obs, y, u, x_hat, belief, loglik)
+        if observer_loglik:
+            belief, loglik, st_det = detector.reference_step(
+                k, s_det, st_det, innovation, modes, belief, loglik=loglik
+            )
+        else:
+            belief, loglik, st_det = detector.reference_step(k, s_det, st_det, innovation, modes, belief)
         estimate, u, K, st_ctl = control.reference_step(k, s_ctl, st_ctl, modes, belief, x_hat)
         u, delta, st_exc = excitation.reference_step(
             k, s_exc, st_exc, belief, loglik, x_hat, xi[noise_rows, k], u

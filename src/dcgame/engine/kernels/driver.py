@@ -6,7 +6,8 @@ combination of components, where the hook names ``observer_step``, ``detector_st
 functions (so numba compiles the driver with the components inlined, and caches it on disk). The
 driver never changes when a component is added. Each step k (docs/protocol.md):
 
-    y_k = C_θ x_k + v_k → observer_step (x̂^(i), r^(i)) → detector_step (π_k, log 𝓛_k)
+    y_k = C_θ x_k + v_k → observer_step (x̂^(i), r^(i); reads π_{k−1}, may write log 𝓛_k)
+    → detector_step (π_k, log 𝓛_k)
     → control_step (x̂_k, K, u_k; sees θ_k) → excitation_step (u_k += δ_k, from π_k, log 𝓛_k,
     the x̂ bank and ξ_k) → metric_step (accumulators; sees u_k and δ_k)
     → traces → x_{k+1} = A_θ x_k + B_θ u_k + w_k
@@ -146,7 +147,7 @@ def run_block(
                 for j in range(n):
                     sv = _vaddgm(sv, C, mode, a, j, _ld1(x, j))
                 _st1(y, a, sv)
-            observer_step(k, y, u, x_hat, r, obs_c, of, oi, ow)
+            observer_step(k, y, u, x_hat, r, belief, loglik, obs_c, of, oi, ow)
             detector_step(k, r, mode, belief, loglik, det_c, df, di, dw)
             control_step(k, mode, belief, x_hat, est, u, K, ctl_c, cf, ci, cw)
             if with_xi:
