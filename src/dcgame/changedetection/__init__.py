@@ -10,7 +10,8 @@ detector=CusumDetector(h=5.0))`` runs them in closed loop:
 - :mod:`.components` — the registered ``detector`` components (``cusum``, ``shiryaev_roberts``,
   ``window_glr``, ``oracle``): parameters, field-naming checks, numpy reference;
 - :mod:`.compiled` — their compiled lane forms.
-- :mod:`.imm` — the interacting multiple model filter with mixing.
+- :mod:`.imm` — the interacting multiple model filter with mixing; :mod:`.imm_components` — it as
+  the ``imm`` observer and ``imm`` detector of the closed loop.
 - :mod:`.runmetrics` — the ``detection`` metric component: the paper's metrics plus false alarms
   counted in the step (no traces needed).
 - :mod:`.metrics` — per-switch delay, missed and anticipated switches, false alarms, ARL₀,
@@ -32,7 +33,8 @@ from .components import (
     ShiryaevRobertsDetector,
     WindowGLRDetector,
 )
-from .imm import IMMState, imm_combine, imm_init, imm_mix, imm_step
+from .imm import IMMState, imm_combine, imm_filter, imm_init, imm_mix, imm_probabilities, imm_step
+from .imm_components import IMMBank, IMMDetector, imm_transition
 from .metrics import (
     ARL0,
     DetectionSummary,
@@ -73,6 +75,8 @@ __all__ = [
     "DetectionSummary",
     "FALSE_ALARM_FIELDS",
     "DriftReport",
+    "IMMBank",
+    "IMMDetector",
     "IMMState",
     "OracleDetector",
     "RunRecords",
@@ -91,9 +95,12 @@ __all__ = [
     "detection_records",
     "first_alarm_times",
     "imm_combine",
+    "imm_filter",
     "imm_init",
     "imm_mix",
+    "imm_probabilities",
     "imm_step",
+    "imm_transition",
     "operating_curve",
     "replay_holds",
     "replay_rule",

@@ -31,7 +31,7 @@ from ..errors import DcgameError
 from ..model import SwitchedLinearModel
 from ..schedules import check_transition_matrix
 
-__all__ = ["IMMState", "imm_init", "imm_mix", "imm_combine", "imm_step"]
+__all__ = ["IMMState", "imm_init", "imm_mix", "imm_filter", "imm_probabilities", "imm_combine", "imm_step"]
 
 
 class IMMState(NamedTuple):
@@ -79,6 +79,70 @@ def imm_combine(x: np.ndarray, P: np.ndarray, mu: np.ndarray) -> tuple[np.ndarra
     return xc, Pc
 
 
+def imm_filter(
+    x0: np.ndarray,
+    P0: np.ndarray,
+    u_prev: np.ndarray,
+    y: np.ndarray,
+    model: SwitchedLinearModel,
+    likelihood_cov: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Step 3 and the likelihoods of step 4: the mode-matched Kalman filters from the mixed
+    initial conditions.
+
+    Parameters
+    ----------
+    x0 : array (N, M, n)
+        x̂⁰_j.
+    P0 : array (N, M, n, n)
+        P⁰_j.
+    u_prev : array (N, m)
+        u_{k−1}.
+    y : array (N, p)
+        y_k.
+    model : SwitchedLinearModel
+        A_j, B_j, C_j, Σ_w, Σ_v.
+    likelihood_cov : array (M, p, p), optional
+        If given, 𝓛_j = N(r_j; 0, Σ_j) instead of N(r_j; 0, S_j).
+
+    Returns
+    -------
+    x : array (N, M, n)
+        Posteriors x̂^(j)_k.
+    P : array (N, M, n, n)
+        Posterior covariances P^(j)_k (Joseph form).
+    r : array (N, M, p)
+        Innovations r_j = y_k − C_j x⁻_j.
+    loglik : array (N, M)
+        log 𝓛_j.
+    """
+    A, B, C, W, V = model.A, model.B, model.C, model.W, model.V
+    x_pred = (A @ x0[..., None])[..., 0] + (B @ u_prev[:, None, :, None])[..., 0]
+    P_pred = A @ P0 @ _mT(A) + W
+    r = y[:, None, :] - (C @ x_pred[..., None])[..., 0]
+    S = C @ P_pred @ _mT(C) + V
+    gain = _mT(np.linalg.solve(S, C @ _mT(P_pred)))  # L = P⁻Cᵀ S⁻¹ (S, P⁻ symmetric)
+    x_post = x_pred + (gain @ r[..., None])[..., 0]
+    IKC = np.eye(model.n_states) - gain @ C
+    P_post = IKC @ P_pred @ _mT(IKC) + gain @ V @ _mT(gain)
+    cov = S if likelihood_cov is None else np.broadcast_to(likelihood_cov, S.shape)
+    chol = np.linalg.cholesky(cov)
+    white = np.linalg.solve(chol, r[..., None])[..., 0]
+    p = model.n_outputs
+    logdet = 2.0 * np.sum(np.log(np.diagonal(chol, axis1=-2, axis2=-1)), axis=-1)
+    loglik = -0.5 * (p * np.log(2.0 * np.pi) + logdet + np.sum(white * white, axis=-1))
+    return x_post, P_post, r, loglik
+
+
+def imm_probabilities(cbar: np.ndarray, loglik: np.ndarray) -> np.ndarray:
+    """Step 4: μ_j ∝ c̄_j 𝓛_j, in log space (rows (N, M))."""
+    with np.errstate(divide="ignore"):
+        log_mu = np.log(cbar) + loglik
+    log_mu -= log_mu.max(axis=1, keepdims=True)
+    mu = np.exp(log_mu)
+    return mu / mu.sum(axis=1, keepdims=True)
+
+
 def imm_step(
     state: IMMState,
     u_prev: np.ndarray,
@@ -118,26 +182,8 @@ def imm_step(
     transition = check_transition_matrix("transition", transition)
     if transition.shape[0] != model.n_modes:
         raise DcgameError(f"transition: expected {model.n_modes}x{model.n_modes}, got {transition.shape}")
-    A, B, C, W, V = model.A, model.B, model.C, model.W, model.V
     x0, P0, cbar, _ = imm_mix(state.x, state.P, state.mu, transition)
-    x_pred = (A @ x0[..., None])[..., 0] + (B @ u_prev[:, None, :, None])[..., 0]
-    P_pred = A @ P0 @ _mT(A) + W
-    r = y[:, None, :] - (C @ x_pred[..., None])[..., 0]
-    S = C @ P_pred @ _mT(C) + V
-    gain = _mT(np.linalg.solve(S, C @ _mT(P_pred)))  # L = P⁻Cᵀ S⁻¹ (S, P⁻ symmetric)
-    x_post = x_pred + (gain @ r[..., None])[..., 0]
-    IKC = np.eye(model.n_states) - gain @ C
-    P_post = IKC @ P_pred @ _mT(IKC) + gain @ V @ _mT(gain)
-    cov = S if likelihood_cov is None else np.broadcast_to(likelihood_cov, S.shape)
-    chol = np.linalg.cholesky(cov)
-    white = np.linalg.solve(chol, r[..., None])[..., 0]
-    p = model.n_outputs
-    logdet = 2.0 * np.sum(np.log(np.diagonal(chol, axis1=-2, axis2=-1)), axis=-1)
-    loglik = -0.5 * (p * np.log(2.0 * np.pi) + logdet + np.sum(white * white, axis=-1))
-    with np.errstate(divide="ignore"):
-        log_mu = np.log(cbar) + loglik
-    log_mu -= log_mu.max(axis=1, keepdims=True)
-    mu = np.exp(log_mu)
-    mu /= mu.sum(axis=1, keepdims=True)
+    x_post, P_post, _, loglik = imm_filter(x0, P0, u_prev, y, model, likelihood_cov)
+    mu = imm_probabilities(cbar, loglik)
     xc, Pc = imm_combine(x_post, P_post, mu)
     return IMMState(x_post, P_post, mu), xc, Pc, loglik
