@@ -4,16 +4,24 @@ against the observer bank, the observer brought by the detector, and the refusal
 
 from __future__ import annotations
 
+import copy
+from pathlib import Path
+from typing import Any
+
 import numpy as np
 import pytest
 import scipy.linalg
 
 from dcgame.changedetection import IMMBank, IMMDetector, imm_transition
+from dcgame.cli import main
 from dcgame.components.observers import KalmanBank
 from dcgame.controller import weight_matrices
 from dcgame.detector import DetectorConfig
 from dcgame.engine import TrajectoryBatch, resolve_components, simulate
 from dcgame.errors import DcgameError
+from dcgame.experiment.api import Study
+from dcgame.experiment.runner import _batch, step_components
+from dcgame.experiment.toml import dumps_toml, load_study_file
 from dcgame.model import SwitchedLinearModel, paper_model
 from dcgame.noise import noise_for_seeds
 from dcgame.observers import kalman_gain_sequence, observer_step
@@ -275,3 +283,82 @@ def test_a_one_mode_plant_is_refused():
         resolve_components(one, detector=IMMDetector())
     with pytest.raises(DcgameError, match=rf"^observer: an imm observer {tail}"):
         IMMBank().validate(one)
+
+
+# --- study files ---------------------------------------------------------------------------------
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+
+
+def study_data(detectors: list[dict[str, Any]] | None = None, **top: Any) -> dict[str, Any]:
+    """examples/detectors.toml, T = 200, two seeds, with ``detectors`` (default: none)."""
+    data = load_study_file(EXAMPLES / "detectors.toml")
+    data.pop("detectors")
+    data["horizon"] = 200
+    data["seeds"] = {"start": 1, "count": 2}
+    if detectors is not None:
+        data["detectors"] = copy.deepcopy(detectors)
+    data.update(copy.deepcopy(top))
+    return data
+
+
+def test_an_imm_entry_runs_as_the_direct_simulate_call():
+    study = Study.from_dict(study_data([{"name": "bayes", "rule": "tempered_bayes"},
+                                        {"name": "imm", "rule": "imm", "beta": 2.0}]))  # fmt: skip
+    result = study.run()
+    assert list(result["study_detectors"]["detector"]) == ["bayes", "imm"]
+    sweep = study.config.sweep("study")
+    runs = result.runs
+    for scenario in (s for s in sweep.scenarios if s.name.endswith("@imm")):
+        assert isinstance(scenario.rule, IMMDetector) and scenario.beta == 2.0
+        batch, labels = _batch(sweep, [scenario])
+        direct = simulate(sweep.model, batch, **step_components(sweep, scenario))
+        mine = runs[runs["scenario"] == scenario.name.split("@")[0]]
+        mine = mine[mine["detector"] == "imm"]
+        np.testing.assert_array_equal(np.sort(mine["J_total"].to_numpy()), np.sort(direct.J_total))
+
+
+def _one_mode(data: dict[str, Any]) -> dict[str, Any]:
+    data["plant"]["modes"] = data["plant"]["modes"][:1]
+    data["schedules"] = [s for s in data["schedules"] if s["kind"] == "fixed"]
+    return data
+
+
+def _imm_scenario(data: dict[str, Any]) -> dict[str, Any]:
+    data["scenarios"] = [{"name": "imm", "schedule": "H100",
+                          "rule": {"name": "imm", "transition": [[0.99, 0.01], [0.02, 0.99]]}}]  # fmt: skip
+    return data
+
+
+def _steady(data: dict[str, Any]) -> dict[str, Any]:
+    data["observer"] = {"kind": "steady_kalman"}
+    return data
+
+
+@pytest.mark.parametrize(
+    ("detectors", "edit", "message"),
+    [
+        ([{"rule": "imm", "transition": [[0.9, 0.2], [0.1, 0.9]]}], None,
+         "detectors[0].transition: row 0 sums to 1.1, expected 1"),
+        ([{"rule": "imm", "transition": [[1.1, -0.1], [0.1, 0.9]]}], None,
+         "detectors[0].transition: entry [0][1] is negative (-0.1)"),
+        ([{"rule": "imm", "transition": [[1.0]]}], None,
+         "detectors[0].transition: expected 2x2 (one row and column per mode of the plant), got 1x1"),
+        ([{"rule": "imm"}], _one_mode,
+         "detectors[0]: an imm detector needs at least two modes, the plant has 1"),
+        ([{"rule": "imm", "floor": 0.0}], None, "detectors[0].floor: expected a value in (0, 1/M)"),
+        ([{"rule": "imm"}], _steady, "observer.kind: the imm detector of detectors[0] runs its own observer"),
+        (None, _imm_scenario, "scenarios[0].rule.transition: row 1 sums to 1.01, expected 1"),
+    ],
+)  # fmt: skip
+def test_bad_imm_study_files_are_refused_before_any_work(tmp_path: Path, capsys, detectors, edit, message):
+    data = study_data(detectors)
+    if edit is not None:
+        data = edit(data)
+    path = tmp_path / "study.toml"
+    path.write_text(dumps_toml(data), encoding="utf-8")
+    out = tmp_path / "out"
+    assert main(["run", str(path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0], err
+    assert not out.exists()

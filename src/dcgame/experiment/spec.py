@@ -57,6 +57,7 @@ __all__ = [
     "PartConfig",
     "DetectorEntry",
     "TEMPERED_FAMILY",
+    "BETA_RULES",
     "StudyConfig",
     "to_plain",
     "fingerprint",
@@ -178,7 +179,7 @@ class Scenario:
     schedule : Schedule
     beta : float
         β > 0 of the tempered update π_k ∝ π_{k-1}·𝓛_k^β (read by the tempered-Bayes family of
-        detector rules; other rules ignore it).
+        detector rules and the ``imm`` rule; other rules ignore it).
     detector : DetectorConfig, optional
         This scenario's detector settings; ``None``: the sweep's. Without ``rule`` they configure
         the default tempered Bayes rule; with ``rule`` only their ``threshold`` is used (the
@@ -459,6 +460,9 @@ class ObserverConfig:
 
 # Detector rules that read β and the detector settings (floor, initial weight, transition prior).
 TEMPERED_FAMILY = ("tempered_bayes", "weak_evidence", "entropy")
+# Detector rules that read β (a [[detectors]] entry may set it): the tempered family and the IMM,
+# whose mode probability is tempered by β (docs/detectors.md); the IMM has its own settings.
+BETA_RULES = (*TEMPERED_FAMILY, "imm")
 
 
 @dataclass(frozen=True, eq=False)
@@ -478,7 +482,8 @@ class DetectorEntry:
         for the tempered-Bayes family, whose ``floor``, ``initial_weight`` and ``transition``
         default to each scenario's detector settings.
     beta : float, optional
-        β of the tempered-Bayes family (replaces the scenarios' β); ``None``: the scenarios' β.
+        β of the tempered-Bayes family and of ``imm`` (replaces the scenarios' β); ``None``: the
+        scenarios' β.
     """
 
     name: str
@@ -607,6 +612,22 @@ class StudyConfig:
                     raise field_error(exc, f"detectors[{i}]", ("detectors",)) from None
                 if rule is not None:
                     validate_component(rule, self.model, f"detectors[{i}]")
+                    self._check_own_observer(rule, f"detectors[{i}]")
+        for i, scenario in enumerate(self.scenarios):
+            if scenario.rule is not None:
+                self._check_own_observer(scenario.rule, f"scenarios[{i}].rule")
+
+    def _check_own_observer(self, rule: Component, where: str) -> None:
+        """A rule that runs its own observer (``observer_loglik``: the IMM) needs the study's
+        observer left at the default Kalman bank (no gains to hand over)."""
+        if not getattr(type(rule), "observer_loglik", False):
+            return
+        bad = "kind" if self.observer.kind != "kalman" else "P0" if self.observer.P0 is not None else None
+        if bad is not None:
+            raise DcgameError(
+                f"observer.{bad}: the {type(rule).name} detector of {where} runs its own observer "
+                "(mode-matched Kalman filters with mixing, P0 = I); leave [observer] at its default"
+            )
 
     def part_scenarios(self, part: PartConfig | str) -> tuple[Scenario, ...]:
         """The scenarios a part runs: its own, or with ``[[detectors]]`` each scenario once per

@@ -41,6 +41,7 @@ from ..schedules import (
     check_transition_matrix,
 )
 from .spec import (
+    BETA_RULES,
     SCENARIO_COMPONENTS,
     TEMPERED_FAMILY,
     DetectorEntry,
@@ -659,10 +660,10 @@ def _parse_detectors(data: Any, model: Any, settings: DetectorConfig) -> tuple[D
             params.update(nested)
         beta = None
         if "beta" in table:
-            if rule not in TEMPERED_FAMILY:
+            if rule not in BETA_RULES:
                 raise DcgameError(
-                    f"{path}.beta: only the tempered-Bayes rules ({', '.join(TEMPERED_FAMILY)}) read beta, "
-                    f"not {rule!r}"
+                    f"{path}.beta: only the tempered-Bayes rules ({', '.join(TEMPERED_FAMILY)}) and imm "
+                    f"read beta, not {rule!r}"
                 )
             beta = _positive(f"{path}.beta", table["beta"])
         params = _typed_params(cls, params, path)
