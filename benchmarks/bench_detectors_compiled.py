@@ -1,6 +1,7 @@
 """Compiled closed-loop speed of each change detector against the tempered-Bayes step.
 
-The whole step (Kalman bank, detector, exact belief LQR, metrics) on the paper's Part II batch
+The whole step (Kalman bank, detector, exact belief LQR, metrics; the IMM row brings its own
+observer, the mixed mode-matched filters, in place of the bank) on the paper's Part II batch
 (seeds × 5 scenarios × 7 r_s, T = 600), once per detector, each in both compiled layouts. Prints
 trajectory-steps per second, medians of repeats, and the ratio of each detector's time to the
 tempered-Bayes run in the same process and layout (the issue's target: within 1.5×). Kernels are
@@ -16,7 +17,13 @@ import argparse
 import statistics
 import time
 
-from dcgame.changedetection import CusumDetector, OracleDetector, ShiryaevRobertsDetector, WindowGLRDetector
+from dcgame.changedetection import (
+    CusumDetector,
+    IMMDetector,
+    OracleDetector,
+    ShiryaevRobertsDetector,
+    WindowGLRDetector,
+)
 from dcgame.engine import simulate
 from dcgame.studies.paper import part2_sweep
 
@@ -27,6 +34,7 @@ DETECTORS = {
     "window_glr h=5 W=20": WindowGLRDetector(h=5.0, window=20),
     "window_glr sum W=20": WindowGLRDetector(h=5.0, window=20, statistic="sum"),
     "oracle": OracleDetector(),
+    "imm (with its observer)": IMMDetector(),
 }
 
 

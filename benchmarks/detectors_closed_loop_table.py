@@ -3,14 +3,15 @@
 Paper plant, β = 1, ε = 1e-12, at r_s = 0.25 and 16: the periodic schedule H = 200 (T = 600) for
 delays, missed switches, false alarms per 1,000 steps and cost; the fixed schedule (mode 0,
 T = 3000) for ARL₀. Each detector runs in closed loop through the compiled engine on the same
-noise (seeds 1018…). The tempered rule "holds" a mode when its belief reaches 0.99, a decision
-rule holds its decision (for ε = 1e-12 the same thing). Prints a markdown table, then a second one
-with 95 % intervals for the main comparisons: every seed of the periodic schedule has exactly one
-0→1 and one 1→0 switch, so per-seed delays, costs and false-alarm counts are i.i.d. over seeds and
-paired across detectors and r_s (common random numbers); the intervals are percentile bootstraps
-over seeds (:func:`seed_bootstrap_ci`, seeded); the false-alarm rate's interval is the exact
-Poisson (Garwood) one of the total count (false alarms are rare, a bootstrap of mostly-zero counts
-degenerates), the missed-switch bound a Wilson interval.
+noise (seeds 1018…). The tempered rule and the IMM (μ_k, Π of mean dwell 200) "hold" a mode when
+their belief reaches 0.99, a decision rule holds its decision (for ε = 1e-12 the same thing).
+Prints a markdown table, then a second one with 95 % intervals for the main comparisons: every
+seed of the periodic schedule has exactly one 0→1 and one 1→0 switch, so per-seed delays, costs
+and false-alarm counts are i.i.d. over seeds and paired across detectors and r_s (common random
+numbers); the intervals are percentile bootstraps over seeds (:func:`seed_bootstrap_ci`, seeded);
+the false-alarm rate's interval is the exact Poisson (Garwood) one of the total count (false
+alarms are rare, a bootstrap of mostly-zero counts degenerates), the missed-switch bound a
+Wilson interval.
 
     python benchmarks/detectors_closed_loop_table.py [n_seeds] [chunk] [n_fixed]
 """
@@ -25,6 +26,7 @@ from scipy.stats import chi2
 
 from dcgame.changedetection import (
     CusumDetector,
+    IMMDetector,
     OracleDetector,
     ShiryaevRobertsDetector,
     WindowGLRDetector,
@@ -52,6 +54,7 @@ DETECTORS = {
     "CUSUM h = 8": CusumDetector(h=8.0),
     "Shiryaev–Roberts h = 7": ShiryaevRobertsDetector(h=7.0),
     "window GLR W = 20, h = 5": WindowGLRDetector(h=5.0, window=20),
+    "IMM (dwell 200)": IMMDetector(),
     "oracle": OracleDetector(),
 }
 
@@ -214,8 +217,8 @@ def interval_table(records: dict, costs: dict) -> None:
 
 def holds_of(name: str, result) -> np.ndarray:
     belief = result.traces["belief"]
-    if DETECTORS[name] is None:
-        return belief_holds(belief, 0.99)
+    if DETECTORS[name] is None or isinstance(DETECTORS[name], IMMDetector):
+        return belief_holds(belief, 0.99)  # belief rules hold a mode at 0.99, as the paper's
     return decision_holds(np.argmax(belief, axis=2), belief.shape[2])
 
 
