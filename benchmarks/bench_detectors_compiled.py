@@ -8,7 +8,7 @@ tempered-Bayes run in the same process and layout (the issue's target: within 1.
 compiled (or loaded from the disk cache) by a warm-up run first, outside the timings. No pass/fail.
 
 Run: ``python benchmarks/bench_detectors_compiled.py [--seeds 4] [--repeats 5] [--layouts scalar lanes]
-[--gain-table]``
+[--gain-table] [--detectors NAME …]``
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ DETECTORS = {
     "window_glr h=5 W=20": WindowGLRDetector(h=5.0, window=20),
     "window_glr sum W=20": WindowGLRDetector(h=5.0, window=20, statistic="sum"),
     "oracle": OracleDetector(),
-    "imm (with its observer)": IMMDetector(),
+    "imm": IMMDetector(),
 }
 
 
@@ -48,7 +48,12 @@ def main() -> None:
         help="control by the Chebyshev gain table (16 intervals, degree 8) instead of a DARE per step, "
         "so that the detector is a larger share of the step",
     )  # fmt: skip
+    parser.add_argument(
+        "--detectors", nargs="+", default=list(DETECTORS), choices=list(DETECTORS), metavar="NAME",
+        help="a subset of the rows (tempered_bayes is always timed: it is the baseline)",
+    )  # fmt: skip
     args = parser.parse_args()
+    chosen = {n: d for n, d in DETECTORS.items() if n == "tempered_bayes" or n in args.detectors}
     sweep = part2_sweep(args.seeds, gain_table=(16, 8) if args.gain_table else None)
     batch, _ = sweep.batch()
     model = sweep.model
@@ -57,20 +62,28 @@ def main() -> None:
     control = "gain table" if table is not None else "exact belief LQR (DARE per step)"
     print(f"Part II batch: N = {batch.size} x T = {batch.horizon} = {steps} trajectory-steps; {control}")
     for layout in args.layouts:
-        for detector in DETECTORS.values():  # compile or load every kernel before timing
+        for detector in chosen.values():  # compile or load every kernel before timing
             simulate(model, batch, detector=detector, backend="numba", kernel=layout, gain_table=table)
-        medians = {}
-        for name, detector in DETECTORS.items():
+        medians, newton = {}, {}
+        for name, detector in chosen.items():
             times = []
             for _ in range(args.repeats):
                 start = time.perf_counter()
-                simulate(model, batch, detector=detector, backend="numba", kernel=layout, gain_table=table)
+                result = simulate(model, batch, detector=detector, backend="numba", kernel=layout,
+                                  gain_table=table)  # fmt: skip
                 times.append(time.perf_counter() - start)
             medians[name] = statistics.median(times)
+            # The exact law's work depends on how the belief moves: Newton iterations and doubling
+            # fallbacks of the warm-started DARE per step.
+            stats = result.extra.get("dare_stats")
+            newton[name] = "" if stats is None else (
+                f"   DARE: {stats[:, 0].sum() / steps:.2f} Newton it. + {stats[:, 1].sum() / steps:.4f} "
+                "doublings per step"
+            )  # fmt: skip
         base = medians["tempered_bayes"]
         print(f"layout {layout} (median of {args.repeats})")
         for name, t in medians.items():
-            print(f"  {name:24s} {steps / t / 1e6:7.3f} M traj-steps/s   ratio {t / base:5.2f}")
+            print(f"  {name:24s} {steps / t / 1e6:7.3f} M traj-steps/s   ratio {t / base:5.2f}{newton[name]}")
 
 
 if __name__ == "__main__":

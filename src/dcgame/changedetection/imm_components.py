@@ -91,15 +91,16 @@ def _check_modes(field: str, model: Any) -> None:
 
 
 def imm_bank_workspace(const):
-    """Scratch: c̄ (M, L), ω (M, M, L), x̂⁰ (M, n, L), P⁰ (M, n, n, L), and one mode's x⁻, P⁻,
-    products, S (its Cholesky factor in place), S⁻¹CP⁻, L_jΣ_v and the whitened innovation."""
+    """Scratch: c̄ (M, L), ω (M, M, L), x̂⁰ (M, n, L), P⁰ (M·n, n, L) (mode j's rows j·n…), and one
+    mode's x⁻, P⁻, products, S (its Cholesky factor in place), S⁻¹CP⁻, L_jΣ_v and the whitened
+    innovation."""
     A = const[0]
     M = A.shape[0]
     n = A.shape[1]
     p = const[2].shape[1]
     Lq = LANES  # noqa: F821 - bound in the kernel module
     return (
-        np.empty((M, Lq)), np.empty((M, M, Lq)), np.empty((M, n, Lq)), np.empty((M, n, n, Lq)),
+        np.empty((M, Lq)), np.empty((M, M, Lq)), np.empty((M, n, Lq)), np.empty((M * n, n, Lq)),
         np.empty((n, Lq)), np.empty((n, n, Lq)), np.empty((n, n, Lq)), np.empty((p, n, Lq)),
         np.empty((p, p, Lq)), np.empty((p, n, Lq)), np.empty((n, p, Lq)), np.empty((p, Lq)),
         np.empty((n, n, Lq)),
@@ -108,7 +109,10 @@ def imm_bank_workspace(const):
 
 def imm_bank_step(k, y, u, x_hat, r, belief, loglik, const, fs, is_, ws):
     """Compiled IMM observer: mixing with Π and π_{k−1}, the mode-matched Kalman filters (Joseph
-    form, P^(j) in fs), innovations r (M, p, L) and log N(r_j; 0, S_j) into loglik (M, L)."""
+    form, P^(j) in fs), innovations r (M, p, L) and log N(r_j; 0, S_j) into loglik (M, L).
+
+    Written with the lane-tuple helpers (sums kept in registers, elementwise IEEE operations), so
+    both layouts compute the same numbers."""
     A, B, C, W, V, transition, log_norm_const = const
     cbar, omega, x0, P0, xp, Pp, T1, CP, S, KT, KV, white, T2 = ws
     M = A.shape[0]
@@ -116,170 +120,138 @@ def imm_bank_step(k, y, u, x_hat, r, belief, loglik, const, fs, is_, ws):
     m = B.shape[2]
     p = C.shape[1]
     Lq = belief.shape[1]
-    P = fs[0 : M * n * n].reshape((M, n, n, Lq))
-    # 1. predicted mode probabilities and mixing weights
+    P = fs[0 : M * n * n].reshape((M * n, n, Lq))  # P^(i)[a, b] at row i·n + a
+    # 1. predicted mode probabilities c̄_j = Σ_i Π_ij π_i and mixing weights ω_ij = Π_ij π_i / c̄_j
     for j in range(M):
-        for q in range(Lq):
-            cbar[j, q] = 0.0
+        sv = _vfill(0.0)  # noqa: F821
         for i in range(M):
-            c = transition[i, j]
-            for q in range(Lq):
-                cbar[j, q] += belief[i, q] * c
+            sv = _vaddcm(sv, transition[i, j], _ld1(belief, i))  # noqa: F821
+        _st1(cbar, j, sv)  # noqa: F821
     for i in range(M):
         for j in range(M):
-            c = transition[i, j]
-            for q in range(Lq):
-                omega[i, j, q] = (belief[i, q] * c) / cbar[j, q]
+            joint = _vaddcm(_vfill(0.0), transition[i, j], _ld1(belief, i))  # noqa: F821
+            _st(omega, i, j, _vdiv(joint, _ld1(cbar, j)))  # noqa: F821
     # 2. mixed initial conditions (all of them before any filter overwrites its posterior)
     for j in range(M):
         for a in range(n):
-            for q in range(Lq):
-                x0[j, a, q] = 0.0
+            sv = _vfill(0.0)  # noqa: F821
             for i in range(M):
-                for q in range(Lq):
-                    x0[j, a, q] += omega[i, j, q] * x_hat[i, a, q]
+                sv = _vaddmul(sv, _ld(omega, i, j), _ld(x_hat, i, a))  # noqa: F821
+            _st(x0, j, a, sv)  # noqa: F821
         for a in range(n):
             for b in range(n):
-                for q in range(Lq):
-                    P0[j, a, b, q] = 0.0
+                sv = _vfill(0.0)  # noqa: F821
                 for i in range(M):
-                    for q in range(Lq):
-                        da = x_hat[i, a, q] - x0[j, a, q]
-                        db = x_hat[i, b, q] - x0[j, b, q]
-                        P0[j, a, b, q] += omega[i, j, q] * (P[i, a, b, q] + da * db)
+                    da = _vsub(_ld(x_hat, i, a), _ld(x0, j, a))  # noqa: F821
+                    db = _vsub(_ld(x_hat, i, b), _ld(x0, j, b))  # noqa: F821
+                    sv = _vaddmul(sv, _ld(omega, i, j), _vaddmul(_ld(P, i * n + a, b), da, db))  # noqa: F821
+                _st(P0, j * n + a, b, sv)  # noqa: F821
     # 3. the mode-matched Kalman filters
     for j in range(M):
-        for a in range(n):
-            for q in range(Lq):
-                xp[a, q] = 0.0
+        for a in range(n):  # x⁻ = A_j x̂⁰_j + B_j u
+            sv = _vfill(0.0)  # noqa: F821
             for b in range(n):
-                c = A[j, a, b]
-                for q in range(Lq):
-                    xp[a, q] += c * x0[j, b, q]
+                sv = _vaddcm(sv, A[j, a, b], _ld(x0, j, b))  # noqa: F821
+            vu = _vfill(0.0)  # noqa: F821
             for b in range(m):
-                c = B[j, a, b]
-                for q in range(Lq):
-                    xp[a, q] += c * u[b, q]
+                vu = _vaddcm(vu, B[j, a, b], _ld1(u, b))  # noqa: F821
+            _st1(xp, a, _vadd(sv, vu))  # noqa: F821
         for a in range(n):  # T1 = A_j P⁰_j
             for b in range(n):
-                for q in range(Lq):
-                    T1[a, b, q] = 0.0
-                for c2 in range(n):
-                    c = A[j, a, c2]
-                    for q in range(Lq):
-                        T1[a, b, q] += c * P0[j, c2, b, q]
+                sv = _vfill(0.0)  # noqa: F821
+                for c in range(n):
+                    sv = _vaddcm(sv, A[j, a, c], _ld(P0, j * n + c, b))  # noqa: F821
+                _st(T1, a, b, sv)  # noqa: F821
         for a in range(n):  # P⁻ = T1 A_jᵀ + Σ_w
             for b in range(n):
-                for q in range(Lq):
-                    Pp[a, b, q] = 0.0
-                for c2 in range(n):
-                    c = A[j, b, c2]
-                    for q in range(Lq):
-                        Pp[a, b, q] += T1[a, c2, q] * c
-                for q in range(Lq):
-                    Pp[a, b, q] += W[a, b]
+                sv = _vfill(0.0)  # noqa: F821
+                for c in range(n):
+                    sv = _vaddcm(sv, A[j, b, c], _ld(T1, a, c))  # noqa: F821
+                _st(Pp, a, b, _vaddc(sv, W[a, b]))  # noqa: F821
         for a in range(p):  # r_j = y − C_j x⁻ ; CP = C_j P⁻
-            for q in range(Lq):
-                white[a, q] = 0.0
+            sv = _vfill(0.0)  # noqa: F821
             for b in range(n):
-                c = C[j, a, b]
-                for q in range(Lq):
-                    white[a, q] += c * xp[b, q]
-            for q in range(Lq):
-                r[j, a, q] = y[a, q] - white[a, q]
+                sv = _vaddcm(sv, C[j, a, b], _ld1(xp, b))  # noqa: F821
+            _st(r, j, a, _vsub(_ld1(y, a), sv))  # noqa: F821
             for b in range(n):
-                for q in range(Lq):
-                    CP[a, b, q] = 0.0
-                for c2 in range(n):
-                    c = C[j, a, c2]
-                    for q in range(Lq):
-                        CP[a, b, q] += c * Pp[c2, b, q]
+                sv = _vfill(0.0)  # noqa: F821
+                for c in range(n):
+                    sv = _vaddcm(sv, C[j, a, c], _ld(Pp, c, b))  # noqa: F821
+                _st(CP, a, b, sv)  # noqa: F821
         for a in range(p):  # S = CP C_jᵀ + Σ_v
             for b in range(p):
-                for q in range(Lq):
-                    S[a, b, q] = 0.0
-                for c2 in range(n):
-                    c = C[j, b, c2]
-                    for q in range(Lq):
-                        S[a, b, q] += CP[a, c2, q] * c
-                for q in range(Lq):
-                    S[a, b, q] += V[a, b]
-        for c2 in range(p):  # Cholesky S = G Gᵀ, G in the lower triangle of S
+                sv = _vfill(0.0)  # noqa: F821
+                for c in range(n):
+                    sv = _vaddcm(sv, C[j, b, c], _ld(CP, a, c))  # noqa: F821
+                _st(S, a, b, _vaddc(sv, V[a, b]))  # noqa: F821
+        for c in range(p):  # Cholesky S = G Gᵀ, G in the lower triangle of S
+            sv = _ld(S, c, c)  # noqa: F821
+            for t in range(c):
+                sv = _vsubmul(sv, _ld(S, c, t), _ld(S, c, t))  # noqa: F821
+            _st(S, c, c, sv)  # noqa: F821
             for q in range(Lq):
-                s = S[c2, c2, q]
-                for t in range(c2):
-                    s -= S[c2, t, q] * S[c2, t, q]
-                S[c2, c2, q] = math.sqrt(s)
-            for a in range(c2 + 1, p):
-                for q in range(Lq):
-                    s = S[a, c2, q]
-                    for t in range(c2):
-                        s -= S[a, t, q] * S[c2, t, q]
-                    S[a, c2, q] = s / S[c2, c2, q]
+                S[c, c, q] = math.sqrt(S[c, c, q])
+            for a in range(c + 1, p):
+                sv = _ld(S, a, c)  # noqa: F821
+                for t in range(c):
+                    sv = _vsubmul(sv, _ld(S, a, t), _ld(S, c, t))  # noqa: F821
+                _st(S, a, c, _vdiv(sv, _ld(S, c, c)))  # noqa: F821
         for b in range(n):  # KT = S⁻¹ CP: G z = CP[:, b], then Gᵀ KT[:, b] = z
             for a in range(p):
-                for q in range(Lq):
-                    s = CP[a, b, q]
-                    for t in range(a):
-                        s -= S[a, t, q] * KT[t, b, q]
-                    KT[a, b, q] = s / S[a, a, q]
+                sv = _ld(CP, a, b)  # noqa: F821
+                for t in range(a):
+                    sv = _vsubmul(sv, _ld(S, a, t), _ld(KT, t, b))  # noqa: F821
+                _st(KT, a, b, _vdiv(sv, _ld(S, a, a)))  # noqa: F821
             for a in range(p - 1, -1, -1):
-                for q in range(Lq):
-                    s = KT[a, b, q]
-                    for t in range(a + 1, p):
-                        s -= S[t, a, q] * KT[t, b, q]
-                    KT[a, b, q] = s / S[a, a, q]
+                sv = _ld(KT, a, b)  # noqa: F821
+                for t in range(a + 1, p):
+                    sv = _vsubmul(sv, _ld(S, t, a), _ld(KT, t, b))  # noqa: F821
+                _st(KT, a, b, _vdiv(sv, _ld(S, a, a)))  # noqa: F821
         for a in range(n):  # x̂^(j) = x⁻ + L_j r_j with L_j = KTᵀ
-            for q in range(Lq):
-                s = xp[a, q]
-                acc = 0.0
-                for b in range(p):
-                    acc += KT[b, a, q] * r[j, b, q]
-                x_hat[j, a, q] = s + acc
-        for a in range(n):  # T1 = I − L_j C_j
-            for b in range(n):
-                for q in range(Lq):
-                    T1[a, b, q] = 1.0 if a == b else 0.0
-                    acc = 0.0
-                    for c2 in range(p):
-                        acc += KT[c2, a, q] * C[j, c2, b]
-                    T1[a, b, q] -= acc
-        for a in range(n):  # T2 = T1 P⁻ ; KV = L_j Σ_v
-            for b in range(n):
-                for q in range(Lq):
-                    acc = 0.0
-                    for c2 in range(n):
-                        acc += T1[a, c2, q] * Pp[c2, b, q]
-                    T2[a, b, q] = acc
+            sv = _vfill(0.0)  # noqa: F821
             for b in range(p):
-                for q in range(Lq):
-                    acc = 0.0
-                    for c2 in range(p):
-                        acc += KT[c2, a, q] * V[c2, b]
-                    KV[a, b, q] = acc
+                sv = _vaddmul(sv, _ld(KT, b, a), _ld(r, j, b))  # noqa: F821
+            _st(x_hat, j, a, _vadd(_ld1(xp, a), sv))  # noqa: F821
+        for a in range(n):  # T1 = I − L_j C_j ; KV = L_j Σ_v
+            for b in range(n):
+                sv = _vfill(0.0)  # noqa: F821
+                for c in range(p):
+                    sv = _vaddcm(sv, C[j, c, b], _ld(KT, c, a))  # noqa: F821
+                _st(T1, a, b, _vsub(_vfill(1.0 if a == b else 0.0), sv))  # noqa: F821
+            for b in range(p):
+                sv = _vfill(0.0)  # noqa: F821
+                for c in range(p):
+                    sv = _vaddcm(sv, V[c, b], _ld(KT, c, a))  # noqa: F821
+                _st(KV, a, b, sv)  # noqa: F821
+        for a in range(n):  # T2 = T1 P⁻
+            for b in range(n):
+                sv = _vfill(0.0)  # noqa: F821
+                for c in range(n):
+                    sv = _vaddmul(sv, _ld(T1, a, c), _ld(Pp, c, b))  # noqa: F821
+                _st(T2, a, b, sv)  # noqa: F821
         for a in range(n):  # P^(j) = T2 T1ᵀ + KV L_jᵀ
             for b in range(n):
-                for q in range(Lq):
-                    acc = 0.0
-                    for c2 in range(n):
-                        acc += T2[a, c2, q] * T1[b, c2, q]
-                    acc2 = 0.0
-                    for c2 in range(p):
-                        acc2 += KV[a, c2, q] * KT[c2, b, q]
-                    P[j, a, b, q] = acc + acc2
-        # 4. log N(r_j; 0, S_j) through the Cholesky factor
+                sv = _vfill(0.0)  # noqa: F821
+                for c in range(n):
+                    sv = _vaddmul(sv, _ld(T2, a, c), _ld(T1, b, c))  # noqa: F821
+                s2 = _vfill(0.0)  # noqa: F821
+                for c in range(p):
+                    s2 = _vaddmul(s2, _ld(KV, a, c), _ld(KT, c, b))  # noqa: F821
+                _st(P, j * n + a, b, _vadd(sv, s2))  # noqa: F821
+        # 4. log N(r_j; 0, S_j) = −½(p log 2π + 2 Σ log G_aa + ‖G⁻¹r_j‖²)
+        sq2 = _vfill(0.0)  # noqa: F821
+        for a in range(p):
+            sv = _ld(r, j, a)  # noqa: F821
+            for t in range(a):
+                sv = _vsubmul(sv, _ld(S, a, t), _ld1(white, t))  # noqa: F821
+            wv = _vdiv(sv, _ld(S, a, a))  # noqa: F821
+            _st1(white, a, wv)  # noqa: F821
+            sq2 = _vaddmul(sq2, wv, wv)  # noqa: F821
         for q in range(Lq):
             logdet = 0.0
-            sq2 = 0.0
             for a in range(p):
-                s = r[j, a, q]
-                for t in range(a):
-                    s -= S[a, t, q] * white[t, q]
-                w = s / S[a, a, q]
-                white[a, q] = w
-                sq2 += w * w
                 logdet += math.log(S[a, a, q])
-            loglik[j, q] = -0.5 * ((log_norm_const + 2.0 * logdet) + sq2)
+            loglik[j, q] = -0.5 * ((log_norm_const + 2.0 * logdet) + sq2[q])
 
 
 def imm_detector_step(k, r, mode, belief, loglik, const, fs, is_, ws):
