@@ -60,6 +60,9 @@ DETECTORS = {
 
 
 BOOTSTRAP_SEED = 20261218
+# Rows added after the table was published draw their bootstrap resamples from their own stream,
+# so the intervals of the other rows (one shared stream, drawn row by row) stay what they were.
+OWN_STREAM = {"IMM (dwell 200)": BOOTSTRAP_SEED + 1}
 
 
 def seed_bootstrap_ci(
@@ -118,6 +121,15 @@ def _mean_ratio(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return a.mean(axis=1) / b.mean(axis=1)
 
 
+def _nanmean(x: np.ndarray) -> np.ndarray:
+    """The mean over detected switches (a missed switch is NaN)."""
+    return np.nanmean(x, axis=1)
+
+
+def _nanmean_ratio(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.nanmean(a, axis=1) / np.nanmean(b, axis=1)
+
+
 def per_seed_delays(switches, n_runs: int) -> dict[tuple[int, int], np.ndarray]:
     """Delay of each run's switch per direction (NaN if missed); every run of the periodic
     schedule has exactly one switch of each direction (checked)."""
@@ -146,7 +158,8 @@ def _fmt(est: float, low: float, high: float, digits: int = 3) -> str:
 
 def interval_table(records: dict, costs: dict) -> None:
     """Print the 95 % intervals of the main comparisons (see the module docstring)."""
-    rng = np.random.default_rng(BOOTSTRAP_SEED)
+    shared = np.random.default_rng(BOOTSTRAP_SEED)
+    streams = {name: np.random.default_rng(seed) for name, seed in OWN_STREAM.items()}
     per_seed: dict = {}
     for rs in R_S:
         for name in DETECTORS:
@@ -174,6 +187,7 @@ def interval_table(records: dict, costs: dict) -> None:
     for rs in R_S:
         bayes, oracle = per_seed[("tempered Bayes", rs)], per_seed[("oracle", rs)]
         for name in DETECTORS:
+            rng = streams.get(name, shared)
             x = per_seed[(name, rs)]
             gains = [
                 _fmt(*seed_bootstrap_ci(_mean_difference, (bayes["delay"][d], x["delay"][d]), rng=rng))
@@ -190,13 +204,22 @@ def interval_table(records: dict, costs: dict) -> None:
             rate = x["fa"] / x["kilosteps"]
             fa = f"{_fmt(rate, *poisson_rate_ci(x['fa'], x['kilosteps']), 2)} (n = {x['fa']})"
             print(f"| {rs:g} | {name} | {gains[0]} | {gains[1]} | {J} | {cost_gain} | {gap} | {fa} |")
-    missed = max(x["missed"] for x in per_seed.values())
-    switches = min(x["switches"] for x in per_seed.values())
+    clean = [x for (name, _), x in per_seed.items() if OWN_STREAM.get(name) is None]
+    missed = max(x["missed"] for x in clean)
+    switches = min(x["switches"] for x in clean)
     _, upper = wilson_interval(missed, switches)
     print(
-        f"\nMissed switches: at most {missed} of {switches} for every detector and r_s "
-        f"(Wilson 95 % upper bound of the missed share {float(upper):.2g})."
+        f"\nMissed switches: at most {missed} of {switches} for every detector but "
+        f"{', '.join(OWN_STREAM)} and every r_s (Wilson 95 % upper bound of the missed share "
+        f"{float(upper):.2g})."
     )
+    for (name, rs), x in per_seed.items():
+        if OWN_STREAM.get(name) is not None:
+            low, high = wilson_interval(x["missed"], x["switches"])
+            print(
+                f"{name}, r_s = {rs:g}: {x['missed']} of {x['switches']} switches missed "
+                f"(share {x['missed'] / x['switches']:.3g} [{float(low):.3g}, {float(high):.3g}])"
+            )
     lo, hi = R_S
     print(
         f"\nBlindness: mean 1→0 delay at r_s = {hi:g} divided by that at r_s = {lo:g} (same seeds), "
@@ -207,11 +230,17 @@ def interval_table(records: dict, costs: dict) -> None:
     for name in DETECTORS:
         if name == "oracle":
             continue
+        rng = streams.get(name, shared)
         a, b = per_seed[(name, lo)]["delay"][(1, 0)], per_seed[(name, hi)]["delay"][(1, 0)]
+        # With missed switches: means over the detected ones (a lower bound of the delay), marked.
+        mean, ratio, mark = (
+            (_nanmean, _nanmean_ratio, " (detected switches only)")
+            if np.isnan(a).any() or np.isnan(b).any() else (_mean, _mean_ratio, "")
+        )  # fmt: skip
         print(
-            f"| {name} | {_fmt(*seed_bootstrap_ci(_mean, (a,), rng=rng))} "
-            f"| {_fmt(*seed_bootstrap_ci(_mean, (b,), rng=rng))} "
-            f"| {_fmt(*seed_bootstrap_ci(_mean_ratio, (b, a), rng=rng))} |"
+            f"| {name}{mark} | {_fmt(*seed_bootstrap_ci(mean, (a,), rng=rng))} "
+            f"| {_fmt(*seed_bootstrap_ci(mean, (b,), rng=rng))} "
+            f"| {_fmt(*seed_bootstrap_ci(ratio, (b, a), rng=rng))} |"
         )
 
 
@@ -250,6 +279,9 @@ def run(n_seeds: int, chunk: int, n_fixed: int) -> None:
                     modes = result.traces["mode"]
                     key = (schedule_name, name, rs)
                     records.setdefault(key, []).append(detection_records(holds_of(name, result), modes))
+                    if name in OWN_STREAM:  # the IMM's belief also held at a lower level, 0.9
+                        low = detection_records(belief_holds(result.traces["belief"], 0.9), modes)
+                        records.setdefault((*key, 0.9), []).append(low)
                     costs.setdefault(key, []).append(result.J_total)
                     del result
     print(
@@ -278,6 +310,26 @@ def run(n_seeds: int, chunk: int, n_fixed: int) -> None:
                 f"| {arl} | {np.median(J):.1f} / {np.mean(J):.1f} |"
             )
     interval_table(records, costs)
+    for name in OWN_STREAM:
+        print(f"\n{name} holding a mode at belief 0.9 instead of 0.99 (periodic schedule):\n")
+        print("| r_s | 0→1 delay median / mean | 1→0 delay median / mean | missed 0→1 | missed 1→0 |")
+        print("|---|---|---|---|---|")
+        for rs in R_S:
+            switches, _ = _concat(records[("periodic", name, rs, 0.9)])
+            cells, missed = [], []
+            for a, b in ((0, 1), (1, 0)):
+                way = (switches.from_mode == a) & (switches.to_mode == b)
+                d = switches.delay[way & ~switches.missed]
+                cells.append(f"{np.median(d):g} / {d.mean():.2f}" if d.size else "—")
+                missed.append(f"{int(switches.missed[way].sum())} of {int(way.sum())}")
+            print(f"| {rs:g} | {cells[0]} | {cells[1]} | {missed[0]} | {missed[1]} |")
+        lo, hi = R_S
+        a = per_seed_delays(_concat(records[("periodic", name, lo, 0.9)])[0], n_seeds)[(1, 0)]
+        b = per_seed_delays(_concat(records[("periodic", name, hi, 0.9)])[0], n_seeds)[(1, 0)]
+        if not (np.isnan(a).any() or np.isnan(b).any()):
+            rng = np.random.default_rng(OWN_STREAM[name] + 1)
+            ratio = _fmt(*seed_bootstrap_ci(_mean_ratio, (b, a), rng=rng))
+            print(f"\nBlindness at 0.9: mean 1→0 delay at r_s = {hi:g} / at r_s = {lo:g}: {ratio}")
     print(f"\n(elapsed {time.perf_counter() - started:.0f} s)")
 
 
