@@ -75,7 +75,7 @@ def main() -> None:
             medians[name] = statistics.median(times)
             # The exact law's work depends on how the belief moves: Newton iterations and doubling
             # fallbacks of the warm-started DARE per step.
-            stats = result.extra.get("dare_stats")
+            stats = result.dare_stats
             newton[name] = "" if stats is None else (
                 f"   DARE: {stats[:, 0].sum() / steps:.2f} Newton it. + {stats[:, 1].sum() / steps:.4f} "
                 "doublings per step"
