@@ -259,3 +259,124 @@ def test_reproduce_with_not_even_one_seed_fitting_beside_the_runtime(monkeypatch
         "more than the 117.5 MB available; not even one seed fits beside the runtime (235.0 MB); "
         "free memory or use a larger machine"
     )
+
+
+def _two_input_plant(Q: float = 1.0) -> SwitchedLinearModel:
+    """A = diag(0.5, 0.8), B = C = I, Q = q·I: ‖BᵀQB‖ = q."""
+    return SwitchedLinearModel(
+        A=[np.diag([0.5, 0.8])], B=[np.eye(2)], C=[np.eye(2)], W=0.01 * np.eye(2), V=0.1 * np.eye(2),
+        likelihood_cov=[np.eye(2)], Q=[Q * np.eye(2)], x0=[0.0, 0.0],
+    )  # fmt: skip
+
+
+def _refusal(model, r_s, R0) -> str:
+    with pytest.raises(DcgameError) as caught:
+        preflight.check_control_weights(model, r_s, np.asarray(R0, dtype=float))
+    return str(caught.value)
+
+
+def test_weight_checks_use_both_extreme_eigenvalues_of_R0() -> None:
+    """R0 = diag(2, 20): R = r_s·R0 has eigenvalues 2·r_s and 20·r_s; ‖BᵀQB‖ = 1. The squaring
+    check quotes both, the ratio check the one out of range."""
+    plant, R0 = _two_input_plant(), np.diag([2.0, 20.0])
+    assert _refusal(plant, [1.0, 1e149], R0) == (
+        "controller.r_s[1]: 1e+149 makes R = r_s·R0 span 2e+149..2e+150, beyond what double precision "
+        "can square (1e-150 to 1e+150)"
+    )
+    end = "lies outside [1e-10, 1e+14] (‖BᵀQB‖ = 1), so the Riccati equation cannot be solved accurately"
+    assert _refusal(plant, [1e-11, 1.0], R0) == (
+        f"controller.r_s[0]: 1e-11 is too small for this plant: R/‖BᵀQB‖ = 2e-11 {end}; rescale Q or r_s"
+    )
+    assert _refusal(plant, [1.0, 1e13], R0) == (
+        f"controller.r_s[1]: 1e+13 is too large for this plant: R/‖BᵀQB‖ = 2e+14 {end}; rescale Q or r_s"
+    )
+
+
+def test_a_plant_without_state_weight_skips_the_ratio_check_and_passes() -> None:
+    """Q = 0: ‖BᵀQB‖ = 0, nothing to compare R with; the DARE's solution is P = 0 exactly."""
+    preflight.check_control_weights(_two_input_plant(Q=0.0), [1e-12, 1.0, 1e12], np.eye(2))
+
+
+def test_a_bad_base_weight_is_named_as_controller_R() -> None:
+    assert _refusal(_two_input_plant(), [1.0], [[1e200, 0.0], [0.0, 1.0]]) == (
+        "controller.R[0][0]: the entry 1e+200 is too large: its square overflows double precision "
+        "(entries must stay within ±1e+150)"
+    )
+    assert _refusal(_two_input_plant(), [1.0], np.diag([1.0, 1e13])) == (
+        "controller.R: condition number 1e+13 exceeds 1e+12 (eigenvalues from 1 to 1e+13); the LQR gain's "
+        "solve with R + BᵀPB would lose all accuracy"
+    )
+
+
+def test_available_memory_reads_memavailable_in_kib_and_refuses_a_bad_override(monkeypatch) -> None:
+    import builtins
+    import io
+
+    real_open = builtins.open
+    meminfo = "MemTotal:       16000000 kB\nMemFree:          500000 kB\nMemAvailable:    1234567 kB\n"
+
+    def fake_open(file, *args, **kwargs):
+        return io.StringIO(meminfo) if str(file) == "/proc/meminfo" else real_open(file, *args, **kwargs)
+
+    monkeypatch.delenv("DCGAME_MEMORY_LIMIT", raising=False)
+    monkeypatch.setattr(builtins, "open", fake_open)
+    assert preflight.available_memory() == 1234567 * 1024
+    monkeypatch.setenv("DCGAME_MEMORY_LIMIT", "2e9")
+    assert preflight.available_memory() == 2_000_000_000
+    monkeypatch.setenv("DCGAME_MEMORY_LIMIT", "lots")
+    with pytest.raises(DcgameError, match=r"^DCGAME_MEMORY_LIMIT: expected a number of bytes, got 'lots'$"):
+        preflight.available_memory()
+
+
+def test_engine_bytes_by_the_inventory_of_the_docstrings() -> None:
+    """Paper sizes n = 3, m = 1, p = 2, M = 2, 3 switches. Floats: R 1, β 1, K_true 6, x 3, x̂ 6,
+    u 1, belief 2, P 9, J/E_π/E_K 3, delays 3 = 35; ints: 2 + 16 + 9 + 2 + 1 = 30; + 400 bytes.
+    Per seed: two generators (2000 each) and the (w, v) block of min(T, 4096) steps, twice."""
+    assert preflight.engine_bytes_per_trajectory(3, 1, 2, 2, 3) == 8 * (35 + 30) + 400
+    assert preflight.engine_bytes_per_seed(3, 2, 600) == 4000 + 2 * 8 * 600 * 5 * 2
+    assert preflight.engine_bytes_per_seed(3, 2, 10_000) == 4000 + 2 * 8 * 4096 * 5 * 2
+
+
+def test_the_time_estimate_grows_with_the_cube_of_the_state_size_beyond_three(monkeypatch) -> None:
+    parts = [(100, 10, 2)]
+    small = preflight.estimate_run(n_states=2, n_inputs=1, n_outputs=1, n_modes=2, horizon=50, parts=parts)
+    three = preflight.estimate_run(n_states=3, n_inputs=1, n_outputs=1, n_modes=2, horizon=50, parts=parts)
+    six = preflight.estimate_run(n_states=6, n_inputs=1, n_outputs=1, n_modes=2, horizon=50, parts=parts)
+    assert small.seconds == three.seconds == 100 * 50 * preflight.SECONDS_PER_TRAJECTORY_STEP
+    assert six.seconds == pytest.approx(8 * three.seconds, rel=1e-15)
+
+
+def test_a_markov_schedule_is_counted_up_to_a_million_steps_and_bounded_beyond() -> None:
+    """At T = 10⁶ the chain is still drawn and counted (about 13 300 switches at its stationary
+    rate 2·0.01·0.02/0.03); one step more and the bound ⌈(T − 1)·(1 − Π₁₁)⌉ is used (20 001:
+    1 − 0.98 is 0.020000000000000018 in double precision)."""
+    chain = MarkovSchedule(np.array([[0.99, 0.01], [0.02, 0.98]]), seed=3)
+    counted = int(np.count_nonzero(np.diff(chain.modes(10**6))))
+    assert 12_000 < counted < 15_000
+    assert preflight.schedule_switches(chain, 10**6) == counted
+    assert preflight.schedule_switches(chain, 10**6 + 1) == int(np.ceil(10**6 * (1 - 0.98))) == 20_001
+
+
+def test_a_study_estimate_counts_the_figures(monkeypatch) -> None:
+    monkeypatch.setattr(preflight, "available_memory", lambda: None)
+    config = _paper_study(10)
+    plain, _ = preflight.check_study_run(config, figures=False)
+    drawn, _ = preflight.check_study_run(config, figures=True)
+    assert drawn.base_bytes - plain.base_bytes == pytest.approx(preflight.FIGURE_BYTES, abs=50e6)
+
+
+def test_a_study_whose_single_seed_does_not_fit_names_the_horizon(monkeypatch) -> None:
+    config = _paper_study(10)
+    monkeypatch.setattr(preflight, "current_rss", lambda: 0)
+    monkeypatch.setattr(preflight, "available_memory", lambda: int(preflight.RUNTIME_BYTES))
+    with pytest.raises(DcgameError) as caught:
+        preflight.check_study_run(config, figures=False)
+    message = str(caught.value)
+    assert message.startswith("horizon: the run needs about ")
+    assert message.endswith("; shorten the horizon (or use fewer scenarios and r_s values)")
+
+
+def test_an_internal_error_without_a_message_shows_its_type_only() -> None:
+    assert preflight.internal_error_line(RuntimeError(), None) == (
+        "internal error: RuntimeError — please report, no log could be written"
+    )
