@@ -359,10 +359,12 @@ def test_a_markov_schedule_is_counted_up_to_a_million_steps_and_bounded_beyond()
 
 def test_a_study_estimate_counts_the_figures(monkeypatch) -> None:
     monkeypatch.setattr(preflight, "available_memory", lambda: None)
+    monkeypatch.setattr(preflight, "current_rss", lambda: 0)
     config = _paper_study(10)
     plain, _ = preflight.check_study_run(config, figures=False)
     drawn, _ = preflight.check_study_run(config, figures=True)
-    assert drawn.base_bytes - plain.base_bytes == pytest.approx(preflight.FIGURE_BYTES, abs=50e6)
+    assert plain.base_bytes == preflight.RUNTIME_BYTES
+    assert drawn.base_bytes == preflight.RUNTIME_BYTES + preflight.FIGURE_BYTES
 
 
 def test_a_study_whose_single_seed_does_not_fit_names_the_horizon(monkeypatch) -> None:
