@@ -382,3 +382,21 @@ def test_an_internal_error_without_a_message_shows_its_type_only() -> None:
     assert preflight.internal_error_line(RuntimeError(), None) == (
         "internal error: RuntimeError — please report, no log could be written"
     )
+
+
+def test_a_study_without_parts_names_its_top_level_seeds(monkeypatch) -> None:
+    from dcgame.experiment.api import Study
+    from dcgame.studyfile import load_study_file
+
+    data = load_study_file(preflight_examples() / "motor.toml")  # one implicit part, [seeds] at the top
+    assert "parts" not in data
+    data["seeds"] = {"start": 1, "count": 100_000}
+    monkeypatch.setattr(preflight, "available_memory", lambda: 2e9)
+    monkeypatch.setattr(preflight, "current_rss", lambda: 200_000_000)
+    with pytest.raises(DcgameError) as caught:
+        preflight.check_study_run(Study.from_dict(data).config, figures=False)
+    message = str(caught.value)
+    assert message.startswith("seeds: the run needs about ")
+    assert message.endswith(
+        "seeds in part 'study' (split the seeds over several study files), or fewer scenarios or r_s values"
+    )
