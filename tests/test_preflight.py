@@ -400,3 +400,20 @@ def test_a_study_without_parts_names_its_top_level_seeds(monkeypatch) -> None:
     assert message.endswith(
         "seeds in part 'study' (split the seeds over several study files), or fewer scenarios or r_s values"
     )
+
+
+def test_reproduce_advises_fewer_seeds_and_the_default_chunk_when_the_tables_do_not_fit(monkeypatch) -> None:
+    """20 000 seeds in chunks of 1000: tables 448 MB, one chunk 131 MB. With the runtime plus half
+    the tables available, fewer seeds fit only with chunks of the default 50 seeds."""
+    monkeypatch.setattr(preflight, "current_rss", lambda: 0)
+    monkeypatch.setattr(preflight, "available_memory", lambda: None)
+    estimate, _ = preflight.check_reproduce_run(n_seeds=20_000, chunk_size=1000, figures=False)
+    available = estimate.base_bytes + 0.5 * estimate.kept_bytes
+    monkeypatch.setattr(preflight, "available_memory", lambda: available)
+    with pytest.raises(DcgameError) as caught:
+        preflight.check_reproduce_run(n_seeds=20_000, chunk_size=1000, figures=False)
+    per_seed_kept = estimate.kept_bytes / 20_000  # Part I's 49 rows are part of the tables too
+    message = str(caught.value)
+    assert message.endswith(" or fewer with --chunk-size 50")
+    fit = int(message.rsplit("use --mc ", 1)[1].split()[0])
+    assert 0.85 * 0.9 * (available - estimate.base_bytes) / per_seed_kept < fit < 0.9 * 0.5 * 20_000
