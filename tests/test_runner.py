@@ -137,7 +137,7 @@ def _relative_gap(a, b):
 def test_the_progress_bar_starts_at_the_reused_count_on_stderr(capsys: pytest.CaptureFixture[str]) -> None:
     """What a resumed run shows first: label, the steps already done out of the total (scaled
     units), nothing on stdout, and no residue once closed (``leave=False``)."""
-    from dcgame.experiment.runner import _progress
+    from dcgame.experiment.runner import _progress, progress_bar
 
     step, close = _progress(True, 1000, 300)
     first = capsys.readouterr()
@@ -147,6 +147,9 @@ def test_the_progress_bar_starts_at_the_reused_count_on_stderr(capsys: pytest.Ca
     close()
     rest = capsys.readouterr()
     assert rest.out == "" and not rest.err.endswith("\n")
+    fresh = progress_bar(10, enabled=False)  # a new bar (the Study API's) starts at 0
+    assert (fresh.n, fresh.total) == (0, 10)
+    fresh.close()
 
 
 def test_a_campaign_notice_goes_to_stderr_and_resumed_progress_includes_reused_chunks(
@@ -243,7 +246,7 @@ def test_assembly_refuses_a_duplicated_key_with_different_values(chunk_parts) ->
 def test_a_chunk_file_with_wrong_rows_is_refused_in_one_line(chunk_parts) -> None:
     from dcgame.experiment.runner import _check_chunk
 
-    sweep, parts, _ = chunk_parts
+    sweep, parts, reference = chunk_parts
     chunk = plan_chunks(sweep.seeds, 2)[0]  # seeds 1018, 1019
     runs, delays = parts[0].runs, parts[0].delays
     path = Path("chunk000000.runs.parquet")
@@ -255,6 +258,12 @@ def test_a_chunk_file_with_wrong_rows_is_refused_in_one_line(chunk_parts) -> Non
         _check_chunk(runs.iloc[:-1], delays, chunk, sweep, path)
     relabelled = runs.copy()
     relabelled.loc[1, "r_s"] = relabelled.loc[0, "r_s"]
+    whole = plan_chunks(sweep.seeds, 6)[0]  # six seeds: the message lists the first five
+    with pytest.raises(DcgameError, match=(
+        r"^chunk000000\.runs\.parquet: holds seeds \[1018, 1019, 1020, 1021, 1022\]\.\.\. with \[5, 6\] rows "
+        r"each, expected seeds 1018\.\.1023 with 6 rows each; delete it to recompute$"
+    )):  # fmt: skip
+        _check_chunk(reference.runs.iloc[:-1], reference.delays, whole, sweep, path)
     with pytest.raises(DcgameError, match=(
         r"^chunk000000\.runs\.parquet: duplicate \(seed, scenario, r_s\) rows; delete it to recompute$"
     )):  # fmt: skip
