@@ -13,11 +13,15 @@ steps; numba's default threads):
 - the first call of each layout (1 lane = ``kernel="scalar"``, 8 lanes = ``"lanes"``) on a
   one-seed batch, exact and gain-table: the cold compile (0.1 compiles both paths into one kernel
   per layout, so its table call costs nothing; the composed engine compiles one kernel per
-  component combination);
+  component combination), in wall seconds (``compile_*``) and process CPU seconds
+  (``cpu_compile_*``, the steadier figure on a shared machine);
 - trajectory-steps per second, median of ``--repeats``, exact and gain-table, per layout.
 
-Run: ``python benchmarks/bench_against_v01.py [--seeds 200] [--rounds 1] [--repeats 5] [--ref REV]``
-(from a git checkout; needs ``git``).
+``--before REV`` adds a third column, another revision of the composed engine (for a before/after
+table of a change), measured in the same alternating rounds.
+
+Run: ``python benchmarks/bench_against_v01.py [--seeds 200] [--rounds 1] [--repeats 5] [--ref REV]
+[--before REV]`` (from a git checkout; needs ``git``).
 """
 
 from __future__ import annotations
@@ -51,8 +55,9 @@ steps = batch.size * sweep.horizon
 out = {}
 for kernel in ("scalar", "lanes"):
     for label, kw in (("exact", {}), ("table", {"gain_table": table})):
-        t = time.perf_counter(); simulate(sweep.model, small, kernel=kernel, **kw)
+        t, c = time.perf_counter(), time.process_time(); simulate(sweep.model, small, kernel=kernel, **kw)
         out[f"compile_{kernel}_{label}"] = time.perf_counter() - t
+        out[f"cpu_compile_{kernel}_{label}"] = time.process_time() - c
     for label, kw in (("exact", {}), ("table", {"gain_table": table})):
         ts = []
         for _ in range(repeats):
@@ -89,26 +94,36 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--rounds", type=int, default=1)
     parser.add_argument("--ref", default=DEFAULT_REF, help="git revision of the 0.1 baseline")
+    parser.add_argument("--before", help="git revision of the composed engine to add as a column")
     args = parser.parse_args()
-    results: dict[str, list[dict[str, float]]] = {"0.1": [], "now": []}
+    refs: dict[str, str | None] = {
+        "0.1": args.ref,
+        **({"before": args.before} if args.before else {}),
+        "now": None,
+    }
+    results: dict[str, list[dict[str, float]]] = {version: [] for version in refs}
     with tempfile.TemporaryDirectory(prefix="dcgame-bench-") as tmp:
         for r in range(args.rounds):
-            order = ("0.1", "now") if r % 2 == 0 else ("now", "0.1")
+            order = list(refs) if r % 2 == 0 else list(refs)[::-1]
             for version in order:
-                src = export(args.ref if version == "0.1" else None, Path(tmp) / f"{version}-{r}")
+                src = export(refs[version], Path(tmp) / f"{version}-{r}")
+                load = os.getloadavg()[0]
                 results[version].append(measure(src, args.seeds, args.repeats))
-                print(f"round {r + 1}: {version} done", file=sys.stderr, flush=True)
+                print(f"round {r + 1}: {version} done (load {load:.1f})", file=sys.stderr, flush=True)
     keys = list(results["now"][0])
     print(f"Part II workload, {args.seeds} seeds ({args.seeds * 35} trajectories x 600 steps); "
           f"medians over {args.rounds} round(s), cold caches")  # fmt: skip
-    print(f"{'measure':<22} {'0.1':>12} {'now':>12} {'now/0.1':>8}")
+    ratios = [f"now/{v}" for v in refs if v != "now"]
+    print(f"{'measure':<26}" + "".join(f"{v:>14}" for v in refs) + "".join(f"{r:>12}" for r in ratios))
     for key in keys:
-        old = statistics.median(x[key] for x in results["0.1"])
-        new = statistics.median(x[key] for x in results["now"])
-        unit, scale = ("s", 1.0) if key.startswith("compile") else ("M", 1e-6)
-        print(f"{key:<22} {old * scale:>10.2f}{unit:>2} {new * scale:>10.2f}{unit:>2} {new / old:>8.2f}")
-    print("(s: seconds of the first call; M: million trajectory-steps per second)")
-    print("`dcgame reproduce` (default --mc 20) compiles the 1-lane exact kernel: compile_scalar_exact")
+        values = {v: statistics.median(x.get(key, float("nan")) for x in results[v]) for v in refs}
+        unit, scale = ("s", 1.0) if "compile" in key else ("M", 1e-6)
+        cells = "".join(f"{values[v] * scale:>12.2f}{unit:>2}" for v in refs)
+        cells += "".join(f"{values['now'] / values[v]:>12.2f}" for v in refs if v != "now")
+        print(f"{key:<26}{cells}")
+    print("(s: seconds of the first call, wall or CPU; M: million trajectory-steps per second)")
+    print("`dcgame reproduce` compiles the 8-lane exact kernel first (compile_lanes_exact); 0.1's first")
+    print("reproduce compiled its 1-lane kernel (0.1's compile_scalar_exact)")
 
 
 if __name__ == "__main__":
