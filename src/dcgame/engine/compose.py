@@ -61,6 +61,14 @@ _DENSE_IMPORT = (
     "from dcgame.engine.kernels.dense import DARE_FAILED, NEWTON_MAX_ITER, NEWTON_RTOL, _newton_step, _sda"
 )
 
+# The functions the entry point calls. numba compiles each of them into a library of its own
+# before linking it into its callers, and by default gives each a CPython wrapper and a C
+# wrapper, which are lowered, optimised and compiled to machine code only to be dropped at link
+# time; no Python code calls them. Without the wrappers the first compilation of the paper's
+# 8-lane exact kernel takes about 12 % less CPU time (docs/engine.md); the kernel's machine code
+# and results are unchanged.
+_CALLEE_OPTIONS = 'error_model="numpy", no_cpython_wrapper=True, no_cfunc_wrapper=True'
+
 _LOCK = threading.Lock()
 _MODULES: dict[str, ModuleType] = {}
 
@@ -131,12 +139,13 @@ def kernel_source(components: Sequence[StepComponent | type], lanes: int) -> str
         *imports,
         helpers_source(lanes),
         *(_function_source(fn) for fn in library),
-        "# Compile: helpers and components are inlined into the cached entry point.",
+        "# Compile: helpers and components are inlined into the cached entry point; only the entry\n"
+        "# point is called from Python, so no other function gets a CPython or C wrapper.",
         f"for _name in {plain!r}:",
-        '    globals()[_name] = njit(error_model="numpy")(globals()[_name])',
+        f"    globals()[_name] = njit({_CALLEE_OPTIONS})(globals()[_name])",
         f"for _name in {inlined!r}:",
         '    globals()[_name] = njit(error_model="numpy", inline="always")(globals()[_name])',
-        'run_block = njit(cache=True, nogil=True, error_model="numpy")(run_block)',
+        'run_block = njit(cache=True, nogil=True, error_model="numpy", no_cfunc_wrapper=True)(run_block)',
         "# Hooks of the driver.",
         *(f"{hook} = {target}" for hook, target in hooks.items()),
     ]
