@@ -65,8 +65,8 @@ _DENSE_IMPORT = (
 # before linking it into its callers, and by default gives each a CPython wrapper and a C
 # wrapper, which are lowered, optimised and compiled to machine code only to be dropped at link
 # time; no Python code calls them. Without the wrappers the first compilation of the paper's
-# 8-lane exact kernel takes about 12 % less CPU time (docs/engine.md); the kernel's machine code
-# and results are unchanged.
+# 8-lane exact kernel takes about 10 % less CPU time (docs/engine.md); the native code of the
+# kernel, and so its speed and results, are unchanged.
 _CALLEE_OPTIONS = 'error_model="numpy", no_cpython_wrapper=True, no_cfunc_wrapper=True'
 
 _LOCK = threading.Lock()
