@@ -26,7 +26,7 @@ import numpy as np
 
 from .dense import DARE_FAILED, NEWTON_MAX_ITER, NEWTON_RTOL, _newton_step, _sda
 
-__all__ = ["FUNCTIONS"]
+__all__ = ["FUNCTIONS", "INLINED"]
 
 
 def _lu_solve_lanes(a, b, n, nrhs, ok, ws, piv):
@@ -294,3 +294,12 @@ FUNCTIONS = (
     _dare_lanes,
     _table_gain_lanes,
 )
+
+# The lane algebra functions numba inlines at their (single) call site instead of compiling them
+# as functions: the warm-started DARE driver, called once per step by the exact control law. Its
+# own library was optimised and compiled to machine code only to be linked into the entry point
+# and optimised again; inlined, the first compile of the 8-lane exact kernel is no longer (-5 % to
+# +4 % in alternating cold compiles) and its exact rate about 6 % higher (paired, docs/engine.md).
+# Its callees (Newton iterate, gain, LU, Cholesky test) stay functions: inlining them too
+# lengthened the compile (docs/engine.md).
+INLINED = ("_dare_lanes",)
