@@ -77,7 +77,7 @@ def solve_dare(
     active = np.ones(batch, dtype=bool)
     # The doubling of a non-stabilisable pair overflows: that is detected below (``finite``) and
     # raised as a DcgameError, so numpy's own overflow warnings would only repeat it, raw.
-    with np.errstate(over="ignore", invalid="ignore"):
+    with np.errstate(over="ignore"):
         for _ in range(max_iter):
             idx = np.nonzero(active) if batch else ()
             a, g, h = Ak[idx], Gk[idx], Hk[idx]
