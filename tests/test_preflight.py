@@ -417,3 +417,35 @@ def test_reproduce_advises_fewer_seeds_and_the_default_chunk_when_the_tables_do_
     assert message.endswith(" or fewer with --chunk-size 50")
     fit = int(message.rsplit("use --mc ", 1)[1].split()[0])
     assert 0.85 * 0.9 * (available - estimate.base_bytes) / per_seed_kept < fit < 0.9 * 0.5 * 20_000
+
+
+def _cheap_control_plant() -> SwitchedLinearModel:
+    """Two inputs acting along one direction (B of rank 1) on a state that Q hardly weights:
+    at a tiny r_s, R + BᵀPB is r_s·I plus a rank-one matrix, so its condition number is about
+    2·P₀₀/r_s; at a moderate r_s it is well conditioned. Only the small end of a grid fails."""
+    A = np.array([[[0.5, 0.0], [1.0, 0.5]], [[0.6, 0.0], [1.0, 0.4]]])
+    B = np.array([[[1.0, 1.0], [0.0, 0.0]]] * 2)
+    C = np.array([[[0.0, 1.0]]] * 2)
+    return SwitchedLinearModel(
+        A=A, B=B, C=C, W=0.01 * np.eye(2), V=0.01 * np.eye(1),
+        likelihood_cov=np.array([0.01 * np.eye(1)] * 2), Q=np.array([np.diag([1e-6, 1.0])] * 2),
+        x0=np.zeros(2), mode_names=("nominal", "attacked"),
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize("grid, j", [([1e-14, 0.5, 1.0], 0), ([1.0, 0.5, 1e-14], 2), ([0.5, 1e-14, 1.0], 1)])
+def test_the_dare_checks_at_the_grids_smallest_r_s_name_its_index_wherever_it_stands(grid, j):
+    """Step 3 of check_control_weights solves at both extremes of the grid, wherever they stand
+    in it, and names the index of the failing one (the ratio check passes: 1e-14/‖BᵀQB‖ = 5e-9)."""
+    model = _cheap_control_plant()
+    assert preflight.control_scale(model) == pytest.approx(2e-6)
+    with pytest.raises(DcgameError) as info:
+        preflight.check_control_weights(model, grid, np.eye(2))
+    assert str(info.value) == (
+        f"controller.r_s[{j}]: condition number 2e+14 exceeds 1e+12 (eigenvalues from 9.99e-15 to 2); "
+        "at r_s = 1e-14, mode 0 ('nominal'): the LQR gain's solve would lose all accuracy"
+    )
+
+
+def test_the_same_plant_passes_with_a_moderate_grid():
+    preflight.check_control_weights(_cheap_control_plant(), [1.0, 1e-3, 0.5], np.eye(2))
