@@ -7,21 +7,9 @@ import pytest
 
 from dcgame.changedetection.imm import imm_init, imm_step
 from dcgame.model import SwitchedLinearModel
+from imm_plants import random_two_mode
 
 filterpy_kalman = pytest.importorskip("filterpy.kalman")
-
-
-def random_two_mode(rng: np.random.Generator) -> SwitchedLinearModel:
-    n, m, p = 3, 1, 2
-    A = rng.standard_normal((2, n, n))
-    A /= np.max(np.abs(np.linalg.eigvals(A)), axis=-1)[:, None, None] / 0.95
-    G = rng.standard_normal((n, n))
-    H = rng.standard_normal((p, p))
-    return SwitchedLinearModel(
-        A=A, B=rng.standard_normal((2, n, m)), C=rng.standard_normal((2, p, n)),
-        W=0.05 * G @ G.T + 0.01 * np.eye(n), V=0.1 * H @ H.T + 0.05 * np.eye(p),
-        likelihood_cov=np.stack([np.eye(p)] * 2), Q=np.stack([np.eye(n)] * 2), x0=np.ones(n),
-    )  # fmt: skip
 
 
 def filterpy_imm(model: SwitchedLinearModel, mu0: np.ndarray, transition: np.ndarray):

@@ -25,25 +25,16 @@ from dcgame.experiment.toml import dumps_toml, load_study_file
 from dcgame.model import SwitchedLinearModel, paper_model
 from dcgame.noise import noise_for_seeds
 from dcgame.observers import kalman_gain_sequence, observer_step
+from imm_plants import random_two_mode
 
 filterpy_kalman = pytest.importorskip("filterpy.kalman")
 
 FLOOR = 1e-12
 
 
-def random_two_mode(seed: int) -> SwitchedLinearModel:
-    """A random plant: n = 3, m = 1, p = 2, both modes stable (spectral radius 0.95)."""
-    rng = np.random.default_rng(seed)
-    n, m, p = 3, 1, 2
-    A = rng.standard_normal((2, n, n))
-    A /= np.max(np.abs(np.linalg.eigvals(A)), axis=-1)[:, None, None] / 0.95
-    G = rng.standard_normal((n, n))
-    H = rng.standard_normal((p, p))
-    return SwitchedLinearModel(
-        A=A, B=rng.standard_normal((2, n, m)), C=rng.standard_normal((2, p, n)),
-        W=0.05 * G @ G.T + 0.01 * np.eye(n), V=0.1 * H @ H.T + 0.05 * np.eye(p),
-        likelihood_cov=np.stack([np.eye(p)] * 2), Q=np.stack([np.eye(n), 2.0 * np.eye(n)]), x0=np.ones(n),
-    )  # fmt: skip
+def random_plant(seed: int) -> SwitchedLinearModel:
+    """The IMM tests' random plant (n = 3, m = 1, p = 2), with Q₁ = 2·I."""
+    return random_two_mode(np.random.default_rng(seed), mode1_weight=2.0)
 
 
 def periodic_batch(model: SwitchedLinearModel, T: int, H: int, seeds, r_s, beta=1.0) -> TrajectoryBatch:
@@ -104,7 +95,7 @@ def oracle_run(model: SwitchedLinearModel, batch: TrajectoryBatch, row: int, tra
 
 CASES = {
     # plant, T, H, seeds, r_s
-    "random": (lambda: random_two_mode(20261218), 240, 60, (3, 4), (0.5, 4.0)),
+    "random": (lambda: random_plant(20261218), 240, 60, (3, 4), (0.5, 4.0)),
     "paper": (paper_model, 400, 200, (1018, 1019), (0.25, 16.0)),
 }
 
