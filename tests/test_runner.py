@@ -283,3 +283,38 @@ def test_a_replaced_campaign_that_finished_no_chunk_records_its_own_chunk_count(
     stored = json.loads((out / CAMPAIGN_FILE).read_text())
     assert (stored["n_chunks"], stored["fingerprint"], stored["format"]) == (3, result.fingerprint, 2)
     assert stored["config"]["horizon"] == 80 and stored["config"]["chunk_size"] == 2
+
+
+def test_warm_up_warms_each_component_combination_once_asking_about_the_sweeps_own(monkeypatch) -> None:
+    """Sweeps that differ in a component class (none, CUSUM, Shiryaev–Roberts in the rule's slot)
+    each get their warm-up run and compile notice; a repeat gets neither; the cache is asked
+    about the sweep's components, not the paper's."""
+    from dcgame.changedetection import CusumDetector, ShiryaevRobertsDetector
+    from dcgame.experiment import runner
+
+    monkeypatch.setattr(runner, "_WARMED", set())
+    asked: list = []
+    ran: list = []
+    monkeypatch.setattr(runner, "kernels_cold", lambda kernel, sweep=None: asked.append(sweep) or True)
+    monkeypatch.setattr(runner, "run_sweep", lambda sweep, **kwargs: ran.append(sweep))
+    notices: list[str] = []
+    paper = tiny_sweep()
+
+    def with_rule(rule):
+        return dataclasses.replace(
+            paper, scenarios=tuple(dataclasses.replace(s, rule=rule) for s in paper.scenarios)
+        )
+
+    cusum, sr = with_rule(CusumDetector(h=5.0)), with_rule(ShiryaevRobertsDetector())
+    assert [runner.warm_up(s, announce=notices.append) for s in (paper, cusum, sr, cusum)] == [
+        True,
+        True,
+        True,
+        False,
+    ]
+    assert len(asked) == 3 and asked[0] is paper and asked[1] is cusum and asked[2] is sr
+    assert [type(r.scenarios[0].rule) for r in ran] == [type(None), CusumDetector, ShiryaevRobertsDetector]
+    assert all(len(r.seeds) == 1 and r.r_s == (paper.baseline_r_s,) for r in ran)
+    assert len(notices) == 3 and all(
+        n.startswith("compiling kernels, once per installation: ~") for n in notices
+    )
