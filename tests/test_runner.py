@@ -318,3 +318,41 @@ def test_warm_up_warms_each_component_combination_once_asking_about_the_sweeps_o
     assert len(notices) == 3 and all(
         n.startswith("compiling kernels, once per installation: ~") for n in notices
     )
+
+
+def test_extra_columns_keep_one_value_per_run_with_nullable_types() -> None:
+    """Floats as float64, integers as Int64, booleans as boolean; a name the runs table has
+    already gets ``extra_``; other shapes and kinds are left out."""
+    from dcgame.experiment.runner import extra_columns
+
+    runs = pd.DataFrame({"seed": [1, 2, 3], "J_total": [1.0, 2.0, 3.0]})
+    extra = {
+        "energy": np.array([0.5, 1.5, 2.5], dtype=np.float32),
+        "alarms": np.array([0, 2, 1], dtype=np.int32),
+        "missed": np.array([True, False, True]),
+        "J_total": np.array([9.0, 8.0, 7.0]),
+        "per_step": np.zeros((3, 4)),
+        "label": np.array(["a", "b", "c"]),
+    }
+    out = extra_columns(runs.copy(), extra)
+    assert list(out.columns) == ["seed", "J_total", "energy", "alarms", "missed", "extra_J_total"]
+    assert out["energy"].dtype == np.float64 and out["energy"].tolist() == [0.5, 1.5, 2.5]
+    assert str(out["alarms"].dtype) == "Int64" and out["alarms"].tolist() == [0, 2, 1]
+    assert str(out["missed"].dtype) == "boolean" and out["missed"].tolist() == [True, False, True]
+    assert out["J_total"].tolist() == [1.0, 2.0, 3.0] and out["extra_J_total"].tolist() == [9.0, 8.0, 7.0]
+
+
+def test_a_scenarios_own_control_law_is_not_given_the_sweeps_gain_table() -> None:
+    """The sweep's gain table replaces the default belief LQR only: a scenario that brings its own
+    control law runs with it, as it does in a sweep without a table (the engine refuses a table
+    and a control law together)."""
+    from dcgame.components.control import BeliefLQR
+
+    class NumpyBeliefLQR(BeliefLQR):  # the exact law on the numpy path only (no compiled form)
+        compiled_step = None
+
+    model = paper_model()
+    own = Scenario("H20_own", PeriodicSchedule(20), 1.0, control=NumpyBeliefLQR())
+    exact = Sweep(model, (own,), (0.25, 1.0), (1018,), 40, 0.25, kernel="scalar")
+    tabled = dataclasses.replace(exact, gain_table=(1, 2))
+    pd.testing.assert_frame_equal(run_sweep(tabled).runs, run_sweep(exact).runs, check_exact=True)
