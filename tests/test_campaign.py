@@ -144,10 +144,15 @@ sys.path.insert(0, {tests!r})
 import dcgame.experiment.runner as campaign
 from test_campaign import tiny_sweep
 
+from pathlib import Path
 real_run_sweep = campaign.run_sweep
+chunks = Path({out!r}) / campaign.CHUNK_DIR
 
-def slow_run_sweep(sweep, progress=None):  # a slow chunk, so that the kill lands inside one
-    time.sleep(0.3)
+def slow_run_sweep(sweep, progress=None):
+    # Slow chunks, so that the kill lands inside one; once a chunk is on disk, much slower, so
+    # that the kill lands inside the next one however late the test (on a loaded machine)
+    # notices the first.
+    time.sleep(120 if any(chunks.glob("*.runs.parquet")) else 0.3)
     return real_run_sweep(sweep, progress=progress)
 
 campaign.run_sweep = slow_run_sweep
