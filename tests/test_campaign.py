@@ -168,10 +168,10 @@ def test_resume_after_a_kill_in_the_middle_of_a_chunk(
     code = textwrap.dedent(_KILLED_CAMPAIGN.format(tests=str(TESTS_DIR), out=str(out)))
     proc = subprocess.Popen([sys.executable, "-c", code], stderr=subprocess.PIPE)
     try:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 300  # a cold kernel cache compiles first (60–80 s when loaded)
         while not list((out / CHUNK_DIR).glob("*.runs.parquet")):
             assert proc.poll() is None, proc.stderr.read().decode() if proc.stderr else ""
-            assert time.monotonic() < deadline, "no chunk written within 60 s"
+            assert time.monotonic() < deadline, "no chunk written within 300 s"
             time.sleep(0.01)
         os.kill(proc.pid, sig)
         proc.wait(timeout=30)
