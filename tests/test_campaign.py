@@ -139,7 +139,10 @@ def test_dask_worker_with_several_threads_runs_chunks_safely(tmp_path: Path, ref
 
 
 _KILLED_CAMPAIGN = """
-import sys, time
+import signal, sys, time
+# Ctrl-C as in a terminal, even when this test was started in the background of a
+# non-interactive shell, whose children inherit SIGINT ignored.
+signal.signal(signal.SIGINT, signal.default_int_handler)
 sys.path.insert(0, {tests!r})
 import dcgame.experiment.runner as campaign
 from test_campaign import tiny_sweep
