@@ -5,14 +5,18 @@ over jitted functions and jitted functions passed as arguments are recompiled in
 (their cache key includes a per-process identity; measured, see docs/engine.md). So the composer
 writes, for each combination of component classes and lane width L, one plain module:
 
-    lane helpers for L (:mod:`.kernels.lanes`) + lane algebra (:mod:`.kernels.lane_algebra`)
+    lane helpers for L (:mod:`.kernels.lanes`) + the fallback shims (:mod:`.kernels.fallback`)
+    + lane algebra (:mod:`.kernels.lane_algebra`)
     + each component's compiled functions (their source, by :func:`inspect.getsource`)
     + the driver (:mod:`.kernels.driver`) + hook bindings (``observer_step = kalman_bank_step`` …)
 
-and jit-compiles its functions there, the entry point ``run_block`` with ``cache=True``. numba
-inlines the components into the driver and caches the result next to the generated file. The file
-name is a hash of the whole source (and the numba version), so editing any component or the
-driver gives a new module instead of a stale cache. Adding a component never edits the driver.
+and jit-compiles its functions there, the entry point ``run_block`` with ``cache=True``. The
+components' step code is pasted into the driver's source (:func:`.inline.inline_calls`; what
+cannot be pasted numba inlines itself), and numba caches the result next to the generated file.
+The doubling fallback of the lane DARE is not linked in: it is called by symbol
+(:mod:`.kernels.fallback`). The file name is a hash of the whole source (and the numba version),
+so editing any component or the driver gives a new module instead of a stale cache. Adding a
+component never edits the driver.
 
 :func:`compile_status` tells whether a combination is already compiled on disk;
 :func:`ensure_compiled` compiles (or loads) it before work, announcing the expected time.
@@ -25,6 +29,7 @@ import hashlib
 import importlib.util
 import inspect
 import os
+import re
 import sys
 import tempfile
 import textwrap
@@ -38,7 +43,8 @@ import numba
 
 from ..components.kinds import StepComponent
 from ..errors import DcgameError
-from .kernels import driver, lane_algebra
+from .inline import inline_calls
+from .kernels import driver, fallback, lane_algebra
 from .kernels.lanes import helpers_source
 
 __all__ = [
@@ -56,10 +62,9 @@ HOOK_KINDS = ("observer", "detector", "control", "excitation", "metric")
 # Rough first-compilation times (s) on the 2-core reference machine, for announcements.
 COMPILE_SECONDS = {1: 30.0, 8: 80.0}
 
-# What the lane algebra uses from the scalar dense algebra (an ordinary cached jitted module).
-_DENSE_IMPORT = (
-    "from dcgame.engine.kernels.dense import DARE_FAILED, NEWTON_MAX_ITER, NEWTON_RTOL, _newton_step, _sda"
-)
+# What the lane algebra uses from the scalar dense algebra: constants, and the doubling fallback
+# through the C callables of kernels.fallback (called by symbol, not linked into the kernel).
+_DENSE_IMPORT = "from dcgame.engine.kernels.dense import DARE_FAILED, NEWTON_MAX_ITER, NEWTON_RTOL"
 
 # The functions the entry point calls. numba compiles each of them into a library of its own
 # before linking it into its callers, and by default gives each a CPython wrapper and a C
@@ -121,10 +126,10 @@ def kernel_source(components: Sequence[StepComponent | type], lanes: int) -> str
     """The Python source of the kernel module for ``components`` (observer, detector, control,
     excitation, metric; instances or classes) at lane width ``lanes``."""
     functions, imports, hooks = _component_functions(components)
-    library = [*lane_algebra.FUNCTIONS, *functions, *driver.FUNCTIONS]
+    library = [*fallback.FUNCTIONS, *lane_algebra.FUNCTIONS, *functions, *driver.FUNCTIONS]
     names = [fn.__name__ for fn in library]
     workspaces = {hooks[f"{kind}_workspace"] for kind in HOOK_KINDS}
-    # Component step code is inlined into the driver by numba itself (its IR, before LLVM): the
+    # Component step code is inlined into the driver before LLVM (pasted below, else by numba): the
     # arrays the driver hands to a hook are then not reference-counted at every call, and numba's
     # reference-count pruning sees one function (measured: 2.9x the 1-lane and 1.4x the 8-lane
     # gain-table rate, and a shorter 1-lane compile; docs/engine.md). The shared lane algebra
@@ -132,14 +137,22 @@ def kernel_source(components: Sequence[StepComponent | type], lanes: int) -> str
     # its DARE driver, called once, is inlined (lane_algebra.INLINED).
     inlined = [fn.__name__ for fn in functions if fn.__name__ not in workspaces] + list(lane_algebra.INLINED)
     plain = [name for name in [*_helper_names(), *names[:-1]] if name not in inlined]
+    # numba's own inlining pass cost about 2 front-end CPU seconds on the 8-lane exact kernel:
+    # the inlined functions' bodies are pasted into their callers' source instead (the same
+    # operations in the same order; .inline). Calls it cannot paste stay numba-inlined calls.
+    sources = {fn.__name__: _function_source(fn) for fn in library}
+    callees = {name: sources[name] for name in inlined if name in sources}
+    aliases = {hook: target for hook, target in hooks.items() if target in callees}
+    pasted = [inline_calls(sources[name], callees, aliases) for name in names]
     parts = [
         '"""Generated by dcgame.engine.compose; do not edit (any change of the sources gives a new file)."""',
         "# ruff: noqa",
         "import math\n\nimport numpy as np\nfrom numba import njit\n",
         _DENSE_IMPORT,
+        *fallback.IMPORTS,
         *imports,
         helpers_source(lanes),
-        *(_function_source(fn) for fn in library),
+        *pasted,
         "# Compile: helpers and components are inlined into the cached entry point; only the entry\n"
         "# point is called from Python, so no other function gets a CPython or C wrapper.",
         f"for _name in {plain!r}:",
@@ -147,10 +160,18 @@ def kernel_source(components: Sequence[StepComponent | type], lanes: int) -> str
         f"for _name in {inlined!r}:",
         '    globals()[_name] = njit(error_model="numpy", inline="always")(globals()[_name])',
         'run_block = njit(cache=True, nogil=True, error_model="numpy", no_cfunc_wrapper=True)(run_block)',
+        "# Whether the kernel calls the doubling fallback by symbol (kernels.fallback).",
+        f"USES_FALLBACK = {_uses_fallback(functions)!r}",
         "# Hooks of the driver.",
         *(f"{hook} = {target}" for hook, target in hooks.items()),
     ]
     return "\n\n".join(parts) + "\n"
+
+
+def _uses_fallback(functions: Sequence[Callable]) -> bool:
+    """Whether a component calls the lane DARE (whose doubling fallback is called by symbol)."""
+    pattern = re.compile(r"\b(_dare_lanes|_sda|_newton_step)\(")
+    return any(pattern.search(_function_source(fn)) for fn in functions)
 
 
 def _helper_names() -> list[str]:
@@ -196,12 +217,19 @@ def _module_path_of(classes: tuple[type, ...], lanes: int) -> tuple[Path, str, s
     return kernel_directory() / f"{name}.py", name, source
 
 
-def kernel_module(components: Sequence[StepComponent], lanes: int) -> ModuleType:
-    """The generated kernel module (written once, imported once per process)."""
+def kernel_module(components: Sequence[StepComponent], lanes: int, *, runnable: bool = True) -> ModuleType:
+    """The generated kernel module (written once, imported once per process).
+
+    With ``runnable`` (the default) the C callables its ``run_block`` calls by symbol (the doubling
+    fallback, :mod:`.kernels.fallback`) are compiled or loaded and bound first, so that the entry
+    point can be compiled, loaded from its cache and run; :func:`compile_status` passes False.
+    """
     path, name, source = _module_path(components, lanes)
     with _LOCK:
         module = _MODULES.get(name)
         if module is not None:
+            if runnable and getattr(module, "USES_FALLBACK", False):
+                fallback.register()
             return module
         if not path.exists():
             # Write beside, then link into place: concurrent processes never see a partial file,
@@ -221,7 +249,9 @@ def kernel_module(components: Sequence[StepComponent], lanes: int) -> ModuleType
         sys.modules[name] = module
         spec.loader.exec_module(module)
         _MODULES[name] = module
-        return module
+    if runnable and getattr(module, "USES_FALLBACK", False):
+        fallback.register()
+    return module
 
 
 def compile_status(components: Sequence[StepComponent], lanes: int) -> dict[str, Any]:
@@ -235,7 +265,7 @@ def compile_status(components: Sequence[StepComponent], lanes: int) -> dict[str,
         first-compilation time if it is neither.
     """
     path, _, _ = _module_path(components, lanes)
-    module = kernel_module(components, lanes)  # writes and imports the module; compiles nothing
+    module = kernel_module(components, lanes, runnable=False)  # writes and imports it; compiles nothing
     loaded = bool(module.run_block.signatures)
     cached = loaded or _has_cache_index(module.run_block)
     return {"loaded": loaded, "cached": cached, "path": str(path), "lanes": lanes,

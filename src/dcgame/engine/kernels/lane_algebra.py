@@ -12,7 +12,8 @@ Undecorated source, written with the lane helpers of :mod:`dcgame.engine.kernels
   does exactly the iterations it would do alone;
 - lanes that need the doubling fallback (no warm start, failed or non-convergent Newton, P not
   positive definite) are solved one by one with the scalar :func:`dcgame.engine.kernels.dense._sda`
-  and one Newton polish.
+  and one Newton polish, called through the C callables of :mod:`dcgame.engine.kernels.fallback`
+  (compiled once per installation, not linked into each kernel).
 
 Division by zero inside a frozen or failed lane yields inf/NaN instead of an exception
 (``error_model="numpy"``); such values stay in their lane.
@@ -24,7 +25,8 @@ import math
 
 import numpy as np
 
-from .dense import DARE_FAILED, NEWTON_MAX_ITER, NEWTON_RTOL, _newton_step, _sda
+from .dense import DARE_FAILED, NEWTON_MAX_ITER, NEWTON_RTOL
+from .fallback import _newton_step, _sda
 
 __all__ = ["FUNCTIONS", "INLINED"]
 

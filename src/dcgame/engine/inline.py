@@ -1,0 +1,211 @@
+"""Source-level inlining for the generated kernel modules (what numba's ``inline="always"`` does,
+done on the Python source before numba sees it).
+
+numba inlines a function marked ``inline="always"`` at the level of its IR, call site by call
+site. Its pass (``inline_inlinables``) re-derives the callee's IR and rewrites the caller's for
+each site, and was measured at about 2 of the 7 front-end CPU seconds of the 8-lane exact kernel's
+entry point (docs/engine.md). The composer writes the kernel's source anyway, so it pastes the
+bodies itself: :func:`inline_calls` replaces each statement ``f(args)`` or ``target = f(args)``
+whose callee ``f`` is one of the given functions by the callee's body, its local names renamed
+apart, its parameters bound to the arguments (a plain name is substituted when the callee never
+assigns the parameter; any other argument is evaluated once, first, into a temporary, as numba's
+inliner does) and its final ``return value`` assigned to the target. Python evaluates a call's
+arguments before the callee's body, and the body then runs statement by statement, so the
+inlined code performs the same operations in the same order on the same values: numba compiles
+the same computation.
+
+A callee is pasted only if it is simple enough for that to hold plainly: positional parameters
+only, no ``return`` except as its last statement, no nested function, lambda, comprehension,
+``global``, ``nonlocal``, ``yield``, ``try`` or ``with``; and none of its global names may be a
+local name of the caller. Other calls, and calls inside an expression, are left as calls (numba
+still inlines them at its IR level).
+"""
+
+from __future__ import annotations
+
+import ast
+import copy
+import itertools
+from collections.abc import Mapping
+
+__all__ = ["inline_calls", "pasteable"]
+
+_FORBIDDEN = (
+    ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef, ast.Lambda, ast.ListComp, ast.SetComp,
+    ast.DictComp, ast.GeneratorExp, ast.Global, ast.Nonlocal, ast.Yield, ast.YieldFrom, ast.Await,
+    ast.Try, ast.With, ast.AsyncWith,
+)  # fmt: skip
+
+
+def pasteable(fn: ast.FunctionDef) -> bool:
+    """Whether ``fn`` can be pasted at a call site (see the module docstring)."""
+    a = fn.args
+    if a.vararg or a.kwarg or a.kwonlyargs or a.defaults or a.posonlyargs or fn.decorator_list:
+        return False
+    body = _body(fn)
+    for i, stmt in enumerate(body):
+        for node in ast.walk(stmt):
+            if isinstance(node, _FORBIDDEN):
+                return False
+            if isinstance(node, ast.Return) and not (node is stmt and i == len(body) - 1):
+                return False
+    return True
+
+
+def _body(fn: ast.FunctionDef) -> list[ast.stmt]:
+    """The statements of ``fn`` without its docstring."""
+    body = fn.body
+    if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant):
+        if isinstance(body[0].value.value, str):
+            body = body[1:]
+    return body
+
+
+def _locals(fn: ast.FunctionDef) -> set[str]:
+    """The parameters and the assigned names of ``fn``."""
+    return {a.arg for a in fn.args.args} | _stored(fn)
+
+
+def _stored(fn: ast.FunctionDef) -> set[str]:
+    """Names ``fn`` assigns (its locals besides the parameters)."""
+    return {
+        node.id
+        for stmt in _body(fn)
+        for node in ast.walk(stmt)
+        if isinstance(node, ast.Name) and isinstance(node.ctx, ast.Store | ast.Del)
+    }
+
+
+class _Rename(ast.NodeTransformer):
+    def __init__(self, names: Mapping[str, ast.Name]):
+        self.names = names
+
+    def visit_Name(self, node: ast.Name) -> ast.expr:  # noqa: N802 - ast.NodeTransformer's protocol
+        new = self.names.get(node.id)
+        if new is None:
+            return node
+        if isinstance(new, ast.Name):
+            return ast.copy_location(ast.Name(id=new.id, ctx=node.ctx), node)
+        return node
+
+
+class _Inliner:
+    def __init__(self, callees: Mapping[str, ast.FunctionDef], aliases: Mapping[str, str]):
+        self.callees = {name: fn for name, fn in callees.items() if pasteable(fn)}
+        self.aliases = dict(aliases)
+        self.sites = itertools.count()
+        self.expanded: dict[str, ast.FunctionDef] = {}
+
+    def callee(self, call: ast.expr) -> ast.FunctionDef | None:
+        if not (isinstance(call, ast.Call) and isinstance(call.func, ast.Name)) or call.keywords:
+            return None
+        if any(isinstance(a, ast.Starred) for a in call.args):
+            return None
+        fn = self.callees.get(self.aliases.get(call.func.id, call.func.id))
+        if fn is None or len(call.args) != len(fn.args.args):
+            return None
+        return self.expand(fn)
+
+    def expand(self, fn: ast.FunctionDef) -> ast.FunctionDef:
+        """``fn`` with its own pasteable calls pasted (memoised; a recursive call stays a call)."""
+        done = self.expanded.get(fn.name)
+        if done is not None:
+            return done
+        self.expanded[fn.name] = fn  # while expanding: a recursive call stays a call
+        new = copy.deepcopy(fn)
+        new.body = self.block(new.body, _locals(fn))
+        self.expanded[fn.name] = new
+        return new
+
+    def block(self, body: list[ast.stmt], local: set[str]) -> list[ast.stmt]:
+        """``body`` with its pasteable calls pasted; ``local``: the enclosing function's locals."""
+        out: list[ast.stmt] = []
+        for stmt in body:
+            pasted = self.paste(stmt, local)
+            if pasted is not None:
+                out.extend(pasted)
+                continue
+            for field in ("body", "orelse"):
+                inner = getattr(stmt, field, None)
+                if isinstance(inner, list) and inner and isinstance(inner[0], ast.stmt):
+                    setattr(stmt, field, self.block(inner, local))
+            out.append(stmt)
+        return out
+
+    def paste(self, stmt: ast.stmt, local: set[str]) -> list[ast.stmt] | None:
+        if isinstance(stmt, ast.Expr):
+            call, target = stmt.value, None
+        elif isinstance(stmt, ast.Assign) and len(stmt.targets) == 1:
+            call, target = stmt.value, stmt.targets[0]
+        else:
+            return None
+        fn = self.callee(call)
+        if fn is None:
+            return None
+        body = _body(fn)
+        returns = None
+        if body and isinstance(body[-1], ast.Return):
+            body, returns = body[:-1], body[-1].value
+        if target is not None and returns is None:
+            return None  # the call's value would be None: leave it to numba
+        stored = _stored(fn)
+        params = {a.arg for a in fn.args.args}
+        free = {node.id for node in ast.walk(fn) if isinstance(node, ast.Name)} - stored - params
+        if free & local:
+            return None  # a global of the callee is a local of the caller: leave the call
+        site = next(self.sites)
+        names: dict[str, ast.Name] = {}
+        out: list[ast.stmt] = []
+        for param, arg in zip(fn.args.args, call.args, strict=True):
+            if isinstance(arg, ast.Name) and param.arg not in stored:
+                names[param.arg] = arg
+            else:
+                temp = ast.Name(id=f"_i{site}_{param.arg}", ctx=ast.Store())
+                out.append(ast.Assign(targets=[temp], value=arg, lineno=0))
+                names[param.arg] = ast.Name(id=temp.id, ctx=ast.Load())
+        for name in stored:
+            names[name] = ast.Name(id=f"_i{site}_{name}", ctx=ast.Load())
+        rename = _Rename(names)
+        for s in body:
+            out.append(rename.visit(copy.deepcopy(s)))
+        if returns is not None:
+            value = rename.visit(copy.deepcopy(returns))
+            out.append(ast.Assign(targets=[target], value=value, lineno=0) if target is not None
+                       else ast.Expr(value=value))  # fmt: skip
+        if not out:
+            out.append(ast.Pass())
+        return out
+
+
+def inline_calls(source: str, callees: Mapping[str, str], aliases: Mapping[str, str] | None = None) -> str:
+    """``source`` (one function definition) with its calls of ``callees`` pasted.
+
+    Parameters
+    ----------
+    source : str
+        The source of the function to transform.
+    callees : mapping
+        Name → source of each function that may be pasted (see the module docstring).
+    aliases : mapping, optional
+        Names bound to a callee under another name (the driver's hooks: ``observer_step`` →
+        ``kalman_bank_step``).
+
+    Returns
+    -------
+    str
+        The function's source with the calls pasted (``ast.unparse``: comments are dropped), or
+        ``source`` unchanged if no call was pasted.
+    """
+    tree = ast.parse(source)
+    (fn,) = tree.body
+    defs = {}
+    for name, text in callees.items():
+        (node,) = ast.parse(text).body
+        defs[name] = node
+    inliner = _Inliner(defs, aliases or {})
+    before = next(inliner.sites)
+    new = copy.deepcopy(fn)
+    new.body = inliner.block(new.body, _locals(fn))
+    if next(inliner.sites) == before + 1:
+        return source
+    return ast.unparse(ast.fix_missing_locations(new)) + "\n"

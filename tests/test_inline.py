@@ -1,0 +1,223 @@
+"""Source-level inlining of the composer (dcgame.engine.inline): the pasted function computes what
+the original computes, with the same effects in the same order; what cannot be pasted stays a call.
+
+The oracle is plain Python: the original and the transformed source are executed side by side on
+the same inputs, with a log of every argument evaluation and every call of a callee.
+"""
+
+from __future__ import annotations
+
+import ast
+import textwrap
+
+import numpy as np
+import pytest
+
+from dcgame.engine.inline import inline_calls, pasteable
+
+
+def run(source: str, callees: dict[str, str], name: str, *args, extra: dict | None = None):
+    """Execute ``name`` from ``source`` with ``callees`` defined beside it; returns (result, log)."""
+    log: list = []
+    namespace = {"np": np, "log": log, **(extra or {})}
+    for text in callees.values():
+        exec(textwrap.dedent(text), namespace)
+    exec(textwrap.dedent(source), namespace)
+    return namespace[name](*args), log
+
+
+def both(caller: str, callees: dict[str, str], name: str, *args, aliases=None, extra=None):
+    caller, callees = textwrap.dedent(caller), {k: textwrap.dedent(v) for k, v in callees.items()}
+    new = inline_calls(caller, callees, aliases)
+    before = run(caller, callees, name, *[np.copy(a) if isinstance(a, np.ndarray) else a for a in args],
+                 extra=extra)  # fmt: skip
+    after = run(new, callees, name, *[np.copy(a) if isinstance(a, np.ndarray) else a for a in args],
+                extra=extra)  # fmt: skip
+    return new, before, after
+
+
+def calls_of(source: str) -> list[str]:
+    return [
+        n.func.id
+        for n in ast.walk(ast.parse(source))
+        if isinstance(n, ast.Call) and isinstance(n.func, ast.Name)
+    ]
+
+
+AXPY = '''
+def axpy(a, x, y):
+    """y += a x, logging."""
+    for i in range(x.shape[0]):
+        y[i] += a * x[i]
+    log.append(("axpy", a))
+'''
+
+
+def test_statement_call_is_pasted_and_computes_the_same():
+    caller = """
+    def f(x, y):
+        i = 3
+        axpy(2.0, x, y)
+        axpy(i, y, x)
+        return x, y
+    """
+    new, (r0, log0), (r1, log1) = both(caller, {"axpy": AXPY}, "f", np.arange(4.0), np.ones(4))
+    assert "axpy" not in calls_of(new)
+    np.testing.assert_array_equal(r1[0], r0[0])
+    np.testing.assert_array_equal(r1[1], r0[1])
+    assert log1 == log0 == [("axpy", 2.0), ("axpy", 3)]
+    # The callee's loop variable i is renamed apart: the caller's i is still 3 afterwards.
+    assert "i = 3" in new and "for _i" in new
+
+
+def test_argument_expressions_are_evaluated_once_before_the_body():
+    callee = """
+    def twice(v, out):
+        log.append("body")
+        out[0] = v + v
+    """
+    caller = """
+    def f(out):
+        twice(arg(), out)
+        return out
+    """
+    extra = {}
+
+    def arg():
+        extra["log"].append("arg")
+        return 5.0
+
+    extra["arg"] = arg
+    caller, callee = textwrap.dedent(caller), textwrap.dedent(callee)
+    new = inline_calls(caller, {"twice": callee})
+    assert "twice" not in calls_of(new)
+    for source in (caller, new):
+        log: list = []
+        extra["log"] = log
+        namespace = {"np": np, "log": log, "arg": arg}
+        exec(callee, namespace)
+        exec(source, namespace)
+        out = namespace["f"](np.zeros(1))
+        assert out[0] == 10.0
+        assert log == ["arg", "body"]  # evaluated once, and before the body
+
+
+def test_reassigned_parameter_gets_its_own_variable():
+    callee = """
+    def bump(n, out):
+        n = n + 1
+        out[0] = n
+    """
+    caller = """
+    def f(out):
+        n = 1
+        bump(n, out)
+        return n, out[0]
+    """
+    new, (r0, _), (r1, _) = both(caller, {"bump": callee}, "f", np.zeros(1))
+    assert r0 == r1 == (1, 2.0)
+    assert "_bump" not in new and "_n = n" in new
+
+
+def test_return_value_goes_to_the_target_including_tuples():
+    callee = """
+    def stats(x):
+        s = 0.0
+        for v in x:
+            s += v
+        return s, s / x.shape[0]
+    """
+    caller = """
+    def f(x):
+        total, mean = stats(x)
+        return total * 10.0 + mean
+    """
+    new, (r0, _), (r1, _) = both(caller, {"stats": callee}, "f", np.arange(5.0))
+    assert "stats" not in calls_of(new)
+    assert r0 == r1 == 102.0
+
+
+def test_hook_aliases_are_pasted():
+    callee = """
+    def kalman_step(x, c):
+        for i in range(x.shape[0]):
+            x[i] *= c
+    """
+    caller = """
+    def f(x):
+        for k in range(2):
+            observer_step(x, 2.0)
+        return x
+    """
+    new = inline_calls(textwrap.dedent(caller), {"kalman_step": textwrap.dedent(callee)},
+                       {"observer_step": "kalman_step"})  # fmt: skip
+    assert calls_of(new) == ["range", "range"]
+    namespace: dict = {}
+    exec(new, namespace)
+    np.testing.assert_array_equal(namespace["f"](np.ones(3)), np.full(3, 4.0))
+
+
+def test_nested_callees_same_result_as_calls():
+    inner = """
+    def scale(x, c):
+        for i in range(x.shape[0]):
+            x[i] *= c
+    """
+    outer = """
+    def step(x, c):
+        scale(x, c)
+        t = x.sum()
+        scale(x, t)
+        log.append(t)
+    """
+    caller = """
+    def f(x):
+        t = -1.0
+        for k in range(2):
+            step(x, 2.0)
+        return x, t
+    """
+    new, (r0, log0), (r1, log1) = both(caller, {"step": outer, "scale": inner}, "f", np.ones(3))
+    assert {"step", "scale"}.isdisjoint(calls_of(new))
+    np.testing.assert_array_equal(r1[0], r0[0])
+    assert r1[1] == r0[1] == -1.0
+    assert log1 == log0
+
+
+@pytest.mark.parametrize(
+    "callee, why",
+    [
+        ("def g(x):\n    if x[0] > 0:\n        return\n    x[0] = 1.0\n", "early return"),
+        ("def g(x, c=1.0):\n    x[0] = c\n", "default"),
+        ("def g(*x):\n    x[0][0] = 1.0\n", "varargs"),
+        ("def g(x):\n    h = lambda v: v\n    x[0] = h(1.0)\n", "lambda"),
+        ("def g(x):\n    x[0] = sum([v for v in x])\n", "comprehension"),
+        ("def g(x):\n    try:\n        x[0] = 1.0\n    except Exception:\n        pass\n", "try"),
+    ],
+)
+def test_what_cannot_be_pasted_stays_a_call(callee, why):
+    assert not pasteable(ast.parse(callee).body[0]), why
+    caller = "def f(x):\n    g(x)\n    return x\n"
+    assert inline_calls(caller, {"g": callee}) == caller
+
+
+def test_a_callee_global_that_is_a_caller_local_stays_a_call():
+    callee = "def g(x):\n    x[0] = scale\n"
+    caller = "def f(x):\n    scale = 2.0\n    g(x)\n    return x\n"
+    assert inline_calls(caller, {"g": callee}) == caller
+    # Without the clash it is pasted, reading the global.
+    other = "def f(x):\n    s = 2.0\n    g(x)\n    return x\n"
+    assert "g" not in calls_of(inline_calls(other, {"g": callee}))
+
+
+def test_calls_inside_expressions_and_value_of_a_none_function_stay_calls():
+    callee = "def g(x):\n    x[0] = 1.0\n"
+    caller = "def f(x):\n    y = g(x)\n    z = 1.0 + h(x)\n    return y\n"
+    assert inline_calls(caller, {"g": callee, "h": "def h(x):\n    return x[0]\n"}) == caller
+
+
+def test_recursion_stays_a_call():
+    callee = "def g(x, n):\n    x[0] += 1.0\n    g(x, n)\n"
+    caller = "def f(x):\n    g(x, 1)\n    return x\n"
+    new = inline_calls(caller, {"g": callee})
+    assert calls_of(new) == ["g"]  # pasted, but the recursive call remains a call
