@@ -6,9 +6,16 @@ For a belief π: Ā = Σ_i π_i A_i, B̄ = Σ_i π_i B_i, Q̄ = Σ_i π_i Q_i; P
 - :class:`BeliefLQR` solves the DARE exactly every step. Numpy reference: batched doubling + one
   Newton polish (:func:`dcgame.controller.belief_gain`). Compiled: Newton–Kleinman warm-started
   from P_{k−1}, accepted at relative change ≤ 1e-11 with P positive definite, else doubling from
-  scratch plus one Newton polish. State per trajectory: R (m·m, read-only), P (n·n) and the
-  belief π_k at the first DARE failure (M, NaN until one happens) as floats; warm-start flag, the
-  step of a DARE failure, Newton iterations and doubling fallbacks as integers. A failure raises
+  scratch plus one Newton polish. Its ``warm_start`` parameter (issue 13): ``"reuse"`` keeps
+  P_{k−1} without any iteration when π_k is bitwise equal to the belief at which P_{k−1} was
+  accepted (P is a function of π); ``"predict"`` also starts Newton, when the belief moved, from
+  P_{k−1} + s·(P_{k−1} − P_{k−2}), the finite-difference derivative of the last two accepted
+  solves along their belief step (s: the component of π_k − π_{k−1} along it, at most
+  ``PREDICT_MAX_RATIO`` in size); ``"previous"`` is the plain warm start of 0.3. State per
+  trajectory: R (m·m, read-only), P (n·n), the belief π_k at the first DARE failure (M, NaN until
+  one happens), the belief at which P was accepted (M), the previous accepted P (n·n) and its
+  belief (M) as floats; warm-start flag, the step of a DARE failure, Newton iterations, doubling
+  fallbacks and reused steps as integers. A failure raises
   :class:`~dcgame.errors.NumericalBreakdown` after the run, naming the trajectory, the step, the
   belief and the field held responsible (:func:`dcgame.controller.dare_failure_cause`).
 - :class:`GainTableLQR` reads K(π) from a piecewise-Chebyshev :class:`~dcgame.gaintable.GainTable`
@@ -28,12 +35,18 @@ from ..errors import DcgameError, NumericalBreakdown
 from ..gaintable import GainTable
 from .kinds import ControlLaw, RunInfo, Setup
 
-__all__ = ["BeliefLQR", "GainTableLQR", "HAVE_WARM", "DARE_FAILED_AT", "NEWTON_ITERATIONS", "DOUBLINGS"]
+__all__ = [
+    "BeliefLQR", "GainTableLQR", "HAVE_WARM", "DARE_FAILED_AT", "NEWTON_ITERATIONS", "DOUBLINGS", "REUSED",
+    "WARM_STARTS",
+]  # fmt: skip
 
 # Integer state columns of BeliefLQR.
-HAVE_WARM, DARE_FAILED_AT, NEWTON_ITERATIONS, DOUBLINGS = range(4)
+HAVE_WARM, DARE_FAILED_AT, NEWTON_ITERATIONS, DOUBLINGS, REUSED = range(5)
 
-_KERNEL_IMPORTS = ("from dcgame.engine.kernels.dense import DARE_FAILED, upper_triangle",)
+# BeliefLQR.warm_start: name -> (reuse P at an unchanged belief, predict the start when it moved).
+WARM_STARTS = {"previous": (0, 0), "reuse": (1, 0), "predict": (1, 1)}
+
+_KERNEL_IMPORTS = ("from dcgame.engine.kernels.dense import DARE_FAILED, PREDICT_MAX_RATIO, upper_triangle",)
 
 
 def lqr_input_lanes(belief, x_hat, K, est, u):
@@ -81,23 +94,29 @@ def belief_lqr_workspace(const):
     )  # fmt: skip
     gain = (np.empty((m, m, Lq)), np.empty((m, n, Lq)), np.empty((m, n, Lq)), np.empty((8, Lq)),
             np.empty(Lq, dtype=np.int64), np.empty(Lq, dtype=np.bool_))  # fmt: skip
-    flags = (np.empty(Lq, dtype=np.bool_), np.empty(Lq, dtype=np.int64))
+    flags = (np.empty(Lq, dtype=np.bool_), np.empty(Lq, dtype=np.int64), np.empty(Lq, dtype=np.bool_))
     return averaged, lanes, single, gain, flags, iu, ju
 
 
 def belief_lqr_step(k, mode, belief, x_hat, est, u, K, const, fs, is_, ws):
-    """Compiled exact belief LQR: averaged model, warm-started DARE, gain, input."""
-    A, B, Qm = const
+    """Compiled exact belief LQR: averaged model, warm-started DARE (reuse, predictor), gain, input."""
+    A, B, Qm, options = const
     (A_bar, B_bar, Q_bar), sc, single, gain, flags, iu, ju = ws
     sa, sb, sq, sr, sp, sscr, sK, sAcl, sS, sstein, srhs, swmm, swmn, sBtP, schol = single
     wmm, wmn, BtP, ws8, piv, ok = gain
-    have_warm, iters = flags
+    have_warm, iters, reuse = flags
     M = A.shape[0]
     n = A.shape[1]
     m = B.shape[2]
     Lq = belief.shape[1]
     Rl = fs[0 : m * m].reshape((m, m, Lq))
     P = fs[m * m : m * m + n * n].reshape((n, n, Lq))
+    # Float state after R, P and the failure belief: π where P was accepted, the previous P, its π.
+    o_acc = m * m + n * n + M
+    o_pprev = o_acc + M
+    o_prev = o_pprev + n * n
+    allow_reuse = options[0] != 0
+    allow_predict = options[1] != 0
     for a in range(n):
         for j in range(n):
             va = _vfill(0.0)  # noqa: F821
@@ -114,18 +133,57 @@ def belief_lqr_step(k, mode, belief, x_hat, est, u, K, const, fs, is_, ws):
                 vb = _vaddcm(vb, B[i, a, j], _ld1(belief, i))  # noqa: F821
             _st(B_bar, a, j, vb)  # noqa: F821
     for q in range(Lq):
-        have_warm[q] = is_[0, q] != 0
-    _dare_lanes(A_bar, B_bar, Q_bar, Rl, P, have_warm, iters, sc, iu, ju, sa, sb, sq, sr, sp, sscr,  # noqa: F821
-                sK, sAcl, sS, sstein, srhs, swmm, swmn, sBtP, schol)  # fmt: skip
+        warm = is_[0, q] != 0
+        # P(π) is a function of π: at a belief bitwise equal to the one P was accepted at, keep P.
+        same = allow_reuse and warm
+        if same:
+            for i in range(M):
+                same = same and belief[i, q] == fs[o_acc + i, q]
+        reuse[q] = same
+        have_warm[q] = warm
+        if same:
+            continue
+        # Predictor: the component s of π_k − π_{k−1} along the last step u = π_{k−1} − π_{k−2}.
+        # NaN beliefs (no second solve yet, or one failed) make uu NaN, so nothing is predicted.
+        s = 0.0
+        predict = False
+        if allow_predict and warm:
+            uu = 0.0
+            du = 0.0
+            for i in range(M):
+                d = fs[o_acc + i, q] - fs[o_prev + i, q]
+                uu += d * d
+                du += (belief[i, q] - fs[o_acc + i, q]) * d
+            if uu > 0.0:
+                s = du / uu
+                predict = abs(s) <= PREDICT_MAX_RATIO  # noqa: F821
+        for i in range(n):
+            for j in range(n):
+                p = P[i, j, q]
+                pp = fs[o_pprev + i * n + j, q]
+                fs[o_pprev + i * n + j, q] = p
+                if predict:
+                    P[i, j, q] = p + s * (p - pp)
+    _dare_lanes(A_bar, B_bar, Q_bar, Rl, P, have_warm, reuse, iters, sc, iu, ju, sa, sb, sq, sr, sp,  # noqa: F821
+                sscr, sK, sAcl, sS, sstein, srhs, swmm, swmn, sBtP, schol)  # fmt: skip
     for q in range(Lq):
+        if reuse[q]:
+            is_[4, q] += 1
+            continue
+        failed = False
         if iters[q] > 0:
             is_[2, q] += iters[q]
         else:
             is_[3, q] += 1
-            if iters[q] == DARE_FAILED and is_[1, q] < 0:  # noqa: F821
-                is_[1, q] = k
-                for i in range(M):  # the belief at the failure, after R and P
-                    fs[m * m + n * n + i, q] = belief[i, q]
+            if iters[q] == DARE_FAILED:  # noqa: F821
+                failed = True
+                if is_[1, q] < 0:
+                    is_[1, q] = k
+                    for i in range(M):  # the belief at the failure, after R and P
+                        fs[m * m + n * n + i, q] = belief[i, q]
+        for i in range(M):  # the beliefs of the last two accepted solves (NaN: none accepted)
+            fs[o_prev + i, q] = fs[o_acc + i, q]
+            fs[o_acc + i, q] = np.nan if failed else belief[i, q]
         is_[0, q] = 1
     _gain_lanes(A_bar, B_bar, Rl, P, K, wmm, wmn, BtP, ok, ws8, piv)  # noqa: F821
     lqr_input_lanes(belief, x_hat, K, est, u)
@@ -133,7 +191,19 @@ def belief_lqr_step(k, mode, belief, x_hat, est, u, K, const, fs, is_, ws):
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class BeliefLQR(ControlLaw):
-    """Belief-weighted LQR with the exact DARE every step (no parameters: R comes per trajectory)."""
+    """Belief-weighted LQR with the exact DARE every step (R comes per trajectory).
+
+    Parameters
+    ----------
+    warm_start : {"predict", "reuse", "previous"}
+        How the compiled Newton–Kleinman solve of the DARE (eq. riccati_eq at π_k) starts; the
+        numpy reference ignores it (it solves from scratch). ``"previous"``: from P_{k−1}, every
+        step. ``"reuse"``: no iteration at all when π_k is bitwise equal to the belief at which
+        P_{k−1} was accepted (P_k = P_{k−1}), else from P_{k−1}. ``"predict"``: as ``"reuse"``,
+        and from P_{k−1} + s·(P_{k−1} − P_{k−2}) when the belief moved (see the module notes).
+        The acceptance test (relative change ≤ 1e-11, P positive definite) and the doubling
+        fallback are the same for all three; the choices differ in rounding only.
+    """
 
     name: ClassVar[str] = "belief_lqr"
     compiled_step = belief_lqr_step
@@ -141,15 +211,24 @@ class BeliefLQR(ControlLaw):
     compiled_functions = (lqr_input_lanes,)
     compiled_imports = _KERNEL_IMPORTS
 
+    warm_start: str = "predict"
+
+    def validate(self, model: Any) -> None:
+        if self.warm_start not in WARM_STARTS:
+            raise DcgameError(
+                f"control.warm_start: expected one of {', '.join(map(repr, WARM_STARTS))}, got {self.warm_start!r}"
+            )
+
     def setup(self, model: Any, run: RunInfo) -> Setup:
-        N, n, m = run.n_trajectories, model.n_states, model.n_inputs
-        fstate = np.concatenate(
-            [run.R.reshape(N, m * m), np.zeros((N, n * n)), np.full((N, model.n_modes), np.nan)], axis=1
-        )
-        istate = np.zeros((N, 4), dtype=np.int64)
+        N, n, m, M = run.n_trajectories, model.n_states, model.n_inputs, model.n_modes
+        nan = np.full((N, M), np.nan)
+        fstate = np.concatenate([run.R.reshape(N, m * m), np.zeros((N, n * n)), nan, nan, np.zeros((N, n * n)), nan],
+                                axis=1)  # fmt: skip
+        istate = np.zeros((N, 5), dtype=np.int64)
         istate[:, DARE_FAILED_AT] = -1
         f64 = np.ascontiguousarray
-        return Setup(const=(f64(model.A), f64(model.B), f64(model.Q)), fstate=fstate, istate=istate,
+        options = np.array(WARM_STARTS[self.warm_start], dtype=np.int64)
+        return Setup(const=(f64(model.A), f64(model.B), f64(model.Q), options), fstate=fstate, istate=istate,
                      data={"model": model, "R": run.R})  # fmt: skip
 
     def reference_step(self, k, setup, state, modes, belief, x_hat):
@@ -178,7 +257,7 @@ class BeliefLQR(ControlLaw):
             offset = model.n_inputs**2 + model.n_states**2
             belief = fstate[t, offset : offset + model.n_modes]
             raise _breakdown(model, belief, setup.data["R"][t], t, int(at[t]), failed.size)
-        return {"dare_stats": istate[:, [NEWTON_ITERATIONS, DOUBLINGS]].copy()}
+        return {"dare_stats": istate[:, [NEWTON_ITERATIONS, DOUBLINGS, REUSED]].copy()}
 
     def reference_finish(self, setup: Setup, state: Any) -> dict[str, Any]:
         return {}

@@ -39,8 +39,9 @@ class SimulationResult:
     traces : dict of arrays, or None
         ``state`` (N,T,n), ``input`` (N,T,m), ``estimate`` (N,T,n) the belief-weighted x̂,
         ``belief`` (N,T,M), ``loglik`` (N,T,M), ``gain`` (N,T,m,n), ``mode`` (N,T).
-    dare_stats : array (N, 2) of int, or None
-        Compiled backend only: Newton–Kleinman iterations and doubling fallbacks per trajectory.
+    dare_stats : array (N, 3) of int, or None
+        Compiled backend only, per trajectory: Newton–Kleinman iterations, doubling fallbacks, and
+        steps whose P was reused without any iteration (belief unchanged; ``BeliefLQR.warm_start``).
     extra : dict
         Further fields reported by components (e.g. a new metric's accumulators), by name.
     """

@@ -21,6 +21,13 @@ __all__ = ["FLOPS_PER_NEWTON_ITERATION", "flops_per_step", "numba_threads", "upp
 # convergence the error left after such a step is of order (1e-11)², far below rounding.
 NEWTON_RTOL = 1e-11
 NEWTON_MAX_ITER = 12
+# The warm start's predictor P_{k−1} + s·(P_{k−1} − P_{k−2}) extrapolates along the last belief
+# step u = π_{k−1} − π_{k−2} by s = ⟨π_k − π_{k−1}, u⟩ / ⟨u, u⟩, and only while |s| is at most
+# this: a longer extrapolation of a finite difference taken over a tiny step (rounding-level
+# noise in P_{k−1} − P_{k−2}) would start Newton further from P(π_k) than P_{k−1} is. Chosen by
+# replaying recorded beliefs (docs/engine.md): unbounded, the paper plant needed 1.12 iterations
+# per step and twice the doubling fallbacks; bounded at 1, 2, 4, 10: 1.02, 0.98, 0.97, 0.95.
+PREDICT_MAX_RATIO = 10.0
 SDA_RTOL = 1e-15
 SDA_MAX_ITER = 80
 

@@ -185,18 +185,20 @@ def _positive_definite_lanes(P, chol, pd):
                 chol[i, j, q] = t / d
 
 
-def _dare_lanes(Ab, Bb, Qb, Rl, P, have_warm, iters, sc, iu, ju, sa, sb, sq, sr, sp, sscr, sK, sAcl, sS,
-                sstein, srhs, swmm, swmn, sBtP, schol):  # fmt: skip
+def _dare_lanes(Ab, Bb, Qb, Rl, P, have_warm, skip, iters, sc, iu, ju, sa, sb, sq, sr, sp, sscr, sK, sAcl,
+                sS, sstein, srhs, swmm, swmn, sBtP, schol):  # fmt: skip
     """DARE into P per lane, warm-started Newton–Kleinman with per-lane freeze, else doubling.
 
-    ``iters[l]`` is the Newton count used (> 0), −1 where the doubling fallback ran, or
+    A lane with ``skip[l]`` keeps its P as it is (the caller knows it is already the solution:
+    the belief has not moved since P was accepted) and does no work. ``iters[l]`` is the Newton
+    count used (> 0), 0 where the lane was skipped, −1 where the doubling fallback ran, or
     ``DARE_FAILED`` where even the doubling failed. ``sc`` bundles the lane scratch.
     """
     scratch_P, K, Acl, S, stein, rhs, wmm, wmn, BtP, chol, ws, piv, ok, pd, active, sda, change, commit = sc
     n = Ab.shape[0]
     for q in range(LANES):
-        active[q] = have_warm[q]
-        sda[q] = not have_warm[q]
+        active[q] = have_warm[q] and not skip[q]
+        sda[q] = not have_warm[q] and not skip[q]
         iters[q] = 0
     for it in range(NEWTON_MAX_ITER):
         anyact = False
