@@ -215,15 +215,14 @@ class BeliefLQR(ControlLaw):
 
     def validate(self, model: Any) -> None:
         if self.warm_start not in WARM_STARTS:
-            raise DcgameError(
-                f"control.warm_start: expected one of {', '.join(map(repr, WARM_STARTS))}, got {self.warm_start!r}"
-            )
+            names = ", ".join(map(repr, WARM_STARTS))
+            raise DcgameError(f"control.warm_start: expected one of {names}, got {self.warm_start!r}")
 
     def setup(self, model: Any, run: RunInfo) -> Setup:
         N, n, m, M = run.n_trajectories, model.n_states, model.n_inputs, model.n_modes
         nan = np.full((N, M), np.nan)
-        fstate = np.concatenate([run.R.reshape(N, m * m), np.zeros((N, n * n)), nan, nan, np.zeros((N, n * n)), nan],
-                                axis=1)  # fmt: skip
+        P0 = np.zeros((N, n * n))
+        fstate = np.concatenate([run.R.reshape(N, m * m), P0, nan, nan, P0, nan], axis=1)
         istate = np.zeros((N, 5), dtype=np.int64)
         istate[:, DARE_FAILED_AT] = -1
         f64 = np.ascontiguousarray
