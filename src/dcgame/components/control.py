@@ -195,14 +195,17 @@ class BeliefLQR(ControlLaw):
 
     Parameters
     ----------
-    warm_start : {"predict", "reuse", "previous"}
+    warm_start : {"previous", "reuse", "predict"}
         How the compiled Newton–Kleinman solve of the DARE (eq. riccati_eq at π_k) starts; the
-        numpy reference ignores it (it solves from scratch). ``"previous"``: from P_{k−1}, every
-        step. ``"reuse"``: no iteration at all when π_k is bitwise equal to the belief at which
-        P_{k−1} was accepted (P_k = P_{k−1}), else from P_{k−1}. ``"predict"``: as ``"reuse"``,
-        and from P_{k−1} + s·(P_{k−1} − P_{k−2}) when the belief moved (see the module notes).
-        The acceptance test (relative change ≤ 1e-11, P positive definite) and the doubling
-        fallback are the same for all three; the choices differ in rounding only.
+        numpy reference ignores it (it solves from scratch). ``"previous"`` (default): from
+        P_{k−1}, every step, as in 0.3. ``"reuse"``: no iteration at all when π_k is bitwise equal
+        to the belief at which P_{k−1} was accepted (P_k = P_{k−1}), else from P_{k−1}.
+        ``"predict"``: as ``"reuse"``, and from P_{k−1} + s·(P_{k−1} − P_{k−2}) when the belief
+        moved (see the module notes). The acceptance test (relative change ≤ 1e-11, P positive
+        definite) and the doubling fallback are the same for all three; the choices differ in
+        rounding only, but the closed loop magnifies rounding: on ``examples/motor.toml`` the
+        study tables move by up to 6e-12 relative (docs/engine.md), more than the 1e-12 the
+        regression fixtures allow, so the default stays ``"previous"``.
     """
 
     name: ClassVar[str] = "belief_lqr"
@@ -211,7 +214,7 @@ class BeliefLQR(ControlLaw):
     compiled_functions = (lqr_input_lanes,)
     compiled_imports = _KERNEL_IMPORTS
 
-    warm_start: str = "predict"
+    warm_start: str = "previous"
 
     def validate(self, model: Any) -> None:
         if self.warm_start not in WARM_STARTS:
