@@ -1,0 +1,259 @@
+"""The compiled belief LQR's warm start (issue 13): reuse of P at an unchanged belief, and the predictor.
+
+``BeliefLQR(warm_start="reuse")`` keeps P without any Newton iteration when π_k is bitwise equal
+to the belief at which P was accepted; ``"predict"`` also starts Newton from a finite-difference
+extrapolation when the belief moved. Checked against independent facts: the belief traces (a
+reuse happens exactly at the steps whose belief equals the previous step's), scipy's
+``solve_discrete_are`` at each recorded belief, a plant whose two modes are identical (the belief
+never moves, so only the first step solves), the numpy reference, and the invariances the engine
+promises (a trajectory's numbers do not depend on its batch-mates, the layout or the blocks).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import scipy.linalg
+
+from dcgame.components.control import BeliefLQR
+from dcgame.engine import TrajectoryBatch, simulate
+from dcgame.errors import DcgameError
+from dcgame.model import SwitchedLinearModel
+from dcgame.noise import noise_for_seeds
+from dcgame.schedules import FixedSchedule, PeriodicSchedule
+from dcgame.studies.paper import part1_sweep, part2_sweep
+from test_kernel import random_three_mode_model, three_mode_schedules
+
+MOVING = ("reuse", "predict")
+T = 300
+
+
+def paper_mixed_batch() -> tuple[SwitchedLinearModel, TrajectoryBatch]:
+    """15 trajectories of the paper plant: fixed and periodic schedules at β from 1e-8 (a belief
+    that moves every step) to 200 (a belief that sticks at the floor for long stretches)."""
+    model = part1_sweep().model
+    schedules = np.stack([FixedSchedule(j).modes(T) for j in (0, 1)] + [PeriodicSchedule(100).modes(T)])
+    w, v = noise_for_seeds([1, 2], model.W, model.V, T)
+    rows = [(s, b) for s in range(3) for b in (1.0, 8.0, 1e-8, 50.0, 200.0)]
+    batch = TrajectoryBatch(
+        schedules=schedules, schedule_index=np.array([s for s, _ in rows]), w=w, v=v,
+        noise_index=np.arange(len(rows)) % 2, R=np.stack([np.eye(1) * (0.25 + j % 4) for j in range(15)]),
+        beta=np.array([b for _, b in rows]),
+    )  # fmt: skip
+    return model, batch
+
+
+def three_mode_batch() -> tuple[SwitchedLinearModel, TrajectoryBatch]:
+    model = random_three_mode_model(11)
+    schedules = three_mode_schedules(150)
+    w, v = noise_for_seeds([3, 4], model.W, model.V, 150)
+    batch = TrajectoryBatch(
+        schedules=schedules, schedule_index=np.array([0, 1, 2, 0, 1, 2]), w=w, v=v,
+        noise_index=np.array([0, 0, 1, 1, 0, 1]),
+        R=np.stack([np.diag([0.5, 2.0]), np.eye(2), 3 * np.eye(2), np.eye(2), np.diag([1.0, 4.0]),
+                    np.eye(2)]),
+        beta=np.array([1.0, 2.0, 0.5, 4.0, 1.0, 1.5]),
+    )  # fmt: skip
+    return model, batch
+
+
+def subset(batch: TrajectoryBatch, rows) -> TrajectoryBatch:
+    rows = np.asarray(rows)
+    return TrajectoryBatch(
+        schedules=batch.schedules, schedule_index=batch.schedule_index[rows], w=batch.w, v=batch.v,
+        noise_index=batch.noise_index[rows], R=batch.R[rows], beta=batch.beta[rows],
+    )  # fmt: skip
+
+
+def run(model, batch, warm_start, **kwargs):
+    return simulate(model, batch, backend="numba", control=BeliefLQR(warm_start=warm_start), **kwargs)
+
+
+def unchanged_steps(belief: np.ndarray) -> np.ndarray:
+    """(N, T) mask: step k ≥ 1 whose belief is bitwise the belief of step k − 1 (False at k = 0)."""
+    same = np.zeros(belief.shape[:2], dtype=bool)
+    same[:, 1:] = np.all(belief[:, 1:] == belief[:, :-1], axis=2)
+    return same
+
+
+def scipy_gain(model, belief: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """K(π) = (R + B̄ᵀPB̄)⁻¹B̄ᵀPĀ with P from scipy's DARE on the belief-averaged plant."""
+    A = np.einsum("i,ijk->jk", belief, model.A)
+    B = np.einsum("i,ijk->jk", belief, model.B)
+    Q = np.einsum("i,ijk->jk", belief, model.Q)
+    P = scipy.linalg.solve_discrete_are(A, B, Q, R)
+    return np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+
+
+def identical_modes_model() -> SwitchedLinearModel:
+    """The paper plant's mode 0 twice: equal likelihoods, so π_k = π_0 bitwise at every step."""
+    paper = part1_sweep().model
+    twice = lambda a: np.stack([a[0], a[0]])  # noqa: E731
+    return SwitchedLinearModel(
+        A=twice(paper.A), B=twice(paper.B), C=twice(paper.C), W=paper.W, V=paper.V,
+        likelihood_cov=twice(paper.likelihood_cov), Q=twice(paper.Q), x0=paper.x0,
+    )  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def mixed():
+    return paper_mixed_batch()
+
+
+@pytest.mark.parametrize("warm_start", MOVING)
+def test_reuse_happens_exactly_at_the_steps_whose_belief_did_not_move(mixed, warm_start):
+    model, batch = mixed
+    result = run(model, batch, warm_start, traces=True)
+    reused = unchanged_steps(result.traces["belief"]).sum(axis=1)
+    np.testing.assert_array_equal(result.dare_stats[:, 2], reused)
+    # Both kinds of trajectory are there, and the first lane group of eight mixes them.
+    assert (reused == 0).any() and (reused > 100).any()
+    assert len(set(reused[:8] > 0)) == 2
+    # Every step is counted once: Newton-solved, doubled or reused (Newton steps have ≥ 1 iteration).
+    assert np.all(result.dare_stats[:, 1] + result.dare_stats[:, 2] <= T)
+    assert np.all(result.dare_stats[:, 0] >= T - result.dare_stats[:, 1] - result.dare_stats[:, 2])
+
+
+def test_the_plain_warm_start_reuses_nothing(mixed):
+    model, batch = mixed
+    result = run(model, batch, "previous")
+    np.testing.assert_array_equal(result.dare_stats[:, 2], 0)
+
+
+@pytest.mark.parametrize("warm_start", ["previous", *MOVING])
+def test_a_belief_that_never_moves_is_solved_once(warm_start):
+    model = identical_modes_model()
+    w, v = noise_for_seeds([5], model.W, model.V, 120)
+    batch = TrajectoryBatch(
+        schedules=np.zeros((1, 120), dtype=np.int64), schedule_index=np.zeros(3, np.int64), w=w, v=v,
+        noise_index=np.zeros(3, np.int64), R=np.stack([np.eye(1) * r for r in (0.25, 1, 16)]),
+        beta=np.ones(3),
+    )  # fmt: skip
+    result = run(model, batch, warm_start, traces=True)
+    belief = result.traces["belief"]
+    assert np.all(belief == belief[:, :1]) and not np.all(belief == 0.5)
+    if warm_start == "previous":  # one doubling at k = 0, then one Newton iteration per step
+        np.testing.assert_array_equal(result.dare_stats, [[119, 1, 0]] * 3)
+    else:  # the doubling at k = 0, then P kept: no iteration at all
+        np.testing.assert_array_equal(result.dare_stats, [[0, 1, 119]] * 3)
+    for t in range(3):
+        K = scipy_gain(model, belief[t, 0], batch.R[t])
+        gains = result.traces["gain"][t]
+        np.testing.assert_allclose(gains, np.broadcast_to(K, gains.shape), rtol=1e-10, atol=0)
+        if warm_start != "previous":  # the same P every step, so the same K bit for bit
+            assert np.all(gains == gains[:1])
+
+
+@pytest.mark.parametrize("warm_start", MOVING)
+@pytest.mark.parametrize("plant", ["paper", "three modes"])
+def test_gains_equal_scipy_dare_at_the_recorded_belief(mixed, warm_start, plant):
+    model, batch = mixed if plant == "paper" else three_mode_batch()
+    rows = [0, 3, 4, 6, 7, 12] if plant == "paper" else range(batch.size)
+    batch = subset(batch, rows)
+    result = run(model, batch, warm_start, traces=True)
+    belief, gains = result.traces["belief"], result.traces["gain"]
+    same = unchanged_steps(belief)
+    if plant == "paper":
+        assert same.sum() > 300  # reused steps are among those checked
+    worst = worst_reused = 0.0
+    for t in range(batch.size):
+        for k in range(belief.shape[1]):
+            K = scipy_gain(model, belief[t, k], batch.R[t])
+            err = np.linalg.norm(gains[t, k] - K) / np.linalg.norm(K)
+            worst = max(worst, err)
+            if same[t, k]:
+                worst_reused = max(worst_reused, err)
+    assert worst <= 1e-10, worst
+    assert worst_reused <= 1e-10, worst_reused
+    assert result.dare_stats[:, 0].sum() > 0
+
+
+@pytest.mark.parametrize("warm_start", MOVING)
+def test_a_trajectory_does_not_depend_on_its_batch_mates(mixed, warm_start):
+    model, batch = mixed
+    whole = run(model, batch, warm_start)
+    order = np.random.default_rng(13).permutation(batch.size)
+    mixed_up = run(model, subset(batch, order), warm_start)
+    fields = ("J_total", "E_pi", "E_K", "delays", "switch_times", "dare_stats")
+    for name in fields:
+        np.testing.assert_array_equal(getattr(mixed_up, name), getattr(whole, name)[order], err_msg=name)
+    # A trajectory that reuses P, alone and among lanes that never reuse (and the other way round).
+    reusing = int(np.flatnonzero(whole.dare_stats[:, 2] > 0)[0])
+    moving = np.flatnonzero(whole.dare_stats[:, 2] == 0)
+    for t, mates in ((reusing, moving), (int(moving[0]), np.flatnonzero(whole.dare_stats[:, 2] > 0))):
+        alone = run(model, subset(batch, [t]), warm_start)
+        among = run(model, subset(batch, [*mates[:3], t, *mates[3:7]]), warm_start)
+        for name in fields:
+            np.testing.assert_array_equal(getattr(alone, name)[0], getattr(whole, name)[t], err_msg=name)
+            np.testing.assert_array_equal(getattr(among, name)[3], getattr(whole, name)[t], err_msg=name)
+
+
+@pytest.mark.parametrize("warm_start", MOVING)
+def test_layouts_and_blocks_give_the_same_bits(mixed, warm_start):
+    model, batch = mixed
+    lanes = run(model, batch, warm_start, kernel="lanes")
+    fields = ("J_total", "E_pi", "E_K", "delays", "switch_times", "dare_stats")
+    others = [run(model, batch, warm_start, kernel="scalar")]
+    others += [run(model, batch, warm_start, block_steps=steps) for steps in (1, 7)]
+    for other in others:
+        for name in fields:
+            np.testing.assert_array_equal(getattr(other, name), getattr(lanes, name), err_msg=name)
+
+
+@pytest.mark.parametrize("warm_start", MOVING)
+def test_compiled_equals_the_numpy_reference(warm_start):
+    sweep = part2_sweep(2)
+    batch, _ = sweep.batch()
+    cases = [(sweep.model, batch), three_mode_batch()]
+    for model, b in cases:
+        fast = run(model, b, warm_start)
+        slow = simulate(model, b, backend="numpy")
+        for name in ("J_total", "E_pi", "E_K"):
+            np.testing.assert_allclose(getattr(fast, name), getattr(slow, name), rtol=1e-10, err_msg=name)
+        np.testing.assert_array_equal(fast.delays, slow.delays)
+        np.testing.assert_array_equal(fast.switch_times, slow.switch_times)
+
+
+def test_the_predictor_lowers_the_iterations_where_the_belief_moves():
+    sweep = part2_sweep(2)
+    batch, _ = sweep.batch()
+    stats = {ws: run(sweep.model, batch, ws).dare_stats.sum(axis=0) for ws in ("previous", *MOVING)}
+    # Reuse takes the unchanged steps out of the Newton count one for one; the predictor then
+    # saves second iterations at steps where the belief moved (measured 1.25 -> 1.12 -> 0.99 per step).
+    assert stats["reuse"][0] < stats["previous"][0]
+    assert stats["predict"][0] < 0.95 * stats["reuse"][0]
+
+
+def test_an_unknown_warm_start_is_refused_in_one_line(mixed):
+    model, batch = mixed
+    with pytest.raises(DcgameError) as err:
+        run(model, subset(batch, [0]), "fast")
+    assert str(err.value) == "control.warm_start: expected one of 'previous', 'reuse', 'predict', got 'fast'"
+
+
+def test_a_study_file_chooses_the_warm_start_and_a_bad_one_exits_2(tmp_path, capsys):
+    from dcgame.cli import main
+    from dcgame.experiment.toml import dumps_toml, load_study_file
+
+    data = load_study_file(Path(__file__).resolve().parents[1] / "examples" / "paper.toml")
+    data["parts"][1]["seeds"] = {"start": 1018, "count": 1}
+    for scenario in data["scenarios"]:
+        scenario["control"] = {"name": "belief_lqr", "warm_start": "predict"}
+    good = tmp_path / "good.toml"
+    good.write_text(dumps_toml(data))
+    assert main(["run", str(good), "--no-figures", "--out", str(tmp_path / "out")]) == 0
+    runs = pd.read_csv(tmp_path / "out" / "part2_runs.csv")
+    assert len(runs) == 35 and runs["J_total"].notna().all()
+    data["scenarios"][1]["control"]["warm_start"] = "guess"
+    bad = tmp_path / "bad.toml"
+    bad.write_text(dumps_toml(data))
+    capsys.readouterr()
+    assert main(["run", str(bad), "--out", str(tmp_path / "never")]) == 2
+    assert capsys.readouterr().err == (
+        "dcgame run: error: scenarios[1].control.warm_start: expected one of 'previous', 'reuse', 'predict', "
+        "got 'guess'\n"
+    )
+    assert not (tmp_path / "never").exists()
