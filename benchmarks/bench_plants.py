@@ -10,10 +10,16 @@ trajectory-steps per second (medians of ``--repeats``) of
 
 the mean Newton–Kleinman iterations per step of the warm-started DARE, the counted flops per
 step (:func:`dcgame.engine.flops_per_step`) and the achieved GFlop/s, so plants of different size
-compare by flop rate. Then it runs ``dcgame reproduce --mc MC --no-figures`` in this process and
-reports its wall time, its trajectory-step rate and the fraction of the process's CPU time spent
-inside the compiled kernel (thread time of the kernel calls, which release the GIL, over the
-process CPU time). Kernels are compiled before anything is timed.
+compare by flop rate. The exact engine runs once per warm start of the belief LQR
+(``BeliefLQR.warm_start``: ``previous``, the default, against ``reuse`` and ``predict``), the
+three alternating within each repeat, with the iterations, the reused steps per step and the rate
+ratio against ``previous``; a fourth workload, the paper plant under the IMM rule (a belief that
+moves at every step), gets the same rows. Then it runs ``dcgame reproduce --mc MC --no-figures``
+in this process and reports its wall time, its trajectory-step rate and the fraction of the
+process's CPU time spent inside the compiled kernel (thread time of the kernel calls, which
+release the GIL, over the process CPU time). Last, one line per target of issue 13 with what
+limits it, from these measurements and the machine's dgemm rate. Kernels are compiled before
+anything is timed.
 
 Run: ``python benchmarks/bench_plants.py [--trajectories 4000] [--repeats 3] [--mc 1000]``
 """
@@ -36,7 +42,11 @@ from threadpoolctl import threadpool_limits
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_engine import load_oracle, timed  # noqa: E402
+from bench_kernel import dgemm_rate  # noqa: E402
+from dcgame.changedetection import IMMDetector  # noqa: E402
+from dcgame.components.control import BeliefLQR  # noqa: E402
 from dcgame.engine import flops_per_step, simulate  # noqa: E402
+from dcgame.engine.kernels.dense import FLOPS_PER_NEWTON_ITERATION  # noqa: E402
 from dcgame.experiment import toml as study_toml  # noqa: E402
 from dcgame.experiment.presets import paper_study  # noqa: E402
 from dcgame.gaintable import build_gain_table  # noqa: E402
@@ -118,15 +128,53 @@ def kernel_clock():
         compiled._loaded = original
 
 
-def measure_plant(label: str, sweep, oracle, repeats: int, loop_trajectories: int) -> None:
-    """Print the rows of one plant: per-step loop, exact engine, gain table (two modes)."""
+WARM_STARTS = ("previous", "reuse", "predict")
+
+
+def exact_runs(model, batch, repeats: int, detector=None) -> dict[str, tuple[float, np.ndarray]]:
+    """{warm start: (median seconds, dare_stats summed over trajectories)}; the warm starts
+    alternate within each repeat, so a change of load hits them alike."""
+    controls = {ws: BeliefLQR(warm_start=ws) for ws in WARM_STARTS}
+    stats = {ws: simulate(model, batch, detector=detector, control=c).dare_stats.sum(axis=0)
+             for ws, c in controls.items()}  # fmt: skip
+    times: dict[str, list[float]] = {ws: [] for ws in WARM_STARTS}
+    for _ in range(repeats):
+        for ws, control in controls.items():
+            times[ws] += timed(lambda c=control: simulate(model, batch, detector=detector, control=c), 1)
+    return {ws: (statistics.median(times[ws]), stats[ws]) for ws in WARM_STARTS}
+
+
+def print_row(label, path, rate, loop_rate, iters, fl, extra="") -> None:
+    rate_s = f"{rate:>13,.0f}" if rate else f"{'n/a':>13}"
+    ratio = f"{rate / loop_rate:>8.0f}" if rate and loop_rate else f"{'':>8}"
+    it = f"{iters:>11.3f}" if iters is not None else f"{'':>11}"
+    fl_s = f"{fl:>10,.0f}" if fl else f"{'':>10}"
+    gf = f"{rate * fl / 1e9:>8.2f}" if fl and rate else f"{'':>8}"
+    print(f"{label:<22} {path:<28} {rate_s} {ratio} {it} {fl_s} {gf}{extra}")
+
+
+def print_exact(label, runs, steps, loop_rate, flops) -> dict[str, float]:
+    """The exact-engine rows of one workload; returns {warm start: rate}."""
+    base_t, base_stats = runs["previous"]
+    rates = {}
+    for ws, (t, stats) in runs.items():
+        newton, reused = stats[0] / steps, stats[2] / steps
+        rates[ws] = steps / t
+        extra = f"   reused/step {reused:.3f}, doublings/step {stats[1] / steps:.4f}"
+        if ws != "previous":
+            extra += f"; x{base_t / t:.2f} rate, x{stats[0] / base_stats[0]:.2f} iterations vs previous"
+        fl = flops(newton) if flops else None
+        print_row(label, f"exact engine, {ws}", steps / t, loop_rate, newton, fl, extra)
+    return rates
+
+
+def measure_plant(label: str, sweep, oracle, repeats: int, loop_trajectories: int) -> dict:
+    """Print the rows of one plant: per-step loop, exact engine (each warm start), gain table
+    (two modes); returns the figures the targets' lines need."""
     batch, _ = sweep.streaming_batch()
     model = sweep.model
     steps = batch.size * sweep.horizon
     simulate(model, sweep.with_seeds(sweep.seeds[:1]).streaming_batch()[0])  # compile
-    result = simulate(model, batch)
-    t_exact = statistics.median(timed(lambda: simulate(model, batch), repeats))
-    newton = result.dare_stats[:, 0].sum() / steps
     n, m, p, M = model.n_states, model.n_inputs, model.n_outputs, model.n_modes
     scenario = sweep.scenarios[0]
     modes = scenario.schedule.modes(sweep.horizon)
@@ -142,23 +190,83 @@ def measure_plant(label: str, sweep, oracle, repeats: int, loop_trajectories: in
                 oracle.simulate_one(model, modes, r, scenario.beta, s)
 
     loop_rate = len(cases) * sweep.horizon / min(timed(loop, 1))
-    rows = [("per-step loop (scipy)", loop_rate, None, None),
-            ("exact engine", steps / t_exact, newton, flops_per_step(n, m, p, M, newton))]  # fmt: skip
+    print_row(label, "per-step loop (scipy)", loop_rate, loop_rate, None, None)
+    runs = exact_runs(model, batch, repeats)
+    rates = print_exact(label, runs, steps, loop_rate, lambda it: flops_per_step(n, m, p, M, it))
+    out = {"rates": rates, "runs": runs, "steps": steps, "dims": (n, m, p, M), "table_rate": None}
     if M == 2:
         table = build_gain_table(model, batch.R)
         simulate(model, batch, gain_table=table)
         t_table = statistics.median(timed(lambda: simulate(model, batch, gain_table=table), repeats))
-        rows.append(("gain table", steps / t_table, None, flops_per_step(n, m, p, M, 0.0)))
+        print_row(label, "gain table", steps / t_table, loop_rate, None, flops_per_step(n, m, p, M, 0.0))
+        out["table_rate"] = steps / t_table
     else:
-        rows.append(("gain table (two modes only)", None, None, None))
-    for path, rate, iters, fl in rows:
-        rate_s = f"{rate:>13,.0f}" if rate else f"{'n/a':>13}"
-        ratio = f"{rate / loop_rate:>8.0f}" if rate else f"{'':>8}"
-        it = f"{iters:>11.3f}" if iters is not None else f"{'':>11}"
-        fl_s = f"{fl:>10,.0f}" if fl else f"{'':>10}"
-        gf = f"{rate * fl / 1e9:>8.2f}" if fl and rate else f"{'':>8}"
-        print(f"{label:<22} {path:<28} {rate_s} {ratio} {it} {fl_s} {gf}")
+        print_row(label, "gain table (two modes only)", None, None, None, None)
     print(f"{'':<22} ({batch.size} trajectories x T={sweep.horizon}; n={n} m={m} p={p} M={M})")
+    return out
+
+
+def measure_imm(trajectories: int, repeats: int) -> dict:
+    """The exact engine on the paper's Part II batch under the IMM rule, each warm start."""
+    sweep = paper_study().sweep(paper_study().parts[-1])
+    sweep = sweep.with_seeds(tuple(range(1018, 1018 + max(1, trajectories // 35))))
+    batch, _ = sweep.streaming_batch()
+    detector = IMMDetector()
+    simulate(sweep.model, sweep.with_seeds(sweep.seeds[:1]).streaming_batch()[0], detector=detector)
+    steps = batch.size * sweep.horizon
+    runs = exact_runs(sweep.model, batch, repeats, detector=detector)
+    # The counted flops model the Kalman bank, not the IMM's mixed filters: no flop columns here.
+    rates = print_exact("paper, imm rule", runs, steps, None, None)
+    print(f"{'':<22} ({batch.size} trajectories x T={sweep.horizon}; the IMM's observer and detector)")
+    return {"rates": rates, "runs": runs, "steps": steps}
+
+
+def print_targets(plants: dict, imm: dict, whole: tuple[float, float] | None, peak: float) -> None:
+    """One line per issue-13 target: reached or not, and what limits it, from the measurements."""
+
+    def verdict(ok: bool) -> str:
+        return "reached" if ok else "NOT reached"
+
+    paper = plants["paper (Part II)"]
+    n, m, p, M = paper["dims"]
+    best = max(paper["rates"], key=paper["rates"].get)
+    rate = paper["rates"][best]
+    newton = paper["runs"][best][1][0] / paper["steps"]
+    fl = flops_per_step(n, m, p, M, newton)
+    dare = newton * FLOPS_PER_NEWTON_ITERATION(n, m) / fl
+    table = paper["table_rate"]
+    print(f"\nissue 13's targets (machine dgemm rate, BLAS on all cores: {peak / 1e9:.1f} GFlop/s):")
+    print(
+        f"- exact engine >= 1e7 traj-steps/s on the paper workload: {verdict(rate >= 1e7)}, {rate:,.0f} "
+        f"({best}). Limits: the DARE is {dare:.0%} of the step's counted flops at {newton:.2f} "
+        f"iterations/step; the step without any DARE (the gain table) runs at {table:,.0f} "
+        f"({table / 1e7:.2f} of the target); {rate * fl / 1e9:.2f} GFlop/s = {rate * fl / peak:.1%} of "
+        "dgemm: the small-matrix, per-lane code, not the flop count, bounds the rate"
+    )
+    for label, plant in plants.items():
+        if plant is paper:
+            continue
+        ws = max(plant["rates"], key=plant["rates"].get)
+        it = plant["runs"][ws][1][0] / plant["steps"]
+        ratio = plant["rates"][ws] * flops_per_step(*plant["dims"], it) / (rate * fl)
+        print(f"- {label}: flop rate >= 0.5 x the paper plant's: {verdict(ratio >= 0.5)} ({ratio:.2f}, "
+              "each with its fastest warm start)")  # fmt: skip
+    it_prev = imm["runs"]["previous"][1][0] / imm["steps"]
+    it_pred = imm["runs"]["predict"][1][0] / imm["steps"]
+    print(
+        f"- warm start near one iteration when the belief moves (IMM rule): {verdict(it_pred <= 1.5)}, "
+        f"{it_pred:.2f} iterations/step with the predictor ({it_prev:.2f} without): its belief moves by "
+        "about 1e-2 per step, where a linear extrapolation of P(pi) still leaves a few iterations"
+    )
+    if whole is not None:
+        wall, steps_rate = whole
+        ratio = steps_rate / paper["rates"]["previous"]  # reproduce runs the default warm start
+        print(f"- whole command within 15 % of the engine: {verdict(ratio >= 0.85)} ({ratio:.2f} of the "
+              "engine's rate with the default warm start)")  # fmt: skip
+        print(
+            f"- reproduce --mc 10000 under 30 s: not run here; at this whole-command rate it takes about "
+            f"{10000 * 35 * 600 / steps_rate:.0f} s (limit: the engine's rate on this machine)"
+        )
 
 
 def main() -> None:
@@ -171,8 +279,11 @@ def main() -> None:
     oracle = load_oracle()
     print(f"{'plant':<22} {'path':<28} {'traj-steps/s':>13} {'x loop':>8} {'Newton/step':>11} "
           f"{'flops/step':>10} {'GFlop/s':>8}")  # fmt: skip
+    plants = {}
     for label, sweep in plant_sweeps(args.trajectories):
-        measure_plant(label, sweep, oracle, args.repeats, args.loop_trajectories)
+        plants[label] = measure_plant(label, sweep, oracle, args.repeats, args.loop_trajectories)
+    imm = measure_imm(args.trajectories, args.repeats)
+    whole = None
     if args.mc:
         from dcgame.cli import main as cli_main
 
@@ -185,9 +296,11 @@ def main() -> None:
             cpu1 = resource.getrusage(resource.RUSAGE_SELF)
         cpu = (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime)
         steps = args.mc * 35 * 600
+        whole = (wall, steps / wall)
         print(f"\ndcgame reproduce --mc {args.mc} --no-figures (exit {code}): {wall:.1f} s wall, "
               f"{cpu:.1f} CPU-s, {steps / wall:,.0f} Part II trajectory-steps/s; "
               f"{spent[0] / cpu:.0%} of the CPU time inside the kernel")  # fmt: skip
+    print_targets(plants, imm, whole, dgemm_rate())
 
 
 if __name__ == "__main__":
