@@ -131,17 +131,22 @@ def kernel_clock():
 WARM_STARTS = ("previous", "reuse", "predict")
 
 
-def exact_runs(model, batch, repeats: int, detector=None) -> dict[str, tuple[float, np.ndarray]]:
-    """{warm start: (median seconds, dare_stats summed over trajectories)}; the warm starts
-    alternate within each repeat, so a change of load hits them alike."""
+def exact_runs(model, batch, repeats: int, detector=None) -> dict[str, tuple[float, np.ndarray, float]]:
+    """{warm start: (median wall seconds, dare_stats summed over trajectories, median process CPU
+    seconds)}; the warm starts alternate within each repeat, so a change of load hits them alike,
+    and the CPU time (all threads) is less sensitive to the other jobs of a shared machine."""
     controls = {ws: BeliefLQR(warm_start=ws) for ws in WARM_STARTS}
     stats = {ws: simulate(model, batch, detector=detector, control=c).dare_stats.sum(axis=0)
              for ws, c in controls.items()}  # fmt: skip
-    times: dict[str, list[float]] = {ws: [] for ws in WARM_STARTS}
+    wall: dict[str, list[float]] = {ws: [] for ws in WARM_STARTS}
+    cpu: dict[str, list[float]] = {ws: [] for ws in WARM_STARTS}
     for _ in range(repeats):
         for ws, control in controls.items():
-            times[ws] += timed(lambda c=control: simulate(model, batch, detector=detector, control=c), 1)
-    return {ws: (statistics.median(times[ws]), stats[ws]) for ws in WARM_STARTS}
+            start, cpu0 = time.perf_counter(), time.process_time()
+            simulate(model, batch, detector=detector, control=control)
+            wall[ws].append(time.perf_counter() - start)
+            cpu[ws].append(time.process_time() - cpu0)
+    return {ws: (statistics.median(wall[ws]), stats[ws], statistics.median(cpu[ws])) for ws in WARM_STARTS}
 
 
 def print_row(label, path, rate, loop_rate, iters, fl, extra="") -> None:
@@ -155,14 +160,16 @@ def print_row(label, path, rate, loop_rate, iters, fl, extra="") -> None:
 
 def print_exact(label, runs, steps, loop_rate, flops) -> dict[str, float]:
     """The exact-engine rows of one workload; returns {warm start: rate}."""
-    base_t, base_stats = runs["previous"]
+    base_t, base_stats, base_cpu = runs["previous"]
     rates = {}
-    for ws, (t, stats) in runs.items():
+    for ws, (t, stats, cpu) in runs.items():
         newton, reused = stats[0] / steps, stats[2] / steps
         rates[ws] = steps / t
         extra = f"   reused/step {reused:.3f}, doublings/step {stats[1] / steps:.4f}"
+        extra += f", {steps / cpu:,.0f} per CPU-s"
         if ws != "previous":
-            extra += f"; x{base_t / t:.2f} rate, x{stats[0] / base_stats[0]:.2f} iterations vs previous"
+            extra += (f"; vs previous: x{base_t / t:.2f} wall rate, x{base_cpu / cpu:.2f} per CPU-s, "
+                      f"x{stats[0] / base_stats[0]:.2f} iterations")  # fmt: skip
         fl = flops(newton) if flops else None
         print_row(label, f"exact engine, {ws}", steps / t, loop_rate, newton, fl, extra)
     return rates

@@ -133,37 +133,36 @@ def belief_lqr_step(k, mode, belief, x_hat, est, u, K, const, fs, is_, ws):
                 vb = _vaddcm(vb, B[i, a, j], _ld1(belief, i))  # noqa: F821
             _st(B_bar, a, j, vb)  # noqa: F821
     for q in range(Lq):
-        warm = is_[0, q] != 0
-        # P(π) is a function of π: at a belief bitwise equal to the one P was accepted at, keep P.
-        same = allow_reuse and warm
-        if same:
+        have_warm[q] = is_[0, q] != 0
+        reuse[q] = False
+    if allow_reuse:  # "reuse" and "predict" ("previous" keeps no history: the path of before)
+        for q in range(Lq):
+            if not have_warm[q]:
+                continue
+            # P(π) is a function of π: at a belief bitwise equal to the one P was accepted at, keep P.
+            same = True
             for i in range(M):
                 same = same and belief[i, q] == fs[o_acc + i, q]
-        reuse[q] = same
-        have_warm[q] = warm
-        if same:
-            continue
-        # Predictor: the component s of π_k − π_{k−1} along the last step u = π_{k−1} − π_{k−2}.
-        # NaN beliefs (no second solve yet, or one failed) make uu NaN, so nothing is predicted.
-        s = 0.0
-        predict = False
-        if allow_predict and warm:
+            reuse[q] = same
+            if same or not allow_predict:
+                continue
+            # Predictor: the component s of π_k − π_{k−1} along the last step u = π_{k−1} − π_{k−2}.
+            # NaN beliefs (no second solve yet, or one failed) make uu NaN, so nothing is predicted.
             uu = 0.0
             du = 0.0
             for i in range(M):
                 d = fs[o_acc + i, q] - fs[o_prev + i, q]
                 uu += d * d
                 du += (belief[i, q] - fs[o_acc + i, q]) * d
-            if uu > 0.0:
-                s = du / uu
-                predict = abs(s) <= PREDICT_MAX_RATIO  # noqa: F821
-        for i in range(n):
-            for j in range(n):
-                p = P[i, j, q]
-                pp = fs[o_pprev + i * n + j, q]
-                fs[o_pprev + i * n + j, q] = p
-                if predict:
-                    P[i, j, q] = p + s * (p - pp)
+            s = du / uu if uu > 0.0 else 0.0
+            predict = uu > 0.0 and abs(s) <= PREDICT_MAX_RATIO  # noqa: F821
+            for i in range(n):
+                for j in range(n):
+                    p = P[i, j, q]
+                    pp = fs[o_pprev + i * n + j, q]
+                    fs[o_pprev + i * n + j, q] = p
+                    if predict:
+                        P[i, j, q] = p + s * (p - pp)
     _dare_lanes(A_bar, B_bar, Q_bar, Rl, P, have_warm, reuse, iters, sc, iu, ju, sa, sb, sq, sr, sp,  # noqa: F821
                 sscr, sK, sAcl, sS, sstein, srhs, swmm, swmn, sBtP, schol)  # fmt: skip
     for q in range(Lq):
@@ -181,9 +180,10 @@ def belief_lqr_step(k, mode, belief, x_hat, est, u, K, const, fs, is_, ws):
                     is_[1, q] = k
                     for i in range(M):  # the belief at the failure, after R and P
                         fs[m * m + n * n + i, q] = belief[i, q]
-        for i in range(M):  # the beliefs of the last two accepted solves (NaN: none accepted)
-            fs[o_prev + i, q] = fs[o_acc + i, q]
-            fs[o_acc + i, q] = np.nan if failed else belief[i, q]
+        if allow_reuse:
+            for i in range(M):  # the beliefs of the last two accepted solves (NaN: none accepted)
+                fs[o_prev + i, q] = fs[o_acc + i, q]
+                fs[o_acc + i, q] = np.nan if failed else belief[i, q]
         is_[0, q] = 1
     _gain_lanes(A_bar, B_bar, Rl, P, K, wmm, wmn, BtP, ok, ws8, piv)  # noqa: F821
     lqr_input_lanes(belief, x_hat, K, est, u)
