@@ -228,7 +228,7 @@ def measure_imm(trajectories: int, repeats: int) -> dict:
     return {"rates": rates, "runs": runs, "steps": steps}
 
 
-def print_targets(plants: dict, imm: dict, whole: tuple[float, float] | None, peak: float) -> None:
+def print_targets(plants: dict, imm: dict, whole: tuple | None, peak: float) -> None:
     """One line per issue-13 target: reached or not, and what limits it, from the measurements."""
 
     def verdict(ok: bool) -> str:
@@ -266,10 +266,13 @@ def print_targets(plants: dict, imm: dict, whole: tuple[float, float] | None, pe
         "about 1e-2 per step, where a linear extrapolation of P(pi) still leaves a few iterations"
     )
     if whole is not None:
-        wall, steps_rate = whole
-        ratio = steps_rate / paper["rates"]["previous"]  # reproduce runs the default warm start
-        print(f"- whole command within 15 % of the engine: {verdict(ratio >= 0.85)} ({ratio:.2f} of the "
-              "engine's rate with the default warm start)")  # fmt: skip
+        wall, steps_rate, cpu_rate = whole
+        base_t, _, base_cpu = paper["runs"]["previous"]  # reproduce runs the default warm start
+        ratio, cpu_ratio = steps_rate * base_t / paper["steps"], cpu_rate * base_cpu / paper["steps"]
+        print(
+            f"- whole command within 15 % of the engine: {verdict(ratio >= 0.85)} ({ratio:.2f} of the "
+            f"engine's wall rate with the default warm start, {cpu_ratio:.2f} of its rate per CPU-s)"
+        )
         print(
             f"- reproduce --mc 10000 under 30 s: not run here; at this whole-command rate it takes about "
             f"{10000 * 35 * 600 / steps_rate:.0f} s (limit: the engine's rate on this machine)"
@@ -303,7 +306,7 @@ def main() -> None:
             cpu1 = resource.getrusage(resource.RUSAGE_SELF)
         cpu = (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime)
         steps = args.mc * 35 * 600
-        whole = (wall, steps / wall)
+        whole = (wall, steps / wall, steps / cpu)
         print(f"\ndcgame reproduce --mc {args.mc} --no-figures (exit {code}): {wall:.1f} s wall, "
               f"{cpu:.1f} CPU-s, {steps / wall:,.0f} Part II trajectory-steps/s; "
               f"{spent[0] / cpu:.0%} of the CPU time inside the kernel")  # fmt: skip
