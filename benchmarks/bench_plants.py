@@ -243,12 +243,24 @@ def print_targets(plants: dict, imm: dict, whole: tuple | None, peak: float) -> 
     dare = newton * FLOPS_PER_NEWTON_ITERATION(n, m) / fl
     table = paper["table_rate"]
     print(f"\nissue 13's targets (machine dgemm rate, BLAS on all cores: {peak / 1e9:.1f} GFlop/s):")
+    # What one Newton iteration costs in time: the CPU time the predictor saved per iteration it
+    # saved (group effects included: a lane's saved iteration counts only if its mates' are too).
+    (_, it_prev, cpu_prev), (_, it_pred, cpu_pred) = paper["runs"]["previous"], paper["runs"]["predict"]
+    saved = it_prev[0] - it_pred[0]
+    per_iteration = (cpu_prev - cpu_pred) / saved if saved > 0 else float("nan")
     print(
         f"- exact engine >= 1e7 traj-steps/s on the paper workload: {verdict(rate >= 1e7)}, {rate:,.0f} "
         f"({best}). Limits: the DARE is {dare:.0%} of the step's counted flops at {newton:.2f} "
         f"iterations/step; the step without any DARE (the gain table) runs at {table:,.0f} "
         f"({table / 1e7:.2f} of the target); {rate * fl / 1e9:.2f} GFlop/s = {rate * fl / peak:.1%} of "
         "dgemm: the small-matrix, per-lane code, not the flop count, bounds the rate"
+    )
+    per_step = it_prev[0] / paper["steps"]
+    flop_share = per_step * FLOPS_PER_NEWTON_ITERATION(n, m) / flops_per_step(n, m, p, M, per_step)
+    print(
+        f"  each Newton iteration the predictor saved saved {per_iteration * 1e9:.0f} CPU-ns, so the "
+        f"{per_step:.2f} iterations/step of 'previous' are about {it_prev[0] * per_iteration / cpu_prev:.0%} "
+        f"of its CPU time (their share of the counted flops: {flop_share:.0%})"
     )
     for label, plant in plants.items():
         if plant is paper:
