@@ -9,7 +9,9 @@ Undecorated source, written with the lane helpers of :mod:`dcgame.engine.kernels
 - the Newton–Kleinman iterations of the warm-started DARE (eq. riccati_eq on (Ā(π), B̄(π),
   Q̄(π), R)) run while *some* lane is still iterating, but a lane whose iterate has been accepted
   (or has failed) is frozen: later iterations compute on it and discard the result, so each lane
-  does exactly the iterations it would do alone;
+  does exactly the iterations it would do alone; a lane its caller marks ``skip`` (the belief
+  LQR's reuse of P at an unchanged belief, ``BeliefLQR.warm_start``) is frozen from the start and
+  keeps its P, so it costs time only while its group-mates iterate;
 - lanes that need the doubling fallback (no warm start, failed or non-convergent Newton, P not
   positive definite) are solved one by one with the scalar :func:`dcgame.engine.kernels.dense._sda`
   and one Newton polish.
