@@ -257,3 +257,14 @@ def test_a_study_file_chooses_the_warm_start_and_a_bad_one_exits_2(tmp_path, cap
         "got 'guess'\n"
     )
     assert not (tmp_path / "never").exists()
+
+
+def test_the_default_warm_start_leaves_study_fingerprints_as_they_were():
+    from dcgame.experiment.spec import to_plain
+
+    # Before the parameter existed a named belief LQR fingerprinted as {"name", "params": {}}.
+    assert to_plain(BeliefLQR(), for_fingerprint=True) == {"name": "belief_lqr", "params": {}}
+    chosen = to_plain(BeliefLQR(warm_start="predict"), for_fingerprint=True)
+    assert chosen == {"name": "belief_lqr", "params": {"warm_start": "predict"}}
+    # The manifest's resolved specification still names the default.
+    assert to_plain(BeliefLQR()) == {"name": "belief_lqr", "params": {"warm_start": "previous"}}

@@ -214,7 +214,8 @@ class BeliefLQR(ControlLaw):
     compiled_functions = (lqr_input_lanes,)
     compiled_imports = _KERNEL_IMPORTS
 
-    warm_start: str = "previous"
+    # Added after 0.3: left out of study fingerprints at its default, so they do not change.
+    warm_start: str = dataclasses.field(default="previous", metadata={"omit_default": True})
 
     def validate(self, model: Any) -> None:
         if self.warm_start not in WARM_STARTS:

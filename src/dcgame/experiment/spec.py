@@ -112,6 +112,9 @@ def to_plain(value: Any, *, for_fingerprint: bool = False) -> Any:
     """
     if isinstance(value, Component):
         params = component_params(value)
+        if for_fingerprint:  # a parameter added later, at its default: older fingerprints stay
+            params = {f.name: params[f.name] for f in dataclasses.fields(value)
+                      if not (f.metadata.get("omit_default") and _is_default(value, f))}  # fmt: skip
         return {"name": type(value).name, "params": to_plain(params, for_fingerprint=for_fingerprint)}
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
         out: dict[str, Any] = {}
