@@ -449,3 +449,84 @@ def test_the_dare_checks_at_the_grids_smallest_r_s_name_its_index_wherever_it_st
 
 def test_the_same_plant_passes_with_a_moderate_grid():
     preflight.check_control_weights(_cheap_control_plant(), [1.0, 1e-3, 0.5], np.eye(2))
+
+
+def _dare_spy(monkeypatch, wrong=None) -> list[tuple[float, int]]:
+    """Replace ``dcgame.linalg.solve_dare`` (imported by check_control_weights at call time) with
+    a spy that records (R, index of the mode whose A it was given) and returns the real solution,
+    or ``wrong(R, mode, P)`` when ``wrong`` is given."""
+    import dcgame.linalg
+
+    real, model, calls = dcgame.linalg.solve_dare, paper_model(), []
+
+    def spy(A, B, Q, R, *args, **kwargs):
+        mode = next(i for i in range(model.n_modes) if np.array_equal(A, model.A[i]))
+        calls.append((float(np.asarray(R).item()), mode))
+        P = real(A, B, Q, R, *args, **kwargs)
+        return P if wrong is None else wrong(float(np.asarray(R).item()), mode, P)
+
+    monkeypatch.setattr(dcgame.linalg, "solve_dare", spy)
+    return calls
+
+
+def test_the_dare_is_solved_at_exactly_the_smallest_and_largest_r_s_of_an_unsorted_grid(monkeypatch) -> None:
+    """Step 3 of check_control_weights: the grid [1, 0.25, 16, 4] (largest not first, smallest not
+    first) is solved at R = 0.25·R₀ and 16·R₀ for every mode, and nowhere else (kills
+    check_control_weights 78: argmax replaced by index 0, which solves at r_s = 1 instead of 16)."""
+    calls = _dare_spy(monkeypatch)
+    preflight.check_control_weights(paper_model(), [1.0, 0.25, 16.0, 4.0], np.eye(1))
+    assert calls == [(0.25, 0), (0.25, 1), (16.0, 0), (16.0, 1)]
+
+
+def test_a_dare_failing_only_at_the_largest_r_s_names_its_index(monkeypatch) -> None:
+    def fail_at_16(R, mode, P):
+        if R == 16.0:
+            raise DcgameError("DARE: doubling overflowed")
+        return P
+
+    _dare_spy(monkeypatch, fail_at_16)
+    with pytest.raises(DcgameError) as caught:
+        preflight.check_control_weights(paper_model(), [1.0, 0.25, 16.0, 4.0], np.eye(1))
+    assert str(caught.value) == (
+        "controller.r_s[2]: at r_s = 16 the Riccati equation of mode 0 ('nominal') has no accurate "
+        "stabilising solution (relative residual inf); is (A, B) stabilisable and (A, Q) detectable, "
+        "and is the weight in scale?"
+    )
+
+
+def _residual_by_hand(A, B, Q, R, P) -> float:
+    """‖Q + AᵀPA − AᵀPB(R + BᵀPB)⁻¹BᵀPA − P‖_F / max(1, ‖P‖_F), written out for one system."""
+    gain = np.linalg.inv(R + B.T @ P @ B) @ (B.T @ P @ A)
+    res = Q + A.T @ P @ A - A.T @ P @ B @ gain - P
+    return float(np.linalg.norm(res) / max(1.0, np.linalg.norm(P)))
+
+
+def test_a_finite_but_wrong_riccati_solution_is_refused_with_its_residual(monkeypatch) -> None:
+    """A solver that returns twice the true P for mode 1 (finite, but not a solution): refused at
+    the first extreme solved, r_s[1] = 0.25, with the residual of 2P (kills check_control_weights
+    121: ``or`` → ``and`` between "P finite" and "residual small" lets a finite wrong P through)."""
+    import scipy.linalg
+
+    _dare_spy(monkeypatch, lambda R, mode, P: 2.0 * P if mode == 1 else P)
+    model = paper_model()
+    A, B, Q, R = model.A[1], model.B[1], model.Q[1], 0.25 * np.eye(1)
+    residual = _residual_by_hand(A, B, Q, R, 2.0 * scipy.linalg.solve_discrete_are(A, B, Q, R))
+    assert residual > 100 * preflight.MAX_DARE_RESIDUAL
+    with pytest.raises(DcgameError) as caught:
+        preflight.check_control_weights(model, [1.0, 0.25, 16.0, 4.0], np.eye(1))
+    assert str(caught.value) == (
+        f"controller.r_s[1]: at r_s = 0.25 the Riccati equation of mode 1 ('compromised') has no accurate "
+        f"stabilising solution (relative residual {residual:.3g}); is (A, B) stabilisable and (A, Q) "
+        "detectable, and is the weight in scale?"
+    )
+
+
+def test_a_riccati_solution_of_nans_is_refused(monkeypatch) -> None:
+    _dare_spy(monkeypatch, lambda R, mode, P: np.full_like(P, np.nan) if R == 16.0 and mode == 1 else P)
+    with pytest.raises(DcgameError) as caught:
+        preflight.check_control_weights(paper_model(), [1.0, 0.25, 16.0, 4.0], np.eye(1))
+    assert str(caught.value) == (
+        "controller.r_s[2]: at r_s = 16 the Riccati equation of mode 1 ('compromised') has no accurate "
+        "stabilising solution (relative residual nan); is (A, B) stabilisable and (A, Q) detectable, "
+        "and is the weight in scale?"
+    )
