@@ -35,8 +35,23 @@ def two_detector_sweep() -> Sweep:
     return Sweep(paper_model(), scenarios, (0.25, 1.0), SEEDS, 50, 0.25)
 
 
-def test_a_sweep_over_two_detector_settings_equals_its_scenarios_run_alone() -> None:
-    sweep = two_detector_sweep()
+def two_rule_sweep() -> Sweep:
+    """Two scenarios with the same detector settings that differ only in the rule's component
+    (tempered Bayes, CUSUM): two component combinations, so two engine batches."""
+    from dcgame.changedetection import CusumDetector
+
+    scenarios = (
+        Scenario("H20_bayes", PeriodicSchedule(20), 1.0),
+        Scenario("H20_cusum", PeriodicSchedule(20), 1.0, rule=CusumDetector(h=5.0)),
+    )
+    return Sweep(paper_model(), scenarios, (0.25, 1.0), SEEDS, 50, 0.25)
+
+
+@pytest.mark.parametrize("make", [two_detector_sweep, two_rule_sweep], ids=["detectors", "rules"])
+def test_a_sweep_over_two_detector_settings_equals_its_scenarios_run_alone(make) -> None:
+    """A sweep whose scenarios need several engine batches (other detector settings, or another
+    rule with the same settings: _combination_key 6 merged the latter) equals them run alone."""
+    sweep = make()
     both = run_sweep(sweep)
     alone = [run_sweep(dataclasses.replace(sweep, scenarios=(s,))) for s in sweep.scenarios]
     # rows seed-major, then scenario in the sweep's order, then r_s; delays also by switch time
@@ -314,7 +329,8 @@ def test_warm_up_warms_each_component_combination_once_asking_about_the_sweeps_o
     ]
     assert len(asked) == 3 and asked[0] is paper and asked[1] is cusum and asked[2] is sr
     assert [type(r.scenarios[0].rule) for r in ran] == [type(None), CusumDetector, ShiryaevRobertsDetector]
-    assert all(len(r.seeds) == 1 and r.r_s == (paper.baseline_r_s,) for r in ran)
+    # one trajectory per combination: the first scenario only, its first seed, the baseline r_s
+    assert all(len(r.scenarios) == 1 and len(r.seeds) == 1 and r.r_s == (paper.baseline_r_s,) for r in ran)
     assert len(notices) == 3 and all(
         n.startswith("compiling kernels, once per installation: ~") for n in notices
     )
@@ -356,3 +372,69 @@ def test_a_scenarios_own_control_law_is_not_given_the_sweeps_gain_table() -> Non
     exact = Sweep(model, (own,), (0.25, 1.0), (1018,), 40, 0.25, kernel="scalar")
     tabled = dataclasses.replace(exact, gain_table=(1, 2))
     pd.testing.assert_frame_equal(run_sweep(tabled).runs, run_sweep(exact).runs, check_exact=True)
+
+
+def test_auto_resolves_to_the_lanes_kernel_and_an_explicit_layout_is_kept() -> None:
+    """resolved_kernel's contract (LANES_MIN_STEPS = 0: auto is the 8-lane layout at any size).
+    Kills resolved_kernel 3 (``"AUTO"``: auto passed through unresolved, so kernels_cold, which
+    knows only real layouts, never announced a compile)."""
+    from dcgame.engine import LANES_MIN_STEPS
+    from dcgame.experiment.runner import resolved_kernel
+
+    assert LANES_MIN_STEPS == 0
+    one = dataclasses.replace(tiny_sweep(horizon=1, seeds=(1,)), scenarios=tiny_sweep().scenarios[:1])
+    assert one.kernel == "auto" and one.n_trajectories * one.horizon == 3
+    assert resolved_kernel(one) == resolved_kernel(tiny_sweep()) == "lanes"
+    assert resolved_kernel(dataclasses.replace(one, kernel="scalar")) == "scalar"
+
+
+def test_a_campaign_bar_on_stderr_counts_towards_the_whole_run(capsys: pytest.CaptureFixture[str]) -> None:
+    """run_campaign's own bar has the run's total (3 seeds × 3 scenarios × 2 r_s × 50 steps =
+    900), so it shows a percentage (kills run_campaign 86: a bar without a total)."""
+    run_campaign(two_detector_sweep(), None, chunk_size=2, progress=True, announce=None)
+    err = capsys.readouterr().err
+    assert err.startswith("\rdcgame:   0%|          | 0.00/900 [")
+
+
+def test_the_assembled_tables_record_the_sweeps_fingerprint_whatever_the_chunk_size(tmp_path: Path) -> None:
+    """The assembled Parquet files carry {"sweep_fingerprint": …} in their dcgame metadata: the same
+    for any chunk size, another for another sweep (kills run_campaign 198, a misspelt key)."""
+    import pyarrow.parquet as pq
+
+    from dcgame.experiment.runner import _META_KEY, sweep_fingerprint
+
+    def meta(folder: Path, kind: str) -> dict:
+        return json.loads(pq.read_schema(folder / f"campaign_{kind}.parquet").metadata[_META_KEY])
+
+    sweep = two_detector_sweep()
+    for chunk_size in (1, 3):
+        run_campaign(sweep, tmp_path / f"c{chunk_size}", chunk_size=chunk_size, progress=False, announce=None)
+    expected = {"sweep_fingerprint": sweep_fingerprint(sweep)}
+    assert [meta(tmp_path / f, k) for f in ("c1", "c3") for k in ("runs", "delays")] == [expected] * 4
+    assert sweep_fingerprint(dataclasses.replace(sweep, horizon=60)) != expected["sweep_fingerprint"]
+
+
+def test_worker_processes_run_only_with_several_workers_and_several_chunks(monkeypatch) -> None:
+    """The dispatch of run_campaign (its docstring: workers > 1 → a pool of processes): the pool
+    is asked for with the worker count when there are several chunks to run, never for one chunk
+    or one worker (kills run_campaign 110, ``workers > 2``, whose tables are the same). The pool
+    is replaced by a recorder that runs the chunks here; the tables are unchanged."""
+    from dcgame.experiment import runner
+
+    pools: list[tuple[int, int]] = []
+
+    def recorded(tasks, workers):
+        pools.append((len(tasks), workers))
+        return runner._run_inline(tasks)
+
+    monkeypatch.setattr(runner, "_run_processes", recorded)
+    sweep = two_detector_sweep()
+    reference = run_sweep(sweep)
+    for chunk_size, workers, expected in [(1, 2, [(3, 2)]), (3, 2, []), (1, 1, []), (2, 5, [(2, 5)])]:
+        pools.clear()
+        heard: list[int] = []
+        result = run_campaign(sweep, None, chunk_size=chunk_size, workers=workers, progress=heard.append,
+                              announce=None)  # fmt: skip
+        assert pools == expected, (chunk_size, workers)
+        assert sum(heard) == 3 * 3 * 2 * 50
+        pd.testing.assert_frame_equal(result.runs, reference.runs, check_exact=True)
