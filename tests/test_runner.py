@@ -438,3 +438,58 @@ def test_worker_processes_run_only_with_several_workers_and_several_chunks(monke
         assert pools == expected, (chunk_size, workers)
         assert sum(heard) == 3 * 3 * 2 * 50
         pd.testing.assert_frame_equal(result.runs, reference.runs, check_exact=True)
+
+
+def test_a_chunk_in_a_worker_runs_with_one_blas_thread_and_one_numba_thread(monkeypatch) -> None:
+    """What _task (the function worker processes and Dask run) promises in its docstring: BLAS /
+    OpenMP and numba limited to one thread while the chunk runs, restored afterwards (kills _task
+    2, 3 and 5: no limit, or two threads, which change no number, only oversubscribe the cores)."""
+    import numba
+    from threadpoolctl import threadpool_info
+
+    from dcgame.experiment import runner
+
+    seen: list[tuple[int, list[int]]] = []
+
+    def fake_run_sweep(sweep, **kwargs):
+        seen.append((numba.get_num_threads(), [pool["num_threads"] for pool in threadpool_info()]))
+        return "tables"
+
+    monkeypatch.setattr(runner, "run_sweep", fake_run_sweep)
+    before = numba.get_num_threads()
+    assert runner._task((7, tiny_sweep())) == (7, "tables")
+    assert seen[0][0] == 1 and seen[0][1] and set(seen[0][1]) == {1}
+    assert numba.get_num_threads() == before
+
+
+def test_without_distributed_a_scheduler_is_refused_in_one_line(monkeypatch) -> None:
+    """dask.distributed missing (an import that fails): the campaign stops with the package's
+    message, not an ImportError (kills _run_dask 1–3)."""
+    import sys
+
+    monkeypatch.setitem(sys.modules, "dask.distributed", None)  # `from dask.distributed import …` fails
+    with pytest.raises(DcgameError) as caught:
+        run_campaign(tiny_sweep(), None, chunk_size=3, scheduler="tcp://127.0.0.1:8786", progress=False,
+                     announce=None)  # fmt: skip
+    assert str(caught.value) == "scheduler: dask.distributed is not installed"
+
+
+def test_a_scheduler_that_cannot_be_reached_is_named_in_one_line(monkeypatch, tmp_path: Path) -> None:
+    """The Python API's path (the CLI asks check_scheduler first): distributed's connection error
+    becomes one line naming the address and keeping distributed's reason, and a folder this
+    campaign created is removed again (kills _run_dask 14). distributed's Client is replaced by
+    one that fails as an unreachable scheduler does, so the test does not wait 30 s."""
+    import dask.distributed
+
+    def unreachable(address, **kwargs):
+        raise OSError(f"Timed out trying to connect to {address} after 30 s")
+
+    monkeypatch.setattr(dask.distributed, "Client", unreachable)
+    with pytest.raises(DcgameError) as caught:
+        run_campaign(tiny_sweep(), tmp_path / "c", chunk_size=3, scheduler="tcp://10.0.0.1:8786",
+                     progress=False, announce=None)  # fmt: skip
+    assert str(caught.value) == (
+        "scheduler: cannot connect to the Dask scheduler at 'tcp://10.0.0.1:8786' "
+        "(Timed out trying to connect to tcp://10.0.0.1:8786 after 30 s)"
+    )
+    assert not (tmp_path / "c").exists()
