@@ -148,6 +148,64 @@ def test_an_unexpected_exception_before_out_exists_logs_to_the_temp_folder(tmp_p
     )
 
 
+def _command_options() -> dict[str, tuple[list[str], bool]]:
+    """Per CLI command: its required positional arguments' destinations, and whether it has --out."""
+    from dcgame.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if a.__class__.__name__ == "_SubParsersAction")
+    return {
+        name: ([a.dest for a in parser._actions if not a.option_strings],
+               any(a.dest == "out" for a in parser._actions))
+        for name, parser in sub.choices.items()
+    }  # fmt: skip
+
+
+def test_every_command_is_covered_by_the_last_resort_test() -> None:
+    from dcgame.cli import COMMANDS
+
+    options = _command_options()
+    assert sorted(options) == sorted(COMMANDS)
+    assert {name for name, (_, out) in options.items() if not out} == {"init", "explore"}
+
+
+@pytest.mark.parametrize("command", sorted(_command_options()))
+def test_an_unexpected_exception_in_any_command_is_one_line_and_a_log(command, tmp_path: Path, capsys,
+                                                                      monkeypatch) -> None:  # fmt: skip
+    """The last-resort handler of every command: a bug (here RuntimeError raised by the command's
+    ``run``) is one stderr line, exit status 1, nothing on stdout, the traceback only in the log:
+    OUT/dcgame-error.log for a command with --out (the command had created OUT), the temporary
+    folder for the two without (init writes one file, explore serves pages)."""
+    import importlib
+    import tempfile
+
+    positionals, has_out = _command_options()[command]
+    module = importlib.import_module(f"dcgame.commands.{command}")
+    out = tmp_path / "out"
+
+    def boom(args):
+        if has_out:
+            Path(args.out).mkdir()
+        raise RuntimeError(f"boom in {command}")
+
+    monkeypatch.setattr(module, "run", boom)
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir()
+    values = {"study": str(EXAMPLES / "paper.toml"), "path": str(tmp_path / "new.toml")}
+    argv = [command, *(values[p] for p in positionals), *(["--out", str(out)] if has_out else [])]
+    assert main(argv) == 1
+    captured = capsys.readouterr()
+    logs = [out / "dcgame-error.log"] if has_out else list((tmp_path / "tmp").glob("dcgame-error-*.log"))
+    assert len(logs) == 1 and logs[0].exists()
+    assert captured.out == ""
+    assert captured.err == (
+        f"dcgame {command}: internal error: RuntimeError: boom in {command} — please report, "
+        f"details in {logs[0]}\n"
+    )
+    text = logs[0].read_text()
+    assert "Traceback (most recent call last)" in text and f"RuntimeError: boom in {command}" in text
+    assert f"command: dcgame {' '.join(argv)}" in text
+
+
 def test_numpy_warnings_go_to_the_manifest_not_the_terminal(tmp_path: Path, capsys, monkeypatch) -> None:
     from dcgame.study import Study
 
