@@ -493,3 +493,58 @@ def test_a_scheduler_that_cannot_be_reached_is_named_in_one_line(monkeypatch, tm
         "(Timed out trying to connect to tcp://10.0.0.1:8786 after 30 s)"
     )
     assert not (tmp_path / "c").exists()
+
+
+def test_the_process_pool_is_spawned_with_one_process_per_worker_up_to_the_chunks(monkeypatch) -> None:
+    """What _run_processes promises (run_campaign's docstring): processes started with ``spawn``
+    (never ``fork``, the default on Linux, which copies a parent holding numba and BLAS threads),
+    min(workers, chunks) of them, one chunk per task, and an initializer after which the worker
+    ignores Ctrl-C (the parent handles it) and BLAS uses one thread. The pool is replaced by a
+    recorder that runs the tasks here (kills _run_processes 2, 6, 7, 9, 12, 16 and 20 and _init_worker
+    1-6, whose tables are the same)."""
+    import signal
+    import types
+
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    from dcgame.experiment import runner
+
+    made: list[dict] = []
+
+    class FakePool:
+        def __init__(self, processes, initializer=None):
+            made.append({"processes": processes, "initializer": initializer})
+
+        def imap_unordered(self, func, tasks, chunksize=1):
+            made[-1]["chunksize"] = chunksize
+            return map(func, tasks)
+
+        def close(self): ...
+        def terminate(self): ...
+        def join(self): ...
+
+    class FakeContext:
+        Pool = FakePool
+
+    methods: list = []
+    fake = types.SimpleNamespace(get_context=lambda method=None: methods.append(method) or FakeContext())
+    monkeypatch.setattr(runner, "multiprocessing", fake)  # runner's name only: numba uses the real one
+    sweep = two_detector_sweep()
+    reference = run_sweep(sweep)
+    for chunk_size, workers, processes in [(1, 2, 2), (2, 5, 2)]:  # 3 chunks and 2 workers; 2 chunks and 5
+        result = run_campaign(
+            sweep, None, chunk_size=chunk_size, workers=workers, progress=False, announce=None
+        )
+        pd.testing.assert_frame_equal(result.runs, reference.runs, check_exact=True)
+        assert methods[-1] == "spawn"
+        assert (made[-1]["processes"], made[-1]["chunksize"]) == (processes, 1)
+    initializer = made[-1]["initializer"]
+    assert callable(initializer)
+    previous = signal.getsignal(signal.SIGINT)
+    try:
+        with threadpool_limits(limits=2):  # restored on leaving, with what the initializer set
+            initializer()
+            assert signal.getsignal(signal.SIGINT) == signal.SIG_IGN
+            assert {pool["num_threads"] for pool in threadpool_info()} == {1}
+    finally:
+        signal.signal(signal.SIGINT, previous)
