@@ -414,7 +414,7 @@ def test_the_assembled_tables_record_the_sweeps_fingerprint_whatever_the_chunk_s
     assert sweep_fingerprint(dataclasses.replace(sweep, horizon=60)) != expected["sweep_fingerprint"]
 
 
-def test_worker_processes_run_only_with_several_workers_and_several_chunks(monkeypatch) -> None:
+def test_a_process_pool_is_used_only_for_more_than_one_worker_and_chunk(monkeypatch) -> None:
     """The dispatch of run_campaign (its docstring: workers > 1 → a pool of processes): the pool
     is asked for with the worker count when there are several chunks to run, never for one chunk
     or one worker (kills run_campaign 110, ``workers > 2``, whose tables are the same). The pool
