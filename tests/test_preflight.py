@@ -78,6 +78,18 @@ def test_the_estimate_adds_the_figures_once_and_takes_the_largest_part_as_the_ba
     assert preflight.estimate_run(**dims, parts=[]).batch_trajectories == 0
 
 
+def test_the_runtime_is_counted_once_whatever_this_process_holds_already(monkeypatch) -> None:
+    """The base of the estimate is the runtime of a dcgame process, or this process's RSS when it
+    holds more (a test session): not the RSS plus the runtime, which counted the part already
+    loaded twice (a 40 % overestimate of `dcgame reproduce --mc 1000`, docs/hardening.md)."""
+    dims = {"n_states": 3, "n_inputs": 1, "n_outputs": 2, "n_modes": 2, "horizon": 600}
+    for rss, base in [(0, preflight.RUNTIME_BYTES), (100e6, preflight.RUNTIME_BYTES), (900e6, 900e6)]:
+        monkeypatch.setattr(preflight, "current_rss", lambda rss=rss: rss)
+        assert preflight.estimate_run(**dims, parts=[(10, 5, 1)]).base_bytes == base
+        drawn = preflight.estimate_run(**dims, parts=[(10, 5, 1)], figures=True)
+        assert drawn.base_bytes == base + preflight.FIGURE_BYTES
+
+
 def test_workers_add_a_runtime_and_a_chunk_each(monkeypatch) -> None:
     monkeypatch.setattr(preflight, "available_memory", lambda: None)
     monkeypatch.setattr(preflight, "current_rss", lambda: 100e6)  # the process's own grows meanwhile
@@ -256,7 +268,7 @@ def test_reproduce_with_not_even_one_seed_fitting_beside_the_runtime(monkeypatch
     message = str(caught.value)
     assert message.startswith("--mc: the run needs about ")
     assert message.endswith(
-        "more than the 117.5 MB available; not even one seed fits beside the runtime (235.0 MB); "
+        "more than the 167.5 MB available; not even one seed fits beside the runtime (335.0 MB); "
         "free memory or use a larger machine"
     )
 

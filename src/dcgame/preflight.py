@@ -374,15 +374,18 @@ def format_seconds(s: float) -> str:
 
 # Bytes kept per trajectory in the result tables once it has finished (its run row, the label
 # frame and the copies made while concatenating, sorting and writing), and per switch row of the
-# delay table; the interpreter, numpy, scipy, pandas, numba and its cached kernels beyond the
-# RSS at the time of the estimate; matplotlib and the two figures. Fitted to the peak RSS of
-# `dcgame reproduce --mc 1000` (with and without figures), `--mc 3000 --no-figures` and
-# `--mc 10000 --no-figures` (docs/hardening.md); a first run that compiles the kernels peaks
-# about 120 MB higher (LLVM), which the estimate leaves out.
+# delay table (fitted to `dcgame reproduce --mc 1000`, `--mc 3000` and `--mc 10000 --no-figures`);
+# the whole runtime of a dcgame process (interpreter, numpy, scipy, pandas, numba and its cached
+# kernels: what it holds when it runs, whatever part of it was loaded at the time of the
+# estimate), and matplotlib with the two figures. The last two were refitted to the peak RSS of
+# `dcgame reproduce --mc 1000` with and without figures in the fifth session (the CLI now holds
+# about 235 MB when it estimates, which the earlier "runtime still to load" counted twice) and
+# checked on `--mc 10000 --no-figures` (docs/hardening.md); a first run that compiles the kernels
+# peaks about 120 MB higher (LLVM), which the estimate leaves out.
 TABLE_BYTES_PER_TRAJECTORY = 400
 TABLE_BYTES_PER_SWITCH = 120
-RUNTIME_BYTES = 235e6
-FIGURE_BYTES = 50e6
+RUNTIME_BYTES = 335e6
+FIGURE_BYTES = 30e6
 # Wall time per trajectory-step of the compiled exact engine on one unloaded core (paper plant,
 # n = 3); scaled by (n/3)^3 for other state sizes (the DARE per step is O(n^3)).
 SECONDS_PER_TRAJECTORY_STEP = 1.5e-6
@@ -403,7 +406,7 @@ class RunEstimate:
     batch_bytes : float
         Working memory of the largest engine batch (state, noise blocks, generators).
     base_bytes : float
-        This process now, plus the runtime still to be loaded (and figures).
+        The runtime of a dcgame process, or what this process holds now if more (and figures).
     seconds : float
         Estimated wall time on one core.
     """
@@ -491,7 +494,9 @@ def estimate_run(
     batch = batch_trajectories * engine_bytes_per_trajectory(n, m, p, M, max_switches) + (
         batch_seeds or 0
     ) * engine_bytes_per_seed(n, p, horizon)
-    base = current_rss() + RUNTIME_BYTES + (FIGURE_BYTES if figures else 0.0)
+    # The runtime is counted once: what this process holds already is part of it (a process
+    # that holds more, such as a test session, is counted as it is).
+    base = max(float(current_rss()), RUNTIME_BYTES) + (FIGURE_BYTES if figures else 0.0)
     seconds = total * horizon * SECONDS_PER_TRAJECTORY_STEP * max(1.0, (n / 3.0) ** 3)
     return RunEstimate(
         trajectories=total, batch_trajectories=int(batch_trajectories), kept_bytes=float(kept),
