@@ -110,6 +110,9 @@ def test_real_local_dask_cluster_gives_the_same_results(tmp_path: Path, referenc
             tiny_sweep(), tmp_path / "dask", chunk_size=1, scheduler=address, progress=False
         )
         _assert_same(result, reference)
+        # The chunks ran on this scheduler (not on a cluster of the client's own), as tasks named
+        # dcgame-chunk-<fingerprint>-<chunk>, whose prefix the dashboard shows
+        assert set(cluster.scheduler.task_prefixes) == {"dcgame-chunk"}
         with distributed.Client(cluster, set_as_default=False) as client:
             assert len(client.scheduler_info()["workers"]) == 2
             again = run_campaign(
