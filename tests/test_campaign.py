@@ -106,10 +106,21 @@ def test_real_local_dask_cluster_gives_the_same_results(tmp_path: Path, referenc
         n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0", silence_logs=logging.ERROR
     ) as cluster:
         address = cluster.scheduler_address
+        defaults: list[bool] = []
+
+        def no_default_client(steps: int) -> None:  # heard after each chunk, while the client is open
+            try:
+                distributed.default_client()
+            except ValueError:  # "No clients found": the campaign's client is not the process default
+                defaults.append(False)
+            else:
+                defaults.append(True)
+
         result = run_campaign(
-            tiny_sweep(), tmp_path / "dask", chunk_size=1, scheduler=address, progress=False
+            tiny_sweep(), tmp_path / "dask", chunk_size=1, scheduler=address, progress=no_default_client
         )
         _assert_same(result, reference)
+        assert defaults == [False] * len(SEEDS)  # dask.compute elsewhere in the program is not redirected
         # The chunks ran on this scheduler (not on a cluster of the client's own), as tasks named
         # dcgame-chunk-<fingerprint>-<chunk>, whose prefix the dashboard shows
         assert set(cluster.scheduler.task_prefixes) == {"dcgame-chunk"}
