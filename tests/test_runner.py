@@ -35,8 +35,23 @@ def two_detector_sweep() -> Sweep:
     return Sweep(paper_model(), scenarios, (0.25, 1.0), SEEDS, 50, 0.25)
 
 
-def test_a_sweep_over_two_detector_settings_equals_its_scenarios_run_alone() -> None:
-    sweep = two_detector_sweep()
+def two_rule_sweep() -> Sweep:
+    """Two scenarios with the same detector settings that differ only in the rule's component
+    (tempered Bayes, CUSUM): two component combinations, so two engine batches."""
+    from dcgame.changedetection import CusumDetector
+
+    scenarios = (
+        Scenario("H20_bayes", PeriodicSchedule(20), 1.0),
+        Scenario("H20_cusum", PeriodicSchedule(20), 1.0, rule=CusumDetector(h=5.0)),
+    )
+    return Sweep(paper_model(), scenarios, (0.25, 1.0), SEEDS, 50, 0.25)
+
+
+@pytest.mark.parametrize("make", [two_detector_sweep, two_rule_sweep], ids=["detectors", "rules"])
+def test_a_sweep_over_two_detector_settings_equals_its_scenarios_run_alone(make) -> None:
+    """A sweep whose scenarios need several engine batches (other detector settings, or another
+    rule with the same settings: _combination_key 6 merged the latter) equals them run alone."""
+    sweep = make()
     both = run_sweep(sweep)
     alone = [run_sweep(dataclasses.replace(sweep, scenarios=(s,))) for s in sweep.scenarios]
     # rows seed-major, then scenario in the sweep's order, then r_s; delays also by switch time
@@ -314,7 +329,8 @@ def test_warm_up_warms_each_component_combination_once_asking_about_the_sweeps_o
     ]
     assert len(asked) == 3 and asked[0] is paper and asked[1] is cusum and asked[2] is sr
     assert [type(r.scenarios[0].rule) for r in ran] == [type(None), CusumDetector, ShiryaevRobertsDetector]
-    assert all(len(r.seeds) == 1 and r.r_s == (paper.baseline_r_s,) for r in ran)
+    # one trajectory per combination: the first scenario only, its first seed, the baseline r_s
+    assert all(len(r.scenarios) == 1 and len(r.seeds) == 1 and r.r_s == (paper.baseline_r_s,) for r in ran)
     assert len(notices) == 3 and all(
         n.startswith("compiling kernels, once per installation: ~") for n in notices
     )
@@ -356,3 +372,179 @@ def test_a_scenarios_own_control_law_is_not_given_the_sweeps_gain_table() -> Non
     exact = Sweep(model, (own,), (0.25, 1.0), (1018,), 40, 0.25, kernel="scalar")
     tabled = dataclasses.replace(exact, gain_table=(1, 2))
     pd.testing.assert_frame_equal(run_sweep(tabled).runs, run_sweep(exact).runs, check_exact=True)
+
+
+def test_auto_resolves_to_the_lanes_kernel_and_an_explicit_layout_is_kept() -> None:
+    """resolved_kernel's contract (LANES_MIN_STEPS = 0: auto is the 8-lane layout at any size).
+    Kills resolved_kernel 3 (``"AUTO"``: auto passed through unresolved, so kernels_cold, which
+    knows only real layouts, never announced a compile)."""
+    from dcgame.engine import LANES_MIN_STEPS
+    from dcgame.experiment.runner import resolved_kernel
+
+    assert LANES_MIN_STEPS == 0
+    one = dataclasses.replace(tiny_sweep(horizon=1, seeds=(1,)), scenarios=tiny_sweep().scenarios[:1])
+    assert one.kernel == "auto" and one.n_trajectories * one.horizon == 3
+    assert resolved_kernel(one) == resolved_kernel(tiny_sweep()) == "lanes"
+    assert resolved_kernel(dataclasses.replace(one, kernel="scalar")) == "scalar"
+
+
+def test_a_campaign_bar_on_stderr_counts_towards_the_whole_run(capsys: pytest.CaptureFixture[str]) -> None:
+    """run_campaign's own bar has the run's total (3 seeds × 3 scenarios × 2 r_s × 50 steps =
+    900), so it shows a percentage (kills run_campaign 86: a bar without a total)."""
+    run_campaign(two_detector_sweep(), None, chunk_size=2, progress=True, announce=None)
+    err = capsys.readouterr().err
+    assert err.startswith("\rdcgame:   0%|          | 0.00/900 [")
+
+
+def test_the_assembled_tables_record_the_sweeps_fingerprint_whatever_the_chunk_size(tmp_path: Path) -> None:
+    """The assembled Parquet files carry {"sweep_fingerprint": …} in their dcgame metadata: the same
+    for any chunk size, another for another sweep (kills run_campaign 198, a misspelt key)."""
+    import pyarrow.parquet as pq
+
+    from dcgame.experiment.runner import _META_KEY, sweep_fingerprint
+
+    def meta(folder: Path, kind: str) -> dict:
+        return json.loads(pq.read_schema(folder / f"campaign_{kind}.parquet").metadata[_META_KEY])
+
+    sweep = two_detector_sweep()
+    for chunk_size in (1, 3):
+        run_campaign(sweep, tmp_path / f"c{chunk_size}", chunk_size=chunk_size, progress=False, announce=None)
+    expected = {"sweep_fingerprint": sweep_fingerprint(sweep)}
+    assert [meta(tmp_path / f, k) for f in ("c1", "c3") for k in ("runs", "delays")] == [expected] * 4
+    assert sweep_fingerprint(dataclasses.replace(sweep, horizon=60)) != expected["sweep_fingerprint"]
+
+
+def test_a_process_pool_is_used_only_for_more_than_one_worker_and_chunk(monkeypatch) -> None:
+    """The dispatch of run_campaign (its docstring: workers > 1 → a pool of processes): the pool
+    is asked for with the worker count when there are several chunks to run, never for one chunk
+    or one worker (kills run_campaign 110, ``workers > 2``, whose tables are the same). The pool
+    is replaced by a recorder that runs the chunks here; the tables are unchanged."""
+    from dcgame.experiment import runner
+
+    pools: list[tuple[int, int]] = []
+
+    def recorded(tasks, workers):
+        pools.append((len(tasks), workers))
+        return runner._run_inline(tasks)
+
+    monkeypatch.setattr(runner, "_run_processes", recorded)
+    sweep = two_detector_sweep()
+    reference = run_sweep(sweep)
+    for chunk_size, workers, expected in [(1, 2, [(3, 2)]), (3, 2, []), (1, 1, []), (2, 5, [(2, 5)])]:
+        pools.clear()
+        heard: list[int] = []
+        result = run_campaign(sweep, None, chunk_size=chunk_size, workers=workers, progress=heard.append,
+                              announce=None)  # fmt: skip
+        assert pools == expected, (chunk_size, workers)
+        assert sum(heard) == 3 * 3 * 2 * 50
+        pd.testing.assert_frame_equal(result.runs, reference.runs, check_exact=True)
+
+
+def test_a_chunk_in_a_worker_runs_with_one_blas_thread_and_one_numba_thread(monkeypatch) -> None:
+    """What _task (the function worker processes and Dask run) promises in its docstring: BLAS /
+    OpenMP and numba limited to one thread while the chunk runs, restored afterwards (kills _task
+    2, 3 and 5: no limit, or two threads, which change no number, only oversubscribe the cores)."""
+    import numba
+    from threadpoolctl import threadpool_info
+
+    from dcgame.experiment import runner
+
+    seen: list[tuple[int, list[int]]] = []
+
+    def fake_run_sweep(sweep, **kwargs):
+        seen.append((numba.get_num_threads(), [pool["num_threads"] for pool in threadpool_info()]))
+        return "tables"
+
+    monkeypatch.setattr(runner, "run_sweep", fake_run_sweep)
+    before = numba.get_num_threads()
+    assert runner._task((7, tiny_sweep())) == (7, "tables")
+    assert seen[0][0] == 1 and seen[0][1] and set(seen[0][1]) == {1}
+    assert numba.get_num_threads() == before
+
+
+def test_without_distributed_a_scheduler_is_refused_in_one_line(monkeypatch) -> None:
+    """dask.distributed missing (an import that fails): the campaign stops with the package's
+    message, not an ImportError (kills _run_dask 1–3)."""
+    import sys
+
+    monkeypatch.setitem(sys.modules, "dask.distributed", None)  # `from dask.distributed import …` fails
+    with pytest.raises(DcgameError) as caught:
+        run_campaign(tiny_sweep(), None, chunk_size=3, scheduler="tcp://127.0.0.1:8786", progress=False,
+                     announce=None)  # fmt: skip
+    assert str(caught.value) == "scheduler: dask.distributed is not installed"
+
+
+def test_a_scheduler_that_cannot_be_reached_is_named_in_one_line(monkeypatch, tmp_path: Path) -> None:
+    """The Python API's path (the CLI asks check_scheduler first): distributed's connection error
+    becomes one line naming the address and keeping distributed's reason, and a folder this
+    campaign created is removed again (kills _run_dask 14). distributed's Client is replaced by
+    one that fails as an unreachable scheduler does, so the test does not wait 30 s."""
+    import dask.distributed
+
+    def unreachable(address, **kwargs):
+        raise OSError(f"Timed out trying to connect to {address} after 30 s")
+
+    monkeypatch.setattr(dask.distributed, "Client", unreachable)
+    with pytest.raises(DcgameError) as caught:
+        run_campaign(tiny_sweep(), tmp_path / "c", chunk_size=3, scheduler="tcp://10.0.0.1:8786",
+                     progress=False, announce=None)  # fmt: skip
+    assert str(caught.value) == (
+        "scheduler: cannot connect to the Dask scheduler at 'tcp://10.0.0.1:8786' "
+        "(Timed out trying to connect to tcp://10.0.0.1:8786 after 30 s)"
+    )
+    assert not (tmp_path / "c").exists()
+
+
+def test_the_process_pool_is_spawned_with_one_process_per_worker_up_to_the_chunks(monkeypatch) -> None:
+    """What _run_processes promises (run_campaign's docstring): processes started with ``spawn``
+    (never ``fork``, the default on Linux, which copies a parent holding numba and BLAS threads),
+    min(workers, chunks) of them, one chunk per task, and an initializer after which the worker
+    ignores Ctrl-C (the parent handles it) and BLAS uses one thread. The pool is replaced by a
+    recorder that runs the tasks here (kills _run_processes 2, 6, 7, 9, 12, 16 and 20 and _init_worker
+    1-6, whose tables are the same)."""
+    import signal
+    import types
+
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    from dcgame.experiment import runner
+
+    made: list[dict] = []
+
+    class FakePool:
+        def __init__(self, processes, initializer=None):
+            made.append({"processes": processes, "initializer": initializer})
+
+        def imap_unordered(self, func, tasks, chunksize=1):
+            made[-1]["chunksize"] = chunksize
+            return map(func, tasks)
+
+        def close(self): ...
+        def terminate(self): ...
+        def join(self): ...
+
+    class FakeContext:
+        Pool = FakePool
+
+    methods: list = []
+    fake = types.SimpleNamespace(get_context=lambda method=None: methods.append(method) or FakeContext())
+    monkeypatch.setattr(runner, "multiprocessing", fake)  # runner's name only: numba uses the real one
+    sweep = two_detector_sweep()
+    reference = run_sweep(sweep)
+    for chunk_size, workers, processes in [(1, 2, 2), (2, 5, 2)]:  # 3 chunks and 2 workers; 2 chunks and 5
+        result = run_campaign(
+            sweep, None, chunk_size=chunk_size, workers=workers, progress=False, announce=None
+        )
+        pd.testing.assert_frame_equal(result.runs, reference.runs, check_exact=True)
+        assert methods[-1] == "spawn"
+        assert (made[-1]["processes"], made[-1]["chunksize"]) == (processes, 1)
+    initializer = made[-1]["initializer"]
+    assert callable(initializer)
+    previous = signal.getsignal(signal.SIGINT)
+    try:
+        with threadpool_limits(limits=2):  # restored on leaving, with what the initializer set
+            initializer()
+            assert signal.getsignal(signal.SIGINT) == signal.SIG_IGN
+            assert {pool["num_threads"] for pool in threadpool_info()} == {1}
+    finally:
+        signal.signal(signal.SIGINT, previous)
