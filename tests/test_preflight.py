@@ -342,9 +342,10 @@ def test_available_memory_reads_memavailable_in_kib_and_refuses_a_bad_override(m
 
 def test_engine_bytes_by_the_inventory_of_the_docstrings() -> None:
     """Paper sizes n = 3, m = 1, p = 2, M = 2, 3 switches. Floats: R 1, β 1, K_true 6, x 3, x̂ 6,
-    u 1, belief 2, P 9, J/E_π/E_K 3, delays 3 = 35; ints: 2 + 16 + 9 + 2 + 1 = 30; + 400 bytes.
+    u 1, belief 2, P 9, the warm start's P_{k−1} 9 and two beliefs 4, J/E_π/E_K 3, delays 3 = 48;
+    ints: 2 + 17 + 9 + 3 + 1 = 32; + 400 bytes.
     Per seed: two generators (2000 each) and the (w, v) block of min(T, 4096) steps, twice."""
-    assert preflight.engine_bytes_per_trajectory(3, 1, 2, 2, 3) == 8 * (35 + 30) + 400
+    assert preflight.engine_bytes_per_trajectory(3, 1, 2, 2, 3) == 8 * (48 + 32) + 400
     assert preflight.engine_bytes_per_seed(3, 2, 600) == 4000 + 2 * 8 * 600 * 5 * 2
     assert preflight.engine_bytes_per_seed(3, 2, 10_000) == 4000 + 2 * 8 * 4096 * 5 * 2
 

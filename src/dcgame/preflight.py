@@ -439,9 +439,10 @@ def engine_bytes_per_trajectory(n: int, m: int, p: int, M: int, switches: int) -
     floats = (
         m * m + 1 + M * m * n  # R, beta, K_true
         + n + M * n + m + M + n * n  # x, x_hat, u, belief, P
+        + n * n + 2 * M  # the warm start's P_{k-1} and beliefs of the last two solves (BeliefLQR)
         + 3 + switches  # J_total, E_pi, E_K, delays
     )  # fmt: skip
-    ints = 2 + 16 + 3 * switches + 2 + 1  # indices, state_int, switch arrays, dare_stats, table index
+    ints = 2 + 17 + 3 * switches + 3 + 1  # indices, state_int, switch arrays, dare_stats, table index
     return 8 * (floats + ints) + 400  # + label frame row and per-row Python objects
 
 
