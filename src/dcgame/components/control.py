@@ -11,7 +11,7 @@ For a belief π: Ā = Σ_i π_i A_i, B̄ = Σ_i π_i B_i, Q̄ = Σ_i π_i Q_i; P
   accepted (P is a function of π); ``"predict"`` also starts Newton, when the belief moved, from
   P_{k−1} + s·(P_{k−1} − P_{k−2}), the finite-difference derivative of the last two accepted
   solves along their belief step (s: the component of π_k − π_{k−1} along it, at most
-  ``PREDICT_MAX_RATIO`` in size); ``"previous"`` is the plain warm start of 0.3. State per
+  ``PREDICT_MAX_RATIO`` in size); ``"previous"`` is the plain warm start of before. State per
   trajectory: R (m·m, read-only), P (n·n), the belief π_k at the first DARE failure (M, NaN until
   one happens), the belief at which P was accepted (M), the previous accepted P (n·n) and its
   belief (M) as floats; warm-start flag, the step of a DARE failure, Newton iterations, doubling
@@ -198,8 +198,9 @@ class BeliefLQR(ControlLaw):
     warm_start : {"previous", "reuse", "predict"}
         How the compiled Newton–Kleinman solve of the DARE (eq. riccati_eq at π_k) starts; the
         numpy reference ignores it (it solves from scratch). ``"previous"`` (default): from
-        P_{k−1}, every step, as in 0.3. ``"reuse"``: no iteration at all when π_k is bitwise equal
-        to the belief at which P_{k−1} was accepted (P_k = P_{k−1}), else from P_{k−1}.
+        P_{k−1}, every step, as before this option existed. ``"reuse"``: no iteration at all
+        when π_k is bitwise equal to the belief at which P_{k−1} was accepted (P_k = P_{k−1}),
+        else from P_{k−1}.
         ``"predict"``: as ``"reuse"``, and from P_{k−1} + s·(P_{k−1} − P_{k−2}) when the belief
         moved (see the module notes). The acceptance test (relative change ≤ 1e-11, P positive
         definite) and the doubling fallback are the same for all three; the choices differ in
@@ -214,7 +215,7 @@ class BeliefLQR(ControlLaw):
     compiled_functions = (lqr_input_lanes,)
     compiled_imports = _KERNEL_IMPORTS
 
-    # Added after 0.3: left out of study fingerprints at its default, so they do not change.
+    # Added with issue 13: left out of study fingerprints at its default, so they do not change.
     warm_start: str = dataclasses.field(default="previous", metadata={"omit_default": True})
 
     def validate(self, model: Any) -> None:
