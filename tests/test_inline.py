@@ -8,6 +8,7 @@ the same inputs, with a log of every argument evaluation and every call of a cal
 from __future__ import annotations
 
 import ast
+import inspect
 import textwrap
 
 import numpy as np
@@ -221,3 +222,47 @@ def test_recursion_stays_a_call():
     caller = "def f(x):\n    g(x, 1)\n    return x\n"
     new = inline_calls(caller, {"g": callee})
     assert calls_of(new) == ["g"]  # pasted, but the recursive call remains a call
+
+
+class _CyclicGarbage:
+    """Half of a reference cycle with a finalizer: collecting it runs Python code, so the thread
+    that triggers a collection inside ast.parse can hand the GIL to another thread mid-parse."""
+
+    def __del__(self):
+        sum(range(50))
+
+
+def test_concurrent_calls_from_threads_give_the_sequential_result(monkeypatch):
+    """A Dask worker with several threads composes kernels at once: every thread must get the
+    sequential answer. CPython 3.11 keeps the ast constructor's recursion depth in state shared by
+    threads, so two parses at once fail with "SystemError: AST constructor recursion depth
+    mismatch" (python/cpython#106905; without the lock in ``inline_calls`` this test fails)."""
+    import gc
+    import sys
+    from concurrent.futures import ThreadPoolExecutor
+
+    from dcgame.components.control import belief_lqr_step
+    from dcgame.engine.kernels import driver
+
+    caller = textwrap.dedent(inspect.getsource(driver.run_block))
+    callees = {"belief_lqr_step": textwrap.dedent(inspect.getsource(belief_lqr_step))}
+    aliases = {"control_step": "belief_lqr_step"}
+    expected = inline_calls(caller, callees, aliases)
+    assert expected != caller  # the control hook was pasted: the parser and unparser both ran
+
+    def compose(_):
+        a, b = _CyclicGarbage(), _CyclicGarbage()
+        a.other, b.other = b, a
+        del a, b
+        return inline_calls(caller, callees, aliases)
+
+    thresholds, interval = gc.get_threshold(), sys.getswitchinterval()
+    gc.set_threshold(5, 1, 1)  # collect (and run finalizers) often, inside the parses
+    sys.setswitchinterval(1e-6)
+    try:
+        with ThreadPoolExecutor(max_workers=8) as pool:
+            results = list(pool.map(compose, range(120)))
+    finally:
+        gc.set_threshold(*thresholds)
+        sys.setswitchinterval(interval)
+    assert all(result == expected for result in results)

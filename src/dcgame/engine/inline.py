@@ -26,6 +26,7 @@ from __future__ import annotations
 import ast
 import copy
 import itertools
+import threading
 from collections.abc import Mapping
 
 __all__ = ["inline_calls", "pasteable"]
@@ -196,6 +197,18 @@ def inline_calls(source: str, callees: Mapping[str, str], aliases: Mapping[str, 
         The function's source with the calls pasted (``ast.unparse``: comments are dropped), or
         ``source`` unchanged if no call was pasted.
     """
+    with _AST_LOCK:
+        return _inline_calls(source, callees, aliases)
+
+
+# CPython 3.11 keeps the AST constructor's recursion depth in state shared by all threads, so
+# ast.parse in two threads at once can fail with "SystemError: AST constructor recursion depth
+# mismatch" (python/cpython#106905); a Dask worker with several threads composes kernels in
+# parallel. One parse at a time.
+_AST_LOCK = threading.Lock()
+
+
+def _inline_calls(source: str, callees: Mapping[str, str], aliases: Mapping[str, str] | None) -> str:
     tree = ast.parse(source)
     (fn,) = tree.body
     defs = {}
