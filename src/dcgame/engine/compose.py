@@ -59,8 +59,10 @@ __all__ = [
 # The driver's hook prefixes, in call order, and the component kind bound to each.
 HOOK_KINDS = ("observer", "detector", "control", "excitation", "metric")
 
-# Rough first-compilation times (s) on the 2-core reference machine, for announcements.
-COMPILE_SECONDS = {1: 30.0, 8: 80.0}
+# Rough first-compilation times (s) on the 2-core reference machine, for announcements: a cold
+# compile of the paper's 8-lane exact kernel takes about 30 CPU-s (docs/engine.md), 31-36 s of
+# wall time on idle cores, up to twice that under load (was 80 s before issue 8's compile work).
+COMPILE_SECONDS = {1: 30.0, 8: 40.0}
 
 # What the lane algebra uses from the scalar dense algebra: constants, and the doubling fallback
 # through the C callables of kernels.fallback (called by symbol, not linked into the kernel).
