@@ -229,30 +229,33 @@ def kernel_module(components: Sequence[StepComponent], lanes: int, *, runnable: 
     path, name, source = _module_path(components, lanes)
     with _LOCK:
         module = _MODULES.get(name)
-        if module is not None:
-            if runnable and getattr(module, "USES_FALLBACK", False):
-                fallback.register()
-            return module
-        if not path.exists():
-            # Write beside, then link into place: concurrent processes never see a partial file,
-            # and an existing file (whose mtime numba's cache index records) is never rewritten.
-            fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-            try:
-                with os.fdopen(fd, "w", encoding="utf-8") as handle:
-                    handle.write(source)
-                try:
-                    os.link(tmp, path)
-                except FileExistsError:
-                    pass
-            finally:
-                os.unlink(tmp)
-        spec = importlib.util.spec_from_file_location(name, path)
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[name] = module
-        spec.loader.exec_module(module)
-        _MODULES[name] = module
+        if module is None:
+            module = _import_generated(path, name, source)
+            _MODULES[name] = module
     if runnable and getattr(module, "USES_FALLBACK", False):
         fallback.register()
+    return module
+
+
+def _import_generated(path: Path, name: str, source: str) -> ModuleType:
+    """Write the generated module's file if it is missing, and import it (under the caller's lock)."""
+    if not path.exists():
+        # Write beside, then link into place: concurrent processes never see a partial file,
+        # and an existing file (whose mtime numba's cache index records) is never rewritten.
+        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+        try:
+            with os.fdopen(fd, "w", encoding="utf-8") as handle:
+                handle.write(source)
+            try:
+                os.link(tmp, path)
+            except FileExistsError:
+                pass
+        finally:
+            os.unlink(tmp)
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
     return module
 
 
