@@ -117,6 +117,8 @@ def belief_lqr_step(k, mode, belief, x_hat, est, u, K, const, fs, is_, ws):
     o_prev = o_pprev + n * n
     allow_reuse = options[0] != 0
     allow_predict = options[1] != 0
+    # BELIEF_LQR_HISTORY is folded in at composition (BeliefLQR.compiled_constants): False for
+    # "previous", whose kernel then holds none of the reuse/predictor bookkeeping below.
     for a in range(n):
         for j in range(n):
             va = _vfill(0.0)  # noqa: F821
@@ -135,7 +137,7 @@ def belief_lqr_step(k, mode, belief, x_hat, est, u, K, const, fs, is_, ws):
     for q in range(Lq):
         have_warm[q] = is_[0, q] != 0
         reuse[q] = False
-    if allow_reuse:  # "reuse" and "predict" ("previous" keeps no history: the path of before)
+    if BELIEF_LQR_HISTORY and allow_reuse:  # noqa: F821 - "previous" keeps no history: the path of before
         for q in range(Lq):
             if not have_warm[q]:
                 continue
@@ -166,7 +168,7 @@ def belief_lqr_step(k, mode, belief, x_hat, est, u, K, const, fs, is_, ws):
     _dare_lanes(A_bar, B_bar, Q_bar, Rl, P, have_warm, reuse, iters, sc, iu, ju, sa, sb, sq, sr, sp,  # noqa: F821
                 sscr, sK, sAcl, sS, sstein, srhs, swmm, swmn, sBtP, schol)  # fmt: skip
     for q in range(Lq):
-        if reuse[q]:
+        if BELIEF_LQR_HISTORY and reuse[q]:  # noqa: F821
             is_[4, q] += 1
             continue
         failed = False
@@ -180,7 +182,7 @@ def belief_lqr_step(k, mode, belief, x_hat, est, u, K, const, fs, is_, ws):
                     is_[1, q] = k
                     for i in range(M):  # the belief at the failure, after R and P
                         fs[m * m + n * n + i, q] = belief[i, q]
-        if allow_reuse:
+        if BELIEF_LQR_HISTORY and allow_reuse:  # noqa: F821
             for i in range(M):  # the beliefs of the last two accepted solves (NaN: none accepted)
                 fs[o_prev + i, q] = fs[o_acc + i, q]
                 fs[o_acc + i, q] = np.nan if failed else belief[i, q]
@@ -217,6 +219,11 @@ class BeliefLQR(ControlLaw):
 
     # Added with issue 13: left out of study fingerprints at its default, so they do not change.
     warm_start: str = dataclasses.field(default="previous", metadata={"omit_default": True})
+
+    def compiled_constants(self) -> dict[str, bool]:
+        """``BELIEF_LQR_HISTORY``: whether the kernel keeps the warm-start history (reuse and
+        predictor); ``"previous"`` needs none, so its kernel is compiled without that code."""
+        return {"BELIEF_LQR_HISTORY": self.warm_start != "previous"}
 
     def validate(self, model: Any) -> None:
         if self.warm_start not in WARM_STARTS:

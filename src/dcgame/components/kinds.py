@@ -19,6 +19,8 @@ two forms of the same step maths:
   ``compiled_step(k, …, const, fs, is_, ws)`` every step. ``compiled_functions``: helpers they
   call. Names must be unique across components (prefix them with the component's name);
   ``compiled_imports``: import lines the functions need (numpy as ``np`` and ``math`` are there).
+  ``compiled_constants()``: names the composer folds into the functions as constants, so that a
+  parameter choosing code paths compiles only the path chosen (one kernel per value).
 - ``Setup.const`` (a tuple of arrays and numbers shared by all trajectories), ``Setup.fstate``
   (N, F) float64 and ``Setup.istate`` (N, G) int64: the per-trajectory state carried between time
   blocks (read-only per-trajectory parameters such as β or R live there too). The driver gathers
@@ -187,9 +189,23 @@ class StepComponent(Component):
         """Result fields from the final numpy state (default: :meth:`finish` on its arrays)."""
         return self.finish(setup, state["fstate"], state["istate"])
 
+    def compiled_constants(self) -> dict[str, bool | int | float]:
+        """Compile-time constants of the compiled functions (default: none).
+
+        Each name, read in the component's compiled functions as a global, is replaced by its
+        value when the kernel is composed, and an ``if`` on it keeps only the branch taken
+        (:func:`dcgame.engine.inline.fold_constants`). So a parameter that picks code paths
+        can be compiled only into the path it picks: each value gives its own kernel module
+        (and cached kernel), composed from the same source. Other parameters are data (in
+        ``Setup``) and share one kernel. Names must be unique across components (prefix them
+        with the component's name). The composer asks a component class passed for composition
+        in place of an instance for the constants of its default parameters.
+        """
+        return {}
+
     def compiled_key(self) -> tuple:
-        """What selects this component's compiled code: its class (parameters are data)."""
-        return (type(self).__module__, type(self).__qualname__)
+        """What selects this component's compiled code: its class and its compiled constants."""
+        return (type(self).__module__, type(self).__qualname__, *sorted(self.compiled_constants().items()))
 
 
 @dataclasses.dataclass(frozen=True)

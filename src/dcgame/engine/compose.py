@@ -7,7 +7,8 @@ writes, for each combination of component classes and lane width L, one plain mo
 
     lane helpers for L (:mod:`.kernels.lanes`) + the fallback shims (:mod:`.kernels.fallback`)
     + lane algebra (:mod:`.kernels.lane_algebra`)
-    + each component's compiled functions (their source, by :func:`inspect.getsource`)
+    + each component's compiled functions (their source, by :func:`inspect.getsource`, folded
+      on the component's compile-time constants, :meth:`StepComponent.compiled_constants`)
     + the driver (:mod:`.kernels.driver`) + hook bindings (``observer_step = kalman_bank_step`` …)
 
 and jit-compiles its functions there, the entry point ``run_block`` with ``cache=True``. The
@@ -34,7 +35,7 @@ import sys
 import tempfile
 import textwrap
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -43,7 +44,7 @@ import numba
 
 from ..components.kinds import StepComponent
 from ..errors import DcgameError
-from .inline import inline_calls
+from .inline import fold_constants, inline_calls
 from .kernels import driver, fallback, lane_algebra
 from .kernels.lanes import helpers_source
 
@@ -89,20 +90,37 @@ def _function_source(fn: Callable) -> str:
         ) from None
 
 
+def compiled_constants(component: StepComponent | type) -> dict[str, bool | int | float]:
+    """The compile-time constants of ``component``; a class stands for its default parameters."""
+    if isinstance(component, type):
+        if component.compiled_constants is StepComponent.compiled_constants:
+            return {}
+        component = component()
+    return dict(component.compiled_constants())
+
+
 def _component_functions(
-    components: Sequence[StepComponent],
-) -> tuple[list[Callable], list[str], dict[str, str]]:
-    """The functions to paste (deduplicated, in order), the import lines, and the hook bindings."""
+    components: Sequence[tuple[type, Mapping[str, bool | int | float]]],
+) -> tuple[list[Callable], list[str], dict[str, str], dict[str, bool | int | float]]:
+    """The functions to paste (deduplicated, in order), the import lines, the hook bindings and
+    the compile-time constants, for (class, its compile-time constants) per kind."""
     functions: list[Callable] = []
     imports: list[str] = []
     hooks: dict[str, str] = {}
+    constants: dict[str, bool | int | float] = {}
     by_name: dict[str, Callable] = {}
-    for kind, component in zip(HOOK_KINDS, components, strict=True):
-        cls = component if isinstance(component, type) else type(component)
+    for kind, (cls, own) in zip(HOOK_KINDS, components, strict=True):
         if cls.kind != kind:
             raise DcgameError(
                 f"{kind}: expected a {kind} component, got a {cls.kind or 'plain'} {cls.__name__}"
             )
+        for name, value in own.items():
+            if name in constants:
+                raise DcgameError(
+                    f"{kind}: compiled constant {name!r} of {cls.__name__} is already used by another "
+                    "component; prefix it with the component's name"
+                )
+            constants[name] = value
         step, workspace = cls.compiled_step, cls.compiled_workspace
         if step is None or workspace is None:
             raise DcgameError(f"{kind}: {cls.__name__} has no compiled form; use backend='numpy'")
@@ -121,13 +139,25 @@ def _component_functions(
         imports.extend(line for line in cls.compiled_imports if line not in imports)
         hooks[f"{kind}_step"] = step.__name__
         hooks[f"{kind}_workspace"] = workspace.__name__
-    return functions, imports, hooks
+    return functions, imports, hooks, constants
 
 
 def kernel_source(components: Sequence[StepComponent | type], lanes: int) -> str:
     """The Python source of the kernel module for ``components`` (observer, detector, control,
     excitation, metric; instances or classes) at lane width ``lanes``."""
-    functions, imports, hooks = _component_functions(components)
+    return _kernel_source(_variants(components), lanes)
+
+
+def _variants(components: Sequence[StepComponent | type]) -> tuple[tuple[type, tuple], ...]:
+    """(class, sorted compile-time constants) of each component: what selects its compiled code."""
+    return tuple(
+        (c if isinstance(c, type) else type(c), tuple(sorted(compiled_constants(c).items())))
+        for c in components
+    )
+
+
+def _kernel_source(variants: Sequence[tuple[type, tuple]], lanes: int) -> str:
+    functions, imports, hooks, constants = _component_functions([(c, dict(v)) for c, v in variants])
     library = [*fallback.FUNCTIONS, *lane_algebra.FUNCTIONS, *functions, *driver.FUNCTIONS]
     names = [fn.__name__ for fn in library]
     workspaces = {hooks[f"{kind}_workspace"] for kind in HOOK_KINDS}
@@ -143,6 +173,10 @@ def kernel_source(components: Sequence[StepComponent | type], lanes: int) -> str
     # the inlined functions' bodies are pasted into their callers' source instead (the same
     # operations in the same order; .inline). Calls it cannot paste stay numba-inlined calls.
     sources = {fn.__name__: _function_source(fn) for fn in library}
+    # Parameters that choose code paths are folded in, so the kernel holds only the paths the
+    # configuration runs (BeliefLQR's warm-start history: docs/engine.md).
+    for fn in functions:
+        sources[fn.__name__] = fold_constants(sources[fn.__name__], constants)
     callees = {name: sources[name] for name in inlined if name in sources}
     aliases = {hook: target for hook, target in hooks.items() if target in callees}
     pasted = [inline_calls(sources[name], callees, aliases) for name in names]
@@ -207,14 +241,15 @@ def kernel_directory() -> Path:
     raise DcgameError("kernel cache: no writable directory for the generated kernels")
 
 
-def _module_path(components: Sequence[StepComponent], lanes: int) -> tuple[Path, str, str]:
-    # The source depends only on the component classes and L: generate it once per process.
-    return _module_path_of(tuple(c if isinstance(c, type) else type(c) for c in components), lanes)
+def _module_path(components: Sequence[StepComponent | type], lanes: int) -> tuple[Path, str, str]:
+    # The source depends only on the component classes, their compile-time constants and L:
+    # generate it once per process and combination.
+    return _module_path_of(_variants(components), lanes)
 
 
 @functools.lru_cache(maxsize=64)
-def _module_path_of(classes: tuple[type, ...], lanes: int) -> tuple[Path, str, str]:
-    source = kernel_source(classes, lanes)
+def _module_path_of(variants: tuple[tuple[type, tuple], ...], lanes: int) -> tuple[Path, str, str]:
+    source = _kernel_source(variants, lanes)
     name = f"dcgame_kernel_l{lanes}_{_digest(source)}"
     return kernel_directory() / f"{name}.py", name, source
 

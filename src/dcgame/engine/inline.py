@@ -19,6 +19,11 @@ only, no ``return`` except as its last statement, no nested function, lambda, co
 ``global``, ``nonlocal``, ``yield``, ``try`` or ``with``; and none of its global names may be a
 local name of the caller. Other calls, and calls inside an expression, are left as calls (numba
 still inlines them at its IR level).
+
+:func:`fold_constants` specialises a function on compile-time constants of its component (a
+component's ``compiled_constants``): each named constant is replaced by its value and an ``if``
+whose test is then constant keeps only the branch taken, so a configuration's kernel holds only
+the code that configuration can run.
 """
 
 from __future__ import annotations
@@ -29,7 +34,7 @@ import itertools
 import threading
 from collections.abc import Mapping
 
-__all__ = ["inline_calls", "pasteable"]
+__all__ = ["inline_calls", "pasteable", "fold_constants"]
 
 _FORBIDDEN = (
     ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef, ast.Lambda, ast.ListComp, ast.SetComp,
@@ -221,4 +226,96 @@ def _inline_calls(source: str, callees: Mapping[str, str], aliases: Mapping[str,
     new.body = inliner.block(new.body, _locals(fn))
     if next(inliner.sites) == before + 1:
         return source
+    return ast.unparse(ast.fix_missing_locations(new)) + "\n"
+
+
+class _Fold(ast.NodeTransformer):
+    """Names → constants, then ``if`` statements on a constant test reduced to the branch taken."""
+
+    def __init__(self, constants: Mapping[str, bool | int | float]):
+        self.constants = constants
+        self.folded = 0
+
+    def visit_Name(self, node: ast.Name) -> ast.expr:  # noqa: N802 - ast.NodeTransformer's protocol
+        if node.id in self.constants:
+            if not isinstance(node.ctx, ast.Load):
+                raise ValueError(f"compile-time constant {node.id!r} is assigned in the function")
+            self.folded += 1
+            return ast.copy_location(ast.Constant(value=self.constants[node.id]), node)
+        return node
+
+    def visit_If(self, node: ast.If) -> ast.stmt | list[ast.stmt]:  # noqa: N802
+        self.generic_visit(node)
+        node.test = _simplify(node.test)
+        if not isinstance(node.test, ast.Constant):
+            return node
+        return node.body if node.test.value else node.orelse  # [] removes it (see _no_empty_body)
+
+
+def _simplify(test: ast.expr) -> ast.expr:
+    """``test`` with ``not c`` and the leading constant operands of ``and`` / ``or`` evaluated.
+
+    Only leading operands are dropped (``c and x`` is ``x`` when c is true, ``c`` when false), so
+    every operand that still runs is evaluated in the same order, with the same short-circuits.
+    The value of a reduced ``and``/``or`` may differ from Python's (``True and x`` is ``x``), which
+    is why the result is used only as an ``if`` test, where only its truth counts.
+    """
+    if isinstance(test, ast.UnaryOp) and isinstance(test.op, ast.Not):
+        operand = _simplify(test.operand)
+        if isinstance(operand, ast.Constant):
+            return ast.copy_location(ast.Constant(value=not operand.value), test)
+        test.operand = operand
+        return test
+    if isinstance(test, ast.BoolOp):
+        stop_on = not isinstance(test.op, ast.And)  # and stops at a false operand, or at a true one
+        values = [_simplify(v) for v in test.values]
+        while values and isinstance(values[0], ast.Constant):
+            if bool(values[0].value) == stop_on or len(values) == 1:
+                return ast.copy_location(ast.Constant(value=bool(values[0].value)), test)
+            values.pop(0)
+        if len(values) == 1:
+            return values[0]
+        test.values = values
+        return test
+    return test
+
+
+def _no_empty_body(tree: ast.AST) -> None:
+    """A ``pass`` in every block that folding emptied (an empty ``else`` simply goes)."""
+    for node in ast.walk(tree):
+        if isinstance(getattr(node, "body", None), list) and not node.body:
+            node.body = [ast.Pass()]
+
+
+def fold_constants(source: str, constants: Mapping[str, bool | int | float]) -> str:
+    """``source`` (one function definition) specialised on compile-time ``constants``.
+
+    Parameters
+    ----------
+    source : str
+        The source of the function.
+    constants : mapping
+        Name → value (bool, int or float) of globals the function reads as constants.
+
+    Returns
+    -------
+    str
+        The function with each of those names replaced by its value and every ``if`` whose test
+        becomes constant (the constant itself, ``not``, or leading operands of ``and``/``or``)
+        replaced by the branch it takes (``ast.unparse``: comments are dropped); ``source``
+        unchanged if it reads none of the names.
+
+    Raises
+    ------
+    ValueError
+        If the function assigns one of the names.
+    """
+    with _AST_LOCK:
+        tree = ast.parse(source)
+    (fn,) = tree.body
+    fold = _Fold(constants)
+    new = fold.visit(copy.deepcopy(fn))
+    if not fold.folded:
+        return source
+    _no_empty_body(new)
     return ast.unparse(ast.fix_missing_locations(new)) + "\n"

@@ -817,12 +817,10 @@ def warm_up(sweep: Sweep, *, announce: Callable[[str], None] | None = None) -> b
     """
     kernel = resolved_kernel(sweep)
     firsts = tuple(sweep.scenarios[members[0]] for members in detector_groups(sweep))
-    # What selects compiled code: the component classes of each combination (parameters are data).
+    # What selects compiled code: the component classes of each combination and their
+    # compile-time constants (other parameters are data).
     classes = tuple(
-        tuple(
-            None if c is None else (type(c).__module__, type(c).__qualname__)
-            for c in (s.rule, s.control, s.excitation, s.metrics)
-        )
+        tuple(None if c is None else c.compiled_key() for c in (s.rule, s.control, s.excitation, s.metrics))
         for s in firsts
     )
     key = (kernel, sweep.gain_table is not None, classes)
