@@ -14,7 +14,7 @@ import textwrap
 import numpy as np
 import pytest
 
-from dcgame.engine.inline import inline_calls, pasteable
+from dcgame.engine.inline import fold_constants, inline_calls, pasteable
 
 
 def run(source: str, callees: dict[str, str], name: str, *args, extra: dict | None = None):
@@ -266,3 +266,69 @@ def test_concurrent_calls_from_threads_give_the_sequential_result(monkeypatch):
         gc.set_threshold(*thresholds)
         sys.setswitchinterval(interval)
     assert all(result == expected for result in results)
+
+
+# --------------------------------------------------------------------------- fold_constants
+
+BRANCHY = '''
+def f(x):
+    """Every kind of test fold_constants reduces, with logged operands."""
+    for i in range(x.shape[0]):
+        if FLAG:
+            x[i] += 1.0
+        if not FLAG:
+            x[i] -= 1.0
+        if FLAG and probe("and", x[i] > 0.0):
+            x[i] *= 2.0
+        if OTHER or probe("or", x[i] > 1.0):
+            x[i] += 10.0
+        elif FLAG:
+            x[i] += 100.0
+        else:
+            x[i] += 1000.0
+        if probe("late", True) and FLAG:  # a constant after a live operand is not dropped
+            x[i] += SCALE
+    return x
+'''
+
+
+def probe_namespace(log: list) -> dict:
+    def probe(tag, value):
+        log.append((tag, bool(value)))
+        return value
+
+    return {"probe": probe}
+
+
+@pytest.mark.parametrize("flag", [False, True])
+@pytest.mark.parametrize("other", [False, True])
+def test_folded_source_computes_what_the_source_with_the_globals_computes(flag, other):
+    constants = {"FLAG": flag, "OTHER": other, "SCALE": 0.5}
+    new = fold_constants(textwrap.dedent(BRANCHY), constants)
+    names = {n.id for n in ast.walk(ast.parse(new)) if isinstance(n, ast.Name)}
+    assert not names & set(constants)  # every constant was folded in
+    log0, log1 = [], []
+    x = np.array([-1.0, 0.5, 2.0])
+    before, _ = run(BRANCHY, {}, "f", x.copy(), extra={**constants, **probe_namespace(log0)})
+    after, _ = run(new, {}, "f", x.copy(), extra=probe_namespace(log1))
+    np.testing.assert_array_equal(after, before)
+    assert log1 == log0  # the same operands evaluated, in the same order
+
+
+def test_the_branch_not_taken_is_gone():
+    new = fold_constants(textwrap.dedent(BRANCHY), {"FLAG": False, "OTHER": True, "SCALE": 0.5})
+    assert "*= 2.0" not in new and "+= 1.0" not in new and "+= 100.0" not in new
+    assert "-= 1.0" in new and "+= 10.0" in new and "probe('late', True) and False" in new
+
+
+def test_an_emptied_block_becomes_pass_and_a_function_without_the_names_is_unchanged():
+    source = "def f(x):\n    for i in range(3):\n        if FLAG:\n            x[i] = 1.0\n    return x\n"
+    new = fold_constants(source, {"FLAG": False})
+    assert run(new, {}, "f", np.zeros(3))[0].tolist() == [0.0, 0.0, 0.0]
+    assert "pass" in new
+    assert fold_constants(source, {"OTHER": True}) is source
+
+
+def test_assigning_a_constant_is_refused():
+    with pytest.raises(ValueError, match="compile-time constant 'FLAG' is assigned"):
+        fold_constants("def f(x):\n    FLAG = 1\n    return x\n", {"FLAG": True})

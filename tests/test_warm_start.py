@@ -11,6 +11,8 @@ promises (a trajectory's numbers do not depend on its batch-mates, the layout or
 
 from __future__ import annotations
 
+import ast
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +20,7 @@ import pandas as pd
 import pytest
 import scipy.linalg
 
-from dcgame.components.control import BeliefLQR
+from dcgame.components.control import WARM_STARTS, BeliefLQR
 from dcgame.engine import TrajectoryBatch, simulate
 from dcgame.errors import DcgameError
 from dcgame.model import SwitchedLinearModel
@@ -268,3 +270,82 @@ def test_the_default_warm_start_leaves_study_fingerprints_as_they_were():
     assert chosen == {"name": "belief_lqr", "params": {"warm_start": "predict"}}
     # The manifest's resolved specification still names the default.
     assert to_plain(BeliefLQR()) == {"name": "belief_lqr", "params": {"warm_start": "previous"}}
+
+
+# --------------------------------------------------------------------------- one kernel per code path
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class HistoryCompiledIn(BeliefLQR):
+    """ "previous" run on the kernel that keeps the warm-start history (the code of before the
+    default kernel was pruned): the history is compiled in and switched off by the options."""
+
+    def compiled_constants(self) -> dict[str, bool]:
+        return {"BELIEF_LQR_HISTORY": True}
+
+
+def components_with(control):
+    from dcgame.engine import resolve_components
+
+    return resolve_components(part1_sweep().model, control=control)
+
+
+def run_block_names(source: str) -> set[str]:
+    (run_block,) = [f for f in ast.parse(source).body if getattr(f, "name", "") == "run_block"]
+    return {n.id for n in ast.walk(run_block) if isinstance(n, ast.Name)}
+
+
+def test_the_default_kernel_has_no_history_code_and_the_options_share_one_kernel():
+    from dcgame.engine.compose import compile_status, kernel_source
+
+    default = kernel_source(components_with(BeliefLQR()), 8)
+    chosen = {ws: kernel_source(components_with(BeliefLQR(warm_start=ws)), 8) for ws in MOVING}
+    assert chosen["reuse"] == chosen["predict"] != default  # predict is a run-time option of that kernel
+    assert "BELIEF_LQR_HISTORY" not in default + chosen["reuse"]  # folded in, never left to numba
+    # The predictor's bound appears in the entry point only where the history is compiled in.
+    assert "PREDICT_MAX_RATIO" not in run_block_names(default)
+    assert "PREDICT_MAX_RATIO" in run_block_names(chosen["predict"])
+    paths = {ws: compile_status(components_with(BeliefLQR(warm_start=ws)), 8)["path"] for ws in WARM_STARTS}
+    assert paths["reuse"] == paths["predict"] != paths["previous"]
+    # A class stands for its default parameters.
+    classes = [type(c) for c in components_with(BeliefLQR())]
+    assert kernel_source(classes, 8) == default
+    assert BeliefLQR().compiled_key() != BeliefLQR(warm_start="reuse").compiled_key()
+    assert BeliefLQR(warm_start="reuse").compiled_key() == BeliefLQR(warm_start="predict").compiled_key()
+
+
+@pytest.mark.parametrize("kernel", ["lanes", "scalar"])
+def test_the_pruned_default_kernel_gives_the_bits_of_the_kernel_with_the_history(mixed, kernel):
+    from dcgame.engine.compose import compile_status
+
+    model, batch = mixed
+    pruned, full = BeliefLQR(), HistoryCompiledIn()
+    paths = [compile_status(components_with(c), 8)["path"] for c in (pruned, full)]
+    assert paths[0] != paths[1]
+    a = simulate(model, batch, backend="numba", control=pruned, kernel=kernel, traces=True)
+    b = simulate(model, batch, backend="numba", control=full, kernel=kernel, traces=True)
+    fields = ("J_total", "E_pi", "E_K", "delays", "switch_times", "dare_stats", "diverged_at")
+    for name in fields:
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    for name in ("state", "input", "estimate", "belief", "loglik", "gain", "mode"):
+        np.testing.assert_array_equal(a.traces[name], b.traces[name], err_msg=name)
+    assert a.dare_stats[:, 2].sum() == 0  # "previous" reuses nothing on either kernel
+
+
+def test_two_components_with_one_constant_name_are_refused():
+    from dcgame.components.excitation import NoExcitation
+    from dcgame.engine.compose import kernel_source
+
+    @dataclasses.dataclass(frozen=True, eq=False)
+    class Clashing(NoExcitation):
+        def compiled_constants(self) -> dict[str, bool]:
+            return {"BELIEF_LQR_HISTORY": False}
+
+    components = list(components_with(BeliefLQR()))
+    components[3] = Clashing()
+    with pytest.raises(DcgameError) as err:
+        kernel_source(components, 8)
+    assert str(err.value) == (
+        "excitation: compiled constant 'BELIEF_LQR_HISTORY' of Clashing is already used by another "
+        "component; prefix it with the component's name"
+    )
