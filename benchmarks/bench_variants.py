@@ -80,8 +80,11 @@ def main() -> None:
         print(f"{label:<7} {w:>8.3f} {c:>8.3f} {steps / w:>14,.0f} {ratio}")
     pairs = [(round(a, 3), round(b, 3)) for a, b in zip(cpu["full"], cpu["pruned"], strict=True)]
     print("per repeat, CPU s (full, pruned):", pairs)
-    same = all(np.array_equal(getattr(results["full"], n), getattr(results["pruned"], n)) for n in FIELDS)
-    print(f"results bit-identical: {same}")
+    differ = [
+        n for n in FIELDS
+        if not np.array_equal(getattr(results["full"], n), getattr(results["pruned"], n), equal_nan=True)
+    ]  # fmt: skip
+    print(f"results bit-identical (NaN = NaN): {not differ}" + (f"; differ: {differ}" if differ else ""))
 
 
 if __name__ == "__main__":

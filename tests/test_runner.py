@@ -548,3 +548,26 @@ def test_the_process_pool_is_spawned_with_one_process_per_worker_up_to_the_chunk
             assert {pool["num_threads"] for pool in threadpool_info()} == {1}
     finally:
         signal.signal(signal.SIGINT, previous)
+
+
+def test_warm_up_warms_each_warm_start_kernel_once(monkeypatch) -> None:
+    """BeliefLQR's warm start selects compiled code ("previous" has its own kernel, "reuse" and
+    "predict" share one): a sweep that changes only that parameter gets its own warm-up run, one
+    that changes it between the two options that share a kernel does not."""
+    from dcgame.components.control import BeliefLQR
+    from dcgame.experiment import runner
+
+    monkeypatch.setattr(runner, "_WARMED", set())
+    monkeypatch.setattr(runner, "kernels_cold", lambda kernel, sweep=None: True)
+    ran: list = []
+    monkeypatch.setattr(runner, "run_sweep", lambda sweep, **kwargs: ran.append(sweep))
+    paper = tiny_sweep()
+
+    def with_control(control):
+        return dataclasses.replace(
+            paper, scenarios=tuple(dataclasses.replace(s, control=control) for s in paper.scenarios)
+        )
+
+    sweeps = [with_control(BeliefLQR(warm_start=ws)) for ws in ("previous", "reuse", "predict", "previous")]
+    assert [runner.warm_up(s) for s in sweeps] == [True, True, False, False]
+    assert [r.scenarios[0].control.warm_start for r in ran] == ["previous", "reuse"]
