@@ -32,7 +32,7 @@ from numba import njit
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_plants  # noqa: E402
 from dcgame.changedetection import IMMDetector  # noqa: E402
-from dcgame.engine import simulate  # noqa: E402
+from dcgame.engine import LANE_WIDTHS, simulate  # noqa: E402
 from dcgame.engine.kernels.dense import (  # noqa: E402
     NEWTON_MAX_ITER,
     NEWTON_RTOL,
@@ -176,9 +176,9 @@ def census(label: str, model, batch, detector=None) -> None:
             replay(A, B, Q, np.ascontiguousarray(batch.R[t]), np.ascontiguousarray(belief[t]), reuse, predict,
                    iters[t], passes[t], bitwise[t])  # fmt: skip
         newton = np.where(iters > 0, iters, 0)
-        groups = passes[: N // 8 * 8].reshape(-1, 8, T).max(axis=1).mean() if N >= 8 else float("nan")
+        groups = ", ".join(f"per group of {g} {group_passes(passes, g):.3f}" for g in GROUPS)
         print(f"  {name}: Newton iterations/step {newton.sum() / (N * T):.3f}, passes per lane-step "
-              f"{passes.mean():.3f}, per group of 8 {groups:.3f}")  # fmt: skip
+              f"{passes.mean():.3f}, {groups}")  # fmt: skip
         if name == "previous":
             equal = np.array_equal(newton.sum(1), result.dare_stats[:, 0])
             print(f"    replayed totals equal the run's dare_stats: {equal}")
@@ -190,6 +190,19 @@ def census(label: str, model, batch, detector=None) -> None:
             flags = flags[flags >= 0]
             print(f"    at unchanged beliefs the first iterate is bitwise P_(k-1) at {flags.mean():.2%} "
                   f"of {flags.size}")  # fmt: skip
+
+
+# Group sizes whose Newton passes are reported: 8 and the lanes kernel's width.
+GROUPS = sorted({8, LANE_WIDTHS["lanes"]})
+
+
+def group_passes(passes: np.ndarray, size: int) -> float:
+    """Mean Newton passes per step of a group of ``size`` lanes, consecutive trajectories grouped as
+    the lanes kernel groups them (a group iterates while any of its lanes does); NaN below one group."""
+    N, T = passes.shape
+    if N < size:
+        return float("nan")
+    return float(passes[: N // size * size].reshape(-1, size, T).max(axis=1).mean())
 
 
 def main() -> None:

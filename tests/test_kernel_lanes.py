@@ -1,4 +1,5 @@
-"""The 8-lane layout of the composed kernel against the 1-lane layout, through the engine's own state setup.
+"""The lanes layout (16 lanes) of the composed kernel against the 1-lane layout, through the engine's
+own state setup.
 
 Both layouts are generated from the same component code and driven by
 ``engine.compiled.simulate_compiled`` (``simulate(kernel="scalar")`` and ``simulate(kernel="lanes")``),
@@ -16,7 +17,7 @@ import pytest
 import dcgame.engine.api as api_module
 from dcgame.controller import weight_matrices
 from dcgame.detector import DetectorConfig
-from dcgame.engine import TrajectoryBatch, simulate
+from dcgame.engine import LANE_WIDTHS, TrajectoryBatch, simulate
 from dcgame.gaintable import build_gain_table
 from dcgame.model import SwitchedLinearModel
 from dcgame.noise import noise_for_seeds
@@ -25,7 +26,7 @@ from dcgame.studies.paper import part1_sweep, part2_sweep
 from test_kernel import random_three_mode_model, three_mode_schedules
 
 RTOL = 1e-12
-LANES = 8
+LANES = LANE_WIDTHS["lanes"]
 
 
 @contextlib.contextmanager
@@ -79,7 +80,7 @@ def part1():
 
 @pytest.fixture(scope="module")
 def part2():
-    sweep = part2_sweep(2)  # 70 trajectories: 8 full groups and a tail of 6
+    sweep = part2_sweep(2)  # 70 trajectories: 4 full groups of 16 and a tail of 6
     batch, _ = sweep.streaming_batch()
     assert batch.size % LANES != 0
     return sweep.model, batch

@@ -1,6 +1,6 @@
 """The remedies as step components in the closed loop, through ``dcgame.engine.simulate``.
 
-- numpy reference vs compiled (1 and 8 lanes) to 1e-12, costs included (CostMetrics);
+- numpy reference vs compiled (1 and 16 lanes) to 1e-12, costs included (CostMetrics);
 - σ = 0 dither, σ_max = 0 probing and δ_max = 0 active design are bit-identical to no excitation,
   compiled, on the paper's Part II rows of seeds 1018–1037;
 - the engine agrees with the per-step numpy oracle of tests/remedies_sim.py;

@@ -375,7 +375,7 @@ def test_a_scenarios_own_control_law_is_not_given_the_sweeps_gain_table() -> Non
 
 
 def test_auto_resolves_to_the_lanes_kernel_and_an_explicit_layout_is_kept() -> None:
-    """resolved_kernel's contract (LANES_MIN_STEPS = 0: auto is the 8-lane layout at any size).
+    """resolved_kernel's contract (LANES_MIN_STEPS = 0: auto is the lanes layout, 16 lanes, at any size).
     Kills resolved_kernel 3 (``"AUTO"``: auto passed through unresolved, so kernels_cold, which
     knows only real layouts, never announced a compile)."""
     from dcgame.engine import LANES_MIN_STEPS

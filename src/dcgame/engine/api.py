@@ -32,8 +32,8 @@ from .results import SimulationResult
 
 __all__ = ["simulate", "resolve_components", "ensure_compiled", "LANES_MIN_STEPS"]
 
-# ``auto`` uses the 8-lane kernel from this much work on. Since numba inlines the components
-# (docs/engine.md) the 8-lane kernel compiles no longer than the 1-lane one and is faster at every
+# ``auto`` uses the lanes kernel (16 lanes) from this much work on. Since numba inlines the components
+# (docs/engine.md) the lanes kernel compiles about as long as the 1-lane one and is faster at every
 # batch size (a remainder group is padded), so ``auto`` always takes it: one layout per component
 # combination to compile, shared by the CLI, the runner and the explorer. 0.2 used 4e6.
 LANES_MIN_STEPS = 0

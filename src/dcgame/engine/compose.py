@@ -53,6 +53,7 @@ __all__ = [
     "kernel_module",
     "kernel_directory",
     "compile_status",
+    "compile_seconds",
     "COMPILE_SECONDS",
 ]
 
@@ -60,9 +61,17 @@ __all__ = [
 HOOK_KINDS = ("observer", "detector", "control", "excitation", "metric")
 
 # Rough first-compilation times (s) on the 2-core reference machine, for announcements: a cold
-# compile of the paper's 8-lane exact kernel takes about 30 CPU-s (docs/engine.md), 31-36 s of
-# wall time on idle cores, up to twice that under load (was 80 s before issue 8's compile work).
-COMPILE_SECONDS = {1: 30.0, 8: 40.0}
+# compile of the paper's 16-lane exact kernel takes 37-39 s on idle cores, the fallback included
+# (docs/engine.md; 8 lanes took 31-37 s), up to twice that under load (was 80 s before issue 8's
+# compile work).
+COMPILE_SECONDS = {1: 30.0, 16: 40.0}
+
+
+def compile_seconds(lanes: int) -> float:
+    """The announced first-compilation time of the ``lanes``-wide kernel (the largest estimate for a
+    width without one of its own)."""
+    return COMPILE_SECONDS.get(lanes, max(COMPILE_SECONDS.values()))
+
 
 # What the lane algebra uses from the scalar dense algebra: constants, and the doubling fallback
 # through the C callables of kernels.fallback (called by symbol, not linked into the kernel).
@@ -274,7 +283,7 @@ def compile_status(components: Sequence[StepComponent], lanes: int) -> dict[str,
     loaded = bool(module.run_block.signatures)
     cached = loaded or _has_cache_index(module.run_block)
     return {"loaded": loaded, "cached": cached, "path": str(path), "lanes": lanes,
-            "estimate_s": 0.0 if cached else COMPILE_SECONDS.get(lanes, COMPILE_SECONDS[8])}  # fmt: skip
+            "estimate_s": 0.0 if cached else compile_seconds(lanes)}  # fmt: skip
 
 
 def _has_cache_index(dispatcher: Any) -> bool:

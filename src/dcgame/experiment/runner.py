@@ -747,10 +747,10 @@ _WARMED: set[tuple] = set()  # (kernel family, compiled keys of each combination
 def compile_estimate(kernel: str) -> float:
     """Rough cold compile time in seconds of the ``kernel`` layout ("scalar" or "lanes"), as the
     engine's composer estimates it (:data:`dcgame.engine.compose.COMPILE_SECONDS`)."""
-    from ..engine.compose import COMPILE_SECONDS
+    from ..engine.compose import compile_seconds
     from ..engine.kernels.lanes import LANE_WIDTHS
 
-    return COMPILE_SECONDS.get(LANE_WIDTHS.get(kernel, 8), max(COMPILE_SECONDS.values()))
+    return compile_seconds(LANE_WIDTHS.get(kernel, LANE_WIDTHS["lanes"]))
 
 
 def resolved_kernel(sweep: Sweep, chunk_size: int | None = None) -> str:

@@ -5,8 +5,11 @@ lane axis (x[n, L], P[n, n, L], …). The helpers below load a lane vector as a 
 before anything is stored, so LLVM's SLP vectoriser can pack each elementwise operation into one
 SIMD instruction without proving that arrays do not alias. They are elementwise IEEE operations
 only (no reassociation, no fused multiply-add), so each lane computes exactly what a lone
-trajectory computes, whatever L is: L = 8 fills an AVX-512 register; L = 1 is the scalar layout,
-which compiles in about a third of the time. Both layouts are generated from the same code.
+trajectory computes, whatever L is. L = 16 is the "lanes" layout: four AVX2 registers or two
+AVX-512 registers per lane vector, which keeps more independent operations in flight than L = 8
+(measured on the 2-core AVX2 machine, docs/engine.md: 1.05-1.33x the rate of L = 8, bit-identical,
+about 10 % longer to compile); L = 1 is the scalar layout. Both layouts are generated from the same
+code.
 
 :func:`helpers_source` writes the definitions for one L; :mod:`dcgame.engine.compose` pastes
 them, with the lane algebra, the components' compiled functions and the driver, into one module.
@@ -16,8 +19,9 @@ from __future__ import annotations
 
 __all__ = ["HELPERS", "helpers_source", "LANE_WIDTHS"]
 
-# The lane widths the engine generates: "scalar" and "lanes" kernels.
-LANE_WIDTHS = {"scalar": 1, "lanes": 8}
+# The lane widths the engine generates: "scalar" and "lanes" kernels. 32 lanes do not compile:
+# numba 0.68 rejects the tuple literals of the helpers (list_to_tuple op-code).
+LANE_WIDTHS = {"scalar": 1, "lanes": 16}
 
 # name: (arguments, element expression with {i} for the lane, docstring). Each returns a tuple.
 HELPERS: dict[str, tuple[str, str, str]] = {
