@@ -10,7 +10,7 @@ machine is shared: compare the two columns of the same round, and quote medians 
 Each child measures, on the paper's Part II workload (``--seeds`` seeds × 35 trajectories × 600
 steps; numba's default threads):
 
-- the first call of each layout (1 lane = ``kernel="scalar"``, 8 lanes = ``"lanes"``) on a
+- the first call of each layout (1 lane = ``kernel="scalar"``; ``"lanes"``: 8 lanes in 0.1, 16 now) on a
   one-seed batch, exact and gain-table: the cold compile (0.1 compiles both paths into one kernel
   per layout, so its table call costs nothing; the composed engine compiles one kernel per
   component combination), in wall seconds (``compile_*``) and process CPU seconds
@@ -122,8 +122,8 @@ def main() -> None:
         cells += "".join(f"{values['now'] / values[v]:>12.2f}" for v in refs if v != "now")
         print(f"{key:<26}{cells}")
     print("(s: seconds of the first call, wall or CPU; M: million trajectory-steps per second)")
-    print("`dcgame reproduce` compiles the 8-lane exact kernel first (compile_lanes_exact); 0.1's first")
-    print("reproduce compiled its 1-lane kernel (0.1's compile_scalar_exact)")
+    print("`dcgame reproduce` compiles the lanes layout's exact kernel first (compile_lanes_exact; 8 lanes")
+    print("in 0.1, 16 now); 0.1's first reproduce compiled its 1-lane kernel (0.1's compile_scalar_exact)")
 
 
 if __name__ == "__main__":

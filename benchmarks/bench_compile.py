@@ -3,8 +3,8 @@
 Issue 8 asks that the first run compile no longer than dcgame 0.1's. This benchmark copies ``src/``
 (the working tree, or ``--ref REV`` from git) into a fresh folder, so nothing is cached, and in a
 child process times the first ``simulate`` call of the paper's Part II workload (one seed) for a
-layout (``--kernel lanes``: the 8-lane exact kernel that ``dcgame reproduce`` compiles first;
-``scalar``: 1 lane). It reports, per round and as medians over ``--rounds``:
+layout (``--kernel lanes``: the lanes layout's exact kernel, 16 lanes, that ``dcgame reproduce``
+compiles first; ``scalar``: 1 lane). It reports, per round and as medians over ``--rounds``:
 
 - wall time and process CPU time of the call (the machine is shared: CPU time is the steadier
   figure; compare rounds run side by side, which alternate between the revisions given);

@@ -5,7 +5,7 @@ random 4-state, 2-input, 3-mode plant (seeded, every mode stabilisable and detec
 trajectory-steps per second (medians of ``--repeats``) of
 
 - the plain per-step loop of ``tests/oracle.py`` (scipy's DARE every step), a few trajectories;
-- the exact compiled engine (``kernel="auto"``: the 8-lane layout), ``--trajectories`` of them;
+- the exact compiled engine (``kernel="auto"``: the lanes layout, 16 lanes), ``--trajectories`` of them;
 - the gain table, on two-mode plants only (``n/a`` otherwise);
 
 the mean Newton–Kleinman iterations per step of the warm-started DARE, the counted flops per
