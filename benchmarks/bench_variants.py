@@ -5,8 +5,8 @@ without the reuse/predictor bookkeeping (``BeliefLQR.compiled_constants`` folded
 composer). The kernel with that code compiled in is the one ``"reuse"`` and ``"predict"`` run,
 and its generated source is byte for byte the default kernel's before the pruning; run with the
 options off (``"previous"``) it does what the default kernel did. This benchmark times both, in
-one process, on the paper's Part II workload (8 lanes, exact DARE), alternating call by call, and
-prints medians of wall time and process CPU time, rates, their ratios (pruned / full) and whether
+one process, on the paper's Part II workload (the lanes layout, exact DARE), alternating call by
+call, and prints medians of wall time and process CPU time, rates, their ratios (pruned / full) and whether
 the results are bit-identical. Both kernels are compiled (or loaded from the cache) first.
 
 Run: ``python benchmarks/bench_variants.py [--seeds 40] [--repeats 6]``
@@ -24,6 +24,7 @@ import numpy as np
 
 from dcgame.components.control import BeliefLQR
 from dcgame.engine import simulate
+from dcgame.engine.kernels.lanes import LANE_WIDTHS
 from dcgame.studies.paper import part2_sweep
 
 FIELDS = ("J_total", "E_pi", "E_K", "delays", "switch_times", "dare_stats", "diverged_at")
@@ -66,7 +67,8 @@ def main() -> None:
             wall[label].append(time.perf_counter() - t)
             cpu[label].append(time.process_time() - c)
     print(
-        f"paired kernel rates: Part II exact, {batch.size} trajectories x T={sweep.horizon}, 8 lanes, "
+        f"paired kernel rates: Part II exact, {batch.size} trajectories x T={sweep.horizon}, "
+        f"{LANE_WIDTHS['lanes']} lanes, "
         f"medians of {args.repeats} alternating repeats, load {os.getloadavg()[0]:.1f}"
     )
     head = f"{'kernel':<7} {'wall s':>8} {'CPU s':>8} {'traj-steps/s':>14}"

@@ -22,6 +22,7 @@ import scipy.linalg
 
 from dcgame.components.control import WARM_STARTS, BeliefLQR
 from dcgame.engine import TrajectoryBatch, simulate
+from dcgame.engine.kernels.lanes import LANE_WIDTHS
 from dcgame.errors import DcgameError
 from dcgame.model import SwitchedLinearModel
 from dcgame.noise import noise_for_seeds
@@ -30,6 +31,7 @@ from dcgame.studies.paper import part1_sweep, part2_sweep
 from test_kernel import random_three_mode_model, three_mode_schedules
 
 MOVING = ("reuse", "predict")
+LANES = LANE_WIDTHS["lanes"]
 T = 300
 
 
@@ -298,18 +300,19 @@ def run_block_names(source: str) -> set[str]:
 def test_the_default_kernel_has_no_history_code_and_the_options_share_one_kernel():
     from dcgame.engine.compose import compile_status, kernel_source
 
-    default = kernel_source(components_with(BeliefLQR()), 8)
-    chosen = {ws: kernel_source(components_with(BeliefLQR(warm_start=ws)), 8) for ws in MOVING}
+    default = kernel_source(components_with(BeliefLQR()), LANES)
+    chosen = {ws: kernel_source(components_with(BeliefLQR(warm_start=ws)), LANES) for ws in MOVING}
     assert chosen["reuse"] == chosen["predict"] != default  # predict is a run-time option of that kernel
     assert "BELIEF_LQR_HISTORY" not in default + chosen["reuse"]  # folded in, never left to numba
     # The predictor's bound appears in the entry point only where the history is compiled in.
     assert "PREDICT_MAX_RATIO" not in run_block_names(default)
     assert "PREDICT_MAX_RATIO" in run_block_names(chosen["predict"])
-    paths = {ws: compile_status(components_with(BeliefLQR(warm_start=ws)), 8)["path"] for ws in WARM_STARTS}
+    status = {ws: compile_status(components_with(BeliefLQR(warm_start=ws)), LANES) for ws in WARM_STARTS}
+    paths = {ws: s["path"] for ws, s in status.items()}
     assert paths["reuse"] == paths["predict"] != paths["previous"]
     # A class stands for its default parameters.
     classes = [type(c) for c in components_with(BeliefLQR())]
-    assert kernel_source(classes, 8) == default
+    assert kernel_source(classes, LANES) == default
     assert BeliefLQR().compiled_key() != BeliefLQR(warm_start="reuse").compiled_key()
     assert BeliefLQR(warm_start="reuse").compiled_key() == BeliefLQR(warm_start="predict").compiled_key()
 
@@ -320,7 +323,7 @@ def test_the_pruned_default_kernel_gives_the_bits_of_the_kernel_with_the_history
 
     model, batch = mixed
     pruned, full = BeliefLQR(), HistoryCompiledIn()
-    paths = [compile_status(components_with(c), 8)["path"] for c in (pruned, full)]
+    paths = [compile_status(components_with(c), LANES)["path"] for c in (pruned, full)]
     assert paths[0] != paths[1]
     a = simulate(model, batch, backend="numba", control=pruned, kernel=kernel, traces=True)
     b = simulate(model, batch, backend="numba", control=full, kernel=kernel, traces=True)
@@ -344,7 +347,7 @@ def test_two_components_with_one_constant_name_are_refused():
     components = list(components_with(BeliefLQR()))
     components[3] = Clashing()
     with pytest.raises(DcgameError) as err:
-        kernel_source(components, 8)
+        kernel_source(components, LANES)
     assert str(err.value) == (
         "excitation: compiled constant 'BELIEF_LQR_HISTORY' of Clashing is already used by another "
         "component; prefix it with the component's name"
