@@ -8,7 +8,7 @@ only (no reassociation, no fused multiply-add), so each lane computes exactly wh
 trajectory computes, whatever L is. L = 16 is the "lanes" layout: four AVX2 registers or two
 AVX-512 registers per lane vector, which keeps more independent operations in flight than L = 8
 (measured on the 2-core AVX2 machine, docs/engine.md: 1.05-1.33x the rate of L = 8, bit-identical,
-about 10 % longer to compile); L = 1 is the scalar layout. Both layouts are generated from the same
+about 12 % longer to compile); L = 1 is the scalar layout. Both layouts are generated from the same
 code.
 
 :func:`helpers_source` writes the definitions for one L; :mod:`dcgame.engine.compose` pastes
