@@ -148,18 +148,28 @@ def test_a_superseded_computation_stops_at_the_next_chunk(base, monkeypatch):
         ({"floor": "0.5"}, "floor: expected a number in [0, 0.01], got 0.5"),
         ({"schedule": "markov"}, "schedule: no schedule 'markov'; expected one of periodic"),
         ({"bta": "2"}, "bta: unknown parameter; expected one of beta, beta_fixed, H, schedule, seeds, "
-                       "seed_start, r_s, threshold, floor, detector, h, window, remedy, sigma, sigma_max, "
-                       "delta_max, use, method"),
+                       "seed_start, r_s, threshold, floor, detector, h, window, dwell, remedy, sigma, "
+                       "sigma_max, delta_max, use, method"),
         ({"detector": "bayes"}, "detector: no detector 'bayes'; expected one of tempered_bayes, cusum, "
-                                "shiryaev_roberts, window_glr, oracle"),
+                                "shiryaev_roberts, window_glr, imm, oracle"),
         ({"detector": "cusum", "h": "0"}, "h: expected a number in [0.001, 1000], got 0"),
-        ({"detector": "cusum", "beta": "2"}, "beta: only the tempered_bayes detector reads β, not 'cusum'"),
+        ({"detector": "cusum", "beta": "2"},
+         "beta: only the tempered_bayes and imm detectors read β, not 'cusum'"),
         ({"detector": "oracle", "beta_fixed": "2"},
-         "beta_fixed: only the tempered_bayes detector reads β, not 'oracle'"),
+         "beta_fixed: only the tempered_bayes and imm detectors read β, not 'oracle'"),
         ({"h": "3"},
          "h: a parameter of detector cusum / shiryaev_roberts / window_glr, not of 'tempered_bayes'"),
         ({"detector": "window_glr", "window": "0"}, "window: expected an integer from 1 to 200, got 0"),
         ({"detector": "cusum", "window": "5"}, "window: a parameter of detector window_glr, not of 'cusum'"),
+        ({"detector": "imm", "dwell": "0.5"}, "dwell: expected a number in [1, 100000], got 0.5"),
+        ({"detector": "imm", "dwell": "many"}, "dwell: expected a number, got 'many'"),
+        ({"detector": "imm", "floor": "0"},  # the IMM's ε must be > 0 (it keeps the mixing defined)
+         "detector.floor: expected a value in (0, 1/M) = (0, 0.5), got 0.0"),
+        ({"detector": "imm", "beta": "0"}, "beta: expected a number in [0.01, 100], got 0"),
+        ({"detector": "cusum", "dwell": "50"}, "dwell: a parameter of detector imm, not of 'cusum'"),
+        ({"dwell": "50"}, "dwell: a parameter of detector imm, not of 'tempered_bayes'"),
+        ({"detector": "imm", "h": "3"},
+         "h: a parameter of detector cusum / shiryaev_roberts / window_glr, not of 'imm'"),
         ({"remedy": "probing"}, "remedy: no remedy 'probing'; expected one of none, dither, belief_probing, "
                                 "active_design, mjls, robust"),
         ({"remedy": "dither", "sigma": "-1"}, "sigma: expected a number in [0, 10], got -1"),
@@ -350,3 +360,135 @@ def test_a_trajectory_runs_the_views_components(base):
         assert scenario["J_total"] == row["J_total"].iloc[0]
         # a change detector hands the controller a floored one-hot belief
         assert set(np.round(scenario["belief_true"], 9)) <= {0.0, 1.0}
+
+
+# --------------------------------------------------------------------------- the IMM rule
+
+
+def test_the_rules_that_read_beta_are_those_whose_component_says_so(base):
+    from dcgame.components.base import component_class
+    from dcgame.experiment.spec import BETA_RULES
+
+    assert compute.beta_rules() == ("tempered_bayes", "imm")
+    # the study files' list of rules that take a beta agrees with the components' reads_beta
+    offered = set(compute.DETECTORS)
+    assert {r for r in BETA_RULES if r in offered} == set(compute.beta_rules())
+    assert all(component_class("detector", r).reads_beta for r in BETA_RULES)
+    info = base.describe()
+    assert info["beta_rules"] == ["tempered_bayes", "imm"]
+    imm = next(d for d in info["detectors"] if d["name"] == "imm")
+    assert imm["knobs"] == [{"name": "dwell", "label": "mean dwell of Π (steps)", "kind": "number",
+                             "default": 200.0, "low": 1.0, "high": 1e5, "step": 10.0}]  # fmt: skip
+    p = params(base, detector="imm", beta=2.5, beta_fixed=1.5, dwell=80)
+    assert (p.beta, p.beta_fixed, p.detector_params) == (2.5, 1.5, (("dwell", 80.0),))
+    assert compute.parse_params(p.query(), base) == p  # β and the dwell stay in the page's URL
+
+
+# The IMM view's scenarios written out by hand: Π of mean dwell 100 is [[0.99, 0.01], [0.01, 0.99]]
+# (1 − 1/100 on the diagonal, docs/detectors.md); floor and initial weight the component's defaults.
+IMM_PI = [[0.99, 0.01], [0.01, 0.99]]
+
+
+def _imm_study(tmp_path, seeds, r_s, beta, H):
+    """A study file of the view's two scenarios with ``rule = imm``, from examples/paper.toml."""
+    import tomllib
+
+    from dcgame.studyfile import dumps_toml
+
+    data = tomllib.loads(open("examples/paper.toml", encoding="utf-8").read())
+    rule = {"name": "imm", "params": {"transition": IMM_PI}}
+    data["controller"]["r_s"] = list(r_s)
+    data["schedules"] = [data["schedules"][0], {"name": f"H{H}", "kind": "periodic", "H": H}]
+    data["scenarios"] = [
+        {"name": "fixed_imm_beta1", "schedule": "fixed", "beta": 1.0, "rule": rule},
+        {"name": f"H{H}_imm_beta{beta:g}", "schedule": f"H{H}", "beta": beta, "rule": rule},
+    ]
+    data["parts"] = [{"name": "part2", "scenarios": [s["name"] for s in data["scenarios"]],
+                      "seeds": {"start": seeds[0], "count": len(seeds)}, "tables": ["runs", "summary"],
+                      "figure": "none"}]  # fmt: skip
+    data["outputs"] = {"columns": "paper", "figures": False}
+    path = tmp_path / "imm.toml"
+    path.write_text(dumps_toml(data), encoding="utf-8")
+    return path
+
+
+def test_an_imm_view_is_the_study_file_run_and_simulate_with_the_imm_observer(base, tmp_path, capsys):
+    from dcgame.changedetection import IMMBank, IMMDetector
+    from dcgame.engine import resolve_components, simulate
+    from dcgame.experiment.spec import Scenario, Sweep
+    from dcgame.schedules import PeriodicSchedule
+
+    seeds, r_s = (600, 601, 602), (0.25, 4.0)
+    p = params(base, detector="imm", dwell=100, beta=2, H=150, seeds=3, seed_start=600, r_s="0.25,4")
+    view = compute.compute_view(base, p)
+    assert view.scenarios == ("fixed_imm_beta1", "H150_imm_beta2")
+    # the study file written by hand, run by dcgame run: the same summary, number for number
+    study = _imm_study(tmp_path, seeds, r_s, 2.0, 150)
+    assert main(["run", str(study), "--out", str(tmp_path / "out"), "--no-figures"]) == 0
+    capsys.readouterr()
+    cli = read_csv(tmp_path / "out" / "part2_summary.csv")
+    pd.testing.assert_frame_equal(cli, view.summary, check_dtype=False)
+    # simulate with the IMM rule alone brings the imm observer (pair_observer) with the rule's Π
+    rule = IMMDetector(transition=IMM_PI)
+    observer = resolve_components(base.model, detector=rule)[0]
+    assert isinstance(observer, IMMBank) and observer.transition == IMM_PI
+    hand = Sweep(base.model, (Scenario("fixed_imm_beta1", base.reference[1], 1.0),
+                              Scenario("H150_imm_beta2", PeriodicSchedule(150), 2.0)),
+                 r_s, seeds, base.horizon, base.baseline_r_s, base.detector)  # fmt: skip
+    batch, labels = hand.batch()
+    result = simulate(base.model, batch, detector=rule, kernel="lanes")
+    runs = compute.compute_runs(base, p).runs
+    got = runs.set_index(["scenario", "seed", "r_s"])["J_total"]
+    want = pd.Series(result.J_total, index=pd.MultiIndex.from_frame(labels[["scenario", "seed", "r_s"]]))
+    assert got.sort_index().tolist() == want.sort_index().tolist()
+    # and not the Kalman bank's numbers: the tempered rule's view at the same β differs
+    tempered = compute.compute_view(base, params(base, beta=2, H=150, seeds=3, seed_start=600, r_s="0.25,4"))
+    assert view.summary["cost_median"].iloc[3] != tempered.summary["cost_median"].iloc[3]
+
+
+def test_an_imm_views_command_and_trajectory_are_its_runs(base, tmp_path, capsys):
+    p = params(base, detector="imm", beta=3, seeds=2, seed_start=70, r_s="0.25,4")
+    view = compute.compute_view(base, p)
+    assert view.scenarios == ("fixed_imm_beta1", "H200_imm_beta3")
+    study = tmp_path / "view.toml"
+    study.write_text(compute.study_toml(base, p), encoding="utf-8")
+    assert main(["run", str(study), "--out", str(tmp_path / "out"), "--no-figures"]) == 0
+    capsys.readouterr()
+    pd.testing.assert_frame_equal(read_csv(tmp_path / "out" / "part2_summary.csv"), view.summary,
+                                  check_dtype=False)  # fmt: skip
+    runs = compute.compute_runs(base, p).runs
+    tr = compute.trajectory(base, p, 71, 4.0)
+    for scenario in tr["scenarios"]:
+        row = runs[(runs["seed"] == 71) & (runs["r_s"] == 4.0) & (runs["scenario"] == scenario["name"])]
+        assert scenario["J_total"] == row["J_total"].iloc[0]
+
+
+def test_moving_beta_of_an_imm_view_reruns_only_the_switching_scenario(base):
+    cache = compute.RunCache()
+    first = compute.compute_view(
+        base, params(base, detector="imm", beta=1, seeds=2, r_s="0.25,4"), cache=cache
+    )
+    misses = cache.misses
+    second = compute.compute_view(
+        base, params(base, detector="imm", beta=5, seeds=2, r_s="0.25,4"), cache=cache
+    )
+    assert cache.misses == misses + 1  # the reference (β_fixed = 1) came from the cache
+    assert (
+        second.scenarios == ("fixed_imm_beta1", "H200_imm_beta5") and first.scenarios[1] == "H200_imm_beta1"
+    )
+    sw = [
+        v.summary.loc[v.summary["scenario"] == v.scenarios[1], "cost_median"].iloc[1] for v in (first, second)
+    ]
+    assert sw[0] != sw[1]  # β tempers the IMM: the numbers moved
+
+
+def test_imm_is_not_offered_where_the_study_gives_observer_gains(base):
+    gains = replace(base, observer_gains=base.engine_observer_gains)  # a study with a non-default [observer]
+    assert "imm" not in [d["name"] for d in gains.describe()["detectors"]]
+    assert gains.describe()["beta_rules"] == ["tempered_bayes"]
+    with pytest.raises(DcgameError) as info:
+        compute.parse_params({"detector": "imm"}, gains)
+    assert str(info.value) == (
+        "detector: the imm detector runs its own observer, and this study's [observer] is not the "
+        "default Kalman bank"
+    )

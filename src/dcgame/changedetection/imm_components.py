@@ -335,6 +335,7 @@ class IMMDetector(DetectorRule):
 
     name: ClassVar[str] = "imm"
     observer_loglik: ClassVar[bool] = True
+    reads_beta: ClassVar[bool] = True  # 𝓛^β: a tempered IMM
     compiled_step = imm_detector_step
     compiled_workspace = tempered_bayes_workspace
     compiled_functions = (predict_lanes, tempered_posterior_lanes)

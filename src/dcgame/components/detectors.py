@@ -130,6 +130,7 @@ class TemperedBayes(DetectorRule):
     """
 
     name: ClassVar[str] = "tempered_bayes"
+    reads_beta: ClassVar[bool] = True  # 𝓛^β (its subclasses, weak_evidence and entropy, too)
     compiled_step = tempered_bayes_step
     compiled_workspace = tempered_bayes_workspace
     compiled_functions = (

@@ -215,10 +215,14 @@ class DetectorRule(StepComponent):
     them and sees the plant only through the innovations.
 
     ``observer_loglik``: the rule reads log 𝓛_k from its observer instead of computing it; the
-    numpy driver then calls ``reference_step(…, belief, loglik=loglik)``."""
+    numpy driver then calls ``reference_step(…, belief, loglik=loglik)``.
+
+    ``reads_beta``: the rule's update reads the scenario's sensitivity β (``RunInfo.beta``); for
+    any other rule β changes nothing (the explorer shows its β controls only for these)."""
 
     kind: ClassVar[str] = "detector"
     observer_loglik: ClassVar[bool] = False
+    reads_beta: ClassVar[bool] = False
 
     def pair_observer(self, observer: ObserverBank | None, model: Any) -> ObserverBank | None:
         """The observer this rule runs with: ``observer`` as given (``None``: the engine's default

@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from ..changedetection.imm_components import IMM_DWELL, imm_transition
 from ..components.base import Component, component_class
 from ..detector import DetectorConfig
 from ..engine import simulate
@@ -63,6 +64,8 @@ __all__ = [
     "trajectory",
     "study_toml",
     "command_text",
+    "reads_beta",
+    "beta_rules",
     "SUMMARY_COLUMNS",
 ]
 
@@ -101,6 +104,12 @@ class Knob:
         The accepted values (``choice``).
     step : float
         The control's step (``number``, ``integer``).
+    to_field : callable (value, n_modes) -> field value, optional
+        For a knob that is not the field itself (the IMM's mean dwell, which sets Π): the field's
+        value; ``None``: the knob's value is the field's.
+    value : Any, optional
+        The knob's default where it is not the field's (with ``to_field``); ``None``: the
+        component class's default for the field.
     """
 
     name: str
@@ -111,10 +120,18 @@ class Knob:
     high: float = 0.0
     choices: tuple[str, ...] = ()
     step: float = 1.0
+    to_field: Callable[[Any, int], Any] | None = None
+    value: Any = None
 
     def default(self, component: type[Component]) -> Any:
-        """The component class's own default for this field."""
+        """The knob's default: :attr:`value`, else the component class's own default for the field."""
+        if self.value is not None:
+            return self.value
         return next(f.default for f in dataclasses.fields(component) if f.name == self.field)
+
+    def field_value(self, value: Any, n_modes: int) -> Any:
+        """The component field's value for the knob's ``value`` on a plant with ``n_modes`` modes."""
+        return value if self.to_field is None else self.to_field(value, n_modes)
 
     def parse(self, text: str) -> Any:
         """The value of a query string, or :class:`DcgameError` naming :attr:`name`."""
@@ -136,13 +153,18 @@ class Knob:
 
 
 _H = Knob("h", "h", "h (alarm threshold, nats)", "number", 1e-3, 1e3, step=0.5)
+# The IMM's Π as one number: the mean dwell of every mode (imm_transition: 1 − 1/dwell on the
+# diagonal), default the component's (Π = imm_transition(M), dwell 200).
+_DWELL = Knob("dwell", "transition", "mean dwell of Π (steps)", "number", 1.0, 1e5, step=10.0,
+              to_field=lambda dwell, n_modes: imm_transition(n_modes, dwell), value=IMM_DWELL)  # fmt: skip
 # Detector rules offered (registered names, docs/detectors.md) and their main parameters; the
-# floor ε of the decision belief is the view's ``floor`` for every rule.
+# floor ε (of the decision belief, or of the IMM's posterior) is the view's ``floor`` for every rule.
 DETECTORS: dict[str, tuple[Knob, ...]] = {
     "tempered_bayes": (),
     "cusum": (_H,),
     "shiryaev_roberts": (_H,),
     "window_glr": (_H, Knob("window", "window", "W (window, steps)", "integer", 1, 200)),
+    "imm": (_DWELL,),
     "oracle": (),
 }
 TEMPERED = "tempered_bayes"  # the paper's rule: reads β, β_fixed and the detector settings
@@ -224,6 +246,11 @@ class ExplorerBase:
             return self.observer_gains
         return kalman_gain_sequence(self.model, self.horizon, converged_rtol=1e-15)
 
+    def runs_detector(self, name: str) -> bool:
+        """Whether the rule ``name`` can run on this base: a rule that brings its own observer
+        (the IMM's) needs the engine's default observer, as a study file does (no gains given)."""
+        return self.observer_gains is None or not _brings_observer(name, self.model)
+
     def describe(self) -> dict[str, Any]:
         """Plain data for the page: schedules offered, defaults, limits."""
         return {
@@ -240,6 +267,7 @@ class ExplorerBase:
             "detectors": [
                 {"name": name, "knobs": [k.describe(_component_class("detector", name)) for k in knobs]}
                 for name, knobs in DETECTORS.items()
+                if self.runs_detector(name)
             ],
             "remedies": [
                 {
@@ -250,6 +278,7 @@ class ExplorerBase:
                 for name, (kind, knobs) in REMEDIES.items()
             ],
             "tempered": TEMPERED,
+            "beta_rules": [name for name in beta_rules() if self.runs_detector(name)],
             "limits": {
                 "seeds": list(LIMITS["seeds"]),
                 "r_s_values": LIMITS["r_s_values"],
@@ -356,7 +385,8 @@ class ViewParams:
         or of a change detector's decision belief).
     detector : str
         The detector rule of both scenarios, a key of :data:`DETECTORS` (``tempered_bayes``: the
-        paper's step, which alone reads β and β_fixed).
+        paper's step). β and β_fixed are read by the rules of :func:`beta_rules` (tempered Bayes
+        and the IMM); for the others they are 1, and not in :meth:`query`.
     detector_params : tuple of (query name, value)
         The rule's main parameters (:data:`DETECTORS`), every one given.
     remedy : str
@@ -383,7 +413,7 @@ class ViewParams:
         out = {"schedule": self.schedule, "seeds": str(self.seeds), "seed_start": str(self.seed_start),
                "r_s": ",".join(f"{r:g}" for r in self.r_s), "threshold": repr(self.threshold),
                "floor": repr(self.floor)}  # fmt: skip
-        if self.detector == TEMPERED:
+        if reads_beta(self.detector):
             out.update(beta=f"{self.beta:g}", beta_fixed=f"{self.beta_fixed:g}")
         if self.H is not None:
             out["H"] = str(self.H)
@@ -490,11 +520,18 @@ def parse_params(
     detector = get("detector") or TEMPERED
     if detector not in DETECTORS:
         raise DcgameError(f"detector: no detector {detector[:40]!r}; expected one of {', '.join(DETECTORS)}")
-    if detector != TEMPERED:
+    if not base.runs_detector(detector):
+        raise DcgameError(
+            f"detector: the {detector} detector runs its own observer, and this study's [observer] "
+            "is not the default Kalman bank"
+        )
+    if not reads_beta(detector):
         for name in ("beta", "beta_fixed"):
             if get(name) is not None:
-                raise DcgameError(f"{name}: only the {TEMPERED} detector reads β, not {detector!r}")
-        beta = beta_fixed = 1.0  # read by no rule but tempered Bayes; one value, one cache entry
+                raise DcgameError(
+                    f"{name}: only the {' and '.join(beta_rules())} detectors read β, not {detector!r}"
+                )
+        beta = beta_fixed = 1.0  # this rule reads no β: one value, one cache entry
     remedy = get("remedy") or "none"
     if remedy not in REMEDIES:
         raise DcgameError(f"remedy: no remedy {remedy[:40]!r}; expected one of {', '.join(REMEDIES)}")
@@ -502,7 +539,7 @@ def parse_params(
     remedy_params = _knob_values(query, "remedy", remedy, REMEDIES[remedy][1], REMEDY_KNOBS)
     params = ViewParams(beta, beta_fixed, H, schedule, seeds, seed_start, r_s, threshold, floor,
                         detector, detector_params, remedy, remedy_params)  # fmt: skip
-    rule, remedy_component = view_components(params)
+    rule, remedy_component = view_components(params, base.model.n_modes)
     try:  # parameters that do not fit this plant (a 2 x 2 transition matrix for three modes …)
         if rule is not None:
             validate_component(rule, base.model, "detector")
@@ -544,12 +581,41 @@ def _component_class(what: str, choice: str) -> type[Component]:
     return component_class(REMEDIES[choice][0], choice)
 
 
-def view_components(params: ViewParams) -> tuple[Component | None, Component | None]:
-    """(detector rule, remedy) components of a view; ``None`` where it is the paper's step."""
+def reads_beta(detector: str) -> bool:
+    """Whether the detector rule ``detector`` (a key of :data:`DETECTORS`) reads β, by its
+    component class (``DetectorRule.reads_beta``): tempered Bayes and the IMM."""
+    return bool(getattr(_component_class("detector", detector), "reads_beta", False))
+
+
+def beta_rules() -> tuple[str, ...]:
+    """The offered detector rules that read β (:func:`reads_beta`), in :data:`DETECTORS` order."""
+    return tuple(name for name in DETECTORS if reads_beta(name))
+
+
+def _brings_observer(detector: str, model: SwitchedLinearModel) -> bool:
+    """Whether the rule runs its own observer (``DetectorRule.pair_observer`` gives one for
+    ``None``, as :func:`~dcgame.engine.simulate` asks it), which takes no observer gains."""
+    if detector == TEMPERED:
+        return False
+    return _component_class("detector", detector)().pair_observer(None, model) is not None
+
+
+def view_components(
+    params: ViewParams, n_modes: int | None = None
+) -> tuple[Component | None, Component | None]:
+    """(detector rule, remedy) components of a view; ``None`` where it is the paper's step.
+
+    ``n_modes`` (M of the plant) is needed by a knob that is not its field itself (the IMM's mean
+    dwell, which sets Π)."""
     rule = None
     if params.detector != TEMPERED:
         cls = _component_class("detector", params.detector)
-        fields = {DETECTOR_KNOBS[k].field: v for k, v in params.detector_params}
+        fields = {}
+        for k, v in params.detector_params:
+            knob = DETECTOR_KNOBS[k]
+            if knob.to_field is not None and n_modes is None:
+                raise DcgameError(f"{k}: the number of modes is needed to build {params.detector!r}")
+            fields[knob.field] = knob.field_value(v, n_modes or 0)
         rule = cls(floor=params.floor, **fields)
     remedy = None
     if params.remedy != "none":
@@ -580,20 +646,23 @@ def view_scenarios(base: ExplorerBase, params: ViewParams) -> tuple[Scenario, Sc
     """(reference, switching) scenarios, both with the view's detector rule and remedy.
 
     Named ``<schedule>_beta<β>`` as study files name them with the paper's tempered Bayes rule,
-    ``<schedule>_<rule>`` with another rule (which reads no β), and ``_<remedy>`` appended with
-    a remedy (``H200_beta4``, ``fixed_cusum``, ``H200_beta4_dither``).
+    ``<schedule>_<rule>_beta<β>`` with another rule that reads β (the IMM), ``<schedule>_<rule>``
+    with a rule that reads none, and ``_<remedy>`` appended with a remedy (``H200_beta4``,
+    ``H200_imm_beta4``, ``fixed_cusum``, ``H200_beta4_dither``).
     """
     ref_name, ref_schedule, _ = base.reference
     name, schedule, _ = _switching(base, params)
-    rule, remedy = view_components(params)
+    rule, remedy = view_components(params, base.model.n_modes)
     fields: dict[str, Any] = {"rule": rule}
     if remedy is not None:
         fields[REMEDIES[params.remedy][0]] = remedy
     suffix = "" if remedy is None else f"_{params.remedy}"
 
     def label(schedule_name: str, beta: float) -> str:
-        step = f"beta{beta:g}" if rule is None else params.detector
-        return f"{schedule_name}_{step}{suffix}"
+        step = [] if rule is None else [params.detector]
+        if reads_beta(params.detector):
+            step.append(f"beta{beta:g}")
+        return f"{schedule_name}_{'_'.join(step)}{suffix}"
 
     return (
         Scenario(label(ref_name, params.beta_fixed), ref_schedule, params.beta_fixed, **fields),
@@ -608,9 +677,12 @@ def _detector(base: ExplorerBase, params: ViewParams) -> DetectorConfig:
 def view_sweep(base: ExplorerBase, params: ViewParams) -> Sweep:
     """The whole view as one :class:`~dcgame.experiment.spec.Sweep` (what the cached chunks add up to)."""
     seeds = tuple(range(params.seed_start, params.seed_start + params.seeds))
+    # A rule with its own observer (the IMM) gets it from simulate's pair_observer, as in a study
+    # file's run (whose default observer hands over no gains); every other rule the Kalman bank.
+    own = _brings_observer(params.detector, base.model)
     return Sweep(
         base.model, view_scenarios(base, params), params.r_s, seeds, base.horizon, base.baseline_r_s,
-        _detector(base, params), observer_gains=base.engine_observer_gains, kernel="lanes",
+        _detector(base, params), observer_gains=None if own else base.engine_observer_gains, kernel="lanes",
     )  # fmt: skip
 
 

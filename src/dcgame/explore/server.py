@@ -37,7 +37,6 @@ from urllib.parse import parse_qs, urlsplit
 from ..errors import DcgameError
 from .compute import (
     LIMITS,
-    TEMPERED,
     Cancelled,
     ExplorerBase,
     RunCache,
@@ -46,6 +45,7 @@ from .compute import (
     ViewResult,
     compute_view,
     parse_params,
+    reads_beta,
     trajectory,
     view_sweep,
     warm_up,
@@ -257,8 +257,8 @@ class JobManager:
         direction of the last move (``previous`` → ``params``) first, then the step back, then
         the other slider's steps."""
         lo, hi = LIMITS["beta"]
-        if params.detector != TEMPERED:
-            lo, hi = math.inf, -math.inf  # β is read by the tempered Bayes rule alone: no β steps
+        if not reads_beta(params.detector):
+            lo, hi = math.inf, -math.inf  # a rule that reads no β (cusum …): no β steps
         up_beta = previous is None or params.beta >= previous.beta
         step = 0.25 if up_beta else -0.25
         betas = (params.beta + step, params.beta - step)

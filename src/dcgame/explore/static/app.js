@@ -115,8 +115,9 @@
     for (const row of document.querySelectorAll("#remedy-knobs .knob")) {
       row.classList.toggle("hidden", !row.dataset.for.split(" ").includes(remedy));
     }
-    for (const row of document.querySelectorAll(".tempered-only")) {
-      row.classList.toggle("hidden", detector !== info.tempered);
+    // β and β_fixed: for the rules that read β (tempered Bayes, imm), as the server lists them
+    for (const row of document.querySelectorAll(".beta-only")) {
+      row.classList.toggle("hidden", !info.beta_rules.includes(detector));
     }
   }
 
