@@ -335,3 +335,34 @@ def test_a_bad_detector_parameter_gets_400_and_the_page_names_it(app, driver):
         what="an error status",
     )
     assert status.text == "h: expected a number in [0.001, 1000], got 0"
+
+
+def test_choosing_imm_shows_its_dwell_and_beta_and_redraws(app, driver):
+    from selenium.webdriver.common.keys import Keys
+    from selenium.webdriver.support.ui import Select
+
+    _compile(app, detector="imm")
+    _compile(app, detector="cusum")
+    driver.get(app.url + "?detector=cusum&seed_start=800&" + SMALL)
+    wait_done(driver)
+    assert not by_testid(driver, "beta").is_displayed() and not by_testid(driver, "dwell").is_displayed()
+    before = plot_values(driver, "cost-plot")
+    after = _redrawn(driver, lambda: Select(by_testid(driver, "detector")).select_by_value("imm"))
+    # imm reads β: the β slider and β_fixed come back with its own knob, cusum's h goes
+    for name in ("dwell", "beta", "beta_fixed"):
+        assert by_testid(driver, name).is_displayed(), name
+    assert not by_testid(driver, "h").is_displayed()
+    assert "detector=imm" in driver.current_url and "beta=4" in driver.current_url
+    want = expected_summary(app, "detector=imm&seed_start=800&" + SMALL)
+    assert after[1] == medians(want, "fixed_imm_beta1") and after[6] == medians(want, "H200_imm_beta4")
+    assert after[6] != before[6]
+    after_beta = _redrawn(driver, lambda: by_testid(driver, "beta").send_keys(Keys.ARROW_RIGHT))
+    want = expected_summary(app, "detector=imm&beta=4.25&seed_start=800&" + SMALL)
+    assert after_beta[6] == medians(want, "H200_imm_beta4.25") and after_beta[6] != after[6]
+    assert after_beta[1] == after[1]  # β_fixed unchanged: the reference is unchanged
+    after_dwell = _redrawn(driver, lambda: _set(driver, "dwell", 50))
+    want = expected_summary(app, "detector=imm&dwell=50&beta=4.25&seed_start=800&" + SMALL)
+    assert after_dwell[6] == medians(want, "H200_imm_beta4.25") and after_dwell[6] != after_beta[6]
+    assert "dwell=50" in driver.current_url
+    command = by_testid(driver, "command").text
+    assert 'name = "imm"' in command and "transition = [[0.98, 0.02], [0.02, 0.98]]" in command

@@ -72,10 +72,15 @@ def test_summary_endpoint_returns_the_part2_summary_rows(app):
         ("r_s=" + ",".join(str(i + 1) for i in range(30)),
          "r_s: expected 1 to 20 comma-separated values, got 30"),
         ("sedes=20", "sedes: unknown parameter; expected one of beta, beta_fixed, H, schedule, seeds, "
-                     "seed_start, r_s, threshold, floor, detector, h, window, remedy, sigma, sigma_max, "
-                     "delta_max, use, method"),
+                     "seed_start, r_s, threshold, floor, detector, h, window, dwell, remedy, sigma, "
+                     "sigma_max, delta_max, use, method"),
         ("detector=cusum&h=-1", "h: expected a number in [0.001, 1000], got -1"),
         ("remedy=dither&sigma=x", "sigma: expected a number, got 'x'"),
+        ("detector=imm&dwell=0", "dwell: expected a number in [1, 100000], got 0"),
+        ("detector=imm&floor=0", "detector.floor: expected a value in (0, 1/M) = (0, 0.5), got 0.0"),
+        ("detector=imm&beta=1000", "beta: expected a number in [0.01, 100], got 1000"),
+        ("detector=imm&window=5", "window: a parameter of detector window_glr, not of 'imm'"),
+        ("detector=window_glr&dwell=50", "dwell: a parameter of detector imm, not of 'window_glr'"),
         ("remedy=robust&method=best", "method: expected one of minimax, averaged, got 'best'"),
     ],
 )  # fmt: skip
@@ -217,6 +222,9 @@ def test_the_prefetch_goes_the_way_the_slider_last_moved_first(app):
     assert order == [(3.25, 200), (2.75, 200), (3.0, 210), (3.0, 190)]
     cusum = compute.parse_params({"detector": "cusum", "H": "200"}, app.base)
     assert [q.H for q in app.jobs._neighbours(cusum, None)] == [210, 190]  # no β steps: cusum reads no β
+    imm = compute.parse_params({"detector": "imm", "beta": "3", "H": "200"}, app.base)
+    order = [(q.beta, q.H) for q in app.jobs._neighbours(imm, None)]
+    assert order == [(3.25, 200), (2.75, 200), (3.0, 210), (3.0, 190)]  # imm reads β: β steps too
 
 
 def test_a_prefetched_neighbour_is_a_finished_view(app):
@@ -230,3 +238,13 @@ def test_a_prefetched_neighbour_is_a_finished_view(app):
     job = get_json(app, "/api/jobs?session=tabG&beta=6.75&H=170&seeds=3&r_s=0.25,2", "POST")
     done = wait_job(app, job["job"], "tabG")
     assert done["result"]["summary"]["rows"] == expected_rows(app, beta=6.75, H=170, seeds=3, r_s="0.25,2")
+
+
+def test_info_lists_imm_with_its_knob_and_among_the_rules_that_read_beta(app):
+    info = get_json(app, "/api/info")
+    assert info["beta_rules"] == ["tempered_bayes", "imm"]
+    imm = next(d for d in info["detectors"] if d["name"] == "imm")
+    assert [k["name"] for k in imm["knobs"]] == ["dwell"] and imm["knobs"][0]["default"] == 200.0
+    data = get_json(app, "/api/summary?detector=imm&dwell=120&beta=2&seeds=2&r_s=0.25,4")
+    assert data["rows"] == expected_rows(app, detector="imm", dwell=120, beta=2, seeds=2, r_s="0.25,4")
+    assert [r[0] for r in data["rows"]] == ["fixed_imm_beta1"] * 2 + ["H200_imm_beta2"] * 2
