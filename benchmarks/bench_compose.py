@@ -45,12 +45,12 @@ _BEFORE_DENSE = (
 @contextlib.contextmanager
 def composed_before():
     """The composer as before issue 8's compile work, while the context is active."""
-    saved = compose.inline_calls, compose.fallback, compose._DENSE_IMPORT, compose.kernel_source
-    source_now = compose.kernel_source
+    saved = compose.inline_calls, compose.fallback, compose._DENSE_IMPORT, compose._kernel_source
+    source_now = compose._kernel_source
 
-    def source_before(components, lanes):
+    def source_before(variants, lanes):
         flag = "# Whether the kernel calls the doubling fallback by symbol"
-        text = source_now(components, lanes)
+        text = source_now(variants, lanes)
         start = text.index(flag)
         end = text.index("USES_FALLBACK = ", start)
         return text[:start] + text[text.index("\n\n", end) + 2 :]
@@ -58,12 +58,12 @@ def composed_before():
     compose.inline_calls = lambda source, callees, aliases=None: source
     compose.fallback = _BEFORE_FALLBACK
     compose._DENSE_IMPORT = _BEFORE_DENSE
-    compose.kernel_source = source_before
+    compose._kernel_source = source_before
     compose._module_path_of.cache_clear()
     try:
         yield
     finally:
-        compose.inline_calls, compose.fallback, compose._DENSE_IMPORT, compose.kernel_source = saved
+        compose.inline_calls, compose.fallback, compose._DENSE_IMPORT, compose._kernel_source = saved
         compose._module_path_of.cache_clear()
 
 

@@ -44,8 +44,10 @@ import numba
 
 from ..components.kinds import StepComponent
 from ..errors import DcgameError
+from . import inline as inline_module
 from .inline import fold_constants, inline_calls
 from .kernels import driver, fallback, lane_algebra
+from .kernels import lanes as lanes_module
 from .kernels.lanes import helpers_source
 
 __all__ = [
@@ -258,9 +260,76 @@ def _module_path(components: Sequence[StepComponent | type], lanes: int) -> tupl
 
 @functools.lru_cache(maxsize=64)
 def _module_path_of(variants: tuple[tuple[type, tuple], ...], lanes: int) -> tuple[Path, str, str]:
+    # Generating the source (the ast pasting) takes about 0.6 s per combination, in every process
+    # (each CLI run, each worker): an index keyed by everything the source is made from names the
+    # module generated before, so a later process reads that file instead.
+    directory = kernel_directory()
+    index = directory / "index" / _inputs_digest(variants, lanes)
+    found = _indexed_module(index, directory, lanes)
+    if found is not None:
+        return found
     source = _kernel_source(variants, lanes)
     name = f"dcgame_kernel_l{lanes}_{_digest(source)}"
-    return kernel_directory() / f"{name}.py", name, source
+    _write_atomic(index, name)
+    return directory / f"{name}.py", name, source
+
+
+# The composer's own code: a change to any of these files changes what the same inputs generate.
+_COMPOSER_FILES = (Path(__file__), Path(inline_module.__file__), Path(lanes_module.__file__))
+
+
+def _inputs_digest(variants: Sequence[tuple[type, tuple]], lanes: int) -> str:
+    """A digest of everything the generated source is made from: the Python and numba versions,
+    L, the composer's own files and, for the combination, the raw source of every function pasted
+    into the module, the import lines, hook bindings and compile-time constants."""
+    functions, imports, hooks, constants = _component_functions([(c, dict(v)) for c, v in variants])
+    library = [*fallback.FUNCTIONS, *lane_algebra.FUNCTIONS, *functions, *driver.FUNCTIONS]
+    digest = hashlib.sha256()
+    # The transforms are named by their code too, so a composer patched at run time (a benchmark's
+    # "before") never meets the index of the composer as it is.
+    transforms = b"".join(fn.__code__.co_code for fn in (inline_calls, fold_constants, _kernel_source))
+    parts = (sys.version, numba.__version__, str(lanes), _DENSE_IMPORT, repr(fallback.IMPORTS), repr(imports),
+             repr(sorted(hooks.items())), repr(sorted(constants.items())), transforms.hex())  # fmt: skip
+    for part in parts:
+        digest.update(part.encode() + b"\0")
+    for path in _COMPOSER_FILES:
+        digest.update(path.read_bytes() + b"\0")
+    for fn in library:
+        digest.update(f"{fn.__module__}.{fn.__qualname__}\n{_function_source(fn)}".encode() + b"\0")
+    return digest.hexdigest()[:32]
+
+
+def _indexed_module(index: Path, directory: Path, lanes: int) -> tuple[Path, str, str] | None:
+    """(path, name, source) of the module ``index`` names, if its file is there and its source
+    still has the digest its name carries; None otherwise (then the source is generated again)."""
+    try:
+        name = index.read_text(encoding="utf-8").strip()
+        if not re.fullmatch(rf"dcgame_kernel_l{lanes}_[0-9a-f]{{20}}", name):
+            return None
+        path = directory / f"{name}.py"
+        source = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError):
+        return None
+    if name != f"dcgame_kernel_l{lanes}_{_digest(source)}":
+        return None
+    return path, name, source
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file (readers never see a partial file); an
+    index that cannot be written only means the source is generated again next time."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+        try:
+            with os.fdopen(fd, "w", encoding="utf-8") as handle:
+                handle.write(text)
+            os.replace(tmp, path)
+        except BaseException:
+            os.unlink(tmp)
+            raise
+    except OSError:
+        pass
 
 
 def kernel_module(components: Sequence[StepComponent], lanes: int, *, runnable: bool = True) -> ModuleType:
