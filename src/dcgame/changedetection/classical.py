@@ -27,7 +27,6 @@ from typing import Any
 
 import numpy as np
 import scipy.special
-import scipy.stats
 
 from ..errors import DcgameError
 
@@ -63,6 +62,8 @@ def siegmund_arl(h: float, mean: float, sd: float) -> float:
 
 def _negative_part_series(mean: float, sd: float, terms: int) -> float:
     """Σ_{n≥1} E[S_n⁻]/n for a N(mean, sd²) random walk (mean > 0; the terms decay exponentially)."""
+    import scipy.stats  # here: scipy.stats alone costs ~0.4 s at CLI start-up
+
     n = np.arange(1, terms + 1, dtype=float)
     m, s = n * mean, sd * np.sqrt(n)
     negative = s * scipy.stats.norm.pdf(m / s) - m * scipy.stats.norm.cdf(-m / s)

@@ -35,7 +35,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import scipy.stats
 
 from ..errors import DcgameError
 
@@ -324,6 +323,8 @@ def arl0(runs: RunRecords, *, level: float = 0.95) -> ARL0:
     time divided by L is (asymptotically exactly) Gamma(n_alarms) distributed, which gives the
     chi-square interval [2τ/χ²_{1−α/2}(2n+2), 2τ/χ²_{α/2}(2n)].
     """
+    import scipy.stats  # here: scipy.stats alone costs ~0.4 s at CLI start-up
+
     if np.any(runs.n_switches > 0):
         raise DcgameError("runs: ARL0 needs runs without switches (a fixed schedule)")
     alarmed = runs.first_false_alarm >= 0
