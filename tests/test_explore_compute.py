@@ -26,6 +26,14 @@ def params(base, **query):
     return compute.parse_params({k: str(v) for k, v in query.items()}, base)
 
 
+def run_view_study(base, p, tmp_path, capsys) -> None:
+    """Write the view's study file and run it with ``dcgame run`` into ``tmp_path / "out"``."""
+    study = tmp_path / "view.toml"
+    study.write_text(compute.study_toml(base, p), encoding="utf-8")
+    assert main(["run", str(study), "--out", str(tmp_path / "out"), "--no-figures"]) == 0
+    capsys.readouterr()
+
+
 def test_view_runs_equal_one_sweep_over_the_view(base, monkeypatch):
     # Chunks of 3 seeds, cached per scenario: the assembled table is the one-batch table.
     monkeypatch.setattr(compute, "CHUNK_SEEDS", 3)
@@ -63,10 +71,7 @@ def test_moving_beta_reuses_the_reference_and_changes_the_switching_rows(base):
 def test_the_command_reproduces_the_view_through_dcgame_run(base, tmp_path, capsys):
     p = params(base, seeds=4, beta=3, H=120, r_s="0.25,2,8", threshold=0.95, floor=1e-9, seed_start=77)
     view = compute.compute_view(base, p)
-    study = tmp_path / "view.toml"
-    study.write_text(compute.study_toml(base, p), encoding="utf-8")
-    assert main(["run", str(study), "--out", str(tmp_path / "out"), "--no-figures"]) == 0
-    capsys.readouterr()
+    run_view_study(base, p, tmp_path, capsys)
     cli = read_csv(tmp_path / "out" / "part2_summary.csv")
     assert list(cli.columns) == PART2_SUMMARY_COLUMNS
     pd.testing.assert_frame_equal(cli, view.summary, check_dtype=False)
@@ -82,10 +87,7 @@ def test_a_study_file_base_offers_its_runnable_schedules(tmp_path, capsys):
     p = compute.parse_params({"seeds": "2", "beta": "4", "H": "300", "r_s": "0.01,1"}, sbase)
     view = compute.compute_view(sbase, p)
     assert view.scenarios == ("fixed_beta1", "H200_H300_beta4")
-    study = tmp_path / "view.toml"
-    study.write_text(compute.study_toml(sbase, p), encoding="utf-8")
-    assert main(["run", str(study), "--out", str(tmp_path / "out"), "--no-figures"]) == 0
-    capsys.readouterr()
+    run_view_study(sbase, p, tmp_path, capsys)
     cli = read_csv(tmp_path / "out" / "part2_summary.csv")[PART2_SUMMARY_COLUMNS]
     # dcgame run's summary leaves out the reversal at r_s = 0.25 (the paper's baseline), not at the
     # study's baseline (0.01 here): a reported CLI bug, so the baseline rows' reversal columns differ.
@@ -319,10 +321,7 @@ def test_a_change_detector_view_is_the_cusum_sweep_and_its_command_on_the_cli(ba
     assert runs["alarms"].notna().all()  # the change detector's own output: it ran
     tempered = compute.compute_view(base, params(base, seeds=3, r_s="0.25,4", seed_start=500))
     assert view.summary["cost_median"].iloc[3] != tempered.summary["cost_median"].iloc[3]  # the data changed
-    study = tmp_path / "view.toml"
-    study.write_text(compute.study_toml(base, p), encoding="utf-8")
-    assert main(["run", str(study), "--out", str(tmp_path / "out"), "--no-figures"]) == 0
-    capsys.readouterr()
+    run_view_study(base, p, tmp_path, capsys)
     cli = read_csv(tmp_path / "out" / "part2_summary.csv")
     pd.testing.assert_frame_equal(cli, view.summary, check_dtype=False)
 
@@ -450,10 +449,7 @@ def test_an_imm_views_command_and_trajectory_are_its_runs(base, tmp_path, capsys
     p = params(base, detector="imm", beta=3, seeds=2, seed_start=70, r_s="0.25,4")
     view = compute.compute_view(base, p)
     assert view.scenarios == ("fixed_imm_beta1", "H200_imm_beta3")
-    study = tmp_path / "view.toml"
-    study.write_text(compute.study_toml(base, p), encoding="utf-8")
-    assert main(["run", str(study), "--out", str(tmp_path / "out"), "--no-figures"]) == 0
-    capsys.readouterr()
+    run_view_study(base, p, tmp_path, capsys)
     pd.testing.assert_frame_equal(read_csv(tmp_path / "out" / "part2_summary.csv"), view.summary,
                                   check_dtype=False)  # fmt: skip
     runs = compute.compute_runs(base, p).runs
