@@ -124,10 +124,22 @@ def batch_seeds(batch: TrajectoryBatch | StreamingBatch) -> tuple[int, ...]:
     return tuple(int(s) for s in seeds)
 
 
+# Set in a process that only compiles kernels for another (:mod:`dcgame.engine.background`): the
+# first call of an entry point compiles it for the call's argument types (and numba caches it on
+# disk), then raises KernelCompiled instead of running it.
+COMPILE_ONLY = False
+
+
+class KernelCompiled(Exception):
+    """Raised, in a compile-only process, once the kernel a call needs is compiled and cached."""
+
+
 def _loaded(dispatcher, lanes: int):
     """``dispatcher``, with LLVM's SLP vectoriser switched on while it is first compiled or loaded
     for lane widths > 1 (numba leaves it off by default; it packs the lane tuples into SIMD
     instructions and, without reassociation or contraction, cannot change a result)."""
+    if COMPILE_ONLY:
+        return lambda *args: _compile_only(dispatcher, lanes, args)
     if lanes == 1 or dispatcher.signatures:
         return dispatcher
 
@@ -135,15 +147,31 @@ def _loaded(dispatcher, lanes: int):
         if not dispatcher.signatures:
             with _SLP_LOCK:
                 if not dispatcher.signatures:
-                    previous = numba.config.SLP_VECTORIZE
-                    numba.config.SLP_VECTORIZE = 1
-                    try:
+                    with _slp_vectorizer(lanes):
                         return dispatcher(*args)
-                    finally:
-                        numba.config.SLP_VECTORIZE = previous
         return dispatcher(*args)
 
     return first_call
+
+
+@contextlib.contextmanager
+def _slp_vectorizer(lanes: int):
+    """numba's SLP flag on for a lanes kernel's compilation (it is read when the kernel's code is
+    optimised; the cache key does not include it, so every process must compile with it on)."""
+    previous = numba.config.SLP_VECTORIZE
+    numba.config.SLP_VECTORIZE = 1 if lanes > 1 else previous
+    try:
+        yield
+    finally:
+        numba.config.SLP_VECTORIZE = previous
+
+
+def _compile_only(dispatcher, lanes: int, args: tuple) -> None:
+    """Compile (or load) ``dispatcher`` for the types of ``args`` as a call would, never run it."""
+    signature = tuple(dispatcher.typeof_pyval(a) for a in args)
+    with _SLP_LOCK, _slp_vectorizer(lanes):
+        dispatcher.compile(signature)
+    raise KernelCompiled
 
 
 def compiled_threads() -> int:

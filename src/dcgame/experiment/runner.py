@@ -785,25 +785,34 @@ def kernels_cold(kernel: str, sweep: Sweep | None = None) -> bool:
     of the sweep is asked about; without a sweep, the paper's default components. An unknown
     layout never claims a compile.
     """
-    from ..engine import resolve_components
-    from ..engine.compose import compile_status
     from ..engine.kernels.lanes import LANE_WIDTHS
 
     if kernel not in LANE_WIDTHS:
         return False
     if sweep is None:
+        from ..engine import resolve_components
         from ..model import paper_model
 
         combinations = [resolve_components(paper_model())]
     else:
         combinations = _sweep_components(sweep)
-    for components in combinations:
+    return bool(_cold_combinations(kernel, combinations))
+
+
+def _cold_combinations(kernel: str, combinations: Sequence[tuple[Any, ...]]) -> list[int]:
+    """Indices of the compiled ``combinations`` whose kernel in layout ``kernel`` is neither loaded
+    in this process nor cached on disk."""
+    from ..engine.compose import compile_status
+    from ..engine.kernels.lanes import LANE_WIDTHS
+
+    cold = []
+    for i, components in enumerate(combinations):
         if not all(type(c).compiled_step is not None for c in components):
             continue  # runs on the numpy path: nothing to compile
         status = compile_status(components, LANE_WIDTHS[kernel])
         if not (status["loaded"] or status["cached"]):
-            return True
-    return False
+            cold.append(i)
+    return cold
 
 
 def warm_up(sweep: Sweep, *, announce: Callable[[str], None] | None = None) -> bool:
@@ -811,9 +820,9 @@ def warm_up(sweep: Sweep, *, announce: Callable[[str], None] | None = None) -> b
 
     Runs one trajectory of the first scenario of each component combination (baseline r_s,
     first seed) with the same kernel family and gain-table setting. When the cache is cold,
-    ``announce`` is called first with ``"compiling kernels, once per installation: ~N s"``.
-    Returns whether it was cold. Run in the parent before spawning workers, the workers then
-    load the cache.
+    ``announce`` is called first with ``"compiling kernels, once per installation: ~N s"``, and
+    the cold kernels are compiled on the usable cores (:func:`_compile_cold`). Returns whether it
+    was cold. Run in the parent before spawning workers, the workers then load the cache.
     """
     kernel = resolved_kernel(sweep)
     firsts = tuple(sweep.scenarios[members[0]] for members in detector_groups(sweep))
@@ -827,18 +836,98 @@ def warm_up(sweep: Sweep, *, announce: Callable[[str], None] | None = None) -> b
     if key in _WARMED:  # compiled (or loaded) in this process already: nothing to do
         return False
     cold = kernels_cold(kernel, sweep)
-    if cold and announce is not None:
-        announce(f"compiling kernels, once per installation: ~{compile_estimate(kernel):.0f} s")
     tiny = dataclasses.replace(sweep, scenarios=firsts, seeds=sweep.seeds[:1],
                                r_s=(sweep.baseline_r_s,), kernel=kernel)  # fmt: skip
+    combinations = _sweep_components(tiny) if cold else []
+    pending = _cold_combinations(kernel, combinations) if cold else []
+    if cold and announce is not None:
+        announce(compile_notice(kernel, len(pending)))
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(limits=1), contextlib.suppress(NumericalBreakdown):
         # A breakdown here comes after the kernel ran, so it is compiled; the run itself reports
         # the breakdown, for every trajectory of its chunk, not for this one trajectory.
+        if pending:
+            _compile_cold(tiny, pending, combinations)
         run_sweep(tiny)
     _WARMED.add(key)
     return cold
+
+
+# A compile helper still running after this long (a cold compile takes 30-80 s) is stopped and
+# its kernel compiled here.
+_HELPER_TIMEOUT_S = 900.0
+
+
+def compile_notice(kernel: str, kernels: int) -> str:
+    """The one-line notice before compiling ``kernels`` cold kernels of layout ``kernel``: the
+    estimate of one (:func:`compile_estimate`) times the rounds they take on the processes the
+    warm-up uses (this one and :func:`~dcgame.engine.background.helpers_allowed` helpers)."""
+    from ..engine.background import helpers_allowed
+
+    seconds = compile_estimate(kernel)
+    if kernels <= 1:
+        return f"compiling kernels, once per installation: ~{seconds:.0f} s"
+    processes = min(kernels, 1 + helpers_allowed())
+    rounds = -(-kernels // processes)
+    return (f"compiling kernels, once per installation: ~{seconds * rounds:.0f} s "
+            f"({kernels} kernels on {processes} process{'es' if processes > 1 else ''})")  # fmt: skip
+
+
+def _compile_cold(
+    tiny: Sweep, cold: Sequence[int] | None = None, combinations: Sequence[tuple[Any, ...]] | None = None
+) -> None:
+    """Compile the kernels of ``tiny`` (one scenario per component combination) that are not
+    cached (``cold``: indices into its ``combinations``, found if not given), on this process
+    and compile helpers (:mod:`dcgame.engine.background`) at once.
+
+    numba compiles on one thread. A helper compiles a kernel into the on-disk cache while this
+    process compiles the doubling fallback (which every exact kernel calls, about 6-10 s once per
+    installation) or another kernel; afterwards ``run_sweep(tiny)`` loads what the helpers
+    cached. With one cold kernel and the fallback already compiled, this process would only wait,
+    so it compiles the kernel itself; likewise without helpers (``DCGAME_COMPILE_HELPERS=0``, one
+    CPU). A helper that fails only leaves its kernel to be compiled here, from the same source.
+    """
+    import functools
+
+    from ..engine import background
+    from ..engine.compose import kernel_module
+    from ..engine.kernels import fallback
+    from ..engine.kernels.lanes import LANE_WIDTHS
+
+    if combinations is None:
+        combinations = _sweep_components(tiny)
+    if cold is None:
+        cold = _cold_combinations(tiny.kernel, combinations)
+    fallback_cold = not fallback.registered_or_cached()
+    helpers_wanted = min(background.helpers_allowed(), len(cold) - (0 if fallback_cold else 1))
+    if helpers_wanted <= 0:
+        return  # run_sweep(tiny) compiles them here, one after the other
+    lanes = LANE_WIDTHS[tiny.kernel]
+
+    def job(i: int) -> functools.partial:
+        return functools.partial(run_sweep, dataclasses.replace(tiny, scenarios=(tiny.scenarios[i],)))
+
+    queue = list(cold)  # helpers take kernels from the front, this process from the back
+    helpers = [h for h in (background.start(job(queue.pop(0))) for _ in range(helpers_wanted)) if h]
+    try:
+        for i in cold:  # the fallback, if a kernel calls it: compiled here, once
+            kernel_module(combinations[i], lanes)
+        while queue:
+            idle = [h for h in helpers if h.done()]
+            if idle and len(queue) > 1:
+                helpers.remove(idle[0])
+                idle[0].wait()
+                helper = background.start(job(queue.pop(0)))
+                helpers += [helper] if helper else []
+            else:
+                with contextlib.suppress(NumericalBreakdown):  # compiled all the same
+                    job(queue.pop())()
+        for helper in helpers:
+            helper.wait(timeout=_HELPER_TIMEOUT_S)
+    finally:
+        for helper in helpers:
+            helper.stop()
 
 
 def _stderr_line(text: str) -> None:

@@ -28,6 +28,7 @@ raise ValueError otherwise.
 
 from __future__ import annotations
 
+import os
 import threading
 
 from numba import carray, types
@@ -35,7 +36,10 @@ from numba import carray, types
 from .dense import _newton_step as _dense_newton_step
 from .dense import _sda as _dense_sda
 
-__all__ = ["FUNCTIONS", "IMPORTS", "NEWTON_SYMBOL", "SDA_SYMBOL", "register"]
+__all__ = [
+    "FUNCTIONS", "IMPORTS", "NEWTON_SYMBOL", "SDA_SYMBOL",
+    "bind_placeholders", "register", "registered_or_cached",
+]  # fmt: skip
 
 # The symbols the kernel module calls. A change of the C signature must change the name (the
 # kernel's cache records only the name); a change of the dense code behind it needs no new name.
@@ -129,3 +133,41 @@ def register() -> dict[str, int]:
                 llvm.add_symbol(symbol, compiled.address)
                 _REGISTERED[symbol] = compiled.address
         return dict(_REGISTERED)
+
+
+_NATIVES = (_sda_native, _newton_native)
+
+
+def registered_or_cached() -> bool:
+    """Whether :func:`register` has nothing to compile: the callables are bound in this process,
+    or numba's on-disk cache holds an index for both (then registering loads them)."""
+    if _REGISTERED:
+        return True
+    from numba.core.caching import FunctionCache
+
+    try:
+        return all(os.path.exists(FunctionCache(fn)._cache_file._index_path) for fn in _NATIVES)
+    except Exception:  # noqa: BLE001 - numba internals changed or no cache location: unknown
+        return False
+
+
+def bind_placeholders() -> None:
+    """Bind :data:`SDA_SYMBOL` and :data:`NEWTON_SYMBOL` to the C library's ``abort``, for a process
+    that compiles kernels and never runs them (:mod:`dcgame.engine.background`).
+
+    Compiling a kernel resolves its external symbols, but its cached machine code records only
+    their names, resolved again by each process that loads it, so the placeholder never reaches
+    another process. Were a kernel run here, the process would abort: no number is computed with
+    a placeholder. Does nothing once :func:`register` has bound the real callables.
+    """
+    import ctypes
+
+    import llvmlite.binding as llvm
+
+    with _LOCK:
+        if _REGISTERED:
+            return
+        address = ctypes.cast(ctypes.CDLL(None).abort, ctypes.c_void_p).value
+        for symbol in (SDA_SYMBOL, NEWTON_SYMBOL):
+            llvm.add_symbol(symbol, address)
+            _REGISTERED[symbol] = address

@@ -1,0 +1,87 @@
+"""The first run after installing: wall time and CPU time of a cold command, with and without compile helpers.
+
+Each round copies ``src/`` into a fresh folder (nothing compiled, nothing cached: what a new
+installation sees) and runs one command there in a child process, once with
+``DCGAME_COMPILE_HELPERS=0`` (every kernel and the doubling fallback compiled in the command's own
+process, one after the other) and once with the default (compile helpers on the spare cores,
+:mod:`dcgame.engine.background`), alternating which goes first. It prints per round and as medians:
+wall seconds, CPU seconds of the command and every process it waited for (helpers included), and
+the ratio helpers / none; and checks that both wrote the same tables, byte for byte.
+
+Run: ``python benchmarks/bench_first_run.py [--study reproduce|PATH.toml] [--rounds 3]``
+(``reproduce`` runs ``dcgame reproduce --mc 20 --no-figures``; a study file runs ``dcgame run``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import os
+import resource
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+VARIANTS = {"none": {"DCGAME_COMPILE_HELPERS": "0"}, "helpers": {}}
+
+
+def cold_run(study: str, extra_env: dict[str, str], into: Path) -> dict:
+    """Run the command once in a fresh copy of src/; wall and CPU seconds, and a digest of its tables."""
+    src = into / "src"
+    shutil.copytree(ROOT / "src", src, ignore=shutil.ignore_patterns("__pycache__"))
+    out = into / "out"
+    if study == "reproduce":
+        command = ["reproduce", "--mc", "20", "--no-figures", "--out", str(out)]
+    else:
+        command = ["run", str(Path(study).resolve()), "--out", str(out)]
+    env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "DCGAME_COMPILE_HELPERS")}
+    env.update(extra_env, PYTHONPATH=str(src))
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    start = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "dcgame.cli", *command], env=env, cwd=into, check=True,
+                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+    wall = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    digest = hashlib.sha256()
+    for path in sorted(out.rglob("*.csv")):
+        digest.update(path.name.encode() + path.read_bytes())
+    return {"wall": wall, "cpu": cpu, "tables": digest.hexdigest()[:16]}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--study", default="reproduce", help="'reproduce' or a study file for dcgame run")
+    parser.add_argument("--rounds", type=int, default=3)
+    args = parser.parse_args()
+    results: dict[str, list[dict]] = {name: [] for name in VARIANTS}
+    with tempfile.TemporaryDirectory(prefix="dcgame-first-run-") as tmp:
+        for r in range(args.rounds):
+            order = list(VARIANTS) if r % 2 == 0 else list(VARIANTS)[::-1]
+            for name in order:
+                load = os.getloadavg()[0]
+                res = cold_run(args.study, VARIANTS[name], Path(tmp) / f"{r}-{name}")
+                results[name].append(res)
+                print(f"round {r + 1} {name:>7}: {res['wall']:6.1f} s wall, {res['cpu']:6.1f} CPU-s "
+                      f"(load {load:.1f}), tables {res['tables']}", file=sys.stderr, flush=True)  # fmt: skip
+    print(f"cold first run of {args.study!r}, {args.rounds} round(s), medians; helpers allowed by default: "
+          f"{len(os.sched_getaffinity(0)) - 1}")  # fmt: skip
+    print(f"{'':<10}{'wall s':>10}{'CPU s':>10}")
+    for name in VARIANTS:
+        wall = statistics.median(x["wall"] for x in results[name])
+        cpu = statistics.median(x["cpu"] for x in results[name])
+        print(f"{name:<10}{wall:>10.1f}{cpu:>10.1f}")
+    ratios = [h["wall"] / n["wall"] for h, n in zip(results["helpers"], results["none"], strict=True)]
+    print("helpers / none, wall, per round: " + ", ".join(f"{x:.2f}" for x in ratios)
+          + f"; median {statistics.median(ratios):.2f}")  # fmt: skip
+    same = {x["tables"] for rows in results.values() for x in rows}
+    print("tables identical in every run" if len(same) == 1 else f"TABLES DIFFER: {sorted(same)}")
+
+
+if __name__ == "__main__":
+    main()

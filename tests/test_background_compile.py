@@ -1,0 +1,186 @@
+"""Kernels compiled by a helper process (dcgame.engine.background): the calling process loads them
+from numba's cache and computes bit for bit what a kernel compiled in-process computes; a helper
+that cannot start or fails changes nothing but the time."""
+
+from __future__ import annotations
+
+import functools
+import json
+import operator
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dcgame.engine import background, compiled
+from dcgame.engine.kernels import fallback
+from dcgame.experiment import runner
+from dcgame.studies.paper import part2_sweep
+
+SRC = Path(__file__).resolve().parents[1] / "src"
+
+# Run in a fresh copy of src/ (nothing compiled, nothing cached): warm up a small Part II sweep,
+# then say whether the entry point was loaded from the cache or compiled here, and print the
+# runs table.
+CHILD = r"""
+import json, sys
+from dcgame.engine import background
+from dcgame.engine.compose import kernel_module
+from dcgame.experiment import runner
+from dcgame.studies.paper import part2_sweep
+
+started = []
+real_start = background.start
+background.start = lambda job: started.append(1) or real_start(job)
+sweep = part2_sweep(2)
+cold = runner.warm_up(sweep)
+(components,) = runner._sweep_components(sweep)
+dispatcher = kernel_module(components, 16).run_block
+stats = dispatcher.stats
+runs = runner.run_sweep(sweep).runs
+print(json.dumps({
+    "cold": cold, "helpers": len(started),
+    "hits": sum(stats.cache_hits.values()), "misses": sum(stats.cache_misses.values()),
+    "runs": runs.to_csv(index=False, float_format="%.17g"),
+}))
+"""
+
+
+def _fresh_src(tmp_path: Path) -> Path:
+    dest = tmp_path / "src"
+    shutil.copytree(SRC, dest, ignore=shutil.ignore_patterns("__pycache__"))
+    return dest
+
+
+@pytest.mark.slow
+def test_a_helper_compiles_the_kernel_that_the_parent_loads_and_runs_bit_for_bit(tmp_path) -> None:
+    """Cold installation, one kernel: a helper compiles it while the parent compiles the doubling
+    fallback; the parent loads the helper's kernel from the cache (no compile of its own), and
+    its tables equal, bit for bit, those of this test process, whose kernel numba compiled here
+    or loaded from this checkout's cache."""
+    env = dict(os.environ, PYTHONPATH=str(_fresh_src(tmp_path)), DCGAME_COMPILE_HELPERS="1")
+    env.pop("NUMBA_CACHE_DIR", None)
+    done = subprocess.run([sys.executable, "-c", CHILD], env=env, capture_output=True, text=True,
+                          timeout=900, check=True)  # fmt: skip
+    child = json.loads(done.stdout.strip().splitlines()[-1])
+    assert child["cold"] is True
+    assert child["helpers"] == 1
+    assert child["hits"] >= 1 and child["misses"] == 0  # loaded the helper's kernel, compiled none
+    here = runner.run_sweep(part2_sweep(2)).runs.to_csv(index=False, float_format="%.17g")
+    assert child["runs"] == here
+
+
+def test_no_helper_when_the_only_cold_kernel_would_leave_the_parent_idle(monkeypatch) -> None:
+    """One cold kernel and the fallback already compiled: a helper would only make the parent wait."""
+    monkeypatch.setattr(runner, "_cold_combinations", lambda kernel, combinations: [0])
+    monkeypatch.setattr(fallback, "registered_or_cached", lambda: True)
+    monkeypatch.setattr(background, "start", lambda job: pytest.fail("a helper was started"))
+    runner._compile_cold(_tiny())
+
+
+def test_with_helpers_disabled_nothing_is_handed_over(monkeypatch) -> None:
+    monkeypatch.setenv("DCGAME_COMPILE_HELPERS", "0")
+    monkeypatch.setattr(runner, "_cold_combinations", lambda kernel, combinations: [0, 0])
+    monkeypatch.setattr(fallback, "registered_or_cached", lambda: False)
+    monkeypatch.setattr(background, "start", lambda job: pytest.fail("a helper was started"))
+    runner._compile_cold(_tiny())
+
+
+def test_the_parent_takes_the_last_kernel_and_the_helper_the_first(monkeypatch) -> None:
+    """Two cold kernels on two cores: the helper is handed the first, the parent compiles the
+    second itself (a tiny run of one scenario), then waits for the helper."""
+    sweep = part2_sweep(1)
+    two = runner.dataclasses.replace(sweep, scenarios=sweep.scenarios[:2], kernel="lanes")
+    handed, ran, waited = [], [], []
+
+    class FakeHelper:
+        def done(self) -> bool:
+            return False
+
+        def wait(self, timeout=None) -> bool:
+            waited.append(timeout)
+            return True
+
+        def stop(self) -> None:
+            pass
+
+    monkeypatch.setenv("DCGAME_COMPILE_HELPERS", "1")
+    from dcgame.engine import compose
+
+    monkeypatch.setattr(runner, "_sweep_components", lambda sweep: ["first", "second"])
+    monkeypatch.setattr(runner, "_cold_combinations", lambda kernel, combinations: [0, 1])
+    modules = []
+    monkeypatch.setattr(compose, "kernel_module", lambda components, lanes: modules.append(components))
+    monkeypatch.setattr(background, "start", lambda job: handed.append(job) or FakeHelper())
+    monkeypatch.setattr(runner, "run_sweep", lambda sweep: ran.append(sweep))
+    runner._compile_cold(two)
+    assert [job.args[0].scenarios for job in handed] == [(two.scenarios[0],)]
+    assert [s.scenarios for s in ran] == [(two.scenarios[1],)]
+    assert all(len(s.seeds) == 1 for s in [*ran, *(job.args[0] for job in handed)])
+    assert waited == [runner._HELPER_TIMEOUT_S]
+    assert modules == ["first", "second"]  # each kernel module bound (the fallback compiled here)
+
+
+def test_start_returns_none_for_a_job_that_does_not_pickle() -> None:
+    assert background.start(lambda: None) is None
+
+
+def test_a_failing_helper_reports_failure_and_cleans_up() -> None:
+    helper = background.start(functools.partial(operator.truediv, 1, 0))  # ZeroDivisionError
+    assert helper is not None
+    assert helper.wait(timeout=300) is False
+    assert not helper.job_file.exists()
+
+
+def test_a_helper_that_succeeds_reports_success() -> None:
+    helper = background.start(functools.partial(operator.add, 1, 2))
+    assert helper is not None and helper.wait(timeout=300) is True
+    assert not helper.job_file.exists()
+
+
+@pytest.mark.parametrize(("value", "expected"), [("0", 0), ("3", 3), ("-2", 0), ("two", 0)])
+def test_helpers_allowed_reads_the_environment(monkeypatch, value, expected) -> None:
+    monkeypatch.setenv("DCGAME_COMPILE_HELPERS", value)
+    assert background.helpers_allowed() == expected
+
+
+def test_helpers_allowed_defaults_to_the_usable_cpus_minus_one(monkeypatch) -> None:
+    monkeypatch.delenv("DCGAME_COMPILE_HELPERS", raising=False)
+    assert background.helpers_allowed() == len(os.sched_getaffinity(0)) - 1
+
+
+def test_compile_only_mode_compiles_and_never_runs_the_kernel(monkeypatch) -> None:
+    """In a helper's mode the kernel call stops with KernelCompiled before any step runs: the
+    state arrays it would update stay as they were."""
+    from dcgame.engine import simulate
+
+    sweep = _tiny()
+    batch = sweep.streaming_batch()[0]
+    simulate(sweep.model, batch, kernel="lanes")  # the kernel is compiled (or loaded) in this process
+    seen = []
+    real = compiled.assemble_result
+    monkeypatch.setattr(compiled, "assemble_result", lambda *a, **k: seen.append(1) or real(*a, **k))
+    monkeypatch.setattr(compiled, "COMPILE_ONLY", True)
+    with pytest.raises(compiled.KernelCompiled):
+        simulate(sweep.model, batch, kernel="lanes")
+    assert seen == []
+
+
+def test_placeholders_never_replace_the_real_fallback() -> None:
+    """Once the real C callables are bound, bind_placeholders leaves them (a process that runs
+    kernels never gets the abort placeholder)."""
+    real = fallback.register()
+    fallback.bind_placeholders()
+    assert fallback.register() == real
+    assert np.all([address != 0 for address in real.values()])
+
+
+def _tiny():
+    sweep = part2_sweep(1)
+    return runner.dataclasses.replace(
+        sweep, scenarios=sweep.scenarios[:1], r_s=(sweep.baseline_r_s,), kernel="lanes"
+    )
