@@ -184,3 +184,19 @@ def _tiny():
     return runner.dataclasses.replace(
         sweep, scenarios=sweep.scenarios[:1], r_s=(sweep.baseline_r_s,), kernel="lanes"
     )
+
+
+def test_combinations_that_share_a_kernel_are_compiled_once(monkeypatch) -> None:
+    """Two CUSUM thresholds are two combinations but one kernel: one compile, not two at once."""
+    from dcgame.engine import compose, resolve_components
+    from dcgame.model import paper_model
+
+    paths = {0: "a.py", 1: "a.py", 2: "b.py"}
+    calls = iter(range(3))
+
+    def status(components, lanes):
+        return {"loaded": False, "cached": False, "path": paths[next(calls)]}
+
+    monkeypatch.setattr(compose, "compile_status", status)
+    components = resolve_components(paper_model())
+    assert runner._cold_combinations("lanes", [components] * 3) == [0, 2]

@@ -801,18 +801,19 @@ def kernels_cold(kernel: str, sweep: Sweep | None = None) -> bool:
 
 def _cold_combinations(kernel: str, combinations: Sequence[tuple[Any, ...]]) -> list[int]:
     """Indices of the compiled ``combinations`` whose kernel in layout ``kernel`` is neither loaded
-    in this process nor cached on disk."""
+    in this process nor cached on disk, one per kernel (combinations that differ only in data,
+    such as two CUSUM thresholds, share one)."""
     from ..engine.compose import compile_status
     from ..engine.kernels.lanes import LANE_WIDTHS
 
-    cold = []
+    cold: dict[str, int] = {}
     for i, components in enumerate(combinations):
         if not all(type(c).compiled_step is not None for c in components):
             continue  # runs on the numpy path: nothing to compile
         status = compile_status(components, LANE_WIDTHS[kernel])
         if not (status["loaded"] or status["cached"]):
-            cold.append(i)
-    return cold
+            cold.setdefault(status["path"], i)
+    return list(cold.values())
 
 
 def warm_up(sweep: Sweep, *, announce: Callable[[str], None] | None = None) -> bool:
