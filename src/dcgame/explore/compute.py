@@ -40,6 +40,7 @@ from ..engine import simulate
 from ..errors import DcgameError
 from ..experiment.presets import part2_sweep
 from ..experiment.runner import assemble, run_sweep, step_components
+from ..experiment.runner import warm_up as warm_up_kernels
 from ..experiment.spec import Scenario, Sweep, canonical_json, to_plain, validate_component
 from ..experiment.tables import PART2_SUMMARY_COLUMNS, SweepResult, summarise_part2
 from ..model import SwitchedLinearModel
@@ -1078,9 +1079,10 @@ def compute_view(
 
 
 def warm_up(base: ExplorerBase) -> None:
-    """Compile the engine's kernels (once per installation) on a one-seed view of ``base``."""
+    """Compile the engine's kernels (once per installation) on a one-seed view of ``base``: the
+    runner's warm-up, so a cold kernel compiles on the spare cores as in ``dcgame run``."""
     params = parse_params({"seeds": "1"}, base)
-    run_sweep(view_sweep(base, params))
+    warm_up_kernels(view_sweep(base, params))
     trajectory(base, params, params.seed_start, params.r_s[-1])
 
 
