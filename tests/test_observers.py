@@ -168,3 +168,41 @@ def test_fixed_gains_on_the_stability_boundary_are_refused() -> None:
     with pytest.raises(DcgameError, match=message):
         fixed_gains(model, [[[0.5]]])
     assert fixed_gains(model, [[[0.6]]]).shape == (1, 1, 1, 1)  # radius 0.8
+
+
+def test_the_default_gains_are_computed_once_per_plant_and_horizon(monkeypatch) -> None:
+    """components.observers.default_gain_sequence (its docstring): the recursion's gains bit for
+    bit; an equal plant built anew and the same T hit the cache; another Σ_w or T misses; each
+    caller gets its own writable copy; at most 16 entries are kept (the oldest goes first)."""
+    import dataclasses
+
+    from dcgame import paper_model
+    from dcgame.components import observers as component
+
+    monkeypatch.setattr(component, "_GAIN_CACHE", type(component._GAIN_CACHE)())
+    calls: list[int] = []
+    real = component.kalman_gain_sequence
+
+    def counted(model, horizon, **kwargs):
+        calls.append(horizon)
+        return real(model, horizon, **kwargs)
+
+    monkeypatch.setattr(component, "kalman_gain_sequence", counted)
+    expected = real(paper_model(), 80, converged_rtol=1e-15)
+    first = component.default_gain_sequence(paper_model(), 80)
+    second = component.default_gain_sequence(paper_model(), 80)  # a new, equal model
+    assert calls == [80]
+    assert np.array_equal(first, expected) and np.array_equal(second, expected)
+    second[0, 0, 0, 0] = 99.0  # a caller's copy: the cache and the other callers keep theirs
+    assert first.flags.writeable and component.default_gain_sequence(paper_model(), 80)[0, 0, 0, 0] != 99.0
+    louder = dataclasses.replace(paper_model(), W=2 * paper_model().W)
+    other = component.default_gain_sequence(louder, 80)
+    assert calls == [80, 80] and np.array_equal(other, real(louder, 80, converged_rtol=1e-15))
+    assert not np.array_equal(other, expected)
+    for horizon in range(81, 96):  # 15 more: 17 plants and horizons, the oldest (paper, 80) goes
+        component.default_gain_sequence(paper_model(), horizon)
+    assert len(component._GAIN_CACHE) == 16 and len(calls) == 17
+    component.default_gain_sequence(louder, 80)  # still kept
+    assert len(calls) == 17
+    component.default_gain_sequence(paper_model(), 80)  # evicted: computed again
+    assert len(calls) == 18 and calls[-1] == 80

@@ -571,3 +571,128 @@ def test_warm_up_warms_each_warm_start_kernel_once(monkeypatch) -> None:
     sweeps = [with_control(BeliefLQR(warm_start=ws)) for ws in ("previous", "reuse", "predict", "previous")]
     assert [runner.warm_up(s) for s in sweeps] == [True, True, False, False]
     assert [r.scenarios[0].control.warm_start for r in ran] == ["previous", "reuse"]
+
+
+# --------------------------------------------------------------------------- chunks in threads
+
+
+def test_whole_chunks_get_threads_only_with_two_chunks_per_thread(monkeypatch) -> None:
+    """chunk_threads' rule (its docstring): numba's thread count once there are at least two
+    chunks per thread, else 1 (the split over trajectories)."""
+    from dcgame.engine import compiled
+    from dcgame.experiment import runner
+
+    for threads, cases in [(2, [(1, 1), (3, 1), (4, 2), (50, 2)]), (1, [(100, 1)]), (4, [(7, 1), (8, 4)])]:
+        monkeypatch.setattr(compiled, "compiled_threads", lambda threads=threads: threads)
+        assert [runner.chunk_threads(n) for n, _ in cases] == [want for _, want in cases], threads
+
+
+def _recording_run_sweep(monkeypatch, *, pause: float = 0.2, fail: int | None = None) -> dict:
+    """Replace the runner's run_sweep by one that records, per chunk (its first seed), the
+    thread, numba's and BLAS's thread counts and how many chunks were running at once."""
+    import threading
+    import time
+
+    import numba
+    from threadpoolctl import threadpool_info
+
+    from dcgame.experiment import runner
+
+    real = runner.run_sweep
+    record: dict = {"started": [], "finished": [], "stopped": [], "threads": set(), "counts": set(),
+                    "running": 0, "most": 0}  # fmt: skip
+    lock = threading.Lock()
+
+    def recorded(sweep, progress=None):
+        seed = sweep.seeds[0]
+        with lock:
+            record["started"].append(seed)
+            record["threads"].add(threading.current_thread().name.rsplit("-", 1)[0])
+            # BLAS pools only: OpenMP's thread count is per thread (and nothing here uses it)
+            blas = (p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas")
+            record["counts"].add((numba.get_num_threads(), *blas))
+            record["running"] += 1
+            record["most"] = max(record["most"], record["running"])
+        try:
+            if fail == seed:
+                raise DcgameError(f"seed {seed}: broken on purpose")
+            time.sleep(pause)
+            result = real(sweep, progress=progress)
+            record["finished"].append(seed)
+            return result
+        except runner._ChunkStopped:
+            record["stopped"].append(seed)
+            raise
+        finally:
+            with lock:
+                record["running"] -= 1
+
+    monkeypatch.setattr(runner, "run_sweep", recorded)
+    return record
+
+
+def _join_chunk_threads() -> None:
+    import threading
+
+    for thread in threading.enumerate():
+        if thread.name.startswith("dcgame-chunk"):
+            thread.join(30)
+
+
+def test_chunks_run_in_threads_give_the_tables_of_one_chunk_at_a_time(monkeypatch) -> None:
+    """Two chunks at a time in threads of their own (one numba and one BLAS thread each, as
+    _run_chunk_threads promises), six chunks: the same tables bit for bit as one chunk at a
+    time, every trajectory-step heard once, and this thread's thread counts as before."""
+    import numba
+    from threadpoolctl import threadpool_info
+
+    from dcgame.experiment import runner
+
+    sweep = tiny_sweep()
+    monkeypatch.setattr(runner, "chunk_threads", lambda n_chunks: 1)
+    one_at_a_time = run_campaign(sweep, None, chunk_size=1, progress=False, announce=None)
+    record = _recording_run_sweep(monkeypatch)
+    monkeypatch.setattr(runner, "chunk_threads", lambda n_chunks: 2)
+    blas_before = [p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"]
+    numba_before = numba.get_num_threads()
+    heard: list[int] = []
+    threaded = run_campaign(sweep, None, chunk_size=1, progress=heard.append, announce=None)
+    assert record["threads"] == {"dcgame-chunk"} and record["counts"] == {(1, *[1] * len(blas_before))}
+    assert record["most"] == 2 and sorted(record["finished"]) == list(sweep.seeds)
+    assert sum(heard) == len(sweep.seeds) * 2 * 3 * sweep.horizon
+    assert numba.get_num_threads() == numba_before
+    assert [p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"] == blas_before
+    pd.testing.assert_frame_equal(threaded.runs, one_at_a_time.runs, check_exact=True)
+    pd.testing.assert_frame_equal(threaded.delays, one_at_a_time.delays, check_exact=True)
+
+
+def test_a_chunk_that_fails_stops_the_others_and_no_further_chunk_starts(monkeypatch) -> None:
+    """The second chunk raises: the campaign raises its error, the chunk running beside it
+    leaves at its next time block (_ChunkStopped), and the four chunks queued never start."""
+    from dcgame.experiment import runner
+
+    sweep = tiny_sweep()
+    record = _recording_run_sweep(monkeypatch, pause=0.3, fail=sweep.seeds[1])
+    monkeypatch.setattr(runner, "chunk_threads", lambda n_chunks: 2)
+    with pytest.raises(DcgameError, match="broken on purpose"):
+        run_campaign(sweep, None, chunk_size=1, progress=False, announce=None)
+    _join_chunk_threads()
+    assert sorted(record["started"]) == list(sweep.seeds[:2])
+    assert record["stopped"] == [sweep.seeds[0]] and record["finished"] == []
+
+
+def test_closing_the_chunk_threads_stops_the_running_chunk_at_its_next_block(monkeypatch) -> None:
+    """What Ctrl-C does to the inline runner (the campaign closes it): after the first chunk is
+    taken, closing the generator stops the chunk still running and starts no other."""
+    from dcgame.experiment import runner
+
+    sweep = tiny_sweep()
+    tasks = [(i, sweep.with_seeds((seed,))) for i, seed in enumerate(sweep.seeds)]
+    record = _recording_run_sweep(monkeypatch, pause=0.0)
+    results = runner._run_inline(tasks, None, 2)
+    first, _ = next(results)
+    record_after_first = list(record["started"])
+    results.close()
+    _join_chunk_threads()
+    assert first in (0, 1) and len(record_after_first) == 3  # the third started as the first was taken
+    assert len(record["started"]) == 3 and len(record["finished"]) + len(record["stopped"]) == 3

@@ -11,6 +11,8 @@ State: the x̂ bank is the driver's (it is reset on divergence); the component c
 from __future__ import annotations
 
 import dataclasses
+import threading
+from collections import OrderedDict
 from typing import Any, ClassVar
 
 import numpy as np
@@ -19,7 +21,35 @@ from ..errors import DcgameError
 from ..observers import gain_at, kalman_gain_sequence, observer_step
 from .kinds import ObserverBank, RunInfo, Setup
 
-__all__ = ["KalmanBank", "checked_gains"]
+__all__ = ["KalmanBank", "checked_gains", "default_gain_sequence"]
+
+_GAIN_CACHE: OrderedDict[tuple, np.ndarray] = OrderedDict()
+_GAIN_CACHE_SIZE = 16
+_GAIN_CACHE_LOCK = threading.Lock()
+
+
+def default_gain_sequence(model: Any, horizon: int) -> np.ndarray:
+    """The default observer gains, :func:`kalman_gain_sequence` of ``model`` for ``horizon``
+    steps (kept until they converge), computed once per plant and horizon in this process.
+
+    A campaign sets up every chunk with the same plant; the recursion (T small matrix steps per
+    call, about 17 ms for the paper's T = 600) is then repeated for nothing. The cache is keyed
+    by the bytes of A, C, Σ_w, Σ_v (all the recursion reads) and T, so an equal plant built
+    anew hits it and a changed one misses; each caller gets its own writable copy.
+    """
+    arrays = (model.A, model.C, model.W, model.V)
+    key = (int(horizon), *((a.shape, a.dtype.str, a.tobytes()) for a in arrays))
+    with _GAIN_CACHE_LOCK:
+        cached = _GAIN_CACHE.get(key)
+        if cached is not None:
+            _GAIN_CACHE.move_to_end(key)
+            return cached.copy()
+    gains = kalman_gain_sequence(model, horizon, converged_rtol=1e-15)
+    with _GAIN_CACHE_LOCK:
+        _GAIN_CACHE[key] = gains.copy()
+        while len(_GAIN_CACHE) > _GAIN_CACHE_SIZE:
+            _GAIN_CACHE.popitem(last=False)
+    return gains
 
 
 def kalman_bank_workspace(const):
@@ -95,7 +125,7 @@ class KalmanBank(ObserverBank):
 
     def setup(self, model: Any, run: RunInfo) -> Setup:
         if self.gains is None:
-            gains = kalman_gain_sequence(model, run.horizon, converged_rtol=1e-15)
+            gains = default_gain_sequence(model, run.horizon)
         else:
             gains = checked_gains(self.gains, model)
         f64 = np.ascontiguousarray

@@ -39,10 +39,12 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import itertools
 import json
 import multiprocessing
 import os
 import sys
+import threading
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -465,11 +467,90 @@ def _single_thread_environment() -> Iterator[None]:
                 os.environ[name] = value
 
 
+def chunk_threads(n_chunks: int) -> int:
+    """Threads that each run a whole chunk at once in an inline campaign (1: one chunk at a time).
+
+    Inline, a chunk's trajectories are split over numba's threads, and between two chunks this
+    process builds the tables, writes the chunk files and sets up the next batch while those
+    threads wait. With at least two chunks per thread, whole chunks run in threads of their own
+    instead (one numba thread each; the kernel releases the GIL), so one chunk's Python work
+    overlaps another's kernel. Fewer chunks keep the split over trajectories, which leaves no
+    core idle at the end. Never changes a number (a chunk's results do not depend on its
+    threads).
+    """
+    from ..engine.compiled import compiled_threads
+
+    threads = compiled_threads()
+    return threads if threads > 1 and n_chunks >= 2 * threads else 1
+
+
+class _ChunkStopped(Exception):
+    """Raised in a chunk thread, at its next time block, once the campaign stops."""
+
+
 def _run_inline(
-    tasks: list[tuple[int, Sweep]], step: Callable[[int], None] | None = None
+    tasks: list[tuple[int, Sweep]], step: Callable[[int], None] | None = None, threads: int = 1
 ) -> Iterator[tuple[int, SweepResult]]:
-    for task in tasks:
-        yield _task_inline(task, step)
+    """Run ``tasks`` in this process, in order, or ``threads`` chunks at once
+    (:func:`chunk_threads`), yielding each as it finishes."""
+    if threads <= 1 or len(tasks) < 2:
+        for task in tasks:
+            yield _task_inline(task, step)
+        return
+    yield from _run_chunk_threads(tasks, step, threads)
+
+
+def _run_chunk_threads(
+    tasks: list[tuple[int, Sweep]], step: Callable[[int], None] | None, threads: int
+) -> Iterator[tuple[int, SweepResult]]:
+    import queue
+
+    from threadpoolctl import threadpool_limits
+
+    stopped = threading.Event()
+    heard = threading.Lock()
+    finished: queue.Queue = queue.Queue()
+
+    def hear(steps: int) -> None:
+        if stopped.is_set():  # the campaign stopped (error, Ctrl-C): leave at this time block
+            raise _ChunkStopped
+        if step is not None:
+            with heard:  # a progress bar's counter is not thread-safe
+                step(steps)
+
+    def work(index: int, sweep: Sweep) -> None:
+        try:
+            with _numba_threads(1):
+                finished.put((index, run_sweep(sweep, progress=hear), None))
+        except BaseException as exc:  # handed to the campaign's thread, which raises it
+            finished.put((index, None, exc))
+
+    def start(task: tuple[int, Sweep]) -> None:
+        # Daemon threads, not an executor: on Ctrl-C the campaign stops at once and a chunk
+        # still inside a time block leaves at the next one (or with the process).
+        threading.Thread(target=work, args=task, name=f"dcgame-chunk-{task[0]}", daemon=True).start()
+
+    queued = iter(tasks)
+    running = 0
+    # One BLAS limit around all chunks: threadpoolctl's limits are process-wide, and limits
+    # entered and left by concurrent threads would restore each other's settings.
+    with threadpool_limits(limits=1):
+        try:
+            for task in itertools.islice(queued, threads):
+                start(task)
+                running += 1
+            while running:
+                index, result, error = finished.get()
+                running -= 1
+                if error is not None:
+                    raise error
+                following = next(queued, None)
+                if following is not None:  # keep every thread busy while this chunk is written
+                    start(following)
+                    running += 1
+                yield index, result
+        finally:
+            stopped.set()
 
 
 def _run_processes(tasks: list[tuple[int, Sweep]], workers: int) -> Iterator[tuple[int, SweepResult]]:
@@ -1061,7 +1142,7 @@ def run_campaign(
             elif workers > 1 and len(tasks) > 1:
                 results = _run_processes(tasks, workers)
             else:
-                results, inline = _run_inline(tasks, step), True
+                results, inline = _run_inline(tasks, step, chunk_threads(len(tasks))), True
             with contextlib.closing(results):  # stops workers at once on error or Ctrl-C
                 for index, result in results:
                     chunk = by_index[index]
