@@ -267,18 +267,21 @@ def reversal_table(
     for name in ("seed", "scenario", "r_s", value):
         if name not in runs.columns:
             raise DcgameError(f"runs: missing column {name!r}")
-    if fixed not in set(runs["scenario"]):
+    # Scenarios and r_s in first-appearance order via pandas' unique: iterating an Arrow string
+    # column element by element in Python took half of this function's time at 35,000 rows.
+    scenarios = list(runs["scenario"].unique())
+    if fixed not in scenarios:
         return pd.DataFrame(columns=columns)
     if runs.duplicated(["seed", "scenario", "r_s"]).any():
         raise DcgameError("runs: duplicate (seed, scenario, r_s) rows; a seed would be counted twice")
     wide = runs.pivot(index=["seed", "r_s"], columns="scenario", values=value)
     fixed_ok = wide[fixed] >= level
     rows = []
-    for name in (s for s in dict.fromkeys(runs["scenario"]) if s != fixed):
+    for name in (s for s in scenarios if s != fixed):
         both = wide[[fixed, name]].notna().all(axis=1)
         reverses = (fixed_ok & (wide[name] < level) & both).groupby(level="r_s", sort=False).sum()
         counted = both.groupby(level="r_s", sort=False).sum()
-        for r in dict.fromkeys(runs.loc[runs["scenario"] == name, "r_s"]):
+        for r in runs.loc[runs["scenario"] == name, "r_s"].unique().tolist():
             if r == baseline_r_s:
                 continue
             rows.append({"scenario": name, "r_s": r, "reversal_seeds": int(reverses.get(r, 0)),

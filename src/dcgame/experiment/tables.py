@@ -246,7 +246,7 @@ def reversal_report(
     """
     table = costs.set_index(["scenario", "r_s"])[value]
     lines = []
-    names = scenarios or [s for s in dict.fromkeys(costs["scenario"]) if s != fixed]
+    names = scenarios or [s for s in costs["scenario"].unique() if s != fixed]
     for name in names:
         reversed_at = [
             r for r in sorted(set(costs["r_s"])) if r != baseline_r_s
