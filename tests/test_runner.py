@@ -186,23 +186,31 @@ def test_a_campaign_notice_goes_to_stderr_and_resumed_progress_includes_reused_c
     assert sum(heard) == 3 * per_seed and result.chunks_reused == 1
 
 
-def test_an_interrupted_campaign_counts_every_chunk_it_kept(tmp_path: Path) -> None:
+@pytest.mark.parametrize("threads", [1, 2])
+def test_an_interrupted_campaign_counts_every_chunk_it_kept(tmp_path: Path, monkeypatch, threads) -> None:
+    """One chunk at a time, Ctrl-C in the third chunk keeps exactly the first two. With chunks in
+    threads, the second may still be running beside the third when the interrupt comes (then
+    it is not kept): the count is the number of chunk files, one or two."""
+    from dcgame.experiment import runner
     from dcgame.experiment.runner import CampaignInterrupted
 
+    monkeypatch.setattr(runner, "chunk_threads", lambda n_chunks: threads)
     sweep = dataclasses.replace(two_detector_sweep(), seeds=(1018, 1019, 1020, 1021))
     per_chunk = 3 * 2 * 50
     heard: list[int] = []
 
-    def progress(steps: int) -> None:  # Ctrl-C in the third chunk
+    def progress(steps: int) -> None:  # Ctrl-C once more than two chunks' steps were heard
         heard.append(steps)
         if sum(heard) > 2 * per_chunk:
             raise KeyboardInterrupt
 
     with pytest.raises(CampaignInterrupted) as caught:
         run_campaign(sweep, tmp_path / "c", chunk_size=1, progress=progress, announce=None)
-    assert (caught.value.chunks_done, caught.value.n_chunks) == (2, 4)
-    assert str(caught.value) == "2 of 4 chunks finished"
-    assert len(list((tmp_path / "c" / CHUNK_DIR).glob("*.runs.parquet"))) == 2
+    _join_chunk_threads()
+    kept = len(list((tmp_path / "c" / CHUNK_DIR).glob("*.runs.parquet")))
+    assert (caught.value.chunks_done, caught.value.n_chunks) == (kept, 4)
+    assert str(caught.value) == f"{kept} of 4 chunks finished"
+    assert kept == 2 if threads == 1 else kept in (1, 2)
 
 
 # --------------------------------------------------------------------------- assembly checks
@@ -681,18 +689,39 @@ def test_a_chunk_that_fails_stops_the_others_and_no_further_chunk_starts(monkeyp
     assert record["stopped"] == [sweep.seeds[0]] and record["finished"] == []
 
 
-def test_closing_the_chunk_threads_stops_the_running_chunk_at_its_next_block(monkeypatch) -> None:
-    """What Ctrl-C does to the inline runner (the campaign closes it): after the first chunk is
-    taken, closing the generator stops the chunk still running and starts no other."""
+def test_closing_the_chunk_threads_stops_the_running_chunks_at_their_next_block(monkeypatch) -> None:
+    """What Ctrl-C does to the inline runner (the campaign closes it): chunk 0 finishes at once,
+    chunks 1 and 2 (started beside it and as it was taken) report progress every 10 ms for 2 s;
+    closing the generator after the first result stops both at their next report, and the
+    three chunks queued never start."""
+    import threading
+    import time
+
     from dcgame.experiment import runner
 
+    started, finished, stopped = [], [], []
+
+    def fake_run_sweep(sweep, progress=None):
+        index = sweep.seeds[0] - SEEDS[0]
+        started.append(index)
+        try:
+            for _ in range(1 if index == 0 else 200):
+                progress(1)
+                time.sleep(0.01)
+        except runner._ChunkStopped:
+            stopped.append(index)
+            raise
+        finished.append(index)
+        return index
+
+    monkeypatch.setattr(runner, "run_sweep", fake_run_sweep)
     sweep = tiny_sweep()
-    tasks = [(i, sweep.with_seeds((seed,))) for i, seed in enumerate(sweep.seeds)]
-    record = _recording_run_sweep(monkeypatch, pause=0.0)
+    tasks = [(i, sweep.with_seeds((SEEDS[0] + i,))) for i in range(6)]
     results = runner._run_inline(tasks, None, 2)
-    first, _ = next(results)
-    record_after_first = list(record["started"])
+    began = time.perf_counter()
+    assert next(results) == (0, 0)
     results.close()
     _join_chunk_threads()
-    assert first in (0, 1) and len(record_after_first) == 3  # the third started as the first was taken
-    assert len(record["started"]) == 3 and len(record["finished"]) + len(record["stopped"]) == 3
+    assert time.perf_counter() - began < 1.5  # not the 2 s the two running chunks would take
+    assert sorted(started) == [0, 1, 2] and finished == [0] and sorted(stopped) == [1, 2]
+    assert not [t for t in threading.enumerate() if t.name.startswith("dcgame-chunk")]

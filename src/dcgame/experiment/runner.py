@@ -377,7 +377,9 @@ def _write_parquet(frame: pd.DataFrame, path: Path, meta: dict[str, Any]) -> Non
 
     from ..io import atomic_open
 
-    table = pa.Table.from_pandas(frame, preserve_index=False)
+    # One conversion thread: pyarrow would start a thread pool for each small chunk table
+    # (about 3 ms of thread start-up a file, and threads taken from the running chunks).
+    table = pa.Table.from_pandas(frame, preserve_index=False, nthreads=1)
     metadata = dict(table.schema.metadata or {})
     metadata[_META_KEY] = json.dumps(meta, sort_keys=True).encode()
     table = table.replace_schema_metadata(metadata)
@@ -696,10 +698,11 @@ def assemble(parts: Sequence[SweepResult], sweep: Sweep) -> SweepResult:
     delays = pd.concat([p.delays for p in parts], ignore_index=True)
     per_seed = len(sweep.scenarios) * len(sweep.r_s)
     counts = runs["seed"].value_counts()
-    missing = [s for s in sweep.seeds if s not in counts.index]
+    found, wanted = set(counts.index), set(sweep.seeds)  # built once: 10⁴ seeds are 10⁸ lookups otherwise
+    missing = [s for s in sweep.seeds if s not in found]
     if missing:
         raise DcgameError(f"campaign: seed {missing[0]} is missing ({len(missing)} missing seeds)")
-    extra = [s for s in counts.index if s not in set(sweep.seeds)]
+    extra = [s for s in counts.index if s not in wanted]
     if extra:
         raise DcgameError(f"campaign: seed {extra[0]} is not a seed of this sweep ({counts[extra[0]]} rows)")
     twice = counts[counts != per_seed]
