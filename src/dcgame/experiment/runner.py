@@ -1091,7 +1091,8 @@ def run_campaign(
     progress : bool or callable
         ``True``: a tqdm bar on stderr counting trajectory-steps; ``False``: silent; a callable is
         called with the number of trajectory-steps just finished (first once with those of the
-        chunks found finished). Inline, it hears every time block; with workers, every chunk.
+        chunks found finished). Inline, it hears every time block (from the chunk threads when whole
+        chunks run in threads, :func:`chunk_threads`; one call at a time); with workers, every chunk.
     tables_prefix : str or None
         Write the assembled tables as ``<prefix>_runs.parquet`` and ``<prefix>_delays.parquet``
         in ``out_dir``; ``None``: write no assembled table.
