@@ -200,7 +200,8 @@ def measure_plant(label: str, sweep, oracle, repeats: int, loop_trajectories: in
     print_row(label, "per-step loop (scipy)", loop_rate, loop_rate, None, None)
     runs = exact_runs(model, batch, repeats)
     rates = print_exact(label, runs, steps, loop_rate, lambda it: flops_per_step(n, m, p, M, it))
-    out = {"rates": rates, "runs": runs, "steps": steps, "dims": (n, m, p, M), "table_rate": None}
+    out = {"rates": rates, "runs": runs, "steps": steps, "trajectories": batch.size, "dims": (n, m, p, M),
+           "table_rate": None}  # fmt: skip
     if M == 2:
         table = build_gain_table(model, batch.R)
         simulate(model, batch, gain_table=table)
@@ -285,6 +286,12 @@ def print_targets(plants: dict, imm: dict, whole: tuple | None, peak: float) -> 
             f"- whole command within 15 % of the engine: {verdict(ratio >= 0.85)} ({ratio:.2f} of the "
             f"engine's wall rate with the default warm start, {cpu_ratio:.2f} of its rate per CPU-s)"
         )
+        if ratio > 1.0:  # the command cannot outrun its own kernel: the baseline was slow
+            print(
+                f"  (above 1: this run's engine baseline, {paper['trajectories']} trajectories split "
+                "over the threads, ran slower than the command's chunks; benchmarks/"
+                "bench_whole_command.py compares against a larger batch, alternating in one process)"
+            )
         print(
             f"- reproduce --mc 10000 under 30 s: not run here; at this whole-command rate it takes about "
             f"{10000 * 35 * 600 / steps_rate:.0f} s (limit: the engine's rate on this machine)"
