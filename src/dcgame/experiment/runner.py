@@ -163,11 +163,15 @@ def _batch(sweep: Sweep, scenarios: Sequence[Scenario]) -> tuple[StreamingBatch,
         beta=beta,
         horizon=sweep.horizon,
     )
+    # Per scenario once, then taken per trajectory (a Python call per trajectory cost ~2 ms a chunk).
+    names = np.array([s.name for s in scenarios], dtype=object)
+    kinds = np.array([s.schedule.kind for s in scenarios], dtype=object)
+    periods = pd.array([s.schedule.period for s in scenarios], dtype="Int64")
     labels = pd.DataFrame({
         "seed": np.asarray(seeds)[seed_i],
-        "scenario": [scenarios[j].name for j in scen_i],
-        "schedule": [scenarios[j].schedule.kind for j in scen_i],
-        "H": pd.array([scenarios[j].schedule.period for j in scen_i], dtype="Int64"),
+        "scenario": list(names[scen_i]),
+        "schedule": list(kinds[scen_i]),
+        "H": periods.take(scen_i),
         "beta": beta,
         "r_s": r_s,
     })  # fmt: skip

@@ -16,6 +16,7 @@ import numpy as np
 import pandas as pd
 
 from ..engine import SimulationResult
+from ..errors import DcgameError
 from ..metrics import relative_cost
 from .stats import CI_COLUMNS, DEFAULT_RESAMPLES, PART2_BOOTSTRAP_SEED, summarise_part2_ci
 
@@ -78,6 +79,36 @@ class SweepResult:
     delays: pd.DataFrame
 
 
+def baseline_rows(seed: np.ndarray, scenario: np.ndarray, is_baseline: np.ndarray) -> np.ndarray:
+    """For each row, the position of the row of its (seed, scenario) where ``is_baseline``, or −1.
+
+    Raises
+    ------
+    DcgameError
+        If a (seed, scenario) has two baseline rows.
+    """
+    seed_code, seeds = pd.factorize(seed)
+    scenario_code, scenarios = pd.factorize(scenario)
+    key = seed_code.astype(np.int64) * len(scenarios) + scenario_code  # one integer per pair
+    where = np.flatnonzero(is_baseline)
+    if len(np.unique(key[where])) != len(where):
+        raise DcgameError("runs: two baseline rows for one (seed, scenario)")
+    position = np.full(len(seeds) * len(scenarios), -1, dtype=np.int64)
+    position[key[where]] = where
+    return position[key]
+
+
+def _direction_labels(before: np.ndarray, after: np.ndarray) -> np.ndarray:
+    """``"i->j"`` per switch, from a table of the (i, j) pairs that occur (formatting each row's
+    integers in Python took ~4 ms a chunk of 50 paper seeds)."""
+    if before.size == 0:
+        return np.array([], dtype=object)
+    width = int(after.max()) + 1
+    codes, which = np.unique(np.asarray(before, dtype=np.int64) * width + after, return_inverse=True)
+    table = np.array([f"{a}->{b}" for a, b in zip(codes // width, codes % width)], dtype=object)
+    return table[which.reshape(-1)]
+
+
 def tabulate(labels: pd.DataFrame, result: SimulationResult, baseline_r_s: float) -> SweepResult:
     """Turn engine output into the tidy tables of :class:`SweepResult`.
 
@@ -97,17 +128,14 @@ def tabulate(labels: pd.DataFrame, result: SimulationResult, baseline_r_s: float
     """
     runs = labels.copy()
     runs["J_total"] = result.J_total
-    runs["diverged"] = result.diverged
-    keys = pd.MultiIndex.from_frame(runs[["seed", "scenario"]])
-    baseline = runs[runs["r_s"] == baseline_r_s].set_index(["seed", "scenario"])
-    base_diverged = baseline["diverged"].reindex(keys).to_numpy(dtype=bool)
-    runs["relative_cost_pct"] = np.where(
-        base_diverged,
-        np.nan,
-        relative_cost(runs["J_total"].to_numpy(), baseline["J_total"].reindex(keys).to_numpy()),
-    )
+    base = baseline_rows(labels["seed"].to_numpy(), labels["scenario"].to_numpy(),
+                         labels["r_s"].to_numpy() == baseline_r_s)  # fmt: skip
+    found = base >= 0
+    J_base = np.where(found, np.asarray(result.J_total, dtype=float)[base], np.nan)
+    # A row without a baseline counts as one whose baseline diverged: nothing to normalise by.
+    base_diverged = ~found | np.asarray(result.diverged, dtype=bool)[base]
+    runs["relative_cost_pct"] = np.where(base_diverged, np.nan, relative_cost(result.J_total, J_base))
     runs["baseline_diverged"] = base_diverged
-    runs = runs.drop(columns="diverged")
     runs["aggregate_delay"] = result.aggregate_delay
     runs["failed_switches"] = result.failed_switches
     runs["E_pi"] = result.E_pi
@@ -125,7 +153,7 @@ def tabulate(labels: pd.DataFrame, result: SimulationResult, baseline_r_s: float
         "H": labels["H"].array[row],
         "r_s": labels["r_s"].to_numpy()[row],
         "switch_time": times,
-        "direction": [f"{a}->{b}" for a, b in zip(before, after)],
+        "direction": list(_direction_labels(before, after)),
         "delay": delay_values,
         # a diverged run's delays are NaN because it stopped: not a failed detection
         "failed": np.isnan(delay_values) & ~result.diverged[row],
