@@ -224,7 +224,7 @@ def _uses_fallback(functions: Sequence[Callable]) -> bool:
 def _helper_names() -> list[str]:
     from .kernels.lanes import HELPERS
 
-    return [*HELPERS, "_st", "_st1"]
+    return [*HELPERS, "_st", "_st1", "_st0"]
 
 
 def _digest(source: str) -> str:

@@ -36,10 +36,14 @@ __all__ = ["FUNCTIONS", "INLINED"]
 def _lu_solve_lanes(a, b, n, nrhs, ok, ws, piv):
     """Solve a x = b per lane in place (a (n, n, L), b (n, nrhs, L)); ok[l] cleared if singular.
 
-    The same partial pivoting and operation order as :func:`dcgame.engine.kernels.dense._lu_solve`, made
-    branch-free across lanes (each lane swaps its own rows). ``ws``, ``piv`` are unused scratch
-    kept for a stable signature.
+    The same partial pivoting and operation order as :func:`dcgame.engine.kernels.dense._lu_solve`
+    in every lane: the pivot search and the elimination run on lane vectors (the scalar
+    elimination's skip of zero multipliers reproduced by ``_velim``), and each lane that pivots
+    swaps its own two rows. A singular lane is not stopped: it goes on computing garbage and is
+    failed through ``ok``. ``ws[0]`` (a float lane row) and ``piv`` (an int lane array) are
+    overwritten as scratch.
     """
+    big_lanes = ws[0]
     for col in range(n):
         big = _vabs(_ld(a, col, col))
         pv = _vfilli(col)
@@ -48,24 +52,29 @@ def _lu_solve_lanes(a, b, n, nrhs, ok, ws, piv):
             gt = _vgt(v, big)
             big = _vsel(gt, v, big)
             pv = _vseli(gt, r, pv)
+        # Stored before the per-lane loop: a tuple indexed by a loop variable compiles to a jump
+        # table per element (measured: 13 % of the solve).
+        _st0(big_lanes, big)
+        _st0(piv, pv)
         swap = False
         for q in range(LANES):
-            bq = big[q]
+            bq = big_lanes[q]
             ok[q] = ok[q] and not (bq == 0.0 or not np.isfinite(bq))
-            swap = swap or pv[q] != col
-        # Row swaps by selects, skipped when no lane pivots (a swap with itself is the identity).
-        for r in range(col + 1, n if swap else col + 1):
-            s = _veqi(pv, r)
-            for c in range(n):
-                x = _ld(a, r, c)
-                y = _ld(a, col, c)
-                _st(a, r, c, _vsel(s, y, x))
-                _st(a, col, c, _vsel(s, x, y))
-            for c in range(nrhs):
-                x = _ld(b, r, c)
-                y = _ld(b, col, c)
-                _st(b, r, c, _vsel(s, y, x))
-                _st(b, col, c, _vsel(s, x, y))
+            swap = swap or piv[q] != col
+        # Each lane that pivots swaps rows col and piv[l] (plain moves). Swapping every lane's rows
+        # by selects instead compiled to masked stores, slow on AMD cores (docs/engine.md).
+        if swap:
+            for q in range(LANES):
+                p = piv[q]
+                if p != col:
+                    for c in range(n):
+                        x = a[p, c, q]
+                        a[p, c, q] = a[col, c, q]
+                        a[col, c, q] = x
+                    for c in range(nrhs):
+                        x = b[p, c, q]
+                        b[p, c, q] = b[col, c, q]
+                        b[col, c, q] = x
         inv = _vrecip(_ld(a, col, col))
         for r in range(col + 1, n):
             f = _vmul(_ld(a, r, col), inv)
@@ -162,9 +171,14 @@ def _newton_lanes(A, B, Q, R, P, P_new, K, Acl, S, stein, rhs, iu, ju, wmm, wmn,
         d = _vsub(x, _ld(P, i, j))
         ch = _vaddwsq(ch, weight, d)
         nm = _vaddwsq(nm, weight, x)
+    # Stored first: a tuple indexed by the lane loop's variable compiles to jump tables.
+    ch_lanes = ws[1]
+    nm_lanes = ws[2]
+    _st0(ch_lanes, ch)
+    _st0(nm_lanes, nm)
     for q in range(LANES):
-        good = ok[q] and gain_ok[q] != 0.0 and np.isfinite(nm[q])
-        value = math.sqrt(ch[q] / nm[q]) if nm[q] > 0.0 else math.sqrt(ch[q])
+        good = ok[q] and gain_ok[q] != 0.0 and np.isfinite(nm_lanes[q])
+        value = math.sqrt(ch_lanes[q] / nm_lanes[q]) if nm_lanes[q] > 0.0 else math.sqrt(ch_lanes[q])
         change[q] = value if good else -1.0
 
 

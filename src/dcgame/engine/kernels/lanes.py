@@ -45,15 +45,18 @@ HELPERS: dict[str, tuple[str, str, str]] = {
         "−(x1·y1 + x2·y2) per lane.",
     ),
     "_vaddwsq": ("s, w, d", "s[{i}] + w * d[{i}] * d[{i}]", "s + (w·d)·d per lane."),
+    # o − (f·p where f ≠ 0, else +0) equals o exactly where f = 0 (x − (+0) = x for every x, −0
+    # included), so it is the scalar elimination's skip of zero multipliers. Written as a select
+    # of o instead, LLVM stores it as a masked store (vmaskmovpd), which costs about ten times a
+    # plain store on the AMD cores this project runs on (docs/engine.md, "The Stein LU").
     "_velim": (
         "o, f, p",
-        "o[{i}] - f[{i}] * p[{i}] if f[{i}] != 0.0 else o[{i}]",
+        "o[{i}] - (f[{i}] * p[{i}] if f[{i}] != 0.0 else 0.0)",
         "o − f·p where f ≠ 0, else o, per lane (elimination skips zero multipliers).",
     ),
     "_vgt": ("x, y", "x[{i}] > y[{i}]", "x > y per lane."),
     "_vsel": ("m, x, y", "x[{i}] if m[{i}] else y[{i}]", "x where m, else y, per lane."),
     "_vseli": ("m, r, y", "r if m[{i}] else y[{i}]", "r where m, else y, per lane (integers)."),
-    "_veqi": ("x, r", "x[{i}] == r", "x == r per lane."),
     "_vfill": ("r", "r", "The scalar r in every lane."),
     "_vfilli": ("r", "r", "The integer r in every lane."),
     "_gather_row": ("w, z, kb, a", "w[z[{i}], kb, a]", "(w[z[l], kb, a])_l: each lane's own noise row."),
@@ -66,7 +69,7 @@ HELPERS: dict[str, tuple[str, str, str]] = {
 
 
 def helpers_source(lanes: int) -> str:
-    """Python source defining ``LANES``, every helper of :data:`HELPERS` and the two stores for
+    """Python source defining ``LANES``, every helper of :data:`HELPERS` and the three stores for
     width ``lanes`` (undecorated; the composer jit-compiles them)."""
     if lanes < 1:
         raise ValueError(f"lanes: expected a positive integer, got {lanes}")
@@ -78,4 +81,6 @@ def helpers_source(lanes: int) -> str:
     out.append(f'def _st(a, i, j, v):\n    """Store the lane tuple v into a[i, j, :]."""\n{stores}\n')
     stores1 = "\n".join(f"    a[i, {i}] = v[{i}]" for i in range(lanes))
     out.append(f'def _st1(a, i, v):\n    """Store the lane tuple v into a[i, :]."""\n{stores1}\n')
+    stores0 = "\n".join(f"    a[{i}] = v[{i}]" for i in range(lanes))
+    out.append(f'def _st0(a, v):\n    """Store the lane tuple v into the lane array a[:]."""\n{stores0}\n')
     return "\n\n".join(out)
