@@ -183,24 +183,30 @@ def _newton_lanes(A, B, Q, R, P, P_new, K, Acl, S, stein, rhs, iu, ju, wmm, wmn,
 
 
 def _positive_definite_lanes(P, chol, pd):
-    """pd[l] = P[..., l] is positive definite (Cholesky succeeds with positive pivots)."""
+    """pd[l] = P[..., l] is positive definite (Cholesky succeeds with positive pivots).
+
+    On lane vectors: each lane does the scalar Cholesky's operations in its order (a non-positive
+    pivot is replaced by 1 so that the lane goes on without a domain error, and fails).
+    """
     n = P.shape[0]
-    for q in range(LANES):
-        pd[q] = True
+    zero = _vfill(0.0)
+    one = _vfill(1.0)
+    positive = _vfill(True)
     for j in range(n):
-        for q in range(LANES):
-            s = P[j, j, q]
+        s = _ld(P, j, j)
+        for k in range(j):
+            c = _ld(chol, j, k)
+            s = _vsubmul(s, c, c)
+        pos = _vgt(s, zero)
+        positive = _vand(positive, pos)
+        d = _vsqrt(_vsel(pos, s, one))
+        _st(chol, j, j, d)
+        for i in range(j + 1, n):
+            t = _ld(P, i, j)
             for k in range(j):
-                s -= chol[j, k, q] * chol[j, k, q]
-            pos = s > 0.0
-            pd[q] = pd[q] and pos
-            d = math.sqrt(s if pos else 1.0)
-            chol[j, j, q] = d
-            for i in range(j + 1, n):
-                t = P[i, j, q]
-                for k in range(j):
-                    t -= chol[i, k, q] * chol[j, k, q]
-                chol[i, j, q] = t / d
+                t = _vsubmul(t, _ld(chol, i, k), _ld(chol, j, k))
+            _st(chol, i, j, _vdiv(t, d))
+    _st0(pd, positive)
 
 
 def _dare_lanes(Ab, Bb, Qb, Rl, P, have_warm, skip, iters, sc, iu, ju, sa, sb, sq, sr, sp, sscr, sK, sAcl,

@@ -17,7 +17,7 @@ them, with the lane algebra, the components' compiled functions and the driver, 
 
 from __future__ import annotations
 
-__all__ = ["HELPERS", "helpers_source", "LANE_WIDTHS"]
+__all__ = ["HELPERS", "helper_source", "helpers_source", "LANE_WIDTHS"]
 
 # The lane widths the engine generates: "scalar" and "lanes" kernels. 32 lanes do not compile:
 # numba 0.68 rejects the tuple literals of the helpers (list_to_tuple op-code).
@@ -55,6 +55,8 @@ HELPERS: dict[str, tuple[str, str, str]] = {
         "o − f·p where f ≠ 0, else o, per lane (elimination skips zero multipliers).",
     ),
     "_vgt": ("x, y", "x[{i}] > y[{i}]", "x > y per lane."),
+    "_vand": ("x, y", "x[{i}] and y[{i}]", "x and y per lane (booleans)."),
+    "_vsqrt": ("x", "math.sqrt(x[{i}])", "√x per lane (correctly rounded, as the scalar sqrt)."),
     "_vsel": ("m, x, y", "x[{i}] if m[{i}] else y[{i}]", "x where m, else y, per lane."),
     "_vseli": ("m, r, y", "r if m[{i}] else y[{i}]", "r where m, else y, per lane (integers)."),
     "_vfill": ("r", "r", "The scalar r in every lane."),
@@ -68,15 +70,20 @@ HELPERS: dict[str, tuple[str, str, str]] = {
 }
 
 
+def helper_source(name: str, lanes: int) -> str:
+    """Python source of the helper ``name`` of :data:`HELPERS` at width ``lanes`` (undecorated)."""
+    args, element, doc = HELPERS[name]
+    items = ", ".join(element.format(i=i) for i in range(lanes))
+    return f'def {name}({args}):\n    """{doc}"""\n    return ({items},)\n'
+
+
 def helpers_source(lanes: int) -> str:
     """Python source defining ``LANES``, every helper of :data:`HELPERS` and the three stores for
     width ``lanes`` (undecorated; the composer jit-compiles them)."""
     if lanes < 1:
         raise ValueError(f"lanes: expected a positive integer, got {lanes}")
     out = [f"LANES = {lanes}\n"]
-    for name, (args, element, doc) in HELPERS.items():
-        items = ", ".join(element.format(i=i) for i in range(lanes))
-        out.append(f'def {name}({args}):\n    """{doc}"""\n    return ({items},)\n')
+    out.extend(helper_source(name, lanes) for name in HELPERS)
     stores = "\n".join(f"    a[i, j, {i}] = v[{i}]" for i in range(lanes))
     out.append(f'def _st(a, i, j, v):\n    """Store the lane tuple v into a[i, j, :]."""\n{stores}\n')
     stores1 = "\n".join(f"    a[i, {i}] = v[{i}]" for i in range(lanes))

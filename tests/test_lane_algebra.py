@@ -1,4 +1,4 @@
-"""The lanes LU solve of the composed kernel against the scalar dense LU, bit for bit per lane.
+"""The lane algebra of the composed kernel against scalar routines, bit for bit per lane.
 
 ``lane_algebra._lu_solve_lanes`` (the Stein system's solve, the step's largest cost) promises each
 lane exactly the operations of ``dense._lu_solve`` on that lane alone: the same partial pivoting
@@ -7,7 +7,9 @@ tests compile it the way the composer does (the lane helpers of ``kernels.lanes`
 module) at the lanes width and at width 1 and compare, bit for bit, every lane's factors and
 solution with the dense routine run on that lane alone, on matrices built to pivot in some lanes
 and not in others, with zero multipliers against infinities and signed zeros, and with singular
-and non-finite lanes beside good ones.
+and non-finite lanes beside good ones. The positive-definiteness test of the accepted Newton
+iterate (``_positive_definite_lanes``, on lane vectors) is compared the same way with a plain
+per-lane Cholesky written here, and with numpy's ``cholesky``.
 """
 
 from __future__ import annotations
@@ -36,10 +38,11 @@ def _lane_lu_module(lanes: int) -> types.ModuleType:
         "import math\nimport numpy as np\nfrom numba import njit",
         helpers_source(lanes),
         textwrap.dedent(inspect.getsource(lane_algebra._lu_solve_lanes)),
+        textwrap.dedent(inspect.getsource(lane_algebra._positive_definite_lanes)),
     ])  # fmt: skip
     module = types.ModuleType(f"lane_lu_{lanes}")
     exec(compile(source, module.__name__, "exec"), module.__dict__)
-    for name in [*HELPERS, "_st", "_st1", "_st0", "_lu_solve_lanes"]:
+    for name in [*HELPERS, "_st", "_st1", "_st0", "_lu_solve_lanes", "_positive_definite_lanes"]:
         module.__dict__[name] = eval(f"njit({_CALLEE_OPTIONS})", module.__dict__)(module.__dict__[name])
     solve = module._lu_solve_lanes
 
@@ -48,6 +51,13 @@ def _lane_lu_module(lanes: int) -> types.ModuleType:
         solve(a, b, a.shape[0], b.shape[1], ok, ws, piv)
 
     module.call = call
+    pd_test = module._positive_definite_lanes
+
+    @njit(error_model="numpy")
+    def positive_definite(P, chol, pd):
+        pd_test(P, chol, pd)
+
+    module.positive_definite = positive_definite
     return module
 
 
@@ -153,3 +163,59 @@ def test_a_lane_that_fails_does_not_disturb_its_mates(lane_lu):
         assert _lu_solve(a_one, b_one, 6, 1)
         assert ok[q]
         np.testing.assert_array_equal(_bits(b[:, :, q]), _bits(b_one))
+
+
+def _cholesky_one(P: np.ndarray) -> tuple[bool, np.ndarray]:
+    """The scalar test the lanes version must reproduce: Cholesky with positive pivots, a
+    non-positive pivot replaced by 1 (so that the factor is defined) and reported."""
+    n = P.shape[0]
+    chol = np.zeros((n, n))
+    ok = True
+    for j in range(n):
+        s = P[j, j]
+        for k in range(j):
+            s -= chol[j, k] * chol[j, k]
+        ok = ok and s > 0.0
+        d = np.sqrt(s if s > 0.0 else 1.0)
+        chol[j, j] = d
+        for i in range(j + 1, n):
+            t = P[i, j]
+            for k in range(j):
+                t -= chol[i, k] * chol[j, k]
+            chol[i, j] = t / d
+    return ok, chol
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 7])
+def test_positive_definite_lanes_equals_a_plain_cholesky_per_lane(lane_lu, n):
+    lanes, module = lane_lu
+    rng = np.random.default_rng(50 + n)
+    mats = []
+    for q in range(lanes):
+        g = rng.standard_normal((n, n))
+        P = g @ g.T + 0.1 * np.eye(n)
+        if q % 4 == 1:
+            P[n - 1, n - 1] -= 10.0 * (1.0 + P[n - 1, n - 1])  # indefinite in its last pivot
+        elif q % 4 == 2:
+            P[0, 0] = np.nan
+        elif q % 4 == 3 and n > 1:
+            P = np.outer(g[0], g[0])  # singular, positive semi-definite
+        mats.append(P)
+    P = np.ascontiguousarray(np.stack(mats, axis=-1))
+    chol = np.zeros((n, n, lanes))
+    pd = np.ones(lanes, dtype=np.bool_)
+    module.positive_definite(P, chol, pd)
+    for q in range(lanes):
+        ok, factor = _cholesky_one(P[:, :, q])
+        assert pd[q] == ok, f"lane {q}"
+        np.testing.assert_array_equal(_bits(chol[:, :, q]), _bits(factor), err_msg=f"lane {q}")
+        if np.isfinite(P[:, :, q]).all():
+            try:
+                np.linalg.cholesky(P[:, :, q])
+                numpy_ok = True
+            except np.linalg.LinAlgError:
+                numpy_ok = False
+            if abs(np.linalg.eigvalsh(P[:, :, q])).min() > 1e-9:  # clear-cut cases only
+                assert pd[q] == numpy_ok, f"lane {q}: numpy's cholesky says {numpy_ok}"
+    if lanes > 1:
+        assert pd.any() and not pd.all()
