@@ -47,8 +47,8 @@ HELPERS: dict[str, tuple[str, str, str]] = {
     "_vaddwsq": ("s, w, d", "s[{i}] + w * d[{i}] * d[{i}]", "s + (w·d)·d per lane."),
     # o − (f·p where f ≠ 0, else +0) equals o exactly where f = 0 (x − (+0) = x for every x, −0
     # included), so it is the scalar elimination's skip of zero multipliers. Written as a select
-    # of o instead, LLVM stores it as a masked store (vmaskmovpd), which costs about ten times a
-    # plain store on the AMD cores this project runs on (docs/engine.md, "The Stein LU").
+    # of o instead, LLVM stores it as a masked store (vmaskmovpd), which is slow on the AMD cores
+    # this project runs on (docs/engine.md, "The Stein LU").
     "_velim": (
         "o, f, p",
         "o[{i}] - (f[{i}] * p[{i}] if f[{i}] != 0.0 else 0.0)",
