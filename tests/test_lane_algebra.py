@@ -14,6 +14,7 @@ per-lane Cholesky written here, and with numpy's ``cholesky``.
 
 from __future__ import annotations
 
+import functools
 import inspect
 import textwrap
 import types
@@ -31,6 +32,7 @@ from dcgame.engine.kernels.lanes import HELPERS, helpers_source
 LANES = LANE_WIDTHS["lanes"]
 
 
+@functools.cache
 def _lane_lu_module(lanes: int) -> types.ModuleType:
     """The lane helpers and ``_lu_solve_lanes`` in one module, jit-compiled as in a kernel module,
     with a Python-callable wrapper (the kernel's own functions have no CPython wrapper)."""
@@ -146,10 +148,8 @@ def test_the_special_systems_are_solved_and_keep_their_signed_zero():
     assert factors[1, 2] == 0.0 and np.signbit(factors[1, 2])
 
 
-def test_a_lane_that_fails_does_not_disturb_its_mates(lane_lu):
-    lanes, module = lane_lu
-    if lanes == 1:
-        pytest.skip("needs two lanes")
+def test_a_lane_that_fails_does_not_disturb_its_mates():
+    lanes, module = LANES, _lane_lu_module(LANES)
     rng = np.random.default_rng(7)
     a, b = _lanes_of(lanes, 6, 1, rng, special=False)
     alone = [(a[:, :, q].copy(), b[:, :, q].copy()) for q in range(lanes)]
