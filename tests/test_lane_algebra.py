@@ -21,6 +21,7 @@ import types
 
 import numpy as np
 import pytest
+import scipy.linalg
 from numba import njit
 
 from dcgame.engine import LANE_WIDTHS
@@ -136,6 +137,42 @@ def test_every_lane_equals_the_dense_lu_bit_for_bit(lane_lu, n, nrhs):
                 factors, solution = _bits(a_lanes[:, :, q]), _bits(b_lanes[:, :, q])
                 np.testing.assert_array_equal(factors, _bits(a_one), err_msg=f"factors, lane {q}")
                 np.testing.assert_array_equal(solution, _bits(b_one), err_msg=f"solution, lane {q}")
+
+
+def _shared_pivot_lanes(lanes: int, n: int, nrhs: int, rng: np.random.Generator, odd_lane: int | None):
+    """Lanes that all pivot on the same rows (one row permutation of diagonally dominant systems
+    for every lane), so that the rows are swapped as lane vectors; with ``odd_lane``, that lane
+    is not permuted (it never pivots), so that its mates swap their rows one lane at a time."""
+    perm = np.roll(np.arange(n), 1)  # a cyclic shift: a swap in every column but the last
+    systems = []
+    for q in range(lanes):
+        a = rng.standard_normal((n, n)) + 2 * n * np.eye(n)
+        a = a[perm] if q != odd_lane else a  # the odd lane does not pivot at all
+        systems.append((a, rng.standard_normal((n, nrhs))))
+    a = np.ascontiguousarray(np.stack([s[0] for s in systems], axis=-1))
+    b = np.ascontiguousarray(np.stack([s[1] for s in systems], axis=-1))
+    return a, b
+
+
+@pytest.mark.parametrize("n", [2, 3, 6])
+@pytest.mark.parametrize("odd", [False, True])
+def test_lanes_that_share_their_pivots_equal_the_dense_lu_bit_for_bit(lane_lu, n, odd):
+    lanes, module = lane_lu
+    rng = np.random.default_rng(50 + n)
+    a, b = _shared_pivot_lanes(lanes, n, 2, rng, odd_lane=lanes - 1 if odd and lanes > 1 else None)
+    pivots = [tuple(scipy.linalg.lu_factor(a[:, :, q])[1]) for q in range(lanes)]
+    shared = pivots[:-1] if odd and lanes > 1 else pivots
+    assert len(set(shared)) == 1 and shared[0] != tuple(range(n))  # the same swaps in every lane
+    if odd and lanes > 1:
+        assert pivots[-1] != shared[0]
+    a_lanes, b_lanes = a.copy(), b.copy()
+    ok = np.ones(lanes, dtype=np.bool_)
+    module.call(a_lanes, b_lanes, ok, np.zeros((8, lanes)), np.zeros(lanes, dtype=np.int64))
+    for q in range(lanes):
+        a_one, b_one = a[:, :, q].copy(), b[:, :, q].copy()
+        assert _lu_solve(a_one, b_one, n, 2) and ok[q]
+        np.testing.assert_array_equal(_bits(a_lanes[:, :, q]), _bits(a_one), err_msg=f"factors, lane {q}")
+        np.testing.assert_array_equal(_bits(b_lanes[:, :, q]), _bits(b_one), err_msg=f"solution, lane {q}")
 
 
 def test_the_special_systems_are_solved_and_keep_their_signed_zero():

@@ -4,8 +4,9 @@ Undecorated source, written with the lane helpers of :mod:`dcgame.engine.kernels
 :mod:`dcgame.engine.compose` pastes it into each generated kernel module (so ``LANES``, ``_ld``,
 ``_st`` … are bound there) and jit-compiles it. Exactness and grouping invariance:
 
-- partial pivoting of the small LU solves is done per lane with selects (each lane swaps its own
-  rows), and the scalar elimination's skip of zero multipliers is reproduced by a select;
+- partial pivoting of the small LU solves is done per lane (rows swapped as lane vectors where
+  every lane pivots on the same row, else by each pivoting lane on its own), and the scalar
+  elimination's skip of zero multipliers is reproduced exactly (``_velim``);
 - the Newton–Kleinman iterations of the warm-started DARE (eq. riccati_eq on (Ā(π), B̄(π),
   Q̄(π), R)) run while *some* lane is still iterating, but a lane whose iterate has been accepted
   (or has failed) is frozen: later iterations compute on it and discard the result, so each lane
@@ -38,10 +39,10 @@ def _lu_solve_lanes(a, b, n, nrhs, ok, ws, piv):
 
     The same partial pivoting and operation order as :func:`dcgame.engine.kernels.dense._lu_solve`
     in every lane: the pivot search and the elimination run on lane vectors (the scalar
-    elimination's skip of zero multipliers reproduced by ``_velim``), and each lane that pivots
-    swaps its own two rows. A singular lane is not stopped: it goes on computing garbage and is
-    failed through ``ok``. ``ws[0]`` (a float lane row) and ``piv`` (an int lane array) are
-    overwritten as scratch.
+    elimination's skip of zero multipliers reproduced by ``_velim``); rows are swapped as lane
+    vectors where every lane pivots on the same row, else by each lane that pivots on its own. A
+    singular lane is not stopped: it goes on computing garbage and is failed through ``ok``.
+    ``ws[0]`` (a float lane row) and ``piv`` (an int lane array) are overwritten as scratch.
     """
     big_lanes = ws[0]
     for col in range(n):
@@ -61,9 +62,26 @@ def _lu_solve_lanes(a, b, n, nrhs, ok, ws, piv):
             bq = big_lanes[q]
             ok[q] = ok[q] and not (bq == 0.0 or not np.isfinite(bq))
             swap = swap or piv[q] != col
-        # Each lane that pivots swaps rows col and piv[l] (plain moves). Swapping every lane's rows
-        # by selects instead compiled to masked stores, slow on AMD cores (docs/engine.md).
+        # Where every lane pivots on the same row, the two rows are swapped as lane vectors;
+        # otherwise each lane that pivots swaps its own two rows (plain moves). Swapping every
+        # lane's rows by selects compiled to masked stores, slow on AMD cores (docs/engine.md).
+        uniform = False
+        p0 = col
         if swap:
+            p0 = piv[0]
+            uniform = True
+            for q in range(1, LANES):
+                uniform = uniform and piv[q] == p0
+        if uniform:
+            for c in range(n):
+                x = _ld(a, p0, c)
+                _st(a, p0, c, _ld(a, col, c))
+                _st(a, col, c, x)
+            for c in range(nrhs):
+                x = _ld(b, p0, c)
+                _st(b, p0, c, _ld(b, col, c))
+                _st(b, col, c, x)
+        elif swap:
             for q in range(LANES):
                 p = piv[q]
                 if p != col:
