@@ -13,6 +13,9 @@ compiles first; ``scalar``: 1 lane). It reports, per round and as medians over `
   linked in) and machine-code generation (the JIT's ``finalize_object``);
 - numba's front end (bytecode to typed IR to LLVM IR), i.e. the rest of the compile pipeline's
   passes (``numba:run_pass`` events, each pass's own time without nested compiles);
+- the time inside Python's garbage collector during the call (part of the stages above) and of
+  one full collection run after it (what dcgame's pause of the collector while numba compiles
+  leaves for later, :mod:`dcgame.engine.collector`);
 - the functions that cost most (front end and LLVM seconds) and how many signatures each compiled.
 
 The timings hook numba's code-library methods in the child only (``numba.core.codegen``
@@ -85,6 +88,19 @@ class Passes(event.Listener):
 
 
 event.register("numba:run_pass", Passes())
+import gc
+
+collecting = []
+
+
+def on_gc(phase, info):
+    if phase == "start":
+        collecting.append(T())
+    elif collecting:
+        stages["garbage collector"] += T() - collecting.pop()
+
+
+gc.callbacks.append(on_gc)
 from dcgame.engine import simulate
 from dcgame.studies.paper import part2_sweep
 
@@ -93,6 +109,9 @@ batch = sweep.streaming_batch()[0]
 wall, cpu = time.perf_counter(), time.process_time()
 simulate(sweep.model, batch, kernel=sys.argv[1])
 out = {"wall": time.perf_counter() - wall, "cpu": time.process_time() - cpu}
+t = time.process_time()
+gc.collect()  # what the collector left for later (dcgame pauses it while numba compiles)
+out["collect after"] = time.process_time() - t
 out.update(stages)
 names = set(front_by_fn) | set(llvm_by_fn)
 out["functions"] = {f: [front_by_fn[f], llvm_by_fn[f], signatures[f]] for f in names}
@@ -100,6 +119,9 @@ print(json.dumps(out))
 """
 
 STAGES = ("numba front end", "llvm function passes", "llvm module passes", "machine code")
+# Measured inside the stages above (mostly the front end), and the full collection run after the
+# call: what pausing the collector during compilation defers (dcgame.engine.collector).
+COLLECTOR = ("garbage collector", "collect after")
 
 
 def export(ref: str, into: Path) -> Path:
@@ -147,7 +169,7 @@ def main() -> None:
         f"cold first compile of the {args.kernel} kernel, paper Part II; medians over {args.rounds} round(s)"
     )
     print(f"{'measure':<24}" + "".join(f"{ref:>14}" for ref in refs))
-    for key in ("wall", "cpu", *STAGES):
+    for key in ("wall", "cpu", *STAGES, *COLLECTOR):
         row = [statistics.median(x.get(key, 0.0) for x in results[ref]) for ref in refs]
         print(f"{key + ' (s)':<24}" + "".join(f"{v:>14.2f}" for v in row))
     for ref in refs:

@@ -25,6 +25,7 @@ one; ``0`` compiles everything in the calling process).
 
 from __future__ import annotations
 
+import gc
 import os
 import pickle
 import subprocess
@@ -115,6 +116,9 @@ def main(argv: list[str] | None = None) -> int:
     from . import compiled
     from .kernels import fallback
 
+    # This process only compiles, then exits: the cyclic collector would walk numba's growing
+    # heap of live compile objects again and again (dcgame.engine.collector).
+    gc.disable()
     (job_file,) = sys.argv[1:] if argv is None else argv
     job = pickle.loads(Path(job_file).read_bytes())
     compiled.COMPILE_ONLY = True

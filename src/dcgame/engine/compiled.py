@@ -21,6 +21,7 @@ from ..components.kinds import RunInfo, Setup, StepComponent
 from ..errors import DcgameError
 from ..model import SwitchedLinearModel
 from .batches import StreamingBatch, TrajectoryBatch
+from .collector import collector_paused
 from .compose import kernel_module
 from .results import SimulationResult, allocate_traces, assemble_result
 
@@ -137,17 +138,18 @@ class KernelCompiled(Exception):
 def _loaded(dispatcher, lanes: int):
     """``dispatcher``, with LLVM's SLP vectoriser switched on while it is first compiled or loaded
     for lane widths > 1 (numba leaves it off by default; it packs the lane tuples into SIMD
-    instructions and, without reassociation or contraction, cannot change a result)."""
+    instructions and, without reassociation or contraction, cannot change a result) and Python's
+    cyclic garbage collector paused meanwhile (:mod:`dcgame.engine.collector`)."""
     if COMPILE_ONLY:
         return lambda *args: _compile_only(dispatcher, lanes, args)
-    if lanes == 1 or dispatcher.signatures:
+    if dispatcher.signatures:
         return dispatcher
 
     def first_call(*args):
         if not dispatcher.signatures:
             with _SLP_LOCK:
                 if not dispatcher.signatures:
-                    with _slp_vectorizer(lanes):
+                    with _slp_vectorizer(lanes), collector_paused():
                         return dispatcher(*args)
         return dispatcher(*args)
 
@@ -169,7 +171,7 @@ def _slp_vectorizer(lanes: int):
 def _compile_only(dispatcher, lanes: int, args: tuple) -> None:
     """Compile (or load) ``dispatcher`` for the types of ``args`` as a call would, never run it."""
     signature = tuple(dispatcher.typeof_pyval(a) for a in args)
-    with _SLP_LOCK, _slp_vectorizer(lanes):
+    with _SLP_LOCK, _slp_vectorizer(lanes), collector_paused():
         dispatcher.compile(signature)
     raise KernelCompiled
 

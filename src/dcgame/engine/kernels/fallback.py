@@ -125,11 +125,14 @@ def register() -> dict[str, int]:
             import llvmlite.binding as llvm
             from numba import cfunc
 
+            from ..collector import collector_paused
+
             for symbol, signature, native in (
                 (SDA_SYMBOL, _SDA_SIGNATURE, _sda_native),
                 (NEWTON_SYMBOL, _NEWTON_SIGNATURE, _newton_native),
             ):
-                compiled = cfunc(signature, cache=True, error_model="numpy")(native)
+                with collector_paused():  # compiling: docs/engine.md
+                    compiled = cfunc(signature, cache=True, error_model="numpy")(native)
                 llvm.add_symbol(symbol, compiled.address)
                 _REGISTERED[symbol] = compiled.address
         return dict(_REGISTERED)

@@ -1,0 +1,113 @@
+"""The garbage collector's pause around compilation (``dcgame.engine.collector``)."""
+
+from __future__ import annotations
+
+import gc
+import threading
+
+import pytest
+
+from dcgame.engine import collector
+from dcgame.engine.collector import collector_paused
+
+
+@pytest.fixture(autouse=True)
+def _restore_collector():
+    enabled = gc.isenabled()
+    yield
+    (gc.enable if enabled else gc.disable)()
+    assert collector._PAUSES == 0
+
+
+def test_the_collector_is_off_inside_and_back_on_after():
+    gc.enable()
+    with collector_paused():
+        assert not gc.isenabled()
+        with collector_paused():  # nested
+            assert not gc.isenabled()
+        assert not gc.isenabled()  # still inside the outer block
+    assert gc.isenabled()
+
+
+def test_a_collector_that_was_off_stays_off():
+    gc.disable()
+    with collector_paused():
+        assert not gc.isenabled()
+    assert not gc.isenabled()
+
+
+def test_an_exception_resumes_the_collector():
+    gc.enable()
+    with pytest.raises(ValueError), collector_paused():
+        raise ValueError("compile failed")
+    assert gc.isenabled()
+
+
+def test_overlapping_pauses_from_two_threads_resume_after_the_last():
+    """Thread A pauses, thread B pauses, A leaves (still off: B compiles), B leaves (on)."""
+    gc.enable()
+    a_in, b_in, a_out = threading.Event(), threading.Event(), threading.Event()
+    seen: dict[str, bool] = {}
+
+    def first() -> None:
+        with collector_paused():
+            a_in.set()
+            b_in.wait(5)
+        seen["after A left"] = gc.isenabled()
+        a_out.set()
+
+    def second() -> None:
+        a_in.wait(5)
+        with collector_paused():
+            b_in.set()
+            a_out.wait(5)
+            seen["B inside"] = gc.isenabled()
+
+    threads = [threading.Thread(target=first), threading.Thread(target=second)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(10)
+    assert seen == {"after A left": False, "B inside": False}
+    assert gc.isenabled()
+
+
+def test_a_cycle_made_while_paused_is_collected_afterwards():
+    """Pausing only defers: an unreachable cycle created inside is freed by a later collection."""
+    import weakref
+
+    class Node:
+        pass
+
+    gc.enable()
+    with collector_paused():
+        a, b = Node(), Node()
+        a.other, b.other = b, a
+        alive = weakref.ref(a)
+        del a, b
+        gc.collect()  # an explicit collection still runs while paused ...
+    assert alive() is None  # ... and frees the cycle
+
+
+def test_the_first_kernel_call_pauses_the_collector(monkeypatch):
+    """``compiled._loaded``: the first call of an uncompiled entry point runs with the collector
+    off (numba compiles then), later calls go straight to the dispatcher."""
+    from dcgame.engine import compiled
+
+    states: list[bool] = []
+
+    class Dispatcher:
+        signatures: list = []
+
+        def __call__(self, *args):
+            states.append(gc.isenabled())
+            Dispatcher.signatures = ["compiled"]
+            return "ran"
+
+    gc.enable()
+    dispatcher = Dispatcher()
+    call = compiled._loaded(dispatcher, 16)
+    assert call(1) == "ran" and call(2) == "ran"
+    assert states == [False, True]
+    assert gc.isenabled()
+    assert compiled._loaded(dispatcher, 16) is dispatcher  # compiled: no wrapper
