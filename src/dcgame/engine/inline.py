@@ -24,6 +24,11 @@ still inlines them at its IR level).
 component's ``compiled_constants``): each named constant is replaced by its value and an ``if``
 whose test is then constant keeps only the branch taken, so a configuration's kernel holds only
 the code that configuration can run.
+
+:func:`hoist_block_invariants` moves the statements of the driver's time loop that only name
+what the block holds fixed (a component's constants and workspace tuples unpacked, rows of its
+state arrays taken as views, array shapes) in front of the loop, so they run once per block
+instead of at every step.
 """
 
 from __future__ import annotations
@@ -32,9 +37,9 @@ import ast
 import copy
 import itertools
 import threading
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 
-__all__ = ["inline_calls", "pasteable", "fold_constants"]
+__all__ = ["inline_calls", "pasteable", "fold_constants", "hoist_block_invariants"]
 
 _FORBIDDEN = (
     ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef, ast.Lambda, ast.ListComp, ast.SetComp,
@@ -319,3 +324,184 @@ def fold_constants(source: str, constants: Mapping[str, bool | int | float]) -> 
         return source
     _no_empty_body(new)
     return ast.unparse(ast.fix_missing_locations(new)) + "\n"
+
+
+class _Invariance:
+    """What :func:`hoist_block_invariants` knows of the names of the driver's time loop."""
+
+    def __init__(self, invariant: set[str], tuples: set[str], states: set[str]) -> None:
+        self.invariant = invariant  # not assigned in the loop, or assigned by a hoisted statement
+        self.tuples = tuples  # tuples (constants, workspaces) and the elements unpacked from them
+        self.states = states  # 2-D lane state arrays: an index or slice of one is a view
+        self.ints = set()  # integers: array dimensions and arithmetic on them
+
+    def is_int(self, node: ast.expr) -> bool:
+        if isinstance(node, ast.Constant):
+            return type(node.value) is int
+        if isinstance(node, ast.Name):
+            return node.id in self.ints
+        if isinstance(node, ast.BinOp) and isinstance(node.op, (ast.Add, ast.Sub, ast.Mult, ast.FloorDiv)):
+            return self.is_int(node.left) and self.is_int(node.right)
+        if isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.USub):
+            return self.is_int(node.operand)
+        if isinstance(node, ast.Subscript):  # X.shape[c]
+            value = node.value
+            return (
+                isinstance(value, ast.Attribute) and value.attr == "shape" and self._name(value.value)
+                and isinstance(node.slice, ast.Constant) and type(node.slice.value) is int
+            )  # fmt: skip
+        return False
+
+    def _name(self, node: ast.expr) -> bool:
+        return isinstance(node, ast.Name) and node.id in self.invariant
+
+    def is_view(self, node: ast.expr) -> bool:
+        """A row, or a slice of rows, of a 2-D state array, optionally reshaped: a view."""
+        if isinstance(node, ast.Call):
+            func = node.func
+            return (
+                isinstance(func, ast.Attribute) and func.attr == "reshape" and not node.keywords
+                and len(node.args) == 1 and isinstance(node.args[0], ast.Tuple)
+                and all(self.is_int(e) for e in node.args[0].elts) and self._state_row(func.value)
+            )  # fmt: skip
+        return self._state_row(node)
+
+    def _state_row(self, node: ast.expr) -> bool:
+        if not (isinstance(node, ast.Subscript) and isinstance(node.value, ast.Name)):
+            return False
+        if node.value.id not in self.states or node.value.id not in self.invariant:
+            return False
+        index = node.slice
+        if isinstance(index, ast.Slice):
+            return index.step is None and all(b is None or self.is_int(b) for b in (index.lower, index.upper))
+        return self.is_int(index)
+
+    def tuple_part(self, node: ast.expr) -> bool:
+        """A tuple, or an element of one by a constant index."""
+        if isinstance(node, ast.Name):
+            return node.id in self.tuples and node.id in self.invariant
+        return (
+            isinstance(node, ast.Subscript) and isinstance(node.value, ast.Name)
+            and node.value.id in self.tuples and node.value.id in self.invariant
+            and isinstance(node.slice, ast.Constant) and type(node.slice.value) is int
+        )  # fmt: skip
+
+
+def _target_names(target: ast.expr) -> list[str] | None:
+    """The names a plain or (nested) tuple target binds; None for any other target."""
+    if isinstance(target, ast.Name):
+        return [target.id]
+    if isinstance(target, ast.Tuple):
+        names = []
+        for element in target.elts:
+            inner = _target_names(element)
+            if inner is None:
+                return None
+            names += inner
+        return names
+    return None
+
+
+def _loaded_names(node: ast.AST) -> set[str]:
+    return {n.id for n in ast.walk(node) if isinstance(n, ast.Name) and isinstance(n.ctx, ast.Load)}
+
+
+def hoist_block_invariants(
+    source: str, function: str, loop: str, tuples: Collection[str], states: Collection[str]
+) -> str:
+    """Move the block-invariant statements of ``function``'s loop over ``loop`` in front of it.
+
+    A statement is moved when it is an assignment at the top level of the loop's body whose
+    targets are plain names (or nested tuples of them) assigned nowhere else in the loop and not
+    read before it, and whose value is built only from names the loop never assigns (or that a
+    statement moved before it binds), in one of these forms:
+
+    - a tuple of ``tuples`` (a component's constants or workspace), an element of one by a
+      constant index, or the unpacking of either (the elements of a tuple are fixed);
+    - a row or a slice of rows of a 2-D array of ``states``, optionally ``.reshape``-d: a view,
+      the same memory whichever step takes it (what the loop writes through it stays written);
+    - an array's ``.shape[c]``, an integer constant, or ``+ - * //`` of those (integers).
+
+    None of these allocates or reads an array element, so each gives, before the loop, the value
+    it gave at every step; moved, numba takes the tuple elements and their reference counts once
+    per block instead of at every step. Everything else stays where it is, in order.
+
+    Parameters
+    ----------
+    source : str
+        The source of the module or function holding ``function``.
+    function, loop : str
+        The function, and the variable of its loop to hoist out of (its first such loop).
+    tuples, states : collection of str
+        Names bound before the loop to tuples, and to 2-D state arrays.
+
+    Returns
+    -------
+    str
+        The source with the statements moved (``ast.unparse``: comments are dropped), or
+        ``source`` unchanged if none moves.
+    """
+    with _AST_LOCK:
+        tree = ast.parse(source)
+    fn = next(n for n in ast.walk(tree) if isinstance(n, ast.FunctionDef) and n.name == function)
+    for parent in ast.walk(fn):
+        body = getattr(parent, "body", None)
+        if not isinstance(body, list):
+            continue
+        for position, statement in enumerate(body):
+            if isinstance(statement, ast.For) and isinstance(statement.target, ast.Name):
+                if statement.target.id == loop:
+                    moved = _hoist_from(statement, set(tuples), set(states))
+                    if not moved:
+                        return source
+                    body[position:position] = moved
+                    return ast.unparse(ast.fix_missing_locations(tree)) + "\n"
+    return source
+
+
+def _hoist_from(loop: ast.For, tuples: set[str], states: set[str]) -> list[ast.stmt]:
+    stores: dict[str, int] = {}
+    loads: dict[str, int] = {}
+    for node in ast.walk(loop):
+        if isinstance(node, ast.Name):
+            counts = loads if isinstance(node.ctx, ast.Load) else stores
+            counts[node.id] = counts.get(node.id, 0) + 1
+    known = _Invariance({name for name in {*loads, *tuples, *states} if name not in stores}, set(), states)
+    roots = {name for name in tuples if name not in stores}
+    known.tuples = set(roots)
+    moved, kept, read_so_far = [], [], set()
+    for statement in loop.body:
+        targets = None
+        if isinstance(statement, ast.Assign) and len(statement.targets) == 1:
+            targets = _target_names(statement.targets[0])
+        kind = None
+        once = targets is not None and all(stores.get(t) == 1 for t in targets)
+        if once and not set(targets) & read_so_far:
+            value = statement.value
+            single = isinstance(statement.targets[0], ast.Name)
+            if known.tuple_part(value) and _only_use(value, roots, loads):
+                kind = "tuple"
+            elif single and known.is_view(value):
+                kind = "view"
+            elif single and known.is_int(value):
+                kind = "int"
+        if kind is None:
+            kept.append(statement)
+            read_so_far |= _loaded_names(statement)
+            continue
+        moved.append(statement)
+        known.invariant |= set(targets)
+        if kind == "tuple":
+            known.tuples |= set(targets)
+        elif kind == "int":
+            known.ints |= set(targets)
+    loop.body = kept or [ast.Pass()]
+    return moved
+
+
+def _only_use(value: ast.expr, roots: set[str], loads: dict[str, int]) -> bool:
+    """Whether the tuple ``value`` names is a root (a tuple by the driver's contract) or is read
+    nowhere else in the loop: an element unpacked from a tuple may itself be an array, and an
+    array that the loop also reads or writes elsewhere must be read at every step."""
+    name = value.id if isinstance(value, ast.Name) else value.value.id
+    return name in roots or loads.get(name) == 1

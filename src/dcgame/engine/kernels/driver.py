@@ -206,3 +206,12 @@ def run_block(
 
 # The functions the composer pastes into every kernel module; the last is the entry point.
 FUNCTIONS = (_gather, _scatter, run_block)
+
+# What run_block binds before its time loop over k: the components' constants and workspace
+# tuples, and their 2-D lane state arrays (F, L). The composer moves the statements of the loop
+# that only unpack those tuples, take rows of those arrays as views or read shapes in front of
+# the loop (engine.inline.hoist_block_invariants): numba then takes each tuple element, and its
+# reference count, once per block instead of at every step.
+TIME_LOOP = "k"
+BLOCK_TUPLES = ("obs_c", "det_c", "ctl_c", "exc_c", "met_c", "ow", "dw", "cw", "ew", "mw")
+BLOCK_STATES = ("of", "oi", "df", "di", "cf", "ci", "ef", "ei", "mf", "mi")
