@@ -106,6 +106,25 @@ def test_different_inputs_get_different_index_keys(components, monkeypatch):
     monkeypatch.setattr(compose, "_function_source", original)
     monkeypatch.setattr(compose, "inline_calls", lambda source, callees, aliases=None: source)
     assert compose._inputs_digest(variants, LANES) != key
+    monkeypatch.undo()
+    assert compose._inputs_digest(variants, LANES) == key
+
+
+@pytest.mark.parametrize(
+    "module, name, value",
+    [("lane_algebra", "INLINED", ("_dare_lanes", "_gain_lanes")), ("driver", "BLOCK_TUPLES", ("obs_c",)),
+     ("driver", "BLOCK_STATES", ()), ("driver", "TIME_LOOP", "g")],
+)  # fmt: skip
+def test_the_generation_s_module_level_choices_are_keyed(components, monkeypatch, module, name, value):
+    """Which lane algebra functions are pasted and what the time loop hoists change the generated
+    source without changing any function's source: an index keyed without them would name a
+    stale module."""
+    from dcgame.engine.kernels import driver, lane_algebra
+
+    variants = compose._variants(components)
+    key = compose._inputs_digest(variants, LANES)
+    monkeypatch.setattr({"lane_algebra": lane_algebra, "driver": driver}[module], name, value)
+    assert compose._inputs_digest(variants, LANES) != key
 
 
 def test_an_unwritable_index_only_means_generating_again(kernel_dir, components, monkeypatch):

@@ -296,8 +296,12 @@ def _inputs_digest(variants: Sequence[tuple[type, tuple]], lanes: int) -> str:
     transforms = b"".join(
         fn.__code__.co_code for fn in (inline_calls, fold_constants, hoist_block_invariants, _kernel_source)
     )
+    # The module-level choices the generation reads besides the function sources: which lane
+    # algebra functions are pasted, and what the driver's time loop hoists.
+    layout = repr((lane_algebra.INLINED, driver.TIME_LOOP, driver.BLOCK_TUPLES, driver.BLOCK_STATES))
     parts = (sys.version, numba.__version__, str(lanes), _DENSE_IMPORT, repr(fallback.IMPORTS), repr(imports),
-             repr(sorted(hooks.items())), repr(sorted(constants.items())), transforms.hex())  # fmt: skip
+             repr(sorted(hooks.items())), repr(sorted(constants.items())), transforms.hex(),
+             layout)  # fmt: skip
     for part in parts:
         digest.update(part.encode() + b"\0")
     for path in _COMPOSER_FILES:
