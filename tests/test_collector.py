@@ -89,25 +89,32 @@ def test_a_cycle_made_while_paused_is_collected_afterwards():
     assert alive() is None  # ... and frees the cycle
 
 
-def test_the_first_kernel_call_pauses_the_collector(monkeypatch):
-    """``compiled._loaded``: the first call of an uncompiled entry point runs with the collector
-    off (numba compiles then), later calls go straight to the dispatcher."""
+def test_the_first_kernel_call_compiles_with_the_collector_paused_and_runs_with_it_on():
+    """``compiled._loaded``: the first call of an uncompiled entry point compiles it for the call's
+    argument types with the collector off, then runs it with the collector as it was; later
+    calls go straight to the dispatcher."""
     from dcgame.engine import compiled
 
-    states: list[bool] = []
+    events: list[tuple[str, object, bool]] = []
 
     class Dispatcher:
         signatures: list = []
 
+        def typeof_pyval(self, value):
+            return type(value).__name__
+
+        def compile(self, signature):
+            events.append(("compile", signature, gc.isenabled()))
+            Dispatcher.signatures = [signature]
+
         def __call__(self, *args):
-            states.append(gc.isenabled())
-            Dispatcher.signatures = ["compiled"]
+            events.append(("run", args, gc.isenabled()))
             return "ran"
 
     gc.enable()
     dispatcher = Dispatcher()
     call = compiled._loaded(dispatcher, 16)
-    assert call(1) == "ran" and call(2) == "ran"
-    assert states == [False, True]
+    assert call(1, 2.0) == "ran" and call(3, 4.0) == "ran"
+    assert events == [("compile", ("int", "float"), False), ("run", (1, 2.0), True), ("run", (3, 4.0), True)]
     assert gc.isenabled()
     assert compiled._loaded(dispatcher, 16) is dispatcher  # compiled: no wrapper

@@ -139,7 +139,8 @@ def _loaded(dispatcher, lanes: int):
     """``dispatcher``, with LLVM's SLP vectoriser switched on while it is first compiled or loaded
     for lane widths > 1 (numba leaves it off by default; it packs the lane tuples into SIMD
     instructions and, without reassociation or contraction, cannot change a result) and Python's
-    cyclic garbage collector paused meanwhile (:mod:`dcgame.engine.collector`)."""
+    cyclic garbage collector paused meanwhile (:mod:`dcgame.engine.collector`); the call itself
+    then runs with the collector as it was."""
     if COMPILE_ONLY:
         return lambda *args: _compile_only(dispatcher, lanes, args)
     if dispatcher.signatures:
@@ -149,8 +150,10 @@ def _loaded(dispatcher, lanes: int):
         if not dispatcher.signatures:
             with _SLP_LOCK:
                 if not dispatcher.signatures:
+                    # For the call's argument types, as the call would (numba's own dispatch).
+                    signature = tuple(dispatcher.typeof_pyval(a) for a in args)
                     with _slp_vectorizer(lanes), collector_paused():
-                        return dispatcher(*args)
+                        dispatcher.compile(signature)
         return dispatcher(*args)
 
     return first_call
