@@ -466,9 +466,9 @@ def _hoist_from(loop: ast.For, tuples: set[str], states: set[str]) -> list[ast.s
         if isinstance(node, ast.Name):
             counts = loads if isinstance(node.ctx, ast.Load) else stores
             counts[node.id] = counts.get(node.id, 0) + 1
-    known = _Invariance({name for name in {*loads, *tuples, *states} if name not in stores}, set(), states)
     roots = {name for name in tuples if name not in stores}
-    known.tuples = set(roots)
+    invariant = {name for name in {*loads, *tuples, *states} if name not in stores}
+    known = _Invariance(invariant, set(roots), states)
     moved, kept, read_so_far = [], [], set()
     for statement in loop.body:
         targets = None
