@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from dcgame.engine import background, compiled
-from dcgame.engine.kernels import fallback
+from dcgame.engine.kernels import fallback, lane_library
 from dcgame.experiment import runner
 from dcgame.studies.paper import part2_sweep
 
@@ -75,11 +75,41 @@ def test_a_helper_compiles_the_kernel_that_the_parent_loads_and_runs_bit_for_bit
 
 
 def test_no_helper_when_the_only_cold_kernel_would_leave_the_parent_idle(monkeypatch) -> None:
-    """One cold kernel and the fallback already compiled: a helper would only make the parent wait."""
+    """One cold kernel and the callables it calls by symbol (the fallback, the lane library) already
+    compiled: a helper would only make the parent wait."""
     monkeypatch.setattr(runner, "_cold_combinations", lambda kernel, combinations: [0])
     monkeypatch.setattr(fallback, "registered_or_cached", lambda: True)
+    monkeypatch.setattr(lane_library, "registered_or_cached", lambda lanes: True)
     monkeypatch.setattr(background, "start", lambda job: pytest.fail("a helper was started"))
     runner._compile_cold(_tiny())
+
+
+def test_a_cold_lane_library_gives_the_parent_work_beside_one_helper(monkeypatch) -> None:
+    """One cold kernel, the fallback compiled but not the lane library: the parent compiles the
+    library while a helper compiles the kernel."""
+    monkeypatch.setenv("DCGAME_COMPILE_HELPERS", "1")
+    monkeypatch.setattr(runner, "_cold_combinations", lambda kernel, combinations: [0])
+    monkeypatch.setattr(fallback, "registered_or_cached", lambda: True)
+    monkeypatch.setattr(lane_library, "registered_or_cached", lambda lanes: False)
+    started, bound = [], []
+
+    class FakeHelper:
+        def done(self) -> bool:
+            return True
+
+        def wait(self, timeout=None) -> bool:
+            return True
+
+        def stop(self) -> None:
+            pass
+
+    from dcgame.engine import compose
+
+    monkeypatch.setattr(compose, "kernel_module", lambda components, lanes: bound.append(lanes))
+    monkeypatch.setattr(background, "start", lambda job: started.append(job) or FakeHelper())
+    runner._compile_cold(_tiny())
+    assert len(started) == 1
+    assert bound == [16]  # the kernel module bound here: its callables compiled in this process
 
 
 def test_with_helpers_disabled_nothing_is_handed_over(monkeypatch) -> None:

@@ -9,12 +9,13 @@ in compile-only mode:
 - the kernel's entry point is compiled for the call's argument types and saved to numba's
   on-disk cache, and is never run (:data:`dcgame.engine.compiled.COMPILE_ONLY`; the job stops
   with :class:`~dcgame.engine.compiled.KernelCompiled` at the kernel call);
-- the doubling fallback's symbols are bound to placeholders
-  (:func:`~dcgame.engine.kernels.fallback.bind_placeholders`) instead of compiling the fallback:
-  the cached code records only the symbols' names.
+- the symbols of the doubling fallback and of the lane library are bound to placeholders
+  (:func:`~dcgame.engine.kernels.fallback.bind_placeholders`,
+  :func:`~dcgame.engine.kernels.lane_library.bind_placeholders`) instead of compiling them: the
+  cached code records only the symbols' names.
 
-The caller meanwhile compiles the fallback, or another kernel, itself; it then loads the helper's
-kernel from the cache, resolving the symbols to its own fallback. The helper only fills the cache:
+The caller meanwhile compiles the fallback and the lane library, or another kernel, itself; it
+then loads the helper's kernel from the cache, resolving the symbols to its own callables. The helper only fills the cache:
 if it fails or is stopped, the caller compiles what is missing itself, the same kernel from the
 same source, so results never depend on whether a helper ran. The runner's warm-up uses it
 (:func:`dcgame.experiment.runner.warm_up`).
@@ -114,7 +115,7 @@ def start(job: Callable[[], object]) -> Helper | None:
 def main(argv: list[str] | None = None) -> int:
     """The helper process: run the pickled job in ``argv[0]`` in compile-only mode."""
     from . import compiled
-    from .kernels import fallback
+    from .kernels import fallback, lane_library
 
     # This process only compiles, then exits: the cyclic collector would walk numba's growing
     # heap of live compile objects again and again (dcgame.engine.collector).
@@ -123,6 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     job = pickle.loads(Path(job_file).read_bytes())
     compiled.COMPILE_ONLY = True
     fallback.bind_placeholders()
+    lane_library.bind_placeholders()
     try:
         job()
     except compiled.KernelCompiled:

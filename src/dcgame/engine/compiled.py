@@ -10,7 +10,6 @@ slices of any size equals the one-block run bit for bit.
 from __future__ import annotations
 
 import contextlib
-import threading
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 
@@ -23,11 +22,10 @@ from ..model import SwitchedLinearModel
 from .batches import StreamingBatch, TrajectoryBatch
 from .collector import collector_paused
 from .compose import kernel_module
+from .kernels.lanes import SLP_LOCK, slp_vectorizer
 from .results import SimulationResult, allocate_traces, assemble_result
 
 __all__ = ["simulate_compiled", "compiled_threads", "thread_slices", "excitation_blocks", "batch_seeds"]
-
-_SLP_LOCK = threading.Lock()
 
 
 def simulate_compiled(
@@ -148,33 +146,21 @@ def _loaded(dispatcher, lanes: int):
 
     def first_call(*args):
         if not dispatcher.signatures:
-            with _SLP_LOCK:
+            with SLP_LOCK:
                 if not dispatcher.signatures:
                     # For the call's argument types, as the call would (numba's own dispatch).
                     signature = tuple(dispatcher.typeof_pyval(a) for a in args)
-                    with _slp_vectorizer(lanes), collector_paused():
+                    with slp_vectorizer(lanes), collector_paused():
                         dispatcher.compile(signature)
         return dispatcher(*args)
 
     return first_call
 
 
-@contextlib.contextmanager
-def _slp_vectorizer(lanes: int):
-    """numba's SLP flag on for a lanes kernel's compilation (it is read when the kernel's code is
-    optimised; the cache key does not include it, so every process must compile with it on)."""
-    previous = numba.config.SLP_VECTORIZE
-    numba.config.SLP_VECTORIZE = 1 if lanes > 1 else previous
-    try:
-        yield
-    finally:
-        numba.config.SLP_VECTORIZE = previous
-
-
 def _compile_only(dispatcher, lanes: int, args: tuple) -> None:
     """Compile (or load) ``dispatcher`` for the types of ``args`` as a call would, never run it."""
     signature = tuple(dispatcher.typeof_pyval(a) for a in args)
-    with _SLP_LOCK, _slp_vectorizer(lanes), collector_paused():
+    with slp_vectorizer(lanes), collector_paused():
         dispatcher.compile(signature)
     raise KernelCompiled
 

@@ -46,7 +46,7 @@ from ..components.kinds import StepComponent
 from ..errors import DcgameError
 from . import inline as inline_module
 from .inline import fold_constants, hoist_block_invariants, inline_calls
-from .kernels import driver, fallback, lane_algebra
+from .kernels import driver, fallback, lane_algebra, lane_library
 from .kernels import lanes as lanes_module
 from .kernels.lanes import helpers_source
 
@@ -169,7 +169,7 @@ def _variants(components: Sequence[StepComponent | type]) -> tuple[tuple[type, t
 
 def _kernel_source(variants: Sequence[tuple[type, tuple]], lanes: int) -> str:
     functions, imports, hooks, constants = _component_functions([(c, dict(v)) for c, v in variants])
-    library = [*fallback.FUNCTIONS, *lane_algebra.FUNCTIONS, *functions, *driver.FUNCTIONS]
+    library = [*_SHARED_FUNCTIONS(), *functions, *driver.FUNCTIONS]
     names = [fn.__name__ for fn in library]
     workspaces = {hooks[f"{kind}_workspace"] for kind in HOOK_KINDS}
     # Component step code is inlined into the driver before LLVM (pasted below, else by numba): the
@@ -178,7 +178,9 @@ def _kernel_source(variants: Sequence[tuple[type, tuple]], lanes: int) -> str:
     # gain-table rate, and a shorter 1-lane compile; docs/engine.md). The shared lane algebra
     # (DARE, LU, gain) stays a set of functions: inlining it too lengthens the compile 2-3x; only
     # its DARE driver, called once, is inlined (lane_algebra.INLINED).
-    inlined = [fn.__name__ for fn in functions if fn.__name__ not in workspaces] + list(lane_algebra.INLINED)
+    # The lane library's shims (a shape test and a call by symbol) are pasted into their callers too.
+    pasted_too = [*lane_algebra.INLINED, *lane_library.INLINED]
+    inlined = [fn.__name__ for fn in functions if fn.__name__ not in workspaces] + pasted_too
     plain = [name for name in [*_helper_names(), *names[:-1]] if name not in inlined]
     # numba's own inlining pass cost about 2 front-end CPU seconds on the 8-lane exact kernel:
     # the inlined functions' bodies are pasted into their callers' source instead (the same
@@ -203,6 +205,7 @@ def _kernel_source(variants: Sequence[tuple[type, tuple]], lanes: int) -> str:
         "import math\n\nimport numpy as np\nfrom numba import njit\n",
         _DENSE_IMPORT,
         *fallback.IMPORTS,
+        *lane_library.kernel_lines(lanes),
         *imports,
         helpers_source(lanes),
         *pasted,
@@ -213,17 +216,31 @@ def _kernel_source(variants: Sequence[tuple[type, tuple]], lanes: int) -> str:
         f"for _name in {inlined!r}:",
         '    globals()[_name] = njit(error_model="numpy", inline="always")(globals()[_name])',
         'run_block = njit(cache=True, nogil=True, error_model="numpy", no_cfunc_wrapper=True)(run_block)',
-        "# Whether the kernel calls the doubling fallback by symbol (kernels.fallback).",
+        "# Whether the kernel calls the doubling fallback and the lane library by symbol (kernels.fallback,",
+        "# kernels.lane_library).",
         f"USES_FALLBACK = {_uses_fallback(functions)!r}",
+        f"USES_LANE_LIBRARY = {_uses_lane_library(functions)!r}",
         "# Hooks of the driver.",
         *(f"{hook} = {target}" for hook, target in hooks.items()),
     ]
     return "\n\n".join(parts) + "\n"
 
 
+def _SHARED_FUNCTIONS() -> list[Callable]:  # noqa: N802 - read at call time (benchmarks swap them)
+    """The functions every kernel module holds before the components': the fallback's and the lane
+    library's shims, and the lane algebra pasted into kernels."""
+    return [*fallback.FUNCTIONS, *lane_library.FUNCTIONS, *lane_algebra.FUNCTIONS]
+
+
 def _uses_fallback(functions: Sequence[Callable]) -> bool:
     """Whether a component calls the lane DARE (whose doubling fallback is called by symbol)."""
     pattern = re.compile(r"\b(_dare_lanes|_sda|_newton_step)\(")
+    return any(pattern.search(_function_source(fn)) for fn in functions)
+
+
+def _uses_lane_library(functions: Sequence[Callable]) -> bool:
+    """Whether a component calls the lane DARE or a function of the lane library."""
+    pattern = re.compile(r"\b(_dare_lanes|" + "|".join(lane_library.NAMES) + r")\(")
     return any(pattern.search(_function_source(fn)) for fn in functions)
 
 
@@ -289,7 +306,7 @@ def _inputs_digest(variants: Sequence[tuple[type, tuple]], lanes: int) -> str:
     L, the composer's own files and, for the combination, the raw source of every function pasted
     into the module, the import lines, hook bindings and compile-time constants."""
     functions, imports, hooks, constants = _component_functions([(c, dict(v)) for c, v in variants])
-    library = [*fallback.FUNCTIONS, *lane_algebra.FUNCTIONS, *functions, *driver.FUNCTIONS]
+    library = [*_SHARED_FUNCTIONS(), *functions, *driver.FUNCTIONS]
     digest = hashlib.sha256()
     # The transforms are named by their code too, so a composer patched at run time (a benchmark's
     # "before") never meets the index of the composer as it is.
@@ -298,10 +315,11 @@ def _inputs_digest(variants: Sequence[tuple[type, tuple]], lanes: int) -> str:
     )
     # The module-level choices the generation reads besides the function sources: which lane
     # algebra functions are pasted, and what the driver's time loop hoists.
-    layout = repr((lane_algebra.INLINED, driver.TIME_LOOP, driver.BLOCK_TUPLES, driver.BLOCK_STATES))
-    parts = (sys.version, numba.__version__, str(lanes), _DENSE_IMPORT, repr(fallback.IMPORTS), repr(imports),
-             repr(sorted(hooks.items())), repr(sorted(constants.items())), transforms.hex(),
-             layout)  # fmt: skip
+    layout = repr((lane_algebra.INLINED, lane_library.INLINED, driver.TIME_LOOP, driver.BLOCK_TUPLES,
+                   driver.BLOCK_STATES))  # fmt: skip
+    parts = (sys.version, numba.__version__, str(lanes), _DENSE_IMPORT, repr(fallback.IMPORTS),
+             repr(lane_library.kernel_lines(lanes)), repr(imports), repr(sorted(hooks.items())),
+             repr(sorted(constants.items())), transforms.hex(), layout)  # fmt: skip
     for part in parts:
         digest.update(part.encode() + b"\0")
     for path in _COMPOSER_FILES:
@@ -348,7 +366,8 @@ def kernel_module(components: Sequence[StepComponent], lanes: int, *, runnable: 
     """The generated kernel module (written once, imported once per process).
 
     With ``runnable`` (the default) the C callables its ``run_block`` calls by symbol (the doubling
-    fallback, :mod:`.kernels.fallback`) are compiled or loaded and bound first, so that the entry
+    fallback, :mod:`.kernels.fallback`, and the lane library, :mod:`.kernels.lane_library`) are
+    compiled or loaded and bound first, so that the entry
     point can be compiled, loaded from its cache and run; :func:`compile_status` passes False.
     """
     path, name, source = _module_path(components, lanes)
@@ -359,6 +378,8 @@ def kernel_module(components: Sequence[StepComponent], lanes: int, *, runnable: 
             _MODULES[name] = module
     if runnable and getattr(module, "USES_FALLBACK", False):
         fallback.register()
+    if runnable and getattr(module, "USES_LANE_LIBRARY", False):
+        lane_library.register(lanes)
     return module
 
 

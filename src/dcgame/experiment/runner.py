@@ -971,28 +971,28 @@ def _compile_cold(
     and compile helpers (:mod:`dcgame.engine.background`) at once.
 
     numba compiles on one thread. A helper compiles a kernel into the on-disk cache while this
-    process compiles the doubling fallback (which every exact kernel calls, about 6-10 s once per
-    installation) or another kernel; afterwards ``run_sweep(tiny)`` loads what the helpers
-    cached. With one cold kernel and the fallback already compiled, this process would only wait,
-    so it compiles the kernel itself; likewise without helpers (``DCGAME_COMPILE_HELPERS=0``, one
+    process compiles the C callables every exact kernel calls by symbol (the doubling fallback and
+    the lane library, about 15 s once per installation and lane width) or another kernel;
+    afterwards ``run_sweep(tiny)`` loads what the helpers cached. With one cold kernel and the
+    callables already compiled, this process would only wait, so it compiles the kernel itself; likewise without helpers (``DCGAME_COMPILE_HELPERS=0``, one
     CPU). A helper that fails only leaves its kernel to be compiled here, from the same source.
     """
     import functools
 
     from ..engine import background
     from ..engine.compose import kernel_module
-    from ..engine.kernels import fallback
+    from ..engine.kernels import fallback, lane_library
     from ..engine.kernels.lanes import LANE_WIDTHS
 
     if combinations is None:
         combinations = _sweep_components(tiny)
     if cold is None:
         cold = _cold_combinations(tiny.kernel, combinations)
-    fallback_cold = not fallback.registered_or_cached()
-    helpers_wanted = min(background.helpers_allowed(), len(cold) - (0 if fallback_cold else 1))
+    lanes = LANE_WIDTHS[tiny.kernel]
+    callables_cold = not (fallback.registered_or_cached() and lane_library.registered_or_cached(lanes))
+    helpers_wanted = min(background.helpers_allowed(), len(cold) - (0 if callables_cold else 1))
     if helpers_wanted <= 0:
         return  # run_sweep(tiny) compiles them here, one after the other
-    lanes = LANE_WIDTHS[tiny.kernel]
 
     def job(i: int) -> functools.partial:
         return functools.partial(run_sweep, dataclasses.replace(tiny, scenarios=(tiny.scenarios[i],)))
@@ -1000,7 +1000,7 @@ def _compile_cold(
     queue = list(cold)  # helpers take kernels from the front, this process from the back
     helpers = [h for h in (background.start(job(queue.pop(0))) for _ in range(helpers_wanted)) if h]
     try:
-        for i in cold:  # the fallback, if a kernel calls it: compiled here, once
+        for i in cold:  # the callables a kernel calls by symbol: compiled here, once
             kernel_module(combinations[i], lanes)
         while queue:
             idle = [h for h in helpers if h.done()]

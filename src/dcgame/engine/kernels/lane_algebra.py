@@ -1,8 +1,11 @@
 """Lane algebra of the composed kernel: the DARE and the gain, L trajectories at a time.
 
-Undecorated source, written with the lane helpers of :mod:`dcgame.engine.kernels.lanes`;
-:mod:`dcgame.engine.compose` pastes it into each generated kernel module (so ``LANES``, ``_ld``,
-``_st`` … are bound there) and jit-compiles it. Exactness and grouping invariance:
+Undecorated source, written with the lane helpers of :mod:`dcgame.engine.kernels.lanes`. The DARE
+driver and the gain-table evaluation (:data:`FUNCTIONS`) are pasted by :mod:`dcgame.engine.compose`
+into each generated kernel module (so ``LANES``, ``_ld``, ``_st`` … are bound there); the Newton
+iterate, gain, LU and Cholesky test (:data:`CALLED_BY_SYMBOL`) are pasted the same way into the
+lane library of :mod:`dcgame.engine.kernels.lane_library`, compiled once per lane width and called
+by the kernels by symbol. Exactness and grouping invariance:
 
 - partial pivoting of the small LU solves is done per lane (rows swapped as lane vectors where
   every lane pivots on the same row, else by each pivoting lane on its own), and the scalar
@@ -31,7 +34,7 @@ import numpy as np
 from .dense import DARE_FAILED, NEWTON_MAX_ITER, NEWTON_RTOL
 from .fallback import _newton_step, _sda
 
-__all__ = ["FUNCTIONS", "INLINED"]
+__all__ = ["CALLED_BY_SYMBOL", "FUNCTIONS", "INLINED"]
 
 
 def _lu_solve_lanes(a, b, n, nrhs, ok, ws, piv):
@@ -329,12 +332,19 @@ def _table_gain_lanes(table_K, ti, belief, K):
                 K[a, c, q] = tt * b1 - b2 + coeffs[0, a, c]
 
 
-# The functions the composer pastes into every kernel module, in order.
-FUNCTIONS = (
+# The functions compiled once per lane width into the lane library (kernels.lane_library) and
+# called by symbol: every exact kernel calls them, and compiled inside each kernel they cost about
+# 8 CPU-s of its cold compile (docs/engine.md). In this order in the library's source.
+CALLED_BY_SYMBOL = (
     _lu_solve_lanes,
     _gain_lanes,
     _newton_lanes,
     _positive_definite_lanes,
+)
+
+# The functions the composer pastes into every kernel module, in order (the kernel calls the ones
+# above through the lane library's shims, which carry their names).
+FUNCTIONS = (
     _dare_lanes,
     _table_gain_lanes,
 )
@@ -344,6 +354,6 @@ FUNCTIONS = (
 # own library was optimised and compiled to machine code only to be linked into the entry point
 # and optimised again; inlined, the first compile of the 8-lane exact kernel is no longer (-5 % to
 # +4 % in alternating cold compiles) and its exact rate about 6 % higher (paired, docs/engine.md).
-# Its callees (Newton iterate, gain, LU, Cholesky test) stay functions: inlining them too
-# lengthened the compile (docs/engine.md).
+# Its callees (Newton iterate, gain, LU, Cholesky test) stay functions, now in the lane library:
+# inlining them too lengthened the compile (docs/engine.md).
 INLINED = ("_dare_lanes",)

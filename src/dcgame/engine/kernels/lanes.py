@@ -17,7 +17,11 @@ them, with the lane algebra, the components' compiled functions and the driver, 
 
 from __future__ import annotations
 
-__all__ = ["HELPERS", "helper_source", "helpers_source", "LANE_WIDTHS"]
+import contextlib
+import threading
+from collections.abc import Iterator
+
+__all__ = ["HELPERS", "helper_source", "helpers_source", "LANE_WIDTHS", "SLP_LOCK", "slp_vectorizer"]
 
 # The lane widths the engine generates: "scalar" and "lanes" kernels. 32 lanes do not compile:
 # numba 0.68 rejects the tuple literals of the helpers (list_to_tuple op-code).
@@ -91,3 +95,25 @@ def helpers_source(lanes: int) -> str:
     stores0 = "\n".join(f"    a[{i}] = v[{i}]" for i in range(lanes))
     out.append(f'def _st0(a, v):\n    """Store the lane tuple v into the lane array a[:]."""\n{stores0}\n')
     return "\n\n".join(out)
+
+
+# Held while numba's SLP flag is set for a lane compile (the flag is process-wide).
+SLP_LOCK = threading.RLock()
+
+
+@contextlib.contextmanager
+def slp_vectorizer(lanes: int) -> Iterator[None]:
+    """numba's SLP flag on while lane code of width ``lanes`` > 1 is compiled or loaded, under
+    :data:`SLP_LOCK` (numba leaves the flag off by default; it packs the lane tuples into SIMD
+    instructions and, without reassociation or contraction, cannot change a result). The flag is
+    read when the code is optimised and numba's cache key does not include it, so every process
+    must compile lane code with it on."""
+    import numba
+
+    with SLP_LOCK:
+        previous = numba.config.SLP_VECTORIZE
+        numba.config.SLP_VECTORIZE = 1 if lanes > 1 else previous
+        try:
+            yield
+        finally:
+            numba.config.SLP_VECTORIZE = previous

@@ -1,0 +1,330 @@
+"""The lane algebra's Newton iterate, gain, LU and Cholesky test, compiled once per lane width and
+called by symbol.
+
+Every exact kernel calls the same four lane functions of :mod:`dcgame.engine.kernels.lane_algebra`
+(``_newton_lanes``, ``_gain_lanes``, ``_lu_solve_lanes``, ``_positive_definite_lanes``). Pasted
+into each kernel module, they were compiled again in every kernel (about 8 CPU-s of the paper
+kernel's cold compile at 16 lanes), and in the process that compiles the kernel: the compile
+helper's critical path (docs/engine.md). Here they are compiled once per installation and lane
+width L into a *lane library*: a generated module (the lane helpers for L and the four functions'
+source, as in a kernel module) whose C callables (:func:`numba.cfunc`, ``cache=True``) take data
+pointers and sizes and rebuild the arrays with :func:`numba.carray`. They are bound to symbols
+named by L and a digest of the library's source (:func:`symbols`), so a kernel's cached machine
+code, which records only the names, never meets a library of other code.
+
+A kernel module calls them through shims with the lane functions' own names and signatures
+(:data:`FUNCTIONS`, pasted into it; the component code is unchanged). A shim refuses, with a
+ValueError, an array of another shape or one that is not C-contiguous, and passes the others as
+pointers: the callables run the same source on the same memory, so results are bit-identical to
+the functions compiled inside the kernel. It is also faster (paired, docs/engine.md): the
+callables index C-contiguous arrays of known layout and count no references.
+
+:func:`register` compiles (or loads from numba's cache) the library for L and binds its symbols;
+:mod:`dcgame.engine.compose` calls it before a kernel that uses it is compiled or loaded, and the
+runner's warm-up in the calling process while a compile helper compiles the kernel.
+:func:`bind_placeholders` binds the symbols to ``abort`` in a helper, which compiles kernels and
+never runs them.
+"""
+
+# ruff: noqa: F821 - LANES and the library callables are bound in the generated modules
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import inspect
+import textwrap
+import threading
+from typing import Any
+
+from numba import types
+
+from . import lane_algebra
+from .lanes import HELPERS, LANE_WIDTHS, helpers_source
+
+__all__ = [
+    "FUNCTIONS", "INLINED", "NAMES", "SIGNATURES", "bind_placeholders", "kernel_lines", "library_source",
+    "register", "registered_or_cached", "symbols",
+]  # fmt: skip
+
+_F = types.CPointer(types.float64)
+_I = types.CPointer(types.int64)
+_B = types.CPointer(types.boolean)
+_N = types.int64
+
+# The C signatures, by library function. A change here must change VERSION: the symbol names
+# carry it, and a kernel's cache records only the names.
+VERSION = 1
+SIGNATURES = {
+    # a, b, ok, ws, piv; n, nrhs, a rows, a cols, b rows, b cols, ws rows
+    "_lu_solve_lanes": types.void(_F, _F, _B, _F, _I, _N, _N, _N, _N, _N, _N, _N),
+    # A, B, R, P, K, wmm, wmn, BtP, ok, ws, piv; n, m, ws rows
+    "_gain_lanes": types.void(_F, _F, _F, _F, _F, _F, _F, _F, _B, _F, _I, _N, _N, _N),
+    # A, B, Q, R, P, P_new, K, Acl, S, stein, rhs, iu, ju, wmm, wmn, BtP, ok, ws, piv, change;
+    # n, m, nu, ws rows
+    "_newton_lanes": types.void(
+        _F, _F, _F, _F, _F, _F, _F, _F, _F, _F, _F, _I, _I, _F, _F, _F, _B, _F, _I, _F, _N, _N, _N, _N
+    ),
+    # P, chol, pd; n
+    "_positive_definite_lanes": types.void(_F, _F, _B, _N),
+}
+NAMES = tuple(SIGNATURES)
+# The rows of the float lane scratch ``ws`` the functions use (ws[0], ws[1], ws[2], ws[4]).
+WS_ROWS = 5
+
+
+# --------------------------------------------------------------------------- the library's C callables
+# Source pasted into the library module, after the lane helpers and the four functions.
+
+
+def _lu_solve_native(a, b, ok, ws, piv, n, nrhs, ra, ca, rb, cb, rw):
+    _lu_solve_lanes(carray(a, (ra, ca, LANES)), carray(b, (rb, cb, LANES)), n, nrhs, carray(ok, (LANES,)),
+                    carray(ws, (rw, LANES)), carray(piv, (LANES,)))  # fmt: skip
+
+
+def _gain_native(a, b, r, p, k, wmm, wmn, btp, ok, ws, piv, n, m, rw):
+    _gain_lanes(
+        carray(a, (n, n, LANES)), carray(b, (n, m, LANES)), carray(r, (m, m, LANES)),
+        carray(p, (n, n, LANES)), carray(k, (m, n, LANES)), carray(wmm, (m, m, LANES)),
+        carray(wmn, (m, n, LANES)), carray(btp, (m, n, LANES)), carray(ok, (LANES,)),
+        carray(ws, (rw, LANES)), carray(piv, (LANES,)),
+    )  # fmt: skip
+
+
+def _newton_native(a, b, q, r, p, p_new, k, acl, s, stein, rhs, iu, ju, wmm, wmn, btp, ok, ws, piv, change,
+                   n, m, nu, rw):  # fmt: skip
+    _newton_lanes(
+        carray(a, (n, n, LANES)), carray(b, (n, m, LANES)), carray(q, (n, n, LANES)),
+        carray(r, (m, m, LANES)), carray(p, (n, n, LANES)), carray(p_new, (n, n, LANES)),
+        carray(k, (m, n, LANES)), carray(acl, (n, n, LANES)), carray(s, (n, n, LANES)),
+        carray(stein, (nu, nu, LANES)), carray(rhs, (nu, 1, LANES)), carray(iu, (nu,)), carray(ju, (nu,)),
+        carray(wmm, (m, m, LANES)), carray(wmn, (m, n, LANES)), carray(btp, (m, n, LANES)),
+        carray(ok, (LANES,)), carray(ws, (rw, LANES)), carray(piv, (LANES,)), carray(change, (LANES,)),
+    )  # fmt: skip
+
+
+def _positive_definite_native(p, chol, pd, n):
+    _positive_definite_lanes(carray(p, (n, n, LANES)), carray(chol, (n, n, LANES)), carray(pd, (LANES,)))
+
+
+_NATIVES = {
+    "_lu_solve_lanes": _lu_solve_native,
+    "_gain_lanes": _gain_native,
+    "_newton_lanes": _newton_native,
+    "_positive_definite_lanes": _positive_definite_native,
+}
+
+
+# --------------------------------------------------------------------------- the shims, pasted into kernels
+# Undecorated source like the lane algebra; ``_LU_LANES_C`` … are bound by :func:`kernel_lines`.
+
+
+def _lanes_fit(a, rows, cols):
+    """``a`` is a C-contiguous (rows, cols, L) lane array (what the C callables assume)."""
+    return a.shape[0] == rows and a.shape[1] == cols and a.shape[2] == LANES and a.flags.c_contiguous
+
+
+def _lane_row_fits(a):
+    """``a`` is a C-contiguous (L,) lane vector."""
+    return a.shape[0] == LANES and a.flags.c_contiguous
+
+
+def _scratch_fits(ok, ws, piv):
+    # ws rows 0, 1, 2 and 4 are used (WS_ROWS)
+    return (_lane_row_fits(ok) and _lane_row_fits(piv) and ws.shape[0] >= 5 and ws.shape[1] == LANES
+            and ws.flags.c_contiguous)  # fmt: skip
+
+
+def _lu_solve_lanes(a, b, n, nrhs, ok, ws, piv):
+    """:func:`dcgame.engine.kernels.lane_algebra._lu_solve_lanes` through the lane library."""
+    if not (a.shape[2] == LANES and b.shape[2] == LANES and a.flags.c_contiguous and b.flags.c_contiguous
+            and 0 <= n <= a.shape[0] and n <= a.shape[1] and n <= b.shape[0] and 0 <= nrhs <= b.shape[1]
+            and _scratch_fits(ok, ws, piv)):  # fmt: skip
+        raise ValueError("lane library: an array of another shape or not C-contiguous")
+    _LU_LANES_C(a.ctypes, b.ctypes, ok.ctypes, ws.ctypes, piv.ctypes, n, nrhs, a.shape[0], a.shape[1],
+                b.shape[0], b.shape[1], ws.shape[0])  # fmt: skip
+
+
+def _gain_lanes(A, B, R, P, K, wmm, wmn, BtP, ok, ws, piv):
+    """:func:`dcgame.engine.kernels.lane_algebra._gain_lanes` through the lane library."""
+    n = A.shape[0]
+    m = B.shape[1]
+    if not (_lanes_fit(A, n, n) and _lanes_fit(B, n, m) and _lanes_fit(R, m, m) and _lanes_fit(P, n, n)
+            and _lanes_fit(K, m, n) and _lanes_fit(wmm, m, m) and _lanes_fit(wmn, m, n)
+            and _lanes_fit(BtP, m, n) and _scratch_fits(ok, ws, piv)):  # fmt: skip
+        raise ValueError("lane library: an array of another shape or not C-contiguous")
+    _GAIN_LANES_C(A.ctypes, B.ctypes, R.ctypes, P.ctypes, K.ctypes, wmm.ctypes, wmn.ctypes, BtP.ctypes,
+                  ok.ctypes, ws.ctypes, piv.ctypes, n, m, ws.shape[0])  # fmt: skip
+
+
+def _newton_lanes(A, B, Q, R, P, P_new, K, Acl, S, stein, rhs, iu, ju, wmm, wmn, BtP, ok, ws, piv, change):
+    """:func:`dcgame.engine.kernels.lane_algebra._newton_lanes` through the lane library."""
+    n = A.shape[0]
+    m = B.shape[1]
+    nu = iu.shape[0]
+    square = _lanes_fit(A, n, n) and _lanes_fit(Q, n, n) and _lanes_fit(P, n, n) and _lanes_fit(P_new, n, n)
+    if not (square and _lanes_fit(Acl, n, n) and _lanes_fit(S, n, n) and _lanes_fit(B, n, m)
+            and _lanes_fit(R, m, m) and _lanes_fit(K, m, n) and _lanes_fit(wmm, m, m)
+            and _lanes_fit(wmn, m, n) and _lanes_fit(BtP, m, n) and _lanes_fit(stein, nu, nu)
+            and _lanes_fit(rhs, nu, 1) and nu == n * (n + 1) // 2 and ju.shape[0] == nu
+            and iu.flags.c_contiguous and ju.flags.c_contiguous and _scratch_fits(ok, ws, piv)
+            and _lane_row_fits(change)):  # fmt: skip
+        raise ValueError("lane library: an array of another shape or not C-contiguous")
+    _NEWTON_LANES_C(A.ctypes, B.ctypes, Q.ctypes, R.ctypes, P.ctypes, P_new.ctypes, K.ctypes, Acl.ctypes,
+                    S.ctypes, stein.ctypes, rhs.ctypes, iu.ctypes, ju.ctypes, wmm.ctypes, wmn.ctypes,
+                    BtP.ctypes, ok.ctypes, ws.ctypes, piv.ctypes, change.ctypes, n, m, nu,
+                    ws.shape[0])  # fmt: skip
+
+
+def _positive_definite_lanes(P, chol, pd):
+    """:func:`dcgame.engine.kernels.lane_algebra._positive_definite_lanes` through the lane library."""
+    n = P.shape[0]
+    if not (_lanes_fit(P, n, n) and _lanes_fit(chol, n, n) and _lane_row_fits(pd)):
+        raise ValueError("lane library: an array of another shape or not C-contiguous")
+    _CHOLESKY_LANES_C(P.ctypes, chol.ctypes, pd.ctypes, n)
+
+
+# The shims the composer pastes into a kernel module, all inlined into their callers (INLINED):
+# called as functions, every array they pass would be reference-counted at each call.
+FUNCTIONS = (_lanes_fit, _lane_row_fits, _scratch_fits, _lu_solve_lanes, _gain_lanes, _newton_lanes,
+             _positive_definite_lanes)  # fmt: skip
+INLINED = tuple(fn.__name__ for fn in FUNCTIONS)
+_EXTERNALS = {
+    "_lu_solve_lanes": "_LU_LANES_C",
+    "_gain_lanes": "_GAIN_LANES_C",
+    "_newton_lanes": "_NEWTON_LANES_C",
+    "_positive_definite_lanes": "_CHOLESKY_LANES_C",
+}
+
+
+def _source(fn: Any) -> str:
+    return textwrap.dedent(inspect.getsource(fn))
+
+
+@functools.lru_cache(maxsize=8)
+def library_source(lanes: int) -> str:
+    """The Python source of the lane library for width ``lanes`` (undecorated functions; the
+    library's callables are compiled from it by :func:`register`)."""
+    parts = [
+        '"""Generated by dcgame.engine.kernels.lane_library; do not edit (its digest names the file)."""',
+        "# ruff: noqa",
+        "import math\n\nimport numpy as np\nfrom numba import carray, njit\n",
+        helpers_source(lanes),
+        *(_source(fn) for fn in lane_algebra.CALLED_BY_SYMBOL),
+        *(_source(_NATIVES[name]) for name in NAMES),
+        f"for _name in {[*HELPERS, '_st', '_st1', '_st0', *NAMES]!r}:",
+        '    globals()[_name] = njit(error_model="numpy", no_cpython_wrapper=True, no_cfunc_wrapper=True)('
+        "globals()[_name])",
+    ]
+    return "\n\n".join(parts) + "\n"
+
+
+def _digest(lanes: int) -> str:
+    import numba
+
+    text = f"{numba.__version__}\nv{VERSION}\n{repr(SIGNATURES)}\n{library_source(lanes)}"
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def symbols(lanes: int) -> dict[str, str]:
+    """The symbol of each library function at width ``lanes``: named by L, VERSION and a digest of
+    the library's source and signatures (and the numba version)."""
+    digest = _digest(lanes)
+    return {name: f"dcgame_lanes{lanes}{name}_{digest}" for name in NAMES}
+
+
+def kernel_lines(lanes: int) -> tuple[str, ...]:
+    """The lines of a kernel module that bind the shims' external functions at width ``lanes``."""
+    lines = [
+        "from numba import types as _types",
+        "from dcgame.engine.kernels.lane_library import SIGNATURES as _LANE_SIGNATURES",
+    ]
+    for name, symbol in symbols(lanes).items():
+        lines.append(f"{_EXTERNALS[name]} = _types.ExternalFunction({symbol!r}, _LANE_SIGNATURES[{name!r}])")
+    return tuple(lines)
+
+
+def _module_name(lanes: int) -> str:
+    return f"dcgame_lanes_l{lanes}_{_digest(lanes)}"
+
+
+_LOCK = threading.Lock()
+_REGISTERED: dict[int, dict[str, int]] = {}
+_PLACEHOLDERS: set[int] = set()
+
+
+def _library_module(lanes: int):
+    """The generated library module for ``lanes`` (written once, imported once per process)."""
+    from .. import compose
+
+    name = _module_name(lanes)
+    path = compose.kernel_directory() / f"{name}.py"
+    with compose._LOCK:
+        module = compose._MODULES.get(name)
+        if module is None:
+            module = compose._import_generated(path, name, library_source(lanes))
+            compose._MODULES[name] = module
+    return module
+
+
+def register(lanes: int) -> dict[str, int]:
+    """Compile (or load from numba's cache) the lane library's C callables for width ``lanes`` and
+    bind their symbols in this process; idempotent. Returns the symbols' addresses."""
+    with _LOCK:
+        if lanes not in _REGISTERED or lanes in _PLACEHOLDERS:
+            import llvmlite.binding as llvm
+            from numba import cfunc
+
+            from ..collector import collector_paused
+            from .lanes import slp_vectorizer
+
+            module = _library_module(lanes)
+            bound = {}
+            for name, symbol in symbols(lanes).items():
+                native = getattr(module, _NATIVES[name].__name__)
+                with slp_vectorizer(lanes), collector_paused():  # compiling: docs/engine.md
+                    compiled = cfunc(SIGNATURES[name], cache=True, error_model="numpy")(native)
+                llvm.add_symbol(symbol, compiled.address)
+                bound[symbol] = compiled.address
+            _REGISTERED[lanes] = bound
+            _PLACEHOLDERS.discard(lanes)
+        return dict(_REGISTERED[lanes])
+
+
+def registered_or_cached(lanes: int) -> bool:
+    """Whether :func:`register` has nothing to compile for ``lanes``: the callables are bound in
+    this process, or numba's on-disk cache holds an index for each of them."""
+    if lanes in _REGISTERED and lanes not in _PLACEHOLDERS:
+        return True
+    import os
+
+    from numba.core.caching import FunctionCache
+
+    try:
+        module = _library_module(lanes)
+        return all(
+            os.path.exists(FunctionCache(getattr(module, _NATIVES[name].__name__))._cache_file._index_path)
+            for name in NAMES
+        )
+    except Exception:  # noqa: BLE001 - numba internals changed or no cache location: unknown
+        return False
+
+
+def bind_placeholders() -> None:
+    """Bind every lane width's library symbols to the C library's ``abort``, for a process that
+    compiles kernels and never runs them (:mod:`dcgame.engine.background`); as for the doubling
+    fallback (:func:`dcgame.engine.kernels.fallback.bind_placeholders`), the placeholder never
+    reaches a cache. Leaves a width whose real callables are bound."""
+    import ctypes
+
+    import llvmlite.binding as llvm
+
+    with _LOCK:
+        address = ctypes.cast(ctypes.CDLL(None).abort, ctypes.c_void_p).value
+        for lanes in sorted(set(LANE_WIDTHS.values())):
+            if lanes in _REGISTERED:
+                continue
+            for symbol in symbols(lanes).values():
+                llvm.add_symbol(symbol, address)
+            _REGISTERED[lanes] = dict.fromkeys(symbols(lanes).values(), address)
+            _PLACEHOLDERS.add(lanes)
