@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 from numba import njit
+from numba.core.errors import TypingError
 
 from dcgame.engine import LANE_WIDTHS, resolve_components
 from dcgame.engine.compose import _CALLEE_OPTIONS, kernel_source
@@ -200,22 +201,17 @@ def test_the_lu_and_cholesky_test_by_symbol_equal_the_in_kernel_ones(lanes) -> N
     assert not results["symbol"][2][lanes - 1] and not results["symbol"][3][0]
 
 
-@pytest.mark.parametrize(
-    ("name", "change"),
-    [
-        ("K", lambda a: np.zeros((a.shape[0] + 1, *a.shape[1:]))),  # another shape
-        ("P", lambda a: np.asfortranarray(a)),  # not C-contiguous
-        ("ws", lambda a: np.zeros((4, a.shape[1]))),  # too few scratch rows
-        ("ok", lambda a: np.ones(a.shape[0] + 1, dtype=np.bool_)),  # not one flag per lane
-    ],
-)
-def test_the_shims_refuse_arrays_the_callables_cannot_read(name, change) -> None:
+@pytest.mark.parametrize("name", ["P", "K", "ok"])
+def test_the_shims_refuse_an_array_that_is_not_c_contiguous_when_the_kernel_compiles(name) -> None:
+    """The C callables index their arrays as C-contiguous: a strided view is refused by its type."""
     lanes = LANE_WIDTHS["lanes"]
     arrays = _newton_arrays(lanes, 3, 1, 0)
-    arrays[name] = change(arrays[name])
-    with pytest.raises(ValueError, match="lane library: an array of another shape or not C-contiguous"):
+    arrays[name] = np.asfortranarray(arrays[name]) if arrays[name].ndim > 1 else arrays[name][::1]
+    if arrays[name].ndim == 1:
+        arrays[name] = np.ones(2 * lanes, dtype=arrays[name].dtype)[::2]  # a strided lane vector
+    with pytest.raises(TypingError, match="lane library: expected a C-contiguous array"):
         by_symbol(lanes).newton(*arrays.values())
-    with pytest.raises(ValueError, match="lane library"):
+    with pytest.raises(TypingError, match="lane library: expected a C-contiguous array"):
         by_symbol(lanes).gain(*(arrays[k] for k in _GAIN_ARGS))
 
 

@@ -15,10 +15,10 @@ in compile-only mode:
   cached code records only the symbols' names.
 
 The caller meanwhile compiles the fallback and the lane library, or another kernel, itself; it
-then loads the helper's kernel from the cache, resolving the symbols to its own callables. The helper only fills the cache:
-if it fails or is stopped, the caller compiles what is missing itself, the same kernel from the
-same source, so results never depend on whether a helper ran. The runner's warm-up uses it
-(:func:`dcgame.experiment.runner.warm_up`).
+then loads the helper's kernel from the cache, resolving the symbols to its own callables. The
+helper only fills the cache: if it fails or is stopped, the caller compiles what is missing
+itself, the same kernel from the same source, so results never depend on whether a helper ran.
+The runner's warm-up uses it (:func:`dcgame.experiment.runner.warm_up`).
 
 ``DCGAME_COMPILE_HELPERS`` sets how many helpers may run at once (default: the usable CPUs minus
 one; ``0`` compiles everything in the calling process).

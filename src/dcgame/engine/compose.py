@@ -6,7 +6,8 @@ over jitted functions and jitted functions passed as arguments are recompiled in
 writes, for each combination of component classes and lane width L, one plain module:
 
     lane helpers for L (:mod:`.kernels.lanes`) + the fallback shims (:mod:`.kernels.fallback`)
-    + lane algebra (:mod:`.kernels.lane_algebra`)
+    + the lane library's shims (:mod:`.kernels.lane_library`) + the lane DARE driver and the
+      gain-table evaluation (:mod:`.kernels.lane_algebra`)
     + each component's compiled functions (their source, by :func:`inspect.getsource`, folded
       on the component's compile-time constants, :meth:`StepComponent.compiled_constants`)
     + the driver (:mod:`.kernels.driver`) + hook bindings (``observer_step = kalman_bank_step`` …)
@@ -14,10 +15,11 @@ writes, for each combination of component classes and lane width L, one plain mo
 and jit-compiles its functions there, the entry point ``run_block`` with ``cache=True``. The
 components' step code is pasted into the driver's source (:func:`.inline.inline_calls`; what
 cannot be pasted numba inlines itself), and numba caches the result next to the generated file.
-The doubling fallback of the lane DARE is not linked in: it is called by symbol
-(:mod:`.kernels.fallback`). The file name is a hash of the whole source (and the numba version),
-so editing any component or the driver gives a new module instead of a stale cache. Adding a
-component never edits the driver.
+The doubling fallback of the lane DARE and the lane algebra it iterates (Newton iterate, gain, LU,
+Cholesky test) are not linked in: they are compiled once per installation and called by symbol
+(:mod:`.kernels.fallback`, :mod:`.kernels.lane_library`). The file name is a hash of the whole
+source (and the numba version), so editing any component or the driver gives a new module instead
+of a stale cache. Adding a component never edits the driver.
 
 :func:`compile_status` tells whether a combination is already compiled on disk;
 :func:`ensure_compiled` compiles (or loads) it before work, announcing the expected time.

@@ -974,8 +974,9 @@ def _compile_cold(
     process compiles the C callables every exact kernel calls by symbol (the doubling fallback and
     the lane library, about 15 s once per installation and lane width) or another kernel;
     afterwards ``run_sweep(tiny)`` loads what the helpers cached. With one cold kernel and the
-    callables already compiled, this process would only wait, so it compiles the kernel itself; likewise without helpers (``DCGAME_COMPILE_HELPERS=0``, one
-    CPU). A helper that fails only leaves its kernel to be compiled here, from the same source.
+    callables already compiled, this process would only wait, so it compiles the kernel itself;
+    likewise without helpers (``DCGAME_COMPILE_HELPERS=0``, one CPU). A helper that fails only
+    leaves its kernel to be compiled here, from the same source.
     """
     import functools
 

@@ -13,10 +13,10 @@ named by L and a digest of the library's source (:func:`symbols`), so a kernel's
 code, which records only the names, never meets a library of other code.
 
 A kernel module calls them through shims with the lane functions' own names and signatures
-(:data:`FUNCTIONS`, pasted into it; the component code is unchanged). A shim refuses, with a
-ValueError, an array of another shape or one that is not C-contiguous, and passes the others as
-pointers: the callables run the same source on the same memory, so results are bit-identical to
-the functions compiled inside the kernel. It is also faster (paired, docs/engine.md): the
+(:data:`FUNCTIONS`, pasted into it; the component code is unchanged). A shim passes the arrays as
+data pointers (:func:`c_data`, which refuses at compile time an array whose type is not
+C-contiguous) with their sizes: the callables run the same source on the same memory, so results
+are bit-identical to the functions compiled inside the kernel. It is also faster (paired, docs/engine.md): the
 callables index C-contiguous arrays of known layout and count no references.
 
 :func:`register` compiles (or loads from numba's cache) the library for L and binds its symbols;
@@ -38,13 +38,15 @@ import threading
 from typing import Any
 
 from numba import types
+from numba.core.errors import TypingError
+from numba.extending import intrinsic
 
 from . import lane_algebra
 from .lanes import HELPERS, LANE_WIDTHS, helpers_source
 
 __all__ = [
     "FUNCTIONS", "INLINED", "NAMES", "SIGNATURES", "bind_placeholders", "kernel_lines", "library_source",
-    "register", "registered_or_cached", "symbols",
+    "c_data", "register", "registered_or_cached", "symbols",
 ]  # fmt: skip
 
 _F = types.CPointer(types.float64)
@@ -69,8 +71,20 @@ SIGNATURES = {
     "_positive_definite_lanes": types.void(_F, _F, _B, _N),
 }
 NAMES = tuple(SIGNATURES)
-# The rows of the float lane scratch ``ws`` the functions use (ws[0], ws[1], ws[2], ws[4]).
-WS_ROWS = 5
+
+
+@intrinsic
+def c_data(typingctx: Any, array: types.Type) -> tuple:
+    """The data pointer of a C-contiguous array (for the lane library's C callables); any other
+    layout is refused when the calling kernel is compiled: the callables index their arrays as
+    C-contiguous, so a strided view would be read wrongly."""
+    if not isinstance(array, types.Array) or array.layout != "C":
+        raise TypingError(f"lane library: expected a C-contiguous array, got {array}")
+
+    def codegen(context, builder, signature, args):
+        return context.make_array(array)(context, builder, args[0]).data
+
+    return types.CPointer(array.dtype)(array), codegen
 
 
 # --------------------------------------------------------------------------- the library's C callables
@@ -116,78 +130,43 @@ _NATIVES = {
 
 
 # --------------------------------------------------------------------------- the shims, pasted into kernels
-# Undecorated source like the lane algebra; ``_LU_LANES_C`` … are bound by :func:`kernel_lines`.
-
-
-def _lanes_fit(a, rows, cols):
-    """``a`` is a C-contiguous (rows, cols, L) lane array (what the C callables assume)."""
-    return a.shape[0] == rows and a.shape[1] == cols and a.shape[2] == LANES and a.flags.c_contiguous
-
-
-def _lane_row_fits(a):
-    """``a`` is a C-contiguous (L,) lane vector."""
-    return a.shape[0] == LANES and a.flags.c_contiguous
-
-
-def _scratch_fits(ok, ws, piv):
-    # ws rows 0, 1, 2 and 4 are used (WS_ROWS)
-    return (_lane_row_fits(ok) and _lane_row_fits(piv) and ws.shape[0] >= 5 and ws.shape[1] == LANES
-            and ws.flags.c_contiguous)  # fmt: skip
+# Undecorated source like the lane algebra; ``_LU_LANES_C`` … and ``_c_data`` are bound by
+# :func:`kernel_lines`. The shims test no shapes: the lane algebra compiled inside a kernel did not
+# either (numba does not check bounds), and the tests written out here cost about 6 s of every
+# kernel's cold compile (measured: 3.5 s of the entry point's front end, 3 s of LLVM). What the C
+# callables add to the lane algebra's contract, C-contiguous arrays, is checked when the kernel is
+# compiled, from the arrays' types (:func:`c_data`).
 
 
 def _lu_solve_lanes(a, b, n, nrhs, ok, ws, piv):
     """:func:`dcgame.engine.kernels.lane_algebra._lu_solve_lanes` through the lane library."""
-    if not (a.shape[2] == LANES and b.shape[2] == LANES and a.flags.c_contiguous and b.flags.c_contiguous
-            and 0 <= n <= a.shape[0] and n <= a.shape[1] and n <= b.shape[0] and 0 <= nrhs <= b.shape[1]
-            and _scratch_fits(ok, ws, piv)):  # fmt: skip
-        raise ValueError("lane library: an array of another shape or not C-contiguous")
-    _LU_LANES_C(a.ctypes, b.ctypes, ok.ctypes, ws.ctypes, piv.ctypes, n, nrhs, a.shape[0], a.shape[1],
-                b.shape[0], b.shape[1], ws.shape[0])  # fmt: skip
+    _LU_LANES_C(_c_data(a), _c_data(b), _c_data(ok), _c_data(ws), _c_data(piv), n, nrhs,
+                a.shape[0], a.shape[1], b.shape[0], b.shape[1], ws.shape[0])  # fmt: skip
 
 
 def _gain_lanes(A, B, R, P, K, wmm, wmn, BtP, ok, ws, piv):
     """:func:`dcgame.engine.kernels.lane_algebra._gain_lanes` through the lane library."""
-    n = A.shape[0]
-    m = B.shape[1]
-    if not (_lanes_fit(A, n, n) and _lanes_fit(B, n, m) and _lanes_fit(R, m, m) and _lanes_fit(P, n, n)
-            and _lanes_fit(K, m, n) and _lanes_fit(wmm, m, m) and _lanes_fit(wmn, m, n)
-            and _lanes_fit(BtP, m, n) and _scratch_fits(ok, ws, piv)):  # fmt: skip
-        raise ValueError("lane library: an array of another shape or not C-contiguous")
-    _GAIN_LANES_C(A.ctypes, B.ctypes, R.ctypes, P.ctypes, K.ctypes, wmm.ctypes, wmn.ctypes, BtP.ctypes,
-                  ok.ctypes, ws.ctypes, piv.ctypes, n, m, ws.shape[0])  # fmt: skip
+    _GAIN_LANES_C(_c_data(A), _c_data(B), _c_data(R), _c_data(P), _c_data(K), _c_data(wmm), _c_data(wmn),
+                  _c_data(BtP), _c_data(ok), _c_data(ws), _c_data(piv), A.shape[0], B.shape[1],
+                  ws.shape[0])  # fmt: skip
 
 
 def _newton_lanes(A, B, Q, R, P, P_new, K, Acl, S, stein, rhs, iu, ju, wmm, wmn, BtP, ok, ws, piv, change):
     """:func:`dcgame.engine.kernels.lane_algebra._newton_lanes` through the lane library."""
-    n = A.shape[0]
-    m = B.shape[1]
-    nu = iu.shape[0]
-    square = _lanes_fit(A, n, n) and _lanes_fit(Q, n, n) and _lanes_fit(P, n, n) and _lanes_fit(P_new, n, n)
-    if not (square and _lanes_fit(Acl, n, n) and _lanes_fit(S, n, n) and _lanes_fit(B, n, m)
-            and _lanes_fit(R, m, m) and _lanes_fit(K, m, n) and _lanes_fit(wmm, m, m)
-            and _lanes_fit(wmn, m, n) and _lanes_fit(BtP, m, n) and _lanes_fit(stein, nu, nu)
-            and _lanes_fit(rhs, nu, 1) and nu == n * (n + 1) // 2 and ju.shape[0] == nu
-            and iu.flags.c_contiguous and ju.flags.c_contiguous and _scratch_fits(ok, ws, piv)
-            and _lane_row_fits(change)):  # fmt: skip
-        raise ValueError("lane library: an array of another shape or not C-contiguous")
-    _NEWTON_LANES_C(A.ctypes, B.ctypes, Q.ctypes, R.ctypes, P.ctypes, P_new.ctypes, K.ctypes, Acl.ctypes,
-                    S.ctypes, stein.ctypes, rhs.ctypes, iu.ctypes, ju.ctypes, wmm.ctypes, wmn.ctypes,
-                    BtP.ctypes, ok.ctypes, ws.ctypes, piv.ctypes, change.ctypes, n, m, nu,
-                    ws.shape[0])  # fmt: skip
+    _NEWTON_LANES_C(_c_data(A), _c_data(B), _c_data(Q), _c_data(R), _c_data(P), _c_data(P_new), _c_data(K),
+                    _c_data(Acl), _c_data(S), _c_data(stein), _c_data(rhs), _c_data(iu), _c_data(ju),
+                    _c_data(wmm), _c_data(wmn), _c_data(BtP), _c_data(ok), _c_data(ws), _c_data(piv),
+                    _c_data(change), A.shape[0], B.shape[1], iu.shape[0], ws.shape[0])  # fmt: skip
 
 
 def _positive_definite_lanes(P, chol, pd):
     """:func:`dcgame.engine.kernels.lane_algebra._positive_definite_lanes` through the lane library."""
-    n = P.shape[0]
-    if not (_lanes_fit(P, n, n) and _lanes_fit(chol, n, n) and _lane_row_fits(pd)):
-        raise ValueError("lane library: an array of another shape or not C-contiguous")
-    _CHOLESKY_LANES_C(P.ctypes, chol.ctypes, pd.ctypes, n)
+    _CHOLESKY_LANES_C(_c_data(P), _c_data(chol), _c_data(pd), P.shape[0])
 
 
-# The shims the composer pastes into a kernel module, all inlined into their callers (INLINED):
-# called as functions, every array they pass would be reference-counted at each call.
-FUNCTIONS = (_lanes_fit, _lane_row_fits, _scratch_fits, _lu_solve_lanes, _gain_lanes, _newton_lanes,
-             _positive_definite_lanes)  # fmt: skip
+# The shims the composer pastes into a kernel module and into their callers (INLINED): called as
+# functions, every array they pass would be reference-counted at each call.
+FUNCTIONS = (_lu_solve_lanes, _gain_lanes, _newton_lanes, _positive_definite_lanes)
 INLINED = tuple(fn.__name__ for fn in FUNCTIONS)
 _EXTERNALS = {
     "_lu_solve_lanes": "_LU_LANES_C",
@@ -238,6 +217,7 @@ def kernel_lines(lanes: int) -> tuple[str, ...]:
     lines = [
         "from numba import types as _types",
         "from dcgame.engine.kernels.lane_library import SIGNATURES as _LANE_SIGNATURES",
+        "from dcgame.engine.kernels.lane_library import c_data as _c_data",
     ]
     for name, symbol in symbols(lanes).items():
         lines.append(f"{_EXTERNALS[name]} = _types.ExternalFunction({symbol!r}, _LANE_SIGNATURES[{name!r}])")
@@ -271,7 +251,7 @@ def register(lanes: int) -> dict[str, int]:
     """Compile (or load from numba's cache) the lane library's C callables for width ``lanes`` and
     bind their symbols in this process; idempotent. Returns the symbols' addresses."""
     with _LOCK:
-        if lanes not in _REGISTERED or lanes in _PLACEHOLDERS:
+        if lanes not in _REGISTERED:  # placeholders count: a helper never runs a kernel
             import llvmlite.binding as llvm
             from numba import cfunc
 
@@ -287,7 +267,6 @@ def register(lanes: int) -> dict[str, int]:
                 llvm.add_symbol(symbol, compiled.address)
                 bound[symbol] = compiled.address
             _REGISTERED[lanes] = bound
-            _PLACEHOLDERS.discard(lanes)
         return dict(_REGISTERED[lanes])
 
 
