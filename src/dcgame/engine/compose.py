@@ -66,9 +66,9 @@ __all__ = [
 HOOK_KINDS = ("observer", "detector", "control", "excitation", "metric")
 
 # Rough first-compilation times (s) on the 2-core reference machine, for announcements: a cold
-# compile of the paper's 16-lane exact kernel takes 37-39 s on idle cores, the fallback included
-# (docs/engine.md; 8 lanes took 31-37 s), up to twice that under load (was 80 s before issue 8's
-# compile work).
+# compile of the paper's 16-lane exact kernel, the fallback and the lane library included, takes
+# 33-38 s in one process on idle cores (21-23 s of wall time with a compile helper; docs/engine.md),
+# up to twice that under load (was 80 s before issue 8's compile work).
 COMPILE_SECONDS = {1: 30.0, 16: 40.0}
 
 
