@@ -258,11 +258,19 @@ def print_targets(plants: dict, imm: dict, whole: tuple | None, peak: float) -> 
     )
     per_step = it_prev[0] / paper["steps"]
     flop_share = per_step * FLOPS_PER_NEWTON_ITERATION(n, m) / flops_per_step(n, m, p, M, per_step)
-    print(
-        f"  each Newton iteration the predictor saved saved {per_iteration * 1e9:.0f} CPU-ns, so the "
-        f"{per_step:.2f} iterations/step of 'previous' are about {it_prev[0] * per_iteration / cpu_prev:.0%} "
-        f"of its CPU time (their share of the counted flops: {flop_share:.0%})"
-    )
+    if per_iteration > 0:
+        print(
+            f"  each Newton iteration the predictor saved saved {per_iteration * 1e9:.0f} CPU-ns, so the "
+            f"{per_step:.2f} iterations/step of 'previous' are about "
+            f"{it_prev[0] * per_iteration / cpu_prev:.0%} of its CPU time (their share of the counted "
+            f"flops: {flop_share:.0%})"
+        )
+    else:  # the predictor saved iterations but no CPU time: no cost per iteration can be read off
+        print(
+            f"  the predictor saved {saved / paper['steps']:.2f} Newton iterations/step but no CPU time in "
+            f"this run (its CPU time was {cpu_pred / cpu_prev:.2f}x that of 'previous'), so no cost per "
+            f"iteration is estimated (their share of the counted flops: {flop_share:.0%})"
+        )
     for label, plant in plants.items():
         if plant is paper:
             continue
