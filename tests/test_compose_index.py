@@ -113,17 +113,19 @@ def test_different_inputs_get_different_index_keys(components, monkeypatch):
 @pytest.mark.parametrize(
     "module, name, value",
     [("lane_algebra", "INLINED", ("_dare_lanes", "_gain_lanes")), ("driver", "BLOCK_TUPLES", ("obs_c",)),
-     ("driver", "BLOCK_STATES", ()), ("driver", "TIME_LOOP", "g")],
+     ("driver", "BLOCK_STATES", ()), ("driver", "TIME_LOOP", "g"), ("lane_library", "INLINED", ()),
+     ("lane_library", "kernel_lines", lambda lanes: ("# other symbols",))],
 )  # fmt: skip
 def test_the_generation_s_module_level_choices_are_keyed(components, monkeypatch, module, name, value):
-    """Which lane algebra functions are pasted and what the time loop hoists change the generated
-    source without changing any function's source: an index keyed without them would name a
-    stale module."""
-    from dcgame.engine.kernels import driver, lane_algebra
+    """Which lane algebra functions are pasted, the lane library's symbols and what the time loop
+    hoists change the generated source without changing any function's source: an index keyed
+    without them would name a stale module."""
+    from dcgame.engine.kernels import driver, lane_algebra, lane_library
 
     variants = compose._variants(components)
     key = compose._inputs_digest(variants, LANES)
-    monkeypatch.setattr({"lane_algebra": lane_algebra, "driver": driver}[module], name, value)
+    owner = {"lane_algebra": lane_algebra, "lane_library": lane_library, "driver": driver}[module]
+    monkeypatch.setattr(owner, name, value)
     assert compose._inputs_digest(variants, LANES) != key
 
 

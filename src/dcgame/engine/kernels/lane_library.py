@@ -3,7 +3,7 @@ called by symbol.
 
 Every exact kernel calls the same four lane functions of :mod:`dcgame.engine.kernels.lane_algebra`
 (``_newton_lanes``, ``_gain_lanes``, ``_lu_solve_lanes``, ``_positive_definite_lanes``). Pasted
-into each kernel module, they were compiled again in every kernel (about 8 CPU-s of the paper
+into each kernel module, they were compiled again in every kernel (about 6–8 CPU-s of the paper
 kernel's cold compile at 16 lanes), and in the process that compiles the kernel: the compile
 helper's critical path (docs/engine.md). Here they are compiled once per installation and lane
 width L into a *lane library*: a generated module (the lane helpers for L and the four functions'
@@ -16,8 +16,8 @@ A kernel module calls them through shims with the lane functions' own names and 
 (:data:`FUNCTIONS`, pasted into it; the component code is unchanged). A shim passes the arrays as
 data pointers (:func:`c_data`, which refuses at compile time an array whose type is not
 C-contiguous) with their sizes: the callables run the same source on the same memory, so results
-are bit-identical to the functions compiled inside the kernel. It is also faster (paired, docs/engine.md): the
-callables index C-contiguous arrays of known layout and count no references.
+are bit-identical to the functions compiled inside the kernel. It is also faster (paired,
+docs/engine.md): the callables index C-contiguous arrays of known layout and count no references.
 
 :func:`register` compiles (or loads from numba's cache) the library for L and binds its symbols;
 :mod:`dcgame.engine.compose` calls it before a kernel that uses it is compiled or loaded, and the
@@ -54,8 +54,9 @@ _I = types.CPointer(types.int64)
 _B = types.CPointer(types.boolean)
 _N = types.int64
 
-# The C signatures, by library function. A change here must change VERSION: the symbol names
-# carry it, and a kernel's cache records only the names.
+# The C signatures, by library function. The symbols' digest covers them and the library's
+# source; VERSION is for a change of the calling convention that shows in neither (what an
+# argument means), since a kernel's cache records only the symbols' names.
 VERSION = 1
 SIGNATURES = {
     # a, b, ok, ws, piv; n, nrhs, a rows, a cols, b rows, b cols, ws rows
