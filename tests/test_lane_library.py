@@ -54,18 +54,25 @@ def _entry_points(module: types.ModuleType) -> types.SimpleNamespace:
     return types.SimpleNamespace(lu=lu_call, gain=gain_call, newton=newton_call, pd=pd_call)
 
 
+def _module(name: str, parts: list[str], jitted: list[str], options: str) -> types.ModuleType:
+    """``parts`` (source) executed as module ``name``, the functions ``jitted`` wrapped in njit."""
+    module = types.ModuleType(name)
+    source = "\n\n".join(["import math\nimport numpy as np\nfrom numba import njit", *parts])
+    exec(compile(source, name, "exec"), module.__dict__)
+    for fn in jitted:
+        module.__dict__[fn] = eval(f"njit({options})", module.__dict__)(module.__dict__[fn])
+    return module
+
+
+def _sources(functions) -> list[str]:
+    return [textwrap.dedent(inspect.getsource(fn)) for fn in functions]
+
+
 @functools.cache
 def in_kernel(lanes: int) -> types.SimpleNamespace:
     """The four functions compiled inside one module, as a kernel module compiled them."""
-    source = "\n\n".join([
-        "import math\nimport numpy as np\nfrom numba import njit",
-        helpers_source(lanes),
-        *(textwrap.dedent(inspect.getsource(fn)) for fn in lane_algebra.CALLED_BY_SYMBOL),
-    ])  # fmt: skip
-    module = types.ModuleType(f"in_kernel_{lanes}")
-    exec(compile(source, module.__name__, "exec"), module.__dict__)
-    for name in [*_HELPER_NAMES, *lane_library.NAMES]:
-        module.__dict__[name] = eval(f"njit({_CALLEE_OPTIONS})", module.__dict__)(module.__dict__[name])
+    parts = [helpers_source(lanes), *_sources(lane_algebra.CALLED_BY_SYMBOL)]
+    module = _module(f"in_kernel_{lanes}", parts, [*_HELPER_NAMES, *lane_library.NAMES], _CALLEE_OPTIONS)
     return _entry_points(module)
 
 
@@ -74,16 +81,9 @@ def by_symbol(lanes: int) -> types.SimpleNamespace:
     """The shims as a kernel module holds them: their source, the lines binding the external
     functions, and the lane helpers (for LANES), with the library registered."""
     lane_library.register(lanes)
-    source = "\n\n".join([
-        "import math\nimport numpy as np\nfrom numba import njit",
-        *lane_library.kernel_lines(lanes),
-        helpers_source(lanes),
-        *(textwrap.dedent(inspect.getsource(fn)) for fn in lane_library.FUNCTIONS),
-    ])  # fmt: skip
-    module = types.ModuleType(f"by_symbol_{lanes}")
-    exec(compile(source, module.__name__, "exec"), module.__dict__)
-    for name in [*_HELPER_NAMES, *lane_library.INLINED]:
-        module.__dict__[name] = njit(error_model="numpy")(module.__dict__[name])
+    parts = [*lane_library.kernel_lines(lanes), helpers_source(lanes), *_sources(lane_library.FUNCTIONS)]
+    jitted = [*_HELPER_NAMES, *lane_library.INLINED]
+    module = _module(f"by_symbol_{lanes}", parts, jitted, 'error_model="numpy"')
     return _entry_points(module)
 
 
