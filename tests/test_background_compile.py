@@ -230,3 +230,27 @@ def test_combinations_that_share_a_kernel_are_compiled_once(monkeypatch) -> None
     monkeypatch.setattr(compose, "compile_status", status)
     components = resolve_components(paper_model())
     assert runner._cold_combinations("lanes", [components] * 3) == [0, 2]
+
+
+@pytest.mark.parametrize(
+    ("helpers", "ready", "kernels", "expected"),
+    [
+        ("0", False, 1, lambda K, S: S + K),  # one process: the callables, then the kernel
+        ("0", True, 5, lambda K, S: 5 * K),
+        ("1", False, 1, lambda K, S: K),  # a helper compiles the kernel, this process the callables
+        ("1", True, 1, lambda K, S: K),  # the kernel alone, here
+        ("1", False, 5, lambda K, S: (S + 5 * K) / 2),  # two processes share the work
+        ("3", True, 2, lambda K, S: K),  # never less than one kernel
+    ],
+)
+def test_the_compile_notice_follows_how_the_work_is_shared(monkeypatch, helpers, ready, kernels, expected):
+    from dcgame.engine import compose
+
+    monkeypatch.setenv("DCGAME_COMPILE_HELPERS", helpers)
+    monkeypatch.setattr(compose, "callables_ready", lambda lanes: ready)
+    seconds = expected(compose.COMPILE_SECONDS[16], compose.CALLABLES_SECONDS)
+    notice = runner.compile_notice("lanes", kernels)
+    assert notice.startswith(f"compiling kernels, once per installation: ~{seconds:.0f} s")
+    on = min(kernels, 1 + int(helpers))
+    tail = f"({kernels} kernels on {on} process{'es' if on > 1 else ''})" if kernels > 1 else " s"
+    assert notice.endswith(tail)

@@ -503,8 +503,8 @@ def test_compilation_is_announced_before_any_progress_when_the_cache_is_cold(mon
     monkeypatch.setattr(runner, "kernels_cold", lambda kernel, sweep=None: True)
     runner.run_campaign(tiny_sweep(), None, chunk_size=2, progress=lambda n: events.append("step"),
                         announce=events.append)  # fmt: skip
-    seconds = runner.compile_estimate(runner.resolved_kernel(tiny_sweep()))  # lanes: auto at any size
-    assert events[0] == f"compiling kernels, once per installation: ~{seconds:.0f} s"
+    notice = runner.compile_notice(runner.resolved_kernel(tiny_sweep()), 1)  # lanes: auto at any size
+    assert events[0] == notice and notice.startswith("compiling kernels, once per installation: ~")
     assert set(events[1:]) == {"step"}
     events.clear()
     runner.run_campaign(tiny_sweep(), None, chunk_size=2, progress=lambda n: None, announce=events.append)

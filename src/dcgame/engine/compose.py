@@ -59,23 +59,35 @@ __all__ = [
     "kernel_directory",
     "compile_status",
     "compile_seconds",
+    "callables_ready",
     "COMPILE_SECONDS",
+    "CALLABLES_SECONDS",
 ]
 
 # The driver's hook prefixes, in call order, and the component kind bound to each.
 HOOK_KINDS = ("observer", "detector", "control", "excitation", "metric")
 
-# Rough first-compilation times (s) on the 2-core reference machine, for announcements: a cold
-# compile of the paper's 16-lane exact kernel, the fallback and the lane library included, takes
-# 33-38 s in one process on idle cores (21-23 s of wall time with a compile helper; docs/engine.md),
-# up to twice that under load (was 80 s before issue 8's compile work).
-COMPILE_SECONDS = {1: 30.0, 16: 40.0}
+# Rough first-compilation times (s) on the 2-core reference machine, for announcements. A kernel
+# (its entry point and callees): the paper's 16-lane exact kernel took about 16 CPU-s on idle cores
+# on 2026-12-23, more on slower machines. Once per installation and lane width, the C callables
+# every exact kernel calls by symbol (the doubling fallback and the lane library): about 13 CPU-s.
+# One cold kernel on a new installation compiled in one process took 31-35 s of wall time in all,
+# 20-23 s with a compile helper (docs/engine.md); up to twice that under load.
+COMPILE_SECONDS = {1: 20.0, 16: 20.0}
+CALLABLES_SECONDS = 15.0
 
 
-def compile_seconds(lanes: int) -> float:
-    """The announced first-compilation time of the ``lanes``-wide kernel (the largest estimate for a
-    width without one of its own)."""
-    return COMPILE_SECONDS.get(lanes, max(COMPILE_SECONDS.values()))
+def compile_seconds(lanes: int, *, callables: bool = True) -> float:
+    """The announced first-compilation time of one ``lanes``-wide kernel (the largest estimate for
+    a width without one of its own), with the C callables it calls by symbol if ``callables``."""
+    kernel = COMPILE_SECONDS.get(lanes, max(COMPILE_SECONDS.values()))
+    return kernel + (CALLABLES_SECONDS if callables else 0.0)
+
+
+def callables_ready(lanes: int) -> bool:
+    """Whether the C callables exact kernels of width ``lanes`` call by symbol (the doubling
+    fallback, the lane library) need no compiling: bound in this process or cached on disk."""
+    return fallback.registered_or_cached() and lane_library.registered_or_cached(lanes)
 
 
 # What the lane algebra uses from the scalar dense algebra: constants, and the doubling fallback
@@ -415,14 +427,16 @@ def compile_status(components: Sequence[StepComponent], lanes: int) -> dict[str,
     dict
         ``loaded`` (compiled in this process), ``cached`` (numba's on-disk cache has an entry for
         the generated module), ``path`` of the generated module and ``estimate_s``, the rough
-        first-compilation time if it is neither.
+        first-compilation time in one process if it is neither (the C callables it calls by
+        symbol included when they are not compiled yet).
     """
     path, _, _ = _module_path(components, lanes)
     module = kernel_module(components, lanes, runnable=False)  # writes and imports it; compiles nothing
     loaded = bool(module.run_block.signatures)
     cached = loaded or _has_cache_index(module.run_block)
-    return {"loaded": loaded, "cached": cached, "path": str(path), "lanes": lanes,
-            "estimate_s": 0.0 if cached else compile_seconds(lanes)}  # fmt: skip
+    by_symbol = getattr(module, "USES_FALLBACK", False) or getattr(module, "USES_LANE_LIBRARY", False)
+    estimate = 0.0 if cached else compile_seconds(lanes, callables=by_symbol and not callables_ready(lanes))
+    return {"loaded": loaded, "cached": cached, "path": str(path), "lanes": lanes, "estimate_s": estimate}
 
 
 def _has_cache_index(dispatcher: Any) -> bool:

@@ -833,12 +833,15 @@ _WARMED: set[tuple] = set()  # (kernel family, compiled keys of each combination
 
 
 def compile_estimate(kernel: str) -> float:
-    """Rough cold compile time in seconds of the ``kernel`` layout ("scalar" or "lanes"), as the
-    engine's composer estimates it (:data:`dcgame.engine.compose.COMPILE_SECONDS`)."""
-    from ..engine.compose import compile_seconds
+    """Rough cold compile time in seconds of one kernel of the ``kernel`` layout ("scalar" or
+    "lanes") in one process, as the engine's composer estimates it
+    (:func:`dcgame.engine.compose.compile_seconds`), with the C callables exact kernels call by
+    symbol while they are not compiled yet."""
+    from ..engine.compose import callables_ready, compile_seconds
     from ..engine.kernels.lanes import LANE_WIDTHS
 
-    return compile_seconds(LANE_WIDTHS.get(kernel, LANE_WIDTHS["lanes"]))
+    lanes = LANE_WIDTHS.get(kernel, LANE_WIDTHS["lanes"])
+    return compile_seconds(lanes, callables=not callables_ready(lanes))
 
 
 def resolved_kernel(sweep: Sweep, chunk_size: int | None = None) -> str:
@@ -949,18 +952,31 @@ _HELPER_TIMEOUT_S = 900.0
 
 
 def compile_notice(kernel: str, kernels: int) -> str:
-    """The one-line notice before compiling ``kernels`` cold kernels of layout ``kernel``: the
-    estimate of one (:func:`compile_estimate`) times the rounds they take on the processes the
-    warm-up uses (this one and :func:`~dcgame.engine.background.helpers_allowed` helpers)."""
-    from ..engine.background import helpers_allowed
+    """The one-line notice before compiling ``kernels`` cold kernels of layout ``kernel``.
 
-    seconds = compile_estimate(kernel)
-    if kernels <= 1:
+    The estimate follows how :func:`_compile_cold` shares the work (docs/engine.md): K seconds per
+    kernel and, while they are not compiled, S seconds for the C callables exact kernels call by
+    symbol (:func:`dcgame.engine.compose.compile_seconds`). In one process that is S + k·K; with
+    helpers, P processes share it, but never less than one kernel: max(K, (S + k·K) / P), where
+    P counts this process and the helpers that have work. One kernel with the callables compiled
+    is compiled here, alone: K.
+    """
+    from ..engine.background import helpers_allowed
+    from ..engine.compose import CALLABLES_SECONDS, callables_ready, compile_seconds
+    from ..engine.kernels.lanes import LANE_WIDTHS
+
+    lanes = LANE_WIDTHS.get(kernel, LANE_WIDTHS["lanes"])
+    count = max(1, kernels)
+    per_kernel = compile_seconds(lanes, callables=False)
+    shared = 0.0 if callables_ready(lanes) else CALLABLES_SECONDS
+    work = shared + count * per_kernel
+    processes = min(1 + helpers_allowed(), count + (1 if shared else 0))
+    seconds = work if processes <= 1 else max(per_kernel, work / processes)
+    if count <= 1:
         return f"compiling kernels, once per installation: ~{seconds:.0f} s"
-    processes = min(kernels, 1 + helpers_allowed())
-    rounds = -(-kernels // processes)
-    return (f"compiling kernels, once per installation: ~{seconds * rounds:.0f} s "
-            f"({kernels} kernels on {processes} process{'es' if processes > 1 else ''})")  # fmt: skip
+    on = min(count, 1 + helpers_allowed())
+    return (f"compiling kernels, once per installation: ~{seconds:.0f} s "
+            f"({count} kernels on {on} process{'es' if on > 1 else ''})")  # fmt: skip
 
 
 def _compile_cold(
