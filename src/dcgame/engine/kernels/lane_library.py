@@ -17,7 +17,9 @@ A kernel module calls them through shims with the lane functions' own names and 
 data pointers (:func:`c_data`, which refuses at compile time an array whose type is not
 C-contiguous) with their sizes: the callables run the same source on the same memory, so results
 are bit-identical to the functions compiled inside the kernel. It is also faster (paired,
-docs/engine.md): the callables index C-contiguous arrays of known layout and count no references.
+docs/engine.md): the callables index C-contiguous arrays of known layout and count no references,
+and each callable has its lane function (and that function's callees) inlined by numba, so that
+no call inside the library passes its arrays field by field (about 1.2x the exact engine's rate).
 
 :func:`register` compiles (or loads from numba's cache) the library for L and binds its symbols;
 :mod:`dcgame.engine.compose` calls it before a kernel that uses it is compiled or loaded, and the
@@ -192,9 +194,17 @@ def library_source(lanes: int) -> str:
         helpers_source(lanes),
         *(_source(fn) for fn in lane_algebra.CALLED_BY_SYMBOL),
         *(_source(_NATIVES[name]) for name in NAMES),
-        f"for _name in {[*HELPERS, '_st', '_st1', '_st0', *NAMES]!r}:",
+        f"for _name in {[*HELPERS, '_st', '_st1', '_st0']!r}:",
         '    globals()[_name] = njit(error_model="numpy", no_cpython_wrapper=True, no_cfunc_wrapper=True)('
         "globals()[_name])",
+        # Inlined by numba into the C callable (and the gain and LU into the Newton iterate): called
+        # as functions, every array argument went through numba's calling convention as its
+        # fields, with reference counts, at each call; inlined, the arrays the callable rebuilds
+        # from its pointers become registers. About 1.2x the exact engine's rate on every plant
+        # measured, for about 1.5 CPU-s more of the library's once-per-installation compile
+        # (docs/engine.md).
+        f"for _name in {[*NAMES]!r}:",
+        '    globals()[_name] = njit(error_model="numpy", inline="always")(globals()[_name])',
     ]
     return "\n\n".join(parts) + "\n"
 
