@@ -251,7 +251,8 @@ def print_targets(plants: dict, imm: dict, whole: tuple | None, peak: float) -> 
     per_iteration = (cpu_prev - cpu_pred) / saved if saved > 0 else float("nan")
     print(
         f"- exact engine >= 1e7 traj-steps/s on the paper workload: {verdict(rate >= 1e7)}, {rate:,.0f} "
-        f"({best}). Limits: the DARE is {dare:.0%} of the step's counted flops at {newton:.2f} "
+        f"({best}; the default 'previous': {paper['rates']['previous']:,.0f}). Limits: the DARE is "
+        f"{dare:.0%} of the step's counted flops at {newton:.2f} "
         f"iterations/step; the step without any DARE (the gain table) runs at {table:,.0f} "
         f"({table / 1e7:.2f} of the target); {rate * fl / 1e9:.2f} GFlop/s = {rate * fl / peak:.1%} of "
         "dgemm: the small-matrix, per-lane code, not the flop count, bounds the rate"
