@@ -128,25 +128,26 @@ def kernel_clock():
         compiled._loaded = original
 
 
-WARM_STARTS = ("previous", "reuse", "predict")
+WARM_STARTS = ("previous", "reuse", "predict", "table")  # "table": two-mode plants only
 
 
 def exact_runs(model, batch, repeats: int, detector=None) -> dict[str, tuple[float, np.ndarray, float]]:
     """{warm start: (median wall seconds, dare_stats summed over trajectories, median process CPU
     seconds)}; the warm starts alternate within each repeat, so a change of load hits them alike,
     and the CPU time (all threads) is less sensitive to the other jobs of a shared machine."""
-    controls = {ws: BeliefLQR(warm_start=ws) for ws in WARM_STARTS}
+    starts = [ws for ws in WARM_STARTS if ws != "table" or model.n_modes == 2]
+    controls = {ws: BeliefLQR(warm_start=ws) for ws in starts}
     stats = {ws: simulate(model, batch, detector=detector, control=c).dare_stats.sum(axis=0)
              for ws, c in controls.items()}  # fmt: skip
-    wall: dict[str, list[float]] = {ws: [] for ws in WARM_STARTS}
-    cpu: dict[str, list[float]] = {ws: [] for ws in WARM_STARTS}
+    wall: dict[str, list[float]] = {ws: [] for ws in starts}
+    cpu: dict[str, list[float]] = {ws: [] for ws in starts}
     for _ in range(repeats):
         for ws, control in controls.items():
             start, cpu0 = time.perf_counter(), time.process_time()
             simulate(model, batch, detector=detector, control=control)
             wall[ws].append(time.perf_counter() - start)
             cpu[ws].append(time.process_time() - cpu0)
-    return {ws: (statistics.median(wall[ws]), stats[ws], statistics.median(cpu[ws])) for ws in WARM_STARTS}
+    return {ws: (statistics.median(wall[ws]), stats[ws], statistics.median(cpu[ws])) for ws in starts}
 
 
 def print_row(label, path, rate, loop_rate, iters, fl, extra="") -> None:
@@ -282,10 +283,14 @@ def print_targets(plants: dict, imm: dict, whole: tuple | None, peak: float) -> 
               "each with its fastest warm start)")  # fmt: skip
     it_prev = imm["runs"]["previous"][1][0] / imm["steps"]
     it_pred = imm["runs"]["predict"][1][0] / imm["steps"]
+    it_table = imm["runs"]["table"][1][0] / imm["steps"]
+    speed = imm["rates"]["table"] / imm["rates"]["previous"]
     print(
-        f"- warm start near one iteration when the belief moves (IMM rule): {verdict(it_pred <= 1.5)}, "
-        f"{it_pred:.2f} iterations/step with the predictor ({it_prev:.2f} without): its belief moves by "
-        "about 1e-2 per step, where a linear extrapolation of P(pi) still leaves a few iterations"
+        f"- warm start near one iteration when the belief moves (IMM rule): {verdict(it_table <= 1.5)}, "
+        f"{it_table:.2f} iterations/step from the P table ('table', two-mode plants; x{speed:.2f} the "
+        f"default's wall rate), {it_pred:.2f} with the predictor, {it_prev:.2f} from P_(k-1): the belief "
+        "moves by about 1e-2 per step, where a linear extrapolation of P(pi) still leaves a few iterations; "
+        "on plants with three or more modes only the predictor applies"
     )
     if whole is not None:
         wall, steps_rate, cpu_rate = whole

@@ -235,7 +235,9 @@ def test_an_unknown_warm_start_is_refused_in_one_line(mixed):
     model, batch = mixed
     with pytest.raises(DcgameError) as err:
         run(model, subset(batch, [0]), "fast")
-    assert str(err.value) == "control.warm_start: expected one of 'previous', 'reuse', 'predict', got 'fast'"
+    assert str(err.value) == (
+        "control.warm_start: expected one of 'previous', 'reuse', 'predict', 'table', got 'fast'"
+    )
 
 
 def test_a_study_file_chooses_the_warm_start_and_a_bad_one_exits_2(tmp_path, capsys):
@@ -258,7 +260,7 @@ def test_a_study_file_chooses_the_warm_start_and_a_bad_one_exits_2(tmp_path, cap
     assert main(["run", str(bad), "--out", str(tmp_path / "never")]) == 2
     assert capsys.readouterr().err == (
         "dcgame run: error: scenarios[1].control.warm_start: expected one of 'previous', 'reuse', 'predict', "
-        "got 'guess'\n"
+        "'table', got 'guess'\n"
     )
     assert not (tmp_path / "never").exists()
 
@@ -283,7 +285,7 @@ class HistoryCompiledIn(BeliefLQR):
     default kernel was pruned): the history is compiled in and switched off by the options."""
 
     def compiled_constants(self) -> dict[str, bool]:
-        return {"BELIEF_LQR_HISTORY": True}
+        return {"BELIEF_LQR_HISTORY": True, "BELIEF_LQR_TABLE": False}
 
 
 def components_with(control):
@@ -303,13 +305,19 @@ def test_the_default_kernel_has_no_history_code_and_the_options_share_one_kernel
     default = kernel_source(components_with(BeliefLQR()), LANES)
     chosen = {ws: kernel_source(components_with(BeliefLQR(warm_start=ws)), LANES) for ws in MOVING}
     assert chosen["reuse"] == chosen["predict"] != default  # predict is a run-time option of that kernel
-    assert "BELIEF_LQR_HISTORY" not in default + chosen["reuse"]  # folded in, never left to numba
+    table = kernel_source(components_with(BeliefLQR(warm_start="table")), LANES)
+    assert table not in (default, chosen["reuse"])
+    for name in ("BELIEF_LQR_HISTORY", "BELIEF_LQR_TABLE"):  # folded in, never left to numba
+        assert name not in default + chosen["reuse"] + table
+    assert "_table_gain_lanes" in run_block_names(table)
+    assert "_table_gain_lanes" not in run_block_names(default) | run_block_names(chosen["reuse"])
     # The predictor's bound appears in the entry point only where the history is compiled in.
     assert "PREDICT_MAX_RATIO" not in run_block_names(default)
     assert "PREDICT_MAX_RATIO" in run_block_names(chosen["predict"])
     status = {ws: compile_status(components_with(BeliefLQR(warm_start=ws)), LANES) for ws in WARM_STARTS}
     paths = {ws: s["path"] for ws, s in status.items()}
     assert paths["reuse"] == paths["predict"] != paths["previous"]
+    assert len({paths["previous"], paths["reuse"], paths["table"]}) == 3
     # A class stands for its default parameters.
     classes = [type(c) for c in components_with(BeliefLQR())]
     assert kernel_source(classes, LANES) == default
@@ -351,4 +359,75 @@ def test_two_components_with_one_constant_name_are_refused():
     assert str(err.value) == (
         "excitation: compiled constant 'BELIEF_LQR_HISTORY' of Clashing is already used by another "
         "component; prefix it with the component's name"
+    )
+
+
+# --------------------------------------------------------------------------- the P-table start
+
+
+def imm_batch(seeds: int = 2):
+    from dcgame.changedetection import IMMDetector
+
+    sweep = part2_sweep(seeds)
+    batch, _ = sweep.batch()
+    return sweep.model, batch, IMMDetector()
+
+
+def test_the_table_start_takes_one_newton_iteration_where_the_imm_belief_moves():
+    model, batch, imm = imm_batch()
+    stats = {ws: run(model, batch, ws, detector=imm).dare_stats.sum(axis=0) for ws in ("previous", "table")}
+    steps = batch.size * part2_sweep(2).horizon
+    # Under the IMM rule the belief moves by about 1e-2 per step: from P_{k-1} Newton needs about
+    # 3.8 iterations; from the tabulated P(π_k) one, and no doubling from scratch at the first step.
+    assert stats["previous"][0] > 3 * steps
+    assert stats["table"][0] <= 1.01 * steps
+    assert stats["table"][1] == 0 and stats["previous"][1] >= batch.size
+
+
+def test_table_gains_equal_scipy_dare_at_the_recorded_belief(mixed):
+    model, batch = mixed  # beta from 1e-8 (a belief that moves every step) to 200
+    result = run(model, batch, "table", traces=True)
+    belief, gains = result.traces["belief"], result.traces["gain"]
+    worst = 0.0
+    for t in range(batch.size):
+        for k in range(0, belief.shape[1], 3):
+            K = scipy_gain(model, belief[t, k], batch.R[t])
+            worst = max(worst, np.linalg.norm(gains[t, k] - K) / np.linalg.norm(K))
+    assert worst <= 1e-10, worst
+    assert np.all(result.dare_stats[:, 0] >= T) and np.all(result.dare_stats[:, 1:] == 0)
+
+
+def test_the_table_start_equals_the_numpy_reference_and_the_plain_start():
+    model, batch, imm = imm_batch()
+    for detector in (None, imm):
+        kwargs = {"detector": detector} if detector is not None else {}
+        table = run(model, batch, "table", **kwargs)
+        plain = run(model, batch, "previous", **kwargs)
+        for other in (plain, simulate(model, batch, backend="numpy", **kwargs)):
+            for name in ("J_total", "E_pi", "E_K"):
+                got, want = getattr(table, name), getattr(other, name)
+                np.testing.assert_allclose(got, want, rtol=1e-8, err_msg=name)
+            np.testing.assert_array_equal(table.delays, other.delays)
+
+
+def test_the_table_start_does_not_depend_on_batch_mates_layout_or_blocks(mixed):
+    model, batch = mixed
+    whole = run(model, batch, "table")
+    order = np.random.default_rng(5).permutation(batch.size)
+    others = [(run(model, subset(batch, order), "table"), order)]
+    others += [(run(model, subset(batch, [4]), "table"), [4])]
+    others += [(run(model, batch, "table", kernel="scalar"), slice(None))]
+    others += [(run(model, batch, "table", block_steps=7), slice(None))]
+    for other, rows in others:
+        for name in ("J_total", "E_pi", "E_K", "delays", "switch_times", "dare_stats"):
+            np.testing.assert_array_equal(getattr(other, name), getattr(whole, name)[rows], err_msg=name)
+
+
+def test_the_table_start_is_refused_on_a_three_mode_plant():
+    model, batch = three_mode_batch()
+    with pytest.raises(DcgameError) as err:
+        run(model, batch, "table")
+    assert str(err.value) == (
+        "control.warm_start: 'table' needs a two-mode plant (its P table is a function of π_0), "
+        "this model has 3 modes"
     )

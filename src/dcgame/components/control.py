@@ -11,11 +11,13 @@ For a belief π: Ā = Σ_i π_i A_i, B̄ = Σ_i π_i B_i, Q̄ = Σ_i π_i Q_i; P
   accepted (P is a function of π); ``"predict"`` also starts Newton, when the belief moved, from
   P_{k−1} + s·(P_{k−1} − P_{k−2}), the finite-difference derivative of the last two accepted
   solves along their belief step (s: the component of π_k − π_{k−1} along it, at most
-  ``PREDICT_MAX_RATIO`` in size); ``"previous"`` is the plain warm start of before. State per
+  ``PREDICT_MAX_RATIO`` in size); ``"table"`` (two-mode plants) starts Newton, at every step
+  including the first, from P(π_k) interpolated on a piecewise-Chebyshev table of the exact DARE
+  (:class:`~dcgame.gaintable.GainTable`'s P); ``"previous"`` is the plain warm start of before. State per
   trajectory: R (m·m, read-only), P (n·n), the belief π_k at the first DARE failure (M, NaN until
   one happens), the belief at which P was accepted (M), the previous accepted P (n·n) and its
   belief (M) as floats; warm-start flag, the step of a DARE failure, Newton iterations, doubling
-  fallbacks and reused steps as integers. A failure raises
+  fallbacks, reused steps and the row of the P table (``"table"``; 0 otherwise) as integers. A failure raises
   :class:`~dcgame.errors.NumericalBreakdown` after the run, naming the trajectory, the step, the
   belief and the field held responsible (:func:`dcgame.controller.dare_failure_cause`).
 - :class:`GainTableLQR` reads K(π) from a piecewise-Chebyshev :class:`~dcgame.gaintable.GainTable`
@@ -26,13 +28,14 @@ For a belief π: Ā = Σ_i π_i A_i, B̄ = Σ_i π_i B_i, Q̄ = Σ_i π_i Q_i; P
 from __future__ import annotations
 
 import dataclasses
+import threading
 from typing import Any, ClassVar
 
 import numpy as np
 
 from ..controller import belief_gain, dare_failure_cause
 from ..errors import DcgameError, NumericalBreakdown
-from ..gaintable import GainTable
+from ..gaintable import GainTable, build_gain_table
 from .kinds import ControlLaw, RunInfo, Setup
 
 __all__ = [
@@ -41,10 +44,11 @@ __all__ = [
 ]  # fmt: skip
 
 # Integer state columns of BeliefLQR.
-HAVE_WARM, DARE_FAILED_AT, NEWTON_ITERATIONS, DOUBLINGS, REUSED = range(5)
+HAVE_WARM, DARE_FAILED_AT, NEWTON_ITERATIONS, DOUBLINGS, REUSED, TABLE_ROW = range(6)
 
 # BeliefLQR.warm_start: name -> (reuse P at an unchanged belief, predict the start when it moved).
-WARM_STARTS = {"previous": (0, 0), "reuse": (1, 0), "predict": (1, 1)}
+# "table" starts from the P table instead (compiled in by BELIEF_LQR_TABLE; neither option).
+WARM_STARTS = {"previous": (0, 0), "reuse": (1, 0), "predict": (1, 1), "table": (0, 0)}
 
 _KERNEL_IMPORTS = ("from dcgame.engine.kernels.dense import DARE_FAILED, PREDICT_MAX_RATIO, upper_triangle",)
 
@@ -100,7 +104,7 @@ def belief_lqr_workspace(const):
 
 def belief_lqr_step(k, mode, belief, x_hat, est, u, K, const, fs, is_, ws):
     """Compiled exact belief LQR: averaged model, warm-started DARE (reuse, predictor), gain, input."""
-    A, B, Qm, options = const
+    A, B, Qm, options, table_P = const
     (A_bar, B_bar, Q_bar), sc, single, gain, flags, iu, ju = ws
     sa, sb, sq, sr, sp, sscr, sK, sAcl, sS, sstein, srhs, swmm, swmn, sBtP, schol = single
     wmm, wmn, BtP, ws8, piv, ok = gain
@@ -137,6 +141,11 @@ def belief_lqr_step(k, mode, belief, x_hat, est, u, K, const, fs, is_, ws):
     for q in range(Lq):
         have_warm[q] = is_[0, q] != 0
         reuse[q] = False
+    if BELIEF_LQR_TABLE:  # noqa: F821 - folded in at composition (BeliefLQR.compiled_constants)
+        # Newton starts from the tabulated P(π_k), at the first step too (no doubling from scratch).
+        _table_gain_lanes(table_P, is_[5], belief, P)  # noqa: F821
+        for q in range(Lq):
+            have_warm[q] = True
     if BELIEF_LQR_HISTORY and allow_reuse:  # noqa: F821 - "previous" keeps no history: the path of before
         for q in range(Lq):
             if not have_warm[q]:
@@ -197,15 +206,21 @@ class BeliefLQR(ControlLaw):
 
     Parameters
     ----------
-    warm_start : {"previous", "reuse", "predict"}
+    warm_start : {"previous", "reuse", "predict", "table"}
         How the compiled Newton–Kleinman solve of the DARE (eq. riccati_eq at π_k) starts; the
         numpy reference ignores it (it solves from scratch). ``"previous"`` (default): from
         P_{k−1}, every step, as before this option existed. ``"reuse"``: no iteration at all
         when π_k is bitwise equal to the belief at which P_{k−1} was accepted (P_k = P_{k−1}),
         else from P_{k−1}.
         ``"predict"``: as ``"reuse"``, and from P_{k−1} + s·(P_{k−1} − P_{k−2}) when the belief
-        moved (see the module notes). The acceptance test (relative change ≤ 1e-11, P positive
-        definite) and the doubling fallback are the same for all three; the choices differ in
+        moved (see the module notes). ``"table"`` (two-mode plants only): from P(π_k) read off a
+        piecewise-Chebyshev table of the exact DARE's P (:func:`dcgame.gaintable.build_gain_table`,
+        16 intervals of degree 8, built for the run's weights R when the run is set up), at every
+        step including the first; the table only chooses where Newton starts, so the solution is
+        still the DARE's to the acceptance test, and a belief that moves by 1e-2 per step (the IMM
+        rule) needs about one iteration instead of three. The acceptance test (relative change
+        ≤ 1e-11, P positive definite) and the doubling fallback are the same for all four; the
+        choices differ in
         rounding only, but the closed loop magnifies rounding: on ``examples/motor.toml`` the
         study tables move by up to 6e-12 relative (docs/engine.md), more than the 1e-12 the
         regression fixtures allow, so the default stays ``"previous"``.
@@ -222,25 +237,40 @@ class BeliefLQR(ControlLaw):
 
     def compiled_constants(self) -> dict[str, bool]:
         """``BELIEF_LQR_HISTORY``: whether the kernel keeps the warm-start history (reuse and
-        predictor); ``"previous"`` needs none, so its kernel is compiled without that code."""
-        return {"BELIEF_LQR_HISTORY": self.warm_start != "previous"}
+        predictor); ``"previous"`` needs none, so its kernel is compiled without that code.
+        ``BELIEF_LQR_TABLE``: whether Newton starts from the P table (``"table"``)."""
+        return {
+            "BELIEF_LQR_HISTORY": self.warm_start in ("reuse", "predict"),
+            "BELIEF_LQR_TABLE": self.warm_start == "table",
+        }
 
     def validate(self, model: Any) -> None:
         if self.warm_start not in WARM_STARTS:
             names = ", ".join(map(repr, WARM_STARTS))
             raise DcgameError(f"control.warm_start: expected one of {names}, got {self.warm_start!r}")
+        if self.warm_start == "table" and model.n_modes != 2:
+            raise DcgameError(
+                f"control.warm_start: 'table' needs a two-mode plant (its P table is a function of π_0), "
+                f"this model has {model.n_modes} modes"
+            )
 
     def setup(self, model: Any, run: RunInfo) -> Setup:
         N, n, m, M = run.n_trajectories, model.n_states, model.n_inputs, model.n_modes
         nan = np.full((N, M), np.nan)
         P0 = np.zeros((N, n * n))
         fstate = np.concatenate([run.R.reshape(N, m * m), P0, nan, nan, P0, nan], axis=1)
-        istate = np.zeros((N, 5), dtype=np.int64)
+        istate = np.zeros((N, 6), dtype=np.int64)
         istate[:, DARE_FAILED_AT] = -1
         f64 = np.ascontiguousarray
         options = np.array(WARM_STARTS[self.warm_start], dtype=np.int64)
-        return Setup(const=(f64(model.A), f64(model.B), f64(model.Q), options), fstate=fstate, istate=istate,
-                     data={"model": model, "R": run.R})  # fmt: skip
+        if self.warm_start == "table":
+            table = _p_table(model, run.R)
+            table_P = table.P_coeffs
+            istate[:, TABLE_ROW] = table.index_of(run.R)
+        else:
+            table_P = np.zeros((1, 1, 1, n, n))  # the same argument types for every warm start
+        const = (f64(model.A), f64(model.B), f64(model.Q), options, f64(table_P))
+        return Setup(const=const, fstate=fstate, istate=istate, data={"model": model, "R": run.R})
 
     def reference_step(self, k, setup, state, modes, belief, x_hat):
         model, R = setup.data["model"], setup.data["R"]
@@ -272,6 +302,27 @@ class BeliefLQR(ControlLaw):
 
     def reference_finish(self, setup: Setup, state: Any) -> dict[str, Any]:
         return {}
+
+
+_P_TABLES: dict[bytes, GainTable] = {}
+_P_TABLES_LOCK = threading.Lock()
+
+
+def _p_table(model: Any, R: np.ndarray) -> GainTable:
+    """The gain table (its P) of ``model`` for the distinct weights in R, built once per process
+    for a model and set of weights: a campaign sets up every chunk with the same ones."""
+    unique_R = np.unique(np.asarray(R, dtype=float).reshape(len(R), -1), axis=0)
+    parts = (model.A, model.B, model.Q, unique_R)
+    key = b"|".join(np.ascontiguousarray(a, dtype=float).tobytes() + repr(a.shape).encode() for a in parts)
+    with _P_TABLES_LOCK:
+        table = _P_TABLES.get(key)
+    if table is None:
+        table = build_gain_table(model, unique_R.reshape(-1, *np.shape(R)[1:]))
+        with _P_TABLES_LOCK:
+            if len(_P_TABLES) >= 16:
+                _P_TABLES.pop(next(iter(_P_TABLES)))
+            _P_TABLES[key] = table
+    return table
 
 
 def _breakdown(model: Any, belief: np.ndarray, R: np.ndarray, trajectory: int, step: int, affected: int
