@@ -1,5 +1,5 @@
 """``python -m dcgame``: the same entry point as the ``dcgame`` console script."""
 
-from .cli import main
+from .cli import console_main
 
-raise SystemExit(main())
+raise SystemExit(console_main())

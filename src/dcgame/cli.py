@@ -19,7 +19,7 @@ from collections.abc import Sequence
 
 from .errors import DcgameError
 
-__all__ = ["main", "build_parser", "OneLineArgumentParser"]
+__all__ = ["main", "build_parser", "console_main", "OneLineArgumentParser"]
 
 # Subcommand modules under dcgame.commands, in the order shown by --help.
 COMMANDS = ["reproduce", "run", "init", "margin", "codesign"]
@@ -34,8 +34,10 @@ class OneLineArgumentParser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The full parser with every registered subcommand."""
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The full parser with every registered subcommand, or with subcommand ``only`` alone (what
+    :func:`main` builds when the command line names one: the other commands' modules, and what
+    they import, are then not imported)."""
     from . import __version__
 
     parser = OneLineArgumentParser(
@@ -45,7 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"dcgame {__version__}")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=OneLineArgumentParser)
     subparsers.required = True
-    for name in COMMANDS:
+    for name in COMMANDS if only is None else [only]:
         module = importlib.import_module(f"dcgame.commands.{name}")
         command_parser = module.add_parser(subparsers)
         command_parser.set_defaults(_run=module.run)
@@ -56,8 +58,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the exit status."""
     from . import preflight
 
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    words = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(words[0] if words and words[0] in COMMANDS else None)
+    args = parser.parse_args(words)
     prefix = f"dcgame {args.command}"
     out = getattr(args, "out", None)
     out_existed = out is None or os.path.lexists(out)
@@ -82,3 +85,15 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 if __name__ == "__main__":  # pragma: no cover
     raise SystemExit(main())
+
+
+def console_main() -> int:
+    """The ``dcgame`` console script and ``python -m dcgame``: :func:`main`, then the objects the
+    command leaves are frozen out of the cyclic garbage collector (:func:`gc.freeze`), so that the
+    interpreter's collections at exit do not walk them again (about 0.2 s after a run that loaded
+    numba's kernels); the operating system frees the process's memory either way."""
+    import gc
+
+    status = main()
+    gc.freeze()
+    return status
