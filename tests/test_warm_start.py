@@ -431,3 +431,36 @@ def test_the_table_start_is_refused_on_a_three_mode_plant():
         "control.warm_start: 'table' needs a two-mode plant (its P table is a function of π_0), "
         "this model has 3 modes"
     )
+
+
+def test_a_dare_that_breaks_down_while_the_table_is_built_is_reported_in_one_line(mixed, monkeypatch):
+    import dcgame.components.control as control
+
+    def breaks_down(*args, **kwargs):
+        raise DcgameError("DARE: doubling overflowed; is (A, B) stabilisable and (A, Q) detectable?")
+
+    monkeypatch.setattr(control, "build_gain_table", breaks_down)
+    monkeypatch.setattr(control, "_P_TABLES", {})
+    model, batch = mixed
+    with pytest.raises(DcgameError) as err:
+        run(model, subset(batch, [0]), "table")
+    assert str(err.value) == (
+        "control.warm_start: 'table' tabulates P(π) on all of π_0 ∈ [0, 1], and the averaged DARE has no "
+        "stabilising solution somewhere there (DARE: doubling overflowed; is (A, B) stabilisable and (A, Q) "
+        "detectable?); use another warm start"
+    )
+
+
+def test_the_table_start_survives_a_plant_whose_averaged_input_vanishes_inside_the_interval():
+    # B_1 = -B_0: each mode alone is stabilisable, the averaged input matrix is zero at π_0 = 1/2,
+    # and the tabulated P is huge near it: Newton still solves, or the doubling fallback does.
+    paper = part1_sweep().model
+    model = dataclasses.replace(paper, B=np.stack([paper.B[0], -paper.B[0]]))
+    _, batch = paper_mixed_batch()
+    batch = subset(batch, [0, 2, 7, 12])
+    table = run(model, batch, "table", traces=True)
+    belief, gains = table.traces["belief"], table.traces["gain"]
+    for t in range(batch.size):
+        for k in range(0, belief.shape[1], 25):
+            K = scipy_gain(model, belief[t, k], batch.R[t])
+            np.testing.assert_allclose(gains[t, k], K, rtol=1e-8, atol=0)

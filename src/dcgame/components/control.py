@@ -317,7 +317,13 @@ def _p_table(model: Any, R: np.ndarray) -> GainTable:
     with _P_TABLES_LOCK:
         table = _P_TABLES.get(key)
     if table is None:
-        table = build_gain_table(model, unique_R.reshape(-1, *np.shape(R)[1:]))
+        try:
+            table = build_gain_table(model, unique_R.reshape(-1, *np.shape(R)[1:]))
+        except DcgameError as exc:
+            raise DcgameError(
+                "control.warm_start: 'table' tabulates P(π) on all of π_0 ∈ [0, 1], and the averaged DARE "
+                f"has no stabilising solution somewhere there ({exc}); use another warm start"
+            ) from None
         with _P_TABLES_LOCK:
             if len(_P_TABLES) >= 16:
                 _P_TABLES.pop(next(iter(_P_TABLES)))
