@@ -118,3 +118,33 @@ def test_the_first_kernel_call_compiles_with_the_collector_paused_and_runs_with_
     assert events == [("compile", ("int", "float"), False), ("run", (1, 2.0), True), ("run", (3, 4.0), True)]
     assert gc.isenabled()
     assert compiled._loaded(dispatcher, 16) is dispatcher  # compiled: no wrapper
+
+
+def test_a_kernel_source_is_generated_with_the_collector_paused(monkeypatch, tmp_path):
+    """Generating a kernel module's source (the ast pasting) runs with the collector off, and a
+    module found through the index is not generated again."""
+    from dcgame.engine import compose, resolve_components
+    from dcgame.studies.paper import part1_sweep
+
+    seen: list[bool] = []
+    real = compose._kernel_source
+
+    def recording(variants, lanes):
+        seen.append(gc.isenabled())
+        return real(variants, lanes)
+
+    monkeypatch.setattr(compose, "_kernel_source", recording)
+    monkeypatch.setattr(compose, "kernel_directory", lambda: tmp_path)
+    compose._module_path_of.cache_clear()
+    try:
+        gc.enable()
+        variants = compose._variants(resolve_components(part1_sweep().model))
+        path, name, source = compose._module_path_of(variants, 16)
+        assert seen == [False]  # generated once, with the collector off
+        assert gc.isenabled()  # and back on afterwards
+        assert name.startswith("dcgame_kernel_l16_")
+        path.write_text(source)  # what importing the module writes
+        compose._module_path_of.cache_clear()
+        assert compose._module_path_of(variants, 16)[1] == name and seen == [False]  # from the index
+    finally:
+        compose._module_path_of.cache_clear()

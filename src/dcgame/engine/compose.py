@@ -47,6 +47,7 @@ import numba
 from ..components.kinds import StepComponent
 from ..errors import DcgameError
 from . import inline as inline_module
+from .collector import collector_paused
 from .inline import fold_constants, hoist_block_invariants, inline_calls
 from .kernels import driver, fallback, lane_algebra, lane_library
 from .kernels import lanes as lanes_module
@@ -305,7 +306,11 @@ def _module_path_of(variants: tuple[tuple[type, tuple], ...], lanes: int) -> tup
     found = _indexed_module(index, directory, lanes)
     if found is not None:
         return found
-    source = _kernel_source(variants, lanes)
+    # The ast pasting allocates enough objects for about a quarter of its time to go to the
+    # cyclic collector (0.25 instead of 0.34 CPU-s for the paper kernel), on the first run's
+    # critical path: it runs before the compile helper starts.
+    with collector_paused():
+        source = _kernel_source(variants, lanes)
     name = f"dcgame_kernel_l{lanes}_{_digest(source)}"
     _write_atomic(index, name)
     return directory / f"{name}.py", name, source
