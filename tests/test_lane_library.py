@@ -33,7 +33,7 @@ _HELPER_NAMES = [*HELPERS, "_st", "_st1", "_st0"]
 
 def _entry_points(module: types.ModuleType) -> types.SimpleNamespace:
     """Python-callable wrappers of the four lane functions bound in ``module``."""
-    lu, gain, newton, pd = (module.__dict__[name] for name in lane_library.NAMES)
+    lu, gain, newton, pd = (module.__dict__[fn.__name__] for fn in lane_algebra.LIBRARY)
 
     @njit(error_model="numpy")
     def lu_call(a, b, n, nrhs, ok, ws, piv):
@@ -71,19 +71,24 @@ def _sources(functions) -> list[str]:
 @functools.cache
 def in_kernel(lanes: int) -> types.SimpleNamespace:
     """The four functions compiled inside one module, as a kernel module compiled them."""
-    parts = [helpers_source(lanes), *_sources(lane_algebra.CALLED_BY_SYMBOL)]
-    module = _module(f"in_kernel_{lanes}", parts, [*_HELPER_NAMES, *lane_library.NAMES], _CALLEE_OPTIONS)
+    parts = [helpers_source(lanes), *_sources(lane_algebra.LIBRARY)]
+    names = [fn.__name__ for fn in lane_algebra.LIBRARY]
+    module = _module(f"in_kernel_{lanes}", parts, [*_HELPER_NAMES, *names], _CALLEE_OPTIONS)
     return _entry_points(module)
 
 
 @functools.cache
 def by_symbol(lanes: int) -> types.SimpleNamespace:
     """The shims as a kernel module holds them: their source, the lines binding the external
-    functions, and the lane helpers (for LANES), with the library registered."""
+    functions, and the lane helpers (for LANES), with the library registered; and the LU, which
+    has no entry point in the library, pasted as a kernel module holds it."""
     lane_library.register(lanes)
     parts = [*lane_library.kernel_lines(lanes), helpers_source(lanes), *_sources(lane_library.FUNCTIONS)]
-    jitted = [*_HELPER_NAMES, *lane_library.INLINED]
-    module = _module(f"by_symbol_{lanes}", parts, jitted, 'error_model="numpy"')
+    module = _module(f"by_symbol_{lanes}", [*parts, *_sources([lane_algebra._lu_solve_lanes])],
+                     [*_HELPER_NAMES, *lane_library.INLINED], 'error_model="numpy"')  # fmt: skip
+    module.__dict__["_lu_solve_lanes"] = eval(f"njit({_CALLEE_OPTIONS})", module.__dict__)(
+        module.__dict__["_lu_solve_lanes"]
+    )
     return _entry_points(module)
 
 
@@ -179,7 +184,7 @@ def test_the_gain_by_symbol_equals_in_kernel_and_numpy(lanes) -> None:
 
 
 @pytest.mark.parametrize("lanes", WIDTHS)
-def test_the_lu_and_cholesky_test_by_symbol_equal_the_in_kernel_ones(lanes) -> None:
+def test_the_cholesky_test_by_symbol_and_the_lu_beside_the_shims_equal_the_in_kernel_ones(lanes) -> None:
     rng = np.random.default_rng(5)
     n = 6
     a = rng.standard_normal((n, n, lanes)) + 3.0 * np.eye(n)[:, :, None] * (np.arange(lanes) % 2)
@@ -217,7 +222,8 @@ def test_the_shims_refuse_an_array_that_is_not_c_contiguous_when_the_kernel_comp
 
 def test_symbols_name_the_width_and_the_code(monkeypatch) -> None:
     names = {lanes: lane_library.symbols(lanes) for lanes in WIDTHS}
-    assert len({s for by_name in names.values() for s in by_name.values()}) == len(WIDTHS) * 4
+    distinct = {s for by_name in names.values() for s in by_name.values()}
+    assert len(distinct) == len(WIDTHS) * len(lane_library.NAMES)
     source = lane_library.library_source(16)
     monkeypatch.setattr(lane_library, "library_source", lambda lanes: source + "\n# edited\n")
     assert set(lane_library.symbols(16).values()).isdisjoint(names[16].values())
@@ -242,3 +248,14 @@ def test_registering_is_idempotent_and_placeholders_never_replace_the_library() 
     for lanes in WIDTHS:
         assert lane_library.register(lanes) == real[lanes]
         assert all(address != 0 for address in real[lanes].values())
+
+
+def test_the_lu_has_no_entry_point_of_its_own_and_stays_in_the_kernel_for_components_calling_it():
+    """The gain and the Newton iterate inline the LU inside the library; no kernel called the LU
+    but through them, so the library compiles no entry point for it. A kernel module still holds
+    it (numba compiles it only if a component calls it by name), under its own name."""
+    assert "_lu_solve_lanes" not in lane_library.NAMES and "_lu_solve_lanes" not in lane_library.SIGNATURES
+    assert lane_algebra._lu_solve_lanes in lane_algebra.LIBRARY
+    assert "def _lu_solve_native" not in lane_library.library_source(16)
+    text = kernel_source(resolve_components(part2_sweep(1).model), LANE_WIDTHS["lanes"])
+    assert "def _lu_solve_lanes(a, b, n, nrhs, ok, ws, piv):" in text and "_LU_LANES_C" not in text

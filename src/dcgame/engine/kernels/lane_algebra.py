@@ -3,9 +3,11 @@
 Undecorated source, written with the lane helpers of :mod:`dcgame.engine.kernels.lanes`. The DARE
 driver and the gain-table evaluation (:data:`FUNCTIONS`) are pasted by :mod:`dcgame.engine.compose`
 into each generated kernel module (so ``LANES``, ``_ld``, ``_st`` … are bound there); the Newton
-iterate, gain, LU and Cholesky test (:data:`CALLED_BY_SYMBOL`) are pasted the same way into the
-lane library of :mod:`dcgame.engine.kernels.lane_library`, compiled once per lane width and called
-by the kernels by symbol. Exactness and grouping invariance:
+iterate, gain and Cholesky test (:data:`CALLED_BY_SYMBOL`), with the LU they inline
+(:data:`LIBRARY`), are pasted the same way into the lane library of
+:mod:`dcgame.engine.kernels.lane_library`, compiled once per lane width and called by the kernels
+by symbol; the LU is also pasted into every kernel, compiled there only for a component that
+calls it by name. Exactness and grouping invariance:
 
 - partial pivoting of the small LU solves is done per lane (rows swapped as lane vectors where
   every lane pivots on the same row, else by each pivoting lane on its own), and the scalar
@@ -332,19 +334,25 @@ def _table_gain_lanes(table_K, ti, belief, K):
                 K[a, c, q] = tt * b1 - b2 + coeffs[0, a, c]
 
 
-# The functions compiled once per lane width into the lane library (kernels.lane_library) and
-# called by symbol: every exact kernel calls them, and compiled inside each kernel they cost about
-# 8 CPU-s of its cold compile (docs/engine.md). In this order in the library's source.
+# The functions compiled once per lane width into the lane library (kernels.lane_library), each
+# into a C entry point that the kernels call by symbol: every exact kernel calls them, and compiled
+# inside each kernel they cost about 8 CPU-s of its cold compile (docs/engine.md).
 CALLED_BY_SYMBOL = (
-    _lu_solve_lanes,
     _gain_lanes,
     _newton_lanes,
     _positive_definite_lanes,
 )
 
+# What the library's source holds, in this order: the functions above and the LU they inline. The
+# LU has no entry point of its own: no kernel called it but through them (1.2 CPU-s of the
+# library's compile, docs/engine.md).
+LIBRARY = (_lu_solve_lanes, *CALLED_BY_SYMBOL)
+
 # The functions the composer pastes into every kernel module, in order (the kernel calls the ones
-# above through the lane library's shims, which carry their names).
+# above through the lane library's shims, which carry their names). The LU is here for a component
+# that calls it by name: numba compiles a pasted function only where it is called.
 FUNCTIONS = (
+    _lu_solve_lanes,
     _dare_lanes,
     _table_gain_lanes,
 )
@@ -354,6 +362,6 @@ FUNCTIONS = (
 # own library was optimised and compiled to machine code only to be linked into the entry point
 # and optimised again; inlined, the first compile of the 8-lane exact kernel is no longer (-5 % to
 # +4 % in alternating cold compiles) and its exact rate about 6 % higher (paired, docs/engine.md).
-# Its callees (Newton iterate, gain, LU, Cholesky test) stay functions, now in the lane library:
+# Its callees (Newton iterate, gain, Cholesky test) stay functions, now in the lane library:
 # inlining them too lengthened the compile (docs/engine.md).
 INLINED = ("_dare_lanes",)

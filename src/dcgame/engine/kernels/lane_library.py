@@ -1,16 +1,17 @@
-"""The lane algebra's Newton iterate, gain, LU and Cholesky test, compiled once per lane width and
-called by symbol.
+"""The lane algebra's Newton iterate, gain and Cholesky test (with the LU they use), compiled once
+per lane width and called by symbol.
 
-Every exact kernel calls the same four lane functions of :mod:`dcgame.engine.kernels.lane_algebra`
-(``_newton_lanes``, ``_gain_lanes``, ``_lu_solve_lanes``, ``_positive_definite_lanes``). Pasted
-into each kernel module, they were compiled again in every kernel (about 6–8 CPU-s of the paper
-kernel's cold compile at 16 lanes), and in the process that compiles the kernel: the compile
-helper's critical path (docs/engine.md). Here they are compiled once per installation and lane
-width L into a *lane library*: a generated module (the lane helpers for L and the four functions'
-source, as in a kernel module) whose C callables (:func:`numba.cfunc`, ``cache=True``) take data
-pointers and sizes and rebuild the arrays with :func:`numba.carray`. They are bound to symbols
-named by L and a digest of the library's source (:func:`symbols`), so a kernel's cached machine
-code, which records only the names, never meets a library of other code.
+Every exact kernel calls the same three lane functions of :mod:`dcgame.engine.kernels.lane_algebra`
+(``_newton_lanes``, ``_gain_lanes``, ``_positive_definite_lanes``; the first two solve with
+``_lu_solve_lanes``). Pasted into each kernel module, they were compiled again in every kernel
+(about 6–8 CPU-s of the paper kernel's cold compile at 16 lanes), and in the process that compiles
+the kernel: the compile helper's critical path (docs/engine.md). Here they are compiled once per
+installation and lane width L into a *lane library*: a generated module (the lane helpers for L and
+the four functions' source, as in a kernel module) whose C callables, one per function but the LU
+(:func:`numba.cfunc`, ``cache=True``), take data pointers and sizes and rebuild the arrays with
+:func:`numba.carray`. They are bound to symbols named by L and a digest of the library's source
+(:func:`symbols`), so a kernel's cached machine code, which records only the names, never meets a
+library of other code.
 
 A kernel module calls them through shims with the lane functions' own names and signatures
 (:data:`FUNCTIONS`, pasted into it; the component code is unchanged). A shim passes the arrays as
@@ -61,8 +62,6 @@ _N = types.int64
 # argument means), since a kernel's cache records only the symbols' names.
 VERSION = 1
 SIGNATURES = {
-    # a, b, ok, ws, piv; n, nrhs, a rows, a cols, b rows, b cols, ws rows
-    "_lu_solve_lanes": types.void(_F, _F, _B, _F, _I, _N, _N, _N, _N, _N, _N, _N),
     # A, B, R, P, K, wmm, wmn, BtP, ok, ws, piv; n, m, ws rows
     "_gain_lanes": types.void(_F, _F, _F, _F, _F, _F, _F, _F, _B, _F, _I, _N, _N, _N),
     # A, B, Q, R, P, P_new, K, Acl, S, stein, rhs, iu, ju, wmm, wmn, BtP, ok, ws, piv, change;
@@ -91,12 +90,7 @@ def c_data(typingctx: Any, array: types.Type) -> tuple:
 
 
 # --------------------------------------------------------------------------- the library's C callables
-# Source pasted into the library module, after the lane helpers and the four functions.
-
-
-def _lu_solve_native(a, b, ok, ws, piv, n, nrhs, ra, ca, rb, cb, rw):
-    _lu_solve_lanes(carray(a, (ra, ca, LANES)), carray(b, (rb, cb, LANES)), n, nrhs, carray(ok, (LANES,)),
-                    carray(ws, (rw, LANES)), carray(piv, (LANES,)))  # fmt: skip
+# Source pasted into the library module, after the lane helpers and the lane functions.
 
 
 def _gain_native(a, b, r, p, k, wmm, wmn, btp, ok, ws, piv, n, m, rw):
@@ -125,7 +119,6 @@ def _positive_definite_native(p, chol, pd, n):
 
 
 _NATIVES = {
-    "_lu_solve_lanes": _lu_solve_native,
     "_gain_lanes": _gain_native,
     "_newton_lanes": _newton_native,
     "_positive_definite_lanes": _positive_definite_native,
@@ -133,18 +126,12 @@ _NATIVES = {
 
 
 # --------------------------------------------------------------------------- the shims, pasted into kernels
-# Undecorated source like the lane algebra; ``_LU_LANES_C`` … and ``_c_data`` are bound by
+# Undecorated source like the lane algebra; ``_GAIN_LANES_C`` … and ``_c_data`` are bound by
 # :func:`kernel_lines`. The shims test no shapes: the lane algebra compiled inside a kernel did not
 # either (numba does not check bounds), and the tests written out here cost about 6 s of every
 # kernel's cold compile (measured: 3.5 s of the entry point's front end, 3 s of LLVM). What the C
 # callables add to the lane algebra's contract, C-contiguous arrays, is checked when the kernel is
 # compiled, from the arrays' types (:func:`c_data`).
-
-
-def _lu_solve_lanes(a, b, n, nrhs, ok, ws, piv):
-    """:func:`dcgame.engine.kernels.lane_algebra._lu_solve_lanes` through the lane library."""
-    _LU_LANES_C(_c_data(a), _c_data(b), _c_data(ok), _c_data(ws), _c_data(piv), n, nrhs,
-                a.shape[0], a.shape[1], b.shape[0], b.shape[1], ws.shape[0])  # fmt: skip
 
 
 def _gain_lanes(A, B, R, P, K, wmm, wmn, BtP, ok, ws, piv):
@@ -169,10 +156,9 @@ def _positive_definite_lanes(P, chol, pd):
 
 # The shims the composer pastes into a kernel module and into their callers (INLINED): called as
 # functions, every array they pass would be reference-counted at each call.
-FUNCTIONS = (_lu_solve_lanes, _gain_lanes, _newton_lanes, _positive_definite_lanes)
+FUNCTIONS = (_gain_lanes, _newton_lanes, _positive_definite_lanes)
 INLINED = tuple(fn.__name__ for fn in FUNCTIONS)
 _EXTERNALS = {
-    "_lu_solve_lanes": "_LU_LANES_C",
     "_gain_lanes": "_GAIN_LANES_C",
     "_newton_lanes": "_NEWTON_LANES_C",
     "_positive_definite_lanes": "_CHOLESKY_LANES_C",
@@ -192,7 +178,7 @@ def library_source(lanes: int) -> str:
         "# ruff: noqa",
         "import math\n\nimport numpy as np\nfrom numba import carray, njit\n",
         helpers_source(lanes),
-        *(_source(fn) for fn in lane_algebra.CALLED_BY_SYMBOL),
+        *(_source(fn) for fn in lane_algebra.LIBRARY),
         *(_source(_NATIVES[name]) for name in NAMES),
         f"for _name in {[*HELPERS, '_st', '_st1', '_st0']!r}:",
         '    globals()[_name] = njit(error_model="numpy", no_cpython_wrapper=True, no_cfunc_wrapper=True)('
@@ -203,7 +189,7 @@ def library_source(lanes: int) -> str:
         # from its pointers become registers. About 1.2x the exact engine's rate on every plant
         # measured, for about 1.5 CPU-s more of the library's once-per-installation compile
         # (docs/engine.md).
-        f"for _name in {[*NAMES]!r}:",
+        f"for _name in {[fn.__name__ for fn in lane_algebra.LIBRARY]!r}:",
         '    globals()[_name] = njit(error_model="numpy", inline="always")(globals()[_name])',
     ]
     return "\n\n".join(parts) + "\n"
