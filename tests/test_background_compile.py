@@ -254,3 +254,62 @@ def test_the_compile_notice_follows_how_the_work_is_shared(monkeypatch, helpers,
     on = min(kernels, 1 + int(helpers))
     tail = f"({kernels} kernels on {on} process{'es' if on > 1 else ''})" if kernels > 1 else " s"
     assert notice.endswith(tail)
+
+
+class _RecordedHelper:
+    def done(self) -> bool:
+        return True
+
+    def wait(self, timeout=None) -> bool:
+        return True
+
+    def stop(self) -> None:
+        pass
+
+
+def test_on_a_new_installation_the_helper_starts_before_the_source_is_generated(monkeypatch, tmp_path):
+    """Nothing generated in the kernel directory yet: every kernel is cold, so the compile helper
+    starts before this process spends its ~0.3 s generating the kernel's source, and
+    ``_compile_cold`` is handed that helper instead of starting another."""
+    from dcgame.engine import compose
+
+    events: list[str] = []
+    real_source = compose._kernel_source
+    monkeypatch.setenv("DCGAME_COMPILE_HELPERS", "1")
+    monkeypatch.setattr(compose, "kernel_directory", lambda: tmp_path)
+    monkeypatch.setattr(compose, "_kernel_source", lambda *a: events.append("generate") or real_source(*a))
+    monkeypatch.setattr(background, "start", lambda job: events.append("start") or _RecordedHelper())
+    handed = []
+    monkeypatch.setattr(runner, "_compile_cold", lambda tiny, cold, combos, started: handed.append(started))
+    monkeypatch.setattr(runner, "run_sweep", lambda sweep: None)
+    monkeypatch.setattr(runner, "_WARMED", set())
+    monkeypatch.setattr(compose, "_MODULES", {})  # as in a new process: no kernel loaded
+    monkeypatch.setattr(lane_library, "registered_or_cached", lambda lanes: False)  # nor the library
+    compose._module_path_of.cache_clear()
+    try:
+        assert runner.warm_up(runner.dataclasses.replace(part2_sweep(1), kernel="lanes")) is True
+    finally:
+        compose._module_path_of.cache_clear()
+    assert events == ["start", "generate"]
+    ((index, helper),) = handed[0].items()
+    assert index == 0 and isinstance(helper, _RecordedHelper)
+
+
+def test_where_kernels_were_generated_before_no_helper_starts_early(monkeypatch, tmp_path) -> None:
+    from dcgame.engine import compose
+
+    (tmp_path / "index").mkdir()
+    (tmp_path / "index" / ("0" * 32)).write_text("dcgame_kernel_l16_" + "0" * 20)
+    monkeypatch.setenv("DCGAME_COMPILE_HELPERS", "1")
+    monkeypatch.setattr(compose, "kernel_directory", lambda: tmp_path)
+    monkeypatch.setattr(background, "start", lambda job: pytest.fail("a helper was started early"))
+    tiny = _tiny()
+    assert runner._start_helpers_early(tiny, runner._sweep_components(tiny)) == {}
+    (tmp_path / "index" / ("0" * 32)).unlink()
+    # Nothing generated, but one kernel and its callables compiled: the parent compiles it itself.
+    monkeypatch.setattr(fallback, "registered_or_cached", lambda: True)
+    monkeypatch.setattr(lane_library, "registered_or_cached", lambda lanes: True)
+    assert runner._start_helpers_early(tiny, runner._sweep_components(tiny)) == {}
+    monkeypatch.setattr(lane_library, "registered_or_cached", lambda lanes: False)
+    monkeypatch.setenv("DCGAME_COMPILE_HELPERS", "0")  # nothing generated, but no helpers allowed
+    assert runner._start_helpers_early(tiny, runner._sweep_components(tiny)) == {}

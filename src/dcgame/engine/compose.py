@@ -348,6 +348,17 @@ def _inputs_digest(variants: Sequence[tuple[type, tuple]], lanes: int) -> str:
     return digest.hexdigest()[:32]
 
 
+def nothing_generated() -> bool:
+    """Whether no kernel module has been generated in the kernel directory yet (its index is
+    empty: a new installation, or a new cache location). Then every kernel is cold, which this
+    tells without generating any source (about 0.3 s each), so compile helpers can start at once."""
+    index = kernel_directory() / "index"
+    try:
+        return not any(index.iterdir())
+    except OSError:  # no index folder yet
+        return True
+
+
 def _indexed_module(index: Path, directory: Path, lanes: int) -> tuple[Path, str, str] | None:
     """(path, name, source) of the module ``index`` names, if its file is there and its source
     still has the digest its name carries; None otherwise (then the source is generated again)."""

@@ -45,7 +45,7 @@ import multiprocessing
 import os
 import sys
 import threading
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -927,21 +927,29 @@ def warm_up(sweep: Sweep, *, announce: Callable[[str], None] | None = None) -> b
     key = (kernel, sweep.gain_table is not None, classes)
     if key in _WARMED:  # compiled (or loaded) in this process already: nothing to do
         return False
-    cold = kernels_cold(kernel, sweep)
     tiny = dataclasses.replace(sweep, scenarios=firsts, seeds=sweep.seeds[:1],
                                r_s=(sweep.baseline_r_s,), kernel=kernel)  # fmt: skip
-    combinations = _sweep_components(tiny) if cold else []
-    pending = _cold_combinations(kernel, combinations) if cold else []
-    if cold and announce is not None:
-        announce(compile_notice(kernel, len(pending)))
-    from threadpoolctl import threadpool_limits
+    # On a new installation every kernel is cold: compile helpers start before this process
+    # generates the kernels' source (the first run's critical path, docs/engine.md).
+    combinations = _sweep_components(tiny)
+    started = _start_helpers_early(tiny, combinations)
+    try:
+        cold = kernels_cold(kernel, sweep)
+        pending = _cold_combinations(kernel, combinations) if cold else []
+        combinations = combinations if cold else []
+        if cold and announce is not None:
+            announce(compile_notice(kernel, len(pending)))
+        from threadpoolctl import threadpool_limits
 
-    with threadpool_limits(limits=1), contextlib.suppress(NumericalBreakdown):
-        # A breakdown here comes after the kernel ran, so it is compiled; the run itself reports
-        # the breakdown, for every trajectory of its chunk, not for this one trajectory.
-        if pending:
-            _compile_cold(tiny, pending, combinations)
-        run_sweep(tiny)
+        with threadpool_limits(limits=1), contextlib.suppress(NumericalBreakdown):
+            # A breakdown here comes after the kernel ran, so it is compiled; the run itself reports
+            # the breakdown, for every trajectory of its chunk, not for this one trajectory.
+            if pending:
+                _compile_cold(tiny, pending, combinations, started)
+            run_sweep(tiny)
+    finally:
+        for helper in started.values():
+            helper.stop()
     _WARMED.add(key)
     return cold
 
@@ -979,8 +987,46 @@ def compile_notice(kernel: str, kernels: int) -> str:
             f"({count} kernels on {on} process{'es' if on > 1 else ''})")  # fmt: skip
 
 
+def _start_helpers_early(tiny: Sweep, combinations: Sequence[tuple[Any, ...]]) -> dict[int, Any]:
+    """On a kernel directory where nothing was generated yet (the first run after installing),
+    compile helpers for the compiled ``combinations`` of ``tiny``, started before this process
+    generates their source; {combination index: helper}. As many as :func:`_compile_cold` would
+    start, one per kernel. Elsewhere none: whether a kernel is cold is known only from its
+    source, and :func:`_compile_cold` starts the helpers then."""
+    from ..engine import background
+    from ..engine.compose import _variants, nothing_generated
+    from ..engine.kernels import fallback, lane_library
+    from ..engine.kernels.lanes import LANE_WIDTHS
+
+    if tiny.kernel not in LANE_WIDTHS or background.helpers_allowed() <= 0 or not nothing_generated():
+        return {}
+    lanes = LANE_WIDTHS[tiny.kernel]
+    kernels: dict[tuple, int] = {}
+    for i, components in enumerate(combinations):
+        if all(type(c).compiled_step is not None for c in components):
+            kernels.setdefault(_variants(components), i)  # the same classes and constants: one kernel
+    callables_cold = not (fallback.registered_or_cached() and lane_library.registered_or_cached(lanes))
+    wanted = min(background.helpers_allowed(), len(kernels) - (0 if callables_cold else 1))
+    started = {}
+    for i in list(kernels.values())[: max(0, wanted)]:
+        helper = background.start(_helper_job(tiny, i))
+        if helper is not None:
+            started[i] = helper
+    return started
+
+
+def _helper_job(tiny: Sweep, i: int) -> Any:
+    """What a compile helper runs for combination ``i`` of ``tiny``: its one scenario."""
+    import functools
+
+    return functools.partial(run_sweep, dataclasses.replace(tiny, scenarios=(tiny.scenarios[i],)))
+
+
 def _compile_cold(
-    tiny: Sweep, cold: Sequence[int] | None = None, combinations: Sequence[tuple[Any, ...]] | None = None
+    tiny: Sweep,
+    cold: Sequence[int] | None = None,
+    combinations: Sequence[tuple[Any, ...]] | None = None,
+    started: Mapping[int, Any] | None = None,
 ) -> None:
     """Compile the kernels of ``tiny`` (one scenario per component combination) that are not
     cached (``cold``: indices into its ``combinations``, found if not given), on this process
@@ -992,10 +1038,9 @@ def _compile_cold(
     afterwards ``run_sweep(tiny)`` loads what the helpers cached. With one cold kernel and the
     callables already compiled, this process would only wait, so it compiles the kernel itself;
     likewise without helpers (``DCGAME_COMPILE_HELPERS=0``, one CPU). A helper that fails only
-    leaves its kernel to be compiled here, from the same source.
+    leaves its kernel to be compiled here, from the same source. ``started``: helpers already
+    compiling some of the cold combinations ({index: helper}, :func:`_start_helpers_early`).
     """
-    import functools
-
     from ..engine import background
     from ..engine.compose import kernel_module
     from ..engine.kernels import fallback, lane_library
@@ -1007,15 +1052,21 @@ def _compile_cold(
         cold = _cold_combinations(tiny.kernel, combinations)
     lanes = LANE_WIDTHS[tiny.kernel]
     callables_cold = not (fallback.registered_or_cached() and lane_library.registered_or_cached(lanes))
+    started = dict(started or {})
     helpers_wanted = min(background.helpers_allowed(), len(cold) - (0 if callables_cold else 1))
-    if helpers_wanted <= 0:
+    if helpers_wanted <= 0 and not started:
         return  # run_sweep(tiny) compiles them here, one after the other
 
-    def job(i: int) -> functools.partial:
-        return functools.partial(run_sweep, dataclasses.replace(tiny, scenarios=(tiny.scenarios[i],)))
+    def job(i: int) -> Any:
+        return _helper_job(tiny, i)
 
-    queue = list(cold)  # helpers take kernels from the front, this process from the back
-    helpers = [h for h in (background.start(job(queue.pop(0))) for _ in range(helpers_wanted)) if h]
+    # Helpers take kernels from the front, this process from the back; those already started keep theirs.
+    queue = [i for i in cold if i not in started]
+    helpers = list(started.values())
+    for _ in range(max(0, helpers_wanted - len(helpers))):
+        if queue:
+            helper = background.start(job(queue.pop(0)))
+            helpers += [helper] if helper else []
     try:
         for i in cold:  # the callables a kernel calls by symbol: compiled here, once
             kernel_module(combinations[i], lanes)
