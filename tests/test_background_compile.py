@@ -84,6 +84,19 @@ def test_no_helper_when_the_only_cold_kernel_would_leave_the_parent_idle(monkeyp
     runner._compile_cold(_tiny())
 
 
+class FinishedHelper:
+    """A compile helper that has finished, successfully."""
+
+    def done(self) -> bool:
+        return True
+
+    def wait(self, timeout=None) -> bool:
+        return True
+
+    def stop(self) -> None:
+        pass
+
+
 def test_a_cold_lane_library_gives_the_parent_work_beside_one_helper(monkeypatch) -> None:
     """One cold kernel, the fallback compiled but not the lane library: the parent compiles the
     library while a helper compiles the kernel."""
@@ -92,21 +105,10 @@ def test_a_cold_lane_library_gives_the_parent_work_beside_one_helper(monkeypatch
     monkeypatch.setattr(fallback, "registered_or_cached", lambda: True)
     monkeypatch.setattr(lane_library, "registered_or_cached", lambda lanes: False)
     started, bound = [], []
-
-    class FakeHelper:
-        def done(self) -> bool:
-            return True
-
-        def wait(self, timeout=None) -> bool:
-            return True
-
-        def stop(self) -> None:
-            pass
-
     from dcgame.engine import compose
 
     monkeypatch.setattr(compose, "kernel_module", lambda components, lanes: bound.append(lanes))
-    monkeypatch.setattr(background, "start", lambda job: started.append(job) or FakeHelper())
+    monkeypatch.setattr(background, "start", lambda job: started.append(job) or FinishedHelper())
     runner._compile_cold(_tiny())
     assert len(started) == 1
     assert bound == [16]  # the kernel module bound here: its callables compiled in this process
@@ -256,17 +258,6 @@ def test_the_compile_notice_follows_how_the_work_is_shared(monkeypatch, helpers,
     assert notice.endswith(tail)
 
 
-class _RecordedHelper:
-    def done(self) -> bool:
-        return True
-
-    def wait(self, timeout=None) -> bool:
-        return True
-
-    def stop(self) -> None:
-        pass
-
-
 def test_on_a_new_installation_the_helper_starts_before_the_source_is_generated(monkeypatch, tmp_path):
     """Nothing generated in the kernel directory yet: every kernel is cold, so the compile helper
     starts before this process spends its ~0.3 s generating the kernel's source, and
@@ -278,7 +269,7 @@ def test_on_a_new_installation_the_helper_starts_before_the_source_is_generated(
     monkeypatch.setenv("DCGAME_COMPILE_HELPERS", "1")
     monkeypatch.setattr(compose, "kernel_directory", lambda: tmp_path)
     monkeypatch.setattr(compose, "_kernel_source", lambda *a: events.append("generate") or real_source(*a))
-    monkeypatch.setattr(background, "start", lambda job: events.append("start") or _RecordedHelper())
+    monkeypatch.setattr(background, "start", lambda job: events.append("start") or FinishedHelper())
     handed = []
     monkeypatch.setattr(runner, "_compile_cold", lambda tiny, cold, combos, started: handed.append(started))
     monkeypatch.setattr(runner, "run_sweep", lambda sweep: None)
@@ -292,7 +283,7 @@ def test_on_a_new_installation_the_helper_starts_before_the_source_is_generated(
         compose._module_path_of.cache_clear()
     assert events == ["start", "generate"]
     ((index, helper),) = handed[0].items()
-    assert index == 0 and isinstance(helper, _RecordedHelper)
+    assert index == 0 and isinstance(helper, FinishedHelper)
 
 
 def test_where_kernels_were_generated_before_no_helper_starts_early(monkeypatch, tmp_path) -> None:
