@@ -995,7 +995,6 @@ def _start_helpers_early(tiny: Sweep, combinations: Sequence[tuple[Any, ...]]) -
     source, and :func:`_compile_cold` starts the helpers then."""
     from ..engine import background
     from ..engine.compose import _variants, nothing_generated
-    from ..engine.kernels import fallback, lane_library
     from ..engine.kernels.lanes import LANE_WIDTHS
 
     if tiny.kernel not in LANE_WIDTHS or background.helpers_allowed() <= 0 or not nothing_generated():
@@ -1005,14 +1004,22 @@ def _start_helpers_early(tiny: Sweep, combinations: Sequence[tuple[Any, ...]]) -
     for i, components in enumerate(combinations):
         if all(type(c).compiled_step is not None for c in components):
             kernels.setdefault(_variants(components), i)  # the same classes and constants: one kernel
-    callables_cold = not (fallback.registered_or_cached() and lane_library.registered_or_cached(lanes))
-    wanted = min(background.helpers_allowed(), len(kernels) - (0 if callables_cold else 1))
     started = {}
-    for i in list(kernels.values())[: max(0, wanted)]:
+    for i in list(kernels.values())[: max(0, _helpers_wanted(lanes, len(kernels)))]:
         helper = background.start(_helper_job(tiny, i))
         if helper is not None:
             started[i] = helper
     return started
+
+
+def _helpers_wanted(lanes: int, kernels: int) -> int:
+    """How many compile helpers ``kernels`` cold kernels of width ``lanes`` want: one per kernel
+    up to :func:`~dcgame.engine.background.helpers_allowed`, less the one this process compiles
+    when the C callables it would compile meanwhile are compiled already (it would only wait)."""
+    from ..engine import background
+    from ..engine.compose import callables_ready
+
+    return min(background.helpers_allowed(), kernels - (1 if callables_ready(lanes) else 0))
 
 
 def _helper_job(tiny: Sweep, i: int) -> Any:
@@ -1043,7 +1050,6 @@ def _compile_cold(
     """
     from ..engine import background
     from ..engine.compose import kernel_module
-    from ..engine.kernels import fallback, lane_library
     from ..engine.kernels.lanes import LANE_WIDTHS
 
     if combinations is None:
@@ -1051,21 +1057,17 @@ def _compile_cold(
     if cold is None:
         cold = _cold_combinations(tiny.kernel, combinations)
     lanes = LANE_WIDTHS[tiny.kernel]
-    callables_cold = not (fallback.registered_or_cached() and lane_library.registered_or_cached(lanes))
     started = dict(started or {})
-    helpers_wanted = min(background.helpers_allowed(), len(cold) - (0 if callables_cold else 1))
+    helpers_wanted = _helpers_wanted(lanes, len(cold))
     if helpers_wanted <= 0 and not started:
         return  # run_sweep(tiny) compiles them here, one after the other
-
-    def job(i: int) -> Any:
-        return _helper_job(tiny, i)
 
     # Helpers take kernels from the front, this process from the back; those already started keep theirs.
     queue = [i for i in cold if i not in started]
     helpers = list(started.values())
     for _ in range(max(0, helpers_wanted - len(helpers))):
         if queue:
-            helper = background.start(job(queue.pop(0)))
+            helper = background.start(_helper_job(tiny, queue.pop(0)))
             helpers += [helper] if helper else []
     try:
         for i in cold:  # the callables a kernel calls by symbol: compiled here, once
@@ -1075,11 +1077,11 @@ def _compile_cold(
             if idle and len(queue) > 1:
                 helpers.remove(idle[0])
                 idle[0].wait()
-                helper = background.start(job(queue.pop(0)))
+                helper = background.start(_helper_job(tiny, queue.pop(0)))
                 helpers += [helper] if helper else []
             else:
                 with contextlib.suppress(NumericalBreakdown):  # compiled all the same
-                    job(queue.pop())()
+                    _helper_job(tiny, queue.pop())()
         for helper in helpers:
             helper.wait(timeout=_HELPER_TIMEOUT_S)
     finally:
