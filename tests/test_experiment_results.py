@@ -52,6 +52,28 @@ def test_to_files_writes_what_dcgame_run_writes(tmp_path: Path, paper_result) ->
         assert (tmp_path / "api" / name).read_bytes() == (tmp_path / "cli" / name).read_bytes(), name
 
 
+def test_a_parquet_write_failing_in_the_writer_thread_reaches_the_caller(
+    tmp_path: Path, paper_result, monkeypatch
+) -> None:
+    # to_files writes the full Parquet tables in a thread of its own while it writes the CSVs.
+    import pandas as pd
+
+    real = pd.DataFrame.to_parquet
+
+    def failing(frame, where, **kwargs):
+        if "switch_time" in frame.columns:  # the delays table
+            Path(where).write_bytes(b"PAR1 half a file")
+            raise OSError("disk full")
+        return real(frame, where, **kwargs)
+
+    monkeypatch.setattr(pd.DataFrame, "to_parquet", failing)
+    with pytest.raises(OSError, match="disk full"):
+        paper_result.to_files(tmp_path / "out", figures=False)
+    written = sorted(p.name for p in (tmp_path / "out").iterdir())
+    assert "part2_delays.parquet" not in written and not [n for n in written if n.startswith(".")]
+    assert "part2_runs.parquet" in written and "part2_runs.csv" in written
+
+
 def test_a_trajectory_equals_its_row_of_the_study(paper_result) -> None:
     run = dcgame.trajectory(dcgame.paper_model(), schedule=PeriodicSchedule(200), r_s=2.0, beta=4.0, seed=1)
     runs = paper_result.parts["part1"].runs

@@ -122,11 +122,83 @@ def write_csv(frame: pd.DataFrame, path: str | os.PathLike[str]) -> Path:
     Floats are written by Python's shortest round-trip repr (read back with :func:`read_csv`
     they are bit-identical); NaN, None and pandas' ``<NA>``
     (for example ``H`` of a fixed schedule) are empty fields; booleans are ``True``/``False``.
+
+    The bytes are those of ``frame.to_csv(index=False, na_rep="", lineterminator="\n")``.
+    Tables of plain columns (float64, integers, bool, text that needs no quoting) take a faster
+    path (:func:`_csv_fields`) that formats each distinct value once; any other table is
+    written by pandas itself.
     """
     target = Path(path)
+    columns = _csv_fields(frame)
     with atomic_open(target, "w", newline="", encoding="utf-8") as handle:
-        frame.to_csv(handle, index=False, na_rep="", lineterminator="\n")
+        if columns is None:
+            frame.to_csv(handle, index=False, na_rep="", lineterminator="\n")
+        else:
+            handle.write(",".join(frame.columns) + "\n")
+            for start in range(0, len(frame), _CSV_BLOCK_ROWS):
+                block = [column[start : start + _CSV_BLOCK_ROWS] for column in columns]
+                handle.write("".join(line + "\n" for line in map(",".join, zip(*block))))
     return target
+
+
+_CSV_BLOCK_ROWS = 65536  # rows joined into one string at a time (bounds the memory of a large table)
+_CSV_SPECIAL = frozenset(',"\r\n')  # a field holding one of these is quoted by the csv module
+
+
+def _plain_text(text: Any) -> bool:
+    return isinstance(text, str) and not _CSV_SPECIAL.intersection(text)
+
+
+def _csv_fields(frame: pd.DataFrame) -> list[list[str]] | None:
+    """Each column's CSV fields as pandas' ``to_csv`` writes them, or ``None`` where not plain.
+
+    Plain: at least two columns (a lone empty field is quoted), text column names, and columns
+    of numpy float64 (``repr``, NaN empty), integers (``str``), bool (``True``/``False``), the
+    nullable integers and booleans (``<NA>`` empty) or text whose values need no quoting
+    (missing values empty). A column's distinct values are
+    formatted once, by bit pattern (so 0.0 and -0.0 stay apart), when they are few.
+    """
+    if frame.shape[1] < 2 or not all(_plain_text(name) for name in frame.columns):
+        return None
+    fields = []
+    for _, column in frame.items():
+        dtype = column.dtype
+        if isinstance(dtype, np.dtype) and dtype.kind in "fiub":
+            if dtype.kind == "f" and dtype != np.float64:  # float32's repr is not its double's
+                return None
+            values = column.to_numpy()
+            text = (lambda v: "" if v != v else repr(v)) if dtype.kind == "f" else str
+            fields.append(_formatted(values, text))
+        elif isinstance(dtype, pd.api.extensions.ExtensionDtype) and dtype.kind in "iub":
+            # pandas' nullable integers and booleans: their values as numpy's, <NA> empty
+            missing = column.isna().to_numpy()
+            values = column.to_numpy(dtype=dtype.numpy_dtype, na_value=dtype.numpy_dtype.type(0))
+            strings = _formatted(values, str)
+            for i in np.flatnonzero(missing).tolist():
+                strings[i] = ""
+            fields.append(strings)
+        elif (isinstance(dtype, np.dtype) and dtype.kind == "O") or isinstance(dtype, pd.StringDtype):
+            values = column.to_numpy(dtype=object, na_value=None)
+            uniques = set(values.tolist())
+            uniques.discard(None)
+            if not all(_plain_text(v) for v in uniques):
+                return None
+            fields.append(["" if v is None else v for v in values.tolist()])
+        else:  # nullable integers, categoricals, dates, ...: pandas' own formatting
+            return None
+    return fields
+
+
+def _formatted(values: np.ndarray, text: Callable[[Any], str]) -> list[str]:
+    """``[text(v) for v in values]``, formatting each distinct bit pattern once when they are few."""
+    if len(values) < 64:
+        return [text(v) for v in values.tolist()]
+    bits = values.view(f"u{values.dtype.itemsize}") if values.dtype.kind in "fb" else values
+    distinct, codes = np.unique(bits, return_inverse=True)
+    if 4 * len(distinct) > len(values):
+        return list(map(text, values.tolist()))
+    texts = [text(v) for v in distinct.view(values.dtype).tolist()]
+    return list(map(texts.__getitem__, codes.ravel().tolist()))
 
 
 def read_csv(path: str | os.PathLike[str]) -> pd.DataFrame:

@@ -18,6 +18,7 @@ seeds with a finite value, and ``n_diverged`` counts the seeds whose run diverge
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import os
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -134,21 +135,29 @@ class StudyResult:
 
         folder = prepare_output_dir(folder)
         cfg = self.study.config
-        files = []
-        for name, frame in self.tables.items():
-            if cfg.outputs.format == "parquet":
-                write_parquet(frame, folder / f"{name}.parquet")
-                files.append(f"{name}.parquet")
-            else:
-                write_csv(frame, folder / f"{name}.csv")
-                files.append(f"{name}.csv")
+        files, full = [], []
         for part in cfg.parts:
             # The large tables in full (every column, every switch) beside the CSVs.
             if "runs" in part.tables and cfg.outputs.format != "parquet":
                 result = self.parts[part.name]
                 for kind, frame in (("runs", result.runs), ("delays", result.delays)):
-                    write_parquet(frame.reset_index(drop=True), folder / f"{part.name}_{kind}.parquet")
-                    files.append(f"{part.name}_{kind}.parquet")
+                    full.append((frame, f"{part.name}_{kind}.parquet"))
+        # pyarrow encodes and compresses without the GIL: the full tables are written in a
+        # thread while this one formats the CSVs (each file atomic; file order as before).
+        with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="dcgame-parquet") as pool:
+            written = [pool.submit(lambda f, path: write_parquet(f.reset_index(drop=True), path),
+                                   frame, folder / name)
+                       for frame, name in full]  # fmt: skip
+            for name, frame in self.tables.items():
+                if cfg.outputs.format == "parquet":
+                    write_parquet(frame, folder / f"{name}.parquet")
+                    files.append(f"{name}.parquet")
+                else:
+                    write_csv(frame, folder / f"{name}.csv")
+                    files.append(f"{name}.csv")
+            for future, (_, name) in zip(written, full):
+                future.result()
+                files.append(name)
         if figures and cfg.outputs.figures:
             from ..plotting import save_figure
 
