@@ -15,9 +15,10 @@ compare by flop rate. The exact engine runs once per warm start of the belief LQ
 three alternating within each repeat, with the iterations, the reused steps per step and the rate
 ratio against ``previous``; a fourth workload, the paper plant under the IMM rule (a belief that
 moves at every step), gets the same rows. Then it runs ``dcgame reproduce --mc MC --no-figures``
-in this process and reports its wall time, its trajectory-step rate and the fraction of the
-process's CPU time spent inside the compiled kernel (thread time of the kernel calls, which
-release the GIL, over the process CPU time). Last, one line per target of issue 13 with what
+in this process (after one untimed run) and as a fresh process, alternating, and reports their
+wall times, trajectory-step rates and, in this process, the fraction of the CPU time spent inside
+the compiled kernel (thread time of the kernel calls, which release the GIL, over the process CPU
+time). Last, one line per target of issue 13 with what
 limits it, from these measurements and the machine's dgemm rate. Kernels are compiled before
 anything is timed.
 
@@ -31,6 +32,7 @@ import contextlib
 import os
 import resource
 import statistics
+import subprocess
 import sys
 import tempfile
 import threading
@@ -230,7 +232,7 @@ def measure_imm(trajectories: int, repeats: int) -> dict:
     return {"rates": rates, "runs": runs, "steps": steps}
 
 
-def print_targets(plants: dict, imm: dict, whole: tuple | None, peak: float) -> None:
+def print_targets(plants: dict, imm: dict, whole: dict | None, peak: float) -> None:
     """One line per issue-13 target: reached or not, and what limits it, from the measurements."""
 
     def verdict(ok: bool) -> str:
@@ -293,12 +295,20 @@ def print_targets(plants: dict, imm: dict, whole: tuple | None, peak: float) -> 
         "on plants with three or more modes only the predictor applies"
     )
     if whole is not None:
-        wall, steps_rate, cpu_rate = whole
         base_t, _, base_cpu = paper["runs"]["previous"]  # reproduce runs the default warm start
-        ratio, cpu_ratio = steps_rate * base_t / paper["steps"], cpu_rate * base_cpu / paper["steps"]
+        rate_of = paper["steps"] / base_t  # the engine's wall rate with the default warm start
+        ratio = whole["steps"] / whole["wall"] / rate_of
+        cpu_ratio = whole["steps"] / whole["cpu"] / (paper["steps"] / base_cpu)
+        fresh = whole["steps"] / whole["fresh_wall"] / rate_of
+        fixed = whole["fresh_wall"] - whole["wall"]
+        # The seeds at which a fresh process's fixed costs are 15 % of its time (at this rate).
+        break_even = fixed / (0.15 / 0.85) * rate_of / (35 * 600)
         print(
-            f"- whole command within 15 % of the engine: {verdict(ratio >= 0.85)} ({ratio:.2f} of the "
-            f"engine's wall rate with the default warm start, {cpu_ratio:.2f} of its rate per CPU-s)"
+            f"- whole command within 15 % of the engine: {verdict(ratio >= 0.85)} in this process "
+            f"({ratio:.2f} of the engine's wall rate with the default warm start, {cpu_ratio:.2f} of its "
+            f"rate per CPU-s); as a fresh process {fresh:.2f}: its {fixed:.2f} s of imports and kernel "
+            f"loading do not grow with the work, and are 15 % of the engine's time from about "
+            f"{break_even:,.0f} seeds on"
         )
         if ratio > 1.0:  # the command cannot outrun its own kernel: the baseline was slow
             print(
@@ -308,8 +318,56 @@ def print_targets(plants: dict, imm: dict, whole: tuple | None, peak: float) -> 
             )
         print(
             f"- reproduce --mc 10000 under 30 s: not run here; at this whole-command rate it takes about "
-            f"{10000 * 35 * 600 / steps_rate:.0f} s (limit: the engine's rate on this machine)"
+            f"{10000 * 35 * 600 / (whole['steps'] / whole['wall']) + fixed:.0f} s as a fresh process "
+            "(limit: the engine's rate on this machine)"
         )
+
+
+def measure_whole_command(mc: int, repeats: int) -> dict:
+    """``dcgame reproduce --mc MC --no-figures``: in this process (kernels loaded, after one
+    untimed run) and as a fresh ``python -m dcgame`` process (imports and the kernels' loading
+    from the on-disk cache included); medians of ``repeats`` each, alternating."""
+    from dcgame.cli import main as cli_main
+
+    def in_process() -> tuple[float, float, float]:
+        with tempfile.TemporaryDirectory() as out, kernel_clock() as spent, open(os.devnull, "w") as sink:
+            cpu0 = resource.getrusage(resource.RUSAGE_SELF)
+            start = time.perf_counter()
+            with contextlib.redirect_stdout(sink), contextlib.redirect_stderr(sink):
+                code = cli_main(["reproduce", "--mc", str(mc), "--no-figures", "--out", out])
+            wall = time.perf_counter() - start
+            cpu1 = resource.getrusage(resource.RUSAGE_SELF)
+        if code != 0:
+            raise SystemExit(f"dcgame reproduce exited {code}")
+        return wall, (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime), spent[0]
+
+    def fresh() -> tuple[float, float]:
+        with tempfile.TemporaryDirectory() as out:
+            before = resource.getrusage(resource.RUSAGE_CHILDREN)
+            start = time.perf_counter()
+            command = [sys.executable, "-m", "dcgame", "reproduce", "--mc", str(mc), "--no-figures"]
+            command += ["--out", out]
+            subprocess.run(command, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            wall = time.perf_counter() - start
+            after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+
+    in_process()  # loads the command's kernels and imports its modules: not timed
+    inside, outside = [], []
+    for _ in range(repeats):
+        inside.append(in_process())
+        outside.append(fresh())
+    steps = mc * 35 * 600
+    wall, cpu, kernel = (statistics.median(v[i] for v in inside) for i in range(3))
+    fresh_wall, fresh_cpu = (statistics.median(v[i] for v in outside) for i in range(2))
+    print(
+        f"\ndcgame reproduce --mc {mc} --no-figures, medians of {repeats}: in this process {wall:.2f} s "
+        f"wall, {cpu:.2f} CPU-s, {steps / wall:,.0f} Part II trajectory-steps/s, {kernel / cpu:.0%} of "
+        f"the CPU time inside the kernel; as a fresh process {fresh_wall:.2f} s wall, {fresh_cpu:.2f} "
+        f"CPU-s, {steps / fresh_wall:,.0f} steps/s (+{fresh_wall - wall:.2f} s: imports and the "
+        "kernels' loading from the on-disk cache)"
+    )
+    return {"wall": wall, "cpu": cpu, "fresh_wall": fresh_wall, "steps": steps}
 
 
 def main() -> None:
@@ -318,6 +376,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--loop-trajectories", type=int, default=2)
     parser.add_argument("--mc", type=int, default=1000, help="seeds of the whole-command run (0: skip)")
+    parser.add_argument("--command-repeats", type=int, default=3, help="runs of the command, each way")
     args = parser.parse_args()
     oracle = load_oracle()
     print(f"{'plant':<22} {'path':<28} {'traj-steps/s':>13} {'x loop':>8} {'Newton/step':>11} "
@@ -328,21 +387,7 @@ def main() -> None:
     imm = measure_imm(args.trajectories, args.repeats)
     whole = None
     if args.mc:
-        from dcgame.cli import main as cli_main
-
-        with tempfile.TemporaryDirectory() as out, kernel_clock() as spent:
-            cpu0 = resource.getrusage(resource.RUSAGE_SELF)
-            start = time.perf_counter()
-            with contextlib.redirect_stdout(open(os.devnull, "w")):
-                code = cli_main(["reproduce", "--mc", str(args.mc), "--no-figures", "--out", out])
-            wall = time.perf_counter() - start
-            cpu1 = resource.getrusage(resource.RUSAGE_SELF)
-        cpu = (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime)
-        steps = args.mc * 35 * 600
-        whole = (wall, steps / wall, steps / cpu)
-        print(f"\ndcgame reproduce --mc {args.mc} --no-figures (exit {code}): {wall:.1f} s wall, "
-              f"{cpu:.1f} CPU-s, {steps / wall:,.0f} Part II trajectory-steps/s; "
-              f"{spent[0] / cpu:.0%} of the CPU time inside the kernel")  # fmt: skip
+        whole = measure_whole_command(args.mc, args.command_repeats)
     print_targets(plants, imm, whole, dgemm_rate())
 
 
