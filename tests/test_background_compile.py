@@ -27,7 +27,7 @@ SRC = Path(__file__).resolve().parents[1] / "src"
 # then say whether the entry point was loaded from the cache or compiled here, and print the
 # runs table.
 CHILD = r"""
-import json, sys
+import dataclasses, json, sys
 from dcgame.engine import background
 from dcgame.engine.compose import kernel_module
 from dcgame.experiment import runner
@@ -36,7 +36,7 @@ from dcgame.studies.paper import part2_sweep
 started = []
 real_start = background.start
 background.start = lambda job: started.append(1) or real_start(job)
-sweep = part2_sweep(2)
+sweep = dataclasses.replace(part2_sweep(2), kernel="lanes")  # a small run's auto would take 1 lane
 cold = runner.warm_up(sweep)
 (components,) = runner._sweep_components(sweep)
 dispatcher = kernel_module(components, 16).run_block

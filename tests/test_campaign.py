@@ -503,7 +503,7 @@ def test_compilation_is_announced_before_any_progress_when_the_cache_is_cold(mon
     monkeypatch.setattr(runner, "kernels_cold", lambda kernel, sweep=None: True)
     runner.run_campaign(tiny_sweep(), None, chunk_size=2, progress=lambda n: events.append("step"),
                         announce=events.append)  # fmt: skip
-    notice = runner.compile_notice(runner.resolved_kernel(tiny_sweep()), 1)  # lanes: auto at any size
+    notice = runner.compile_notice(runner.resolved_kernel(tiny_sweep()), 1)
     assert events[0] == notice and notice.startswith("compiling kernels, once per installation: ~")
     assert set(events[1:]) == {"step"}
     events.clear()

@@ -382,18 +382,17 @@ def test_a_scenarios_own_control_law_is_not_given_the_sweeps_gain_table() -> Non
     pd.testing.assert_frame_equal(run_sweep(tabled).runs, run_sweep(exact).runs, check_exact=True)
 
 
-def test_auto_resolves_to_the_lanes_kernel_and_an_explicit_layout_is_kept() -> None:
-    """resolved_kernel's contract (LANES_MIN_STEPS = 0: auto is the lanes layout, 16 lanes, at any size).
-    Kills resolved_kernel 3 (``"AUTO"``: auto passed through unresolved, so kernels_cold, which
-    knows only real layouts, never announced a compile)."""
-    from dcgame.engine import LANES_MIN_STEPS
+def test_auto_resolves_to_a_real_layout_and_an_explicit_layout_is_kept() -> None:
+    """resolved_kernel's contract (the rule itself: tests/test_auto_layout.py). Kills
+    resolved_kernel 3 (``"AUTO"``: auto passed through unresolved, so kernels_cold, which knows
+    only real layouts, never announced a compile)."""
     from dcgame.experiment.runner import resolved_kernel
 
-    assert LANES_MIN_STEPS == 0
     one = dataclasses.replace(tiny_sweep(horizon=1, seeds=(1,)), scenarios=tiny_sweep().scenarios[:1])
     assert one.kernel == "auto" and one.n_trajectories * one.horizon == 3
-    assert resolved_kernel(one) == resolved_kernel(tiny_sweep()) == "lanes"
+    assert resolved_kernel(one) in ("lanes", "scalar")
     assert resolved_kernel(dataclasses.replace(one, kernel="scalar")) == "scalar"
+    assert resolved_kernel(dataclasses.replace(one, kernel="lanes")) == "lanes"
 
 
 def test_a_campaign_bar_on_stderr_counts_towards_the_whole_run(capsys: pytest.CaptureFixture[str]) -> None:

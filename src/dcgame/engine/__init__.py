@@ -16,7 +16,7 @@ Modules: ``batches`` (what to simulate), ``results`` (what comes back), ``api`` 
 generator), ``kernels/`` (the driver loop, lane helpers and the dense algebra they share).
 """
 
-from .api import LANES_MIN_STEPS, ensure_compiled, resolve_components, simulate
+from .api import SMALL_RUN_STEPS, auto_layout, ensure_compiled, lanes_ready, resolve_components, simulate
 from .batches import StreamingBatch, TrajectoryBatch
 from .compiled import thread_slices
 from .compose import compile_status
@@ -36,6 +36,8 @@ __all__ = [
     "numba_threads",
     "thread_slices",
     "TRACE_NAMES",
-    "LANES_MIN_STEPS",
+    "SMALL_RUN_STEPS",
+    "auto_layout",
+    "lanes_ready",
     "LANE_WIDTHS",
 ]

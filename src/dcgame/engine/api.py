@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from ..components.control import BeliefLQR, GainTableLQR
@@ -30,13 +30,38 @@ from .kernels.lanes import LANE_WIDTHS
 from .reference import simulate_reference
 from .results import SimulationResult
 
-__all__ = ["simulate", "resolve_components", "ensure_compiled", "LANES_MIN_STEPS"]
+__all__ = ["simulate", "resolve_components", "ensure_compiled", "SMALL_RUN_STEPS", "auto_layout",
+           "lanes_ready"]  # fmt: skip
 
-# ``auto`` uses the lanes kernel (16 lanes) from this much work on. Since numba inlines the components
-# (docs/engine.md) the lanes kernel compiles about as long as the 1-lane one and is faster at every
-# batch size (a remainder group is padded), so ``auto`` always takes it: one layout per component
-# combination to compile, shared by the CLI, the runner and the explorer. 0.2 used 4e6.
-LANES_MIN_STEPS = 0
+# ``auto`` runs the lanes kernel (16 lanes) for a run of at least this many trajectory-steps, and for a
+# smaller one whenever that kernel and the C callables it calls are compiled already (loaded or in the
+# on-disk cache). A smaller run that would have to compile it (a new installation, a new component
+# combination) runs the 1-lane layout instead: its first compile is shorter (the paper's kernel 6.7
+# against 8.5 CPU-s, its lane library 3.3 against 4.9; docs/engine.md, "Small runs compile the 1-lane
+# kernel") and at that size it runs in a second or two either way. Results are bit-identical in both
+# layouts. 10⁷ is about where the 16-lane kernel's speed (10.9 against 3.1 M trajectory-steps/s on the
+# paper plant, both cores) repays its longer first compile (2.6 s wall with a compile helper).
+SMALL_RUN_STEPS = 10_000_000
+
+
+def lanes_ready(components: Sequence[StepComponent]) -> bool:
+    """Whether the 16-lane kernel for ``components`` and the C callables it calls by symbol need no
+    compiling (loaded in this process or cached on disk). A kernel whose source was never
+    generated is cold; this is told without generating it."""
+    from .compose import generated
+
+    lanes = LANE_WIDTHS["lanes"]
+    if not generated(components, lanes):
+        return False
+    status = compile_status(components, lanes)
+    return bool((status["loaded"] or status["cached"]) and status["callables_ready"])
+
+
+def auto_layout(steps: int, ready: Callable[[], bool]) -> str:
+    """The layout ``kernel="auto"`` runs for ``steps`` trajectory-steps: ``"lanes"`` from
+    :data:`SMALL_RUN_STEPS` on or when ``ready()`` (the lanes kernels are compiled, e.g.
+    :func:`lanes_ready`), else ``"scalar"``. Never changes a number."""
+    return "lanes" if steps >= SMALL_RUN_STEPS or ready() else "scalar"
 
 
 def resolve_components(
@@ -162,11 +187,11 @@ def simulate(
     progress : callable, optional
         Called with the number of steps done after each block.
     kernel : {"auto", "lanes", "scalar"}
-        Compiled layout: ``lanes`` advances 8 trajectories per SIMD group, ``scalar`` one; both
+        Compiled layout: ``lanes`` advances 16 trajectories per SIMD group, ``scalar`` one; both
         are generated from the same component code and give bit-identical results. ``lanes`` is
-        several times faster on the exact path and compiles no longer, so ``auto`` uses it from
-        :data:`LANES_MIN_STEPS` (0) trajectory-steps on, that is always; ``scalar`` stays for
-        tests of the layouts' equality.
+        about 3.5× as fast on the exact path; ``scalar`` compiles in about a fifth less time.
+        ``auto`` (:func:`auto_layout`) runs ``lanes`` from :data:`SMALL_RUN_STEPS` trajectory-steps
+        on and whenever its kernel is compiled already, else ``scalar``.
     observer, control, excitation, metrics : step components, optional
         Replace the default :class:`KalmanBank`, :class:`BeliefLQR`, :class:`NoExcitation`,
         :class:`PaperMetrics` (see :mod:`dcgame.components`).
@@ -204,7 +229,7 @@ def simulate(
     for setup in setups:
         setup.normalise(batch.size)
     if backend == "numba" or (backend == "auto" and _compilable(components)):
-        lanes = LANE_WIDTHS[_layout(kernel, batch.size * batch.horizon)]
+        lanes = LANE_WIDTHS[_layout(kernel, batch.size * batch.horizon, components)]
         return simulate_compiled(
             model, batch, components, setups, run, traces, divergence_bound, int(block_steps), progress, lanes
         )
@@ -216,10 +241,10 @@ def simulate(
     return result
 
 
-def _layout(kernel: str, steps: int) -> str:
+def _layout(kernel: str, steps: int, components: Sequence[StepComponent]) -> str:
     if kernel != "auto":
         return kernel
-    return "lanes" if steps >= LANES_MIN_STEPS else "scalar"
+    return auto_layout(steps, lambda: lanes_ready(components))
 
 
 def ensure_compiled(
@@ -257,7 +282,7 @@ def ensure_compiled(
     import numpy as np
 
     components = components or resolve_components(model)
-    lanes = LANE_WIDTHS[_layout(kernel, steps)]
+    lanes = LANE_WIDTHS[_layout(kernel, steps, components)]
     status = compile_status(components, lanes)
     if status["loaded"]:
         return status | {"compiled_s": 0.0}

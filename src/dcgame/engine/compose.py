@@ -73,8 +73,9 @@ HOOK_KINDS = ("observer", "detector", "control", "excitation", "metric")
 # on 2026-12-23, more on slower machines. Once per installation and lane width, the C callables
 # every exact kernel calls by symbol (the doubling fallback and the lane library): about 13 CPU-s.
 # One cold kernel on a new installation compiled in one process took 31-35 s of wall time in all,
-# 20-23 s with a compile helper (docs/engine.md); up to twice that under load.
-COMPILE_SECONDS = {1: 20.0, 16: 20.0}
+# 20-23 s with a compile helper (docs/engine.md); up to twice that under load. The 1-lane kernel
+# compiles in about 0.8 of the 16-lane one's time (6.7 against 8.5 CPU-s on 2026-12-24).
+COMPILE_SECONDS = {1: 16.0, 16: 20.0}
 CALLABLES_SECONDS = 15.0
 
 
@@ -348,6 +349,13 @@ def _inputs_digest(variants: Sequence[tuple[type, tuple]], lanes: int) -> str:
     return digest.hexdigest()[:32]
 
 
+def generated(components: Sequence[StepComponent | type], lanes: int) -> bool:
+    """Whether the kernel module for ``components`` at width ``lanes`` has been generated (the
+    index names it), told without generating its source. A kernel never generated is cold."""
+    index = kernel_directory() / "index" / _inputs_digest(_variants(components), lanes)
+    return _indexed_module(index, kernel_directory(), lanes) is not None
+
+
 def nothing_generated() -> bool:
     """Whether no kernel module has been generated in the kernel directory yet (its index is
     empty: a new installation, or a new cache location). Then every kernel is cold, which this
@@ -442,17 +450,20 @@ def compile_status(components: Sequence[StepComponent], lanes: int) -> dict[str,
     -------
     dict
         ``loaded`` (compiled in this process), ``cached`` (numba's on-disk cache has an entry for
-        the generated module), ``path`` of the generated module and ``estimate_s``, the rough
+        the generated module), ``path`` of the generated module, ``estimate_s``, the rough
         first-compilation time in one process if it is neither (the C callables it calls by
-        symbol included when they are not compiled yet).
+        symbol included when they are not compiled yet), and ``callables_ready``: whether those
+        C callables (if it calls any) need no compiling.
     """
     path, _, _ = _module_path(components, lanes)
     module = kernel_module(components, lanes, runnable=False)  # writes and imports it; compiles nothing
     loaded = bool(module.run_block.signatures)
     cached = loaded or _has_cache_index(module.run_block)
     by_symbol = getattr(module, "USES_FALLBACK", False) or getattr(module, "USES_LANE_LIBRARY", False)
-    estimate = 0.0 if cached else compile_seconds(lanes, callables=by_symbol and not callables_ready(lanes))
-    return {"loaded": loaded, "cached": cached, "path": str(path), "lanes": lanes, "estimate_s": estimate}
+    callables = not by_symbol or callables_ready(lanes)
+    estimate = 0.0 if cached else compile_seconds(lanes, callables=not callables)
+    return {"loaded": loaded, "cached": cached, "path": str(path), "lanes": lanes, "estimate_s": estimate,
+            "callables_ready": callables}  # fmt: skip
 
 
 def _has_cache_index(dispatcher: Any) -> bool:

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import contextlib
+import dataclasses
 import os
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
@@ -35,6 +36,7 @@ from .runner import (
     DEFAULT_CHUNK_SIZE,
     CampaignInterrupted,
     progress_bar,
+    resolved_kernel,
     run_campaign,
     warm_up,
 )
@@ -276,14 +278,17 @@ class Study:
         scheduler: Any = None,
         progress: bool | Callable[[int], None] = False,
         announce: Callable[[str], None] | None = None,
+        kernel: str = "auto",
     ) -> tuple[PartResult, int]:
         """Run one part through :func:`~dcgame.experiment.runner.run_campaign`; return its raw
-        tables and the number of chunks reused from ``out_dir``."""
+        tables and the number of chunks reused from ``out_dir``. ``kernel``: the compiled layout
+        (``auto``: resolved for this part alone; :meth:`run` resolves it once for every part)."""
         cfg = self.config
         part = cfg.part(part) if isinstance(part, str) else part
         with _in_part(cfg, part):
+            sweep = dataclasses.replace(cfg.sweep(part), kernel=kernel)
             outcome = run_campaign(
-                cfg.sweep(part), out_dir, chunk_size=chunk_size, workers=workers, scheduler=scheduler,
+                sweep, out_dir, chunk_size=chunk_size, workers=workers, scheduler=scheduler,
                 progress=progress, tables_prefix=None, announce=announce,
             )  # fmt: skip
         if not cfg.detectors:
@@ -327,10 +332,12 @@ class Study:
             On Ctrl-C; the chunks finished so far stay in ``out_dir``.
         """
         cfg = self.config
-        # Compile every kernel the parts need before the bar starts, so the ETA excludes it.
+        # One layout for every part (a small part beside a large one runs the large one's kernel),
+        # and every kernel compiled before the bar starts, so the ETA excludes it.
+        kernel = resolved_kernel(*(cfg.sweep(part) for part in cfg.parts))
         for part in cfg.parts:
             with _in_part(cfg, part):
-                warm_up(cfg.sweep(part), announce=announce)
+                warm_up(dataclasses.replace(cfg.sweep(part), kernel=kernel), announce=announce)
         bar = None
         if not callable(progress):
             bar = progress_bar(self.n_steps(), enabled=bool(progress), desc="dcgame")
@@ -345,7 +352,7 @@ class Study:
                     bar.set_postfix_str(part.name)
                 result, n = self.run_part(
                     part, out_dir=folder, chunk_size=chunk_size, workers=workers, scheduler=scheduler,
-                    progress=progress, announce=announce,
+                    progress=progress, announce=announce, kernel=kernel,
                 )  # fmt: skip
                 reused += n
                 parts[part.name] = result

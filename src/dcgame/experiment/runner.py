@@ -53,7 +53,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from ..engine import LANES_MIN_STEPS, StreamingBatch, simulate
+from ..engine import StreamingBatch, auto_layout, simulate
 from ..errors import DcgameError, NumericalBreakdown
 from ..schedules import MarkovSchedule, Schedule
 from .spec import Scenario, Sweep, canonical_json, fingerprint, to_plain
@@ -844,16 +844,31 @@ def compile_estimate(kernel: str) -> float:
     return compile_seconds(lanes, callables=not callables_ready(lanes))
 
 
-def resolved_kernel(sweep: Sweep, chunk_size: int | None = None) -> str:
+def resolved_kernel(sweep: Sweep, *others: Sweep) -> str:
     """The compiled kernel family the runner uses for ``sweep`` (never changes a number).
 
-    ``auto``: the lanes kernel once the whole sweep has :data:`~dcgame.engine.LANES_MIN_STEPS`
-    trajectory-steps (0 since the components are inlined: always), else the scalar kernel. One
-    family for every chunk, so one compilation serves the run.
+    ``auto``: :func:`~dcgame.engine.auto_layout` over the whole run — the lanes kernel (16 lanes)
+    when ``sweep`` and ``others`` (the other parts of a study, run with the same family) have
+    :data:`~dcgame.engine.SMALL_RUN_STEPS` trajectory-steps together, or when the lanes kernel of
+    every component combination they use is compiled already; else the 1-lane kernel, which
+    compiles faster. One family for every chunk and part, so one compilation serves the run.
     """
     if sweep.kernel != "auto":
         return sweep.kernel
-    return "lanes" if sweep.n_trajectories * sweep.horizon >= LANES_MIN_STEPS else "scalar"
+    sweeps = (sweep, *others)
+    steps = sum(s.n_trajectories * s.horizon for s in sweeps)
+
+    def ready() -> bool:
+        from ..engine import lanes_ready
+
+        return all(
+            lanes_ready(components)
+            for s in sweeps
+            for components in _sweep_components(s)
+            if all(type(c).compiled_step is not None for c in components)  # numpy path: none
+        )
+
+    return auto_layout(steps, ready)
 
 
 def _sweep_components(sweep: Sweep) -> list[tuple[Any, ...]]:
