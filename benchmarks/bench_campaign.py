@@ -26,6 +26,7 @@ Figures are printed, never asserted.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import subprocess
@@ -41,10 +42,11 @@ def _measure(executor: str, n_seeds: int, chunk_size: int) -> dict[str, float]:
     import tracemalloc
 
     from dcgame.experiment.presets import part2_sweep
-    from dcgame.experiment.runner import run_campaign, run_sweep
+    from dcgame.experiment.runner import resolved_kernel, run_campaign, run_sweep
 
     sweep = part2_sweep(n_seeds)
-    run_sweep(part2_sweep(1, seed_start=1))  # load the compiled kernel before the clock
+    # Load the kernel the campaign will run (the layout it resolves) before the clock.
+    run_sweep(dataclasses.replace(part2_sweep(1, seed_start=1), kernel=resolved_kernel(sweep)))
     cluster = None
     kwargs: dict[str, object] = {"workers": 1}
     if executor == "processes":

@@ -15,6 +15,7 @@ Run: ``python benchmarks/bench_engine.py [--repeats 3] [--oracle-trajectories 2]
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib.util
 import os
 import statistics
@@ -58,7 +59,9 @@ def main() -> None:
     parser.add_argument("--skip-cli", action="store_true", help="skip the dcgame reproduce wall times")
     args = parser.parse_args()
 
-    sweep = part2_sweep(args.seeds)
+    # The 16-lane kernel by name: for a sweep this small, kernel="auto" runs the 1-lane layout
+    # while the 16-lane kernel is not compiled yet (dcgame.engine.auto_layout).
+    sweep = dataclasses.replace(part2_sweep(args.seeds), kernel="lanes")
     n_traj = len(sweep.seeds) * len(sweep.scenarios) * len(sweep.r_s)
     steps = n_traj * sweep.horizon
     rows: list[tuple[str, float, float, str]] = []  # label, median s, traj-steps/s, detail
@@ -66,7 +69,7 @@ def main() -> None:
     run_sweep(sweep.with_seeds(sweep.seeds[:1]))  # warm-up: JIT cache load, Kalman gains
     t_engine = statistics.median(timed(lambda: run_sweep(sweep), args.repeats))
     rows.append(
-        ("engine run_sweep (default backend)", t_engine, steps / t_engine, f"{n_traj} traj x {sweep.horizon}")
+        ("engine run_sweep (16 lanes)", t_engine, steps / t_engine, f"{n_traj} traj x {sweep.horizon}")
     )
 
     if not args.skip_numpy:

@@ -39,7 +39,8 @@ sys.path.insert(0, sys.argv[4])
 from dcgame.engine import simulate
 
 workload, seeds, repeats = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
-kwargs = {}
+# The 16-lane kernel by name: "auto" would run a small batch in the 1-lane layout on a cold cache.
+kwargs = {"kernel": "lanes"}
 if workload in ("paper", "imm", "table"):
     from dcgame.studies.paper import part2_sweep
     sweep = part2_sweep(seeds)

@@ -131,6 +131,9 @@ def kernel_clock():
 
 
 WARM_STARTS = ("previous", "reuse", "predict", "table")  # "table": two-mode plants only
+# The 16-lane kernel by name: kernel="auto" runs a batch under 1e7 trajectory-steps in the 1-lane
+# layout while the 16-lane kernel is not compiled yet (dcgame.engine.auto_layout).
+LANES = "lanes"
 
 
 def exact_runs(model, batch, repeats: int, detector=None) -> dict[str, tuple[float, np.ndarray, float]]:
@@ -139,14 +142,14 @@ def exact_runs(model, batch, repeats: int, detector=None) -> dict[str, tuple[flo
     and the CPU time (all threads) is less sensitive to the other jobs of a shared machine."""
     starts = [ws for ws in WARM_STARTS if ws != "table" or model.n_modes == 2]
     controls = {ws: BeliefLQR(warm_start=ws) for ws in starts}
-    stats = {ws: simulate(model, batch, detector=detector, control=c).dare_stats.sum(axis=0)
+    stats = {ws: simulate(model, batch, detector=detector, control=c, kernel=LANES).dare_stats.sum(axis=0)
              for ws, c in controls.items()}  # fmt: skip
     wall: dict[str, list[float]] = {ws: [] for ws in starts}
     cpu: dict[str, list[float]] = {ws: [] for ws in starts}
     for _ in range(repeats):
         for ws, control in controls.items():
             start, cpu0 = time.perf_counter(), time.process_time()
-            simulate(model, batch, detector=detector, control=control)
+            simulate(model, batch, detector=detector, control=control, kernel=LANES)
             wall[ws].append(time.perf_counter() - start)
             cpu[ws].append(time.process_time() - cpu0)
     return {ws: (statistics.median(wall[ws]), stats[ws], statistics.median(cpu[ws])) for ws in starts}
@@ -184,7 +187,7 @@ def measure_plant(label: str, sweep, oracle, repeats: int, loop_trajectories: in
     batch, _ = sweep.streaming_batch()
     model = sweep.model
     steps = batch.size * sweep.horizon
-    simulate(model, sweep.with_seeds(sweep.seeds[:1]).streaming_batch()[0])  # compile
+    simulate(model, sweep.with_seeds(sweep.seeds[:1]).streaming_batch()[0], kernel=LANES)  # compile
     n, m, p, M = model.n_states, model.n_inputs, model.n_outputs, model.n_modes
     scenario = sweep.scenarios[0]
     modes = scenario.schedule.modes(sweep.horizon)
@@ -207,8 +210,9 @@ def measure_plant(label: str, sweep, oracle, repeats: int, loop_trajectories: in
            "table_rate": None}  # fmt: skip
     if M == 2:
         table = build_gain_table(model, batch.R)
-        simulate(model, batch, gain_table=table)
-        t_table = statistics.median(timed(lambda: simulate(model, batch, gain_table=table), repeats))
+        simulate(model, batch, gain_table=table, kernel=LANES)
+        tabled = lambda: simulate(model, batch, gain_table=table, kernel=LANES)  # noqa: E731
+        t_table = statistics.median(timed(tabled, repeats))
         print_row(label, "gain table", steps / t_table, loop_rate, None, flops_per_step(n, m, p, M, 0.0))
         out["table_rate"] = steps / t_table
     else:
@@ -223,7 +227,8 @@ def measure_imm(trajectories: int, repeats: int) -> dict:
     sweep = sweep.with_seeds(tuple(range(1018, 1018 + max(1, trajectories // 35))))
     batch, _ = sweep.streaming_batch()
     detector = IMMDetector()
-    simulate(sweep.model, sweep.with_seeds(sweep.seeds[:1]).streaming_batch()[0], detector=detector)
+    one_seed = sweep.with_seeds(sweep.seeds[:1]).streaming_batch()[0]
+    simulate(sweep.model, one_seed, detector=detector, kernel=LANES)  # compile
     steps = batch.size * sweep.horizon
     runs = exact_runs(sweep.model, batch, repeats, detector=detector)
     # The counted flops model the Kalman bank, not the IMM's mixed filters: no flop columns here.

@@ -81,13 +81,13 @@ def main() -> None:
     part2_steps = args.mc * 35 * 600
 
     reproduce(20, True)  # compile every kernel the command uses
-    simulate(sweep.model, batch)
+    simulate(sweep.model, batch, kernel="lanes")  # the kernel reproduce --mc MC runs (>= 1e7 steps)
     rows: dict[str, list[tuple[float, float, float]]] = {"engine": [], "threads": [], "one chunk": []}
     digests: set[str] = set()
     print(f"{'round':>5} {'run':<10} {'wall s':>8} {'CPU s':>8} {'traj-steps/s':>14} {'/ engine':>9}")
     for r in range(args.rounds):
         cpu, start = cpu_seconds(), time.perf_counter()
-        simulate(sweep.model, batch)
+        simulate(sweep.model, batch, kernel="lanes")
         wall, cpu = time.perf_counter() - start, cpu_seconds() - cpu
         engine_rate = engine_steps / wall
         rows["engine"].append((wall, cpu, engine_rate))
