@@ -178,12 +178,12 @@ def _csv_fields(frame: pd.DataFrame) -> list[list[str]] | None:
                 strings[i] = ""
             fields.append(strings)
         elif (isinstance(dtype, np.dtype) and dtype.kind == "O") or isinstance(dtype, pd.StringDtype):
-            values = column.to_numpy(dtype=object, na_value=None)
-            uniques = set(values.tolist())
+            values = column.to_numpy(dtype=object, na_value=None).tolist()
+            uniques = set(values)
             uniques.discard(None)
             if not all(_plain_text(v) for v in uniques):
                 return None
-            fields.append(["" if v is None else v for v in values.tolist()])
+            fields.append(["" if v is None else v for v in values])
         else:  # nullable integers, categoricals, dates, ...: pandas' own formatting
             return None
     return fields
