@@ -95,19 +95,47 @@ def test_different_inputs_get_different_index_keys(components, monkeypatch):
     history[2] = BeliefLQR(warm_start="predict")
     assert compose._inputs_digest(compose._variants(history), LANES) != key
     # An edited function source, as after editing a component.
-    original = compose._function_source
+    original = compose._source_key
 
     def edited(fn):
-        return original(fn) + ("# edited\n" if fn.__name__ == "run_block" else "")
+        return original(fn) + (b"# edited\n" if fn.__name__ == "run_block" else b"")
 
-    monkeypatch.setattr(compose, "_function_source", edited)
+    monkeypatch.setattr(compose, "_source_key", edited)
     assert compose._inputs_digest(variants, LANES) != key
     # A patched transform (a benchmark composing "as before") is keyed apart too.
-    monkeypatch.setattr(compose, "_function_source", original)
+    monkeypatch.setattr(compose, "_source_key", original)
     monkeypatch.setattr(compose, "inline_calls", lambda source, callees, aliases=None: source)
     assert compose._inputs_digest(variants, LANES) != key
     monkeypatch.undo()
     assert compose._inputs_digest(variants, LANES) == key
+
+
+def test_a_function_s_source_key_follows_its_file_or_else_its_source(tmp_path, monkeypatch):
+    """The index keys a pasted function by the file defining it: an edit anywhere in that file
+    (same size or not) changes the key; a function without a readable file (a notebook cell) is
+    keyed by its own source, as ``inspect`` finds it."""
+    import importlib.util
+    import linecache
+    import os
+
+    path = tmp_path / "user_component.py"
+    path.write_text("def step(x):\n    return x + 1\n", encoding="utf-8")
+    spec = importlib.util.spec_from_file_location("user_component", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    key = compose._source_key(module.step)
+    assert key == compose._source_key(module.step)
+    path.write_text("def step(x):\n    return x + 2\n", encoding="utf-8")  # same size
+    os.utime(path, ns=(path.stat().st_atime_ns, path.stat().st_mtime_ns + 1_000_000))
+    assert compose._source_key(module.step) != key
+    # A cell's function: its file name exists only in linecache.
+    cell = "<cell-1>"
+    text = "def cell_step(x):\n    return 2 * x\n"
+    linecache.cache[cell] = (len(text), None, text.splitlines(keepends=True), cell)
+    namespace: dict = {}
+    exec(compile(text, cell, "exec"), namespace)
+    assert compose._source_key(namespace["cell_step"]) == text.encode()
+    del linecache.cache[cell]
 
 
 @pytest.mark.parametrize(

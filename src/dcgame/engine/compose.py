@@ -117,6 +117,33 @@ def _function_source(fn: Callable) -> str:
         ) from None
 
 
+def _source_key(fn: Callable) -> bytes:
+    """What stands for ``fn``'s source in the index digest (:func:`_inputs_digest`): a digest of
+    the file that defines it, or, for a function without a readable file (a notebook cell), its
+    source. Any change to the file changes the key: at worst the source is generated again, and
+    the module it generates keeps its name (and numba's cache) if its text is unchanged. Reading a
+    few files costs far less than ``inspect.getsource``'s tokenising of every function, which took
+    0.04 s of each run of the paper study."""
+    try:
+        path = inspect.getsourcefile(inspect.unwrap(fn))
+    except TypeError:  # a built-in or an object inspect cannot place
+        path = None
+    if path is not None:
+        try:
+            status = os.stat(path)
+        except OSError:
+            pass
+        else:
+            return _file_digest(path, status.st_mtime_ns, status.st_size)
+    return _function_source(fn).encode()
+
+
+@functools.lru_cache(maxsize=256)
+def _file_digest(path: str, mtime_ns: int, size: int) -> bytes:
+    """SHA-256 of the file at ``path`` (cached while its modification time and size stay)."""
+    return hashlib.sha256(Path(path).read_bytes()).digest()
+
+
 def compiled_constants(component: StepComponent | type) -> dict[str, bool | int | float]:
     """The compile-time constants of ``component``; a class stands for its default parameters."""
     if isinstance(component, type):
@@ -181,6 +208,12 @@ def _variants(components: Sequence[StepComponent | type]) -> tuple[tuple[type, t
         (c if isinstance(c, type) else type(c), tuple(sorted(compiled_constants(c).items())))
         for c in components
     )
+
+
+def compile_key(components: Sequence[StepComponent | type]) -> tuple[tuple[type, tuple], ...]:
+    """What selects the kernel of a component combination (each component's class and compile-time
+    constants): two combinations with equal keys run the same generated module, at any width."""
+    return _variants(components)
 
 
 def _kernel_source(variants: Sequence[tuple[type, tuple]], lanes: int) -> str:
@@ -323,8 +356,9 @@ _COMPOSER_FILES = (Path(__file__), Path(inline_module.__file__), Path(lanes_modu
 
 def _inputs_digest(variants: Sequence[tuple[type, tuple]], lanes: int) -> str:
     """A digest of everything the generated source is made from: the Python and numba versions,
-    L, the composer's own files and, for the combination, the raw source of every function pasted
-    into the module, the import lines, hook bindings and compile-time constants."""
+    L, the composer's own files and, for the combination, the source of every function pasted into
+    the module (by the file defining it, :func:`_source_key`), the import lines, hook bindings and
+    compile-time constants."""
     functions, imports, hooks, constants = _component_functions([(c, dict(v)) for c, v in variants])
     library = [*_SHARED_FUNCTIONS(), *functions, *driver.FUNCTIONS]
     digest = hashlib.sha256()
@@ -345,7 +379,7 @@ def _inputs_digest(variants: Sequence[tuple[type, tuple]], lanes: int) -> str:
     for path in _COMPOSER_FILES:
         digest.update(path.read_bytes() + b"\0")
     for fn in library:
-        digest.update(f"{fn.__module__}.{fn.__qualname__}\n{_function_source(fn)}".encode() + b"\0")
+        digest.update(f"{fn.__module__}.{fn.__qualname__}\n".encode() + _source_key(fn) + b"\0")
     return digest.hexdigest()[:32]
 
 
