@@ -68,8 +68,14 @@ def test_a_study_resolves_its_parts_together_and_an_explicit_layout_is_kept(monk
     assert resolved_kernel(dataclasses.replace(sweep, kernel="scalar")) == "scalar"
 
 
-def test_readiness_asks_every_component_combination_of_the_sweep(monkeypatch):
+def test_readiness_asks_each_component_combination_once(monkeypatch):
+    from dcgame.components.control import BeliefLQR
+
     sweep = small_sweep()
+    other = dataclasses.replace(  # a compile-time constant of the control law: another kernel
+        sweep, scenarios=tuple(dataclasses.replace(s, control=BeliefLQR(warm_start="predict"))
+                               for s in sweep.scenarios),
+    )  # fmt: skip
     seen: list[tuple[str, ...]] = []
 
     def ready(components) -> bool:
@@ -77,8 +83,16 @@ def test_readiness_asks_every_component_combination_of_the_sweep(monkeypatch):
         return True
 
     monkeypatch.setattr(engine, "lanes_ready", ready)
+    paper = ("KalmanBank", "TemperedBayes", "BeliefLQR", "NoExcitation", "PaperMetrics")
     assert resolved_kernel(sweep, sweep) == "lanes"
-    assert seen == [("KalmanBank", "TemperedBayes", "BeliefLQR", "NoExcitation", "PaperMetrics")] * 2
+    assert seen == [paper]  # two parts with one combination: one kernel, asked once
+    seen.clear()
+    assert resolved_kernel(sweep, other, sweep) == "lanes"
+    assert seen == [paper, paper]  # the warm start's constant selects a second kernel
+    seen.clear()
+    monkeypatch.setattr(engine, "lanes_ready", lambda components: seen.append(1) or False)
+    assert resolved_kernel(sweep, other) == "scalar"
+    assert seen == [1]  # the first cold kernel decides
 
 
 def test_a_kernel_never_generated_is_not_ready_and_is_not_generated_to_find_out(monkeypatch, tmp_path):

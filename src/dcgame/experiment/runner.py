@@ -860,13 +860,19 @@ def resolved_kernel(sweep: Sweep, *others: Sweep) -> str:
 
     def ready() -> bool:
         from ..engine import lanes_ready
+        from ..engine.compose import compile_key
 
-        return all(
-            lanes_ready(components)
-            for s in sweeps
-            for components in _sweep_components(s)
-            if all(type(c).compiled_step is not None for c in components)  # numpy path: none
-        )
+        asked = set()  # parts and groups that share a combination share its kernel: ask once
+        for s in sweeps:
+            for components in _sweep_components(s):
+                if any(type(c).compiled_step is None for c in components):  # numpy path: none
+                    continue
+                key = compile_key(components)
+                if key not in asked:
+                    asked.add(key)
+                    if not lanes_ready(components):
+                        return False
+        return True
 
     return auto_layout(steps, ready)
 
