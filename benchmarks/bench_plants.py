@@ -18,9 +18,10 @@ moves at every step), gets the same rows. Then it runs ``dcgame reproduce --mc M
 in this process (after one untimed run) and as a fresh process, alternating, and reports their
 wall times, trajectory-step rates and, in this process, the fraction of the CPU time spent inside
 the compiled kernel (thread time of the kernel calls, which release the GIL, over the process CPU
-time). Last, one line per target of issue 13 with what
-limits it, from these measurements and the machine's dgemm rate. Kernels are compiled before
-anything is timed.
+time). A fresh process's fixed costs are then timed from inside child processes: interpreter start
+and exit, imports split by package (``-X importtime``), and the first call's loading of the cached
+kernels. Last, one line per target of issue 13 with what limits it, from these measurements and the
+machine's dgemm rate. Kernels are compiled before anything is timed.
 
 Run: ``python benchmarks/bench_plants.py [--trajectories 4000] [--repeats 3] [--mc 1000]``
 """
@@ -29,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import os
 import resource
 import statistics
@@ -315,6 +317,19 @@ def print_targets(plants: dict, imm: dict, whole: dict | None, peak: float) -> N
             f"loading do not grow with the work, and are 15 % of the engine's time from about "
             f"{break_even:,.0f} seeds on"
         )
+        costs = whole["fixed"]
+        allowed = whole["steps"] / (0.85 * rate_of) - whole["wall"]
+        others = costs["start_up"] + sum(v for g, v in costs["split"].items() if g != "dcgame")
+        engine_time = whole["steps"] / rate_of
+        ceiling = engine_time / (engine_time + others)  # dcgame's time outside the kernel at zero
+        print(
+            f"  what limits a fresh process at {whole['steps'] // (35 * 600):,} seeds: 0.85 allows "
+            f"{max(allowed, 0.0):.2f} s of fixed costs beyond this process's run; the interpreter and the "
+            f"imports of numba, pandas/pyarrow, scipy and numpy alone take {others:.2f} s, dcgame's own "
+            f"modules {costs['split']['dcgame']:.2f} s, loading the cached kernels {costs['loading']:.2f} s "
+            f"(mostly numba setting itself up on its first cached function). With all of dcgame's own "
+            f"time outside the kernel at zero, the fresh ratio would be {ceiling:.2f}"
+        )
         if ratio > 1.0:  # the command cannot outrun its own kernel: the baseline was slow
             print(
                 f"  (above 1: this run's engine baseline, {paper['trajectories']} trajectories split "
@@ -326,6 +341,71 @@ def print_targets(plants: dict, imm: dict, whole: dict | None, peak: float) -> N
             f"{10000 * 35 * 600 / (whole['steps'] / whole['wall']) + fixed:.0f} s as a fresh process "
             "(limit: the engine's rate on this machine)"
         )
+
+
+# A fresh process's fixed costs, timed from inside it: the imports of ``dcgame reproduce`` (every
+# module it loads before its first chunk), then the command at ``--mc 1`` twice: the first call
+# also loads the kernels from numba's on-disk cache and makes the imports the command defers.
+FIXED_COST_CHILD = """
+import contextlib, gc, json, os, sys, time
+start = time.perf_counter()
+import dcgame.cli, dcgame.commands.reproduce
+imported = time.perf_counter()
+calls = []
+with open(os.devnull, "w") as sink, contextlib.redirect_stdout(sink), contextlib.redirect_stderr(sink):
+    for name in ("first", "second"):
+        begin = time.perf_counter()
+        words = ["reproduce", "--mc", "1", "--no-figures", "--out", os.path.join(sys.argv[1], name)]
+        code = dcgame.cli.main(words)
+        calls.append(time.perf_counter() - begin)
+        if code:
+            raise SystemExit(code)
+gc.freeze()  # as dcgame.cli.console_main does before the interpreter's exit
+print(json.dumps({"imports": imported - start, "first": calls[0], "second": calls[1],
+                  "inside": time.perf_counter() - start}))
+"""
+
+# Top-level packages reported by name in the import split; the rest is "other".
+IMPORT_GROUPS = {"numba": ("numba", "llvmlite"), "pandas": ("pandas", "pyarrow"), "scipy": ("scipy",),
+                 "numpy": ("numpy",), "dcgame": ("dcgame",)}  # fmt: skip
+
+
+def import_split(stderr: str) -> dict[str, float]:
+    """Seconds of import self-time per group of :data:`IMPORT_GROUPS` (and ``other``), from the
+    ``-X importtime`` lines of a child's stderr."""
+    split = dict.fromkeys([*IMPORT_GROUPS, "other"], 0.0)
+    for line in stderr.splitlines():
+        if not line.startswith("import time:") or "self [us]" in line:
+            continue
+        own, _, name = line[len("import time:") :].split("|")
+        top = name.strip().split(".")[0]
+        group = next((g for g, tops in IMPORT_GROUPS.items() if top in tops), "other")
+        split[group] += int(own) / 1e6
+    return split
+
+
+def measure_fixed_costs(repeats: int) -> dict:
+    """What a fresh ``python -m dcgame reproduce`` pays before and around its work, whatever the
+    seeds: interpreter start, imports (split by package with ``-X importtime``, scaled to the imports'
+    wall time without it) and the first call's extra (kernels loaded from numba's on-disk cache,
+    deferred imports). Medians of ``repeats`` child processes."""
+    runs = []
+    for _ in range(repeats):
+        with tempfile.TemporaryDirectory() as out:
+            start = time.perf_counter()
+            done = subprocess.run([sys.executable, "-c", FIXED_COST_CHILD, out], check=True,
+                                  capture_output=True, text=True)  # fmt: skip
+            wall = time.perf_counter() - start
+        timeline = json.loads(done.stdout.strip().splitlines()[-1])
+        runs.append((wall - timeline["inside"], timeline["imports"], timeline["first"] - timeline["second"]))
+    start_up, imports, loading = (statistics.median(r[i] for r in runs) for i in range(3))
+    with tempfile.TemporaryDirectory() as out:
+        traced = subprocess.run([sys.executable, "-X", "importtime", "-c", FIXED_COST_CHILD, out], check=True,
+                                capture_output=True, text=True)  # fmt: skip
+    split = import_split(traced.stderr)
+    scale = imports / sum(split.values())
+    return {"start_up": start_up, "imports": imports, "loading": loading,
+            "split": {group: seconds * scale for group, seconds in split.items()}}  # fmt: skip
 
 
 def measure_whole_command(mc: int, repeats: int) -> dict:
@@ -372,7 +452,14 @@ def measure_whole_command(mc: int, repeats: int) -> dict:
         f"CPU-s, {steps / fresh_wall:,.0f} steps/s (+{fresh_wall - wall:.2f} s: imports and the "
         "kernels' loading from the on-disk cache)"
     )
-    return {"wall": wall, "cpu": cpu, "fresh_wall": fresh_wall, "steps": steps}
+    fixed = measure_fixed_costs(repeats)
+    parts = ", ".join(f"{group} {seconds:.2f}" for group, seconds in fixed["split"].items())
+    print(
+        f"a fresh process's fixed costs, timed inside it (medians of {repeats}): interpreter start and exit "
+        f"{fixed['start_up']:.2f} s, imports {fixed['imports']:.2f} s ({parts}; split by -X importtime), "
+        f"the first call's kernel loading from numba's cache and deferred imports {fixed['loading']:.2f} s"
+    )
+    return {"wall": wall, "cpu": cpu, "fresh_wall": fresh_wall, "steps": steps, "fixed": fixed}
 
 
 def main() -> None:
