@@ -250,12 +250,16 @@ def test_the_compile_notice_follows_how_the_work_is_shared(monkeypatch, helpers,
 
     monkeypatch.setenv("DCGAME_COMPILE_HELPERS", helpers)
     monkeypatch.setattr(compose, "callables_ready", lambda lanes: ready)
+    monkeypatch.setattr(compose, "compile_scale", lambda: 1.0)  # the reference machine's times
     seconds = expected(compose.COMPILE_SECONDS[16], compose.CALLABLES_SECONDS)
     notice = runner.compile_notice("lanes", kernels)
     assert notice.startswith(f"compiling kernels, once per installation: ~{seconds:.0f} s")
     on = min(kernels, 1 + int(helpers))
     tail = f"({kernels} kernels on {on} process{'es' if on > 1 else ''})" if kernels > 1 else " s"
     assert notice.endswith(tail)
+    # On a machine that measured itself at 0.4 of the reference, every term scales alike.
+    monkeypatch.setattr(compose, "compile_scale", lambda: 0.4)
+    assert runner.compile_notice_seconds("lanes", kernels) == pytest.approx(0.4 * seconds)
 
 
 def test_on_a_new_installation_the_helper_starts_before_the_source_is_generated(monkeypatch, tmp_path):

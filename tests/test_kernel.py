@@ -291,6 +291,11 @@ def test_compile_status_and_ensure_compiled_announce_only_what_is_not_cached(pap
     # As a fresh installation would see it: not loaded, not on disk -> announced, then compiled.
     fresh = dict(status, loaded=False, cached=False, estimate_s=15.0)
     monkeypatch.setattr(api, "compile_status", lambda *args: fresh if not said else status)
+    recorded = []  # what the installation learns of its compile speed (not written here)
+    monkeypatch.setattr(
+        api, "record_compile", lambda announced, measured: recorded.append((announced, measured))
+    )
     done = ensure_compiled(model, announce=lambda message, seconds: said.append((message, seconds)))
     assert said == [("compiling kernels, once per installation: ~15 s", 15.0)]
     assert done["loaded"] and done["compiled_s"] > 0.0
+    assert recorded == [(15.0, done["compiled_s"])]

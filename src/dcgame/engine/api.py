@@ -25,7 +25,7 @@ from ..gaintable import GainTable
 from ..model import SwitchedLinearModel
 from .batches import StreamingBatch, TrajectoryBatch
 from .compiled import batch_seeds, simulate_compiled
-from .compose import compile_status, kernel_module
+from .compose import compile_status, kernel_module, record_compile
 from .kernels.lanes import LANE_WIDTHS
 from .reference import simulate_reference
 from .results import SimulationResult
@@ -305,4 +305,7 @@ def ensure_compiled(
     simulate(model, tiny, detector=components[1], observer=components[0], control=control,
              excitation=components[3], metrics=components[4], backend="numba",
              kernel="lanes" if lanes > 1 else "scalar")  # fmt: skip
-    return compile_status(components, lanes) | {"compiled_s": time.perf_counter() - start}
+    compiled_s = time.perf_counter() - start
+    if not status["cached"]:  # the next notice on this installation uses the speed measured here
+        record_compile(status["estimate_s"], compiled_s)
+    return compile_status(components, lanes) | {"compiled_s": compiled_s}

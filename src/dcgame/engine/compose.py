@@ -60,6 +60,8 @@ __all__ = [
     "kernel_directory",
     "compile_status",
     "compile_seconds",
+    "compile_scale",
+    "record_compile",
     "callables_ready",
     "COMPILE_SECONDS",
     "CALLABLES_SECONDS",
@@ -79,11 +81,50 @@ COMPILE_SECONDS = {1: 16.0, 16: 20.0}
 CALLABLES_SECONDS = 15.0
 
 
+# The reference times scaled by what this installation measured (compile_scale): the first compile
+# teaches the notices of later ones (a new component combination, the 16-lane kernel after a first
+# small run) this machine's speed. Clamped, so that one compile on a loaded machine cannot make the
+# notices absurd.
+COMPILE_SCALE_RANGE = (0.25, 4.0)
+# A compile shorter than this was not measured as one (a kernel loaded from the cache, a test).
+MIN_MEASURED_COMPILE_S = 1.0
+
+
 def compile_seconds(lanes: int, *, callables: bool = True) -> float:
     """The announced first-compilation time of one ``lanes``-wide kernel (the largest estimate for
-    a width without one of its own), with the C callables it calls by symbol if ``callables``."""
+    a width without one of its own), with the C callables it calls by symbol if ``callables``:
+    :data:`COMPILE_SECONDS` and :data:`CALLABLES_SECONDS` times :func:`compile_scale`."""
     kernel = COMPILE_SECONDS.get(lanes, max(COMPILE_SECONDS.values()))
-    return kernel + (CALLABLES_SECONDS if callables else 0.0)
+    return (kernel + (CALLABLES_SECONDS if callables else 0.0)) * compile_scale()
+
+
+def _scale_file() -> Path:
+    return kernel_directory() / "compile_scale"
+
+
+def compile_scale() -> float:
+    """This installation's compile time relative to the reference times: measured over announced
+    at the last compile it timed (:func:`record_compile`), 1.0 before any (or if the record is
+    unreadable), within :data:`COMPILE_SCALE_RANGE`."""
+    try:
+        scale = float(_scale_file().read_text(encoding="utf-8"))
+    except (OSError, ValueError, UnicodeDecodeError):
+        return 1.0
+    low, high = COMPILE_SCALE_RANGE
+    return min(max(scale, low), high) if scale == scale else 1.0  # NaN: no record
+
+
+def record_compile(announced_s: float, measured_s: float) -> float | None:
+    """Teach the notices this machine's speed after a cold compile that was announced as taking
+    ``announced_s`` (scaled by :func:`compile_scale` already) and took ``measured_s`` of wall time:
+    the new scale is the old one times measured / announced. A compile shorter than
+    :data:`MIN_MEASURED_COMPILE_S` is not recorded. Returns the scale written, or None."""
+    if not (announced_s > 0 and measured_s >= MIN_MEASURED_COMPILE_S):
+        return None
+    low, high = COMPILE_SCALE_RANGE
+    scale = min(max(compile_scale() * measured_s / announced_s, low), high)
+    _write_atomic(_scale_file(), f"{scale:.4f}\n")  # unwritable: the notices stay as they were
+    return scale
 
 
 def callables_ready(lanes: int) -> bool:

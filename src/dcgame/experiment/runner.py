@@ -45,6 +45,7 @@ import multiprocessing
 import os
 import sys
 import threading
+import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -958,16 +959,22 @@ def warm_up(sweep: Sweep, *, announce: Callable[[str], None] | None = None) -> b
         cold = kernels_cold(kernel, sweep)
         pending = _cold_combinations(kernel, combinations) if cold else []
         combinations = combinations if cold else []
+        announced = compile_notice_seconds(kernel, len(pending)) if pending else 0.0
         if cold and announce is not None:
             announce(compile_notice(kernel, len(pending)))
         from threadpoolctl import threadpool_limits
 
+        begin = time.perf_counter()
         with threadpool_limits(limits=1), contextlib.suppress(NumericalBreakdown):
             # A breakdown here comes after the kernel ran, so it is compiled; the run itself reports
             # the breakdown, for every trajectory of its chunk, not for this one trajectory.
             if pending:
                 _compile_cold(tiny, pending, combinations, started)
             run_sweep(tiny)
+        if pending:  # the next notice on this installation uses the speed measured here
+            from ..engine.compose import record_compile
+
+            record_compile(announced, time.perf_counter() - begin)
     finally:
         for helper in started.values():
             helper.stop()
@@ -980,32 +987,40 @@ def warm_up(sweep: Sweep, *, announce: Callable[[str], None] | None = None) -> b
 _HELPER_TIMEOUT_S = 900.0
 
 
-def compile_notice(kernel: str, kernels: int) -> str:
-    """The one-line notice before compiling ``kernels`` cold kernels of layout ``kernel``.
+def compile_notice_seconds(kernel: str, kernels: int) -> float:
+    """The wall time :func:`compile_notice` announces for ``kernels`` cold kernels of layout ``kernel``.
 
-    The estimate follows how :func:`_compile_cold` shares the work (docs/engine.md): K seconds per
-    kernel and, while they are not compiled, S seconds for the C callables exact kernels call by
-    symbol (:func:`dcgame.engine.compose.compile_seconds`). In one process that is S + k·K; with
-    helpers, P processes share it, but never less than one kernel: max(K, (S + k·K) / P), where
-    P counts this process and the helpers that have work. One kernel with the callables compiled
-    is compiled here, alone: K.
+    It follows how :func:`_compile_cold` shares the work (docs/engine.md): K seconds per kernel
+    and, while they are not compiled, S seconds for the C callables exact kernels call by symbol
+    (:func:`dcgame.engine.compose.compile_seconds`, scaled by what this installation measured). In
+    one process that is S + k·K; with helpers, P processes share it, but never less than one
+    kernel: max(K, (S + k·K) / P), where P counts this process and the helpers that have work. One
+    kernel with the callables compiled is compiled here, alone: K.
     """
     from ..engine.background import helpers_allowed
-    from ..engine.compose import CALLABLES_SECONDS, callables_ready, compile_seconds
+    from ..engine.compose import callables_ready, compile_seconds
     from ..engine.kernels.lanes import LANE_WIDTHS
 
     lanes = LANE_WIDTHS.get(kernel, LANE_WIDTHS["lanes"])
     count = max(1, kernels)
     per_kernel = compile_seconds(lanes, callables=False)
-    shared = 0.0 if callables_ready(lanes) else CALLABLES_SECONDS
+    shared = 0.0 if callables_ready(lanes) else compile_seconds(lanes) - per_kernel
     work = shared + count * per_kernel
     processes = min(1 + helpers_allowed(), count + (1 if shared else 0))
-    seconds = work if processes <= 1 else max(per_kernel, work / processes)
-    if count <= 1:
+    return work if processes <= 1 else max(per_kernel, work / processes)
+
+
+def compile_notice(kernel: str, kernels: int) -> str:
+    """The one-line notice before compiling ``kernels`` cold kernels of layout ``kernel``, with the
+    time of :func:`compile_notice_seconds`."""
+    from ..engine.background import helpers_allowed
+
+    seconds = compile_notice_seconds(kernel, kernels)
+    if kernels <= 1:
         return f"compiling kernels, once per installation: ~{seconds:.0f} s"
-    on = min(count, 1 + helpers_allowed())
+    on = min(kernels, 1 + helpers_allowed())
     return (f"compiling kernels, once per installation: ~{seconds:.0f} s "
-            f"({count} kernels on {on} process{'es' if on > 1 else ''})")  # fmt: skip
+            f"({kernels} kernels on {on} process{'es' if on > 1 else ''})")  # fmt: skip
 
 
 def _start_helpers_early(tiny: Sweep, combinations: Sequence[tuple[Any, ...]]) -> dict[int, Any]:
