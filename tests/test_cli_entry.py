@@ -52,3 +52,25 @@ def test_the_console_script_returns_the_commands_status():
     assert bad.stderr.strip().splitlines()[-1].startswith("dcgame reproduce: error: argument --mc: ")
     ok = subprocess.run([sys.executable, "-m", "dcgame", "--version"], capture_output=True, text=True)
     assert ok.returncode == 0 and ok.stdout.startswith("dcgame ")
+
+
+@pytest.mark.parametrize(
+    ("argv", "status"),
+    [(["init", "-"], 0), (["--version"], 0), (["reproduce", "--help"], 0), (["reproduce", "--mc", "x"], 2)],
+)
+def test_the_console_script_freezes_the_heap_on_every_way_out(monkeypatch, capsys, argv, status):
+    """A return and argparse's SystemExit (help, version, a usage error) alike: the objects left
+    are frozen out of the collector before the interpreter's exit."""
+    import gc
+
+    gc.unfreeze()
+    monkeypatch.setattr(sys, "argv", ["dcgame", *argv])
+    try:
+        try:
+            code = cli.console_main()
+        except SystemExit as exc:
+            code = exc.code
+        assert code == status
+        assert gc.get_freeze_count() > 0
+    finally:
+        gc.unfreeze()  # the rest of the test session collects as before

@@ -91,9 +91,11 @@ def console_main() -> int:
     """The ``dcgame`` console script and ``python -m dcgame``: :func:`main`, then the objects the
     command leaves are frozen out of the cyclic garbage collector (:func:`gc.freeze`), so that the
     interpreter's collections at exit do not walk them again (about 0.2 s after a run that loaded
-    numba's kernels); the operating system frees the process's memory either way."""
+    numba's kernels; 0.1 s after ``--help`` or a usage error, which leave through argparse's
+    ``SystemExit``); the operating system frees the process's memory either way."""
     import gc
 
-    status = main()
-    gc.freeze()
-    return status
+    try:
+        return main()
+    finally:
+        gc.freeze()
