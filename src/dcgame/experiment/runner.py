@@ -866,7 +866,7 @@ def resolved_kernel(sweep: Sweep, *others: Sweep) -> str:
         asked = set()  # parts and groups that share a combination share its kernel: ask once
         for s in sweeps:
             for components in _sweep_components(s):
-                if any(type(c).compiled_step is None for c in components):  # numpy path: none
+                if not _has_compiled_step(components):  # numpy path: nothing to compile
                     continue
                 key = compile_key(components)
                 if key not in asked:
@@ -876,6 +876,12 @@ def resolved_kernel(sweep: Sweep, *others: Sweep) -> str:
         return True
 
     return auto_layout(steps, ready)
+
+
+def _has_compiled_step(components: Sequence[Any]) -> bool:
+    """Whether every component of a combination has a compiled step (else the combination runs on
+    the numpy path and has no kernel to compile)."""
+    return all(type(c).compiled_step is not None for c in components)
 
 
 def _sweep_components(sweep: Sweep) -> list[tuple[Any, ...]]:
@@ -921,7 +927,7 @@ def _cold_combinations(kernel: str, combinations: Sequence[tuple[Any, ...]]) -> 
 
     cold: dict[str, int] = {}
     for i, components in enumerate(combinations):
-        if not all(type(c).compiled_step is not None for c in components):
+        if not _has_compiled_step(components):
             continue  # runs on the numpy path: nothing to compile
         status = compile_status(components, LANE_WIDTHS[kernel])
         if not (status["loaded"] or status["cached"]):
@@ -1030,7 +1036,7 @@ def _start_helpers_early(tiny: Sweep, combinations: Sequence[tuple[Any, ...]]) -
     start, one per kernel. Elsewhere none: whether a kernel is cold is known only from its
     source, and :func:`_compile_cold` starts the helpers then."""
     from ..engine import background
-    from ..engine.compose import _variants, nothing_generated
+    from ..engine.compose import compile_key, nothing_generated
     from ..engine.kernels.lanes import LANE_WIDTHS
 
     if tiny.kernel not in LANE_WIDTHS or background.helpers_allowed() <= 0 or not nothing_generated():
@@ -1038,8 +1044,8 @@ def _start_helpers_early(tiny: Sweep, combinations: Sequence[tuple[Any, ...]]) -
     lanes = LANE_WIDTHS[tiny.kernel]
     kernels: dict[tuple, int] = {}
     for i, components in enumerate(combinations):
-        if all(type(c).compiled_step is not None for c in components):
-            kernels.setdefault(_variants(components), i)  # the same classes and constants: one kernel
+        if _has_compiled_step(components):
+            kernels.setdefault(compile_key(components), i)  # the same classes and constants: one kernel
     started = {}
     for i in list(kernels.values())[: max(0, _helpers_wanted(lanes, len(kernels)))]:
         helper = background.start(_helper_job(tiny, i))
