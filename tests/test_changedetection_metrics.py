@@ -35,14 +35,16 @@ DECISIONS = [
 def test_records_by_hand():
     switches, runs = detection_records(decision_holds(np.array(DECISIONS), 2), np.array(MODES))
     # Run 0: switch at 4 (0->1) detected at 6; at 8 (1->0) never held 0 before 11: missed;
-    # at 11 (0->1) already held 1 at step 10: anticipated, delay 0. Run 1 never switches.
+    # at 11 (0->1) already held 1 at step 10: pre-held, not a detection, no delay (never 0).
+    # Run 1 never switches.
     assert switches.run.tolist() == [0, 0, 0]
     assert switches.time.tolist() == [4, 8, 11]
     assert switches.from_mode.tolist() == [0, 1, 0]
     assert switches.to_mode.tolist() == [1, 0, 1]
-    np.testing.assert_array_equal(switches.delay, [2.0, np.nan, 0.0])
+    np.testing.assert_array_equal(switches.delay, [2.0, np.nan, np.nan])
     assert switches.missed.tolist() == [False, True, False]
-    assert switches.anticipated.tolist() == [False, False, True]
+    assert switches.preheld.tolist() == [False, False, True]
+    assert switches.detected.tolist() == [True, False, False]
     assert switches.dwell.tolist() == [4, 3, 2]
     # False alarms: run 0 leaves the true mode 0 at k=2 (k=8 is the missed switch, not an alarm);
     # run 1 leaves mode 0 at k=5 and k=10.
@@ -52,10 +54,10 @@ def test_records_by_hand():
 
     summary = summarise(switches, runs)
     assert (summary.n_runs, summary.n_runs_without_switch, summary.n_switches) == (2, 1, 3)
-    assert (summary.n_detected, summary.n_missed, summary.n_anticipated) == (2, 1, 1)
-    assert summary.delay_median == 1.0  # median of the detected switches' delays 2 and 0
+    assert (summary.n_detected, summary.n_missed, summary.n_preheld) == (1, 1, 1)
+    assert summary.delay_median == 2.0  # the one detected switch; the pre-held one has no delay
     assert summary.false_alarms_per_1000 == pytest.approx(1000 * 3 / 26)
-    assert summary.by_direction[(0, 1)] == {"n": 2, "detected": 2, "rate": 1.0, "delay_median": 1.0}
+    assert summary.by_direction[(0, 1)] == {"n": 2, "detected": 1, "rate": 0.5, "delay_median": 2.0}
     assert summary.by_direction[(1, 0)]["rate"] == 0.0
 
 
@@ -64,7 +66,8 @@ def test_a_late_detection_of_the_previous_mode_is_a_miss_not_a_false_alarm():
     decisions = np.array([[0, 0, 0, 0, 1, 1, 0]])  # mode 1 held only after it ended
     switches, runs = detection_records(decision_holds(decisions, 2), modes)
     assert switches.missed.tolist() == [True, False]
-    assert switches.delay[1] == 2.0
+    # back to 0 at k = 4 while the detector still held 0 at k = 3: pre-held, so no delay
+    assert switches.preheld.tolist() == [False, True] and np.isnan(switches.delay[1])
     assert runs.n_false_alarms.tolist() == [0]
 
 
@@ -107,7 +110,7 @@ def test_tempered_bayes_delays_equal_the_engine_on_the_periodic_schedule(model):
     result = simulate(model, batch, traces=True)
     modes = result.traces["mode"]
     switches, runs = detection_records(belief_holds(result.traces["belief"], 0.99), modes)
-    np.testing.assert_array_equal(switches.delays_by_run(batch.size), result.delays)
+    np.testing.assert_array_equal(switches.delays_by_run(batch.size), result.detection_delays)
     assert np.array_equal(runs.n_switches, result.n_switches)
     assert switches.missed.sum() == result.failed_switches.sum()
     # The replay of the recorded log-likelihoods gives back the engine's beliefs.
@@ -128,13 +131,24 @@ def test_markov_runs_are_summarised_over_switches(model):
     assert summary.n_runs_without_switch == no_switch > 0
     assert summary.n_switches == int(result.n_switches.sum())
     assert summary.n_missed == int(result.failed_switches.sum()) > 0
-    pooled = result.delays[~np.isnan(result.delays)]
+    # The engine's step-by-step outcomes equal the ones recomputed from the recorded beliefs.
+    assert summary.n_preheld == int(result.preheld_switches.sum()) > 0
+    np.testing.assert_array_equal(switches.preheld, result.outcomes[switches.run, switches.index] == 1)
+    pooled = result.detection_delays[~np.isnan(result.detection_delays)]
     assert summary.n_detected == pooled.size > 0
+    assert summary.n_detected + summary.n_missed + summary.n_preheld == summary.n_switches
     assert summary.delay_median == float(np.median(pooled))
-    # Today's per-run aggregate counts a run without a switch as delay 0 and a run with a miss as NaN.
+    # A run without a switch has no aggregated delay (NaN, never 0); nor has one with a switch
+    # missed or pre-held.
     aggregate = result.aggregate_delay
-    assert np.all(aggregate[result.n_switches == 0] == 0.0)
-    assert np.isnan(aggregate).sum() == int(np.sum(result.failed_switches > 0))
+    assert np.all(np.isnan(aggregate[result.n_switches == 0]))
+    undetected = (result.failed_switches > 0) | (result.preheld_switches > 0) | (result.n_switches == 0)
+    np.testing.assert_array_equal(np.isnan(aggregate), undetected)
+    # the numpy reference path records the same outcomes and false alarms
+    reference = simulate(model, batch, backend="numpy")
+    np.testing.assert_array_equal(reference.outcomes, result.outcomes)
+    np.testing.assert_array_equal(reference.extra["n_false_alarms"], result.extra["n_false_alarms"])
+    np.testing.assert_array_equal(runs.n_false_alarms, result.extra["n_false_alarms"])
 
 
 def test_operating_curve_over_the_threshold_is_monotone(model):

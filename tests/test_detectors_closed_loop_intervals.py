@@ -85,7 +85,7 @@ def test_per_seed_delays_places_each_switch_on_its_run_and_refuses_other_schedul
         to_mode=np.array([1, 1, 0, 0]),
         delay=np.array([7.0, 5.0, 2.0, 3.0]),
         missed=np.array([False, False, False, True]),
-        anticipated=np.zeros(4, dtype=bool),
+        preheld=np.zeros(4, dtype=bool),
         dwell=np.full(4, 200),
     )
     d = per_seed_delays(sw, 2)

@@ -190,8 +190,22 @@ def test_reversal_table_counts_seeds_by_the_documented_rule() -> None:
     assert row["reversal_seeds"] == 2 and row["reversal_n"] == 4 and row["reversal_share"] == 0.5
     lo, hi = wilson_interval(2, 4)
     assert row["reversal_share_ci_low"] == lo and row["reversal_share_ci_high"] == hi
+    # Noise-only reference: 3 of the 4 fixed-mode seeds are at >= 100 %, so 3·1 of the 4·3 ordered
+    # pairs of distinct seeds "reverse" the fixed scenario against itself.
+    assert row["reversal_share_noise"] == 3 * 1 / (4 * 3)
     with pytest.raises(DcgameError, match="duplicate"):
         reversal_table(pd.concat([runs, runs.iloc[:1]]))
+
+
+def test_the_noise_reference_is_the_pair_share_of_a_brute_force_count() -> None:
+    rng = np.random.default_rng(11)
+    fixed = list(100 + rng.normal(0.5, 2.0, 30))
+    runs = _runs(fixed, list(100 + rng.normal(0, 2.0, 30)))
+    got = reversal_table(runs).iloc[0]["reversal_share_noise"]
+    pairs = [(a, b) for i, a in enumerate(fixed) for j, b in enumerate(fixed) if i != j]
+    assert got == pytest.approx(np.mean([a >= 100 and b < 100 for a, b in pairs]), rel=1e-15)
+    # all seeds on one side: noise alone cannot reverse
+    assert reversal_table(_runs([101.0] * 5, [90.0] * 5)).iloc[0]["reversal_share_noise"] == 0.0
 
 
 def test_summarise_part2_ci_appends_intervals() -> None:
@@ -202,7 +216,8 @@ def test_summarise_part2_ci_appends_intervals() -> None:
     runs.loc[runs["seed"] == 1018, "aggregate_delay"] = np.nan  # a failed seed
     quartiles = summarise_part2(runs, bootstrap_seed=None)
     table = summarise_part2_ci(runs, rng=np.random.default_rng(1), n_resamples=500, summary=quartiles)
-    assert list(table.columns[-len(CI_COLUMNS) :]) == CI_COLUMNS
+    assert list(table.columns[-len(CI_COLUMNS) - 1 : -1]) == CI_COLUMNS
+    assert table.columns[-1] == "reversal_share_noise"
     # the paper summary is exactly this extension with the documented seed
     with_seed = summarise_part2(runs, bootstrap_seed=1, n_resamples=500, fixed="fixed_beta1")
     pd.testing.assert_frame_equal(with_seed, table)

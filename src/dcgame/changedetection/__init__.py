@@ -14,7 +14,7 @@ detector=CusumDetector(h=5.0))`` runs them in closed loop:
   the ``imm`` observer and ``imm`` detector of the closed loop.
 - :mod:`.runmetrics` — the ``detection`` metric component: the paper's metrics plus false alarms
   counted in the step (no traces needed).
-- :mod:`.metrics` — per-switch delay, missed and anticipated switches, false alarms, ARL₀,
+- :mod:`.metrics` — per-switch delay, detected, pre-held and missed switches, false alarms, ARL₀,
   switch-pooled summaries, operating curves.
 - :mod:`.replay` — detectors replayed on recorded log-likelihood traces.
 - :mod:`.precheck` — the detectability pre-check (expected evidence drift, no simulation).

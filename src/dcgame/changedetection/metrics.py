@@ -3,13 +3,13 @@
 The detector *holds* mode i at step k when its belief reaches the threshold, π_{k,i} ≥ c (a
 decision rule holds exactly its decided mode). From the holds and the true modes θ_k:
 
-- **delay** of a switch at k_s into mode b: k − k_s for the first k in [k_s, next switch or T)
-  at which the detector holds b — the paper's T_det(k_s), so the tempered-Bayes numbers equal
-  :attr:`dcgame.engine.SimulationResult.delays`. None found: the switch is **missed** (delay NaN).
-- **anticipated**: the detector already held b at k_s − 1, before any measurement of the new
-  mode (such a switch usually has delay 0 — today's "delay 0" mixes these with genuine detections
-  from the measurement y_{k_s}, which already comes from mode b). Anticipated switches stay in
-  the delay statistics and are counted apart.
+- the **outcome** of a switch at k_s into mode b, as :mod:`dcgame.metrics` defines it for every
+  table: **missed** when the detector holds b at no k in [k_s, next switch or T); else
+  **pre-held** when it already held b at k_s − 1, before any measurement of the new mode (it
+  missed or anticipated the previous switch): not a detection, no delay; else **detected**.
+- **delay** of a detected switch: k − k_s for the first k in [k_s, next switch or T) at which the
+  detector holds b — the paper's T_det(k_s), so the tempered-Bayes numbers equal
+  :attr:`dcgame.engine.SimulationResult.detection_delays`. NaN for missed and pre-held switches.
 - the **decided mode** d_k: the mode last held (d_k = d_{k−1} while no mode is held; if several
   are held, the previous decision if it is among them, else the lowest index), d_{−1} = θ_0.
 - a **false alarm** at k: the detector leaves the true mode with no switch in between —
@@ -67,11 +67,11 @@ class SwitchRecords:
         k_s, the first step in the new mode.
     from_mode, to_mode : arrays (S,) of int
     delay : array (S,)
-        Steps until the detector first holds the new mode; NaN if missed.
+        Steps until the detector first holds the new mode; NaN if missed or pre-held.
     missed : array (S,) of bool
-        Not detected before the next switch or the end of the run.
-    anticipated : array (S,) of bool
-        The detector held the new mode already at k_s − 1.
+        The new mode not held before the next switch or the end of the run.
+    preheld : array (S,) of bool
+        Not missed, and the detector held the new mode already at k_s − 1.
     dwell : array (S,) of int
         Steps from k_s to the next switch or the end of the run.
     """
@@ -83,8 +83,13 @@ class SwitchRecords:
     to_mode: np.ndarray
     delay: np.ndarray
     missed: np.ndarray
-    anticipated: np.ndarray
+    preheld: np.ndarray
     dwell: np.ndarray
+
+    @property
+    def detected(self) -> np.ndarray:
+        """Neither missed nor pre-held (S,)."""
+        return ~self.missed & ~self.preheld
 
     @property
     def size(self) -> int:
@@ -132,7 +137,8 @@ class DetectionSummary:
     """Switch-pooled summary of one detector on one set of runs.
 
     Delay statistics are over detected switches only (percentiles with linear interpolation);
-    ``by_direction`` maps (from, to) to a dict of n, detected, rate, delay_median.
+    the detected, pre-held and missed counts add up to ``n_switches``; ``by_direction`` maps
+    (from, to) to a dict of n, detected, rate, delay_median.
     """
 
     n_runs: int
@@ -140,7 +146,7 @@ class DetectionSummary:
     n_switches: int
     n_detected: int
     n_missed: int
-    n_anticipated: int
+    n_preheld: int
     delay_median: float
     delay_p25: float
     delay_p75: float
@@ -249,6 +255,7 @@ def detection_records(holds: np.ndarray, modes: np.ndarray) -> tuple[SwitchRecor
     run, time, end = seg_run[is_switch], seg_start[is_switch], seg_end[is_switch]
     missed = first >= end
     to_mode = modes[run, time]
+    preheld = ~missed & holds[run, time - 1, to_mode]
     n_switches = np.bincount(run, minlength=N)
     index = np.arange(run.size) - np.r_[0, np.cumsum(n_switches)][run]
     switches = SwitchRecords(
@@ -257,9 +264,9 @@ def detection_records(holds: np.ndarray, modes: np.ndarray) -> tuple[SwitchRecor
         time=time,
         from_mode=modes[run, time - 1],
         to_mode=to_mode,
-        delay=np.where(missed, np.nan, first - time).astype(float),
+        delay=np.where(missed | preheld, np.nan, first - time).astype(float),
         missed=missed,
-        anticipated=holds[run, time - 1, to_mode],
+        preheld=preheld,
         dwell=end - time,
     )
     false_alarm = _false_alarms(holds, modes)
@@ -282,7 +289,7 @@ def _quantiles(values: np.ndarray) -> tuple[float, float, float, float]:
 
 def summarise(switches: SwitchRecords, runs: RunRecords) -> DetectionSummary:
     """Pool the switches of all runs (runs without a switch counted apart, never as delay 0)."""
-    detected = ~switches.missed
+    detected = switches.detected
     median, p25, p75, mean = _quantiles(switches.delay[detected])
     directions: dict[tuple[int, int], dict[str, float]] = {}
     for a, b in sorted(set(zip(switches.from_mode.tolist(), switches.to_mode.tolist()))):
@@ -302,7 +309,7 @@ def summarise(switches: SwitchRecords, runs: RunRecords) -> DetectionSummary:
         n_switches=switches.size,
         n_detected=int(detected.sum()),
         n_missed=int(switches.missed.sum()),
-        n_anticipated=int(switches.anticipated.sum()),
+        n_preheld=int(switches.preheld.sum()),
         delay_median=median,
         delay_p25=p25,
         delay_p75=p75,
@@ -362,20 +369,23 @@ def operating_curve(
     Returns
     -------
     dict of arrays, one entry per value
-        ``value``, ``delay_median``, ``delay_mean``, ``missed_fraction``,
-        ``false_alarms_per_1000``.
+        ``value``, ``delay_median``, ``delay_mean`` (over detected switches),
+        ``missed_fraction``, ``preheld_fraction``, ``false_alarms_per_1000``.
     """
-    rows: list[tuple[float, float, float, float]] = []
+    rows: list[tuple[float, ...]] = []
     values = list(values)
     for value in values:
         summary = summarise(*detection_records(holds_for(value), modes))
-        missed = summary.n_missed / summary.n_switches if summary.n_switches else np.nan
-        rows.append((summary.delay_median, summary.delay_mean, missed, summary.false_alarms_per_1000))
-    table = np.array(rows, dtype=float).reshape(len(values), 4)
+        n = summary.n_switches
+        missed = summary.n_missed / n if n else np.nan
+        preheld = summary.n_preheld / n if n else np.nan
+        rows.append((summary.delay_median, summary.delay_mean, missed, preheld, summary.false_alarms_per_1000))
+    table = np.array(rows, dtype=float).reshape(len(values), 5)
     return {
         "value": np.asarray(values),
         "delay_median": table[:, 0],
         "delay_mean": table[:, 1],
         "missed_fraction": table[:, 2],
-        "false_alarms_per_1000": table[:, 3],
+        "preheld_fraction": table[:, 3],
+        "false_alarms_per_1000": table[:, 4],
     }

@@ -9,9 +9,13 @@ atomically: ``<part>_<table>.csv`` (or ``.parquet``), ``figure_<part>.png``/``.p
 ``manifest.json`` (removed first, so a folder holding a manifest holds a complete run).
 ``examples/paper.toml`` gives exactly the files of ``dcgame reproduce``.
 
-A study with ``[[detectors]]`` first runs the detectability pre-check (no simulation; its table
-goes to ``precheck.csv``, each practically undetectable switch to a warning line on stderr), then
-every scenario once per detector; the tables get a ``detector`` column and ``<part>_detectors``.
+Every study first runs the detectability pre-check for every detector rule it runs (no
+simulation; its table goes to ``precheck.csv``, each practically undetectable switch and each rule
+it cannot check to a line on stderr, repeated in the console summary). A study with
+``[[detectors]]`` then runs every scenario once per detector; the tables get a ``detector`` column
+and ``<part>_detectors``. The console summary gives, per scenario, the median reversal, the
+per-seed reversal share beside its noise-only reference, and the switches detected, pre-held and
+missed.
 """
 
 from __future__ import annotations
@@ -57,6 +61,10 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def _reversal_lines(result: StudyResult) -> list[str]:
+    """Per part (and detector), per scenario: the median reversal, the per-seed reversal share
+    with its noise-only reference, and what the detector did with the switches
+    (:func:`dcgame.experiment.findings.scenario_findings`)."""
+    from ..experiment.findings import scenario_findings
     from ..experiment.tables import reversal_report
 
     cfg = result.study.config
@@ -64,39 +72,44 @@ def _reversal_lines(result: StudyResult) -> list[str]:
     lines = []
     for part in cfg.parts:
         reference = next((name for name in fixed if name in part.scenarios), None)
-        if reference is None or len(part.scenarios) < 2:
-            continue
         part_result = result.parts[part.name]
+        summary = part_result.table("summary")
         if len(part.seeds) == 1:
             table, value, what = part_result.table("costs", "paper"), "relative_cost_pct", "relative cost"
         else:
-            table, value, what = part_result.table("summary"), "cost_median", "median relative cost"
+            table, value, what = summary, "cost_median", "median relative cost"
         others = [s for s in part.scenarios if s not in fixed]
         for detector in [d.name for d in cfg.detectors] or [None]:
             rows = table if detector is None else table[table["detector"] == detector]
+            mine = summary if detector is None else summary[summary["detector"] == detector]
             label = "" if detector is None else f", detector {detector}"
-            lines.append(f"part {part.name} ({len(part.seeds)} seed(s){label}, {what} vs {reference}):")
-            report = reversal_report(rows, value=value, fixed=reference, baseline_r_s=cfg.baseline_r_s,
-                                     scenarios=others)  # fmt: skip
-            lines += [f"  {line}" for line in report]
+            versus = f", {what} vs {reference}" if reference is not None else ", no fixed-mode reference"
+            lines.append(f"part {part.name} ({len(part.seeds)} seed(s){label}{versus}):")
+            report = []
+            if reference is not None and others:
+                report = reversal_report(rows, value=value, fixed=reference, baseline_r_s=cfg.baseline_r_s,
+                                         scenarios=others)  # fmt: skip
+            lines += scenario_findings(mine, report, others, baseline_r_s=cfg.baseline_r_s, fixed=reference)
     return lines
 
 
-def _precheck(study: Study, folder: Path) -> list[str]:
-    """The detectability pre-check of the listed detectors (before any simulation): its table to
-    ``precheck.csv`` (or ``.parquet``), a warning line on stderr per practically undetectable
-    switch (dcgame.experiment.precheck)."""
+def _precheck(study: Study, folder: Path) -> tuple[list[str], list[str]]:
+    """The detectability pre-check of every detector the study runs (before any simulation; the
+    default rule too, dcgame.experiment.precheck): its table to ``precheck.csv`` (or
+    ``.parquet``), a line on stderr per practically undetectable switch and per rule it could not
+    check. Returns the files and those lines (the console summary repeats them)."""
     from ..experiment.precheck import precheck_table, undetectable_lines
     from ..io import write_csv, write_parquet
 
     table, notes = precheck_table(study.config)
-    for line in [*notes, *undetectable_lines(table, study.config.model.mode_names)]:
+    lines = [*notes, *undetectable_lines(table, study.config.model.mode_names)]
+    for line in lines:
         _stderr(f"dcgame run: {line}")
     if study.config.outputs.format == "parquet":
         write_parquet(table, folder / "precheck.parquet")
-        return ["precheck.parquet"]
+        return ["precheck.parquet"], lines
     write_csv(table, folder / "precheck.csv")
-    return ["precheck.csv"]
+    return ["precheck.csv"], lines
 
 
 def _command_line(args: argparse.Namespace) -> list[str]:
@@ -124,7 +137,7 @@ def run(args: argparse.Namespace) -> int:
     check_runner_options(args)  # before any work or any file
     folder = prepare_output_dir(args.out)
     (folder / MANIFEST_FILE).unlink(missing_ok=True)
-    precheck_files = _precheck(study, folder) if study.config.detectors else []
+    precheck_files, precheck_lines = _precheck(study, folder)
     command = _command_line(args)
     try:
         result = study.run(folder, chunk_size=args.chunk_size, workers=args.workers, scheduler=args.scheduler,
@@ -161,4 +174,7 @@ def run(args: argparse.Namespace) -> int:
     if result.n_diverged:
         print(f"{result.n_diverged} trajectories diverged (see diverged_at / n_diverged in the tables)")
     print("\n".join(_reversal_lines(result)))
+    if precheck_lines:
+        print("pre-check (before the simulation; precheck table):")
+        print("\n".join(f"  {line}" for line in precheck_lines))
     return 0

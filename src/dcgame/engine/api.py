@@ -17,7 +17,6 @@ from ..components.kinds import (
     RunInfo,
     StepComponent,
 )
-from ..components.metrics import PaperMetrics
 from ..components.observers import KalmanBank
 from ..detector import BetaPolicy, DetectorConfig
 from ..errors import DcgameError
@@ -116,7 +115,7 @@ def resolve_components(
         rule,
         control or (GainTableLQR(table=gain_table) if gain_table is not None else BeliefLQR()),
         excitation or NoExcitation(),
-        metrics or PaperMetrics(threshold=config.threshold),
+        metrics or _default_metrics(config.threshold),
     )
     for kind, component in zip(
         ("observer", "detector", "control", "excitation", "metric"), components, strict=True
@@ -125,6 +124,14 @@ def resolve_components(
             raise DcgameError(f"{kind}: expected a {kind} component, got {type(component).__name__}")
         component.validate(model)
     return components
+
+
+def _default_metrics(threshold: float) -> StepComponent:
+    """The metrics of a step that names none: the paper's, plus false alarms counted (the
+    ``detection`` set), so that every summary can report them."""
+    from ..changedetection.runmetrics import DetectionMetrics
+
+    return DetectionMetrics(threshold=threshold)
 
 
 def _compilable(components: tuple[StepComponent, ...]) -> bool:
@@ -194,7 +201,7 @@ def simulate(
         on and whenever its kernel is compiled already, else ``scalar``.
     observer, control, excitation, metrics : step components, optional
         Replace the default :class:`KalmanBank`, :class:`BeliefLQR`, :class:`NoExcitation`,
-        :class:`PaperMetrics` (see :mod:`dcgame.components`).
+        the ``detection`` metrics (the paper's, plus false alarms; see :mod:`dcgame.components`).
 
     Returns
     -------

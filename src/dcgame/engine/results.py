@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from ..metrics import aggregate_delay
+from ..metrics import MISSED, PREHELD, aggregate_delay, switch_outcomes
 
 __all__ = ["SimulationResult", "TRACE_NAMES", "allocate_traces", "assemble_result"]
 
@@ -29,13 +29,18 @@ class SimulationResult:
     switch_times : array (N, S) of int
         Switch times k_s, −1 padded.
     delays : array (N, S)
-        Detection delay per switch, NaN for failure or padding.
+        T_det per switch as the paper defines it (the first k in the segment with
+        π_{k,θ_k} ≥ c, minus k_s), NaN for a miss or padding. A pre-held switch (``switch_preheld``)
+        has a value here (usually 0) but is not a detection: use :attr:`detection_delays`,
+        :attr:`outcomes` and :attr:`aggregate_delay`, which follow :mod:`dcgame.metrics`.
     n_switches : array (N,) of int
     switch_from, switch_to : arrays (N, S) of int
         The modes before and after each switch, −1 padded.
     diverged_at : array (N,) of int
         First step k at which x_k was non-finite or ‖x_k‖ exceeded the divergence bound, −1 if
         never. A diverged trajectory is frozen there; its J_total, E_π, E_K and delays are NaN.
+    switch_preheld : array (N, S) of bool
+        The detector already held the new mode at k_s − 1 (False for padding).
     traces : dict of arrays, or None
         ``state`` (N,T,n), ``input`` (N,T,m), ``estimate`` (N,T,n) the belief-weighted x̂,
         ``belief`` (N,T,M), ``loglik`` (N,T,M), ``gain`` (N,T,m,n), ``mode`` (N,T).
@@ -55,6 +60,7 @@ class SimulationResult:
     diverged_at: np.ndarray
     switch_from: np.ndarray
     switch_to: np.ndarray
+    switch_preheld: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), dtype=bool))
     traces: dict[str, np.ndarray] | None = field(default=None)
     dare_stats: np.ndarray | None = field(default=None)
     extra: dict[str, Any] = field(default_factory=dict)
@@ -65,19 +71,43 @@ class SimulationResult:
         return self.diverged_at >= 0
 
     @property
+    def preheld(self) -> np.ndarray:
+        """``switch_preheld`` shaped like ``delays`` (all False if the metrics did not record it)."""
+        if self.switch_preheld.shape == self.delays.shape:
+            return self.switch_preheld
+        return np.zeros(self.delays.shape, dtype=bool)
+
+    @property
+    def outcomes(self) -> np.ndarray:
+        """Outcome code per switch (N, S): detected, pre-held, missed or diverged
+        (:func:`dcgame.metrics.switch_outcomes`), −1 padded."""
+        return switch_outcomes(self.delays, self.preheld, self.n_switches, self.diverged)
+
+    @property
+    def detection_delays(self) -> np.ndarray:
+        """Delays of detected switches only (N, S): NaN for missed, pre-held and padding."""
+        return np.where(self.outcomes == 0, self.delays, np.nan)
+
+    @property
     def aggregate_delay(self) -> np.ndarray:
-        """T_det^agg per trajectory: Σ of delays, NaN if any switch failed, 0 with no switch."""
-        return aggregate_delay(self.delays, self.n_switches)
+        """T_det^agg per trajectory: Σ of delays when every switch was detected; NaN if one was
+        missed or pre-held, and NaN (no delay) for a trajectory without a switch."""
+        return aggregate_delay(self.delays, self.n_switches, self.preheld)
 
     @property
     def failed_switches(self) -> np.ndarray:
-        """Number of switches never detected, per trajectory (0 for a diverged trajectory, whose
+        """Number of missed switches, per trajectory (0 for a diverged trajectory, whose
         delays are NaN because it stopped, not because a detection failed)."""
-        real = np.arange(self.delays.shape[1])[None, :] < self.n_switches[:, None]
-        return np.sum(real & np.isnan(self.delays) & ~self.diverged[:, None], axis=1)
+        return np.sum(self.outcomes == MISSED, axis=1)
+
+    @property
+    def preheld_switches(self) -> np.ndarray:
+        """Number of pre-held switches, per trajectory (0 for a diverged trajectory)."""
+        return np.sum(self.outcomes == PREHELD, axis=1)
 
 
-_STANDARD = ("J_total", "E_pi", "E_K", "switch_times", "delays", "n_switches", "switch_from", "switch_to")
+_STANDARD = ("J_total", "E_pi", "E_K", "switch_times", "delays", "n_switches", "switch_from", "switch_to",
+             "switch_preheld")  # fmt: skip
 
 
 def assemble_result(
@@ -90,7 +120,7 @@ def assemble_result(
         "J_total": np.full(N, np.nan), "E_pi": np.full(N, np.nan), "E_K": np.full(N, np.nan),
         "switch_times": np.full((N, 0), -1, dtype=np.int64), "delays": np.full((N, 0), np.nan),
         "n_switches": np.zeros(N, dtype=np.int64), "switch_from": np.full((N, 0), -1, dtype=np.int64),
-        "switch_to": np.full((N, 0), -1, dtype=np.int64),
+        "switch_to": np.full((N, 0), -1, dtype=np.int64), "switch_preheld": np.zeros((N, 0), dtype=bool),
     }  # fmt: skip
     standard = {name: fields.get(name, defaults[name]) for name in _STANDARD}
     extra = {name: value for name, value in fields.items() if name not in _STANDARD and name != "dare_stats"}

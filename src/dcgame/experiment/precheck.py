@@ -1,6 +1,9 @@
-"""The detectability pre-check of a study with ``[[detectors]]``, before any simulation.
+"""The detectability pre-check of a study, before any simulation.
 
-For every listed detector, every switch j → i that the study's schedules make and every r_s,
+It runs for every study (``dcgame run``, ``remedies``, ``codesign --study``, the explorer): for
+every listed detector of ``[[detectors]]`` or, without that table, for the detector rules the
+scenarios run (:func:`precheck_entries`: the default tempered-Bayes rule with the study's
+settings, or each scenario's own rule), every switch j → i that the study's schedules make and every r_s,
 :func:`dcgame.changedetection.detectability` gives the expected evidence drift right after the
 switch (plant in mode i, controller still on the believed mode j's gain, the observer bank
 running): the exact stationary drift where that loop is stable, else the growth rate and the
@@ -12,8 +15,9 @@ its dwell time stays below the evidence the detector needs: h for CUSUM, Shiryae
 (h = log A) and the window GLR, and for the tempered-Bayes family the evidence from the floored
 posterior to the threshold, (log((1 − ε)/ε) + log(c/(1 − c)))/β
 (:func:`dcgame.changedetection.bayes_evidence_needed`, two-mode formula). The dwell of a switch is
-the median number of steps the schedules stay in the new mode after it. The oracle needs no
-evidence and is not checked.
+the median number of steps the schedules stay in the new mode after it. A rule without an
+evidence level (the IMM, a plug-in) is reported as "not pre-checked" in a note, never skipped
+silently; the oracle needs no evidence.
 """
 
 from __future__ import annotations
@@ -27,7 +31,8 @@ import pandas as pd
 from ..errors import DcgameError
 from .spec import TEMPERED_FAMILY, DetectorEntry, StudyConfig
 
-__all__ = ["PRECHECK_COLUMNS", "schedule_dwells", "evidence_needed", "precheck_table", "undetectable_lines"]
+__all__ = ["PRECHECK_COLUMNS", "schedule_dwells", "evidence_needed", "precheck_entries", "precheck_table",
+           "undetectable_lines"]  # fmt: skip
 
 PRECHECK_COLUMNS = ["detector", "rule", "h", "switch", "alternative", "r_s", "dwell", "stable",
                     "spectral_radius", "drift", "llr_sd", "evidence_at_dwell", "expected_cusum_delay",
@@ -71,18 +76,45 @@ def evidence_needed(entry: DetectorEntry, config: StudyConfig) -> float | None:
     return None if h is None else float(h)
 
 
+def precheck_entries(config: StudyConfig) -> list[DetectorEntry]:
+    """The detectors a study runs, as ``[[detectors]]`` entries: the listed ones, or without that
+    table one entry per distinct rule of the scenarios — ``default`` (tempered Bayes with the
+    study's settings) for scenarios without a rule of their own, else the rule's name."""
+    from .spec import to_plain
+
+    if config.detectors:
+        return list(config.detectors)
+    entries: dict[str, DetectorEntry] = {}
+    for scenario in config.scenarios:
+        rule = scenario.rule
+        if rule is None:
+            entries.setdefault("default", DetectorEntry("default", "tempered_bayes"))
+            continue
+        name = type(rule).name
+        plain = to_plain(rule) if hasattr(rule, "__dataclass_fields__") else {}
+        params = {k: v for k, v in plain.items() if k != "name"}
+        entries.setdefault(name, DetectorEntry(name, name, params))
+    return list(entries.values())
+
+
 def precheck_table(config: StudyConfig) -> tuple[pd.DataFrame, list[str]]:
-    """The pre-check of every listed detector (columns :data:`PRECHECK_COLUMNS`) and notes on
-    what could not be checked (a switch whose pre-switch loop is unstable)."""
+    """The pre-check of every detector the study runs (:func:`precheck_entries`; columns
+    :data:`PRECHECK_COLUMNS`) and notes on what could not be checked: a rule without an evidence
+    level ("not pre-checked"), a switch whose pre-switch loop is unstable."""
     from ..changedetection import detectability
 
     dwells = schedule_dwells(config)
     gains = config.observer.gains(config.model, config.horizon)
     rows: list[dict[str, Any]] = []
     notes: list[str] = []
-    for entry in config.detectors:
-        h = evidence_needed(entry, config)
+    for entry in precheck_entries(config):
+        try:
+            h = evidence_needed(entry, config)
+        except DcgameError:
+            h = None
         if h is None:
+            why = "needs no evidence" if entry.rule == "oracle" else "no evidence model for this rule"
+            notes.append(f"precheck: detector {entry.name!r} ({entry.rule}) not pre-checked ({why})")
             continue
         for (j, i), dwell in sorted(dwells.items()):
             try:

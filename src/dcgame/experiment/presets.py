@@ -169,4 +169,4 @@ def reproduce_tables(n_seeds: int = 20, *, seed_start: int = PART2_SEED_START) -
 
     part1 = run_sweep(part1_sweep())
     part2 = run_sweep(part2_sweep(n_seeds, seed_start=seed_start))
-    return PaperTables(*part1_tables(part1), *part2_tables(part2), part2.runs, part2.delays)
+    return PaperTables(*part1_tables(part1), *part2_tables(part2, PAPER_HORIZON), part2.runs, part2.delays)

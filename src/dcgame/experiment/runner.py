@@ -90,7 +90,7 @@ DEFAULT_CHUNK_SIZE = 50
 CAMPAIGN_FILE = "campaign.json"
 CHUNK_DIR = "chunks"
 LOCK_FILE = ".campaign.lock"
-FORMAT_VERSION = 2  # 2: runs tables carry baseline_diverged
+FORMAT_VERSION = 3  # 2: runs tables carry baseline_diverged; 3: switch outcomes, false alarms
 _META_KEY = b"dcgame_campaign"
 _THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS",
                "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")  # fmt: skip
@@ -193,9 +193,9 @@ def step_components(sweep: Sweep, scenario: Scenario) -> dict[str, Any]:
     if scenario.rule is not None:
         kwargs["detector"] = scenario.rule
         if scenario.metrics is None:
-            from ..components.metrics import PaperMetrics
+            from ..changedetection.runmetrics import DetectionMetrics
 
-            kwargs["metrics"] = PaperMetrics(threshold=config.threshold)
+            kwargs["metrics"] = DetectionMetrics(threshold=config.threshold)
     if scenario.control is not None:
         kwargs["control"] = scenario.control
     if scenario.excitation is not None:

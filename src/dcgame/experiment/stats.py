@@ -240,6 +240,16 @@ def reversal_table(
     of :func:`dcgame.studies.paper.reversal_report` (which applies the same test to medians).
     Seeds where either value is missing are not counted. The share k/n has a Wilson interval.
 
+    Noise-only reference (``reversal_share_noise``). Were switching to leave each seed's relative
+    cost distributed as the fixed mode's, the two sides of the test would be two draws of one
+    distribution, and with p = P(𝒥_fixed ≥ level) a reversal would have probability p(1 − p) if
+    they were independent, and at most p(1 − p) if they are positively dependent (positive
+    quadrant dependence, as common random numbers make them: P(X ≥ c, Y < c) ≤ P(X ≥ c)P(Y < c)).
+    The column is that level, estimated without bias as the share of ordered pairs of distinct
+    counted seeds (ω, ω′) in which the fixed scenario "reverses" against itself,
+    a·b / (n(n − 1)) with a seeds at ≥ level and b = n − a below. A reversal share well above it
+    is more than noise; one at or below it is not evidence of the phenomenon.
+
     Parameters
     ----------
     runs : DataFrame
@@ -259,11 +269,12 @@ def reversal_table(
     -------
     DataFrame
         Columns scenario, r_s, reversal_seeds (k), reversal_n (n), reversal_share,
-        reversal_share_ci_low, reversal_share_ci_high; scenarios in first-appearance order.
+        reversal_share_ci_low, reversal_share_ci_high, reversal_share_noise; scenarios in
+        first-appearance order.
         Empty if ``fixed`` is not among the scenarios.
     """
     columns = ["scenario", "r_s", "reversal_seeds", "reversal_n", "reversal_share",
-               "reversal_share_ci_low", "reversal_share_ci_high"]  # fmt: skip
+               "reversal_share_ci_low", "reversal_share_ci_high", "reversal_share_noise"]  # fmt: skip
     for name in ("seed", "scenario", "r_s", value):
         if name not in runs.columns:
             raise DcgameError(f"runs: missing column {name!r}")
@@ -281,17 +292,22 @@ def reversal_table(
         both = wide[[fixed, name]].notna().all(axis=1)
         reverses = (fixed_ok & (wide[name] < level) & both).groupby(level="r_s", sort=False).sum()
         counted = both.groupby(level="r_s", sort=False).sum()
+        at_or_above = (fixed_ok & both).groupby(level="r_s", sort=False).sum()
         for r in runs.loc[runs["scenario"] == name, "r_s"].unique().tolist():
             if r == baseline_r_s:
                 continue
             rows.append({"scenario": name, "r_s": r, "reversal_seeds": int(reverses.get(r, 0)),
-                         "reversal_n": int(counted.get(r, 0))})  # fmt: skip
-    table = pd.DataFrame(rows, columns=columns[:4])
+                         "reversal_n": int(counted.get(r, 0)),
+                         "above": int(at_or_above.get(r, 0))})  # fmt: skip
+    table = pd.DataFrame(rows, columns=[*columns[:4], "above"])
     k = table["reversal_seeds"].to_numpy(dtype=float)
     n = table["reversal_n"].to_numpy(dtype=float)
     with np.errstate(invalid="ignore", divide="ignore"):
         table["reversal_share"] = np.where(n > 0, k / n, np.nan)
     table["reversal_share_ci_low"], table["reversal_share_ci_high"] = wilson_interval(k, n, confidence)
+    a = table["above"].to_numpy(dtype=float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        table["reversal_share_noise"] = np.where(n > 1, a * (n - a) / (n * (n - 1)), np.nan)
     return table[columns]
 
 
@@ -350,21 +366,27 @@ def summarise_part2_ci(
     keys = list(zip(base["scenario"], base["r_s"]))
     # Costs of diverged runs (or of runs whose baseline diverged) are NaN, delays of failed runs
     # too; diverged runs are left out of both (a diverged run without a switch has delay 0).
-    costs, delays = [], []
+    costs, delays, switchless = [], [], []
     for key in keys:
         group = groups[key]
         cost = group["relative_cost_pct"].to_numpy(dtype=float)
         costs.append(cost[np.isfinite(cost) & _not_diverged(group, baseline=True)])
         delay = group["aggregate_delay"].to_numpy(dtype=float)
-        delays.append(delay[np.isfinite(delay) & _not_diverged(group, baseline=False)])
+        alive = _not_diverged(group, baseline=False)
+        none = "n_switches" in group and not np.any(group["n_switches"].to_numpy(dtype=float) > 0)
+        switchless.append(none)
+        # A group without any switch has no delay; it draws from the Generator as a group of its
+        # live seeds all the same, so that the other groups' intervals do not depend on it.
+        delays.append(np.zeros(int(alive.sum())) if none else delay[np.isfinite(delay) & alive])
     cost_ci = median_ci(costs, rng=rng, n_resamples=n_resamples, confidence=confidence)
     delay_ci = median_ci(delays, rng=rng, n_resamples=n_resamples, confidence=confidence)
+    delay_ci[np.asarray(switchless, dtype=bool)] = np.nan
     base["cost_median_ci_low"], base["cost_median_ci_high"] = cost_ci[:, 0], cost_ci[:, 1]
     base["delay_median_ci_low"], base["delay_median_ci_high"] = delay_ci[:, 0], delay_ci[:, 1]
     rev = reversal_table(runs, fixed=fixed, baseline_r_s=baseline_r_s, confidence=confidence)
     rev = rev.drop(columns="reversal_n").set_index(["scenario", "r_s"])
     joined = rev.reindex(pd.MultiIndex.from_arrays([base["scenario"], base["r_s"]]))
     base["reversal_seeds"] = pd.array(joined["reversal_seeds"].to_numpy(), dtype="Int64")
-    for col in ("reversal_share", "reversal_share_ci_low", "reversal_share_ci_high"):
+    for col in ("reversal_share", "reversal_share_ci_low", "reversal_share_ci_high", "reversal_share_noise"):
         base[col] = joined[col].to_numpy(dtype=float)
     return base

@@ -17,7 +17,7 @@ import pandas as pd
 
 from ..engine import SimulationResult
 from ..errors import DcgameError
-from ..metrics import relative_cost
+from ..metrics import MISSED, PREHELD, outcome_names, relative_cost
 from .stats import CI_COLUMNS, DEFAULT_RESAMPLES, PART2_BOOTSTRAP_SEED, summarise_part2_ci
 
 if TYPE_CHECKING:
@@ -53,10 +53,19 @@ PAPER_BASELINE_R_S = 0.25
 
 PART1_COST_COLUMNS = ["scenario", "schedule", "H", "beta", "r_s", "J_total", "relative_cost_pct",
                       "aggregate_delay", "E_pi", "E_K"]  # fmt: skip
-PART1_DELAY_COLUMNS = ["scenario", "beta", "H", "r_s", "switch_time", "direction", "delay", "failed"]
+PART1_DELAY_COLUMNS = ["scenario", "beta", "H", "r_s", "switch_time", "direction", "delay", "failed",
+                       "outcome"]  # fmt: skip
 SUMMARY_COLUMNS = ["scenario", "r_s", "n_seeds", "cost_q25", "cost_median", "cost_q75",
                    "delay_q25", "delay_median", "delay_q75", "delay_failures"]  # fmt: skip
 PART2_SUMMARY_COLUMNS = [*SUMMARY_COLUMNS, *CI_COLUMNS]
+#: Switch-pooled detection columns of every summary (:func:`switch_summary`; the outcome of a
+#: switch as :mod:`dcgame.metrics` defines it), pooled over the switches of a (scenario, r_s).
+SWITCH_COLUMNS = ["switches", "runs_without_switch", "detected_share", "preheld_share", "missed_share",
+                  "switch_delay_q25", "switch_delay_median", "switch_delay_q75",
+                  "false_alarms_per_1000", "arl0"]  # fmt: skip
+#: What every summary appends to the paper's columns: the switch-pooled columns and the
+#: noise-only reference of the reversal share (:func:`~dcgame.experiment.stats.reversal_table`).
+SUMMARY_DETECTION_COLUMNS = [*SWITCH_COLUMNS, "reversal_share_noise"]
 PART2_RUN_COLUMNS = ["seed", "scenario", "beta", "H", "r_s", "J_total", "relative_cost_pct",
                      "aggregate_delay", "failed_switches"]  # fmt: skip
 
@@ -138,6 +147,8 @@ def tabulate(labels: pd.DataFrame, result: SimulationResult, baseline_r_s: float
     runs["baseline_diverged"] = base_diverged
     runs["aggregate_delay"] = result.aggregate_delay
     runs["failed_switches"] = result.failed_switches
+    runs["preheld_switches"] = result.preheld_switches
+    runs["n_switches"] = np.asarray(result.n_switches, dtype=np.int64)
     runs["E_pi"] = result.E_pi
     runs["E_K"] = result.E_K
 
@@ -145,7 +156,9 @@ def tabulate(labels: pd.DataFrame, result: SimulationResult, baseline_r_s: float
     times = result.switch_times[row, col]
     before = result.switch_from[row, col]
     after = result.switch_to[row, col]
-    delay_values = result.delays[row, col]
+    outcome = result.outcomes[row, col]
+    # a pre-held switch is not a detection: no delay (dcgame.metrics)
+    delay_values = np.where(outcome == PREHELD, np.nan, result.delays[row, col])
     delays = pd.DataFrame({
         "seed": labels["seed"].to_numpy()[row],
         "scenario": labels["scenario"].to_numpy()[row],
@@ -156,7 +169,8 @@ def tabulate(labels: pd.DataFrame, result: SimulationResult, baseline_r_s: float
         "direction": list(_direction_labels(before, after)),
         "delay": delay_values,
         # a diverged run's delays are NaN because it stopped: not a failed detection
-        "failed": np.isnan(delay_values) & ~result.diverged[row],
+        "failed": outcome == MISSED,
+        "outcome": outcome_names(outcome),
     })  # fmt: skip
     return SweepResult(runs=runs, delays=delays)
 
@@ -171,6 +185,8 @@ def part1_tables(result: SweepResult) -> tuple[pd.DataFrame, pd.DataFrame]:
 def summarise_part2(
     runs: pd.DataFrame,
     *,
+    delays: pd.DataFrame | None = None,
+    horizon: int | None = None,
     bootstrap_seed: int | None = PART2_BOOTSTRAP_SEED,
     n_resamples: int = DEFAULT_RESAMPLES,
     fixed: str | None = None,
@@ -180,10 +196,15 @@ def summarise_part2(
 
     - ``cost_q25, cost_median, cost_q75``: quartiles (linear interpolation) of the relative
       cost over the seeds whose run did not diverge;
-    - ``delay_q25, delay_median, delay_q75``: quartiles of the aggregated delay over the seeds
-      without a failed switch (and not diverged); ``delay_failures`` is the number of seeds with
-      at least one failed switch, ``n_diverged`` the number whose run diverged
-      (``diverged_at`` ≥ 0, if that column is present). A quantile over no seeds is NaN.
+    - ``delay_q25, delay_median, delay_q75``: quartiles of the aggregated delay (the paper's
+      T_det^agg) over the seeds whose every switch was detected (and not diverged); empty for a
+      (scenario, r_s) without any switch (a fixed schedule), never 0. ``delay_failures`` is the
+      number of seeds with at least one switch missed or pre-held, ``n_diverged`` the number
+      whose run diverged (``diverged_at`` ≥ 0, if that column is present). A quantile over no
+      seeds is NaN.
+    - with ``delays`` and ``horizon``: the switch-pooled :data:`SWITCH_COLUMNS`
+      (:func:`switch_summary`) and ``reversal_share_noise`` (:func:`~dcgame.experiment.stats.
+      reversal_table`) after the other columns.
     - ``n_baseline_diverged``: the seeds whose relative cost is undefined because the baseline
       run of their seed and scenario diverged (``baseline_diverged``, if that column is
       present; at the baseline r_s these are the diverged seeds themselves). They are left out
@@ -202,6 +223,7 @@ def summarise_part2(
         ``schedule`` is ``fixed`` (``fixed_beta1`` in the paper).
     """
     rows = []
+    with_switch_count = "n_switches" in runs
     for (scenario, r_s), group in runs.groupby(["scenario", "r_s"], sort=False):
         diverged = (
             group["diverged_at"].to_numpy(dtype=float) >= 0
@@ -217,31 +239,42 @@ def summarise_part2(
         cost = cost[np.isfinite(cost) & ~diverged & ~base_lost]
         delay = group["aggregate_delay"].to_numpy(dtype=float)
         ok = delay[np.isfinite(delay) & ~diverged]
+        # without the switch counts (tables of an older version), a NaN delay is a failure
+        switched = group["n_switches"].to_numpy(dtype=float) > 0 if with_switch_count else True
         cq = np.quantile(cost, [0.25, 0.5, 0.75]) if cost.size else np.full(3, np.nan)
         dq = np.quantile(ok, [0.25, 0.5, 0.75]) if ok.size else np.full(3, np.nan)
         rows.append({
             "scenario": scenario, "r_s": r_s, "n_seeds": len(group),
             "cost_q25": cq[0], "cost_median": cq[1], "cost_q75": cq[2],
             "delay_q25": dq[0], "delay_median": dq[1], "delay_q75": dq[2],
-            "delay_failures": int(np.sum(np.isnan(delay) & ~diverged)), "n_diverged": int(np.sum(diverged)),
+            "delay_failures": int(np.sum(np.isnan(delay) & ~diverged & switched)),
+            "n_diverged": int(np.sum(diverged)),
             "n_baseline_diverged": int(np.sum(base_lost)),
         })  # fmt: skip
     summary = pd.DataFrame(rows, columns=[*SUMMARY_COLUMNS, "n_diverged", "n_baseline_diverged"])
-    if bootstrap_seed is None:
-        return summary
-    if fixed is None:
-        fixed_rows = runs.loc[runs["schedule"] == "fixed", "scenario"] if "schedule" in runs else []
-        fixed = next(iter(fixed_rows), "fixed_beta1")
-    return summarise_part2_ci(
-        runs, rng=np.random.default_rng(bootstrap_seed), n_resamples=n_resamples, fixed=fixed,
-        baseline_r_s=baseline_r_s, summary=summary,
-    )  # fmt: skip
+    if bootstrap_seed is not None:
+        if fixed is None:
+            fixed_rows = runs.loc[runs["schedule"] == "fixed", "scenario"] if "schedule" in runs else []
+            fixed = next(iter(fixed_rows), "fixed_beta1")
+        summary = summarise_part2_ci(
+            runs, rng=np.random.default_rng(bootstrap_seed), n_resamples=n_resamples, fixed=fixed,
+            baseline_r_s=baseline_r_s, summary=summary,
+        )  # fmt: skip
+    if delays is not None and horizon is not None:
+        pooled = switch_summary(runs, delays, horizon)
+        where = pd.MultiIndex.from_arrays([summary["scenario"], summary["r_s"]])
+        pooled = pooled.reindex(where)
+        for column in SWITCH_COLUMNS:
+            summary[column] = pooled[column].to_numpy()
+    return summary
 
 
-def part2_tables(result: SweepResult) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """``part2_runs`` and ``part2_summary`` tables from a Part II sweep result."""
+def part2_tables(result: SweepResult, horizon: int) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """``part2_runs`` and ``part2_summary`` tables from a Part II sweep result over T = ``horizon``
+    steps (the summary: the paper's columns, then the switch-pooled ones)."""
     runs = result.runs[PART2_RUN_COLUMNS].reset_index(drop=True)
-    return runs, summarise_part2(result.runs)[PART2_SUMMARY_COLUMNS]
+    summary = summarise_part2(result.runs, delays=result.delays, horizon=horizon)
+    return runs, summary[PART2_SUMMARY_COLUMNS + SUMMARY_DETECTION_COLUMNS]
 
 
 @dataclass
@@ -302,7 +335,9 @@ DIVERGENCE_COLUMNS = {
 }
 
 
-def summarise_runs(runs: pd.DataFrame, *, baseline_r_s: float) -> pd.DataFrame:
+def summarise_runs(
+    runs: pd.DataFrame, *, baseline_r_s: float, delays: pd.DataFrame | None = None, horizon: int | None = None
+) -> pd.DataFrame:
     """Per (scenario, r_s): quartiles, bootstrap intervals, reversal shares, divergence counted.
 
     The paper's ``part2_summary`` (:func:`dcgame.studies.paper.summarise_part2`), which leaves
@@ -316,8 +351,10 @@ def summarise_runs(runs: pd.DataFrame, *, baseline_r_s: float) -> pd.DataFrame:
         The study's r_base (``controller.baseline_r_s``): its rows get no reversal count
         (``<NA>``), since the relative cost is 100 % there by construction. Required: a default
         would silently count reversals at a baseline other than the paper's 0.25.
+    delays, horizon : optional
+        The part's delay rows and T: with them, the switch-pooled columns are appended.
     """
-    return summarise_part2(runs, baseline_r_s=baseline_r_s)
+    return summarise_part2(runs, baseline_r_s=baseline_r_s, delays=delays, horizon=horizon)
 
 
 def table_columns(kind: str, n_seeds: int, columns: str, any_diverged: bool) -> list[str]:
@@ -328,6 +365,8 @@ def table_columns(kind: str, n_seeds: int, columns: str, any_diverged: bool) -> 
     soon as some run diverged, both sets also get :data:`DIVERGENCE_COLUMNS`: ``diverged_at``
     and ``baseline_diverged`` (costs, runs), ``n_diverged`` and ``n_baseline_diverged``
     (summary), so a divergence, or a relative cost lost to a diverged baseline, is never hidden.
+    Both summary sets end with :data:`SUMMARY_DETECTION_COLUMNS` (switch outcomes, delays over
+    detected switches, false alarms, the noise-only reversal reference).
     """
     base = {
         "costs": PART1_COST_COLUMNS,
@@ -342,18 +381,17 @@ def table_columns(kind: str, n_seeds: int, columns: str, any_diverged: bool) -> 
         base += [c for c in EXTRA_COLUMNS[kind] if c not in base]
     if any_diverged:
         base += [c for c in DIVERGENCE_COLUMNS[kind] if c not in base]
+    if kind == "summary":  # appended last, so that the paper's columns keep their places
+        base += SUMMARY_DETECTION_COLUMNS
     return base
 
 
 # --------------------------------------------------------------------------- [[detectors]]
 
-#: Switch-pooled detection columns of the summary of a study with ``[[detectors]]``.
-SWITCH_COLUMNS = ["switches", "runs_without_switch", "switch_delay_q25", "switch_delay_median",
-                  "switch_delay_q75", "missed_share", "false_alarms_per_1000", "arl0"]  # fmt: skip
 #: Columns of the ``detectors`` table (one row per listed detector, pooled over the part).
 DETECTOR_TABLE_COLUMNS = ["detector", "rule", "runs", "switches", "runs_without_switch",
-                          "switch_delay_median", "switch_delay_mean", "missed_share",
-                          "false_alarms_per_1000", "J_total_median"]  # fmt: skip
+                          "detected_share", "preheld_share", "missed_share", "switch_delay_median",
+                          "switch_delay_mean", "false_alarms_per_1000", "J_total_median"]  # fmt: skip
 
 
 def split_detector_labels(frame: pd.DataFrame, labels: dict[str, tuple[str, str]]) -> pd.DataFrame:
@@ -372,72 +410,118 @@ def _alive(runs: pd.DataFrame) -> np.ndarray:
     return ~(runs["diverged_at"].to_numpy(dtype=float) >= 0)
 
 
-def switch_pooled(runs: pd.DataFrame, delays: pd.DataFrame, horizon: int) -> dict[str, float]:
-    """Detection metrics of some runs, pooled over their **switches** (changedetection.metrics).
+def _outcomes(delays: pd.DataFrame) -> np.ndarray:
+    """The outcome names of delay rows (rows of an older table without them: missed or detected)."""
+    if "outcome" in delays:
+        return delays["outcome"].to_numpy(dtype=object)
+    return np.where(delays["failed"].to_numpy(dtype=bool), "missed", "detected").astype(object)
 
-    ``switches``: switches of runs that did not diverge; ``runs_without_switch``: such runs with
-    no switch (counted apart, never as delay 0); ``switch_delay_q25/median/q75/mean``: over the
-    detected switches; ``missed_share``: switches not detected before the next switch or the end;
-    ``false_alarms_per_1000``: false alarms (``n_false_alarms``, counted by the ``detection``
-    metrics) per 1,000 steps of the runs that did not diverge; ``arl0``: the censored mean time
-    to the first false alarm (:func:`dcgame.changedetection.arl0`) when no run has a switch, else
-    NaN. NaN where there is nothing to pool or the false alarms were not counted.
+
+def switch_summary(
+    runs: pd.DataFrame, delays: pd.DataFrame, horizon: int, by: Sequence[str] = ("scenario", "r_s")
+) -> pd.DataFrame:
+    """Detection metrics pooled over the **switches** of each group of runs (one row per group).
+
+    The outcome of a switch is :mod:`dcgame.metrics`' (detected, pre-held, missed); switches of
+    runs that diverged are left out, and so are those runs.
+
+    - ``runs``: runs that did not diverge; ``switches``: their switches; ``runs_without_switch``:
+      such runs with no switch (counted apart, never as a delay of 0);
+    - ``detected_share``, ``preheld_share``, ``missed_share``: shares of the switches (they sum
+      to one; NaN without a switch);
+    - ``switch_delay_q25/median/q75/mean``: over the **detected** switches only (linear
+      interpolation; NaN when none was detected);
+    - ``false_alarms_per_1000``: false alarms (``n_false_alarms``, counted by the ``detection``
+      metrics, the default) per 1,000 steps of the runs that did not diverge; ``arl0``: the
+      censored mean time to the first false alarm (:func:`dcgame.changedetection.arl0`) of a group
+      without any switch, else NaN. NaN where the false alarms were not counted.
+
+    Parameters
+    ----------
+    runs : DataFrame
+        One row per run, with the columns ``by`` and seed; ``n_switches``, ``diverged_at``,
+        ``n_false_alarms``, ``first_false_alarm`` where present.
+    delays : DataFrame
+        One row per switch, with the columns ``by``, seed and ``outcome`` (or ``failed``).
+    horizon : int
+        T, the steps of every run.
+    by : sequence of str
+        The grouping columns (runs and delays).
     """
     from ..changedetection.metrics import RunRecords, arl0
 
+    by = list(by)
     alive = _alive(runs)
-    keys = ["seed", "scenario", "r_s"]
-    kept_runs = runs.loc[alive, keys]
-    kept = delays.merge(kept_runs, on=keys, how="inner") if len(delays) else delays
-    if len(kept):
-        per_run = kept.groupby(keys).size()
-        n_switches = per_run.reindex(pd.MultiIndex.from_frame(kept_runs), fill_value=0).to_numpy()
+    keys = [*by, "seed"] if "seed" not in by else by
+    outcome = _outcomes(delays)
+    kept = delays.loc[outcome != "diverged", by].copy()
+    kept["_outcome"] = outcome[outcome != "diverged"]
+    rows = []
+    delay_values = delays["delay"].to_numpy(dtype=float)[outcome != "diverged"]
+    kept["_delay"] = delay_values
+    switch_groups = {key: g for key, g in kept.groupby(by, sort=False)} if len(kept) else {}
+    if "n_switches" in runs:
+        n_switches_all = runs["n_switches"].to_numpy(dtype=np.int64)
     else:
-        n_switches = np.zeros(len(kept_runs), dtype=np.int64)
-    failed = kept["failed"].to_numpy(dtype=bool)
-    detected = kept["delay"].to_numpy(dtype=float)[~failed]
-    detected = detected[np.isfinite(detected)]
-    q = np.quantile(detected, [0.25, 0.5, 0.75]) if detected.size else np.full(3, np.nan)
-    out = {
-        "runs": int(alive.sum()),
-        "switches": int(len(kept)),
-        "runs_without_switch": int(np.sum(n_switches == 0)),
-        "switch_delay_q25": q[0], "switch_delay_median": q[1], "switch_delay_q75": q[2],
-        "switch_delay_mean": float(np.mean(detected)) if detected.size else np.nan,
-        "missed_share": float(failed.mean()) if len(kept) else np.nan,
-        "false_alarms_per_1000": np.nan,
-        "arl0": np.nan,
-    }  # fmt: skip
-    if "n_false_alarms" in runs and alive.any():
-        alarms = runs.loc[alive, "n_false_alarms"].to_numpy(dtype=float)
-        if np.all(np.isfinite(alarms)):
-            out["false_alarms_per_1000"] = 1000.0 * float(alarms.sum()) / (horizon * int(alive.sum()))
-            if not np.any(n_switches):
-                first = runs.loc[alive, "first_false_alarm"].to_numpy(dtype=np.int64)
-                records = RunRecords(n_switches=n_switches, n_false_alarms=alarms.astype(np.int64),
-                                     first_false_alarm=first, steps=np.full(first.size, horizon))  # fmt: skip
-                out["arl0"] = arl0(records).estimate
-    return out
+        counts = delays.groupby(keys, sort=False).size()
+        n_switches_all = counts.reindex(pd.MultiIndex.from_frame(runs[keys]), fill_value=0).to_numpy()
+    run_groups = runs.groupby(by, sort=False).indices
+    for key, index in run_groups.items():
+        key = key if isinstance(key, tuple) else (key,)
+        live = index[alive[index]]
+        n_sw = n_switches_all[live]
+        group = switch_groups.get(key if len(by) > 1 else key[0])
+        names = group["_outcome"].to_numpy(dtype=object) if group is not None else np.array([], dtype=object)
+        values = group["_delay"].to_numpy(dtype=float) if group is not None else np.array([])
+        total = names.size
+        detected = values[names == "detected"]
+        q = np.quantile(detected, [0.25, 0.5, 0.75]) if detected.size else np.full(3, np.nan)
+        row = dict(zip(by, key))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            row |= {
+                "runs": int(live.size), "switches": int(total), "runs_without_switch": int(np.sum(n_sw == 0)),
+                "detected_share": np.sum(names == "detected") / total if total else np.nan,
+                "preheld_share": np.sum(names == "pre-held") / total if total else np.nan,
+                "missed_share": np.sum(names == "missed") / total if total else np.nan,
+                "switch_delay_q25": q[0], "switch_delay_median": q[1], "switch_delay_q75": q[2],
+                "switch_delay_mean": float(np.mean(detected)) if detected.size else np.nan,
+                "false_alarms_per_1000": np.nan, "arl0": np.nan,
+            }  # fmt: skip
+        if "n_false_alarms" in runs and live.size:
+            alarms = runs["n_false_alarms"].to_numpy(dtype=float)[live]
+            if np.all(np.isfinite(alarms)):
+                row["false_alarms_per_1000"] = 1000.0 * float(alarms.sum()) / (horizon * live.size)
+                if not np.any(n_sw) and "first_false_alarm" in runs:
+                    first = runs["first_false_alarm"].to_numpy(dtype=np.int64)[live]
+                    records = RunRecords(n_switches=n_sw, n_false_alarms=alarms.astype(np.int64),
+                                         first_false_alarm=first,
+                                         steps=np.full(first.size, horizon))  # fmt: skip
+                    row["arl0"] = arl0(records).estimate
+        rows.append(row)
+    columns = [*by, "runs", *SWITCH_COLUMNS, "switch_delay_mean"]
+    return pd.DataFrame(rows, columns=columns).set_index(by)
+
+
+def switch_pooled(runs: pd.DataFrame, delays: pd.DataFrame, horizon: int) -> dict[str, float]:
+    """:func:`switch_summary` of all the given runs as one group, as a dict."""
+    runs = runs.assign(_all=0)
+    delays = delays.assign(_all=0)
+    return switch_summary(runs, delays, horizon, by=["_all"]).iloc[0].to_dict()
 
 
 def summarise_detectors(runs: pd.DataFrame, delays: pd.DataFrame, detectors: Sequence[str],
                         horizon: int, baseline_r_s: float) -> pd.DataFrame:  # fmt: skip
     """The summary of a study with ``[[detectors]]``: for each detector (in the listed order) the
-    summary a study with that detector alone gives (:func:`summarise_runs`, bootstrap and
-    reversal shares within the detector), a ``detector`` column after ``scenario``, and the
-    switch-pooled :data:`SWITCH_COLUMNS` per (scenario, r_s) (:func:`switch_pooled`)."""
+    summary a study with that detector alone gives (:func:`summarise_runs`, bootstrap, reversal
+    shares and switch-pooled columns within the detector), a ``detector`` column after
+    ``scenario``."""
     frames = []
     for name in detectors:
         mine = runs[runs["detector"] == name].drop(columns="detector")
         theirs = delays[delays["detector"] == name].drop(columns="detector")
-        summary = summarise_runs(mine, baseline_r_s=baseline_r_s)
+        summary = summarise_runs(mine, baseline_r_s=baseline_r_s, delays=theirs, horizon=horizon)
         summary.insert(1, "detector", name)
-        pooled = []
-        for (scenario, r_s), group in mine.groupby(["scenario", "r_s"], sort=False):
-            sel = theirs[(theirs["scenario"] == scenario) & (theirs["r_s"] == r_s)]
-            pooled.append(switch_pooled(group, sel, horizon))
-        extra = pd.DataFrame(pooled, columns=["runs", *SWITCH_COLUMNS, "switch_delay_mean"])
-        frames.append(pd.concat([summary.reset_index(drop=True), extra[SWITCH_COLUMNS]], axis=1))
+        frames.append(summary.reset_index(drop=True))
     return pd.concat(frames, ignore_index=True)
 
 
@@ -493,7 +577,8 @@ class PartResult:
                 names = [d for d, _ in self.detectors]
                 frame = summarise_detectors(self.runs, self.delays, names, self.horizon, self.baseline_r_s)
             else:
-                frame = summarise_runs(self.runs, baseline_r_s=self.baseline_r_s)
+                frame = summarise_runs(self.runs, baseline_r_s=self.baseline_r_s, delays=self.delays,
+                                       horizon=self.horizon)  # fmt: skip
         elif kind == "delays":
             frame = self.delays
         else:
@@ -505,11 +590,9 @@ class PartResult:
 
 def _with_detector(kind: str, cols: list[str], columns: str, frame: pd.DataFrame) -> list[str]:
     """The column set of a study with ``[[detectors]]``: ``detector`` after ``scenario``; the
-    summary's switch-pooled columns; the false-alarm count in the extended runs table."""
+    false-alarm count in the extended runs table."""
     cols = list(cols)
     cols.insert(cols.index("scenario") + 1, "detector")
-    if kind == "summary":
-        cols += SWITCH_COLUMNS
     if kind == "runs" and columns == "extended" and "n_false_alarms" in frame:
         cols.append("n_false_alarms")
     return cols
