@@ -379,7 +379,9 @@ def operating_curve(
         n = summary.n_switches
         missed = summary.n_missed / n if n else np.nan
         preheld = summary.n_preheld / n if n else np.nan
-        rows.append((summary.delay_median, summary.delay_mean, missed, preheld, summary.false_alarms_per_1000))
+        rows.append(
+            (summary.delay_median, summary.delay_mean, missed, preheld, summary.false_alarms_per_1000)
+        )
     table = np.array(rows, dtype=float).reshape(len(values), 5)
     return {
         "value": np.asarray(values),

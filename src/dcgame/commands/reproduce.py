@@ -22,9 +22,10 @@ from typing import Any
 from .. import preflight
 from ..errors import DcgameError
 from ..experiment.api import CAMPAIGN_SUFFIX, Study, StudyResult
+from ..experiment.findings import scenario_findings
 from ..experiment.presets import PART2_SEED_START, paper_study
 from ..experiment.runner import DEFAULT_CHUNK_SIZE
-from ..experiment.tables import PaperTables, reversal_report
+from ..experiment.tables import PAPER_BASELINE_R_S, PaperTables, reversal_report
 from ..io import package_versions, prepare_output_dir, write_json
 from .runner_options import (
     add_runner_options,
@@ -200,8 +201,12 @@ def summary_lines(outcome: ReproduceOutcome) -> list[str]:
         "(fixed_beta1 >= 100% while the switching scenario < 100%)?"
     )
     lines += [f"  {line}" for line in outcome.part1_reversal]
-    lines.append(f"Part II ({n_seeds} seeds): the same on the median relative cost")
-    lines += [f"  {line}" for line in outcome.part2_reversal]
+    lines.append(f"Part II ({n_seeds} seeds): the same on the median relative cost; per seed, the share "
+                 "that reverses beside its noise-only reference; the switches detected")  # fmt: skip
+    summary = outcome.tables.part2_summary
+    switching = [s for s in summary["scenario"].unique() if s != "fixed_beta1"]
+    lines += scenario_findings(summary, outcome.part2_reversal, switching, baseline_r_s=PAPER_BASELINE_R_S,
+                               fixed="fixed_beta1")  # fmt: skip
     if outcome.gain_table is not None:
         t = outcome.gain_table
         lines.append(f"gain table ({t['intervals']} intervals x degree {t['degree']}): max |K error| "

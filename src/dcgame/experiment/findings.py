@@ -75,6 +75,9 @@ def seed_reversal_line(rows: pd.DataFrame, baseline_r_s: float) -> str | None:
         return None
     best = rows.iloc[int(np.nanargmax(share))]
     noise = float(best["reversal_share_noise"])
+    if not np.nanmax(share) > 0:
+        reference = _pct(np.nanmax(rows["reversal_share_noise"].to_numpy(dtype=float)))
+        return f"per seed: no seed reverses at any r_s (noise-only reference up to {reference})"
     verdict = (
         "above" if share.max() > noise and best["reversal_share_ci_low"] > noise
         else "not clearly above"
