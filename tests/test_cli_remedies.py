@@ -125,7 +125,7 @@ def test_files_columns_and_verdict(outcome):
     runs = pd.read_parquet(outcome.out / "remedies_runs.parquet")
     assert len(runs) == 3 * 24
     pd.testing.assert_frame_equal(runs, outcome.runs)
-    assert outcome.verdict[0].startswith("fixed_beta1: no switch to detect")
+    assert outcome.verdict[0].startswith("fixed_beta1: no switch (fixed schedule), nothing to detect")
     assert outcome.verdict[1].startswith("H40_beta1: target = the remedy-free delay at r_s = 0.25, median ")
     assert outcome.verdict[2].startswith("  r_s = 4: ")
 

@@ -23,12 +23,14 @@ from dcgame.schedules import switch_times
 
 TABLE_COLUMNS = {
     "part1_costs.csv": "scenario,schedule,H,beta,r_s,J_total,relative_cost_pct,aggregate_delay,E_pi,E_K",
-    "part1_delays.csv": "scenario,beta,H,r_s,switch_time,direction,delay,failed",
+    "part1_delays.csv": "scenario,beta,H,r_s,switch_time,direction,delay,failed,outcome",
     "part2_runs.csv": "seed,scenario,beta,H,r_s,J_total,relative_cost_pct,aggregate_delay,failed_switches",
     "part2_summary.csv": (
         "scenario,r_s,n_seeds,cost_q25,cost_median,cost_q75,delay_q25,delay_median,delay_q75,delay_failures,"
         "cost_median_ci_low,cost_median_ci_high,delay_median_ci_low,delay_median_ci_high,"
-        "reversal_seeds,reversal_share,reversal_share_ci_low,reversal_share_ci_high"
+        "reversal_seeds,reversal_share,reversal_share_ci_low,reversal_share_ci_high,"
+        "switches,runs_without_switch,detected_share,preheld_share,missed_share,"
+        "switch_delay_q25,switch_delay_median,switch_delay_q75,false_alarms_per_1000,arl0,reversal_share_noise"
     ),
 }
 PARQUET = {"part2_runs.parquet", "part2_delays.parquet"}
@@ -82,7 +84,8 @@ def test_table_rows_and_labels(reproduced):
     assert (out / "part1_costs.csv").read_text().splitlines()[1].startswith("fixed_beta1,fixed,,1.0,0.25,")
     base = costs[costs["r_s"] == 0.25]
     np.testing.assert_allclose(base["relative_cost_pct"], 100.0, rtol=1e-14)
-    assert (costs.loc[costs["scenario"] == "fixed_beta1", "aggregate_delay"] == 0).all()
+    # a fixed schedule has no switch, so no delay: empty, never 0
+    assert costs.loc[costs["scenario"] == "fixed_beta1", "aggregate_delay"].isna().all()
 
     delays = read_csv(out / "part1_delays.csv")
     expected_switches = {s.name: switch_times(s.schedule.modes(600)) for s in part1_scenarios()}
@@ -115,7 +118,14 @@ def test_summary_is_consistent_with_the_runs(reproduced):
             rtol=1e-14,
         )
         delay = group["aggregate_delay"].to_numpy()
-        assert row["delay_failures"] == int(np.sum(np.isnan(delay)))
+        switched = row["scenario"] != "fixed_beta1"  # the fixed schedule has no switch to fail
+        assert row["delay_failures"] == (int(np.sum(np.isnan(delay))) if switched else 0)
+        assert row["switches"] == (2 * len(group) if switched else 0)  # H = 200: switches at 200 and 400
+        if switched:
+            shares = row["detected_share"] + row["preheld_share"] + row["missed_share"]
+            assert shares == pytest.approx(1.0, abs=1e-15)
+        else:
+            assert np.isnan(row["delay_median"]) and np.isnan(row["switch_delay_median"])
         ok = delay[~np.isnan(delay)]
         if ok.size:
             np.testing.assert_allclose(row["delay_median"], np.median(ok), rtol=1e-14)

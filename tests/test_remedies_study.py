@@ -280,9 +280,7 @@ def test_a_schedule_without_switches_has_no_delay_and_no_verdict():
     table = remedies_runs(runs, delays.iloc[0:0], design, baseline_r_s=0.25, horizon=150)
     summary = remedies_summary(table, n_resamples=200)
     assert summary["delay_median"].isna().all() and summary["missed_share"].isna().all()
-    assert verdict(summary, baseline_r_s=0.25) == [
-        "S: no switch to detect (or no remedy-free baseline run), no verdict"
-    ]
+    assert verdict(summary, baseline_r_s=0.25) == ["S: no switch (fixed schedule), nothing to detect, no verdict"]
 
 
 # ----------------------------------------------------------------------------- verdict
@@ -297,6 +295,10 @@ def _summary(rows):
     frame["state_cost_ci_low"] = frame["state_cost_median"] - 1
     frame["state_cost_ci_high"] = frame["state_cost_median"] + 1
     frame["schedule"] = "H"
+    for col in ("missed_share", "preheld_share"):
+        if col not in frame:
+            frame[col] = 0.0
+        frame[col] = frame[col].fillna(0.0)
     return frame
 
 
@@ -371,17 +373,48 @@ def test_verdict_picks_the_cheapest_restoring_remedy_or_says_none_does():
     )
     assert restoring(S, "H", 4.0, 0.25, exclude=["o"])["remedy"].tolist() == ["a", "d"]
     lines = verdict(S, baseline_r_s=0.25, exclude=["o"])
-    assert lines[0] == "H: target = the remedy-free delay at r_s = 0.25, median 10 [9, 11] steps"
+    assert lines[0] == (
+        "H: target = the remedy-free delay at r_s = 0.25, median 10 [9, 11] steps, missed 0%, pre-held 0%"
+    )
     assert lines[1].startswith(
-        "  r_s = 4: a restores it, delay 9 [8, 10] (remedy-free 14 [13, 15]), "
-        "extra LQ cost 2 % [1.5, 2.5], state cost 104 % [102, 104] "
+        "  r_s = 4: a restores it, delay 9 [8, 10], missed 0%, pre-held 0% (remedy-free 14 [13, 15], "
+        "missed 0%, pre-held 0%), extra LQ cost 2 % [1.5, 2.5], state cost 104 % [102, 104] "
     )
     assert lines[2].startswith(
-        "  r_s = 16: no remedy restores it (remedy-free 20 [19, 21]; shortest: d(sigma=1) 12"
+        "  r_s = 16: no remedy restores it (remedy-free 20 [19, 21], missed 0%, pre-held 0%; "
+        "best: d(sigma=1) 12"
     )
     assert lines[3].startswith("  r_s = 1: no remedy needed, the remedy-free loop keeps it")
     # Without excluding the oracle-like row it wins (lower extra cost).
     assert verdict(S, baseline_r_s=0.25)[1].startswith("  r_s = 4: o restores it")
+    # A remedy that is faster on the switches it detects but misses more of them restores nothing.
+    missing = S.copy()
+    missing.loc[missing["remedy"] == "a", "missed_share"] = 0.3
+    assert restoring(missing, "H", 4.0, 0.25, exclude=["o"])["remedy"].tolist() == ["d"]
+    missing.loc[missing["remedy"] == "d", "preheld_share"] = 0.1  # pre-held is not a detection either
+    assert restoring(missing, "H", 4.0, 0.25, exclude=["o"]).empty
+
+
+def test_a_baseline_that_detects_nothing_gets_no_restore_verdict_but_a_ranking_by_missed_share():
+    rows = [
+        {"remedy": "none", "params": "", "r_s": 0.25, "delay_median": np.nan, "extra_lq_median": 0.0,
+         "state_cost_median": 100.0, "missed_share": 1.0},
+        {"remedy": "none", "params": "", "r_s": 4.0, "delay_median": np.nan, "extra_lq_median": 0.0,
+         "state_cost_median": 98.0, "missed_share": 1.0},
+        {"remedy": "d", "params": "sigma=1", "r_s": 4.0, "delay_median": 30.0, "extra_lq_median": 9.0,
+         "state_cost_median": 104.0, "missed_share": 0.4},
+        {"remedy": "a", "params": "", "r_s": 4.0, "delay_median": 12.0, "extra_lq_median": 2.0,
+         "state_cost_median": 103.5, "missed_share": 0.6},
+    ]  # fmt: skip
+    lines = verdict(_summary(rows), baseline_r_s=0.25)
+    assert lines[0].startswith(
+        "H: the switches were not detected: the remedy-free loop at r_s = 0.25 leaves 100% of them "
+        "undetected (missed 100%, pre-held 0%), so there is no detection delay to restore"
+    )
+    assert not any("no remedy needed" in line or "restores it" in line for line in lines)
+    # ranked by missed share first (d misses 40 %, a 60 % although a is faster and cheaper)
+    assert lines[2].startswith("  r_s = 4: fewest undetected: d(sigma=1) (missed 40%, pre-held 0%; delay 30")
+    assert lines[2].endswith("remedy-free: missed 100%, pre-held 0%")
 
 
 # ----------------------------------------------------------------------------- Pareto front

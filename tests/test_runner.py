@@ -70,7 +70,7 @@ def test_a_sweep_over_two_detector_settings_equals_its_scenarios_run_alone(make)
     delays = arranged(pd.concat([a.delays for a in alone], ignore_index=True), ["switch_time"])
 
     def plain(frame: pd.DataFrame) -> pd.DataFrame:  # concatenation may turn a string column into object
-        strings = [c for c in ("scenario", "schedule", "direction") if c in frame]
+        strings = [c for c in ("scenario", "schedule", "direction", "outcome") if c in frame]
         return frame.astype(dict.fromkeys(strings, object))
 
     pd.testing.assert_frame_equal(plain(both.runs), plain(runs), check_exact=True)
@@ -85,7 +85,7 @@ def test_the_campaign_file_records_the_chunk_count(tmp_path: Path) -> None:
     sweep = two_detector_sweep()
     run_campaign(sweep, tmp_path / "c", chunk_size=2, progress=False, announce=None)
     stored = json.loads((tmp_path / "c" / CAMPAIGN_FILE).read_text())
-    assert stored["n_chunks"] == 2 and stored["format"] == 2  # seeds 1018-1019 and 1020
+    assert stored["n_chunks"] == 2 and stored["format"] == 3  # seeds 1018-1019 and 1020
 
 
 def test_progress_adds_up_to_every_trajectory_step(tmp_path: Path) -> None:
@@ -304,7 +304,7 @@ def test_a_replaced_campaign_that_finished_no_chunk_records_its_own_chunk_count(
         chunk.unlink()
     result = run_campaign(tiny_sweep(horizon=80), out, chunk_size=2, progress=False, announce=None)
     stored = json.loads((out / CAMPAIGN_FILE).read_text())
-    assert (stored["n_chunks"], stored["fingerprint"], stored["format"]) == (3, result.fingerprint, 2)
+    assert (stored["n_chunks"], stored["fingerprint"], stored["format"]) == (3, result.fingerprint, 3)
     assert stored["config"]["horizon"] == 80 and stored["config"]["chunk_size"] == 2
 
 

@@ -31,7 +31,7 @@ def paper_study(n_seeds: int) -> Study:
 def test_paper_study_file_equals_the_paper_presets() -> None:
     result = paper_study(2).run()
     costs, delays = part1_tables(run_sweep(part1_sweep()))
-    runs, summary = part2_tables(run_sweep(part2_sweep(2)))
+    runs, summary = part2_tables(run_sweep(part2_sweep(2)), 600)
     assert list(result) == ["part1_costs", "part1_delays", "part2_runs", "part2_summary"]
     for name, reference in (("part1_costs", costs), ("part1_delays", delays), ("part2_runs", runs),
                             ("part2_summary", summary)):  # fmt: skip

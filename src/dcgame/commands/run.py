@@ -10,8 +10,9 @@ atomically: ``<part>_<table>.csv`` (or ``.parquet``), ``figure_<part>.png``/``.p
 ``examples/paper.toml`` gives exactly the files of ``dcgame reproduce``.
 
 Every study first runs the detectability pre-check for every detector rule it runs (no
-simulation; its table goes to ``precheck.csv``, each practically undetectable switch and each rule
-it cannot check to a line on stderr, repeated in the console summary). A study with
+simulation; each practically undetectable switch and each rule it cannot check to a line on stderr,
+repeated in the console summary and the manifest; with ``[[detectors]]`` its table goes to
+``precheck.csv``). A study with
 ``[[detectors]]`` then runs every scenario once per detector; the tables get a ``detector`` column
 and ``<part>_detectors``. The console summary gives, per scenario, the median reversal, the
 per-seed reversal share beside its noise-only reference, and the switches detected, pre-held and
@@ -95,9 +96,10 @@ def _reversal_lines(result: StudyResult) -> list[str]:
 
 def _precheck(study: Study, folder: Path) -> tuple[list[str], list[str]]:
     """The detectability pre-check of every detector the study runs (before any simulation; the
-    default rule too, dcgame.experiment.precheck): its table to ``precheck.csv`` (or
-    ``.parquet``), a line on stderr per practically undetectable switch and per rule it could not
-    check. Returns the files and those lines (the console summary repeats them)."""
+    default rule too, dcgame.experiment.precheck): a line on stderr per practically undetectable
+    switch and per rule it could not check and, for a study with ``[[detectors]]``, its table to
+    ``precheck.csv`` (or ``.parquet``). Returns the files and those lines (the console summary
+    and the manifest repeat them)."""
     from ..experiment.precheck import precheck_table, undetectable_lines
     from ..io import write_csv, write_parquet
 
@@ -105,6 +107,8 @@ def _precheck(study: Study, folder: Path) -> tuple[list[str], list[str]]:
     lines = [*notes, *undetectable_lines(table, study.config.model.mode_names)]
     for line in lines:
         _stderr(f"dcgame run: {line}")
+    if not study.config.detectors:  # the paper's file set (examples/paper.toml = reproduce)
+        return [], lines
     if study.config.outputs.format == "parquet":
         write_parquet(table, folder / "precheck.parquet")
         return ["precheck.parquet"], lines
@@ -156,6 +160,7 @@ def run(args: argparse.Namespace) -> int:
         "chunks_reused": result.chunks_reused,
         "n_diverged": result.n_diverged,
         "numerical_warnings": preflight.recorded_warnings(),
+        "precheck": precheck_lines,
         "estimate": {"peak_bytes": estimate.peak_bytes, "seconds": estimate.seconds},
         "files": files,
         "versions": package_versions(),

@@ -170,7 +170,7 @@ def tabulate(labels: pd.DataFrame, result: SimulationResult, baseline_r_s: float
         "delay": delay_values,
         # a diverged run's delays are NaN because it stopped: not a failed detection
         "failed": outcome == MISSED,
-        "outcome": outcome_names(outcome),
+        "outcome": list(outcome_names(outcome)),
     })  # fmt: skip
     return SweepResult(runs=runs, delays=delays)
 
@@ -459,7 +459,10 @@ def switch_summary(
     rows = []
     delay_values = delays["delay"].to_numpy(dtype=float)[outcome != "diverged"]
     kept["_delay"] = delay_values
-    switch_groups = {key: g for key, g in kept.groupby(by, sort=False)} if len(kept) else {}
+    def as_tuple(key: object) -> tuple:
+        return key if isinstance(key, tuple) else (key,)
+
+    switch_groups = {as_tuple(key): g for key, g in kept.groupby(by, sort=False)} if len(kept) else {}
     if "n_switches" in runs:
         n_switches_all = runs["n_switches"].to_numpy(dtype=np.int64)
     else:
@@ -467,10 +470,10 @@ def switch_summary(
         n_switches_all = counts.reindex(pd.MultiIndex.from_frame(runs[keys]), fill_value=0).to_numpy()
     run_groups = runs.groupby(by, sort=False).indices
     for key, index in run_groups.items():
-        key = key if isinstance(key, tuple) else (key,)
+        key = as_tuple(key)
         live = index[alive[index]]
         n_sw = n_switches_all[live]
-        group = switch_groups.get(key if len(by) > 1 else key[0])
+        group = switch_groups.get(key)
         names = group["_outcome"].to_numpy(dtype=object) if group is not None else np.array([], dtype=object)
         values = group["_delay"].to_numpy(dtype=float) if group is not None else np.array([])
         total = names.size

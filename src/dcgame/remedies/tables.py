@@ -44,7 +44,7 @@ RUN_COLUMNS = [
     "J_total", "lq_cost", "control_energy", "probe_energy",
     "state_cost_pct", "lq_cost_pct", "extra_lq_pct",
     "aggregate_delay", "n_switches", "failed_switches", "false_alarms", "steps",
-    "diverged_at", "baseline_diverged",
+    "diverged_at", "baseline_diverged", "preheld_switches",
 ]  # fmt: skip
 
 #: The columns issue 11 specifies, in its order.
@@ -60,7 +60,11 @@ SUMMARY_COLUMNS = [
 SUMMARY_EXTRA_COLUMNS = [
     "n_diverged", "n_baseline_diverged", "delay_mean",
     "extra_lq_median", "extra_lq_ci_low", "extra_lq_ci_high",
+    "switches", "detected_share", "preheld_share",
 ]  # fmt: skip
+#: A remedy-free loop at the baseline r_s that leaves more of its switches undetected (missed or
+#: pre-held) than this has no detection to restore: the verdict says so and ranks by missed share.
+UNDETECTED_LEVEL = 0.5
 
 _KEY = ["remedy", "params", "schedule", "r_s"]
 
@@ -109,9 +113,13 @@ def remedies_runs(
     frame = runs.drop(columns=["schedule"], errors="ignore").merge(
         design, on="scenario", how="left", validate="many_to_one"
     )
-    counts = delays.groupby(["seed", "scenario", "r_s"], sort=False).size().rename("n_switches")
-    frame = frame.join(counts, on=["seed", "scenario", "r_s"])
+    if "n_switches" not in frame:  # runs of an older runner: counted from the delay rows
+        counts = delays.groupby(["seed", "scenario", "r_s"], sort=False).size().rename("n_switches")
+        frame = frame.join(counts, on=["seed", "scenario", "r_s"])
     frame["n_switches"] = frame["n_switches"].fillna(0).astype(np.int64)
+    if "preheld_switches" not in frame:
+        frame["preheld_switches"] = 0
+    frame["preheld_switches"] = frame["preheld_switches"].fillna(0).astype(np.int64)
     frame["steps"] = np.int64(horizon)
     frame["false_alarms"] = frame["n_false_alarms"].to_numpy(dtype=float, na_value=np.nan)
     diverged = frame["diverged_at"].to_numpy(dtype=float) >= 0  # <NA> (not diverged) becomes NaN
@@ -160,9 +168,11 @@ def remedies_summary(
 
     - ``state_cost_*``: median of ``state_cost_pct`` with its 95 % percentile-bootstrap interval;
     - ``lq_cost_median``: median of ``lq_cost_pct``; ``probe_energy_median``: of Σ‖δ_k‖²;
-    - ``delay_*``: median (and interval) of the aggregated delay over the runs without a failed
-      switch; ``delay_mean`` its mean. NaN where the schedule has no switch (never a delay of 0);
-    - ``missed_share``: failed switches / switches, pooled over the runs (NaN without switches);
+    - ``delay_*``: median (and interval) of the aggregated delay over the runs whose every switch
+      was detected (none missed or pre-held, :mod:`dcgame.metrics`); ``delay_mean`` its mean. NaN
+      where the schedule has no switch or no run detected them all (never a delay of 0);
+    - ``missed_share``, ``preheld_share``, ``detected_share``: missed, pre-held and detected
+      switches / ``switches``, pooled over the runs (NaN without switches);
     - ``false_alarms_per_1000``: 1000·Σ false alarms / Σ steps;
     - ``extra_lq_*``: median (and interval) of the paired ``extra_lq_pct``.
 
@@ -176,9 +186,11 @@ def remedies_summary(
         rel_ok = ok & ~g["baseline_diverged"].to_numpy(dtype=bool)
         switches = g["n_switches"].to_numpy()[ok]
         failed = g["failed_switches"].to_numpy(dtype=float)[ok]
+        preheld = g["preheld_switches"].to_numpy(dtype=float)[ok]
         delay = g["aggregate_delay"].to_numpy(dtype=float)
         with_switch = switches.sum() > 0
-        delay_ok = delay[ok & (g["failed_switches"].to_numpy() == 0)] if with_switch else np.zeros(0)
+        # the aggregate is NaN for a run with a switch missed or pre-held (and without a switch)
+        delay_ok = delay[ok & np.isfinite(delay)] if with_switch else np.zeros(0)
         state = _ci(g["state_cost_pct"].to_numpy(dtype=float)[rel_ok], bootstrap_seed, n_resamples)
         lq = g["lq_cost_pct"].to_numpy(dtype=float)[rel_ok]
         extra = _ci(g["extra_lq_pct"].to_numpy(dtype=float)[rel_ok], bootstrap_seed, n_resamples)
@@ -199,6 +211,10 @@ def remedies_summary(
             "n_diverged": int(diverged.sum()), "n_baseline_diverged": int((ok & ~rel_ok).sum()),
             "delay_mean": float(np.mean(delay_ok)) if delay_ok.size else np.nan,
             "extra_lq_median": extra[0], "extra_lq_ci_low": extra[1], "extra_lq_ci_high": extra[2],
+            "switches": int(switches.sum()),
+            "detected_share": (float(1.0 - (failed.sum() + preheld.sum()) / switches.sum())
+                               if with_switch else np.nan),
+            "preheld_share": float(preheld.sum() / switches.sum()) if with_switch else np.nan,
         })  # fmt: skip
     return pd.DataFrame(rows, columns=[*SUMMARY_COLUMNS, *SUMMARY_EXTRA_COLUMNS])
 
@@ -206,20 +222,57 @@ def remedies_summary(
 def restoring(
     summary: pd.DataFrame, schedule: str, r_s: float, baseline_r_s: float, *, exclude: Sequence[str] = ()
 ) -> pd.DataFrame:
-    """The summary rows of ``schedule`` at ``r_s`` whose median delay is at most the remedy-free
-    loop's at ``baseline_r_s`` (and that have one), cheapest extra LQ cost first (stable); rows
-    of the remedies named in ``exclude`` (bounds such as the MJLS oracle) are left out."""
+    """The summary rows of ``schedule`` at ``r_s`` that *restore detection*: a median delay at
+    most the remedy-free loop's at ``baseline_r_s`` (and that have one) **and** a share of
+    undetected switches (missed or pre-held) at most that loop's; cheapest extra LQ cost first
+    (stable). Rows of the remedies named in ``exclude`` (bounds such as the MJLS oracle) are
+    left out."""
     rows = summary[summary["schedule"] == schedule]
-    target = rows[(rows["remedy"] == NONE) & (rows["r_s"] == baseline_r_s)]["delay_median"]
-    if target.empty or not np.isfinite(target.iloc[0]):
+    target = rows[(rows["remedy"] == NONE) & (rows["r_s"] == baseline_r_s)]
+    if target.empty or not np.isfinite(target["delay_median"].iloc[0]):
         return rows.iloc[0:0]
     at = rows[(rows["r_s"] == r_s) & np.isfinite(rows["delay_median"]) & ~rows["remedy"].isin(list(exclude))]
-    ok = at[at["delay_median"] <= target.iloc[0]]
+    ok = at[(at["delay_median"] <= target["delay_median"].iloc[0])
+            & (_undetected(at) <= _undetected(target).iloc[0])]  # fmt: skip
     return ok.sort_values("extra_lq_median", kind="stable")
+
+
+def _undetected(rows: pd.DataFrame) -> pd.Series:
+    """Missed plus pre-held share (a summary of an older version: the missed share alone)."""
+    preheld = rows["preheld_share"] if "preheld_share" in rows else 0.0
+    return rows["missed_share"] + preheld
 
 
 def _interval(median: float, low: float, high: float, unit: str = "") -> str:
     return f"{median:.3g}{unit} [{low:.3g}, {high:.3g}]"
+
+
+def _pct(value: float) -> str:
+    return "n/a" if not np.isfinite(value) else f"{100.0 * value:.0f}%"
+
+
+def _detection(row: pd.Series) -> str:
+    return f"missed {_pct(row.missed_share)}, pre-held {_pct(row.get('preheld_share', 0.0))}"
+
+
+def _ranked_by_detection(summary: pd.DataFrame, schedule: str, exclude: Sequence[str]) -> list[str]:
+    """Per r_s, the candidates ranked by undetected share (missed + pre-held), then extra LQ cost."""
+    lines = []
+    rows = summary[(summary["schedule"] == schedule) & ~summary["remedy"].isin(list(exclude))]
+    for r_s in dict.fromkeys(rows["r_s"]):
+        at = rows[rows["r_s"] == r_s].assign(_undetected=lambda f: _undetected(f))
+        at = at.sort_values(["_undetected", "extra_lq_median"], kind="stable")
+        best = at.iloc[0]
+        none = at[at["remedy"] == NONE]
+        free = f"remedy-free: {_detection(none.iloc[0])}" if len(none) else "no remedy-free row"
+        delay = (
+            f"delay {_interval(best.delay_median, best.delay_ci_low, best.delay_ci_high)} steps"
+            if np.isfinite(best.delay_median) else "no run with every switch detected"
+        )  # fmt: skip
+        extra = _interval(best.extra_lq_median, best.extra_lq_ci_low, best.extra_lq_ci_high, " %")
+        lines.append(f"  r_s = {r_s:g}: fewest undetected: {_name(best)} ({_detection(best)}; {delay}; "
+                     f"extra LQ cost {extra}); {free}")  # fmt: skip
+    return lines
 
 
 def verdict(
@@ -229,27 +282,44 @@ def verdict(
     schedules: Sequence[str] | None = None,
     exclude: Sequence[str] = (),
 ) -> list[str]:
-    """Stdout lines: for each schedule with switches and each r_s, which remedy restores the detection
-    delay of the remedy-free loop at ``baseline_r_s`` at the lowest extra LQ cost — or that none does.
+    """Stdout lines: for each schedule with switches and each r_s, which remedy restores the
+    detection of the remedy-free loop at ``baseline_r_s`` at the lowest extra LQ cost — or that
+    none does.
 
-    "Restores" means a median aggregated delay at most the baseline loop's (the intervals are
-    printed beside it); among those, the lowest median paired extra LQ cost wins (the remedy-free
-    row counts, at extra cost 0: then no remedy is needed). Each line also gives the winner's
-    median relative state cost, against the 100 % of simply lowering r_s to the baseline.
-    Remedies named in ``exclude`` are bounds, not candidates (the MJLS oracle reads the true mode).
+    "Restores" (:func:`restoring`) means a median aggregated delay at most the baseline loop's
+    **and** no larger share of undetected (missed or pre-held) switches; among those, the lowest
+    median paired extra LQ cost wins (the remedy-free row counts, at extra cost 0: then no remedy
+    is needed). Each line also gives the winner's median relative state cost, against the 100 %
+    of simply lowering r_s to the baseline. When the baseline loop itself leaves more than
+    :data:`UNDETECTED_LEVEL` of its switches undetected, there is no detection to restore: the
+    verdict says so first and ranks the remedies by undetected share, then extra LQ cost. A
+    schedule without switches gets one line saying so. Remedies named in ``exclude`` are bounds,
+    not candidates (the MJLS oracle reads the true mode).
     """
     lines = []
     names = schedules or list(dict.fromkeys(summary["schedule"]))
     for schedule in names:
         rows = summary[summary["schedule"] == schedule]
         base = rows[(rows["remedy"] == NONE) & (rows["r_s"] == baseline_r_s)]
-        if base.empty or not np.isfinite(base["delay_median"].iloc[0]):
-            lines.append(f"{schedule}: no switch to detect (or no remedy-free baseline run), no verdict")
+        if base.empty:
+            lines.append(f"{schedule}: no remedy-free run at r_s = {baseline_r_s:g}, no verdict")
             continue
         b = base.iloc[0]
+        if not np.isfinite(b.missed_share):
+            lines.append(f"{schedule}: no switch (fixed schedule), nothing to detect, no verdict")
+            continue
+        if _undetected(base).iloc[0] > UNDETECTED_LEVEL or not np.isfinite(b.delay_median):
+            lines.append(
+                f"{schedule}: the switches were not detected: the remedy-free loop at r_s = {baseline_r_s:g} "
+                f"leaves {_pct(_undetected(base).iloc[0])} of them undetected ({_detection(b)}), so there "
+                "is no detection delay to restore; remedies ranked by undetected share, then extra LQ cost"
+            )
+            lines += _ranked_by_detection(summary, schedule, exclude)
+            continue
         target = _interval(b.delay_median, b.delay_ci_low, b.delay_ci_high)
         lines.append(
-            f"{schedule}: target = the remedy-free delay at r_s = {baseline_r_s:g}, median {target} steps"
+            f"{schedule}: target = the remedy-free delay at r_s = {baseline_r_s:g}, median {target} steps, "
+            f"{_detection(b)}"
         )
         for r_s in dict.fromkeys(rows["r_s"]):
             if r_s == baseline_r_s:
@@ -259,15 +329,17 @@ def verdict(
                 free = "no remedy-free row"
             else:
                 n = none.iloc[0]
-                free = f"remedy-free {_interval(n.delay_median, n.delay_ci_low, n.delay_ci_high)}"
+                delay = _interval(n.delay_median, n.delay_ci_low, n.delay_ci_high)
+                free = f"remedy-free {delay}, {_detection(n)}"
             ok = restoring(summary, schedule, r_s, baseline_r_s, exclude=exclude)
             if ok.empty:
                 at = rows[(rows["r_s"] == r_s) & ~rows["remedy"].isin(list(exclude))]
-                best = at.sort_values("delay_median", kind="stable").iloc[0]
+                at = at.assign(_undetected=lambda f: _undetected(f))
+                best = at.sort_values(["_undetected", "delay_median"], kind="stable").iloc[0]
                 lines.append(
-                    f"  r_s = {r_s:g}: no remedy restores it ({free}; shortest: {_name(best)} "
-                    f"{_interval(best.delay_median, best.delay_ci_low, best.delay_ci_high)}); "
-                    f"lowering r_s to {baseline_r_s:g} does"
+                    f"  r_s = {r_s:g}: no remedy restores it ({free}; best: {_name(best)} "
+                    f"{_interval(best.delay_median, best.delay_ci_low, best.delay_ci_high)}, "
+                    f"{_detection(best)}); lowering r_s to {baseline_r_s:g} does"
                 )
                 continue
             w = ok.iloc[0]
@@ -282,8 +354,8 @@ def verdict(
                 continue
             lines.append(
                 f"  r_s = {r_s:g}: {_name(w)} restores it, delay "
-                f"{_interval(w.delay_median, w.delay_ci_low, w.delay_ci_high)} ({free}), {cost} "
-                f"(lowering r_s to {baseline_r_s:g}: 100 %)"
+                f"{_interval(w.delay_median, w.delay_ci_low, w.delay_ci_high)}, {_detection(w)} ({free}), "
+                f"{cost} (lowering r_s to {baseline_r_s:g}: 100 %)"
             )
     return lines
 
