@@ -280,7 +280,8 @@ def test_a_schedule_without_switches_has_no_delay_and_no_verdict():
     table = remedies_runs(runs, delays.iloc[0:0], design, baseline_r_s=0.25, horizon=150)
     summary = remedies_summary(table, n_resamples=200)
     assert summary["delay_median"].isna().all() and summary["missed_share"].isna().all()
-    assert verdict(summary, baseline_r_s=0.25) == ["S: no switch (fixed schedule), nothing to detect, no verdict"]
+    lines = verdict(summary, baseline_r_s=0.25)
+    assert lines == ["S: no switch (fixed schedule), nothing to detect, no verdict"]
 
 
 # ----------------------------------------------------------------------------- verdict
