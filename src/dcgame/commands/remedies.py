@@ -101,6 +101,7 @@ class RemediesOutcome:
     elapsed_s: float
     chunks_reused: int = 0
     remedies: tuple[Remedy, ...] = field(default_factory=tuple)
+    precheck: list[str] = field(default_factory=list)
 
 
 def _study_parts(path: str | None, n_seeds: int, seed_start: int) -> tuple[StudyConfig, Any, list[str]]:
@@ -193,6 +194,13 @@ def remedies(
     remedy_set = tuple(remedy_set)
     seeds = tuple(range(seed_start, seed_start + n_seeds))
     sweep, design = remedies_sweep(config, remedy_set, base, seeds)
+    from ..experiment.precheck import precheck_table, undetectable_lines
+
+    table_pre, notes = precheck_table(config)  # before any simulation: what the detector can see
+    precheck = [*notes, *undetectable_lines(table_pre, config.model.mode_names)]
+    if announce is not None:
+        for line in precheck:
+            announce(line)
     folder = prepare_output_dir(out)
     (folder / MANIFEST_FILE).unlink(missing_ok=True)
     result = run_campaign(
@@ -231,6 +239,7 @@ def remedies(
         "campaign_fingerprint": result.fingerprint,
         "n_diverged": int(np.sum(runs["diverged_at"].to_numpy(dtype=float) >= 0)),
         "verdict": lines,
+        "precheck": precheck,
         "numerical_warnings": preflight.recorded_warnings(),
         "files": files,
         "versions": package_versions(),
@@ -241,7 +250,8 @@ def remedies(
     write_json(manifest, folder / MANIFEST_FILE)
     files.append(MANIFEST_FILE)
     shutil.rmtree(folder / CAMPAIGN_DIR, ignore_errors=True)  # complete: the chunks are in the tables
-    return RemediesOutcome(folder, runs, summary, lines, files, elapsed, result.chunks_reused, remedy_set)
+    return RemediesOutcome(folder, runs, summary, lines, files, elapsed, result.chunks_reused, remedy_set,
+                           precheck)  # fmt: skip
 
 
 def _command_line(args: argparse.Namespace) -> list[str]:
@@ -273,6 +283,9 @@ def run(args: argparse.Namespace) -> int:
         print(
             f"{n_div} runs diverged (flagged by diverged_at; counted in n_diverged, left out of every median)"
         )
-    print("Which remedy restores the baseline's detection delay at the lowest extra LQ cost?")
+    print("Which remedy restores the baseline's detection at the lowest extra LQ cost?")
     print("\n".join(outcome.verdict))
+    if outcome.precheck:
+        print("pre-check (before the simulation):")
+        print("\n".join(f"  {line}" for line in outcome.precheck))
     return 0
