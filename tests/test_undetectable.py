@@ -17,6 +17,8 @@ import pytest
 from dcgame.cli import main
 
 STUDY = Path(__file__).resolve().parent / "fixtures" / "studies" / "undetectable.toml"
+# The plant is built to trip the indistinguishable-modes warning; that warning is the point.
+pytestmark = pytest.mark.filterwarnings("ignore:.*identical dynamics and output maps")
 
 
 @pytest.fixture(scope="module")
@@ -92,3 +94,75 @@ def test_the_remedies_verdict_says_the_switches_were_not_detected(tmp_path: Path
     summary = pd.read_csv(tmp_path / "rem" / "remedies_summary.csv")
     with_switches = summary[summary["switches"] > 0]
     assert len(with_switches) and np.all(with_switches["delay_median"].isna())
+
+
+# --------------------------------------------------------------------------- known answers, both paths
+
+
+def _engine_outcomes(initial_weight: float, schedules: np.ndarray, backend: str):
+    """The undetectable plant (the belief never moves from its start) through the engine."""
+    from conftest import make_batch
+    from dcgame import Study
+    from dcgame.detector import DetectorConfig
+    from dcgame.engine import simulate
+
+    model = Study.from_toml(STUDY).config.model
+    cases = [(i, 0, 1.0, 1.0) for i in range(len(schedules))]
+    batch = make_batch(model, schedules, [1], cases)
+    return simulate(model, batch, detector=DetectorConfig(initial_weight=initial_weight), backend=backend)
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_a_detector_stuck_on_the_initial_mode_misses_every_switch_out_and_pre_holds_every_switch_back(
+    backend: str,
+) -> None:
+    from dcgame.metrics import MISSED, PREHELD
+    from dcgame.schedules import FixedSchedule, MarkovSchedule, PeriodicSchedule
+
+    T = 300
+    schedules = np.stack([
+        FixedSchedule(0).modes(T), PeriodicSchedule(100).modes(T),
+        MarkovSchedule(np.array([[0.97, 0.03], [0.05, 0.95]]), seed=4).modes(T),
+    ])  # fmt: skip
+    # initial weight 100 on θ_0 = 0 (then renormalised: π_0 = 100/100.5 ≥ 0.99): mode 0 held throughout
+    result = _engine_outcomes(100.0, schedules, backend)
+    for row, modes in enumerate(schedules):
+        to = modes[np.flatnonzero(modes[1:] != modes[:-1]) + 1]
+        expected = np.where(to == 0, PREHELD, MISSED)  # back to the held mode: pre-held; out: missed
+        assert result.outcomes[row, : to.size].tolist() == expected.tolist()
+        assert result.n_switches[row] == to.size
+    assert result.n_switches[0] == 0 and np.isnan(result.aggregate_delay).all()
+    assert result.failed_switches.tolist() == [0, 1, int(np.sum(to != 0))]
+    assert result.extra["n_false_alarms"].tolist() == [0, 0, 0]
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_a_detector_starting_on_the_wrong_mode_raises_exactly_one_false_alarm_at_step_0(backend: str) -> None:
+    from dcgame.changedetection import arl0
+    from dcgame.changedetection.metrics import RunRecords
+    from dcgame.schedules import FixedSchedule
+
+    # initial weight 0.0025 on θ_0 = 0 puts 0.5/0.5025 ≥ 0.99 on mode 1: held from step 0, never left
+    schedules = np.stack([FixedSchedule(0).modes(200)] * 3)
+    result = _engine_outcomes(0.0025, schedules, backend)
+    assert result.extra["n_false_alarms"].tolist() == [1, 1, 1]
+    assert result.extra["first_false_alarm"].tolist() == [0, 0, 0]
+    records = RunRecords(n_switches=np.zeros(3, dtype=np.int64),
+                         n_false_alarms=result.extra["n_false_alarms"],
+                         first_false_alarm=result.extra["first_false_alarm"],
+                         steps=np.full(3, 200))  # fmt: skip
+    found = arl0(records)
+    # run length k + 1 = 1 for each of the three runs, none censored: ARL0 = 3 / 3 exactly
+    assert (found.estimate, found.n_alarms, found.n_censored, found.steps_observed) == (1.0, 3, 0, 3)
+
+
+def test_arl0_of_known_run_lengths_with_censoring_is_exact() -> None:
+    from dcgame.changedetection import arl0
+    from dcgame.changedetection.metrics import RunRecords
+
+    # alarms at steps 9 and 29 (run lengths 10 and 30); two runs censored at T = 100
+    records = RunRecords(n_switches=np.zeros(4, dtype=np.int64), n_false_alarms=np.array([1, 2, 0, 0]),
+                         first_false_alarm=np.array([9, 29, -1, -1]), steps=np.full(4, 100))  # fmt: skip
+    found = arl0(records)
+    assert found.steps_observed == 10 + 30 + 100 + 100 and found.n_alarms == 2
+    assert found.estimate == 240 / 2  # exactly, no tolerance
