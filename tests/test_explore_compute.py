@@ -11,6 +11,7 @@ import pytest
 
 from dcgame.cli import main
 from dcgame.errors import DcgameError
+from dcgame.experiment.tables import SUMMARY_DETECTION_COLUMNS
 from dcgame.explore import compute
 from dcgame.io import read_csv
 from dcgame.studies.paper import PART2_SUMMARY_COLUMNS, summarise_part2
@@ -45,12 +46,27 @@ def test_view_runs_equal_one_sweep_over_the_view(base, monkeypatch):
     assert list(got.runs["scenario"].unique()) == ["fixed_beta1", "H150_beta6"]
 
 
+def _summary(result, horizon: int) -> pd.DataFrame:
+    """A view's summary computed here: the paper's columns, then the detection ones."""
+    expected = summarise_part2(result.runs, delays=result.delays, horizon=horizon)
+    return expected[[*PART2_SUMMARY_COLUMNS, *SUMMARY_DETECTION_COLUMNS]].reset_index(drop=True)
+
+
 def test_summary_is_the_part2_summary_of_the_runs(base):
     p = params(base, seeds=6, r_s="0.25,1,8")
     view = compute.compute_view(base, p)
-    runs = run_sweep(compute.view_sweep(base, p)).runs
-    pd.testing.assert_frame_equal(view.summary, summarise_part2(runs)[PART2_SUMMARY_COLUMNS])
-    assert list(view.summary.columns) == PART2_SUMMARY_COLUMNS
+    sweep = compute.view_sweep(base, p)
+    ran = run_sweep(sweep)
+    expected = summarise_part2(ran.runs, delays=ran.delays, horizon=sweep.horizon)
+    columns = [*PART2_SUMMARY_COLUMNS, *SUMMARY_DETECTION_COLUMNS]
+    pd.testing.assert_frame_equal(view.summary, expected[columns])
+    assert list(view.summary.columns) == columns
+    # the switching scenario's switches are counted and classified; the pre-check ran
+    switching = view.summary[view.summary["switches"] > 0]
+    shares = switching[["detected_share", "preheld_share", "missed_share"]].sum(axis=1)
+    assert len(switching) and np.allclose(shares, 1.0, rtol=0, atol=1e-15)
+    assert view.extra["precheck"] == []  # the paper plant: every switch detectable
+    assert "precheck" in view.to_json()
 
 
 def test_moving_beta_reuses_the_reference_and_changes_the_switching_rows(base):
@@ -73,7 +89,7 @@ def test_the_command_reproduces_the_view_through_dcgame_run(base, tmp_path, caps
     view = compute.compute_view(base, p)
     run_view_study(base, p, tmp_path, capsys)
     cli = read_csv(tmp_path / "out" / "part2_summary.csv")
-    assert list(cli.columns) == PART2_SUMMARY_COLUMNS
+    assert list(cli.columns) == compute.SUMMARY_COLUMNS
     pd.testing.assert_frame_equal(cli, view.summary, check_dtype=False)
     assert view.command.startswith(f"cat > {compute.VIEW_FILE} <<'EOF'\n")
     assert view.command.endswith(f"dcgame run {compute.VIEW_FILE} --out {compute.VIEW_OUT} --no-figures\n")
@@ -88,7 +104,7 @@ def test_a_study_file_base_offers_its_runnable_schedules(tmp_path, capsys):
     view = compute.compute_view(sbase, p)
     assert view.scenarios == ("fixed_beta1", "H200_H300_beta4")
     run_view_study(sbase, p, tmp_path, capsys)
-    cli = read_csv(tmp_path / "out" / "part2_summary.csv")[PART2_SUMMARY_COLUMNS]
+    cli = read_csv(tmp_path / "out" / "part2_summary.csv")[compute.SUMMARY_COLUMNS]
     # dcgame run's summary leaves out the reversal at r_s = 0.25 (the paper's baseline), not at the
     # study's baseline (0.01 here): a reported CLI bug, so the baseline rows' reversal columns differ.
     reversal = [c for c in PART2_SUMMARY_COLUMNS if c.startswith("reversal")]
@@ -316,8 +332,9 @@ def test_a_change_detector_view_is_the_cusum_sweep_and_its_command_on_the_cli(ba
     view = compute.compute_view(base, p)
     assert view.scenarios == ("fixed_cusum", "H200_cusum")
     hand = _by_hand(base, (500, 501, 502), (0.25, 4.0), rule=CusumDetector(h=4.0, floor=1e-12))
-    runs = run_sweep(hand).runs
-    pd.testing.assert_frame_equal(view.summary, summarise_part2(runs)[PART2_SUMMARY_COLUMNS])
+    ran = run_sweep(hand)
+    runs = ran.runs
+    pd.testing.assert_frame_equal(view.summary, _summary(ran, hand.horizon))
     assert runs["alarms"].notna().all()  # the change detector's own output: it ran
     tempered = compute.compute_view(base, params(base, seeds=3, r_s="0.25,4", seed_start=500))
     assert view.summary["cost_median"].iloc[3] != tempered.summary["cost_median"].iloc[3]  # the data changed
@@ -336,8 +353,8 @@ def test_a_remedy_view_is_the_dither_sweep_and_its_study_file_names_it(base):
     p = params(base, remedy="dither", sigma=0.2, seeds=2, r_s="0.25,2", seed_start=40)
     view = compute.compute_view(base, p)
     assert view.scenarios == ("fixed_beta1_dither", "H200_beta4_dither")
-    runs = run_sweep(_by_hand(base, (40, 41), (0.25, 2.0), excitation=Dither(sigma=0.2))).runs
-    pd.testing.assert_frame_equal(view.summary, summarise_part2(runs)[PART2_SUMMARY_COLUMNS])
+    hand = _by_hand(base, (40, 41), (0.25, 2.0), excitation=Dither(sigma=0.2))
+    pd.testing.assert_frame_equal(view.summary, _summary(run_sweep(hand), hand.horizon))
     no_remedy = compute.compute_view(base, params(base, seeds=2, r_s="0.25,2", seed_start=40))
     assert view.summary["cost_median"].iloc[3] != no_remedy.summary["cost_median"].iloc[3]
     # the command's study file holds the same scenarios (schedule, β, components and all)

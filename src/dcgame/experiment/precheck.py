@@ -32,7 +32,7 @@ from ..errors import DcgameError
 from .spec import TEMPERED_FAMILY, DetectorEntry, StudyConfig
 
 __all__ = ["PRECHECK_COLUMNS", "schedule_dwells", "evidence_needed", "precheck_entries", "precheck_table",
-           "undetectable_lines"]  # fmt: skip
+           "sweep_precheck", "undetectable_lines"]  # fmt: skip
 
 PRECHECK_COLUMNS = ["detector", "rule", "h", "switch", "alternative", "r_s", "dwell", "stable",
                     "spectral_radius", "drift", "llr_sd", "evidence_at_dwell", "expected_cusum_delay",
@@ -129,6 +129,24 @@ def precheck_table(config: StudyConfig) -> tuple[pd.DataFrame, list[str]]:
                 row = report.row()
                 rows.append({"detector": entry.name, "rule": entry.rule, "h": h, "dwell": dwell, **row})
     return pd.DataFrame(rows, columns=PRECHECK_COLUMNS), notes
+
+
+def sweep_precheck(sweep: Any) -> tuple[pd.DataFrame, list[str]]:
+    """:func:`precheck_table` of one :class:`~dcgame.experiment.spec.Sweep` (an explorer view, a
+    co-design grid): its plant, r_s grid, scenarios, detector settings and observer gains."""
+    from types import SimpleNamespace
+
+    gains = sweep.observer_gains
+
+    class _Observer:
+        @staticmethod
+        def gains(model: Any, horizon: int) -> Any:
+            return gains
+
+    config = SimpleNamespace(model=sweep.model, r_s=tuple(sweep.r_s), scenarios=tuple(sweep.scenarios),
+                             horizon=sweep.horizon, detector=sweep.detector, detectors=(),
+                             observer=_Observer())  # fmt: skip
+    return precheck_table(config)  # type: ignore[arg-type]
 
 
 def undetectable_lines(table: pd.DataFrame, mode_names: tuple[str, ...] | list[str]) -> list[str]:

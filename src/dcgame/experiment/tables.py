@@ -45,6 +45,9 @@ __all__ = [
     "DETECTOR_TABLE_COLUMNS",
     "split_detector_labels",
     "switch_pooled",
+    "switch_summary",
+    "SUMMARY_DETECTION_COLUMNS",
+    "UNDETECTED_FLAG_SHARE",
     "summarise_detectors",
     "detector_table",
 ]
@@ -388,10 +391,15 @@ def table_columns(kind: str, n_seeds: int, columns: str, any_diverged: bool) -> 
 
 # --------------------------------------------------------------------------- [[detectors]]
 
+#: A detector that leaves more than this share of its switches undetected (missed or pre-held) is
+#: flagged ``mostly_undetected`` in the detectors table and marked so in the operating curve: its
+#: delay, over the few switches it detected, is not the delay of a fast detector.
+UNDETECTED_FLAG_SHARE = 0.5
 #: Columns of the ``detectors`` table (one row per listed detector, pooled over the part).
 DETECTOR_TABLE_COLUMNS = ["detector", "rule", "runs", "switches", "runs_without_switch",
                           "detected_share", "preheld_share", "missed_share", "switch_delay_median",
-                          "switch_delay_mean", "false_alarms_per_1000", "J_total_median"]  # fmt: skip
+                          "switch_delay_mean", "false_alarms_per_1000", "J_total_median",
+                          "mostly_undetected"]  # fmt: skip
 
 
 def split_detector_labels(frame: pd.DataFrame, labels: dict[str, tuple[str, str]]) -> pd.DataFrame:
@@ -531,9 +539,11 @@ def summarise_detectors(runs: pd.DataFrame, delays: pd.DataFrame, detectors: Seq
 def detector_table(runs: pd.DataFrame, delays: pd.DataFrame, detectors: Sequence[tuple[str, str]],
                    horizon: int) -> pd.DataFrame:  # fmt: skip
     """One row per listed detector, pooled over every scenario and r_s of the part: the points
-    of the operating-curve panel (switch-pooled delay against false alarms per 1,000 steps) and
-    the median state cost J_total over the runs that did not diverge (the same noise for every
-    detector, so the medians compare)."""
+    of the operating-curve panel (switch-pooled delay over *detected* switches against false
+    alarms per 1,000 steps, beside the detected / pre-held / missed shares), the median state cost
+    J_total over the runs that did not diverge (the same noise for every detector, so the medians
+    compare), and ``mostly_undetected``: more than :data:`UNDETECTED_FLAG_SHARE` of the switches
+    missed or pre-held."""
     rows = []
     for name, rule in detectors:
         mine = runs[runs["detector"] == name]
@@ -541,6 +551,8 @@ def detector_table(runs: pd.DataFrame, delays: pd.DataFrame, detectors: Sequence
         cost = mine["J_total"].to_numpy(dtype=float)
         cost = cost[np.isfinite(cost)]  # a diverged run's J_total is NaN: left out
         pooled["J_total_median"] = float(np.median(cost)) if cost.size else np.nan
+        undetected = pooled["missed_share"] + pooled["preheld_share"]
+        pooled["mostly_undetected"] = bool(undetected > UNDETECTED_FLAG_SHARE)  # False without a switch
         rows.append({"detector": name, "rule": rule, **pooled})
     return pd.DataFrame(rows)[DETECTOR_TABLE_COLUMNS]
 

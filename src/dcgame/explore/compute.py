@@ -42,7 +42,7 @@ from ..experiment.presets import part2_sweep
 from ..experiment.runner import assemble, run_sweep, step_components
 from ..experiment.runner import warm_up as warm_up_kernels
 from ..experiment.spec import Scenario, Sweep, canonical_json, to_plain, validate_component
-from ..experiment.tables import PART2_SUMMARY_COLUMNS, SweepResult, summarise_part2
+from ..experiment.tables import PART2_SUMMARY_COLUMNS, SUMMARY_DETECTION_COLUMNS, SweepResult, summarise_part2
 from ..model import SwitchedLinearModel
 from ..observers import kalman_gain_sequence
 from ..schedules import FixedSchedule, PeriodicSchedule, Schedule
@@ -70,7 +70,7 @@ __all__ = [
     "SUMMARY_COLUMNS",
 ]
 
-SUMMARY_COLUMNS = list(PART2_SUMMARY_COLUMNS)
+SUMMARY_COLUMNS = [*PART2_SUMMARY_COLUMNS, *SUMMARY_DETECTION_COLUMNS]
 CHUNK_SEEDS = 50  # seeds per cached engine call: the grain of caching, cancellation and progress
 VIEW_FILE = "explorer_view.toml"
 VIEW_OUT = "explorer_view"
@@ -870,9 +870,41 @@ def _run_chunk(
     return out
 
 
-def compute_summary(runs: pd.DataFrame, base: ExplorerBase) -> pd.DataFrame:
-    """``part2_summary`` of a view's runs (:func:`~dcgame.experiment.tables.summarise_part2`)."""
-    return summarise_part2(runs, baseline_r_s=base.baseline_r_s)[SUMMARY_COLUMNS].reset_index(drop=True)
+def compute_summary(
+    runs: pd.DataFrame, base: ExplorerBase, delays: pd.DataFrame | None = None
+) -> pd.DataFrame:
+    """``part2_summary`` of a view's runs (:func:`~dcgame.experiment.tables.summarise_part2`), with
+    the switch-pooled detection columns when the view's ``delays`` are given (as every view does)."""
+    if delays is None:
+        summary = summarise_part2(runs, baseline_r_s=base.baseline_r_s)
+        return summary[[c for c in SUMMARY_COLUMNS if c in summary]].reset_index(drop=True)
+    summary = summarise_part2(runs, baseline_r_s=base.baseline_r_s, delays=delays, horizon=base.horizon)
+    return summary[SUMMARY_COLUMNS].reset_index(drop=True)
+
+
+_PRECHECKS: OrderedDict[str, list[str]] = OrderedDict()
+_PRECHECK_LOCK = threading.Lock()
+
+
+def view_precheck(base: ExplorerBase, params: ViewParams) -> list[str]:
+    """The detectability pre-check's lines for a view (:func:`~dcgame.experiment.precheck.
+    sweep_precheck`: practically undetectable switches, rules it cannot check), cached by what
+    they depend on (the plant, r_s grid, scenarios and detector settings; not the seeds)."""
+    from ..experiment.precheck import sweep_precheck, undetectable_lines
+
+    sweep = view_sweep(base, params)
+    key = canonical_json([id(base), list(sweep.r_s), [to_plain(s) for s in sweep.scenarios],
+                          to_plain(sweep.detector)])  # fmt: skip
+    with _PRECHECK_LOCK:
+        if key in _PRECHECKS:
+            return _PRECHECKS[key]
+    table, notes = sweep_precheck(sweep)
+    lines = [*notes, *undetectable_lines(table, sweep.model.mode_names)]
+    with _PRECHECK_LOCK:
+        _PRECHECKS[key] = lines
+        while len(_PRECHECKS) > 64:
+            _PRECHECKS.popitem(last=False)
+    return lines
 
 
 def _plain(value: Any) -> Any:
@@ -1069,10 +1101,10 @@ def compute_view(
     runs = compute_runs(base, params, cache=cache, should_stop=should_stop, progress=progress)
     if should_stop is not None and should_stop():
         raise Cancelled
-    summary = compute_summary(runs.runs, base)
+    summary = compute_summary(runs.runs, base, runs.delays)
     reference, switching = view_scenarios(base, params)
     view = ViewResult(params, summary, command_text(base, params), (reference.name, switching.name),
-                      len(runs.runs))  # fmt: skip
+                      len(runs.runs), {"precheck": view_precheck(base, params)})  # fmt: skip
     if views is not None:
         views.put(params, view)
     return view

@@ -302,6 +302,7 @@
         dots("CI low", "#555"), dots("CI high", "#555")],
     }, [x, get(sw, "delay_median"), get(sw, "delay_q25"), get(sw, "delay_q75"),
       get(sw, "delay_median_ci_low"), get(sw, "delay_median_ci_high")]);
+    renderDetection(s, sw, result.precheck || []);
     const pct = (col) => get(sw, col).map((v) => (v === null ? null : 100 * v));
     draw("reversal-plot", {
       scales: Object.assign({ y: { range: [0, 100] } }, logX),
@@ -322,6 +323,37 @@
     }
     sel.value = x.map(String).includes(keep) ? keep : String(x[x.length - 1]);
     fetchTrajectory();
+  }
+
+  // What the detector did with the switches, pooled over r_s (docs/detectors.md: detected,
+  // pre-held and missed; delays over detected switches only), and the pre-check's warnings.
+  function renderDetection(summary, scenario, precheck) {
+    const col = (name) => summary.columns.indexOf(name);
+    const rows = summary.rows.filter((r) => r[col("scenario")] === scenario);
+    let n = 0, det = 0, pre = 0, miss = 0;
+    const delays = [];
+    for (const r of rows) {
+      const k = r[col("switches")] || 0;
+      n += k;
+      det += k * (r[col("detected_share")] || 0);
+      pre += k * (r[col("preheld_share")] || 0);
+      miss += k * (r[col("missed_share")] || 0);
+      if (r[col("switch_delay_median")] !== null) delays.push(r[col("switch_delay_median")]);
+    }
+    const pc = (v) => (n ? Math.round((100 * v) / n) + "%" : "n/a");
+    let text = n === 0 ? `${scenario}: no switch`
+      : `${scenario}: ${n} switches, ${pc(det)} detected, ${pc(pre)} pre-held, ${pc(miss)} missed; ` +
+        (delays.length ? `median delay over detected switches ${Math.min(...delays)}–${Math.max(...delays)} steps`
+          : "no switch detected, so no delay");
+    if (n && (pre + miss) / n > 0.5) text += " — warning: most switches were not detected";
+    byTestId("detection").textContent = text;
+    const list = byTestId("precheck");
+    list.textContent = "";
+    for (const line of precheck) {
+      const li = document.createElement("li");
+      li.textContent = "pre-check: " + line;
+      list.appendChild(li);
+    }
   }
 
   function renderTable(summary) {
