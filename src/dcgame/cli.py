@@ -66,6 +66,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     out_existed = out is None or os.path.lexists(out)
     try:
         with preflight.capture_warnings(prefix):
+            from .commands import load_plugin_option
+
+            load_plugin_option(args)  # --plugin: before the command reads a study
             return int(args._run(args) or 0)
     except DcgameError as exc:
         print(f"{prefix}: error: {exc}", file=sys.stderr)

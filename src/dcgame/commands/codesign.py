@@ -27,6 +27,7 @@ import pandas as pd
 from ..errors import DcgameError
 from ..studies.paper import PAPER_R_S, PART2_SEED_START
 from ..theory.codesign import DEFAULT_BETAS, CodesignConfig, run_codesign
+from . import add_plugin_option
 from .margin import load_study, parse_floats
 
 __all__ = ["add_parser", "run", "config_from_args"]
@@ -48,6 +49,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     parser.add_argument(
         "--study", default=None, help="study file (TOML): plant, r_s grid, schedule, seeds, horizon, detector"
     )
+    add_plugin_option(parser)
     parser.add_argument("--schedule", default=None, help="with --study: the switching scenario to use")
     parser.add_argument("--mc", type=int, default=None, help="number of Monte Carlo seeds (default 20)")
     parser.add_argument("--seed-start", type=int, default=None, help="first seed (default 1018)")

@@ -13,6 +13,7 @@ import threading
 from typing import Any
 
 from ..errors import DcgameError
+from . import add_plugin_option
 
 __all__ = ["add_parser", "run"]
 
@@ -40,6 +41,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     )
     parser.add_argument("--study", default=None, metavar="FILE",
                         help="explore the plant, detector and schedules of this study file")  # fmt: skip
+    add_plugin_option(parser)
     parser.add_argument(
         "--host", default="127.0.0.1", help="interface to bind (default: 127.0.0.1, loopback)"
     )

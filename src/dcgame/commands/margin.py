@@ -50,6 +50,7 @@ from ..theory.resilience import (
     margin_sensitivity,
     theorem1_terms,
 )
+from . import add_plugin_option
 
 __all__ = [
     "add_parser",
@@ -185,6 +186,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         default=None,
         help="study file (TOML): its plant, r_s grid, switching scenarios, seeds, horizon, detector",
     )
+    add_plugin_option(parser)
     parser.add_argument("--pi-points", type=int, default=101, help="points of the pi_0 grid on [0, 1]")
     parser.add_argument(
         "--r-s", default=None, help="comma-separated r_s grid; default the study's (the paper's)"

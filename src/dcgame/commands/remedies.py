@@ -37,6 +37,7 @@ from ..experiment.spec import StudyConfig, Sweep
 from ..io import package_versions, prepare_output_dir, write_csv, write_json, write_parquet
 from ..remedies.study import Remedy, check_remedies, default_remedies, remedies_from_table, remedy_scenarios
 from ..remedies.tables import remedies_runs, remedies_summary, verdict
+from . import add_plugin_option, plugin_arguments
 from .runner_options import (
     add_runner_options,
     announce,
@@ -78,6 +79,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     parser.add_argument("--study", default=None, metavar="FILE",
                         help="a study file (plant, r_s grid, horizon, scenarios of its last part, "
                              "optional [[remedies]]); default: the paper plant, Part II")  # fmt: skip
+    add_plugin_option(parser)
     parser.add_argument("--out", default="results/remedies", metavar="DIR",
                         help="output folder, created if missing (default: results/remedies)")  # fmt: skip
     parser.add_argument("--mc", type=positive_int, default=DEFAULT_MC, metavar="N",
@@ -111,7 +113,7 @@ def _study_parts(path: str | None, n_seeds: int, seed_start: int) -> tuple[Study
 
     data = dict(load_study_file(path))
     table = data.pop("remedies", None)
-    config = parse_study(data)
+    config = parse_study(data, base=Path(path).resolve().parent)
     return config, table, list(config.parts[-1].scenarios)
 
 
@@ -247,7 +249,7 @@ def remedies(
 def _command_line(args: argparse.Namespace) -> list[str]:
     line = ["dcgame", "remedies"] + (["--study", str(args.study)] if args.study else [])
     line += ["--out", str(args.out), "--mc", str(args.mc), "--seed-start", str(args.seed_start)]
-    line += runner_command(args)
+    line += runner_command(args) + plugin_arguments(args)
     return line + (["--no-figures"] if args.no_figures else [])
 
 

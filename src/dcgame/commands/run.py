@@ -27,6 +27,7 @@ from typing import Any
 from .. import preflight
 from ..experiment.api import CAMPAIGN_SUFFIX, Study, StudyResult
 from ..io import package_versions, prepare_output_dir, write_json
+from . import add_plugin_option, plugin_arguments
 from .runner_options import add_runner_options, announce, check_runner_options, resume_hint, runner_command
 
 __all__ = ["add_parser", "run"]
@@ -50,6 +51,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     parser.add_argument("--out", default="results", metavar="DIR",
                         help="output folder, created if missing (default: results)")  # fmt: skip
     parser.add_argument("--no-figures", action="store_true", help="write tables and manifest only")
+    add_plugin_option(parser)
     parser.add_argument("--check", action="store_true",
                         help="validate the study file, describe it, and write nothing")  # fmt: skip
     add_runner_options(parser)
@@ -101,7 +103,18 @@ def _precheck(study: Study, folder: Path) -> list[str]:
 
 def _command_line(args: argparse.Namespace) -> list[str]:
     line = ["dcgame", "run", str(args.study), "--out", str(args.out), *runner_command(args)]
+    line += plugin_arguments(args)
     return line + (["--no-figures"] if args.no_figures else [])
+
+
+def _plugin_sources(study: Study) -> dict[str, dict[str, str]]:
+    """File and SHA-256 of each plug-in module defining a component the study runs (empty if none)."""
+    from ..experiment.runner import sweep_plugins
+
+    sources: dict[str, dict[str, str]] = {}
+    for part in study.config.parts:
+        sources.update(sweep_plugins(study.config.sweep(part)))
+    return dict(sorted(sources.items()))
 
 
 def _stderr(line: str) -> None:
@@ -139,6 +152,7 @@ def run(args: argparse.Namespace) -> int:
         "study_file": str(Path(args.study).resolve()),
         "study": study.config.source,
         "resolved": study.to_manifest(),
+        "plugins": _plugin_sources(study),
         "chunk_size": args.chunk_size,
         "chunks_reused": result.chunks_reused,
         "n_diverged": result.n_diverged,

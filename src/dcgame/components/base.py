@@ -81,6 +81,9 @@ def component_names(kind: str) -> list[str]:
 def component_class(kind: str, name: str, *, field: str | None = None) -> type[Component]:
     """The class registered as ``name`` of ``kind``.
 
+    A name not registered yet loads the plug-ins of the ``dcgame.components`` entry-point group
+    (:func:`dcgame.components.plugins.load_entry_points`) and is looked up again.
+
     Raises
     ------
     DcgameError
@@ -88,6 +91,10 @@ def component_class(kind: str, name: str, *, field: str | None = None) -> type[C
     """
     _check_kind(kind)
     known = _REGISTRY[kind]
+    if name not in known:  # an installed package's plug-in may define it: load them, once
+        from .plugins import load_entry_points
+
+        load_entry_points()
     if name not in known:
         where = field or kind
         close = difflib.get_close_matches(str(name), list(known), n=1)

@@ -72,6 +72,7 @@ After the run, ``finish(setup, fstate, istate)`` (compiled) or ``reference_finis
 from __future__ import annotations
 
 import dataclasses
+import inspect
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
@@ -91,7 +92,67 @@ __all__ = [
     "Excitation",
     "MetricSet",
     "empty_state",
+    "HOOK_PARAMETERS",
+    "REFERENCE_PARAMETERS",
+    "check_hook_parameters",
 ]
+
+# The contract, by parameter name: what the driver passes to each kind's compiled hook and numpy
+# ``reference_step`` (after ``self``), in order. The driver calls them by position, so a hook whose
+# names differ (``belief`` and ``loglik`` swapped) would silently read the wrong arrays; a class
+# whose hooks do not take these names is refused when it is defined.
+HOOK_PARAMETERS: dict[str, tuple[str, ...]] = {
+    "observer": ("k", "y", "u", "x_hat", "r", "belief", "loglik", "const", "fs", "is_", "ws"),
+    "detector": ("k", "r", "mode", "belief", "loglik", "const", "fs", "is_", "ws"),
+    "control": ("k", "mode", "belief", "x_hat", "est", "u", "K", "const", "fs", "is_", "ws"),
+    "excitation": ("k", "belief", "loglik", "x_hat", "xi", "u", "delta", "const", "fs", "is_", "ws"),
+    "metric": ("k", "x", "mode", "belief", "K", "u", "delta", "div", "const", "fs", "is_", "ws"),
+}
+REFERENCE_PARAMETERS: dict[str, tuple[str, ...]] = {
+    "observer": ("k", "setup", "state", "y", "u", "x_hat", "belief", "loglik"),
+    "detector": ("k", "setup", "state", "innovation", "modes", "belief"),
+    "control": ("k", "setup", "state", "modes", "belief", "x_hat"),
+    "excitation": ("k", "setup", "state", "belief", "loglik", "x_hat", "xi", "u"),
+    "metric": ("k", "setup", "state", "x", "modes", "belief", "K", "u", "delta", "alive"),
+}
+WORKSPACE_PARAMETERS = ("const",)
+
+
+def _where(fn: Callable) -> str:
+    try:
+        return f"{inspect.getsourcefile(fn)}:{inspect.getsourcelines(fn)[1]}"
+    except (OSError, TypeError):
+        code = getattr(fn, "__code__", None)
+        return f"{code.co_filename}:{code.co_firstlineno}" if code is not None else "?"
+
+
+def check_hook_parameters(label: str, attribute: str, fn: Callable, expected: tuple[str, ...], *,
+                          skip_self: bool = False) -> None:  # fmt: skip
+    """Refuse ``fn`` unless its parameters are ``expected`` in order (a name may carry a leading
+    ``_`` when unused; parameters after them need defaults), with one line naming the component
+    (``label``), the hook and ``file:line``."""
+    fn = getattr(fn, "py_func", fn)  # a numba dispatcher: its Python function
+    try:
+        parameters = list(inspect.signature(fn).parameters.values())
+    except (TypeError, ValueError):
+        return  # a callable without a signature: nothing to compare
+    if skip_self and parameters and parameters[0].name == "self":
+        parameters = parameters[1:]
+    positional = [p for p in parameters if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
+    variadic = any(p.kind == p.VAR_POSITIONAL for p in parameters)
+    names = [p.name for p in positional]
+    head = f"{label}: {attribute} {getattr(fn, '__qualname__', fn)}({', '.join(names)}) at {_where(fn)}"
+    contract = f"the contract is ({', '.join(expected)}), passed by position"
+    for i, want in enumerate(expected):
+        if i >= len(names):
+            if variadic:
+                return
+            raise DcgameError(f"{head}: takes {len(names)} parameters, {contract}")
+        if names[i] not in (want, f"_{want}"):
+            raise DcgameError(f"{head}: parameter {i + 1} is {names[i]!r} where {contract}")
+    extra = [p.name for p in positional[len(expected) :] if p.default is p.empty]
+    if extra:
+        raise DcgameError(f"{head}: parameter {extra[0]!r} has no default, {contract}")
 
 
 @dataclass(frozen=True)
@@ -168,6 +229,28 @@ class StepComponent(Component):
     compiled_workspace: ClassVar[Callable | None] = None
     compiled_functions: ClassVar[tuple[Callable, ...]] = ()
     compiled_imports: ClassVar[tuple[str, ...]] = ()
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        cls._check_hooks()  # before registering: a refused class is never named by a study
+        super().__init_subclass__(**kwargs)
+
+    @classmethod
+    def _check_hooks(cls) -> None:
+        """The hooks this class defines take the contract's parameters (:data:`HOOK_PARAMETERS`)."""
+        kind = cls.kind
+        if kind not in HOOK_PARAMETERS:
+            return
+        label = f"{kind} {cls.__dict__['name']!r} ({cls.__qualname__})" if cls.__dict__.get("name") else (
+            f"{kind} {cls.__qualname__}")  # fmt: skip
+        own = cls.__dict__
+        if own.get("compiled_step") is not None:
+            check_hook_parameters(label, "compiled_step", own["compiled_step"], HOOK_PARAMETERS[kind])
+        if own.get("compiled_workspace") is not None:
+            workspace = own["compiled_workspace"]
+            check_hook_parameters(label, "compiled_workspace", workspace, WORKSPACE_PARAMETERS)
+        if callable(own.get("reference_step")):
+            check_hook_parameters(label, "reference_step", own["reference_step"], REFERENCE_PARAMETERS[kind],
+                                  skip_self=True)  # fmt: skip
 
     def setup(self, model: Any, run: RunInfo) -> Setup:
         """Constants and initial state for one simulation (default: none)."""

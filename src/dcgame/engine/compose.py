@@ -345,7 +345,8 @@ def _freeze_free_names(
         for name in _free_names(sources[fn.__name__]):
             if name in known:
                 continue
-            where = f"{owners.get(fn.__name__, 'component')}: {fn.__name__} reads {name!r} at {_first_use(fn, name)}"
+            owner = owners.get(fn.__name__, "component")
+            where = f"{owner}: {fn.__name__} reads {name!r} at {_first_use(fn, name)}"
             if name not in fn.__globals__:
                 raise DcgameError(f"{where}, which is not defined in its module {fn.__module__!r}")
             value = fn.__globals__[name]
@@ -410,8 +411,8 @@ def _kernel_source(variants: Sequence[tuple[type, tuple]], lanes: int) -> str:
         sources[fn.__name__] = fold_constants(sources[fn.__name__], constants)
     # Every name a component's function reads must exist in the generated module: the kernel's
     # own names, a builtin, or a number (tuple, array) of the defining module, frozen in here.
-    header = ["import math\n\nimport numpy as np\nfrom numba import njit\n", _DENSE_IMPORT,
-              *fallback.IMPORTS, *lane_library.kernel_lines(lanes), *imports, helpers_source(lanes)]  # fmt: skip
+    header = ["import math\n\nimport numpy as np\nfrom numba import njit\n", _DENSE_IMPORT, *fallback.IMPORTS,
+              *lane_library.kernel_lines(lanes), *imports, helpers_source(lanes)]  # fmt: skip
     frozen = _freeze_free_names(variants, functions, sources, header, [*names, *hooks])
     callees = {name: sources[name] for name in inlined if name in sources}
     aliases = {hook: target for hook, target in hooks.items() if target in callees}

@@ -186,7 +186,7 @@ class Study:
     @classmethod
     def from_toml(cls, path: str | Path) -> Study:
         """Read and validate a TOML study file."""
-        return cls(parse_study(load_study_file(path)))
+        return cls(parse_study(load_study_file(path), base=Path(path).resolve().parent))
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], *, model: SwitchedLinearModel | None = None) -> Study:

@@ -69,6 +69,7 @@ __all__ = [
     "campaign_config",
     "config_fingerprint",
     "sweep_fingerprint",
+    "sweep_plugins",
     "plan_chunks",
     "run_campaign",
     "run_sweep",
@@ -110,12 +111,27 @@ def campaign_config(sweep: Sweep, chunk_size: int) -> dict[str, Any]:
     """
     from .. import __version__
 
-    return {
+    config = {
         "format": FORMAT_VERSION,
         "dcgame_version": __version__,
         **to_plain(sweep, for_fingerprint=True),
         "chunk_size": int(chunk_size),
     }
+    # The code of plug-in components (outside dcgame) is part of what a chunk was computed with:
+    # an edited plug-in gets a new fingerprint. Built-in components only: no key, as before.
+    plugins = sweep_plugins(sweep)
+    if plugins:
+        config["plugins"] = {module: source["sha256"] for module, source in plugins.items()}
+    return config
+
+
+def sweep_plugins(sweep: Sweep) -> dict[str, dict[str, str]]:
+    """``{module: {"file", "sha256"}}`` of the plug-in modules defining the sweep's components
+    (:func:`dcgame.components.plugins.plugin_sources`); empty for built-in components only."""
+    from ..components.plugins import plugin_sources
+    from .spec import SCENARIO_COMPONENTS
+
+    return plugin_sources([getattr(s, name) for s in sweep.scenarios for name in SCENARIO_COMPONENTS])
 
 
 def config_fingerprint(config: dict[str, Any]) -> str:
@@ -339,7 +355,11 @@ def _config_differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
         a, b = old.get(key), new.get(key)
         if a == b:
             continue
-        if key == "seeds" and isinstance(a, list) and isinstance(b, list):
+        if key == "plugins" and isinstance(a, dict | None) and isinstance(b, dict | None):
+            a, b = a or {}, b or {}
+            edited = sorted(m for m in set(a) | set(b) if a.get(m) != b.get(m))
+            out.append("plug-in source edited since the campaign started: " + ", ".join(edited))
+        elif key == "seeds" and isinstance(a, list) and isinstance(b, list):
             out.append(f"seeds ({_describe_seeds(a)} in the folder, {_describe_seeds(b)} requested)")
         elif isinstance(a, dict | list) or isinstance(b, dict | list):
             out.append(key)

@@ -579,6 +579,9 @@ class StudyConfig:
     detectors : tuple of DetectorEntry
         ``[[detectors]]``: every scenario of every part is run once per entry (see
         :meth:`part_scenarios`); empty: each scenario once, with its own detector.
+    plugins : tuple of str
+        ``plugins = [...]``: the plug-in modules (names or ``.py`` paths) loaded before the study
+        was read (:mod:`dcgame.components.plugins`), as the file gives them.
     source : dict
         The parsed study file (for manifests); not part of the specification's plain data.
     """
@@ -598,10 +601,12 @@ class StudyConfig:
     gain_table: tuple[int, int] | None = field(default=None, metadata={"toml": "controller.gain_table"})
     sampled: SampledPlant | None = field(default=None, metadata={"toml": "plant"})
     detectors: tuple[DetectorEntry, ...] = field(default=(), metadata=ADDED_IN_0_3)
+    plugins: tuple[str, ...] = field(default=(), metadata=ADDED_IN_0_3)
     source: dict[str, Any] = field(default_factory=dict, metadata={"plain": False, "fingerprint": False})
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "detectors", tuple(self.detectors))
+        object.__setattr__(self, "plugins", tuple(self.plugins))
         for scenario in self.scenarios:  # the component fields against the plant, once
             scenario.validate(self.model)
         names = [d.name for d in self.detectors]

@@ -82,7 +82,8 @@ MAX_HORIZON = 10**9  # steps; beyond this a run would take days on any machine
 MAX_SEED = 2**63 - 1  # seeds are stored as int64 in the tables
 
 TOP_KEYS = ("title", "description", "horizon", "divergence_bound", "plant", "observer", "detector",
-            "controller", "schedules", "scenarios", "parts", "seeds", "outputs", "detectors")  # fmt: skip
+            "controller", "schedules", "scenarios", "parts", "seeds", "outputs", "detectors",
+            "plugins")  # fmt: skip
 PLANT_KEYS = ("modes", "W", "V", "x0", "Q", "likelihood_cov", "dt")
 MODE_KEYS = ("name", "A", "B", "C", "Q", "likelihood_cov")
 OBSERVER_KEYS = ("kind", "L", "P0")
@@ -892,7 +893,9 @@ def _parse_controller(data: Any, m: int) -> tuple[tuple[float, ...], float, np.n
     return r_s, baseline, R0
 
 
-def parse_study(data: Mapping[str, Any], *, model: SwitchedLinearModel | None = None) -> StudyConfig:
+def parse_study(
+    data: Mapping[str, Any], *, model: SwitchedLinearModel | None = None, base: str | Path | None = None
+) -> StudyConfig:
     """Validate a study dict (as read from TOML) and build its :class:`StudyConfig`.
 
     Parameters
@@ -902,11 +905,15 @@ def parse_study(data: Mapping[str, Any], *, model: SwitchedLinearModel | None = 
     model : SwitchedLinearModel, optional
         A plant built in Python (for instance with :meth:`SwitchedLinearModel.from_state_space`);
         then ``data`` must not contain ``[plant]``. The same plant checks apply.
+    base : path, optional
+        The study file's folder: ``plugins`` are looked up there first, then in the current
+        directory (:func:`dcgame.components.plugins.load_plugin`).
     """
     data = _table("study", data)
     if "remedies" in data:  # read by `dcgame remedies`, which takes it out before parsing the rest
         raise DcgameError("remedies: a [[remedies]] table is run by `dcgame remedies --study FILE`, not here")
     check_keys(data, TOP_KEYS, "")
+    plugins = _parse_plugins(data["plugins"], base) if "plugins" in data else ()
     title = _string("title", data["title"]) if "title" in data else ""
     if "description" in data:
         _string("description", data["description"])
@@ -954,8 +961,24 @@ def parse_study(data: Mapping[str, Any], *, model: SwitchedLinearModel | None = 
     return StudyConfig(
         model=model, observer=observer, detector=detector, r_s=r_s, baseline_r_s=baseline, R0=R0,
         horizon=horizon, divergence_bound=bound, scenarios=scenarios, parts=parts, outputs=outputs,
-        title=title, gain_table=gain_table, sampled=sampled, detectors=detectors, source=dict(data),
+        title=title, gain_table=gain_table, sampled=sampled, detectors=detectors, plugins=plugins,
+        source=dict(data),
     )  # fmt: skip
+
+
+def _parse_plugins(value: Any, base: str | Path | None) -> tuple[str, ...]:
+    """``plugins = [...]``: load each (module names or ``.py`` paths, from ``base`` or the
+    current directory) before the components are read, so that a study can name theirs."""
+    from ..components.plugins import load_plugin
+
+    if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+        raise DcgameError(f"plugins: expected a list of module names or .py paths, got {_type_name(value)}")
+    for i, ref in enumerate(value):
+        try:
+            load_plugin(ref, base=base)
+        except DcgameError as exc:
+            raise DcgameError(f"plugins[{i}]: {exc}") from None
+    return tuple(value)
 
 
 # --------------------------------------------------------------------------------------------

@@ -82,7 +82,7 @@ def _resolve(
     if isinstance(source, StudyConfig):
         return source.model, source
     if isinstance(source, str | Path):
-        config = parse_study(load_study_file(source))
+        config = parse_study(load_study_file(source), base=Path(source).resolve().parent)
         return config.model, config
     raise DcgameError(
         f"model_or_study: expected a model, a Study or a study file, got {type(source).__name__}"
