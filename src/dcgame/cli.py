@@ -25,6 +25,7 @@ __all__ = ["main", "build_parser", "console_main", "OneLineArgumentParser"]
 COMMANDS = ["reproduce", "run", "init", "margin", "codesign"]
 COMMANDS.append("explore")  # issue 12: the live explorer
 COMMANDS.append("remedies")  # issue 11: the remedies study
+COMMANDS.append("check")  # issue 29: a component's numpy and compiled paths agree
 
 
 class OneLineArgumentParser(argparse.ArgumentParser):
