@@ -411,8 +411,9 @@ def _kernel_source(variants: Sequence[tuple[type, tuple]], lanes: int) -> str:
         sources[fn.__name__] = fold_constants(sources[fn.__name__], constants)
     # Every name a component's function reads must exist in the generated module: the kernel's
     # own names, a builtin, or a number (tuple, array) of the defining module, frozen in here.
+    helpers = helpers_source(lanes)
     header = ["import math\n\nimport numpy as np\nfrom numba import njit\n", _DENSE_IMPORT, *fallback.IMPORTS,
-              *lane_library.kernel_lines(lanes), *imports, helpers_source(lanes)]  # fmt: skip
+              *lane_library.kernel_lines(lanes), *imports, helpers]  # fmt: skip
     frozen = _freeze_free_names(variants, functions, sources, header, [*names, *hooks])
     callees = {name: sources[name] for name in inlined if name in sources}
     aliases = {hook: target for hook, target in hooks.items() if target in callees}
@@ -432,7 +433,7 @@ def _kernel_source(variants: Sequence[tuple[type, tuple]], lanes: int) -> str:
         *lane_library.kernel_lines(lanes),
         *imports,
         *frozen,
-        helpers_source(lanes),
+        helpers,
         *pasted,
         "# Compile: helpers and components are inlined into the cached entry point; only the entry\n"
         "# point is called from Python, so no other function gets a CPython or C wrapper.",
