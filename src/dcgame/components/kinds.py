@@ -64,6 +64,13 @@ know its seeds), and zero otherwise. δ_k is what the excitation added to the co
 (the driver zeroes it once; an excitation that adds nothing may leave it), so the metric can count
 the probing energy apart from the control energy.
 
+The parameter names above are the contract: the driver passes the arguments by position, so a
+class whose ``compiled_step``, ``compiled_workspace`` or ``reference_step`` takes other names (or
+the same in another order) is refused when it is defined (:data:`HOOK_PARAMETERS`,
+:data:`REFERENCE_PARAMETERS`). On the numpy path, everything a step only reads (its ``Setup.const``
+and ``Setup.data``, θ_k, π_{k−1} for an observer, π_k for a control law, …) is a read-only view
+(:mod:`dcgame.engine.reference`); ``dcgame check`` compares the compiled path with it.
+
 After the run, ``finish(setup, fstate, istate)`` (compiled) or ``reference_finish(setup, state)``
 (numpy) turns the final state into result fields (a dict merged into the
 :class:`~dcgame.engine.SimulationResult`); a control law may raise there (e.g. an unsolvable DARE).
