@@ -32,7 +32,7 @@ import pandas as pd
 from .. import preflight
 from ..errors import DcgameError
 from ..experiment.presets import PART2_SEED_START, paper_study
-from ..experiment.runner import DEFAULT_CHUNK_SIZE, run_campaign
+from ..experiment.runner import DEFAULT_CHUNK_SIZE, run_campaign, sweep_plugins
 from ..experiment.spec import StudyConfig, Sweep
 from ..io import package_versions, prepare_output_dir, write_csv, write_json, write_parquet
 from ..remedies.study import Remedy, check_remedies, default_remedies, remedies_from_table, remedy_scenarios
@@ -231,6 +231,7 @@ def remedies(
         "chunk_size": chunk_size,
         "chunks_reused": result.chunks_reused,
         "campaign_fingerprint": result.fingerprint,
+        "plugins": sweep_plugins(sweep),
         "n_diverged": int(np.sum(runs["diverged_at"].to_numpy(dtype=float) >= 0)),
         "verdict": lines,
         "numerical_warnings": preflight.recorded_warnings(),
