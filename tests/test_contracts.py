@@ -423,3 +423,33 @@ def test_detector_rule_base_is_abstract_and_never_registered():
     from dcgame.components.base import component_names
 
     assert DetectorRule.name == "" and "" not in component_names("detector")
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [["run", "s.toml"], ["remedies", "--study", "s.toml"], ["codesign", "--study", "s.toml"],
+     ["margin", "--study", "s.toml"], ["explore", "--study", "s.toml"]],
+)  # fmt: skip
+def test_every_command_that_reads_a_study_takes_plugin_options(argv):
+    from dcgame.cli import build_parser
+
+    args = build_parser(argv[0]).parse_args([*argv, "--plugin", "a", "--plugin", "b.py"])
+    assert args.plugin == ["a", "b.py"]
+
+
+def test_dcgame_check_runs_a_numpy_only_component_and_names_a_write_into_its_inputs(
+    tmp_path, clean_path, capsys
+):
+    _write(tmp_path, "numpy_only_rule.py", RULE.format(cls="NumpyOnly", name="numpy_only_rule"))
+    assert main(["check", str(tmp_path / "numpy_only_rule.py") + ":NumpyOnly", "--plants", "1"]) == 0
+    assert "numpy path ran; no compiled form to compare" in capsys.readouterr().out
+    method = (
+        "\n    def reference_step(self, k, setup, state, innovation, modes, belief):\n"
+        "        modes[0] = 1\n"
+        "        return super().reference_step(k, setup, state, innovation, modes, belief)\n"
+    )
+    _write(
+        tmp_path, "mode_writing_rule.py", RULE.format(cls="ModeWriting", name="mode_writing_rule") + method
+    )
+    assert main(["check", str(tmp_path / "mode_writing_rule.py") + ":ModeWriting", "--plants", "1"]) == 2
+    assert "read-only input 'modes'" in capsys.readouterr().err
