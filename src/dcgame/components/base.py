@@ -100,7 +100,10 @@ def component_class(kind: str, name: str, *, field: str | None = None) -> type[C
         close = difflib.get_close_matches(str(name), list(known), n=1)
         hint = f" (did you mean {close[0]!r}?)" if close else ""
         names = ", ".join(sorted(known)) or "none"
-        raise DcgameError(f"{where}: unknown {kind} {name!r}{hint}; known: {names}")
+        raise DcgameError(
+            f"{where}: unknown {kind} {name!r}{hint}; known: {names} (a plug-in's component needs its "
+            "module loaded: plugins = [...] in the study file, or --plugin)"
+        )
     return known[name]
 
 

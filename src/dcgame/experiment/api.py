@@ -374,6 +374,8 @@ class Study:
             f"observer: {cfg.observer.kind}; horizon T={cfg.horizon}; r_s={list(cfg.r_s)} "
             f"(baseline {cfg.baseline_r_s:g})",
         ]
+        if cfg.plugins:
+            lines.append(f"plugins: {', '.join(cfg.plugins)}")
         if cfg.detectors:
             listed = ", ".join(f"{d.name} ({d.rule})" for d in cfg.detectors)
             lines.append(f"detectors: {listed}; every scenario runs with each")
