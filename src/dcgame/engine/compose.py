@@ -27,13 +27,10 @@ of a stale cache. Adding a component never edits the driver.
 
 from __future__ import annotations
 
-import ast
-import builtins
 import functools
 import hashlib
 import importlib.util
 import inspect
-import math
 import os
 import re
 import sys
@@ -46,12 +43,13 @@ from types import ModuleType
 from typing import Any
 
 import numba
-import numpy as np
 
 from ..components.kinds import StepComponent
 from ..errors import DcgameError
+from . import free_names as free_names_module
 from . import inline as inline_module
 from .collector import collector_paused
+from .free_names import freeze_free_names, global_literals
 from .inline import fold_constants, hoist_block_invariants, inline_calls
 from .kernels import driver, fallback, lane_algebra, lane_library
 from .kernels import lanes as lanes_module
@@ -241,69 +239,6 @@ def _component_functions(
     return functions, imports, hooks, constants
 
 
-# The types of a module global that numba freezes as a constant of the compiled code.
-_FREEZABLE = (bool, int, float, complex, str, np.bool_, np.integer, np.floating, np.complexfloating)
-
-
-def _literal(value: Any) -> str | None:
-    """Python source evaluating to ``value`` exactly (a number, a string, a tuple of them, a
-    numeric array), or None if numba cannot freeze it as a constant."""
-    if isinstance(value, np.generic) and isinstance(value, _FREEZABLE):
-        value = value.item()
-    if isinstance(value, bool | int | str):
-        return repr(value)
-    if isinstance(value, float):
-        return repr(value) if math.isfinite(value) else f"float({str(value)!r})"
-    if isinstance(value, complex):
-        return f"complex({_literal(value.real)}, {_literal(value.imag)})"
-    if isinstance(value, tuple):
-        items = [_literal(v) for v in value]
-        return None if None in items else "(" + "".join(f"{item}, " for item in items) + ")"
-    if isinstance(value, np.ndarray) and value.dtype.kind in "biufc" and value.size <= 100_000:
-        flat = [_literal(v) for v in value.ravel().tolist()]
-        return f"np.array([{', '.join(flat)}], dtype=np.{value.dtype.name}).reshape({value.shape!r})"
-    return None
-
-
-def _bound_names(tree: ast.AST) -> set[str]:
-    """The names a module's top-level statements (or a function's body) bind."""
-    bound: set[str] = set()
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Name) and isinstance(node.ctx, ast.Store | ast.Del):
-            bound.add(node.id)
-        elif isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef):
-            bound.add(node.name)
-        elif isinstance(node, ast.Import | ast.ImportFrom):
-            bound.update((a.asname or a.name).split(".")[0] for a in node.names)
-        elif isinstance(node, ast.arg):
-            bound.add(node.arg)
-    return bound
-
-
-def _free_names(source: str) -> list[str]:
-    """The names one function definition reads without binding them, in order of first use."""
-    tree = ast.parse(source)
-    bound = _bound_names(tree.body[0])
-    seen: dict[str, None] = {}
-    for node in ast.walk(tree.body[0]):
-        if isinstance(node, ast.Name) and isinstance(node.ctx, ast.Load) and node.id not in bound:
-            seen.setdefault(node.id)
-    return list(seen)
-
-
-def _first_use(fn: Callable, name: str) -> str:
-    """``file:line`` where ``fn`` first reads ``name`` (its definition's line if not found)."""
-    path = inspect.getsourcefile(fn) or fn.__code__.co_filename
-    line = fn.__code__.co_firstlineno
-    try:
-        tree = ast.parse(_function_source(fn))
-        uses = [n.lineno for n in ast.walk(tree) if isinstance(n, ast.Name) and n.id == name]
-        line += min(uses) - 1 if uses else 0
-    except (SyntaxError, DcgameError):
-        pass
-    return f"{path}:{line}"
-
-
 def _owners(variants: Sequence[tuple[type, tuple]]) -> dict[str, str]:
     """``{function name: "kind 'name' (Class)"}`` of every component's compiled function."""
     owners: dict[str, str] = {}
@@ -315,55 +250,6 @@ def _owners(variants: Sequence[tuple[type, tuple]]) -> dict[str, str]:
         for fn in (cls.compiled_workspace, cls.compiled_step):
             owners.setdefault(fn.__name__, label)
     return owners
-
-
-def _freeze_free_names(
-    variants: Sequence[tuple[type, tuple]],
-    functions: Sequence[Callable],
-    sources: Mapping[str, str],
-    header: Sequence[str],
-    defined: Sequence[str],
-) -> list[str]:
-    """Check that every free name of the components' compiled functions resolves in the kernel
-    module, before anything is compiled: to a name the module binds (``header``: its imports and
-    lane helpers; ``defined``: its functions and hooks), a builtin, or a global of the function's
-    own module that numba can freeze (a number, string, tuple of them or numeric array), which
-    is then written into the module (the returned ``NAME = literal`` lines).
-
-    Raises
-    ------
-    DcgameError
-        One line naming the component, the function, the name and ``file:line`` of its first use,
-        for a name that is not defined, or is a function, module or object the kernel cannot hold.
-    """
-    known = set(dir(builtins)) | set(defined)
-    for text in header:
-        known |= _bound_names(ast.parse(text))
-    owners = _owners(variants)
-    frozen: dict[str, tuple[str, str]] = {}
-    for fn in functions:
-        for name in _free_names(sources[fn.__name__]):
-            if name in known:
-                continue
-            owner = owners.get(fn.__name__, "component")
-            where = f"{owner}: {fn.__name__} reads {name!r} at {_first_use(fn, name)}"
-            if name not in fn.__globals__:
-                raise DcgameError(f"{where}, which is not defined in its module {fn.__module__!r}")
-            value = fn.__globals__[name]
-            literal = _literal(value)
-            if literal is None:
-                if inspect.isfunction(value) or hasattr(value, "py_func"):
-                    hint = "a function: list it in the component's compiled_functions"
-                elif inspect.ismodule(value):
-                    hint = f"a module: add its import line to compiled_imports ('import {value.__name__}')"
-                else:
-                    hint = (f"a {type(value).__name__}, which the compiled kernel cannot hold (a number, "
-                            "string, tuple of them or numeric array can be)")  # fmt: skip
-                raise DcgameError(f"{where}, which is {hint}")
-            previous = frozen.setdefault(name, (literal, where))
-            if previous[0] != literal:
-                raise DcgameError(f"{where}, whose value differs from the {name!r} that {previous[1]}")
-    return [f"{name} = {literal}" for name, (literal, _) in sorted(frozen.items())]
 
 
 def kernel_source(components: Sequence[StepComponent | type], lanes: int) -> str:
@@ -414,7 +300,7 @@ def _kernel_source(variants: Sequence[tuple[type, tuple]], lanes: int) -> str:
     helpers = helpers_source(lanes)
     header = ["import math\n\nimport numpy as np\nfrom numba import njit\n", _DENSE_IMPORT, *fallback.IMPORTS,
               *lane_library.kernel_lines(lanes), *imports, helpers]  # fmt: skip
-    frozen = _freeze_free_names(variants, functions, sources, header, [*names, *hooks])
+    frozen = freeze_free_names(_owners(variants), functions, sources, header, [*names, *hooks])
     callees = {name: sources[name] for name in inlined if name in sources}
     aliases = {hook: target for hook, target in hooks.items() if target in callees}
     pasted = [inline_calls(sources[name], callees, aliases) for name in names]
@@ -528,7 +414,12 @@ def _module_path_of(variants: tuple[tuple[type, tuple], ...], lanes: int) -> tup
 
 
 # The composer's own code: a change to any of these files changes what the same inputs generate.
-_COMPOSER_FILES = (Path(__file__), Path(inline_module.__file__), Path(lanes_module.__file__))
+_COMPOSER_FILES = (
+    Path(__file__),
+    Path(inline_module.__file__),
+    Path(lanes_module.__file__),
+    Path(free_names_module.__file__),
+)
 
 
 def _inputs_digest(variants: Sequence[tuple[type, tuple]], lanes: int) -> str:
@@ -559,34 +450,10 @@ def _inputs_digest(variants: Sequence[tuple[type, tuple]], lanes: int) -> str:
         digest.update(f"{fn.__module__}.{fn.__qualname__}\n".encode() + _source_key(fn) + b"\0")
     # The numbers of a component's module that its functions read are frozen into the source: their
     # values name the source too (one imported from another file changes without this file).
-    frozen = sorted({item for fn in functions for item in _global_literals(fn)})
+    frozen = sorted({item for fn in functions for item in global_literals(fn)})
     if frozen:
         digest.update(repr(frozen).encode() + b"\0")
     return digest.hexdigest()[:32]
-
-
-def _code_names(code: Any) -> set[str]:
-    names = set(code.co_names)
-    for const in code.co_consts:
-        if inspect.iscode(const):
-            names |= _code_names(const)
-    return names
-
-
-def _global_literals(fn: Callable) -> list[tuple[str, str]]:
-    """(name, literal) of the module globals ``fn``'s code may read that numba could freeze (a
-    superset of what :func:`_freeze_free_names` writes into the kernel; cheap: no source read)."""
-    code = getattr(inspect.unwrap(fn), "__code__", None)
-    if code is None:
-        return []
-    out = []
-    for name in sorted(_code_names(code)):
-        value = fn.__globals__.get(name, _code_names)
-        if isinstance(value, (*_FREEZABLE, tuple, np.ndarray)):
-            literal = _literal(value)
-            if literal is not None:
-                out.append((name, literal))
-    return out
 
 
 def generated(components: Sequence[StepComponent | type], lanes: int) -> bool:
