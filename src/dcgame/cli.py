@@ -25,6 +25,7 @@ __all__ = ["main", "build_parser", "console_main", "OneLineArgumentParser"]
 COMMANDS = ["reproduce", "run", "init", "margin", "codesign"]
 COMMANDS.append("explore")  # issue 12: the live explorer
 COMMANDS.append("remedies")  # issue 11: the remedies study
+COMMANDS.append("check")  # issue 29: a component's numpy and compiled paths agree
 
 
 class OneLineArgumentParser(argparse.ArgumentParser):
@@ -66,6 +67,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     out_existed = out is None or os.path.lexists(out)
     try:
         with preflight.capture_warnings(prefix):
+            from .commands import load_plugin_option
+
+            load_plugin_option(args)  # --plugin: before the command reads a study
             return int(args._run(args) or 0)
     except DcgameError as exc:
         print(f"{prefix}: error: {exc}", file=sys.stderr)

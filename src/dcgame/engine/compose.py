@@ -46,8 +46,10 @@ import numba
 
 from ..components.kinds import StepComponent
 from ..errors import DcgameError
+from . import free_names as free_names_module
 from . import inline as inline_module
 from .collector import collector_paused
+from .free_names import freeze_free_names, global_literals
 from .inline import fold_constants, hoist_block_invariants, inline_calls
 from .kernels import driver, fallback, lane_algebra, lane_library
 from .kernels import lanes as lanes_module
@@ -237,6 +239,19 @@ def _component_functions(
     return functions, imports, hooks, constants
 
 
+def _owners(variants: Sequence[tuple[type, tuple]]) -> dict[str, str]:
+    """``{function name: "kind 'name' (Class)"}`` of every component's compiled function."""
+    owners: dict[str, str] = {}
+    for kind, (cls, _) in zip(HOOK_KINDS, variants, strict=True):
+        label = f"{kind} {cls.name!r} ({cls.__qualname__})" if cls.name else f"{kind} {cls.__qualname__}"
+        for klass in reversed(cls.__mro__):
+            for fn in vars(klass).get("compiled_functions", ()):
+                owners.setdefault(fn.__name__, label)
+        for fn in (cls.compiled_workspace, cls.compiled_step):
+            owners.setdefault(fn.__name__, label)
+    return owners
+
+
 def kernel_source(components: Sequence[StepComponent | type], lanes: int) -> str:
     """The Python source of the kernel module for ``components`` (observer, detector, control,
     excitation, metric; instances or classes) at lane width ``lanes``."""
@@ -280,6 +295,12 @@ def _kernel_source(variants: Sequence[tuple[type, tuple]], lanes: int) -> str:
     # configuration runs (BeliefLQR's warm-start history: docs/engine.md).
     for fn in functions:
         sources[fn.__name__] = fold_constants(sources[fn.__name__], constants)
+    # Every name a component's function reads must exist in the generated module: the kernel's
+    # own names, a builtin, or a number (tuple, array) of the defining module, frozen in here.
+    helpers = helpers_source(lanes)
+    header = ["import math\n\nimport numpy as np\nfrom numba import njit\n", _DENSE_IMPORT, *fallback.IMPORTS,
+              *lane_library.kernel_lines(lanes), *imports, helpers]  # fmt: skip
+    frozen = freeze_free_names(_owners(variants), functions, sources, header, [*names, *hooks])
     callees = {name: sources[name] for name in inlined if name in sources}
     aliases = {hook: target for hook, target in hooks.items() if target in callees}
     pasted = [inline_calls(sources[name], callees, aliases) for name in names]
@@ -297,7 +318,8 @@ def _kernel_source(variants: Sequence[tuple[type, tuple]], lanes: int) -> str:
         *fallback.IMPORTS,
         *lane_library.kernel_lines(lanes),
         *imports,
-        helpers_source(lanes),
+        *frozen,
+        helpers,
         *pasted,
         "# Compile: helpers and components are inlined into the cached entry point; only the entry\n"
         "# point is called from Python, so no other function gets a CPython or C wrapper.",
@@ -392,7 +414,12 @@ def _module_path_of(variants: tuple[tuple[type, tuple], ...], lanes: int) -> tup
 
 
 # The composer's own code: a change to any of these files changes what the same inputs generate.
-_COMPOSER_FILES = (Path(__file__), Path(inline_module.__file__), Path(lanes_module.__file__))
+_COMPOSER_FILES = (
+    Path(__file__),
+    Path(inline_module.__file__),
+    Path(lanes_module.__file__),
+    Path(free_names_module.__file__),
+)
 
 
 def _inputs_digest(variants: Sequence[tuple[type, tuple]], lanes: int) -> str:
@@ -421,6 +448,11 @@ def _inputs_digest(variants: Sequence[tuple[type, tuple]], lanes: int) -> str:
         digest.update(path.read_bytes() + b"\0")
     for fn in library:
         digest.update(f"{fn.__module__}.{fn.__qualname__}\n".encode() + _source_key(fn) + b"\0")
+    # The numbers of a component's module that its functions read are frozen into the source: their
+    # values name the source too (one imported from another file changes without this file).
+    frozen = sorted({item for fn in functions for item in global_literals(fn)})
+    if frozen:
+        digest.update(repr(frozen).encode() + b"\0")
     return digest.hexdigest()[:32]
 
 
