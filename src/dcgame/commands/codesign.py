@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import platform
+import sys
 import time
 from pathlib import Path
 
@@ -146,6 +147,14 @@ def run(args: argparse.Namespace) -> int:
     if out.exists() and not out.is_dir():
         raise DcgameError(f"--out: {str(out)!r} is a file, expected a folder")
     config = config_from_args(args)
+    precheck: list[str] = []
+    if args.study is not None:  # what the detector can see on this plant, before any simulation
+        from ..experiment.precheck import sweep_precheck, undetectable_lines
+
+        table, notes = sweep_precheck(config.sweep())
+        precheck = [*notes, *undetectable_lines(table, config.model.mode_names)]
+        for line in precheck:
+            print(f"dcgame codesign: {line}", file=sys.stderr)
     result = run_codesign(config)
 
     folder = prepare_output_dir(out)
@@ -187,6 +196,7 @@ def run(args: argparse.Namespace) -> int:
         },
         "objectives": {"beta_objective": config.beta_objective, "R_objective": config.R_objective},
         "notes": result.notes,
+        "precheck": precheck,
         "files": files,
         "versions": package_versions(),
         "platform": platform.platform(),
@@ -218,6 +228,8 @@ def run(args: argparse.Namespace) -> int:
         print(d[cols].to_string())
     for note in result.notes:
         print(f"note: {note}")
+    for line in precheck:
+        print(f"pre-check: {line}")
     pom = d.loc["modular"]
     print(
         f"\nprice of modularity: {pom['ratio_to_codesigned']:.4f} ({config.level:.0%} paired bootstrap CI "

@@ -279,12 +279,24 @@ def _stat(values: np.ndarray, statistic: str) -> float:
 
 
 def cell_table(runs: pd.DataFrame, level: float) -> pd.DataFrame:
-    """Seed statistics per (detector, regime, r_s); the ``schedule`` column holds the regime."""
+    """Seed statistics per (detector, regime, r_s); the ``schedule`` column holds the regime.
+
+    Delays follow :mod:`dcgame.metrics`: ``delay_mean``/``delay_median`` over the seeds whose every
+    switch was detected, ``delay_failures`` the seeds with a switch missed or pre-held (a fixed
+    regime has no switch, so none), and the switch-pooled ``switches``, ``detected_share``,
+    ``preheld_share``, ``missed_share`` beside them (empty without a switch)."""
     rows = []
     for (detector, schedule, r_s), g in runs.groupby(["detector", "regime", "r_s"], sort=False):
         mean, lo, hi = mean_ci(g["J_total"].to_numpy(), level)
         delay = g["aggregate_delay"].to_numpy()
         ok = delay[~np.isnan(delay)]
+        alive = g["J_total"].notna().to_numpy()
+        n_sw = g["n_switches"].to_numpy(dtype=float)[alive] if "n_switches" in g else np.zeros(alive.sum())
+        missed = g["failed_switches"].to_numpy(dtype=float)[alive]
+        preheld = (g["preheld_switches"].to_numpy(dtype=float)[alive] if "preheld_switches" in g
+                   else np.zeros_like(missed))  # fmt: skip
+        total = float(n_sw.sum())
+        switched = (g["n_switches"].to_numpy() > 0) if "n_switches" in g else np.ones(len(g), dtype=bool)
         rows.append(
             {
                 "detector": detector,
@@ -301,8 +313,12 @@ def cell_table(runs: pd.DataFrame, level: float) -> pd.DataFrame:
                 "J_D_mean": float(g["J_D"].mean()),
                 "delay_mean": float(ok.mean()) if ok.size else np.nan,
                 "delay_median": float(np.median(ok)) if ok.size else np.nan,
-                "delay_failures": int(np.isnan(delay).sum() - g["J_total"].isna().sum()),
+                "delay_failures": int(np.sum(np.isnan(delay) & alive & switched)),
                 "n_diverged": int(g["J_total"].isna().sum()),
+                "switches": int(total),
+                "detected_share": 1.0 - (missed.sum() + preheld.sum()) / total if total else np.nan,
+                "preheld_share": preheld.sum() / total if total else np.nan,
+                "missed_share": missed.sum() / total if total else np.nan,
             }
         )
     return pd.DataFrame(rows)
@@ -530,6 +546,8 @@ def run_codesign(config: CodesignConfig) -> CodesignResult:
         "relative_cost_pct",
         "aggregate_delay",
         "failed_switches",
+        "preheld_switches",
+        "n_switches",
         "E_pi",
     ]
     runs = runs[columns]
