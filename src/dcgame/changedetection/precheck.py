@@ -14,7 +14,10 @@ and u_{k−1} = −K_j x̂^(j)_{k−1}, every step is
     x̂^(l)_k = (P_l + L_l H_l) z_k + L_l v_k
     x_{k+1} = A_i x_k − B_i K_j x̂^(j)_k + w_k
 
-so z_{k+1} = F z_k + G_w w_k + G_v v_k. The detector's log-likelihood ratio of an alternative a
+so z_{k+1} = F z_k + G_w w_k + G_v v_k. The loop, its stationary covariance and the evidence
+moments are computed once, in :mod:`dcgame.theory.loop` (``closed_loop``, ``loop_evidence``;
+re-exported here); ``dcgame margin``'s output-feedback map calls the same functions, so its
+spectral radii and drifts are these numbers. The detector's log-likelihood ratio of an alternative a
 against the believed mode j,
 
     ℓ_k = log 𝓛_k(a) − log 𝓛_k(j) = c_a − c_j − ½ r^(a)ᵀ Σ_a⁻¹ r^(a) + ½ r^(j)ᵀ Σ_j⁻¹ r^(j),
@@ -48,12 +51,19 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 
 from ..controller import belief_gain
 from ..errors import DcgameError
 from ..model import SwitchedLinearModel
 from ..observers import steady_state_kalman_gains
+from ..theory.loop import (
+    ClosedLoop,
+    closed_loop,
+    evidence_path,
+    llr_moments,
+    loop_evidence,
+    stationary_covariance,
+)
 
 __all__ = [
     "UndetectableSwitchWarning",
@@ -71,36 +81,6 @@ __all__ = [
 
 class UndetectableSwitchWarning(UserWarning):
     """A switch whose mean evidence over its dwell time does not reach the detector's threshold."""
-
-
-@dataclass(frozen=True)
-class ClosedLoop:
-    """The augmented linear system z_{k+1} = F z_k + G_w w_k + G_v v_k, r_k = H z_k + J v_k.
-
-    Attributes
-    ----------
-    F : array (d, d), d = n(M + 1)
-    G_w : array (d, n)
-    G_v : array (d, p)
-    H : array (M p, d)
-        Innovations of all modes stacked, r = (r^(0), …, r^(M−1)).
-    J : array (M p, p)
-        Stacked identities (every innovation carries the same v_k).
-    """
-
-    F: np.ndarray
-    G_w: np.ndarray
-    G_v: np.ndarray
-    H: np.ndarray
-    J: np.ndarray
-
-    @property
-    def spectral_radius(self) -> float:
-        return float(np.max(np.abs(np.linalg.eigvals(self.F))))
-
-    def noise_covariance(self, W: np.ndarray, V: np.ndarray) -> np.ndarray:
-        """G_w Σ_w G_wᵀ + G_v Σ_v G_vᵀ (w and v independent)."""
-        return self.G_w @ W @ self.G_w.T + self.G_v @ V @ self.G_v.T
 
 
 @dataclass(frozen=True)
@@ -144,106 +124,6 @@ class DriftReport:
             "mean_evidence_time": self.mean_evidence_time,
             "undetectable": self.undetectable,
         }
-
-
-def closed_loop(
-    model: SwitchedLinearModel, plant: int, K: np.ndarray, believed: int, L: np.ndarray
-) -> ClosedLoop:
-    """The augmented system of plant ``plant``, control u = −K x̂^(believed), observer gains L.
-
-    Parameters
-    ----------
-    model : SwitchedLinearModel
-    plant : int
-        i, the true mode.
-    K : array (m, n)
-        The controller's gain (K_j for the believed mode j).
-    believed : int
-        j; the controller uses x̂^(j) (the belief-weighted estimate at a one-hot belief).
-    L : array (M, n, p)
-        Observer gains (steady-state Kalman gains for the stationary analysis).
-    """
-    M, n, p = model.n_modes, model.n_states, model.n_outputs
-    d = n * (M + 1)
-
-    def select(block: int) -> np.ndarray:  # E_x (block 0) or E_l (block l + 1)
-        E = np.zeros((n, d))
-        E[:, n * block : n * (block + 1)] = np.eye(n)
-        return E
-
-    E_x = select(0)
-    P = [model.A[l] @ select(l + 1) - model.B[l] @ K @ select(believed + 1) for l in range(M)]
-    H = [model.C[plant] @ E_x - model.C[l] @ P[l] for l in range(M)]
-    post = [P[l] + L[l] @ H[l] for l in range(M)]  # x̂^(l)_k in terms of z_k (plus L_l v_k)
-    F = np.vstack([model.A[plant] @ E_x - model.B[plant] @ K @ post[believed], *post])
-    G_v = np.vstack([-model.B[plant] @ K @ L[believed], *[L[l] for l in range(M)]])
-    G_w = np.vstack([np.eye(n), np.zeros((n * M, n))])
-    return ClosedLoop(F=F, G_w=G_w, G_v=G_v, H=np.vstack(H), J=np.tile(np.eye(p), (M, 1)))
-
-
-def stationary_covariance(loop: ClosedLoop, W: np.ndarray, V: np.ndarray) -> np.ndarray:
-    """X solving X = F X Fᵀ + G_wΣ_wG_wᵀ + G_vΣ_vG_vᵀ; raises if F is not Schur stable."""
-    if loop.spectral_radius >= 1.0:
-        raise DcgameError(f"closed loop: not Schur stable (spectral radius {loop.spectral_radius:.4g})")
-    X = scipy.linalg.solve_discrete_lyapunov(loop.F, loop.noise_covariance(W, V))
-    return 0.5 * (X + X.T)
-
-
-def llr_moments(
-    S: np.ndarray, mu: np.ndarray, likelihood_cov: np.ndarray, alternative: int, believed: int
-) -> tuple[float, float]:
-    """Mean and variance of ℓ = log 𝓛(a) − log 𝓛(j) for innovations r ~ N(μ, S) of all modes.
-
-    Parameters
-    ----------
-    S : array (M p, M p)
-        Covariance of the stacked innovations.
-    mu : array (M p,)
-        Their mean.
-    likelihood_cov : array (M, p, p)
-        Σ_l of the detector.
-    alternative, believed : int
-        a and j.
-    """
-    M, p, _ = likelihood_cov.shape
-    Q = np.zeros((M * p, M * p))
-    sa, sj = slice(alternative * p, (alternative + 1) * p), slice(believed * p, (believed + 1) * p)
-    Q[sa, sa] = -0.5 * np.linalg.inv(likelihood_cov[alternative])
-    Q[sj, sj] += 0.5 * np.linalg.inv(likelihood_cov[believed])
-    logdet = np.linalg.slogdet(likelihood_cov)[1]
-    const = -0.5 * (logdet[alternative] - logdet[believed])
-    QS = Q @ S
-    mean = const + float(np.trace(QS)) + float(mu @ Q @ mu)
-    var = 2.0 * float(np.trace(QS @ QS)) + 4.0 * float(mu @ Q @ S @ Q @ mu)
-    return mean, var
-
-
-def evidence_path(
-    loop: ClosedLoop,
-    model: SwitchedLinearModel,
-    alternative: int,
-    believed: int,
-    mean0: np.ndarray,
-    cov0: np.ndarray,
-    steps: int,
-) -> np.ndarray:
-    """Mean drift d_t = E ℓ_t for t = 0..steps−1 from z_0 ~ (mean0, cov0), exactly.
-
-    m_{t+1} = F m_t, X_{t+1} = F X_t Fᵀ + G_wΣ_wG_wᵀ + G_vΣ_vG_vᵀ; the innovations have mean H m_t
-    and covariance H X_t Hᵀ + J Σ_v Jᵀ.
-    """
-    noise = loop.noise_covariance(model.W, model.V)
-    innovation_noise = loop.J @ model.V @ loop.J.T
-    m, X = np.asarray(mean0, dtype=float), np.asarray(cov0, dtype=float)
-    out = np.empty(steps)
-    for t in range(steps):
-        S = loop.H @ X @ loop.H.T + innovation_noise
-        out[t] = llr_moments(S, loop.H @ m, model.likelihood_cov, alternative, believed)[0]
-        m, X = loop.F @ m, loop.F @ X @ loop.F.T + noise
-        if not np.all(np.isfinite(X)):
-            out[t + 1 :] = np.inf
-            break
-    return out
 
 
 def bayes_evidence_needed(floor: float = 1e-12, threshold: float = 0.99, beta: float = 1.0) -> float:
@@ -332,15 +212,9 @@ def detectability(
                 mean0, cov0 = np.zeros(d), stationary_covariance(before, model.W, model.V)
             else:
                 raise DcgameError(f"switch {j}->{i}: the pre-switch loop is unstable; give initial_state")
-            stable = loop.spectral_radius < 1.0
             for a in [i] if i != j else [a for a in range(M) if a != j]:
-                drift, sd = np.nan, np.nan
-                if stable:
-                    X = stationary_covariance(loop, model.W, model.V)
-                    S = loop.H @ X @ loop.H.T + loop.J @ model.V @ loop.J.T
-                    drift, var = llr_moments(S, np.zeros(S.shape[0]), model.likelihood_cov, a, j)
-                    sd = float(np.sqrt(var))
-                transient = evidence_path(loop, model, a, j, mean0, cov0, steps)
+                ev = loop_evidence(loop, model, a, j, mean0=mean0, cov0=cov0, steps=steps)
+                stable, drift, sd, transient = ev.stable, ev.drift, ev.llr_sd, ev.transient
                 evidence = np.cumsum(transient)
                 reached = np.flatnonzero(evidence >= h)
                 at_dwell = evidence[min(int(dwell), steps) - 1]

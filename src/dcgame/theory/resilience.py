@@ -601,12 +601,10 @@ def observer_error_covariances(
     """Stationary covariances of e^(i) = x − x̂^(i) for EVERY observer of the bank, (G, M, n, n).
 
     The closed loop at a fixed belief π (gain K(π), certainty-equivalent u = −KΣ_jπ_jx̂^(j)) with
-    the true mode θ and the steady-state Kalman gains L_i is linear in z = (x, x̂^(0), …):
-
-        x_k = A_θx_{k-1} + B_θu_{k-1} + w_{k-1},
-        x̂^(i)_k = (I − L_iC_i)(A_ix̂^(i)_{k-1} + B_iu_{k-1}) + L_i(C_θx_k + v_k),
-
-    so Cov z solves a discrete Lyapunov equation (scipy) and Cov e^(i) follows. For i = θ this is
+    the true mode θ and the steady-state Kalman gains L_i is the augmented loop of
+    :func:`dcgame.theory.loop.augmented_loop` (the one the detectability pre-check and the
+    output-feedback map use), so Cov z solves a discrete Lyapunov equation (scipy) and Cov e^(i)
+    follows (:func:`dcgame.theory.loop.error_covariances`). For i = θ this is
     the matched filter's error covariance (:func:`kalman_error_covariance`); for i ≠ θ it is the
     mismatched observer's, which the control and the model error drive. NaN where the augmented
     loop is not Schur stable (no stationary covariance).
@@ -618,7 +616,7 @@ def observer_error_covariances(
     R : float, (G,) or (G, m, m)
     true_mode : int
     """
-    import scipy.linalg
+    from .loop import augmented_loop, error_covariances, stationary_covariance
 
     belief = _check_belief(belief, model.n_modes)
     if not (0 <= int(true_mode) < model.n_modes) or int(true_mode) != true_mode:
@@ -626,33 +624,12 @@ def observer_error_covariances(
     G, M, n = belief.shape[0], model.n_modes, model.n_states
     K, _ = belief_gain(belief, model, _check_R(R, G, model.n_inputs))
     L = steady_state_kalman_gains(model)[0]  # (M, n, p)
-    A, B, C, th = model.A, model.B, model.C, int(true_mode)
-    I_n = np.eye(n)
     out = np.full((G, M, n, n), np.nan)
-    Gw = np.concatenate([I_n] + [L[i] @ C[th] for i in range(M)], axis=0)
-    Gv = np.concatenate([np.zeros((n, model.n_outputs))] + [L[i] for i in range(M)], axis=0)
-    noise = Gw @ model.W @ Gw.T + Gv @ model.V @ Gv.T
     for g in range(G):
-        F = np.zeros(((M + 1) * n, (M + 1) * n))
-        F[:n, :n] = A[th]
-        for j in range(M):
-            F[:n, (j + 1) * n : (j + 2) * n] = -belief[g, j] * B[th] @ K[g]
-        for i in range(M):
-            rows = slice((i + 1) * n, (i + 2) * n)
-            IL = I_n - L[i] @ C[i]
-            F[rows, :n] = L[i] @ C[th] @ A[th]
-            drive = IL @ B[i] + L[i] @ C[th] @ B[th]
-            for j in range(M):
-                F[rows, (j + 1) * n : (j + 2) * n] = -belief[g, j] * drive @ K[g]
-            F[rows, rows] += IL @ A[i]
-        if np.max(np.abs(np.linalg.eigvals(F))) >= 1.0:
+        loop = augmented_loop(model, int(true_mode), K[g], belief[g], L)
+        if loop.spectral_radius >= 1.0:
             continue
-        Z = symmetrise(scipy.linalg.solve_discrete_lyapunov(F, noise))
-        for i in range(M):
-            E = np.zeros((n, (M + 1) * n))
-            E[:, :n] = I_n
-            E[:, (i + 1) * n : (i + 2) * n] = -I_n
-            out[g, i] = symmetrise(E @ Z @ E.T)
+        out[g] = error_covariances(loop, stationary_covariance(loop, model.W, model.V), model.V)
     return out
 
 
