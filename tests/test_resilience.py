@@ -126,8 +126,18 @@ def test_theorem1_scalar_terms():
         + abs(c1 * a1 - c0 * a0) * rho[0]
     )
     assert t.omega_state[0] == pytest.approx(coeff, rel=1e-12)
-    bound = evidence_bound(t, np.array([1.5]), np.array([2.0]), 0.1)
-    assert bound[0] == pytest.approx(1.5 * 2.0 * (coeff * 2.0 + gamma * 0.1), rel=1e-12)
+    # ē = 0: the theorem as printed, r̄κ_Σω with ω's state coefficient.
+    bound = evidence_bound(t, np.array([1.5]), np.array([2.0]), 0.0)
+    assert bound[0] == pytest.approx(1.5 * 2.0 * coeff * 2.0, rel=1e-12)
+    # ē > 0: the trajectory chain, lead·(c_Pρ_θ‖x‖ + |b_θ|K̄ē) + Γ_eē with lead = |ΔCA| + K̄|ΔCB|
+    # (c_P = 1 for a scalar P); without the active mode it is refused.
+    lead = abs(c1 * a1 - c0 * a0) + k * abs(c1 * b1 - c0 * b0)
+    for theta, b_theta in ((0, b0), (1, b1)):
+        chain = lead * (rho[theta] * 2.0 + abs(b_theta) * k * 0.1) + gamma * 0.1
+        got = evidence_bound(t, np.array([1.5]), np.array([2.0]), 0.1, true_mode=theta)
+        assert got[0] == pytest.approx(1.5 * 2.0 * chain, rel=1e-12)
+    with pytest.raises(DcgameError, match="true_mode: needed when e_bar > 0"):
+        evidence_bound(t, np.array([1.5]), np.array([2.0]), 0.1)
 
 
 def test_theorem1_status_names_failed_assumptions():

@@ -29,6 +29,10 @@ Theorem 1 (``lem:res_det_bound``) is stated for two modes only; for M ≠ 2 it r
               + ‖C_1A_1 − C_0A_0‖c_Pρ_0)‖x_{k-1}‖ + Γ_e ē_k                 (eq. Gamma_xe)
     |ℓ_{k+1}| ≤ r̄_{k+1} κ_Σ ω_{k+1}                                         (eq. single_lemma_bound)
 
+The printed ω is a bound with exact estimates (ē = 0). With ē > 0 its step P1 misses the
+estimate-feedback term: :func:`evidence_bound` then returns the trajectory chain of
+:func:`chain_coefficients`, which adds ‖B_θ‖K̄ē, and refuses without the active mode θ.
+
 Where an assumption fails the bound is NaN and a status string says which one.
 """
 
@@ -53,6 +57,7 @@ __all__ = [
     "theorem1_terms",
     "omega",
     "evidence_bound",
+    "chain_coefficients",
     "kalman_error_covariance",
     "e_bar_from_covariance",
     "CertifiedRates",
@@ -245,6 +250,10 @@ class Theorem1Terms:
     Gamma_e : (G,)
     omega_state : (G,)
         The coefficient of ‖x_{k-1}‖ in ω_{k+1}.
+    lead : (G,)
+        ‖C_1A_1 − C_0A_0‖ + K̄‖C_1B_1 − C_0B_0‖, the factor of ‖x_k‖ in the innovation gap.
+    norm_B : (2,)
+        ‖B_0‖, ‖B_1‖ (the estimate-feedback term ‖B_θ‖K̄ē of the trajectory chain).
     status : (G,) of str
         ``"ok"``, or which assumption fails (the bound is then NaN).
     """
@@ -257,6 +266,8 @@ class Theorem1Terms:
     K_bar: np.ndarray
     Gamma_e: np.ndarray
     omega_state: np.ndarray
+    lead: np.ndarray
+    norm_B: np.ndarray
     status: np.ndarray
 
     @property
@@ -344,6 +355,8 @@ def theorem1_terms(
         K_bar=K_bar_arr,
         Gamma_e=Gamma_e,
         omega_state=omega_state,
+        lead=n_dCA + K_bar_arr * n_dCB,
+        norm_B=spectral_norm(model.B),
         status=status,
     )
 
@@ -361,10 +374,42 @@ def omega(terms: Theorem1Terms, x_prev_norm: np.ndarray, e_bar: np.ndarray | flo
     )
 
 
+def chain_coefficients(terms: Theorem1Terms, true_mode: int) -> tuple[np.ndarray, np.ndarray]:
+    """Coefficients (a, b) of the trajectory chain ‖r^(0)_{k+1} − r^(1)_{k+1}‖ ≤ a‖x_{k-1}‖ + bē, (G,).
+
+    The input uses estimates, u_{k-1} = −K x̂_{k-1}, so on the trajectory of the active mode θ
+    x_k = A_cl^θ x_{k-1} + B_θK(x_{k-1} − x̂_{k-1}) and ‖x_k‖ ≤ c_Pρ_θ‖x_{k-1}‖ + ‖B_θ‖K̄ē (step P1
+    with the estimate error kept). With ‖x̂^(1)_k − x̂^(0)_k‖ ≤ 2ē, ‖x̂^(0)_k‖ ≤ ‖x_k‖ + ē and
+    ‖u_k‖ ≤ K̄(‖x_k‖ + ē) in eq. r_tau_bound:
+
+        a = lead·c_Pρ_θ,   b = lead·‖B_θ‖K̄ + Γ_e,   lead = ‖C_1A_1 − C_0A_0‖ + K̄‖C_1B_1 − C_0B_0‖.
+
+    NaN where an assumption of the theorem fails.
+    """
+    if true_mode not in (0, 1):
+        raise DcgameError(f"true_mode: expected 0 or 1, got {true_mode}")
+    a = terms.lead * terms.c_P * terms.rho[:, true_mode]
+    b = terms.lead * terms.norm_B[true_mode] * terms.K_bar + terms.Gamma_e
+    bad = ~terms.valid
+    return np.where(bad, np.nan, a), np.where(bad, np.nan, b)
+
+
 def evidence_bound(
-    terms: Theorem1Terms, r_bar: np.ndarray, x_prev_norm: np.ndarray, e_bar: np.ndarray | float
+    terms: Theorem1Terms,
+    r_bar: np.ndarray,
+    x_prev_norm: np.ndarray,
+    e_bar: np.ndarray | float,
+    *,
+    true_mode: int | None = None,
 ) -> np.ndarray:
-    """The right side of eq. single_lemma_bound, r̄_{k+1} κ_Σ ω_{k+1}; NaN where assumptions fail.
+    """A valid bound on |ℓ_{k+1}|: eq. single_lemma_bound with ē = 0, the trajectory chain with ē > 0.
+
+    With ē = 0 this is the theorem as printed, r̄_{k+1}κ_Σω_{k+1} (it dominates the chain for
+    θ = 0). With ē > 0 the printed ω is not a bound: its step P1, ‖x_k‖ ≤ c_Pρ‖x_{k-1}‖, treats
+    the state as fed back exactly, while u_{k-1} = −Kx̂_{k-1} — with x_{k-1} = 0 and errors within
+    ē the printed bound can be exceeded (tested). The bound returned is then the chain
+    r̄κ_Σ(a‖x_{k-1}‖ + bē) of :func:`chain_coefficients`, which needs the active mode θ; without
+    ``true_mode`` it is refused. NaN where assumptions fail.
 
     Parameters
     ----------
@@ -374,9 +419,25 @@ def evidence_bound(
     x_prev_norm : array like ``r_bar``
         ‖x_{k-1}‖.
     e_bar : float or array broadcastable to ``r_bar``
-        ē_k of (A2).
+        ē of (A2).
+    true_mode : {0, 1}, optional
+        θ, the active mode; required when ē > 0.
     """
-    return np.asarray(r_bar, dtype=float) * terms.kappa_sigma * omega(terms, x_prev_norm, e_bar)
+    r_bar = np.asarray(r_bar, dtype=float)
+    e = np.asarray(e_bar, dtype=float)
+    if np.any(e < 0) or not np.all(np.isfinite(e)):
+        raise DcgameError("e_bar: expected finite values >= 0")
+    if not np.any(e > 0):
+        return r_bar * terms.kappa_sigma * omega(terms, x_prev_norm, 0.0)
+    if true_mode is None:
+        raise DcgameError(
+            "true_mode: needed when e_bar > 0 (the input uses estimates, so the bound adds "
+            "||B_theta|| K_bar e_bar for the active mode theta; the printed omega is not a bound then)"
+        )
+    a, b = chain_coefficients(terms, true_mode)
+    x = np.asarray(x_prev_norm, dtype=float)
+    extra = (None,) * (x.ndim - 1)
+    return r_bar * terms.kappa_sigma * (a[(slice(None), *extra)] * x + b[(slice(None), *extra)] * e)
 
 
 def kalman_error_covariance(model: SwitchedLinearModel) -> np.ndarray:

@@ -13,9 +13,11 @@ that concrete as **one trajectory**, for each of G points (belief, R) at once:
 4. The step k+1 is bounded in terms of ‖x_{k-1}‖, as in eq. Gamma_xe; the next step continues
    from the x_{k+1} that generated y_{k+1} (the same sequence generates y and continues).
 
-Two bounds are reported for each step:
+Three columns are reported for each step:
 
-- ``bound``: the theorem as printed, r̄κ_Σω_{k+1} with ω of eq. Gamma_xe.
+- ``bound``: :func:`~dcgame.theory.resilience.evidence_bound` — the theorem as printed when
+  ē = 0, the trajectory chain below when ē > 0 (the printed ω is not a bound then).
+- ``bound_printed``: r̄κ_Σω_{k+1} with ω of eq. Gamma_xe, as printed, for the record.
 - ``bound_trajectory``: the proof's chain applied to this trajectory. Since every observer
   estimates the one true state x_k, ‖x̂^(1)_k − x̂^(0)_k‖ ≤ 2ē, ‖x̂^(0)_k‖ ≤ ‖x_k‖ + ē and
   ‖u_k‖ ≤ K̄(‖x_k‖ + ē); and x_k = A_cl^θx_{k-1} + B_θK(x_{k-1} − x̂_{k-1}) with
@@ -26,7 +28,8 @@ Two bounds are reported for each step:
 
   and |ℓ_{k+1}| ≤ r̄κ_Σ times that. Every inequality is exact, so it holds at every step where
   the assumptions do. The printed ω dominates it when θ = 0 and ē = 0 (its state coefficient is
-  then larger term by term); otherwise the printed form is checked, not guaranteed.
+  then larger term by term); with ē > 0 the printed form can fail (x_{k-1} = 0 and errors in the
+  ball: the printed ω has no term for x_k = −B_θKe_{k-1}).
 """
 
 from __future__ import annotations
@@ -36,7 +39,7 @@ import pandas as pd
 
 from ..errors import DcgameError
 from ..model import SwitchedLinearModel
-from .resilience import Theorem1Terms, evidence_bound, spectral_norm, theorem1_terms
+from .resilience import Theorem1Terms, chain_coefficients, evidence_bound, omega, theorem1_terms
 
 __all__ = ["local_rollout", "theorem1_check", "theorem1_summary", "trajectory_state_coefficient"]
 
@@ -54,18 +57,9 @@ def trajectory_state_coefficient(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Coefficients (a, b) of the trajectory bound ‖r^(0) − r^(1)‖ ≤ a‖x_{k-1}‖ + bē, each (G,).
 
-    a = (‖C_1A_1 − C_0A_0‖ + K̄‖C_1B_1 − C_0B_0‖)c_Pρ_θ and
-    b = (‖C_1A_1 − C_0A_0‖ + K̄‖C_1B_1 − C_0B_0‖)‖B_θ‖K̄ + Γ_e (module docstring); NaN where an
-    assumption of the theorem fails.
+    :func:`~dcgame.theory.resilience.chain_coefficients` (kept here under its earlier name).
     """
-    CA, CB = model.C @ model.A, model.C @ model.B
-    n_dCA = float(spectral_norm(CA[1] - CA[0]))
-    n_dCB = float(spectral_norm(CB[1] - CB[0]))
-    lead = n_dCA + terms.K_bar * n_dCB
-    a = lead * terms.c_P * terms.rho[:, true_mode]
-    b = lead * float(spectral_norm(model.B[true_mode])) * terms.K_bar + terms.Gamma_e
-    bad = ~terms.valid
-    return np.where(bad, np.nan, a), np.where(bad, np.nan, b)
+    return chain_coefficients(terms, true_mode)
 
 
 def local_rollout(
@@ -186,16 +180,19 @@ def theorem1_check(
     Returns
     -------
     DataFrame
-        point, step, x_prev_norm, abs_ell, bound, ratio, holds (the printed theorem),
-        bound_trajectory, ratio_trajectory, holds_trajectory (the chain on this trajectory),
+        point, step, x_prev_norm, abs_ell, bound, ratio, holds (:func:`evidence_bound`: the
+        printed theorem if ē = 0, the chain if ē > 0), bound_printed, ratio_printed,
+        holds_printed (the printed ω whatever ē), bound_trajectory, ratio_trajectory,
+        holds_trajectory (the chain on this trajectory),
         status, a2. Bounds, ratios and holds are NaN/empty where ``status`` is not ``ok``.
     """
     terms = theorem1_terms(model, belief, R, margin=margin)
     roll = local_rollout(
         model, terms, true_mode=true_mode, steps=steps, x_start=x_start, e_bar=e_bar, rng=rng
     )
-    bound = evidence_bound(terms, roll["r_bar"], roll["x_prev_norm"], e_bar)
-    a, b = trajectory_state_coefficient(model, terms, true_mode)
+    bound = evidence_bound(terms, roll["r_bar"], roll["x_prev_norm"], e_bar, true_mode=true_mode)
+    printed = roll["r_bar"] * terms.kappa_sigma * omega(terms, roll["x_prev_norm"], e_bar)
+    a, b = chain_coefficients(terms, true_mode)
     bound_traj = roll["r_bar"] * terms.kappa_sigma * (a[:, None] * roll["x_prev_norm"] + b[:, None] * e_bar)
     G = bound.shape[0]
     point, step = np.meshgrid(np.arange(G), np.arange(1, steps + 1), indexing="ij")
@@ -208,6 +205,7 @@ def theorem1_check(
 
     ratio, holds = verdict(bound)
     ratio_t, holds_t = verdict(bound_traj)
+    ratio_p, holds_p = verdict(printed)
     if e_bar_level is None:
         a2 = "deterministic" if e_bar == 0 else "sure (errors drawn in the ball)"
     else:
@@ -225,6 +223,9 @@ def theorem1_check(
             "bound": bound.ravel(),
             "ratio": ratio,
             "holds": holds,
+            "bound_printed": printed.ravel(),
+            "ratio_printed": ratio_p,
+            "holds_printed": holds_p,
             "bound_trajectory": bound_traj.ravel(),
             "ratio_trajectory": ratio_t,
             "holds_trajectory": holds_t,
@@ -255,9 +256,11 @@ def theorem1_summary(table: pd.DataFrame, by: list[str] | None = None) -> pd.Dat
                 "sum_bound": group["bound"].sum() if valid.all() else np.nan,
                 "first_abs_ell": group["abs_ell"].iloc[0],
                 "first_bound": group["bound"].iloc[0],
+                "sum_bound_printed": group["bound_printed"].sum() if valid.all() else np.nan,
                 "sum_bound_trajectory": group["bound_trajectory"].sum() if valid.all() else np.nan,
                 "max_ratio": group["ratio"].max() if valid.all() else np.nan,
                 "holds_every_step": bool(group["holds"].all()) if valid.all() else pd.NA,
+                "holds_printed_every_step": bool(group["holds_printed"].all()) if valid.all() else pd.NA,
                 "holds_trajectory_every_step": bool(group["holds_trajectory"].all())
                 if valid.all()
                 else pd.NA,
