@@ -34,6 +34,10 @@ def test_margin_writes_tables_figures_and_manifest(tmp_path, capsys):
     assert {
         "margin_grid.csv",
         "margin_summary.csv",
+        "theorem1_region.csv",
+        "output_feedback_map.csv",
+        "output_feedback.png",
+        "output_feedback.pdf",
         "theorem1_steps.csv",
         "theorem1_summary.csv",
         "theorem1_sensitivity.csv",
@@ -56,6 +60,15 @@ def test_margin_writes_tables_figures_and_manifest(tmp_path, capsys):
     assert set(manifest["files"]) == names - {"manifest.json"}
     text = capsys.readouterr().out
     assert "Theorem 1" in text and "dwell intervals" in text
+    assert "Theorem 1 does not apply anywhere on paper plant with Lemma 1's margins" in text
+    assert "Lemma 1's loop has a positive margin where the real loop diverges" in text
+    region = pd.read_csv(out / "theorem1_region.csv")
+    assert set(region["margin"]) == {"lemma1", "true"} and len(region) == 4
+    assert region.loc[region["margin"] == "lemma1", "applies"].eq("empty").all()
+    of = pd.read_csv(out / "output_feedback_map.csv")
+    hot = of[of["kind"] == "believed mode"]
+    assert len(hot) == 2 * 2 * 2  # r_s x true mode x believed mode (one alternative each)
+    assert len(of[of["kind"] == "edge"]) == 2 * 2 * 6
 
 
 def test_margin_words_follow_the_signs(capsys):

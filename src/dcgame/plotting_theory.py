@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-__all__ = ["margin_heatmap", "theorem1_figure", "dwell_figure", "codesign_figure"]
+__all__ = ["margin_heatmap", "output_feedback_figure", "theorem1_figure", "dwell_figure", "codesign_figure"]
 
 COLUMN_IN = 3.5
 TEXT_IN = 7.0
@@ -62,33 +62,74 @@ def _save(fig, path_stem: Path) -> list[Path]:
     return paths
 
 
+def _radius_scale(values: np.ndarray):
+    """One linear colour scale centred at 1 (white: the Schur boundary), RdBu_r, for spectral radii.
+
+    The colour bar is cropped to the range of the data (:func:`_radius_colorbar`), so a plant whose
+    loops are all stable shows no unused red half, and the slope is the same on both sides of 1.
+    """
+    from matplotlib.colors import Normalize
+
+    values = np.asarray(values, dtype=float)
+    lo, hi = float(np.nanmin(values)), float(np.nanmax(values))
+    half = max(1.0 - lo, hi - 1.0, 1e-3)
+    return Normalize(vmin=1.0 - half, vmax=1.0 + half), lo, hi
+
+
+def _radius_colorbar(fig, mesh, axes, lo: float, hi: float, label: str):
+    """Colour bar over [lo, hi] only, with evenly spaced ticks (and 1 marked if inside)."""
+    from matplotlib.ticker import MaxNLocator
+
+    if not hi > lo:
+        lo, hi = lo - 0.005, hi + 0.005
+    cbar = fig.colorbar(mesh, ax=axes, shrink=0.9, label=label)
+    cbar.ax.set_ylim(lo, hi)
+    ticks = MaxNLocator(nbins=5, steps=[1, 2, 2.5, 5, 10]).tick_values(lo, hi)
+    ticks = ticks[(ticks >= lo) & (ticks <= hi)]
+    cbar.set_ticks(ticks)
+    if lo < 1.0 < hi:
+        cbar.ax.axhline(1.0, color="k", lw=0.8)
+    return cbar
+
+
+def _edge_panels(grid: pd.DataFrame) -> tuple[list[int], list[tuple[int, int]]]:
+    if "edge" not in grid:
+        grid = grid.assign(edge=1)
+    edges = sorted(int(e) for e in grid["edge"].unique())
+    modes = sorted(int(m) for m in grid["mode"].unique())
+    return edges, [(e, m) for e in edges for m in modes if m in (0, e)]
+
+
 def margin_heatmap(
-    grid: pd.DataFrame, path_stem: Path, mode_names: tuple[str, ...], plant: str = "paper plant"
+    grid: pd.DataFrame,
+    path_stem: Path,
+    mode_names: tuple[str, ...],
+    plant: str = "paper plant",
+    *,
+    notes: dict[tuple[int, int], list[str]] | None = None,
 ) -> list[Path]:
     """Per (edge, mode): the spectral radius of A_cl^i over (π_0, r_s), with P(π)'s margin and Lemma 1.
 
-    Colour: spectral radius of A_cl^i, diverging at 1 (blue Schur stable, red unstable), so a
-    stable belief is never painted as a failure. Black line: the Schur boundary. White dashed
-    line: the true margin −λ_max(A_clᵀPA_cl − P) = 0 (inside its positive side V = xᵀP(π)x itself
-    certifies a decrease). Hatched with a gold edge: Lemma 1's m_i > 0; a note says where it is empty.
-    ``grid`` has columns mode, edge, pi0, r_s, margin, true_margin, spectral_radius.
+    Colour: spectral radius of A_cl^i on one linear scale centred at 1 (blue Schur stable, red
+    unstable; the bar shows the data's range only). Black line: the Schur boundary. White dashed
+    line: the true margin −λ_max(A_clᵀPA_cl − P) = 0. Hatched with a gold edge: Lemma 1's m_i > 0.
+    ``notes`` (per (edge, mode)) are the panel's words for where each margin is positive,
+    computed from the refined regions (:func:`dcgame.commands.margin.heatmap_notes`); without
+    them the note is read off the grid. ``grid`` has columns mode, edge, pi0, r_s, margin,
+    true_margin, spectral_radius.
     """
     plt = _pyplot()
-    from matplotlib.colors import TwoSlopeNorm
 
     if "edge" not in grid:
         grid = grid.assign(edge=1)
-    edges = sorted(grid["edge"].unique())
-    panels = [(e, m) for e in edges for m in sorted(grid["mode"].unique()) if m in (0, e)]
+    edges, panels = _edge_panels(grid)
     ncols = min(len(panels), 2)
     nrows = -(-len(panels) // ncols)
-    radius_all = grid["spectral_radius"].to_numpy()
-    lo, hi = float(np.nanmin(radius_all)), float(np.nanmax(radius_all))
-    norm = TwoSlopeNorm(vcenter=1.0, vmin=min(lo, 0.999), vmax=max(hi, 1.001))
+    norm, lo, hi = _radius_scale(grid["spectral_radius"].to_numpy())
     width = COLUMN_IN if ncols == 1 else TEXT_IN
     with plt.rc_context(_rc()):
         fig, axes = plt.subplots(
-            nrows, ncols, figsize=(width, 2.3 * nrows + 0.3), sharey=True, squeeze=False, layout="constrained"
+            nrows, ncols, figsize=(width, 2.5 * nrows + 0.4), sharey=True, squeeze=False, layout="constrained"
         )
         mesh = None
         for ax, (edge, mode) in zip(axes.ravel(), panels):
@@ -112,27 +153,27 @@ def margin_heatmap(
                         pis, y, (lemma > 0).astype(float), levels=[0.5, 1.5], colors="none", hatches=["////"]
                     )
                     ax.contour(pis, y, (lemma > 0).astype(float), levels=[0.5], colors="gold", linewidths=1.2)
-            notes = []
-            if np.any(lemma > 0):
-                cols = np.flatnonzero(np.any(lemma > 0, axis=0))
-                notes.append(f"Lemma 1 $m_i>0$: $\\pi_0\\in$[{pis[cols[0]]:.2g}, {pis[cols[-1]]:.2g}]")
+            if notes is not None and (edge, mode) in notes:
+                lines = list(notes[(edge, mode)])
             else:
-                notes.append("Lemma 1: $m_i\\leq 0$ everywhere")
-            if np.all(true_m > 0):
-                notes.append("$P(\\pi)$ certifies a decrease everywhere")
-            elif np.all(true_m <= 0):
-                notes.append("$P(\\pi)$ certifies no decrease anywhere")
+                lines = []
+                cols = np.flatnonzero(np.any(lemma > 0, axis=0))
+                lines.append(
+                    f"Lemma 1 $m_i>0$ on grid columns π₀ = {pis[cols[0]]:.3g}..{pis[cols[-1]]:.3g}"
+                    if cols.size
+                    else "Lemma 1: $m_i\\leq 0$ on the grid"
+                )
             ax.text(
                 0.5,
                 0.03,
-                "\n".join(notes),
+                "\n".join(lines),
                 transform=ax.transAxes,
                 ha="center",
                 va="bottom",
-                fontsize=6,
+                fontsize=5.5,
                 bbox={"fc": "white", "ec": "none", "alpha": 0.85},
             )
-            other = "" if len(edges) == 1 else f"\nbeliefs on the edge 0–{edge}"
+            other = "" if len(edges) == 1 else f", edge 0–{edge}"
             ax.set_title(f"mode {mode} ({mode_names[mode]}) active{other}")
             ax.set_xlabel(r"belief $\pi_0$" + ("" if len(edges) == 1 else f" (rest on mode {edge})"))
             shown = rss if len(rss) <= 9 else rss[:: int(np.ceil(len(rss) / 9))]
@@ -141,11 +182,87 @@ def margin_heatmap(
             ax.set_visible(False)
         for row in axes:
             row[0].set_ylabel(r"$r_s$")
-        fig.colorbar(mesh, ax=axes, shrink=0.9, label=r"spectral radius of $A^i_{cl}$")
+        _radius_colorbar(fig, mesh, axes, lo, hi, r"spectral radius of $A^i_{cl}$")
         fig.suptitle(
-            f"{plant}: Schur boundary (black); $P(\\pi)$ certifies a decrease beyond the white dashed "
-            "line; "
-            "Lemma 1 $m_i>0$ hatched/gold",
+            f"{plant}: black, Schur boundary; white dashed, true margin = 0\n"
+            "(P(π) certifies a decrease on the side the note names); hatched/gold, Lemma 1 $m_i>0$",
+            fontsize=6.5,
+        )
+        paths = _save(fig, path_stem)
+    plt.close(fig)
+    return paths
+
+
+def output_feedback_figure(
+    table: pd.DataFrame, path_stem: Path, mode_names: tuple[str, ...], plant: str = "paper plant"
+) -> list[Path]:
+    """(a) per (edge, true mode): the spectral radius of the augmented loop over (π_0, r_s), the
+    output-feedback boundary (black) beside Lemma 1's state-feedback one (white dashed);
+    (b) the stationary evidence per step with the belief matched, per mode, vs r_s (log scale).
+
+    ``table`` is :func:`dcgame.commands.margin.output_feedback_tables`' output.
+    """
+    plt = _pyplot()
+    edge_rows = table[table["kind"] == "edge"].rename(columns={"true_mode": "mode"})
+    edge_rows = edge_rows.drop_duplicates(["edge", "mode", "pi0", "r_s"])
+    edges, panels = _edge_panels(edge_rows)
+    n_panels = len(panels) + 1
+    ncols = 2
+    nrows = -(-n_panels // ncols)
+    norm, lo, hi = _radius_scale(edge_rows["spectral_radius"].to_numpy())
+    with plt.rc_context(_rc()):
+        fig, axes = plt.subplots(
+            nrows, ncols, figsize=(TEXT_IN, 2.4 * nrows + 0.4), squeeze=False, layout="constrained"
+        )
+        flat = axes.ravel()
+        mesh = None
+        for ax, (edge, mode) in zip(flat, panels):
+            g = edge_rows[(edge_rows["mode"] == mode) & (edge_rows["edge"] == edge)]
+            pis, rss = np.sort(g["pi0"].unique()), np.sort(g["r_s"].unique())
+            sr = g.pivot_table(index="r_s", columns="pi0", values="spectral_radius").loc[rss, pis].to_numpy()
+            sf = g.pivot_table(index="r_s", columns="pi0", values="state_feedback_radius").loc[rss, pis]
+            y = np.log2(rss)
+            mesh = ax.pcolormesh(pis, y, sr, cmap="RdBu_r", norm=norm, shading="nearest")
+            if len(rss) > 1:
+                if np.nanmin(sr) < 1 < np.nanmax(sr):
+                    ax.contour(pis, y, sr, levels=[1.0], colors="k", linewidths=1.0)
+                if np.nanmin(sf.to_numpy()) < 1 < np.nanmax(sf.to_numpy()):
+                    ax.contour(
+                        pis, y, sf.to_numpy(), levels=[1.0], colors="w", linewidths=1.0, linestyles="--"
+                    )
+            stable = sr < 1
+            share = f"loop stable on {100 * stable.mean():.0f} % of the grid"
+            ax.text(0.5, 0.03, share, transform=ax.transAxes, ha="center", va="bottom", fontsize=5.5,
+                    bbox={"fc": "white", "ec": "none", "alpha": 0.85})  # fmt: skip
+            other = "" if len(edges) == 1 else f", edge 0–{edge}"
+            ax.set_title(f"(a) mode {mode} ({mode_names[mode]}) active{other}")
+            ax.set_xlabel(r"belief $\pi_0$" + ("" if len(edges) == 1 else f" (rest on mode {edge})"))
+            ax.set_ylabel(r"$r_s$")
+            shown = rss if len(rss) <= 9 else rss[:: int(np.ceil(len(rss) / 9))]
+            ax.set_yticks(np.log2(shown), [f"{v:g}" for v in shown])
+        ax = flat[len(panels)]
+        hot = table[(table["kind"] == "believed mode") & (table["true_mode"] == table["believed"])]
+        for k, (mode, g) in enumerate(hot.groupby("true_mode", sort=True)):
+            d = g.groupby("r_s")["drift"].min()
+            ax.plot(
+                d.index, d.to_numpy(), "-o", ms=3, color=f"C{k}", label=f"mode {mode} ({mode_names[mode]})"
+            )
+        _rs_axis(ax, hot["r_s"])
+        if np.all(hot["drift"].to_numpy() > 0):
+            ax.set_yscale("log")
+        ax.set_xlabel(r"$r_s$")
+        ax.set_ylabel("E ℓ per step (log L(true) − log L(other))")
+        ax.set_title("(b) stationary evidence, belief matched")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="best", frameon=False)
+        for extra in flat[n_panels:]:
+            extra.set_visible(False)
+        _radius_colorbar(
+            fig, mesh, [a for a in flat[: len(panels)]], lo, hi, "spectral radius, augmented loop"
+        )
+        fig.suptitle(
+            f"{plant}: output-feedback loop (plant, observer bank, belief LQR); black, its stability "
+            "boundary;\ngreen dashed, the state-feedback boundary sr(A_cl) = 1 that Lemma 1 speaks about",
             fontsize=6.5,
         )
         paths = _save(fig, path_stem)

@@ -203,6 +203,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     parser.add_argument(
         "--dwell-seeds", type=int, default=5, help="seeds of the dwell-interval tables (default 5)"
     )
+    parser.add_argument(
+        "--transient-steps",
+        type=int,
+        default=20,
+        help="steps of the post-switch evidence transient in the output-feedback map (default 20)",
+    )
     parser.add_argument("--no-figures", action="store_true", help="tables and manifest only")
     return parser
 
@@ -426,6 +432,118 @@ def dwell_tables(
     return intervals, summary
 
 
+def applicability_tables(model: SwitchedLinearModel, r_s: np.ndarray, *, pi_points: int) -> pd.DataFrame:
+    """Where Theorem 1's hypotheses hold, per r_s, with Lemma 1's and with the true margins.
+
+    Two modes: the plant itself (``pair`` "0,1"); M > 2: each two-mode sub-plant {0, j}, whose
+    beliefs are the edge 0–j of the simplex (Lemma 1's terms on the edge equal the sub-plant's).
+    """
+    from ..theory.applicability import applicability_region
+    from ..theory.resilience import two_mode_subplant
+
+    frames = []
+    for j in range(1, model.n_modes):
+        sub = model if model.n_modes == 2 else two_mode_subplant(model, 0, j)
+        for margin in ("lemma1", "true"):
+            table = applicability_region(sub, r_s, margin=margin, pi_points=pi_points)
+            table.insert(0, "pair", f"0,{j}")
+            frames.append(table)
+    return pd.concat(frames, ignore_index=True)
+
+
+def applicability_report(table: pd.DataFrame, plant: str) -> list[str]:
+    """One verdict line per (pair, margin)."""
+    from ..theory.applicability import applicability_verdict
+
+    lines = []
+    pairs = table["pair"].unique()
+    for pair in pairs:
+        for margin in ("lemma1", "true"):
+            g = table[(table["pair"] == pair) & (table["margin"] == margin)]
+            prefix = "" if len(pairs) == 1 else f"[modes {pair}] "
+            lines.append(prefix + applicability_verdict(g, plant))
+    return lines
+
+
+def output_feedback_tables(
+    model: SwitchedLinearModel, r_s: np.ndarray, pis: np.ndarray, *, transient_steps: int
+) -> pd.DataFrame:
+    """The output-feedback map: one-hot beliefs (``kind`` "believed mode"), then every edge 0–j
+    of the simplex on the π_0 grid ``pis`` (``kind`` "edge", column ``edge``)."""
+    from ..theory.loop import output_feedback_map
+
+    hot = output_feedback_map(model, r_s, transient_steps=transient_steps)
+    hot.insert(0, "kind", "believed mode")
+    hot.insert(1, "edge", -1)
+    hot.insert(2, "pi0", np.nan)
+    frames = [hot]
+    for j in range(1, model.n_modes):
+        beliefs = _edge_beliefs(pis, model.n_modes, j)
+        edge = output_feedback_map(model, r_s, beliefs=beliefs, transient_steps=transient_steps)
+        edge.insert(0, "kind", "edge")
+        edge.insert(1, "edge", j)
+        edge.insert(2, "pi0", edge["pi_0"])
+        frames.append(edge)
+    return pd.concat(frames, ignore_index=True)
+
+
+def output_feedback_report(table: pd.DataFrame, names: tuple[str, ...]) -> list[str]:
+    """What the output-feedback map says next to Lemma 1, in words that follow the numbers."""
+    hot = table[table["kind"] == "believed mode"]
+    lines = []
+    for (theta, believed), g in hot.groupby(["true_mode", "believed"], sort=True):
+        g = g.drop_duplicates("r_s").sort_values("r_s")
+        sr, sf, tm = g["spectral_radius"].to_numpy(), g["state_feedback_radius"].to_numpy(), g["true_margin"]
+        where = f"mode {theta} ({names[theta]}) active, belief on mode {believed}"
+        if theta == believed:
+            stable = (
+                "stable" if np.all(sr < 1) else ("unstable" if np.all(sr >= 1) else "stable for some r_s")
+            )
+            lines.append(f"{where}: output-feedback loop {stable}, spectral radius {_span(sr)}")
+            continue
+        trend = ""
+        if len(sr) > 1 and np.all(np.diff(sr) > 0):
+            trend = ", rising with r_s"
+        elif len(sr) > 1 and np.all(np.diff(sr) < 0):
+            trend = ", falling with r_s"
+        state = "Schur" if np.all(sf < 1) else ("unstable" if np.all(sf >= 1) else "Schur for some r_s")
+        line = (
+            f"{where} (right after {believed}->{theta}): output-feedback spectral radius {_span(sr)}{trend}; "
+            f"state feedback A_cl^{theta} {state} ({_span(sf)}), true margin {_span(tm.to_numpy())}"
+        )
+        if np.any((sr >= 1) & (sf < 1) & (tm.to_numpy() > 0)):
+            line += " -- Lemma 1's loop has a positive margin where the real loop diverges"
+        lines.append(line)
+    matched = hot[hot["true_mode"] == hot["believed"]]
+    per_mode = matched.groupby("true_mode")["drift"].agg(["min", "max"])
+    if len(per_mode) >= 2 and np.all(per_mode["min"] > 0):
+        parts = ", ".join(f"mode {i} {_span(np.array([r['min'], r['max']]))}" for i, r in per_mode.iterrows())
+        ratio = per_mode["max"].max() / per_mode["min"].min()
+        lines.append(
+            f"stationary evidence per step with the belief matched (log L(true) - log L(other)): {parts}; "
+            f"up to {ratio:.3g}x apart"
+        )
+    return lines
+
+
+def heatmap_notes(region: pd.DataFrame) -> dict[tuple[int, int], list[str]]:
+    """Per (edge, mode) panel of the margin heat map: where Lemma 1's and the true margin are > 0,
+    in words computed from the refined regions (never a grid column read as "[0, 0]")."""
+    from ..theory.applicability import region_phrase
+
+    notes = {}
+    for pair, g in region.groupby("pair", sort=False):
+        edge = int(pair.split(",")[1])
+        for k, mode in ((0, 0), (1, edge)):
+            lines = []
+            for margin, label in (("lemma1", "Lemma 1 $m_i>0$"), ("true", "true margin $>0$")):
+                h = g[g["margin"] == margin]
+                phrase = region_phrase(h[f"m{k}_low"].to_numpy(), h[f"m{k}_high"].to_numpy())
+                lines.append(f"{label}: {phrase.replace('pi_0', 'π₀').replace('<=', '≤').replace('>=', '≥')}")
+            notes[(edge, mode)] = lines
+    return notes
+
+
 def _span(values: np.ndarray) -> str:
     return f"{np.nanmin(values):.4g} .. {np.nanmax(values):.4g}"
 
@@ -496,8 +614,10 @@ def sensitivity_report(table: pd.DataFrame) -> list[str]:
     return lines
 
 
-def dwell_report(summary: pd.DataFrame, max_rows: int = 30) -> list[str]:
+def dwell_report(summary: pd.DataFrame, max_rows: int = 30, *, skipped: bool = False) -> list[str]:
     """The dwell-interval verdict and a compact table (medians; realised (A2) errors)."""
+    if skipped:
+        return ["dwell intervals: skipped (--dwell-seeds 0)"]
     if summary.empty:
         return ["dwell intervals: no switching scenario without a transition prior; none tabulated"]
     real = summary[summary["e_bar"] == "realised"].copy()
@@ -553,6 +673,8 @@ def run(args: argparse.Namespace) -> int:
         raise DcgameError(f"--confidence: expected a value in (0, 1), got {args.confidence}")
     if args.dwell_seeds < 0:
         raise DcgameError(f"--dwell-seeds: expected an integer >= 0, got {args.dwell_seeds}")
+    if args.transient_steps < 1:
+        raise DcgameError(f"--transient-steps: expected a positive integer, got {args.transient_steps}")
     inputs = load_study(args.study)
     model = inputs.model
     if args.true_mode not in (0, 1):
@@ -564,7 +686,11 @@ def run(args: argparse.Namespace) -> int:
     if out.exists() and not out.is_dir():
         raise DcgameError(f"--out: {str(out)!r} is a file, expected a folder")
     pis = np.linspace(0.0, 1.0, args.pi_points)
+    plant = "paper plant" if inputs.source == "paper" else Path(inputs.source).name
     grid, summary = margin_tables(model, pis, r_s)
+    region = applicability_tables(model, r_s, pi_points=args.pi_points)
+    of_pis = np.linspace(0.0, 1.0, min(args.pi_points, 51))
+    of_map = output_feedback_tables(model, r_s, of_pis, transient_steps=args.transient_steps)
     two_modes = model.n_modes == 2
     if not two_modes:  # Theorem 1 on each two-mode sub-plant {0, j}
         from ..theory.resilience import two_mode_subplant
@@ -593,7 +719,12 @@ def run(args: argparse.Namespace) -> int:
     folder = prepare_output_dir(out)
     (folder / MANIFEST_FILE).unlink(missing_ok=True)
     files = []
-    tables = {"margin_grid": grid, "margin_summary": summary}
+    tables = {
+        "margin_grid": grid,
+        "margin_summary": summary,
+        "theorem1_region": region,
+        "output_feedback_map": of_map,
+    }
     if two_modes:
         tables |= {"theorem1_steps": steps_table, "theorem1_summary": t_summary}
     tables["theorem1_sensitivity"] = sens
@@ -603,10 +734,18 @@ def run(args: argparse.Namespace) -> int:
         write_csv(frame, folder / f"{name}.csv")
         files.append(f"{name}.csv")
     if not args.no_figures:
-        from ..plotting_theory import dwell_figure, margin_heatmap, theorem1_figure
+        from ..plotting_theory import dwell_figure, margin_heatmap, output_feedback_figure, theorem1_figure
 
-        plant = "paper plant" if inputs.source == "paper" else Path(inputs.source).name
-        files += [p.name for p in margin_heatmap(grid, folder / "margin_heatmap", model.mode_names, plant)]
+        files += [
+            p.name
+            for p in margin_heatmap(
+                grid, folder / "margin_heatmap", model.mode_names, plant, notes=heatmap_notes(region)
+            )
+        ]
+        files += [
+            p.name
+            for p in output_feedback_figure(of_map, folder / "output_feedback", model.mode_names, plant)
+        ]
         if two_modes:
             files += [
                 p.name
@@ -666,6 +805,24 @@ def run(args: argparse.Namespace) -> int:
         for line in margin_report(summary, model.mode_names):
             print(line)
         print()
+        print(
+            "Where Theorem 1's hypotheses hold (m_0 > 0 and m_1 > 0 at the fixed belief; "
+            "theorem1_region.csv):"
+        )
+        for line in applicability_report(region, plant):
+            print(line)
+        print()
+        print(
+            "Output feedback (plant + observer bank + belief LQR; output_feedback_map.csv; Lemma 1 "
+            "covers the state-feedback loop only):"
+        )
+        hot = of_map[(of_map["kind"] == "believed mode")].drop_duplicates(["r_s", "true_mode", "believed"])
+        ocols = ["r_s", "true_mode", "believed", "spectral_radius", "state_feedback_radius", "true_margin"]
+        shown_of = hot[hot["r_s"].isin(PAPER_R_S)] if hot["r_s"].isin(PAPER_R_S).any() else hot
+        print(shown_of.sort_values(["true_mode", "believed", "r_s"])[ocols].to_string(index=False))
+        for line in output_feedback_report(of_map, model.mode_names):
+            print(line)
+        print()
         if two_modes:
             print(
                 f"Theorem 1 on local closed-loop trajectories (pi_0 = {args.theorem_pi:g}, "
@@ -693,7 +850,7 @@ def run(args: argparse.Namespace) -> int:
                 for line in sensitivity_report(g):
                     print(f"[modes {pair}] {line}")
         print()
-        for line in dwell_report(d_summary):
+        for line in dwell_report(d_summary, skipped=args.dwell_seeds == 0):
             print(line)
     print(f"\nwrote {len(files)} files to {folder}/")
     return 0

@@ -20,7 +20,13 @@ from ..errors import DcgameError
 from ..model import SwitchedLinearModel
 from .resilience import belief_grid, lemma1_terms
 
-__all__ = ["positive_intervals", "applicability_region", "applicability_verdict", "format_intervals"]
+__all__ = [
+    "positive_intervals",
+    "applicability_region",
+    "applicability_verdict",
+    "format_intervals",
+    "region_phrase",
+]
 
 
 def positive_intervals(f, grid: np.ndarray, *, xtol: float = 1e-9) -> list[tuple[float, float]]:
@@ -128,6 +134,26 @@ def _range(values: np.ndarray, digits: int = 3) -> str:
     return f"{lo:.{digits}g}" if np.isclose(lo, hi, rtol=1e-3) else f"{lo:.{digits}g}–{hi:.{digits}g}"
 
 
+def region_phrase(low: np.ndarray, high: np.ndarray, digits: int = 3) -> str:
+    """Words for a region [low, high] per r_s: 'nowhere', 'for every pi_0', 'pi_0 <= a–b', 'pi_0 >= a–b'.
+
+    Regions that touch neither end are given as the range of their hull, 'pi_0 in [a–b, c–d]'.
+    """
+    low, high = np.asarray(low, dtype=float), np.asarray(high, dtype=float)
+    if np.all(np.isnan(low)):
+        return "nowhere"
+    ok = ~np.isnan(low)
+    low, high = low[ok], high[ok]
+    some = "" if ok.all() else " (not for every r_s)"
+    if np.all(low <= 1e-12) and np.all(high >= 1 - 1e-12):
+        return "for every pi_0" + some
+    if np.all(low <= 1e-12):
+        return f"pi_0 <= {_range(high, digits)}" + some
+    if np.all(high >= 1 - 1e-12):
+        return f"pi_0 >= {_range(low, digits)}" + some
+    return f"pi_0 in [{_range(low, digits)}, {_range(high, digits)}]" + some
+
+
 def applicability_verdict(table: pd.DataFrame, plant: str = "this plant") -> str:
     """One line for one margin's rows of :func:`applicability_region`, in words that follow them."""
     margin = table["margin"].iloc[0]
@@ -137,17 +163,10 @@ def applicability_verdict(table: pd.DataFrame, plant: str = "this plant") -> str
     empty = table["width"] <= 0
     pieces = []
     for i in (0, 1):
-        low, high = table[f"m{i}_low"].to_numpy(), table[f"m{i}_high"].to_numpy()
-        if np.all(np.isnan(low)):
-            pieces.append(f"m_{i} > 0 nowhere")
-        elif np.all(low <= 1e-12) and np.all(high >= 1 - 1e-12):
-            pieces.append(f"m_{i} > 0 for every pi_0")
-        elif np.all(low <= 1e-12):
-            pieces.append(f"m_{i} > 0 needs pi_0 <= {_range(high)}")
-        elif np.all(high >= 1 - 1e-12):
-            pieces.append(f"m_{i} > 0 needs pi_0 >= {_range(low)}")
-        else:
-            pieces.append(f"m_{i} > 0 on {', '.join(sorted(set(table[f'm{i}_region'])))}")
+        phrase = region_phrase(table[f"m{i}_low"].to_numpy(), table[f"m{i}_high"].to_numpy())
+        pieces.append(
+            f"m_{i} > 0 " + (phrase if phrase in ("nowhere", "for every pi_0") else f"needs {phrase}")
+        )
     why = "; ".join(pieces)
     if empty.all():
         return f"Theorem 1 does not apply anywhere on {plant} with {which} ({why}; never both)"

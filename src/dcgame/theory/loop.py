@@ -257,13 +257,17 @@ def loop_evidence(
     mean0: np.ndarray,
     cov0: np.ndarray,
     steps: int,
+    stationary: np.ndarray | None = None,
 ) -> LoopEvidence:
-    """Stationary drift (where stable) and transient of ℓ = log 𝓛(alternative) − log 𝓛(reference)."""
+    """Stationary drift (where stable) and transient of ℓ = log 𝓛(alternative) − log 𝓛(reference).
+
+    ``stationary``: the loop's stationary covariance if already known (else solved here).
+    """
     radius = loop.spectral_radius
     stable = radius < 1.0
     drift = sd = np.nan
     if stable:
-        X = stationary_covariance(loop, model.W, model.V)
+        X = stationary_covariance(loop, model.W, model.V) if stationary is None else stationary
         S = loop.H @ X @ loop.H.T + loop.J @ model.V @ loop.J.T
         drift, var = llr_moments(S, np.zeros(S.shape[0]), model.likelihood_cov, alternative, reference)
         sd = float(np.sqrt(var))
@@ -365,6 +369,7 @@ def output_feedback_map(
             label = f"mode {believed}" if believed >= 0 else "(" + ", ".join(f"{b:.4g}" for b in belief) + ")"
             for theta in range(M):
                 loop = augmented_loop(model, theta, lem.K[g], belief, L)
+                X = stationary_covariance(loop, model.W, model.V) if loop.spectral_radius < 1.0 else None
                 mean0, cov0 = np.zeros(d), None
                 if believed >= 0 and believed != theta:
                     before = augmented_loop(model, believed, K_hot[believed], belief, L)
@@ -375,7 +380,8 @@ def output_feedback_map(
                         continue
                     ev = loop_evidence(
                         loop, model, theta, a, mean0=mean0,
-                        cov0=np.zeros((d, d)) if cov0 is None else cov0, steps=int(transient_steps),
+                        cov0=np.zeros((d, d)) if cov0 is None else cov0,
+                        steps=int(transient_steps) if cov0 is not None else 1, stationary=X,
                     )  # fmt: skip
                     has_transient = cov0 is not None
                     rows.append(
