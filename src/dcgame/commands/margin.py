@@ -515,13 +515,13 @@ def output_feedback_report(table: pd.DataFrame, names: tuple[str, ...]) -> list[
             line += " -- Lemma 1's loop has a positive margin where the real loop diverges"
         lines.append(line)
     matched = hot[hot["true_mode"] == hot["believed"]]
-    per_mode = matched.groupby("true_mode")["drift"].agg(["min", "max"])
-    if len(per_mode) >= 2 and np.all(per_mode["min"] > 0):
-        parts = ", ".join(f"mode {i} {_span(np.array([r['min'], r['max']]))}" for i, r in per_mode.iterrows())
-        ratio = per_mode["max"].max() / per_mode["min"].min()
+    worst = matched.groupby(["r_s", "true_mode"])["drift"].min().unstack("true_mode")  # (r_s, mode)
+    if worst.shape[1] >= 2 and np.all(worst.to_numpy() > 0):
+        parts = ", ".join(f"mode {i} {_span(worst[i].to_numpy())}" for i in worst.columns)
+        ratio = (worst.max(axis=1) / worst.min(axis=1)).to_numpy()
         lines.append(
-            f"stationary evidence per step with the belief matched (log L(true) - log L(other)): {parts}; "
-            f"up to {ratio:.3g}x apart"
+            "stationary evidence per step with the belief matched (log L(true) - log L(other), the "
+            f"weakest alternative) over r_s: {parts}; between the modes at one r_s {_span(ratio)}x apart"
         )
     return lines
 
@@ -818,8 +818,7 @@ def run(args: argparse.Namespace) -> int:
         )
         hot = of_map[(of_map["kind"] == "believed mode")].drop_duplicates(["r_s", "true_mode", "believed"])
         ocols = ["r_s", "true_mode", "believed", "spectral_radius", "state_feedback_radius", "true_margin"]
-        shown_of = hot[hot["r_s"].isin(PAPER_R_S)] if hot["r_s"].isin(PAPER_R_S).any() else hot
-        print(shown_of.sort_values(["true_mode", "believed", "r_s"])[ocols].to_string(index=False))
+        print(hot.sort_values(["true_mode", "believed", "r_s"])[ocols].to_string(index=False))
         for line in output_feedback_report(of_map, model.mode_names):
             print(line)
         print()

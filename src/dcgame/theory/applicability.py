@@ -172,6 +172,9 @@ def applicability_verdict(table: pd.DataFrame, plant: str = "this plant") -> str
         return f"Theorem 1 does not apply anywhere on {plant} with {which} ({why}; never both)"
     rs_ok = table.loc[~empty, "r_s"]
     lows, highs = table.loc[~empty, "pi0_low"].to_numpy(), table.loc[~empty, "pi0_high"].to_numpy()
+    if np.all(lows <= 1e-12) and np.all(highs >= 1 - 1e-12):
+        over = "every r_s" if (~empty).all() else "r_s in {" + ", ".join(f"{r:g}" for r in rs_ok) + "} only"
+        return f"Theorem 1's hypotheses hold on {plant} with {which} at every pi_0 (over {over}; {why})"
     if np.all(lows <= 1e-12):
         where = f"pi_0 <= {_range(highs)}"
     elif np.all(highs >= 1 - 1e-12):
