@@ -197,6 +197,7 @@ def test_codesign_tables_and_manifest(tmp_path, capsys):
         "codesign_designs.csv",
         "codesign_ranking.csv",
         "codesign_best_responses.csv",
+        "codesign_nash_shares.csv",
         "manifest.json",
     } <= names
     designs = pd.read_csv(out / "codesign_designs.csv").set_index("design")
@@ -238,6 +239,10 @@ def test_codesign_honours_a_three_mode_study(tmp_path, capsys):
         (["--horizon", "100", "--H", "200"], "horizon: expected an integer > H = 200"),
         (["--schedule", "x"], "--schedule: needs --study"),
         (["--study", "/nonexistent/s.toml"], "--study: no such file"),
+        (
+            ["--r-s", "0.5,2"],
+            "--r-objective: the baseline r_s = 0.25 (the default weight of the controller's",
+        ),
     ],
 )
 def test_codesign_bad_input_writes_nothing(tmp_path, capsys, argv, message):

@@ -212,3 +212,74 @@ def test_a_three_mode_plant_needs_a_schedule_that_visits_every_mode():
 def test_bad_configuration(kwargs, message):
     with pytest.raises(DcgameError, match=message):
         CodesignConfig(**kwargs)
+
+
+def test_bootstrap_shares_and_paired_intervals_against_a_plain_recomputation(result):
+    """Re-draw the bootstrap's resamples with its Generator and recount r*(β) and Nash points by hand."""
+    config, res = result
+    runs = res.runs
+    seeds = list(config.seeds)
+    rng = np.random.default_rng(config.boot_seed)
+    idx = rng.integers(0, len(seeds), size=(config.n_boot, len(seeds)))  # the first draw, as in the study
+    sw = runs[(runs["regime"] == "switching") & runs["detector"].str.startswith("beta=")]
+    cube = {
+        v: np.array([[sw[(sw["beta"] == b) & (sw["r_s"] == r)].sort_values("seed")[v].to_numpy()
+                      for r in config.r_s] for b in config.betas])
+        for v in ("J_C", "J_D")
+    }  # fmt: skip
+    count_r = np.zeros((len(config.betas), len(config.r_s)))
+    count_nash = np.zeros_like(count_r)
+    for sample in idx:
+        JC = cube["J_C"][:, :, sample].mean(axis=-1)
+        JD = cube["J_D"][:, :, sample].mean(axis=-1)
+        r_star = JC.argmin(axis=1)
+        beta_star = JD.argmin(axis=0)
+        for b, r in enumerate(r_star):
+            count_r[b, r] += 1
+            count_nash[b, r] += beta_star[r] == b
+    shares = res.nash_shares.set_index(["beta", "r_s"])
+    for b, beta in enumerate(config.betas):
+        for r, rs in enumerate(config.r_s):
+            assert shares.loc[(beta, rs), "r_star_share"] == count_r[b, r] / config.n_boot
+            assert shares.loc[(beta, rs), "nash_share"] == count_nash[b, r] / config.n_boot
+    br = res.best_responses[res.best_responses["response"] == "controller r*(beta) on J_C"]
+    for row in br.itertuples():
+        assert row.boot_share == shares.loc[(row.given, row.best), "r_star_share"]
+    for row in res.designs[res.designs["design"].str.startswith("nash")].itertuples():
+        assert row.point_share == shares.loc[(row.beta, row.r_s), "nash_share"]
+        assert row.identified == (row.point_share > config.identification_share)
+    # Paired intervals: the t interval of the per-seed differences to the co-designed cell.
+    from scipy.stats import t as student_t
+
+    co = res.designs.set_index("design").loc["codesigned"]
+    ref = cell(res, co["detector"], co["r_s"])
+    c = res.cells[(res.cells["detector"] == "beta=4") & (res.cells["r_s"] == 1.0)].iloc[0]
+    d = cell(res, "beta=4", 1.0) - ref
+    half = student_t.ppf(0.975, d.size - 1) * d.std(ddof=1) / np.sqrt(d.size)
+    assert c["J_diff_mean"] == pytest.approx(d.mean(), rel=1e-12)
+    assert c["J_diff_ci_high"] - c["J_diff_mean"] == pytest.approx(half, rel=1e-9)
+    same = res.cells[(res.cells["detector"] == co["detector"]) & (res.cells["r_s"] == co["r_s"])]
+    same = same[same["schedule"] == "switching"].iloc[0]
+    assert same["J_diff_mean"] == 0 and same["J_diff_ci_low"] == same["J_diff_ci_high"] == 0
+
+
+def test_an_unidentified_nash_point_is_flagged():
+    import pandas as pd
+
+    from dcgame.theory.codesign import identification_notes
+
+    designs = pd.DataFrame({"design": ["nash"], "beta": [1.0], "r_s": [4.0], "point_share": [0.26]})
+    nash = pd.DataFrame(
+        {"beta": [1.0] * 4, "r_s": [0.25, 2.0, 4.0, 8.0], "nash_share": [0.19, 0.19, 0.26, 0.22]}
+    )
+    resp = pd.DataFrame(
+        {"response": ["controller r*(beta) on J_C"] * 4, "given": [1.0] * 4, "best": [0.25, 2.0, 4.0, 8.0],
+         "share": [0.19, 0.19, 0.26, 0.22]}
+    )  # fmt: skip
+    config = CodesignConfig(betas=(1.0, 4.0), r_s=(0.25, 1.0), seeds=(1, 2), horizon=100, H=40, n_boot=100)
+    (note,) = identification_notes(designs, nash, resp, config)
+    assert note.startswith("nash (beta=1, r_s=4) is not identified: it is the pure Nash point in 26 %")
+    assert "threshold 50 %" in note and "r*(beta=1) is 4 in 26 %, 8 in 22 %, 0.25 in 19 %, 2 in 19 %" in note
+    assert identification_notes(designs.assign(point_share=0.6), nash, resp, config) == []
+    with pytest.raises(DcgameError, match="identification_share"):
+        CodesignConfig(identification_share=1.0)

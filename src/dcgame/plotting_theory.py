@@ -402,13 +402,18 @@ def codesign_figure(
     plant: str = "paper plant",
     title: str = "",
 ) -> list[Path]:
-    """(a) mean realised cost vs r_s per detector under switching, with t intervals and the designs;
-    (b) the fixed-mode cost (its own scale); (c) median aggregated detection delay per detector.
+    """(a) mean realised cost vs r_s per detector under switching with paired intervals, and the
+    designs; (b) the objective the modular controller minimises, J_C under the fixed nominal mode,
+    with its argmin (the modular r_s); (c) median aggregated detection delay per detector.
 
-    Designs that fall on the same (β, r_s) share one marker and one combined label.
+    The seeds are paired (common random numbers), so the bars in (a) are the 95 % t intervals of
+    the per-seed difference to the co-designed cell (``J_diff_ci_*``), drawn around the cell's
+    mean, and in (b) those of the difference to the cheapest J_C (``J_C_diff_ci_*``). Designs
+    that fall on the same (β, r_s) share one marker and one combined label.
     """
     plt = _pyplot()
     switching = cells[cells["schedule"] != "fixed"]
+    paired = "J_diff_ci_low" in cells
     with plt.rc_context(_rc()):
         fig, (ax_c, ax_f, ax_d) = plt.subplots(
             1, 3, figsize=(TEXT_IN, 2.9), layout="constrained", gridspec_kw={"width_ratios": [2.2, 1, 1.6]}
@@ -419,10 +424,14 @@ def codesign_figure(
             c = f"C{k % 10}"
             # Dodge the detectors sideways (log2 axis) so that their intervals do not hide each other.
             x = g["r_s"].to_numpy() * 2.0 ** (0.08 * (k - (len(groups) - 1) / 2))
+            if paired:
+                yerr = [g["J_diff_mean"] - g["J_diff_ci_low"], g["J_diff_ci_high"] - g["J_diff_mean"]]
+            else:
+                yerr = [g["J_mean"] - g["J_ci_low"], g["J_ci_high"] - g["J_mean"]]
             ax_c.errorbar(
                 x,
                 g["J_mean"],
-                yerr=[g["J_mean"] - g["J_ci_low"], g["J_ci_high"] - g["J_mean"]],
+                yerr=yerr,
                 fmt=style,
                 marker="o",
                 ms=2.5,
@@ -435,16 +444,19 @@ def codesign_figure(
             ax_d.plot(g["r_s"], g["delay_median"], style, marker="o", ms=2.5, color=c)
         fixed = cells[cells["schedule"] == "fixed"]
         if len(fixed):
+            if "J_C_diff_ci_low" in fixed:
+                yerr = [
+                    fixed["J_C_diff_mean"] - fixed["J_C_diff_ci_low"],
+                    fixed["J_C_diff_ci_high"] - fixed["J_C_diff_mean"],
+                ]
+            else:
+                yerr = None
             ax_f.errorbar(
-                fixed["r_s"],
-                fixed["J_mean"],
-                yerr=[fixed["J_mean"] - fixed["J_ci_low"], fixed["J_ci_high"] - fixed["J_mean"]],
-                fmt="k--",
-                marker="o",
-                ms=2.5,
-                capsize=1.5,
+                fixed["r_s"], fixed["J_C_mean"], yerr=yerr, fmt="k--", marker="o", ms=2.5, capsize=1.5,
                 elinewidth=0.6,
-            )
+            )  # fmt: skip
+            best = fixed.loc[fixed["J_C_mean"].idxmin()]
+            ax_f.plot(best["r_s"], best["J_C_mean"], "v", ms=8, mfc="none", mec="k", mew=1.0)
         markers = {
             "modular": "v",
             "codesigned": "*",
@@ -461,11 +473,13 @@ def codesign_figure(
             _rs_axis(ax, cells["r_s"], ticks)
             ax.set_xlabel(r"$r_s$")
             ax.grid(alpha=0.3)
-        ax_c.set_ylabel(r"mean $J_{\rm total}$ (95% t interval)")
-        ax_f.set_ylabel(r"mean $J_{\rm total}$")
+        ax_c.set_ylabel(
+            r"mean $J_{\rm total}$" + (" (paired 95% interval)" if paired else " (95% t interval)")
+        )
+        ax_f.set_ylabel(r"mean $J_C$ (modular objective)")
         ax_d.set_ylabel(r"median $T^{\rm agg}_{\rm det}$")
         ax_c.set_title(f"(a) {plant}: switching{(' ' + title) if title else ''}")
-        ax_f.set_title("(b) fixed nominal mode, β = 1")
+        ax_f.set_title("(b) fixed mode: $J_C$, modular r_s ▽")
         ax_d.set_title("(c) detection delay, switching")
         fig.legend(*ax_c.get_legend_handles_labels(), loc="outside lower center", ncol=5, frameon=False)
         paths = _save(fig, path_stem)

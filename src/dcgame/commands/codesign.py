@@ -11,7 +11,9 @@ detector come from the study file; the schedule must visit every mode of the pla
 Files written to ``--out`` (default ``results/codesign``), manifest last: ``codesign_runs.csv``
 (one row per detector, seed, r_s), ``codesign_cells.csv`` (seed statistics per cell),
 ``codesign_designs.csv`` (the designs and the price of modularity), ``codesign_ranking.csv``
-(detectors ranked per r_s), ``codesign_best_responses.csv``, ``codesign.png/.pdf``,
+(detectors ranked per r_s), ``codesign_best_responses.csv`` (with each best response's bootstrap share),
+``codesign_nash_shares.csv`` (per (β, r_s): share of resamples in which it is a Nash point and
+r*(β)), ``codesign.png/.pdf``,
 ``manifest.json``.
 """
 
@@ -114,7 +116,16 @@ def config_from_args(args: argparse.Namespace) -> CodesignConfig:
             else (inputs.seeds[0] if args.study is not None else PART2_SEED_START)
         )
         seeds = tuple(range(start, start + n_seeds))
-    baseline = inputs.baseline_r_s if inputs.baseline_r_s in r_s else (0.25 if 0.25 in r_s else min(r_s))
+    if inputs.baseline_r_s in r_s:
+        baseline = inputs.baseline_r_s
+    elif args.r_objective is None:
+        raise DcgameError(
+            f"--r-objective: the baseline r_s = {inputs.baseline_r_s:g} (the default weight of the "
+            f"controller's objective J_C) is not in the r_s grid {', '.join(f'{r:g}' for r in r_s)}; "
+            "give the objective weight explicitly"
+        )
+    else:
+        baseline = min(r_s)  # only normalises the relative costs of codesign_runs.csv
     schedule = None
     horizon = args.horizon if args.horizon is not None else inputs.horizon
     if args.study is not None:
@@ -155,6 +166,7 @@ def run(args: argparse.Namespace) -> int:
         ("designs", result.designs),
         ("ranking", result.ranking),
         ("best_responses", result.best_responses),
+        ("nash_shares", result.nash_shares),
     ):
         write_csv(table, folder / f"codesign_{name}.csv")
         files.append(f"codesign_{name}.csv")
@@ -184,6 +196,8 @@ def run(args: argparse.Namespace) -> int:
             "modes_visited": sorted(set(schedule.modes(config.horizon).tolist())),
         },
         "objectives": {"beta_objective": config.beta_objective, "R_objective": config.R_objective},
+        "baseline_r_s": config.baseline_r_s,
+        "identification_share": config.identification_share,
         "notes": result.notes,
         "files": files,
         "versions": package_versions(),
@@ -214,6 +228,14 @@ def run(args: argparse.Namespace) -> int:
             f"designs compared on the {config.statistic} realised cost J_total:"
         )
         print(d[cols].to_string())
+    shares = result.nash_shares[result.nash_shares["nash_share"] > 0].sort_values(
+        "nash_share", ascending=False
+    )
+    print(
+        f"\nNash candidates over {config.n_boot} bootstrap resamples (share of resamples in which each "
+        f"(beta, r_s) is a pure Nash point; identified above {100 * config.identification_share:.0f} %):"
+    )
+    print(shares.to_string(index=False) if len(shares) else "  none in any resample")
     for note in result.notes:
         print(f"note: {note}")
     pom = d.loc["modular"]

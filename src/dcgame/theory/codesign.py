@@ -66,6 +66,9 @@ __all__ = [
     "rank_detectors",
     "DEFAULT_BETAS",
     "quick_config",
+    "bootstrap_shares",
+    "identification_notes",
+    "paired_difference_ci",
 ]
 
 DEFAULT_BETAS = (1.0, 2.0, 4.0, 6.0, 8.0)
@@ -113,6 +116,9 @@ class CodesignConfig:
         β of the detector's objective J_D.
     r_objective : float, optional
         R_obj = r_objective·I of the controller's objective J_C; default ``baseline_r_s``.
+    identification_share : float
+        A Nash point (and a best response) counts as identified when the bootstrap re-chooses
+        it in more than this share of the resamples (default 0.5); otherwise a note says so.
     """
 
     model: SwitchedLinearModel = field(default_factory=paper_model)
@@ -132,6 +138,7 @@ class CodesignConfig:
     fixed_mode: int = 0
     beta_objective: float = 1.0
     r_objective: float | None = None
+    identification_share: float = 0.5
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "betas", tuple(float(b) for b in self.betas))
@@ -177,6 +184,10 @@ class CodesignConfig:
             raise DcgameError(f"statistic: expected 'mean' or 'median', got {self.statistic!r}")
         if not (0 < self.level < 1):
             raise DcgameError(f"level: expected a value in (0, 1), got {self.level}")
+        if not (0 < self.identification_share < 1):
+            raise DcgameError(
+                f"identification_share: expected a value in (0, 1), got {self.identification_share}"
+            )
         if int(self.n_boot) != self.n_boot or self.n_boot < 100:
             raise DcgameError(f"n_boot: expected an integer >= 100, got {self.n_boot}")
         names = [getattr(p, "name", None) for p in self.policies]
@@ -232,7 +243,11 @@ class CodesignResult:
     best_responses : DataFrame
         r*(β) for every β and β*(r_s) for every r_s, with their costs and grid-edge flags.
     notes : list of str
-        Flags in words: grid-edge optima, missing equilibria.
+        Flags in words: grid-edge optima, missing equilibria, Nash points the bootstrap does not
+        identify.
+    nash_shares : DataFrame
+        Per grid point (β, r_s): the share of bootstrap resamples in which it is a pure Nash
+        point and in which r_s = r*(β) (:func:`bootstrap_shares`).
     """
 
     runs: pd.DataFrame
@@ -241,6 +256,7 @@ class CodesignResult:
     ranking: pd.DataFrame
     best_responses: pd.DataFrame
     notes: list[str] = field(default_factory=list)
+    nash_shares: pd.DataFrame = field(default_factory=pd.DataFrame)
 
 
 def mean_ci(values: np.ndarray, level: float) -> tuple[float, float, float]:
@@ -415,11 +431,13 @@ def choose_designs(runs: pd.DataFrame, statistic: str, *, betas, r_s, seeds, mod
     return designs, br, notes, picked
 
 
-def _bootstrap_ratios(runs, config: CodesignConfig, designs: list[dict], rng: np.random.Generator) -> dict:
+def _bootstrap_ratios(
+    runs, config: CodesignConfig, designs: list[dict], rng: np.random.Generator
+) -> tuple[dict, dict]:
     """Per design: ratio of stat J_total to the co-designed one, designs re-chosen in every resample.
 
-    Returns {design: (lo, hi, share)} where ``share`` is the fraction of resamples in which the
-    design exists (always 1 except for Nash points).
+    Returns ({design: (lo, hi, share)}, picked): ``share`` is the fraction of resamples in which
+    the design exists (always 1 except for Nash points); ``picked`` the choices per resample.
     """
     betas, r_s, seeds = list(config.betas), list(config.r_s), list(config.seeds)
     cubes = {v: _cube(runs, v, betas, r_s, seeds) for v in ("J_total", "J_C", "J_D")}
@@ -463,7 +481,120 @@ def _bootstrap_ratios(runs, config: CodesignConfig, designs: list[dict], rng: np
                 out[d["design"]] = (lo, hi, float(has.mean()))
         for name, Jp in policy_J.items():
             out[name] = (*np.quantile(Jp / co, q), 1.0)
-    return out
+    return out, picked
+
+
+def bootstrap_shares(picked: dict, betas, r_s) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """How often each choice recurs over the bootstrap resamples (``picked`` from :func:`_choose`
+    with a leading resample axis).
+
+    Returns (nash_shares, response_shares): one row per grid point (β, r_s) with the share of
+    resamples in which it is a pure Nash point (``nash_share``) and in which r_s = r*(β)
+    (``r_star_share``); and one row per (response, given, best) with the share of resamples in
+    which the best response to ``given`` is ``best``.
+    """
+    betas, r_s = list(betas), list(r_s)
+    r_star, beta_star, nash = picked["r_star"], picked["beta_star"], picked["nash"]  # (B, nβ), (B, nr)
+    rows = []
+    for b, beta in enumerate(betas):
+        for r, rs in enumerate(r_s):
+            hit = r_star[:, b] == r
+            rows.append(
+                {
+                    "beta": beta,
+                    "r_s": rs,
+                    "nash_share": float(np.mean(nash[:, b] & hit)),
+                    "r_star_share": float(np.mean(hit)),
+                }
+            )
+    nash_shares = pd.DataFrame(rows)
+    resp = []
+    for b, beta in enumerate(betas):
+        for r, rs in enumerate(r_s):
+            resp.append(
+                {"response": "controller r*(beta) on J_C", "given": beta, "best": rs,
+                 "share": float(np.mean(r_star[:, b] == r))}
+            )  # fmt: skip
+    for r, rs in enumerate(r_s):
+        for b, beta in enumerate(betas):
+            resp.append(
+                {"response": "detector beta*(r_s) on J_D", "given": rs, "best": beta,
+                 "share": float(np.mean(beta_star[:, r] == b))}
+            )  # fmt: skip
+    return nash_shares, pd.DataFrame(resp)
+
+
+def paired_difference_ci(
+    values: np.ndarray, reference: np.ndarray, level: float
+) -> tuple[float, float, float]:
+    """Mean of the per-seed difference values − reference with its Student-t interval (paired)."""
+    return mean_ci(np.asarray(values, dtype=float) - np.asarray(reference, dtype=float), level)
+
+
+def _point_share(choice: dict, nash_shares: pd.DataFrame) -> float:
+    hit = nash_shares[(nash_shares["beta"] == choice["beta"]) & (nash_shares["r_s"] == choice["r_s"])]
+    return float(hit["nash_share"].iloc[0]) if len(hit) else np.nan
+
+
+def identification_notes(
+    designs: pd.DataFrame, nash_shares: pd.DataFrame, response_shares: pd.DataFrame, config: CodesignConfig
+) -> list[str]:
+    """A note per Nash point the bootstrap re-chooses in no more than ``identification_share``."""
+    notes = []
+    threshold = config.identification_share
+    for row in designs[designs["design"].str.startswith("nash")].itertuples():
+        if row.point_share > threshold:
+            continue
+        others = nash_shares[nash_shares["nash_share"] > 0].sort_values(
+            "nash_share", ascending=False, kind="mergesort"
+        )
+        listed = ", ".join(f"(beta={b:g}, r_s={r:g}) {100 * v:.0f} %" for b, r, v in
+                           zip(others["beta"], others["r_s"], others["nash_share"]))  # fmt: skip
+        resp = response_shares[
+            (response_shares["response"] == "controller r*(beta) on J_C")
+            & (response_shares["given"] == row.beta)
+            & (response_shares["share"] > 0)
+        ].sort_values("share", ascending=False, kind="mergesort")
+        r_star = ", ".join(f"{r:g} in {100 * v:.0f} %" for r, v in zip(resp["best"], resp["share"]))
+        notes.append(
+            f"{row.design} (beta={row.beta:g}, r_s={row.r_s:g}) is not identified: it is the pure Nash "
+            f"point in {100 * row.point_share:.0f} % of the bootstrap resamples (threshold "
+            f"{100 * threshold:.0f} %); r*(beta={row.beta:g}) is {r_star}; Nash candidates: {listed}"
+        )
+    return notes
+
+
+def _with_paired_intervals(cells: pd.DataFrame, runs: pd.DataFrame, co: dict, level: float) -> pd.DataFrame:
+    """Add ``J_diff_mean``, ``J_diff_ci_low/high`` (J_total − J_total of the co-designed cell, per
+    seed, t interval) and ``J_C_diff_*`` likewise for J_C against the cheapest J_C of the regime."""
+    cells = cells.copy()
+    ref_det = f"beta={co['beta']:g}"
+    sw = runs[runs["regime"] == "switching"]
+    ref = sw[(sw["detector"] == ref_det) & (sw["r_s"] == co["r_s"])].set_index("seed")["J_total"]
+    out = {k: [] for k in ("J_diff_mean", "J_diff_ci_low", "J_diff_ci_high")}
+    out_c = {k: [] for k in ("J_C_diff_mean", "J_C_diff_ci_low", "J_C_diff_ci_high")}
+    for cell in cells.itertuples():
+        g = runs[
+            (runs["detector"] == cell.detector)
+            & (runs["regime"] == cell.schedule)
+            & (runs["r_s"] == cell.r_s)
+        ]
+        g = g.set_index("seed")
+        if cell.schedule == "switching":
+            m, lo, hi = paired_difference_ci(g["J_total"].to_numpy(), ref.loc[g.index].to_numpy(), level)
+        else:
+            m = lo = hi = np.nan
+        for k, v in zip(out, (m, lo, hi)):
+            out[k].append(v)
+        regime = runs[(runs["regime"] == cell.schedule) & (runs["detector"] == cell.detector)]
+        best_r = regime.groupby("r_s")["J_C"].mean().idxmin()
+        base = regime[regime["r_s"] == best_r].set_index("seed")["J_C"]
+        m, lo, hi = paired_difference_ci(g["J_C"].to_numpy(), base.loc[g.index].to_numpy(), level)
+        for k, v in zip(out_c, (m, lo, hi)):
+            out_c[k].append(v)
+    for k, v in {**out, **out_c}.items():
+        cells[k] = v
+    return cells
 
 
 def rank_detectors(cells: pd.DataFrame) -> pd.DataFrame:
@@ -555,7 +686,8 @@ def run_codesign(config: CodesignConfig) -> CodesignResult:
         choices.append(
             {"design": f"adaptive:{name}", "beta": np.nan, "r_s": float(best["r_s"]), "detector": name}
         )
-    reselected = _bootstrap_ratios(runs, config, choices, rng)
+    reselected, boot_picked = _bootstrap_ratios(runs, config, choices, rng)
+    nash_shares, response_shares = bootstrap_shares(boot_picked, config.betas, config.r_s)
     co = next(c for c in choices if c["design"] == "codesigned")
     reference = seeds_of(f"beta={co['beta']:g}", co["r_s"])
     rows = []
@@ -594,6 +726,7 @@ def run_codesign(config: CodesignConfig) -> CodesignResult:
                 "ratio_ci_high": rhi,
                 "reselected": c["design"] in reselected,
                 "exists_share": share,
+                "point_share": _point_share(c, nash_shares) if c["design"].startswith("nash") else np.nan,
                 "J_C_mean": float(cell["J_C_mean"].iloc[0]),
                 "J_D_mean": float(cell["J_D_mean"].iloc[0]),
                 "delay_median": float(cell["delay_median"].iloc[0]),
@@ -601,6 +734,14 @@ def run_codesign(config: CodesignConfig) -> CodesignResult:
             }
         )
     designs = pd.DataFrame(rows)
+    designs["identified"] = np.where(
+        designs["design"].str.startswith("nash"), designs["point_share"] > config.identification_share, True
+    )
+    notes += identification_notes(designs, nash_shares, response_shares, config)
+    best_responses = best_responses.merge(response_shares, on=["response", "given", "best"], how="left")
+    best_responses = best_responses.rename(columns={"share": "boot_share"})
+    # Paired intervals for the figure: each cell against the co-designed cell, seed by seed.
+    cells = _with_paired_intervals(cells, runs, co, config.level)
     return CodesignResult(
         runs=runs,
         cells=cells,
@@ -608,6 +749,7 @@ def run_codesign(config: CodesignConfig) -> CodesignResult:
         ranking=rank_detectors(cells),
         best_responses=best_responses,
         notes=notes,
+        nash_shares=nash_shares,
     )
 
 
