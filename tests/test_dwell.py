@@ -79,7 +79,12 @@ def test_three_modes_use_the_switch_pair_and_a_confidence_radius_reports_coverag
     table, steps = dwell_study(model, batch, labels, detector=det)
     assert set(zip(table["mode_from"], table["mode_to"])) == {(0, 2), (2, 1)}
     assert steps["holds_state"].all()
-    table_c, steps_c = dwell_study(model, batch, labels, detector=det, confidence=0.95)
+    # The pre-detection loops of this plant have no stationary covariance: no radius covers them.
+    none, _ = dwell_study(model, batch, labels, detector=det, confidence=0.95)
+    assert none.empty
+    table_c, steps_c = dwell_study(
+        model, batch, labels, detector=det, confidence=0.95, configurations="post-detection"
+    )
     assert (steps_c["e_bar"] > 0).all() and table_c["a2_coverage"].between(0, 1).all()
     ok = steps_c[steps_c["a2_ok"]]
     assert ok["holds_state"].all()  # on the (A2) event the bound is sure
@@ -94,3 +99,90 @@ def test_dwell_needs_traces_and_the_paper_detector():
     traced = simulate(model, batch, detector=prior, traces=True)
     with pytest.raises(DcgameError, match="detector.transition: the dwell decomposition"):
         dwell_steps(model, batch, traced, detector=prior)
+
+
+FIRST_INTERVAL_BOUND = [48623.90399134, 39452.12815591]  # r_s = 0.25, 4; seed 1018, H = 100
+POST_DETECTION_E_BAR = 2.455241555909805  # r_s = 1, switch 1 -> 0, 600 steps, 99 %
+EXCEEDED = [0, 0, 1, 0, 0, 0]  # steps above the 99 % radius per trajectory (seeds 1018-1020 x r_s 0.25, 4)
+
+
+def _bank_by_hand(model, batch, traces):
+    """Time-varying Kalman bank (x̂_{-1} = 0, P_{-1} = I, Joseph form) on y_k = C_θx_k + v_k, by hand."""
+    x, u, modes = traces["state"], traces["input"], traces["mode"]
+    N, T, n = x.shape
+    M = model.n_modes
+    v = batch.v[batch.noise_index]
+    est = np.zeros((N, T, M, n))
+    innov = np.zeros((N, T, M, model.n_outputs))
+    for i in range(M):
+        A, B, C = model.A[i], model.B[i], model.C[i]
+        P = np.eye(n)
+        xh = np.zeros((N, n))
+        u_prev = np.zeros((N, model.n_inputs))
+        for k in range(T):
+            Pp = A @ P @ A.T + model.W
+            Pp = 0.5 * (Pp + Pp.T)
+            L = Pp @ C.T @ np.linalg.inv(C @ Pp @ C.T + model.V)
+            y = np.einsum("npq,nq->np", model.C[modes[:, k]], x[:, k]) + v[:, k]
+            pred = xh @ A.T + u_prev @ B.T
+            r = y - pred @ C.T
+            xh = pred + r @ L.T
+            IL = np.eye(n) - L @ C
+            P = IL @ Pp @ IL.T + L @ model.V @ L.T
+            P = 0.5 * (P + P.T)
+            est[:, k, i], innov[:, k, i] = xh, r
+            u_prev = u[:, k]
+    return est, innov
+
+
+def test_state_bound_values_equal_a_recomputation_by_hand():
+    """Every step's state bound r̄κ_Σ(lead‖x_{t-1}‖ + Γ_eē) with Γ_e = 2‖C_bA_b‖ + lead, recomputed
+    from the traces with a hand-written bank: a factor dropped from Γ_e (or lead) fails here."""
+    model, det, batch, labels, result = paper_run(r_s=(0.25, 4.0), seeds=(1018,), horizon=300, H=100)
+    steps = dwell_steps(model, batch, result, detector=det)
+    est, innov = _bank_by_hand(model, batch, result.traces)
+    x = result.traces["state"]
+    norm = lambda X: np.linalg.norm(X, 2)  # noqa: E731
+    kappa = 1 / np.sqrt(np.linalg.eigvalsh(model.likelihood_cov[0])[0])
+    S_inv = np.linalg.inv(model.likelihood_cov[0])
+    want = np.empty(len(steps))
+    for k, row in enumerate(steps.itertuples()):
+        j, t, a, b = row.traj, row.t, row.mode_from, row.mode_to
+        K_bar = norm(result.traces["gain"][j, t - 1])
+        CA, CB = model.C @ model.A, model.C @ model.B
+        lead = norm(CA[b] - CA[a]) + K_bar * norm(CB[b] - CB[a])
+        gamma = 2 * norm(CA[b]) + lead
+        e = max(np.linalg.norm(x[j, t - 1] - est[j, t - 1, i]) for i in range(2))
+        r_bar = max(np.sqrt(innov[j, t, i] @ S_inv @ innov[j, t, i]) for i in (a, b))
+        want[k] = r_bar * kappa * (lead * np.linalg.norm(x[j, t - 1]) + gamma * e)
+    np.testing.assert_allclose(steps["bound_state"].to_numpy(), want, rtol=1e-9)
+    # Pinned: the summed state bound of the first dwell interval of each trajectory.
+    first = steps[steps["switch"] == 0].groupby("traj")["bound_state"].sum().to_numpy()
+    np.testing.assert_allclose(first, FIRST_INTERVAL_BOUND, rtol=1e-6)
+
+
+def test_confidence_radius_coverage_and_the_pre_detection_loop():
+    from dcgame.theory.dwell import dwell_e_bar
+    from dcgame.theory.resilience import a2_radius, observer_error_covariances
+
+    model = paper_model()
+    # 1 → 0: the pre-detection loop (mode 0 active, belief on mode 1) diverges, so no radius covers it.
+    assert np.isnan(dwell_e_bar(model, 1.0, [(1, 0)], steps=600, confidence=0.99))
+    post = dwell_e_bar(model, 1.0, [(1, 0)], steps=600, confidence=0.99, configurations="post-detection")
+    cov = observer_error_covariances(model, np.array([[1.0, 0.0]]), [1.0], 0)
+    assert post == pytest.approx(a2_radius(cov, steps=600, confidence=0.99)[0][0], rel=1e-12)
+    assert post == pytest.approx(POST_DETECTION_E_BAR, rel=1e-6)
+    with pytest.raises(DcgameError, match="configurations"):
+        dwell_e_bar(model, 1.0, [(1, 0)], steps=600, confidence=0.99, configurations="some")
+    # Realised coverage over the whole horizon, against a count by hand.
+    model, det, batch, labels, result = paper_run(r_s=(0.25, 4.0), seeds=(1018, 1019, 1020), horizon=400)
+    table, steps = dwell_study(
+        model, batch, labels, detector=det, confidence=0.99, result=result, configurations="post-detection"
+    )
+    est, _ = _bank_by_hand(model, batch, result.traces)
+    err = np.linalg.norm(result.traces["state"][:, :, None, :] - est, axis=-1).max(axis=-1)
+    for j, g in table.groupby("traj"):
+        e_bar = steps.loc[steps["traj"] == j, "e_bar"].iloc[0]
+        assert g["a2_trajectory_exceeded"].iloc[0] == int(np.sum(err[j] > e_bar * (1 + 1e-9)))
+        assert g["a2_trajectory_held"].iloc[0] == (np.max(err[j]) <= e_bar * (1 + 1e-9))
+    assert table.drop_duplicates("traj")["a2_trajectory_exceeded"].tolist() == EXCEEDED

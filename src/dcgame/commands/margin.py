@@ -327,7 +327,14 @@ def theorem1_tables(
         (
             f"true margin, e_bar={e_bar:.3g} (matched filters only)",
             None,
-            dict(margin="true", e_bar=e_bar, e_bar_level=level, rng=np.random.default_rng(0)),
+            dict(
+                margin="true",
+                e_bar=e_bar,
+                e_bar_level=level,
+                rng=np.random.default_rng(0),
+                a2_covers="the matched filter of each mode only (its own mode active; the mismatched "
+                "observer's error is not covered)",
+            ),
         ),
     ]
     bank = a2_radius(
@@ -338,7 +345,14 @@ def theorem1_tables(
             (
                 "true margin, e_bar of the whole bank",
                 g,
-                dict(margin="true", e_bar=float(bank[g]), e_bar_level=level, rng=np.random.default_rng(1)),
+                dict(
+                    margin="true",
+                    e_bar=float(bank[g]),
+                    e_bar_level=level,
+                    rng=np.random.default_rng(1),
+                    a2_covers="every observer of the bank (stationary matched and mismatched covariances "
+                    "at this belief)",
+                ),
             )
         )
     steps_frames, summaries = [], []
@@ -418,9 +432,20 @@ def dwell_tables(
 
     result = simulate(inputs.model, batch, detector=inputs.detector, traces=True)
     tables = []
-    for e_name, conf in (("realised", None), (f"confidence {confidence:g}", confidence)):
+    variants = (
+        ("realised", None, "all"),
+        (f"confidence {confidence:g}", confidence, "all"),
+        (f"confidence {confidence:g}, post-detection loops only", confidence, "post-detection"),
+    )
+    for e_name, conf, configurations in variants:
         table, _ = dwell_study(
-            inputs.model, batch, labels, detector=inputs.detector, confidence=conf, result=result
+            inputs.model,
+            batch,
+            labels,
+            detector=inputs.detector,
+            confidence=conf,
+            result=result,
+            configurations=configurations,
         )
         if not table.empty:
             table.insert(0, "e_bar", e_name)
@@ -611,6 +636,34 @@ def sensitivity_report(table: pd.DataFrame) -> list[str]:
         )
     else:
         lines.append("  the margin moves the bound noticeably here (span >= 5 %)")
+    return lines
+
+
+def coverage_report(intervals: pd.DataFrame, n_trajectories: int, confidence: float) -> list[str]:
+    """Per confidence variant of ē: for how many trajectories it exists and how often it held."""
+    lines = []
+    if intervals.empty or "a2_trajectory_held" not in intervals:
+        return lines
+    for name, g in intervals[intervals["a2_trajectory_held"].notna()].groupby("e_bar", sort=False):
+        per = g.drop_duplicates("traj")
+        held = int(per["a2_trajectory_held"].sum())
+        covers = (
+            "the loops before and after detection"
+            if per["a2_configurations"].iloc[0] == "all"
+            else "the post-detection loops only; the steps before detection are not covered"
+        )
+        steps = int(per["a2_trajectory_exceeded"].sum())
+        lines.append(
+            f"(A2) with e_bar '{name}' (every observer of the bank, stationary covariances of {covers}): "
+            f"defined for {len(per)} of {n_trajectories} trajectories; held on every step of the horizon in "
+            f"{held} of {len(per)}, exceeded in {len(per) - held} ({steps} steps in all)"
+        )
+    missing = intervals[intervals["e_bar"] == f"confidence {confidence:g}"]
+    if missing.empty:
+        lines.append(
+            f"(A2) with e_bar at {confidence:.0%} over the loops before and after detection: none exists "
+            "(a pre-detection loop has no stationary covariance: it diverges)"
+        )
     return lines
 
 
@@ -850,6 +903,9 @@ def run(args: argparse.Namespace) -> int:
                     print(f"[modes {pair}] {line}")
         print()
         for line in dwell_report(d_summary, skipped=args.dwell_seeds == 0):
+            print(line)
+        n_traj = len(inputs.scenarios) * len(r_s) * len(inputs.seeds[: args.dwell_seeds])
+        for line in coverage_report(intervals, n_traj, args.confidence):
             print(line)
     print(f"\nwrote {len(files)} files to {folder}/")
     return 0

@@ -313,28 +313,47 @@ def dwell_summary(table: pd.DataFrame, by: list[str]) -> pd.DataFrame:
     summary["n_switches"] = grouped.size()
     summary["failed"] = grouped["delay"].apply(lambda d: int(d.isna().sum()))
     summary["holds_state_all"] = grouped["holds_state"].all()
+    if "a2_trajectory_held" in table:
+        rated = table[table["a2_trajectory_held"].notna()].drop_duplicates([*by, "traj"])
+        held = rated.groupby(by, sort=True)
+        summary["a2_trajectories"] = held.size()
+        summary["a2_trajectories_held"] = held["a2_trajectory_held"].sum()
     return summary.reset_index()
 
 
 def dwell_e_bar(
-    model: SwitchedLinearModel, r_s: float, pairs: list[tuple[int, int]], *, steps: int, confidence: float
+    model: SwitchedLinearModel,
+    r_s: float,
+    pairs: list[tuple[int, int]],
+    *,
+    steps: int,
+    confidence: float,
+    configurations: str = "all",
 ) -> float:
     """A confidence radius ē for (A2) on the dwell intervals of switches ``pairs`` (a → b).
 
     The stationary error covariances of every observer (:func:`observer_error_covariances`) with
-    the new mode b active, at the two beliefs the interval moves between (all mass on a, all on
-    b); the largest radius of :func:`a2_radius` over them, with the union bound over the M
-    observers and ``steps`` steps. NaN if no such closed loop has a stationary covariance.
+    the new mode b active, at the two beliefs the interval moves between: all mass on a (before
+    detection) and all on b (after); the largest radius of :func:`a2_radius` over them, with the
+    union bound over the M observers and ``steps`` steps.
+
+    ``configurations="all"`` needs both: if a loop has no stationary covariance (it diverges,
+    e.g. the pre-detection loop 1 → 0 of the paper plant) there is no such ē and NaN is
+    returned. ``"post-detection"`` uses the belief on b only — a radius that does not cover the
+    steps before detection, to be labelled as such.
     """
     from .resilience import a2_radius, observer_error_covariances
 
+    if configurations not in ("all", "post-detection"):
+        raise DcgameError(f"configurations: expected 'all' or 'post-detection', got {configurations!r}")
     radii = []
     eye = np.eye(model.n_modes)
     for a, b in sorted(set(pairs)):
-        cov = observer_error_covariances(model, eye[[a, b]], np.full(2, r_s), b)
+        beliefs = eye[[a, b]] if configurations == "all" else eye[[b]]
+        cov = observer_error_covariances(model, beliefs, np.full(len(beliefs), r_s), b)
         radii.append(a2_radius(cov, steps=steps, confidence=confidence)[0])
     values = np.concatenate(radii) if radii else np.array([np.nan])
-    return float(np.nanmax(values)) if np.any(np.isfinite(values)) else np.nan
+    return float(np.max(values)) if np.all(np.isfinite(values)) else np.nan
 
 
 def dwell_study(
@@ -345,11 +364,16 @@ def dwell_study(
     detector: DetectorConfig,
     confidence: float | None = None,
     result: SimulationResult | None = None,
+    configurations: str = "all",
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Simulate ``batch`` with traces (unless ``result`` is given) and tabulate every dwell interval.
 
-    With ``confidence`` the bounds use the (A2) radius of :func:`dwell_e_bar` for each
-    trajectory's R (the union bound over its whole horizon); otherwise the realised errors.
+    With ``confidence`` the bounds use the (A2) radius of :func:`dwell_e_bar` (``configurations``)
+    for each trajectory's R (the union bound over its whole horizon); otherwise the realised
+    errors. The per-switch table then carries the realised coverage of that radius over the
+    whole trajectory: ``a2_trajectory_held`` (max_t max_i‖x_t − x̂^(i)_t‖ ≤ ē on every step of
+    the horizon, the event the confidence is about) and ``a2_trajectory_exceeded`` (how many
+    steps exceed it). Trajectories without a radius are left out.
     Returns (per-switch table with ``labels`` joined, per-step table).
     """
     from ..engine import simulate
@@ -364,16 +388,28 @@ def dwell_study(
             n_sw = int(result.n_switches[j])
             pairs = [(int(result.switch_from[j, s]), int(result.switch_to[j, s])) for s in range(n_sw)]
             r_s = float(batch.R[j, 0, 0])
-            e_bar = dwell_e_bar(model, r_s, pairs, steps=batch.horizon, confidence=confidence)
+            e_bar = dwell_e_bar(
+                model, r_s, pairs, steps=batch.horizon, confidence=confidence, configurations=configurations
+            )
             if not np.isfinite(e_bar):
                 continue
             sub = _select(batch, result, j)
             part = dwell_steps(model, sub[0], sub[1], detector=detector, e_bar=e_bar)
             if not part.empty:
                 part["traj"] = j
+                part["a2_configurations"] = configurations
                 parts.append(part)
         steps = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
-    return dwell_table(steps, threshold=detector.threshold, labels=labels), steps
+    table = dwell_table(steps, threshold=detector.threshold, labels=labels)
+    if confidence is not None and not table.empty:
+        est, _ = reconstruct_bank(model, batch, result.traces)
+        err = np.linalg.norm(result.traces["state"][:, :, None, :] - est, axis=-1).max(axis=-1)  # (N, T)
+        e_of = steps.groupby("traj")["e_bar"].first()
+        exceeded = {j: int(np.sum(err[j] > e * (1 + 1e-9))) for j, e in e_of.items()}
+        table["a2_trajectory_exceeded"] = table["traj"].map(exceeded)
+        table["a2_trajectory_held"] = table["a2_trajectory_exceeded"] == 0
+        table["a2_configurations"] = configurations
+    return table, steps
 
 
 def _select(

@@ -160,6 +160,7 @@ def theorem1_check(
     e_bar_level: float | None = None,
     rng: np.random.Generator | None = None,
     labels: pd.DataFrame | None = None,
+    a2_covers: str = "both observers",
 ) -> pd.DataFrame:
     """One row per (point, step): realised |ℓ_{k+1}|, both bounds, their ratios and the status.
 
@@ -176,6 +177,9 @@ def theorem1_check(
         (not the per-step level). The rollout itself draws its errors inside the ball.
     labels : DataFrame, optional
         G rows of extra columns (e.g. ``r_s``, ``pi0``) repeated on every step.
+    a2_covers : str
+        What the covariance behind ē covers, in words for the ``a2`` column (e.g. "the matched
+        filter of each mode only"); used with ``e_bar_level``.
 
     Returns
     -------
@@ -211,8 +215,8 @@ def theorem1_check(
     else:
         total = max(0.0, 1 - 2 * steps * (1 - e_bar_level))
         a2 = (
-            f"w.p. >= {total:.4g} over the {steps} steps and both observers "
-            f"(union bound, per-step level {e_bar_level:g})"
+            f"w.p. >= {total:.4g} over the {steps} steps for {a2_covers} "
+            f"(union bound, per-step level {e_bar_level:g}); the rollout draws its errors in the ball"
         )
     table = pd.DataFrame(
         {
