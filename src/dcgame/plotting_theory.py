@@ -292,6 +292,7 @@ def theorem1_figure(
         markers = ("o", "s", "^", "D")
         for k, (variant, g) in enumerate(summary.groupby("variant", sort=False)):
             color, marker = f"C{k}", markers[k % len(markers)]
+            exact = variant.endswith("e_bar=0")  # exact estimates: the printed ω is the bound
             realised = g["sum_abs_ell"].to_numpy()
             if np.all(np.isnan(realised)):
                 pass  # no trajectory for this variant (its status says why)
@@ -302,6 +303,8 @@ def theorem1_figure(
                     if len(h) == len(g) and np.allclose(h["sum_abs_ell"].to_numpy(), realised)
                 ]
                 label = "realised $\\sum|\\ell|$, " + (" = ".join(same) if len(same) > 1 else variant)
+                if not exact:
+                    label += " (synthetic: errors drawn in the ball)"
                 ax.plot(g["r_s"], realised, "-", marker=marker, ms=3, color=color, label=label)
                 drawn.append(realised)
             ok = (g["status"] == "ok").to_numpy()
@@ -314,9 +317,18 @@ def theorem1_figure(
                     ms=3,
                     mfc="none",
                     color=color,
-                    label=f"printed bound, {variant}",
+                    label=f"bound, {variant}" + ("" if exact else " (chain: e_bar > 0)"),
                 )
-                if "sum_bound_trajectory" in g:
+                if "sum_bound_printed" in g and not exact:
+                    ax.plot(
+                        g["r_s"][ok],
+                        g["sum_bound_printed"][ok],
+                        "-.",
+                        lw=0.8,
+                        color=color,
+                        label=f"printed ω (no bound when e_bar > 0), {variant}",
+                    )
+                if "sum_bound_trajectory" in g and exact:
                     ax.plot(
                         g["r_s"][ok],
                         g["sum_bound_trajectory"][ok],
@@ -347,33 +359,49 @@ def dwell_figure(summary: pd.DataFrame, path_stem: Path, *, plant: str = "paper 
     """(a) median Σβ|ℓ| over the dwell vs the state bound and the evidence needed; (b) median delay
     vs the bound-implied minimum delay; per scenario and mode pair, realised (A2) errors.
 
+    Colour is the switch (mode pair), the marker the scenario, so 20 series stay apart on a
+    palette of ten. Failed detections are not dropped: the median delay is over the detected
+    switches, and every (series, r_s) with failures gets its count "k/n failed" above (b), with
+    an × at the top of the panel where every switch failed.
     ``summary`` is :func:`dcgame.theory.dwell.dwell_summary` grouped by e_bar, scenario, r_s,
     mode_from, mode_to.
     """
     plt = _pyplot()
     real = summary[summary["e_bar"] == "realised"] if "e_bar" in summary else summary
     groups = list(real.groupby(["scenario", "mode_from", "mode_to"], sort=True))
-    one_scenario = real["scenario"].nunique() == 1
+    scenarios = sorted(real["scenario"].unique())
+    pairs = sorted({(int(a), int(b)) for _, a, b in (key for key, _ in groups)})
+    markers = ("o", "s", "^", "D", "v", "P", "X", "*")
+    one_scenario = len(scenarios) == 1
     with plt.rc_context(_rc()):
         from matplotlib.lines import Line2D
 
-        fig, (ax_a, ax_b) = plt.subplots(2, 1, figsize=(COLUMN_IN, 4.4), sharex=True, layout="constrained")
+        fig, (ax_a, ax_b) = plt.subplots(2, 1, figsize=(COLUMN_IN, 4.8), sharex=True, layout="constrained")
         handles = []
-        for k, ((scenario, a, b), g) in enumerate(groups):
-            c = f"C{k % 10}"
-            ax_a.plot(g["r_s"], g["abs_evidence"], "-o", ms=3, color=c)
-            ax_a.plot(g["r_s"], g["bound_state"], "--s", ms=3, mfc="none", color=c)
+        failed_notes = []
+        for (scenario, a, b), g in groups:
+            c = f"C{pairs.index((int(a), int(b))) % 10}"
+            mk = markers[scenarios.index(scenario) % len(markers)]
+            ax_a.plot(g["r_s"], g["abs_evidence"], "-", marker=mk, ms=3, color=c)
+            ax_a.plot(g["r_s"], g["bound_state"], "--", marker=mk, ms=3, mfc="none", color=c)
             # Where the belief already sits on the new mode nothing is needed (≤ 0): not drawn on a log axis.
             ax_a.plot(g["r_s"], g["needed"].where(g["needed"] > 0), ":", color=c)
-            ax_b.plot(g["r_s"], g["delay"], "-o", ms=3, color=c)
-            ax_b.plot(g["r_s"], g["delay_bound_state"], "--s", ms=3, mfc="none", color=c)
-            name = f"switch {a}→{b}" if one_scenario else f"{scenario}, {a}→{b}"
-            handles.append(Line2D([], [], color=c, lw=4, label=name))
+            ax_b.plot(g["r_s"], g["delay"], "-", marker=mk, ms=3, color=c)
+            ax_b.plot(g["r_s"], g["delay_bound_state"], "--", marker=mk, ms=3, mfc="none", color=c)
+            if "failed" in g:
+                for r, f, n, d in zip(g["r_s"], g["failed"], g["n_switches"], g["delay"]):
+                    if f > 0:
+                        failed_notes.append((r, int(f), int(n), c, np.isnan(d)))
+        for a, b in pairs:
+            c = f"C{pairs.index((a, b)) % 10}"
+            handles.append(Line2D([], [], color=c, lw=4, label=f"switch {a}→{b}"))
+        if not one_scenario:
+            for k, scenario in enumerate(scenarios):
+                handles.append(Line2D([], [], color="0.3", ls="none", marker=markers[k % len(markers)], ms=4,
+                                      label=scenario))  # fmt: skip
         handles += [
-            Line2D([], [], color="k", ls="-", marker="o", ms=3, label="realised (a) Σβ|ℓ|, (b) delay"),
-            Line2D(
-                [], [], color="k", ls="--", marker="s", mfc="none", ms=3, label="bound / bound-implied min."
-            ),
+            Line2D([], [], color="k", ls="-", label="realised (a) Σβ|ℓ|, (b) median delay of detected"),
+            Line2D([], [], color="k", ls="--", mfc="none", label="bound / bound-implied min."),
             Line2D([], [], color="k", ls=":", label="(a) log-odds needed to detect"),
         ]
         for ax in (ax_a, ax_b):
@@ -383,15 +411,37 @@ def dwell_figure(summary: pd.DataFrame, path_stem: Path, *, plant: str = "paper 
         ax_a.set_ylabel("log-odds over the dwell")
         ax_b.set_ylabel("detection delay [steps]")
         ax_b.set_xlabel(r"$r_s$")
+        if failed_notes:
+            top = ax_b.get_ylim()[1]
+            for r, _f, _n, c, all_failed in failed_notes:
+                if all_failed:
+                    ax_b.plot(r, top, "x", ms=5, color=c, clip_on=False)
+            per_r = {}
+            for r, f, n, _c, _ in failed_notes:
+                per_r.setdefault(r, []).append(f"{f}/{n}")
+            text = "failed: " + "; ".join(f"r_s={r:g}: {', '.join(v)}" for r, v in sorted(per_r.items()))
+            handles.append(
+                Line2D([], [], color="0.3", ls="none", marker="x", ms=5, label="all failed (top of (b))")
+            )
+            ax_b.set_title(
+                "(b) detection delay and the minimum the bound allows\n" + _wrap(text, 80), fontsize=6
+            )
+        else:
+            ax_b.set_title("(b) detection delay and the minimum the bound allows (no failed detection)")
         what = real["scenario"].iloc[0] if one_scenario else "switching scenarios"
         ax_a.set_title(
             f"(a) {plant}, {what}: evidence after each switch\n(medians over seeds, realised (A2) errors)"
         )
-        ax_b.set_title("(b) detection delay and the minimum the bound allows")
         fig.legend(handles=handles, loc="outside lower center", ncol=2, frameon=False)
         paths = _save(fig, path_stem)
     plt.close(fig)
     return paths
+
+
+def _wrap(text: str, width: int) -> str:
+    import textwrap
+
+    return "\n".join(textwrap.wrap(text, width))
 
 
 def codesign_figure(
