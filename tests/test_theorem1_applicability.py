@@ -51,6 +51,11 @@ def test_positive_intervals_refine_boundaries_beyond_the_grid():
     ((lo, hi),) = positive_intervals(lambda p: 1e-4 - p, np.linspace(0, 1, 5))
     assert lo == 0.0 and hi == pytest.approx(1e-4, abs=1e-10)
     assert positive_intervals(lambda p: -1 - p, np.linspace(0, 1, 5)) == []
+    from dcgame.theory.applicability import format_intervals
+
+    assert format_intervals([(0.99951, 1.0)]) == "[0.9995, 1]"  # a sliver never reads "[1, 1]"
+    assert format_intervals([(0.0, 2.3e-4), (0.5, 1.0)]) == "[0, 0.00023] ∪ [0.5, 1]"
+    assert format_intervals([]) == "empty"
     two = positive_intervals(lambda p: np.cos(4 * np.pi * p), np.linspace(0, 1, 41))
     np.testing.assert_allclose(np.ravel(two), [0, 0.125, 0.375, 0.625, 0.875, 1], atol=1e-8)
 

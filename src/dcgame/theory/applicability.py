@@ -64,7 +64,14 @@ def format_intervals(intervals: list[tuple[float, float]], digits: int = 3) -> s
     """'[0, 0.0861]' or '[0, 0.001] ∪ [0.9, 1]' or 'empty'."""
     if not intervals:
         return "empty"
-    return " ∪ ".join(f"[{lo:.{digits}g}, {hi:.{digits}g}]" for lo, hi in intervals)
+
+    def one(lo: float, hi: float) -> str:
+        d = digits
+        while d < 10 and hi > lo and f"{lo:.{d}g}" == f"{hi:.{d}g}":
+            d += 1  # a sliver: enough digits that its two ends differ
+        return f"[{lo:.{d}g}, {hi:.{d}g}]"
+
+    return " ∪ ".join(one(lo, hi) for lo, hi in intervals)
 
 
 def _margins(model: SwitchedLinearModel, r_s: float, margin: str):
