@@ -17,10 +17,16 @@ Files written to ``--out`` (default ``results/margin``), manifest last:
   margin, the spectral radius, the condition and Schur flags.
 - ``margin_summary.csv``: per (mode, edge, r_s): belief ranges with m_i > 0 and with A_cl^i
   Schur, and at the own and the blind belief: m_i, true margin, certified decrease rates.
+- ``theorem1_region.csv``: per (pair, margin, r_s): the π_0 region where Theorem 1's hypotheses
+  hold (m_0 > 0 and m_1 > 0), boundaries refined (:mod:`dcgame.theory.applicability`).
+- ``output_feedback_map.csv``: per (r_s, true mode, belief, alternative): the augmented loop's
+  spectral radius, decrease rate, stationary evidence drift and post-switch transient beside
+  Lemma 1's state-feedback loop (:mod:`dcgame.theory.loop`); one-hot beliefs and every edge.
 - ``theorem1_steps.csv``, ``theorem1_summary.csv``, ``theorem1_sensitivity.csv`` (M = 2).
 - ``dwell_intervals.csv`` (per trajectory and switch), ``dwell_summary.csv`` (medians per
   scenario, r_s and mode pair).
-- ``margin_heatmap.png/.pdf``, ``theorem1_bound.png/.pdf`` (M = 2), ``dwell_bound.png/.pdf``.
+- ``margin_heatmap.png/.pdf``, ``output_feedback.png/.pdf``, ``theorem1_bound.png/.pdf`` (M = 2),
+  ``dwell_bound.png/.pdf``.
 - ``manifest.json``.
 """
 
@@ -173,7 +179,8 @@ def load_model(study: str | None) -> SwitchedLinearModel:
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
         "margin",
-        help="Lemma 1 and certified margins, Theorem 1 on local and engine trajectories",
+        help="Lemma 1 and certified margins, where Theorem 1 applies, the output-feedback map, "
+        "Theorem 1 on local and engine trajectories",
         description="Tables and figures of Lemma 1 (m_i, true and certified Lyapunov margins, Schur "
         "stability) over (belief, r_s), of Theorem 1 (|l| vs its bound) on local closed-loop "
         "trajectories (two modes) and summed over the dwell intervals of engine trajectories, and "
