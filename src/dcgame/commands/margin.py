@@ -654,6 +654,7 @@ def coverage_report(intervals: pd.DataFrame, n_trajectories: int, confidence: fl
     for name, g in intervals[intervals["a2_trajectory_held"].notna()].groupby("e_bar", sort=False):
         per = g.drop_duplicates("traj")
         held = int(per["a2_trajectory_held"].sum())
+        in_dwell = int((g.groupby("traj")["a2_coverage"].min() >= 1).sum())
         covers = (
             "the loops before and after detection"
             if per["a2_configurations"].iloc[0] == "all"
@@ -663,7 +664,8 @@ def coverage_report(intervals: pd.DataFrame, n_trajectories: int, confidence: fl
         lines.append(
             f"(A2) with e_bar '{name}' (every observer of the bank, stationary covariances of {covers}): "
             f"defined for {len(per)} of {n_trajectories} trajectories; held on every step of the horizon in "
-            f"{held} of {len(per)}, exceeded in {len(per) - held} ({steps} steps in all)"
+            f"{held} of {len(per)}, exceeded in {len(per) - held} ({steps} steps in all); on every step of "
+            f"the dwell intervals (after the first switch) in {in_dwell} of {len(per)}"
         )
     missing = intervals[intervals["e_bar"] == f"confidence {confidence:g}"]
     if missing.empty:
