@@ -153,6 +153,7 @@ def test_margin_out_defaults_under_results(tmp_path, monkeypatch, capsys):
         (["--study", "/nonexistent/study.toml"], "--study: no such file"),
         (["--confidence", "1.5"], "--confidence: expected a value in (0, 1)"),
         (["--dwell-seeds", "-1"], "--dwell-seeds: expected an integer >= 0"),
+        (["--transient-steps", "0"], "--transient-steps: expected a positive integer"),
     ],
 )
 def test_margin_bad_input_writes_nothing(tmp_path, capsys, argv, message):
