@@ -83,7 +83,19 @@ def test_margin_words_follow_the_signs(capsys):
     assert "grows" not in mode1 and "positive" not in mode1
     mode0 = next(line for line in lines if line.startswith("mode 0"))
     assert summary.loc[summary["mode"] == 0, "true_margin_blind_belief"].min() > 0
-    assert "positive" in mode0
+    assert "positive" in mode0 and "diverges" not in mode0
+    # With the output-feedback map the same line says that the loop the controller closes diverges.
+    from dcgame.commands.margin import output_feedback_tables
+
+    of = output_feedback_tables(
+        paper_model(), np.array([0.25, 1.0, 16.0]), np.linspace(0, 1, 3), transient_steps=2
+    )
+    mode0 = next(
+        line for line in margin_report(summary, ("nominal", "compromised"), of) if line.startswith("mode 0")
+    )
+    assert mode0.endswith(
+        "yet the output-feedback loop there diverges for every r_s (spectral radius 1.236 .. 1.715)"
+    )
 
 
 def small_motor_study(tmp_path: Path) -> Path:

@@ -580,10 +580,33 @@ def _span(values: np.ndarray) -> str:
     return f"{np.nanmin(values):.4g} .. {np.nanmax(values):.4g}"
 
 
-def margin_report(summary: pd.DataFrame, names: tuple[str, ...]) -> list[str]:
-    """One line per (mode, edge): what the margin at the blind belief is, in words that follow its sign."""
+def margin_report(
+    summary: pd.DataFrame, names: tuple[str, ...], output_feedback: pd.DataFrame | None = None
+) -> list[str]:
+    """One line per (mode, edge): what the margin at the blind belief is, in words that follow its sign.
+
+    With the output-feedback map (:func:`output_feedback_tables`), a positive state-feedback margin
+    whose output-feedback loop diverges at the same belief says so on the same line.
+    """
     lines = []
     for (mode, edge), g in summary.groupby(["mode", "edge"], sort=True):
+        blind = edge if mode == 0 else 0
+        diverges = ""
+        if output_feedback is not None:
+            hot = output_feedback[
+                (output_feedback["kind"] == "believed mode")
+                & (output_feedback["true_mode"] == mode)
+                & (output_feedback["believed"] == blind)
+            ].drop_duplicates("r_s")
+            sr = hot["spectral_radius"].to_numpy()
+            if sr.size and np.all(sr >= 1):
+                diverges = (
+                    "; yet the output-feedback loop there diverges for every r_s "
+                    f"(spectral radius {_span(sr)})"
+                )
+            elif sr.size and np.any(sr >= 1):
+                rs = ", ".join(f"{r:g}" for r in hot.loc[hot["spectral_radius"] >= 1, "r_s"])
+                diverges = f"; yet the output-feedback loop there diverges for r_s in {{{rs}}}"
         g = g.sort_values("r_s")
         tm = g["true_margin_blind_belief"].to_numpy()
         radius = g["radius_blind_belief"].to_numpy()
@@ -609,12 +632,12 @@ def margin_report(summary: pd.DataFrame, names: tuple[str, ...]) -> list[str]:
                 verdict = "positive and growing as r_s grows"
             else:
                 verdict = f"positive, largest at r_s = {g['r_s'].to_numpy()[int(np.argmax(tm))]:g}"
-            lines.append(f"{where}: true margin {verdict} (range {_span(tm)})")
+            lines.append(f"{where}: true margin {verdict} (range {_span(tm)}){diverges}")
             continue
         pos = g["r_s"].to_numpy()[tm > 0]
         lines.append(
             f"{where}: true margin positive only for r_s in {{{', '.join(f'{r:g}' for r in pos)}}}, "
-            f"negative elsewhere (range {_span(tm)})"
+            f"negative elsewhere (range {_span(tm)}){diverges}"
         )
     return lines
 
@@ -864,7 +887,7 @@ def run(args: argparse.Namespace) -> int:
         )
         print(shown[cols].to_string(index=False))
         print()
-        for line in margin_report(summary, model.mode_names):
+        for line in margin_report(summary, model.mode_names, of_map):
             print(line)
         print()
         print(
