@@ -200,3 +200,23 @@ def test_bad_input_is_refused(paper):
         output_feedback_map(paper, [1.0], beliefs=np.ones((2, 3)) / 3)
     with pytest.raises(DcgameError, match="transient_steps"):
         output_feedback_map(paper, [1.0], transient_steps=0)
+
+
+def test_a_mixed_belief_mixes_the_estimates_as_the_simulation_does(paper):
+    # π = (0.7, 0.3), mode 0 active: u = −K(π)(0.7x̂^(0) + 0.3x̂^(1)); the loop is stable (0.9046).
+    pi = np.array([0.7, 0.3])
+    (row,) = output_feedback_map(paper, [1.0], beliefs=pi[None]).query("true_mode == 0").itertuples()
+    assert row.belief == "(0.7, 0.3)" and row.believed == -1 and np.isnan(row.transient_evidence)
+    assert row.spectral_radius == pytest.approx(0.904555, abs=1e-6)
+    assert row.drift == pytest.approx(0.147182, rel=1e-5)
+    ell, _ = _simulate(paper, 0, pi, 1.0, seeds=range(40), steps=3000)
+    per_seed = ell[:, 300:].mean(axis=1)
+    se = per_seed.std(ddof=1) / np.sqrt(per_seed.size)
+    assert abs(per_seed.mean() - row.drift) < 4 * se
+    assert ell[:, 300:].std() == pytest.approx(row.llr_sd, rel=0.05)
+    # Mode 1 active at the same belief: unstable (1.0145), the noise-free run grows at that rate.
+    (row1,) = output_feedback_map(paper, [1.0], beliefs=pi[None]).query("true_mode == 1").itertuples()
+    assert row1.spectral_radius == pytest.approx(1.014502, abs=1e-6) and not row1.stable
+    _, size = _simulate(paper, 1, pi, 1.0, seeds=[0], steps=900, noise=False, x0=np.array([2.0, -1.0, 0.8]))
+    t = np.arange(300, 900)
+    assert np.exp(np.polyfit(t, np.log(size[t]), 1)[0]) == pytest.approx(row1.spectral_radius, abs=2e-3)
