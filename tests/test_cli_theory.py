@@ -34,6 +34,10 @@ def test_margin_writes_tables_figures_and_manifest(tmp_path, capsys):
     assert {
         "margin_grid.csv",
         "margin_summary.csv",
+        "theorem1_region.csv",
+        "output_feedback_map.csv",
+        "output_feedback.png",
+        "output_feedback.pdf",
         "theorem1_steps.csv",
         "theorem1_summary.csv",
         "theorem1_sensitivity.csv",
@@ -56,6 +60,15 @@ def test_margin_writes_tables_figures_and_manifest(tmp_path, capsys):
     assert set(manifest["files"]) == names - {"manifest.json"}
     text = capsys.readouterr().out
     assert "Theorem 1" in text and "dwell intervals" in text
+    assert "Theorem 1 does not apply anywhere on paper plant with Lemma 1's margins" in text
+    assert "Lemma 1's loop has a positive margin where the real loop diverges" in text
+    region = pd.read_csv(out / "theorem1_region.csv")
+    assert set(region["margin"]) == {"lemma1", "true"} and len(region) == 4
+    assert region.loc[region["margin"] == "lemma1", "applies"].eq("empty").all()
+    of = pd.read_csv(out / "output_feedback_map.csv")
+    hot = of[of["kind"] == "believed mode"]
+    assert len(hot) == 2 * 2 * 2  # r_s x true mode x believed mode (one alternative each)
+    assert len(of[of["kind"] == "edge"]) == 2 * 2 * 6
 
 
 def test_margin_words_follow_the_signs(capsys):
@@ -70,7 +83,19 @@ def test_margin_words_follow_the_signs(capsys):
     assert "grows" not in mode1 and "positive" not in mode1
     mode0 = next(line for line in lines if line.startswith("mode 0"))
     assert summary.loc[summary["mode"] == 0, "true_margin_blind_belief"].min() > 0
-    assert "positive" in mode0
+    assert "positive" in mode0 and "diverges" not in mode0
+    # With the output-feedback map the same line says that the loop the controller closes diverges.
+    from dcgame.commands.margin import output_feedback_tables
+
+    of = output_feedback_tables(
+        paper_model(), np.array([0.25, 1.0, 16.0]), np.linspace(0, 1, 3), transient_steps=2
+    )
+    mode0 = next(
+        line for line in margin_report(summary, ("nominal", "compromised"), of) if line.startswith("mode 0")
+    )
+    assert mode0.endswith(
+        "yet the output-feedback loop there diverges for every r_s (spectral radius 1.236 .. 1.715)"
+    )
 
 
 def small_motor_study(tmp_path: Path) -> Path:
@@ -140,6 +165,7 @@ def test_margin_out_defaults_under_results(tmp_path, monkeypatch, capsys):
         (["--study", "/nonexistent/study.toml"], "--study: no such file"),
         (["--confidence", "1.5"], "--confidence: expected a value in (0, 1)"),
         (["--dwell-seeds", "-1"], "--dwell-seeds: expected an integer >= 0"),
+        (["--transient-steps", "0"], "--transient-steps: expected a positive integer"),
     ],
 )
 def test_margin_bad_input_writes_nothing(tmp_path, capsys, argv, message):
@@ -184,6 +210,7 @@ def test_codesign_tables_and_manifest(tmp_path, capsys):
         "codesign_designs.csv",
         "codesign_ranking.csv",
         "codesign_best_responses.csv",
+        "codesign_nash_shares.csv",
         "manifest.json",
     } <= names
     designs = pd.read_csv(out / "codesign_designs.csv").set_index("design")
@@ -225,6 +252,10 @@ def test_codesign_honours_a_three_mode_study(tmp_path, capsys):
         (["--horizon", "100", "--H", "200"], "horizon: expected an integer > H = 200"),
         (["--schedule", "x"], "--schedule: needs --study"),
         (["--study", "/nonexistent/s.toml"], "--study: no such file"),
+        (
+            ["--r-s", "0.5,2"],
+            "--r-objective: the baseline r_s = 0.25 (the default weight of the controller's",
+        ),
     ],
 )
 def test_codesign_bad_input_writes_nothing(tmp_path, capsys, argv, message):
