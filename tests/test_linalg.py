@@ -106,7 +106,7 @@ def test_log_normalise_is_softmax_and_finite_for_huge_negative_logs():
     np.testing.assert_allclose(out.sum(axis=-1), 1.0, rtol=1e-15)
 
 
-# ---- mutation killers (docs/mutation-results.md, group "linalg") -------------------------------
+# ---- mutation killers (benchmarks/results/mutation.md, group "linalg") -------------------------------
 
 
 @pytest.mark.parametrize("batched", ["A", "B", "Q", "R"])

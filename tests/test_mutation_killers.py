@@ -219,7 +219,7 @@ def test_the_engine_gain_is_the_lqr_gain_of_the_belief_weighted_model(backend: s
         np.testing.assert_allclose(gain[k], _scipy_gain(model, belief[k], 0.5 * np.eye(1)), rtol=1e-8)
 
 
-# Survivors of the mutmut run on dcgame.metrics (docs/mutation-results.md) ---------------------
+# Survivors of the mutmut run on dcgame.metrics (benchmarks/results/mutation.md) ---------------------
 
 
 def test_belief_error_of_three_modes_is_the_total_variation_per_trajectory() -> None:

@@ -86,7 +86,7 @@ def test_fixed_gains_accept_steady_state_and_reject_unstable_error_dynamics(mode
         fixed_gains(model, np.zeros((3, 2)))
 
 
-# ---- mutation killers (docs/mutation-results.md, group "observers") ----------------------------
+# ---- mutation killers (benchmarks/results/mutation.md, group "observers") ----------------------------
 
 
 def _scalar_model(modes):

@@ -1,5 +1,5 @@
 """dcgame.preflight, function by function: field names, closed forms and boundaries (the
-mutation run of docs/mutation-results.md found these untested; the CLI-level cases are in
+mutation run of benchmarks/results/mutation.md found these untested; the CLI-level cases are in
 tests/test_hostile.py and tests/test_hostile_regressions.py)."""
 
 from __future__ import annotations
@@ -193,7 +193,7 @@ def test_a_study_too_large_for_memory_names_its_seeds_and_the_other_ways_out(mon
     )
 
 
-# Survivors of the second preflight mutation run (docs/mutation-results.md) ---------------------
+# Survivors of the second preflight mutation run (benchmarks/results/mutation.md) ---------------------
 
 
 def test_a_weight_out_of_scale_for_the_plant_is_refused_with_the_ratio_in_closed_form() -> None:

@@ -1,6 +1,6 @@
 """dcgame.experiment.runner beyond tests/test_campaign.py: sweeps over several detector settings,
 what a campaign folder records, progress totals, and a breakdown in a folder that already
-existed (the mutation run of docs/mutation-results.md found these untested)."""
+existed (the mutation run of benchmarks/results/mutation.md found these untested)."""
 
 from __future__ import annotations
 
