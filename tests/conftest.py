@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 import os
 import sys
+import time
 from pathlib import Path
 from types import ModuleType
 
@@ -24,6 +26,115 @@ TESTS = Path(__file__).resolve().parent
 settings.register_profile("ci", derandomize=True, print_blob=True)
 if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
     settings.load_profile("ci")
+
+
+# ---- one compiled cache per run ------------------------------------------------------------------
+# Under pytest-xdist (`-n auto`, pyproject.toml) every worker is a process of its own and loads the
+# kernels from numba's on-disk cache; a kernel nobody has compiled yet would be compiled by each
+# worker that needs it at the same time. So the controlling process compiles the kernels the suite
+# shares before any worker starts (xdist starts them in its own, trylast, pytest_sessionstart), on
+# the usable cores (the runner's compile helpers), and the workers only load them. A warm cache
+# costs this a look at the index. DCGAME_TEST_WARMUP=0 skips it.
+
+EXAMPLES = TESTS.parent / "examples"
+# The example studies cover every built-in component the suite runs in closed loop (detectors,
+# remedies, Markov switching); each in both layouts, and the paper's with the gain table too.
+WARM_STUDIES = ("paper", "paper-gain-table", "motor", "detectors", "remedies")
+LAYOUTS = ("scalar", "lanes")
+
+
+def _study_sweeps(name: str) -> list:
+    """The sweeps (one per part) of an example study, as the suite's tests build them."""
+    from dcgame.experiment.api import Study
+
+    if name == "remedies":  # the remedies command builds its own sweep from the study file
+        from dcgame.commands import remedies as command
+        from dcgame.remedies.study import default_transition
+
+        config, table, base = command._study_parts(str(EXAMPLES / "remedies.toml"), 2, 1018)
+        remedy_set = (
+            command.remedies_from_table(table)
+            if table is not None
+            else command.default_remedies(default_transition(200.0, config.model.n_modes))
+        )
+        return [command.remedies_sweep(config, tuple(remedy_set), base, (1018, 1019))[0]]
+    config = Study.from_toml(EXAMPLES / f"{name.removesuffix('-gain-table')}.toml").config
+    sweeps = [config.sweep(part) for part in config.parts]
+    if name.endswith("-gain-table"):
+        sweeps = [dataclasses.replace(s, gain_table=(16, 8)) for s in sweeps]
+    return sweeps
+
+
+def warm_jobs(jobs: list[tuple[str, str]]) -> int:
+    """Compile the kernels of ``jobs`` ((study, layout) pairs) that are not cached; how many sweeps
+    were cold. A study that cannot be built (an API that moved) is skipped: the tests then compile
+    on demand, as without this warm-up."""
+    from dcgame.experiment import runner
+
+    cold = 0
+    for name, kernel in jobs:
+        try:
+            sweeps = _study_sweeps(name)
+        except Exception as exc:  # noqa: BLE001 - a warm-up never fails the run
+            print(f"dcgame tests: warm-up skipped {name}: {exc}", file=sys.stderr)
+            continue
+        for sweep in sweeps:
+            sweep = dataclasses.replace(sweep, kernel=kernel)
+            if runner.kernels_cold(kernel, sweep):
+                cold += 1
+                runner.warm_up(sweep)
+    return cold
+
+
+def _all_cached() -> bool:
+    from dcgame.experiment import runner
+
+    try:
+        return not any(
+            runner.kernels_cold(kernel, dataclasses.replace(sweep, kernel=kernel))
+            for name in WARM_STUDIES for sweep in _study_sweeps(name) for kernel in LAYOUTS
+        )  # fmt: skip
+    except Exception:  # noqa: BLE001
+        return False
+
+
+def warm_kernel_cache(say=print) -> float:
+    """Compile what the suite shares, once, in parallel processes (one per usable core, the
+    layouts apart so that no two build the same lane library); seconds spent. A warm cache costs
+    a look at the kernel index."""
+    import json
+    import subprocess
+
+    begin = time.perf_counter()
+    if _all_cached():
+        return 0.0
+    # Dealt out round-robin, layouts alternating: on two cores one process per layout.
+    jobs = [(name, kernel) for name in WARM_STUDIES for kernel in LAYOUTS]
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    n = max(1, min(cores, len(jobs)))
+    groups = [jobs[i::n] for i in range(n)]
+    say(f"dcgame tests: compiling the shared kernels once for this run, in {n} processes")
+    env = {**os.environ, "DCGAME_COMPILE_HELPERS": "0"}  # one compiling process per core
+    code = "import json, sys; sys.path.insert(0, sys.argv[1]); import conftest; conftest.warm_jobs(json.loads(sys.argv[2]))"  # noqa: E501
+    children = [
+        subprocess.Popen([sys.executable, "-c", code, str(TESTS), json.dumps(group)], env=env)
+        for group in groups
+    ]
+    for child in children:
+        child.wait()
+    elapsed = time.perf_counter() - begin
+    say(f"dcgame tests: shared kernels compiled in {elapsed:.0f} s")
+    return elapsed
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    config = session.config
+    if config.pluginmanager.getplugin("dsession") is None:  # no workers: each kernel compiles once anyway
+        return
+    if os.environ.get("DCGAME_TEST_WARMUP", "1") == "0":
+        return
+    reporter = config.pluginmanager.getplugin("terminalreporter")
+    warm_kernel_cache(say=(lambda line: reporter.write_line(line)) if reporter else print)
 
 
 def load_oracle() -> ModuleType:

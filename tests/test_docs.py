@@ -10,7 +10,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PAGES = sorted(
-    [ROOT / "README.md", ROOT / "CHANGES.md", *(ROOT / "docs").rglob("*.md"), *(ROOT / "benchmarks").rglob("*.md")]
+    [ROOT / "README.md", ROOT / "CHANGES.md", *ROOT.glob("docs/**/*.md"), *ROOT.glob("benchmarks/*/*.md")]
 )
 # [text](target) and ![alt](target); the target ends at the first space or closing parenthesis.
 LINK = re.compile(r"!?\[[^\]]*\]\(([^)\s]+)(?:\s+\"[^\"]*\")?\)")
@@ -45,7 +45,7 @@ def test_reference_pages_stay_within_their_budget(page: str, limit: int) -> None
 
 
 def test_each_results_file_is_named_after_a_benchmark_or_tool() -> None:
-    names = {p.stem for p in (ROOT / "benchmarks").glob("*.py")} | {p.stem for p in (ROOT / "tools").glob("*.py")}
+    names = {p.stem for p in [*ROOT.glob("benchmarks/*.py"), *ROOT.glob("tools/*.py")]}
     names.add("tests")  # the test suite's own durations
     strays = [p.name for p in (ROOT / "benchmarks" / "results").glob("*.md") if p.stem not in names]
     assert not strays, f"benchmarks/results/ files not named after a benchmark: {strays}"
