@@ -70,6 +70,12 @@ class StudyResult:
     tables: dict[str, pd.DataFrame]
     chunks_reused: int = 0
 
+    def __repr__(self) -> str:
+        tables = ", ".join(f"{name} ({len(frame)} rows)" for name, frame in self.tables.items())
+        title = self.study.config.title or "untitled"
+        return (f"StudyResult of {title!r}: tables {tables}; {self.n_diverged} diverged, "
+                f"{self.chunks_reused} chunks reused")  # fmt: skip
+
     def __getitem__(self, name: str) -> pd.DataFrame:
         try:
             return self.tables[name]
@@ -261,6 +267,21 @@ class Study:
         """The plant."""
         return self.config.model
 
+    def __repr__(self) -> str:
+        """Two lines: the title, the plant, T and the r_s grid; the scenarios and the parts' seeds."""
+        cfg = self.config
+        model = cfg.model
+        title = f"Study({cfg.title!r})" if cfg.title else "Study(untitled)"
+        detectors = f"; detectors {', '.join(d.name for d in cfg.detectors)}" if cfg.detectors else ""
+        parts = ", ".join(f"{p.name} ({_seeds_text(p.seeds)})" for p in cfg.parts)
+        return (
+            f"{title}: M={model.n_modes} modes ({', '.join(model.mode_names)}), n={model.n_states}, "
+            f"m={model.n_inputs}, p={model.n_outputs}; T={cfg.horizon}; r_s {_grid_text(cfg.r_s)} "
+            f"({len(cfg.r_s)} values, baseline {cfg.baseline_r_s:g})\n"
+            f"  {len(cfg.scenarios)} scenarios {_names_text([s.name for s in cfg.scenarios])}{detectors}; "
+            f"parts {parts}"
+        )
+
     # ---- running --------------------------------------------------------------------------
 
     def n_steps(self) -> int:
@@ -406,6 +427,29 @@ def _in_part(config: StudyConfig, part: PartConfig) -> Iterator[None]:
     except NumericalBreakdown as exc:
         i = [p.name for p in config.parts].index(part.name)
         raise exc.locate(f"part {part.name!r} (parts[{i}])") from None
+
+
+def _seeds_text(seeds: Sequence[int]) -> str:
+    """``seed 1``, ``seeds 3, 7``, ``20 seeds 1018-1037`` (a run of consecutive seeds), ``5 seeds``."""
+    if len(seeds) == 1:
+        return f"seed {seeds[0]}"
+    if list(seeds) == list(range(seeds[0], seeds[0] + len(seeds))):
+        return f"{len(seeds)} seeds {seeds[0]}-{seeds[-1]}"
+    if len(seeds) <= 4:
+        return f"seeds {', '.join(map(str, seeds))}"
+    return f"{len(seeds)} seeds"
+
+
+def _grid_text(values: Sequence[float]) -> str:
+    """``[0.25, 0.5, 1]``, or the first two and the last of a longer grid: ``[0.25, 0.5, …, 16]``."""
+    if len(values) <= 4:
+        return "[" + ", ".join(f"{v:g}" for v in values) + "]"
+    return f"[{values[0]:g}, {values[1]:g}, …, {values[-1]:g}]"
+
+
+def _names_text(names: Sequence[str], shown: int = 5) -> str:
+    """The names, or the first ``shown`` of a longer list and ``…``."""
+    return ", ".join(names) if len(names) <= shown + 1 else ", ".join(names[:shown]) + ", …"
 
 
 def _plain_number_or_list(value: Any) -> Any:
