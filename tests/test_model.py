@@ -59,8 +59,11 @@ def test_round_trip_through_dict():
         ({"Q": np.ones((3, 3, 3))}, "Q: expected 2x3x3, got 3x3x3"),
         ({"x0": [1.0, 2.0]}, "x0: expected 3, got 2"),
         ({"x0": 1.0}, "x0: expected 3, got scalar"),
-        ({"W": [[0.01, 0.0, 0.0], [0.0, np.nan, 0.0], [0.0, 0.0, 0.01]]}, "W: contains non-finite values"),
-        ({"V": [[0.03, 0.0], [0.0, np.inf]]}, "V: contains non-finite values"),
+        (
+            {"W": [[0.01, 0.0, 0.0], [0.0, np.nan, 0.0], [0.0, 0.0, 0.01]]},
+            "W: contains non-finite values (nan or inf)",
+        ),
+        ({"V": [[0.03, 0.0], [0.0, np.inf]]}, "V: contains non-finite values (nan or inf)"),
         ({"V": [[0.03, 0.01], [0.0, 0.03]]}, "V: not symmetric"),
         ({"V": np.zeros((2, 2))}, "V: not positive definite (smallest eigenvalue 0)"),
         ({"W": -np.eye(3)}, "W: not positive semidefinite (smallest eigenvalue -1)"),

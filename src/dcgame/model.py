@@ -18,7 +18,15 @@ import numpy as np
 
 from .errors import DcgameError
 
-__all__ = ["SwitchedLinearModel", "paper_model", "check_matrix", "check_covariance"]
+__all__ = ["SwitchedLinearModel", "paper_model", "check_matrix", "check_covariance", "square_matrix",
+           "per_mode_matrices"]
+
+
+def _float_array(name: str, value: Any) -> np.ndarray:
+    try:
+        return np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise DcgameError(f"{name}: not a numeric array ({exc})") from None
 
 
 def check_matrix(name: str, value: Any, shape: tuple[int | None, ...]) -> np.ndarray:
@@ -26,10 +34,7 @@ def check_matrix(name: str, value: Any, shape: tuple[int | None, ...]) -> np.nda
 
     ``None`` in ``shape`` accepts any length on that axis.
     """
-    try:
-        array = np.array(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise DcgameError(f"{name}: not a numeric array ({exc})") from None
+    array = _float_array(name, value)
     if array.ndim != len(shape) or any(
         want is not None and got != want for got, want in zip(array.shape, shape)
     ):
@@ -37,9 +42,46 @@ def check_matrix(name: str, value: Any, shape: tuple[int | None, ...]) -> np.nda
         got_text = "x".join(str(s) for s in array.shape) or "scalar"
         raise DcgameError(f"{name}: expected {want_text}, got {got_text}")
     if not np.all(np.isfinite(array)):
-        raise DcgameError(f"{name}: contains non-finite values")
+        raise DcgameError(f"{name}: contains non-finite values (nan or inf)")
     array.setflags(write=False)
     return array
+
+
+def _is_number(value: Any) -> bool:
+    numeric = isinstance(value, int | float | np.integer | np.floating)
+    return numeric and not isinstance(value, bool | np.bool_)
+
+
+def square_matrix(name: str, value: Any, dim: int) -> np.ndarray:
+    """A dim×dim matrix given as a study file gives one: a number c (c·I), a list of dim numbers
+    (a diagonal) or a dim×dim matrix; else :class:`DcgameError` naming ``name``.
+
+    The study-file reader (:mod:`dcgame.experiment.toml`) and the Python constructors both read
+    covariances and weights through this function, so they accept the same forms, build the same
+    matrices and refuse the same mistakes with the same words.
+    """
+    if _is_number(value) or (isinstance(value, np.ndarray) and value.ndim == 0):
+        number = float(value)
+        if not np.isfinite(number):
+            raise DcgameError(f"{name}: expected a finite number, got {value}")
+        return number * np.eye(dim)
+    array = _float_array(name, value)
+    if array.ndim == 1:
+        if not np.all(np.isfinite(array)):
+            raise DcgameError(f"{name}: contains non-finite values (nan or inf)")
+        if array.shape != (dim,):
+            raise DcgameError(f"{name}: expected a diagonal of {dim} numbers, got {array.shape[0]}")
+        return np.diag(array)
+    return np.array(check_matrix(name, array, (dim, dim)))
+
+
+def per_mode_matrices(name: str, value: Any, n_modes: int, dim: int) -> np.ndarray:
+    """(n_modes, dim, dim) from one matrix per mode (a 3-D array), or from one shared
+    :func:`square_matrix` form (a number, a diagonal or a matrix) repeated for every mode."""
+    array = value if _is_number(value) else _float_array(name, value)
+    if np.ndim(array) == 3:
+        return np.array(check_matrix(name, array, (n_modes, dim, dim)))
+    return np.broadcast_to(square_matrix(name, array, dim), (n_modes, dim, dim)).copy()
 
 
 def check_covariance(name: str, matrix: np.ndarray, *, definite: bool) -> None:
@@ -66,19 +108,24 @@ class SwitchedLinearModel:
         Per-mode input matrices B_i.
     C : array (M, p, n)
         Per-mode output matrices C_i.
-    W : array (n, n)
+    W : array (n, n), (n,) or number
         True process-noise covariance Σ_w (positive semidefinite).
-    V : array (p, p)
+    V : array (p, p), (p,) or number
         True measurement-noise covariance Σ_v (positive definite).
-    likelihood_cov : array (M, p, p)
+    likelihood_cov : array (M, p, p), (p, p), (p,) or number
         Σ_i, the covariance of the detector's Gaussian likelihood 𝓛_k(i) (positive definite).
-    Q : array (M, n, n)
+    Q : array (M, n, n), (n, n), (n,) or number, optional
         Per-mode state weights Q_i of the LQR cost (positive semidefinite); the controller uses
-        the belief-weighted Q̄ = Σ_i π_i Q_i.
-    x0 : array (n,)
-        Initial state x_0.
+        the belief-weighted Q̄ = Σ_i π_i Q_i. Default I, as in a study file.
+    x0 : array (n,), optional
+        Initial state x_0; default 0, as in a study file.
     mode_names : tuple of str, optional
         Human-readable mode names, default ``("mode0", "mode1", ...)``.
+
+    The covariances and weights take the forms a study file's ``[plant]`` takes
+    (:func:`square_matrix`): a number c is c·I, a 1-D array is a diagonal, a matrix is itself; a
+    2-D ``likelihood_cov`` or ``Q`` is shared by every mode, a 3-D one is given per mode. The
+    attributes always hold the full arrays (shapes above).
     """
 
     A: np.ndarray
@@ -87,8 +134,8 @@ class SwitchedLinearModel:
     W: np.ndarray
     V: np.ndarray
     likelihood_cov: np.ndarray
-    Q: np.ndarray
-    x0: np.ndarray
+    Q: np.ndarray = None  # type: ignore[assignment]  # None: I (per mode)
+    x0: np.ndarray = None  # type: ignore[assignment]  # None: the origin
     mode_names: tuple[str, ...] = field(default=())
 
     def __post_init__(self) -> None:
@@ -104,11 +151,13 @@ class SwitchedLinearModel:
         p = C.shape[1]
         if m < 1 or p < 1:
             raise DcgameError("B, C: need at least one input and one output")
-        W = check_matrix("W", self.W, (n, n))
-        V = check_matrix("V", self.V, (p, p))
-        likelihood_cov = check_matrix("likelihood_cov", self.likelihood_cov, (n_modes, p, p))
-        Q = check_matrix("Q", self.Q, (n_modes, n, n))
-        x0 = check_matrix("x0", self.x0, (n,))
+        W = square_matrix("W", self.W, n)
+        V = square_matrix("V", self.V, p)
+        likelihood_cov = per_mode_matrices("likelihood_cov", self.likelihood_cov, n_modes, p)
+        Q = per_mode_matrices("Q", 1.0 if self.Q is None else self.Q, n_modes, n)
+        x0 = check_matrix("x0", np.zeros(n) if self.x0 is None else self.x0, (n,))
+        for array in (W, V, likelihood_cov, Q):
+            array.setflags(write=False)
         check_covariance("W", W, definite=False)
         check_covariance("V", V, definite=True)
         for i in range(n_modes):
@@ -165,15 +214,18 @@ class SwitchedLinearModel:
         W: Any,
         V: Any,
         likelihood_cov: Any,
-        Q: Any,
-        x0: Any,
+        Q: Any = None,
+        x0: Any = None,
         mode_names: Sequence[str] = (),
     ) -> SwitchedLinearModel:
         """Build a model from one discrete-time system per mode.
 
         Any object with ``.A .B .C .D .dt`` works (python-control ``StateSpace`` among them);
         python-control is not imported. ``D`` must be zero and ``dt`` must be nonzero (discrete).
-        ``likelihood_cov`` and ``Q`` may be one matrix shared by all modes or one per mode.
+        ``W``, ``V``, ``likelihood_cov`` and ``Q`` take what the constructor takes (a number c·I,
+        a diagonal, a matrix; ``likelihood_cov`` and ``Q`` also one matrix per mode); ``Q``
+        defaults to I and ``x0`` to the origin. A continuous-time plant is sampled by
+        :meth:`dcgame.Study.from_state_space` (``dt``).
         """
         mats = {"A": [], "B": [], "C": []}
         for i, system in enumerate(systems):
@@ -192,24 +244,18 @@ class SwitchedLinearModel:
         sample_times = {float(system.dt) for system in systems if system.dt is not True}
         if len(sample_times) > 1:
             raise DcgameError(f"systems: modes have different sample times dt {sorted(sample_times)}")
-        n_modes = len(systems)
         try:
             stacked = {k: np.stack(v) for k, v in mats.items()}
         except ValueError:
             raise DcgameError("systems: modes have different state, input or output sizes") from None
-
-        def per_mode(value: Any) -> np.ndarray:
-            array = np.asarray(value, dtype=float)
-            return np.broadcast_to(array, (n_modes, *array.shape)).copy() if array.ndim == 2 else array
-
         return cls(
             A=stacked["A"],
             B=stacked["B"],
             C=stacked["C"],
             W=W,
             V=V,
-            likelihood_cov=per_mode(likelihood_cov),
-            Q=per_mode(Q),
+            likelihood_cov=likelihood_cov,
+            Q=Q,
             x0=x0,
             mode_names=tuple(mode_names),
         )

@@ -30,7 +30,7 @@ import numpy as np
 from .. import preflight
 from ..detector import DetectorConfig
 from ..errors import DcgameError
-from ..model import SwitchedLinearModel, check_covariance
+from ..model import SwitchedLinearModel, check_covariance, square_matrix
 from ..observers import fixed_gains, steady_state_kalman_gains
 from ..schedules import (
     FixedSchedule,
@@ -264,15 +264,11 @@ def _matrix(path: str, value: Any, shape: tuple[int | None, ...]) -> np.ndarray:
 
 
 def _square_spec(path: str, value: Any, dim: int) -> np.ndarray:
-    """A dim×dim matrix given as a number c (c·I), a list of numbers (a diagonal) or a matrix."""
+    """A dim×dim matrix given as a number c (c·I), a list of numbers (a diagonal) or a matrix
+    (:func:`dcgame.model.square_matrix`, which the Python constructors use too)."""
     if _is_number(value):
-        return _number(path, value) * np.eye(dim)
-    array = _numeric_array(path, value)
-    if array.ndim == 1:
-        if array.shape != (dim,):
-            raise DcgameError(f"{path}: expected a diagonal of {dim} numbers, got {array.shape[0]}")
-        return np.diag(array)
-    return _matrix(path, value, (dim, dim))
+        return square_matrix(path, _number(path, value), dim)
+    return square_matrix(path, _numeric_array(path, value), dim)
 
 
 def _covariance(path: str, value: Any, dim: int, *, definite: bool) -> np.ndarray:
