@@ -57,8 +57,9 @@ def test_a_continuous_time_plant_is_sampled_with_a_zero_order_hold() -> None:
     motor = parse_study(load_study_file(EXAMPLES / "motor.toml"))
     np.testing.assert_allclose(motor.model.A[0], Ad, atol=1e-6)
     np.testing.assert_allclose(motor.model.B[0], Bd, atol=1e-6)
-    assert config.sampled.dt == DT
-    np.testing.assert_array_equal(config.sampled.A[0], A_C)
+    assert config.continuous_time.dt == DT and config.sampled is config.continuous_time  # the 0.2 name
+    np.testing.assert_array_equal(config.continuous_time.A[0], A_C)
+    np.testing.assert_array_equal(config.continuous_time.B[1], 0.3 * B_C)
     again = parse_study(tomllib.loads(dumps_study(config)))  # the file keeps A_c, B_c and dt
     assert again == config
     assert tomllib.loads(dumps_study(config))["plant"]["dt"] == DT
@@ -75,7 +76,12 @@ def test_the_manifest_holds_the_sampled_and_the_continuous_matrices(tmp_path: Pa
     resolved = json.loads((tmp_path / "out" / "manifest.json").read_text())["resolved"]
     Ad, _ = _zoh_oracle(A_C, B_C, DT)
     np.testing.assert_allclose(resolved["model"]["A"][0], Ad, atol=1e-13)
-    assert resolved["sampled"]["dt"] == DT and resolved["sampled"]["A"][0] == A_C.tolist()
+    np.testing.assert_allclose(resolved["model"]["B"][1], 0.3 * _zoh_oracle(A_C, B_C, DT)[1], atol=1e-13)
+    # The continuous-time matrices under their own key, beside the sampled ones of the model.
+    continuous = resolved["continuous_time"]
+    assert continuous["dt"] == DT and continuous["A"][0] == A_C.tolist()
+    assert continuous["B"][1] == (0.3 * B_C).tolist()
+    assert "sampled" not in resolved
 
 
 def test_the_api_takes_continuous_systems_scalar_and_diagonal_covariances_and_mode_names() -> None:

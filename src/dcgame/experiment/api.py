@@ -220,7 +220,8 @@ class Study:
         code: ``W``, ``V``, ``likelihood_cov`` and ``Q`` may be a number (c·I), a diagonal or a
         matrix (``likelihood_cov`` and ``Q`` also one per mode); ``mode_names`` names the modes.
         Continuous-time systems (``.dt == 0``) need ``dt``: they are sampled with a zero-order
-        hold (``plant.dt`` in a study file), and the sampled matrices go to the manifest.
+        hold (``plant.dt`` in a study file); the manifest keeps the continuous-time matrices
+        (``resolved.continuous_time``) and the sampled ones (``resolved.model``).
         """
         from ..errors import DcgameError
 

@@ -51,6 +51,7 @@ __all__ = [
     "ScenarioConfig",
     "Sweep",
     "ObserverConfig",
+    "ContinuousTimePlant",
     "SampledPlant",
     "zero_order_hold",
     "OutputConfig",
@@ -128,7 +129,9 @@ def to_plain(value: Any, *, for_fingerprint: bool = False) -> Any:
                 continue  # a field added later, at its default: fingerprints of older specs stay
             if not f.metadata.get("plain", True):
                 continue
-            out[f.name] = to_plain(getattr(value, f.name), for_fingerprint=for_fingerprint)
+            # A renamed field keeps its old key in fingerprints (older fingerprints stay valid).
+            key = f.metadata.get("fingerprint_key", f.name) if for_fingerprint else f.name
+            out[key] = to_plain(getattr(value, f.name), for_fingerprint=for_fingerprint)
         return out
     if isinstance(value, np.ndarray):
         if for_fingerprint and value.size > DIGEST_ABOVE:
@@ -425,10 +428,12 @@ def zero_order_hold(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
-class SampledPlant:
+class ContinuousTimePlant:
     """Continuous-time mode dynamics dx/dt = A_c,i x + B_c,i u, sampled every ``dt`` (zero-order hold).
 
-    The covariances Σ_w, Σ_v and weights Q_i of the model are per sample, as given (not converted).
+    ``A`` (M, n, n) and ``B`` (M, n, m) are the continuous-time matrices as given (``plant.dt``
+    in a study file); the model of the study holds their samples (:meth:`discretise`). The
+    covariances Σ_w, Σ_v and weights Q_i of the model are per sample, as given (not converted).
     """
 
     A: np.ndarray
@@ -438,6 +443,9 @@ class SampledPlant:
     def discretise(self) -> tuple[np.ndarray, np.ndarray]:
         """(A_d, B_d) per mode (see :func:`zero_order_hold`)."""
         return zero_order_hold(self.A, self.B, self.dt)
+
+
+SampledPlant = ContinuousTimePlant  # the name before 0.3
 
 
 @dataclass(frozen=True, eq=False)
@@ -573,9 +581,11 @@ class StudyConfig:
     title : str
     gain_table : (intervals, degree), optional
         Run with the interpolated gain table instead of the exact DARE (an approximation).
-    sampled : SampledPlant, optional
-        The continuous-time plant the model was sampled from (``plant.dt`` in a study file);
-        ``model`` then holds the zero-order-hold matrices.
+    continuous_time : ContinuousTimePlant, optional
+        The continuous-time plant the model was sampled from (``plant.dt`` in a study file):
+        its A_c,i, B_c,i and dt; ``model`` then holds the zero-order-hold matrices that are
+        simulated. The manifest keeps both, under ``resolved.continuous_time`` and
+        ``resolved.model``. (Fingerprints name this field ``sampled``, its name in 0.2.)
     detectors : tuple of DetectorEntry
         ``[[detectors]]``: every scenario of every part is run once per entry (see
         :meth:`part_scenarios`); empty: each scenario once, with its own detector.
@@ -596,7 +606,9 @@ class StudyConfig:
     outputs: OutputConfig = field(default_factory=OutputConfig)
     title: str = ""
     gain_table: tuple[int, int] | None = field(default=None, metadata={"toml": "controller.gain_table"})
-    sampled: SampledPlant | None = field(default=None, metadata={"toml": "plant"})
+    continuous_time: ContinuousTimePlant | None = field(
+        default=None, metadata={"toml": "plant", "fingerprint_key": "sampled"}
+    )
     detectors: tuple[DetectorEntry, ...] = field(default=(), metadata=ADDED_IN_0_3)
     source: dict[str, Any] = field(default_factory=dict, metadata={"plain": False, "fingerprint": False})
 
@@ -631,6 +643,11 @@ class StudyConfig:
                 f"observer.{bad}: the {type(rule).name} detector of {where} runs its own observer "
                 "(mode-matched Kalman filters with mixing, P0 = I); leave [observer] at its default"
             )
+
+    @property
+    def sampled(self) -> ContinuousTimePlant | None:
+        """The name of :attr:`continuous_time` before 0.3."""
+        return self.continuous_time
 
     def part_scenarios(self, part: PartConfig | str) -> tuple[Scenario, ...]:
         """The scenarios a part runs: its own, or with ``[[detectors]]`` each scenario once per

@@ -44,11 +44,11 @@ from .spec import (
     BETA_RULES,
     SCENARIO_COMPONENTS,
     TEMPERED_FAMILY,
+    ContinuousTimePlant,
     DetectorEntry,
     ObserverConfig,
     OutputConfig,
     PartConfig,
-    SampledPlant,
     ScenarioConfig,
     StudyConfig,
     field_error,
@@ -348,16 +348,16 @@ def _parse_plant(data: Mapping[str, Any]) -> tuple[SwitchedLinearModel, SampledP
     W = _covariance("plant.W", plant["W"], n, definite=False)
     V = _covariance("plant.V", plant["V"], p, definite=True)
     x0 = _matrix("plant.x0", plant["x0"], (n,)) if "x0" in plant else np.zeros(n)
-    sampled = None
+    continuous = None
     A_stack, B_stack = np.stack(A), np.stack(B)
     if "dt" in plant:
-        sampled = SampledPlant(A=A_stack, B=B_stack, dt=_positive("plant.dt", plant["dt"]))
-        A_stack, B_stack = sampled.discretise()
+        continuous = ContinuousTimePlant(A=A_stack, B=B_stack, dt=_positive("plant.dt", plant["dt"]))
+        A_stack, B_stack = continuous.discretise()
     model = SwitchedLinearModel(
         A=A_stack, B=B_stack, C=np.stack(C), W=W, V=V,
         likelihood_cov=np.stack(S), Q=np.stack(Q), x0=x0, mode_names=tuple(names),
     )  # fmt: skip
-    return model, sampled
+    return model, continuous
 
 
 def belief_grid(n_modes: int, resolution: int | None = None) -> np.ndarray:
@@ -910,7 +910,7 @@ def parse_study(data: Mapping[str, Any], *, model: SwitchedLinearModel | None = 
         "horizon", data.get("horizon", 600), minimum=1, maximum=MAX_HORIZON, what="a positive integer"
     )
     bound = _positive("divergence_bound", data["divergence_bound"]) if "divergence_bound" in data else 1e8
-    sampled = None
+    continuous = None
     if model is None and "detectors" in data:  # a detector on a one-mode plant, named as such
         plant = data.get("plant")
         modes = plant.get("modes") if isinstance(plant, Mapping) else None
@@ -921,7 +921,7 @@ def parse_study(data: Mapping[str, Any], *, model: SwitchedLinearModel | None = 
     if model is None:
         if "plant" not in data:
             raise DcgameError("plant: missing (required)")
-        model, sampled = _parse_plant(data["plant"])
+        model, continuous = _parse_plant(data["plant"])
     elif "plant" in data:
         raise DcgameError("plant: given both in the study and as a model object")
     elif model.n_modes < 2:
@@ -950,7 +950,8 @@ def parse_study(data: Mapping[str, Any], *, model: SwitchedLinearModel | None = 
     return StudyConfig(
         model=model, observer=observer, detector=detector, r_s=r_s, baseline_r_s=baseline, R0=R0,
         horizon=horizon, divergence_bound=bound, scenarios=scenarios, parts=parts, outputs=outputs,
-        title=title, gain_table=gain_table, sampled=sampled, detectors=detectors, source=dict(data),
+        title=title, gain_table=gain_table, continuous_time=continuous, detectors=detectors,
+        source=dict(data),
     )  # fmt: skip
 
 
@@ -1125,7 +1126,7 @@ def study_data(config: StudyConfig) -> dict[str, Any]:
             continue  # absent: the default (no gain table, no [[detectors]], …)
         if isinstance(value, SwitchedLinearModel):
             item: Any = _plant_data(value)
-        elif isinstance(value, SampledPlant):  # the file holds the continuous-time A, B and dt
+        elif isinstance(value, ContinuousTimePlant):  # the file holds the continuous-time A, B and dt
             for i, mode in enumerate(data["plant"]["modes"]):
                 mode.update(A=to_plain(value.A[i]), B=to_plain(value.B[i]))
             data["plant"]["dt"] = value.dt
