@@ -116,10 +116,11 @@ def test_trajectory_takes_scenarios_and_mode_names_from_a_study() -> None:
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [
-        ({"schedule": 0, "r_s": -1.0}, "r_s: expected a positive number, got -1.0"),
-        ({"schedule": 0, "beta": 0.0}, "beta: expected a positive number, got 0.0"),
+        ({"schedule": 0, "r_s": -1.0}, "r_s: expected a value > 0, got -1.0"),
+        ({"schedule": 0, "beta": 0.0}, "beta: expected a value > 0, got 0.0"),
         ({"schedule": "bogus"}, "schedule: no mode named 'bogus' (modes: nominal, compromised)"),
-        ({"schedule": 5}, "schedule: visits mode 5, the model has 2 modes"),
+        ({"schedule": 5}, "schedule: mode index 5 is out of range 0..1"),
+        ({"schedule": PeriodicSchedule(50, cycle=(0, 2))}, "schedule: visits mode 2, the model has 2 modes"),
         ({"schedule": {"kind": "periodic"}}, "schedule.H: missing (the period, a positive integer)"),
     ],
 )

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import numbers
 from collections.abc import Callable, Sequence
 from typing import Any
+
+import numpy as np
 
 from ..components.control import BeliefLQR, GainTableLQR
 from ..components.detectors import TemperedBayes, compiled_policy_rule
@@ -200,6 +203,7 @@ def simulate(
     -------
     SimulationResult
     """
+    _check_simulate_arguments(model, batch, divergence_bound, block_steps, traces)
     # A known β policy runs compiled, except where its per-step β trace is asked for (numpy path).
     components = resolve_components(
         model, detector=detector, observer_gains=observer_gains, beta_policy=beta_policy,
@@ -239,6 +243,22 @@ def simulate(
     if progress is not None:
         progress(batch.horizon)
     return result
+
+
+def _check_simulate_arguments(model: Any, batch: Any, divergence_bound: Any, block_steps: Any,
+                              traces: Any) -> None:  # fmt: skip
+    """The types of :func:`simulate`'s plain arguments, before anything else reads them."""
+    if not isinstance(model, SwitchedLinearModel):
+        raise DcgameError(f"model: expected a SwitchedLinearModel, got {type(model).__name__}")
+    if not isinstance(batch, TrajectoryBatch | StreamingBatch):
+        got = type(batch).__name__
+        raise DcgameError(f"batch: expected a TrajectoryBatch or a StreamingBatch, got {got}")
+    for name, value, what in (("divergence_bound", divergence_bound, "a positive number"),
+                              ("block_steps", block_steps, "a positive integer")):  # fmt: skip
+        if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Real):
+            raise DcgameError(f"{name}: expected {what}, got {type(value).__name__}")
+    if not isinstance(traces, bool | np.bool_):
+        raise DcgameError(f"traces: expected True or False, got {type(traces).__name__}")
 
 
 def _layout(kernel: str, steps: int, components: Sequence[StepComponent]) -> str:

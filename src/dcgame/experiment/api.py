@@ -30,11 +30,12 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from ..errors import NumericalBreakdown
+from ..errors import DcgameError, NumericalBreakdown
 from ..model import SwitchedLinearModel
 from .runner import (
     DEFAULT_CHUNK_SIZE,
     CampaignInterrupted,
+    check_runner_arguments,
     progress_bar,
     resolved_kernel,
     run_campaign,
@@ -192,12 +193,23 @@ class Study:
     @classmethod
     def from_toml(cls, path: str | Path) -> Study:
         """Read and validate a TOML study file."""
+        if not isinstance(path, str | os.PathLike):
+            raise DcgameError(f"path: expected the path of a study file, got {type(path).__name__}")
         return cls(parse_study(load_study_file(path)))
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], *, model: SwitchedLinearModel | None = None) -> Study:
         """Validate a study given as a dict (the TOML structure); ``model`` replaces ``[plant]``."""
+        if model is not None and not isinstance(model, SwitchedLinearModel):
+            raise DcgameError(f"model: expected a SwitchedLinearModel, got {type(model).__name__}")
         return cls(parse_study(data, model=model))
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.config, StudyConfig):
+            raise DcgameError(
+                f"config: expected a StudyConfig (or use Study.from_toml, from_dict, from_state_space), "
+                f"got {type(self.config).__name__}"
+            )
 
     @classmethod
     def from_state_space(
@@ -223,8 +235,6 @@ class Study:
         hold (``plant.dt`` in a study file); the manifest keeps the continuous-time matrices
         (``resolved.continuous_time``) and the sampled ones (``resolved.model``).
         """
-        from ..errors import DcgameError
-
         if not systems:
             raise DcgameError("systems: expected at least one mode")
         if mode_names and len(mode_names) != len(systems):
@@ -306,6 +316,9 @@ class Study:
         tables and the number of chunks reused from ``out_dir``. ``kernel``: the compiled layout
         (``auto``: resolved for this part alone; :meth:`run` resolves it once for every part)."""
         cfg = self.config
+        _check_run_arguments(out_dir, chunk_size, workers, scheduler, progress, announce)
+        if not isinstance(part, PartConfig | str):
+            raise DcgameError(f"part: expected a part name, got {type(part).__name__}")
         part = cfg.part(part) if isinstance(part, str) else part
         with _in_part(cfg, part):
             sweep = dataclasses.replace(cfg.sweep(part), kernel=kernel)
@@ -354,6 +367,7 @@ class Study:
             On Ctrl-C; the chunks finished so far stay in ``out_dir``.
         """
         cfg = self.config
+        _check_run_arguments(out_dir, chunk_size, workers, scheduler, progress, announce)
         # One layout for every part (a small part beside a large one runs the large one's kernel),
         # and every kernel compiled before the bar starts, so the ETA excludes it.
         kernel = resolved_kernel(*(cfg.sweep(part) for part in cfg.parts))
@@ -430,6 +444,18 @@ def _in_part(config: StudyConfig, part: PartConfig) -> Iterator[None]:
         raise exc.locate(f"part {part.name!r} (parts[{i}])") from None
 
 
+def _check_run_arguments(out_dir: Any, chunk_size: Any, workers: Any, scheduler: Any, progress: Any,
+                         announce: Any) -> None:  # fmt: skip
+    """Refuse bad arguments of :meth:`Study.run` before any work (the kernels' warm-up included)."""
+    if out_dir is not None and not isinstance(out_dir, str | os.PathLike):
+        raise DcgameError(f"out_dir: expected a folder path or None, got {type(out_dir).__name__}")
+    check_runner_arguments(chunk_size, workers, scheduler)
+    if not (isinstance(progress, bool) or callable(progress)):
+        raise DcgameError(f"progress: expected True, False or a callable, got {type(progress).__name__}")
+    if announce is not None and not callable(announce):
+        raise DcgameError(f"announce: expected a callable or None, got {type(announce).__name__}")
+
+
 def _seeds_text(seeds: Sequence[int]) -> str:
     """``seed 1``, ``seeds 3, 7``, ``20 seeds 1018-1037`` (a run of consecutive seeds), ``5 seeds``."""
     if len(seeds) == 1:
@@ -454,10 +480,11 @@ def _names_text(names: Sequence[str], shown: int = 5) -> str:
 
 
 def _plain_number_or_list(value: Any) -> Any:
-    """A number stays a number (c·I in a study file); arrays become nested lists."""
-    if isinstance(value, int | float) and not isinstance(value, bool):
-        return value
-    return np.asarray(value, dtype=float).tolist()
+    """A number stays a number (c·I in a study file); arrays become nested lists; anything else is
+    left for the study-file reader to name (``plant.W: expected numbers, got …``)."""
+    from .toml import python_value
+
+    return python_value(value)
 
 
 def as_sweep_result(part: PartResult) -> SweepResult:

@@ -1151,17 +1151,24 @@ class CampaignInterrupted(KeyboardInterrupt):
         self.n_chunks = n_chunks
 
 
-def _check_arguments(sweep: Any, chunk_size: Any, workers: Any, scheduler: Any, tables_prefix: Any) -> None:
-    if not isinstance(sweep, Sweep):
-        raise DcgameError("sweep: expected a dcgame Sweep")
-    if isinstance(chunk_size, bool) or int(chunk_size) != chunk_size or chunk_size < 1:
-        raise DcgameError(f"chunk_size: expected a positive integer, got {chunk_size}")
-    if isinstance(workers, bool) or int(workers) != workers or workers < 1:
-        raise DcgameError(f"workers: expected a positive integer, got {workers}")
+def check_runner_arguments(chunk_size: Any, workers: Any, scheduler: Any) -> None:
+    """Refuse a bad ``chunk_size``, ``workers`` or ``scheduler`` (of :func:`run_campaign` and
+    :meth:`dcgame.Study.run`) before any work, as the command line refuses ``--chunk-size``,
+    ``--workers`` and ``--scheduler``."""
+    from .toml import integer_argument
+
+    for name, value in (("chunk_size", chunk_size), ("workers", workers)):
+        integer_argument(name, value, minimum=1, what="a positive integer")
     if scheduler is not None and workers != 1:
         raise DcgameError("workers: the Dask cluster decides the workers; pass workers=1 with a scheduler")
     if isinstance(scheduler, str) and not scheduler.strip():
         raise DcgameError("scheduler: expected a Dask scheduler address such as tcp://127.0.0.1:8786")
+
+
+def _check_arguments(sweep: Any, chunk_size: Any, workers: Any, scheduler: Any, tables_prefix: Any) -> None:
+    if not isinstance(sweep, Sweep):
+        raise DcgameError("sweep: expected a dcgame Sweep")
+    check_runner_arguments(chunk_size, workers, scheduler)
     if len(set(sweep.seeds)) != len(sweep.seeds):
         dup = pd.Series(sweep.seeds)[pd.Series(sweep.seeds).duplicated()].iloc[0]
         raise DcgameError(f"seeds: seed {dup} appears twice; a campaign counts each seed once")

@@ -290,11 +290,49 @@ def _scalar_or_list(path: str, value: Any) -> list[float]:
     return out
 
 
+def python_value(value: Any) -> Any:
+    """numpy scalars and arrays, and tuples, as the plain Python a TOML reader gives (nested lists,
+    ``int``, ``float``), so that the readers above check a Python argument with the messages they
+    give for the same mistake in a study file."""
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, list | tuple):
+        return [python_value(v) for v in value]
+    return value
+
+
+def positive_argument(name: str, value: Any) -> float:
+    """A Python argument that a study file would give as a number > 0 (``r_s``, ``beta``, …)."""
+    return _positive(name, python_value(value))
+
+
+def integer_argument(name: str, value: Any, *, minimum: int, maximum: int | None = None, what: str) -> int:
+    """A Python argument that a study file would give as an integer (``horizon``, a seed, …)."""
+    return _integer(name, python_value(value), minimum=minimum, maximum=maximum, what=what)
+
+
+def seed_argument(name: str, value: Any) -> int:
+    """One noise seed, checked as ``seeds`` of a study file."""
+    return integer_argument(name, value, minimum=0, maximum=MAX_SEED, what="a non-negative integer")
+
+
+def horizon_argument(name: str, value: Any) -> int:
+    """T, checked as ``horizon`` of a study file."""
+    return integer_argument(name, value, minimum=1, maximum=MAX_HORIZON, what="a positive integer")
+
+
+def mode_argument(name: str, value: Any, names: Sequence[str]) -> int:
+    """A mode given by name or index, checked as the ``mode`` of a fixed schedule in a study file."""
+    return _mode_index(name, python_value(value), names)
+
+
 # --------------------------------------------------------------------------------------------
 # Sections
 
 
-def _parse_plant(data: Mapping[str, Any]) -> tuple[SwitchedLinearModel, SampledPlant | None]:
+def _parse_plant(data: Mapping[str, Any]) -> tuple[SwitchedLinearModel, ContinuousTimePlant | None]:
     """The plant, and with ``dt`` its continuous-time matrices (the model holds the ZOH samples)."""
     plant = _table("plant", data)
     check_keys(plant, PLANT_KEYS, "plant")

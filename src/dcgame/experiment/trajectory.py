@@ -61,14 +61,6 @@ class Trajectory:
         return figure_trajectory(self.frame, self.mode_names)
 
 
-def _mode_index(model: SwitchedLinearModel, value: Any) -> int:
-    if isinstance(value, str):
-        if value not in model.mode_names:
-            raise DcgameError(f"schedule: no mode named {value!r} (modes: {', '.join(model.mode_names)})")
-        return model.mode_names.index(value)
-    return int(value)
-
-
 def _resolve(
     source: Any,
 ) -> tuple[SwitchedLinearModel, StudyConfig | None]:
@@ -91,18 +83,21 @@ def _resolve(
 
 def _schedule(value: Any, model: SwitchedLinearModel, config: StudyConfig | None, horizon: int) -> Any:
     """A Schedule, a scenario (by name, from the study), a mode (name or index) or a study-file table."""
-    from .toml import _parse_schedule
+    from .toml import _parse_schedule, _type_name, mode_argument, python_value
 
     if isinstance(value, Schedule):
         return value, None
     if isinstance(value, str) and config is not None and any(s.name == value for s in config.scenarios):
         return config.scenario(value).schedule, config.scenario(value)
     if isinstance(value, str | int | np.integer) and not isinstance(value, bool):
-        return FixedSchedule(_mode_index(model, value)), None
+        return FixedSchedule(mode_argument("schedule", value, model.mode_names)), None
     if isinstance(value, Mapping):
-        schedule, _ = _parse_schedule("schedule", value, model.mode_names, horizon)
+        schedule, _ = _parse_schedule("schedule", {k: python_value(v) for k, v in value.items()},
+                                      model.mode_names, horizon)  # fmt: skip
         return schedule, None
-    raise DcgameError(f"schedule: expected a Schedule, a scenario or mode name, or a table, got {value!r}")
+    raise DcgameError(
+        f"schedule: expected a Schedule, a scenario or mode name, or a table, got {_type_name(value)}"
+    )
 
 
 def trajectory(
@@ -135,21 +130,25 @@ def trajectory(
     detector : DetectorConfig, optional
         Default the scenario's or the study's, else the paper's.
     """
+    from .toml import horizon_argument, positive_argument, seed_argument
+
     model, config = _resolve(model_or_study)
-    T = int(horizon if horizon is not None else (config.horizon if config is not None else 600))
-    if T < 1:
-        raise DcgameError(f"horizon: expected a positive integer, got {horizon}")
+    # Each argument is checked as the study file's field is, with the same message.
+    T = horizon_argument("horizon", horizon) if horizon is not None else (
+        config.horizon if config is not None else 600
+    )
+    seed = seed_argument("seed", seed)
+    r_s = positive_argument("r_s", r_s) if r_s is not None else None
+    beta = positive_argument("beta", beta) if beta is not None else None
+    if detector is not None and not isinstance(detector, DetectorConfig):
+        raise DcgameError(f"detector: expected a DetectorConfig, got {type(detector).__name__}")
     theta, scenario = _schedule(schedule, model, config, T)
     if theta.max_mode() >= model.n_modes:
         raise DcgameError(f"schedule: visits mode {theta.max_mode()}, the model has {model.n_modes} modes")
     if r_s is None:
         r_s = config.baseline_r_s if config is not None else 1.0
-    if not np.isfinite(r_s) or r_s <= 0:
-        raise DcgameError(f"r_s: expected a positive number, got {r_s}")
     if beta is None:
         beta = scenario.beta if scenario is not None else 1.0
-    if not np.isfinite(beta) or beta <= 0:
-        raise DcgameError(f"beta: expected a positive number, got {beta}")
     if detector is None:
         detector = (scenario.detector if scenario is not None else None) or (
             config.detector if config is not None else DetectorConfig()
