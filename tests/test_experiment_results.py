@@ -34,6 +34,13 @@ def test_result_frames_stack_the_parts(paper_result) -> None:
     assert "n_diverged" in summary.columns
 
 
+def test_a_result_repr_is_one_line_naming_its_tables(paper_result) -> None:
+    text = repr(paper_result)
+    assert "\n" not in text and text.startswith("StudyResult of \"Detection-control games")
+    assert "part1_costs (49 rows)" in text and "part2_summary (35 rows)" in text
+    assert text.endswith("; 0 diverged, 0 chunks reused")
+
+
 def test_plot_gives_one_figure_per_part(paper_result) -> None:
     figures = paper_result.plot()
     assert set(figures) == {"part1", "part2"}

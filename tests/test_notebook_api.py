@@ -83,6 +83,16 @@ def test_a_study_repr_is_two_lines_that_identify_it() -> None:
     assert small.count("\n") == 1
 
 
+def test_a_trajectory_repr_is_one_line_with_its_switches() -> None:
+    run = dcgame.trajectory(paper_model(), schedule={"kind": "periodic", "H": 40}, seed=2, horizon=100)
+    delays = ", ".join("missed" if d != d else f"{d:g}" for d in run.summary["delays"])
+    cost = run.summary["J_total"]
+    assert repr(run) == (f"Trajectory(T=100, modes nominal, compromised; J_total={cost:.6g}, "
+                         f"switches at [40, 80], delays [{delays}])")  # fmt: skip
+    fixed = dcgame.trajectory(paper_model(), schedule="compromised", seed=2, horizon=10)
+    assert repr(fixed).endswith(", no switch)")
+
+
 # ---- bad arguments: the study-file reader's message ------------------------------------------
 
 

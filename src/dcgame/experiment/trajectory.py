@@ -54,6 +54,16 @@ class Trajectory:
     mode_names: tuple[str, ...]
     summary: dict[str, Any] = field(default_factory=dict)
 
+    def __repr__(self) -> str:
+        """One line: T, the modes, J_total, the switches and their delays ("missed": not detected)."""
+        s = self.summary
+        switches = s.get("switch_times", [])
+        delays = ", ".join("missed" if d != d else f"{d:g}" for d in s.get("delays", []))
+        detection = f"switches at {switches}, delays [{delays}]" if switches else "no switch"
+        diverged = f", diverged at k={s['diverged_at']}" if s.get("diverged_at") is not None else ""
+        return (f"Trajectory(T={len(self.frame)}, modes {', '.join(self.mode_names)}; "
+                f"J_total={s.get('J_total', float('nan')):.6g}, {detection}{diverged})")  # fmt: skip
+
     def plot(self) -> Any:
         """Belief vs true mode, ‖x_k‖ and the gain error, as one matplotlib Figure."""
         from ..plotting import figure_trajectory
