@@ -424,12 +424,17 @@ class RunEstimate:
         """Estimated peak resident memory of the process."""
         return self.base_bytes + self.kept_bytes + self.batch_bytes
 
-    def describe(self) -> str:
-        """One line: trajectories, estimated peak memory and time."""
+    def describe(self, *, compiling: float = 0.0) -> str:
+        """One line: trajectories, estimated peak memory and time; with ``compiling`` seconds of
+        cold kernel compilation (what the compile notice would announce) added to the time and
+        said: ``estimated time 52 s (includes ~38 s compiling)``."""
+        time_text = format_seconds(self.seconds + compiling)
+        if compiling > 0:
+            time_text += f" (includes ~{compiling:.0f} s compiling)"
         return (
             f"{self.trajectories} trajectories, estimated peak memory {format_bytes(self.peak_bytes)} "
             f"(tables {format_bytes(self.kept_bytes)}, largest batch of {self.batch_trajectories}: "
-            f"{format_bytes(self.batch_bytes)}), estimated time {format_seconds(self.seconds)}"
+            f"{format_bytes(self.batch_bytes)}), estimated time {time_text}"
         )
 
 

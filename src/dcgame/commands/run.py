@@ -118,7 +118,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"dcgame run: {note}", file=sys.stderr)
     if args.check:
         print(study.describe())
-        print(f"estimate: {estimate.describe()}")
+        compiling, _ = study.compile_estimate()  # cold kernels: the compile notice's ~N s
+        print(f"estimate: {estimate.describe(compiling=compiling)}")
         print("study file is valid")
         return 0
     check_runner_options(args)  # before any work or any file

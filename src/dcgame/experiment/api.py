@@ -399,6 +399,19 @@ class Study:
                 bar.close()
         return StudyResult(self, parts, tables, reused)
 
+    def compile_estimate(self) -> tuple[float, int]:
+        """``(seconds, kernels)``: what :meth:`run` will spend compiling kernels that are neither
+        loaded nor cached (0 s when every kernel it needs is compiled), as the compile notice
+        announces it (:func:`~dcgame.experiment.runner.study_compile_estimate`). Compiles nothing."""
+        from .runner import study_compile_estimate
+
+        sweeps = []
+        for part in self.config.parts:
+            with _in_part(self.config, part):
+                sweeps.append(self.config.sweep(part))
+        seconds, kernels, _ = study_compile_estimate(*sweeps)
+        return seconds, kernels
+
     def describe(self) -> str:
         """A few lines saying what the study contains (for ``dcgame run --check``)."""
         cfg = self.config

@@ -80,6 +80,8 @@ __all__ = [
     "warm_up",
     "kernels_cold",
     "resolved_kernel",
+    "study_compile_estimate",
+    "check_runner_arguments",
     "progress_bar",
     "CampaignInterrupted",
     "check_scheduler",
@@ -955,8 +957,7 @@ def warm_up(sweep: Sweep, *, announce: Callable[[str], None] | None = None) -> b
     key = (kernel, sweep.gain_table is not None, classes)
     if key in _WARMED:  # compiled (or loaded) in this process already: nothing to do
         return False
-    tiny = dataclasses.replace(sweep, scenarios=firsts, seeds=sweep.seeds[:1],
-                               r_s=(sweep.baseline_r_s,), kernel=kernel)  # fmt: skip
+    tiny = _warm_up_sweep(sweep, kernel, firsts)
     # On a new installation every kernel is cold: compile helpers start before this process
     # generates the kernels' source (the first run's critical path, docs/engine.md).
     combinations = _sweep_components(tiny)
@@ -986,6 +987,48 @@ def warm_up(sweep: Sweep, *, announce: Callable[[str], None] | None = None) -> b
             helper.stop()
     _WARMED.add(key)
     return cold
+
+
+def _warm_up_sweep(sweep: Sweep, kernel: str, firsts: tuple[Scenario, ...] | None = None) -> Sweep:
+    """The sweep :func:`warm_up` runs to compile ``sweep``'s kernels: one trajectory of the first
+    scenario of each component combination (``firsts``), baseline r_s, first seed."""
+    if firsts is None:
+        firsts = tuple(sweep.scenarios[members[0]] for members in detector_groups(sweep))
+    return dataclasses.replace(sweep, scenarios=firsts, seeds=sweep.seeds[:1],
+                               r_s=(sweep.baseline_r_s,), kernel=kernel)  # fmt: skip
+
+
+def study_compile_estimate(*sweeps: Sweep) -> tuple[float, int, str]:
+    """What running ``sweeps`` (the parts of a study, as :meth:`dcgame.Study.run` runs them) will
+    spend compiling, before it starts: ``(seconds, cold kernels, layout)``.
+
+    The layout is :func:`resolved_kernel` over all of them; the cold kernels are those of their
+    component combinations that are neither loaded nor in numba's on-disk cache (counted once
+    when parts share one); the seconds are what the compile notice announces for that many
+    (:func:`compile_notice_seconds`), 0 when every kernel is compiled. Compiles nothing, and
+    generates no source for a kernel never generated (that one is cold; about 0.6 s saved each).
+    """
+    from ..engine.compose import compile_key, generated
+    from ..engine.kernels.lanes import LANE_WIDTHS
+
+    kernel = resolved_kernel(*sweeps)
+    if kernel not in LANE_WIDTHS:  # as kernels_cold: an unknown layout never claims a compile
+        return 0.0, 0, kernel
+    never, generated_before, seen = 0, [], set()
+    for sweep in sweeps:
+        for components in _sweep_components(_warm_up_sweep(sweep, kernel)):
+            key = compile_key(components)
+            if not _has_compiled_step(components) or key in seen:
+                continue  # the numpy path, or a kernel counted already (parts share combinations)
+            seen.add(key)
+            if generated(components, LANE_WIDTHS[kernel]):
+                generated_before.append(components)
+            else:
+                never += 1
+    cold = never + len(_cold_combinations(kernel, generated_before))
+    if not cold:
+        return 0.0, 0, kernel
+    return compile_notice_seconds(kernel, cold), cold, kernel
 
 
 # A compile helper still running after this long (a cold compile takes 30-80 s) is stopped and
