@@ -61,7 +61,7 @@ def test_import_dcgame_stays_cheap() -> None:
         "'numba' in sys.modules)"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
-    assert out.strip() == "['dcgame', 'dcgame.errors', 'dcgame.model'] False False"
+    assert out.strip() == "['dcgame', 'dcgame.checks', 'dcgame.errors', 'dcgame.model'] False False"
 
 
 # ---- the Study repr ------------------------------------------------------------------------------
@@ -222,6 +222,83 @@ def test_simulate_names_arguments_of_the_wrong_kind() -> None:
         assert str(exc.value) == message
 
 
+@pytest.mark.parametrize("H", [0, 2.5, "200", [200]])
+def test_a_periodic_schedule_refuses_a_bad_period_as_a_study_file(H) -> None:
+    expected = _study_file_message(_set("schedules", 1, "H", value=H))
+    assert expected.startswith("schedules[1].H: ")
+    with pytest.raises(DcgameError) as exc:
+        dcgame.PeriodicSchedule(H)
+    assert str(exc.value) == f"schedule.H: {_problem(expected)}"
+
+
+def _sweep(**changes: Any) -> dcgame.Sweep:
+    model = changes.pop("model", paper_model())
+    scenarios = changes.pop("scenarios", [dcgame.Scenario("fixed", dcgame.FixedSchedule(0))])
+    settings = {"r_s": [1.0], "seeds": [1], "horizon": 10, "baseline_r_s": 1.0, **changes}
+    return dcgame.Sweep(model, scenarios, **settings)
+
+
+@pytest.mark.parametrize(
+    ("build", "message"),
+    [
+        (lambda: dcgame.FixedSchedule("a"), "schedule.mode: expected a mode index >= 0, got 'a'"),
+        (lambda: dcgame.PeriodicSchedule(200, cycle=(0, "x")),
+         "schedule.cycle: expected mode indices >= 0, got (0, 'x')"),
+        (lambda: dcgame.SwitchTimesSchedule((5, 10), (1, "x")), "schedule.modes: expected mode indices >= 0"),
+        (lambda: dcgame.SwitchTimesSchedule((10, 5), (1, 0)),
+         "schedule.times: expected strictly increasing times >= 1, got [10, 5]"),
+        (lambda: dcgame.MarkovSchedule([[0.5, 0.5], [0.5, 0.5]], seed="a"),
+         "schedule.seed: expected a non-negative integer, got 'a'"),
+        (lambda: dcgame.DetectorConfig(floor="a"), "detector.floor: expected a number, got the string 'a'"),
+        (lambda: dcgame.DetectorConfig(threshold=[0.9]),
+         "detector.threshold: expected a number, got an array"),
+        (lambda: dcgame.Scenario(3, dcgame.FixedSchedule(0)),
+         "scenario.name: expected a non-empty string, got the number 3"),
+        (lambda: dcgame.Scenario("x", 3), "scenario 'x': schedule: expected a Schedule, got the number 3"),
+        (lambda: dcgame.Scenario("x", dcgame.FixedSchedule(0), beta=[1, 2]),
+         "scenario 'x': beta: expected a number, got an array"),
+        (lambda: dcgame.Scenario("x", dcgame.FixedSchedule(0), beta=0.0),
+         "scenario 'x': beta: expected a value > 0, got 0.0"),
+        (lambda: _sweep(model=3), "model: expected a SwitchedLinearModel, got the number 3"),
+        (lambda: _sweep(scenarios=3), "scenarios: expected a sequence of scenarios, got the number 3"),
+        (lambda: _sweep(scenarios=["fixed"]), "scenarios[0]: expected a Scenario, got the string 'fixed'"),
+        (lambda: _sweep(r_s=1.0), "r_s: expected a sequence of numbers, got the number 1.0"),
+        (lambda: _sweep(r_s=["1"]), "r_s[0]: expected a number, got the string '1'"),
+        (lambda: _sweep(seeds=5), "seeds: expected a sequence of seeds, got the number 5"),
+        (lambda: _sweep(seeds=[1.5]), "seeds[0]: expected an integer, got the number 1.5"),
+        (lambda: _sweep(horizon="10"), "horizon: expected a positive integer, got '10'"),
+        (lambda: _sweep(baseline_r_s="1"), "baseline_r_s: expected a number, got the string '1'"),
+        (lambda: _sweep(detector=0.99), "detector: expected a DetectorConfig, got the number 0.99"),
+        (lambda: dcgame.run_sweep("sweep"), "sweep: expected a dcgame Sweep"),
+    ],
+)
+def test_the_public_constructors_name_what_is_wrong(build, message) -> None:
+    with pytest.raises(DcgameError) as exc:
+        build()
+    assert str(exc.value) == message
+
+
+def test_a_sweep_takes_numpy_seeds_and_a_generator_of_r_s() -> None:
+    sweep = _sweep(r_s=(r for r in [1.0, 4.0]), seeds=np.arange(1018, 1021))
+    assert sweep.r_s == (1.0, 4.0) and sweep.seeds == (1018, 1019, 1020)
+    assert all(type(seed) is int for seed in sweep.seeds)
+
+
+@pytest.mark.parametrize(
+    ("names", "message"),
+    [
+        ("ab", "mode_names: expected a sequence of 2 names, got a string"),
+        ([1, 2], "mode_names[0]: expected a non-empty string, got the number 1"),
+        (["a", "a"], "mode_names: mode names must be unique"),
+    ],
+)
+def test_mode_names_are_checked(names, message) -> None:
+    model = paper_model()
+    with pytest.raises(DcgameError) as exc:
+        SwitchedLinearModel(model.A, model.B, model.C, 0.01, 0.03, 0.12, mode_names=names)
+    assert str(exc.value) == message
+
+
 # ---- covariances as study files give them ----------------------------------------------------
 
 
@@ -301,6 +378,10 @@ def test_the_model_defaults_are_the_study_files() -> None:
         {"likelihood_cov": [0.12, 0.0]},
         {"Q": -2.0},
         {"W": [[0.01, 0.0], [0.0, 0.01], [0.0, 0.0]]},
+        {"W": True},
+        {"W": "0.01"},
+        {"W": [0.01, "0.01", 0.01]},
+        {"W": [[0.01, 0.0, 0.0], [0.0, 0.01], [0.0, 0.0, 0.01]]},
     ],
 )
 def test_constructor_refuses_what_a_study_file_refuses_with_the_same_words(forms) -> None:

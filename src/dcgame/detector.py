@@ -14,6 +14,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from .checks import is_number, type_text
 from .errors import DcgameError
 from .linalg import log_normalise
 
@@ -50,6 +51,12 @@ class DetectorConfig:
     threshold: float = 0.99
     initial_weight: float = 0.6
     transition: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("floor", "threshold", "initial_weight"):  # the ranges need M: validate()
+            value = getattr(self, name)
+            if not is_number(value):
+                raise DcgameError(f"detector.{name}: expected a number, got {type_text(value)}")
 
     def validate(self, n_modes: int) -> None:
         """Raise :class:`DcgameError` for values outside their ranges."""

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from .checks import check_number, is_number, numeric_array, type_text
 from .errors import DcgameError
 
 __all__ = ["SwitchedLinearModel", "paper_model", "check_matrix", "check_covariance", "square_matrix",
@@ -47,11 +48,6 @@ def check_matrix(name: str, value: Any, shape: tuple[int | None, ...]) -> np.nda
     return array
 
 
-def _is_number(value: Any) -> bool:
-    numeric = isinstance(value, int | float | np.integer | np.floating)
-    return numeric and not isinstance(value, bool | np.bool_)
-
-
 def square_matrix(name: str, value: Any, dim: int) -> np.ndarray:
     """A dim×dim matrix given as a study file gives one: a number c (c·I), a list of dim numbers
     (a diagonal) or a dim×dim matrix; else :class:`DcgameError` naming ``name``.
@@ -60,15 +56,12 @@ def square_matrix(name: str, value: Any, dim: int) -> np.ndarray:
     covariances and weights through this function, so they accept the same forms, build the same
     matrices and refuse the same mistakes with the same words.
     """
-    if _is_number(value) or (isinstance(value, np.ndarray) and value.ndim == 0):
-        number = float(value)
-        if not np.isfinite(number):
-            raise DcgameError(f"{name}: expected a finite number, got {value}")
-        return number * np.eye(dim)
-    array = _float_array(name, value)
+    if isinstance(value, np.ndarray) and value.ndim == 0:
+        value = value.item()
+    if is_number(value):
+        return check_number(name, value) * np.eye(dim)
+    array = numeric_array(name, value)  # a boolean, a string, ragged rows: named as in a study file
     if array.ndim == 1:
-        if not np.all(np.isfinite(array)):
-            raise DcgameError(f"{name}: contains non-finite values (nan or inf)")
         if array.shape != (dim,):
             raise DcgameError(f"{name}: expected a diagonal of {dim} numbers, got {array.shape[0]}")
         return np.diag(array)
@@ -78,7 +71,7 @@ def square_matrix(name: str, value: Any, dim: int) -> np.ndarray:
 def per_mode_matrices(name: str, value: Any, n_modes: int, dim: int) -> np.ndarray:
     """(n_modes, dim, dim) from one matrix per mode (a 3-D array), or from one shared
     :func:`square_matrix` form (a number, a diagonal or a matrix) repeated for every mode."""
-    array = value if _is_number(value) else _float_array(name, value)
+    array = value if is_number(value) else numeric_array(name, value)
     if np.ndim(array) == 3:
         return np.array(check_matrix(name, array, (n_modes, dim, dim)))
     return np.broadcast_to(square_matrix(name, array, dim), (n_modes, dim, dim)).copy()
@@ -163,9 +156,16 @@ class SwitchedLinearModel:
         for i in range(n_modes):
             check_covariance(f"likelihood_cov[{i}]", likelihood_cov[i], definite=True)
             check_covariance(f"Q[{i}]", Q[i], definite=False)
+        if isinstance(self.mode_names, str):
+            raise DcgameError(f"mode_names: expected a sequence of {n_modes} names, got a string")
         names = tuple(self.mode_names) or tuple(f"mode{i}" for i in range(n_modes))
         if len(names) != n_modes:
             raise DcgameError(f"mode_names: expected {n_modes} names, got {len(names)}")
+        for i, name in enumerate(names):
+            if not isinstance(name, str) or not name:
+                raise DcgameError(f"mode_names[{i}]: expected a non-empty string, got {type_text(name)}")
+        if len(set(names)) != n_modes:  # as in a study file
+            raise DcgameError("mode_names: mode names must be unique")
         for attr, value in (
             ("A", A), ("B", B), ("C", C), ("W", W), ("V", V),
             ("likelihood_cov", likelihood_cov), ("Q", Q), ("x0", x0), ("mode_names", names),

@@ -10,7 +10,21 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .checks import check_integer, is_number
 from .errors import DcgameError
+
+
+def _is_index(value: object, minimum: int = 0) -> bool:
+    """An integral number (an int, a numpy integer, an integral float) of at least ``minimum``;
+    never raises, so that a string or an array gets the schedule's own message."""
+    return is_number(value) and float(value).is_integer() and value >= minimum
+
+
+def _indices(values: object, minimum: int = 0) -> bool:
+    """A sequence (not a string) of :func:`_is_index` values."""
+    return isinstance(values, Sequence | np.ndarray) and not isinstance(values, str) and all(
+        _is_index(v, minimum) for v in values
+    )
 
 __all__ = [
     "Schedule",
@@ -62,8 +76,8 @@ class FixedSchedule(Schedule):
     kind = "fixed"
 
     def __post_init__(self) -> None:
-        if int(self.mode) != self.mode or self.mode < 0:
-            raise DcgameError(f"schedule.mode: expected a mode index >= 0, got {self.mode}")
+        if not _is_index(self.mode):
+            raise DcgameError(f"schedule.mode: expected a mode index >= 0, got {self.mode!r}")
 
     def modes(self, horizon: int) -> np.ndarray:
         return np.full(horizon, self.mode, dtype=np.int64)
@@ -87,10 +101,9 @@ class PeriodicSchedule(Schedule):
     kind = "periodic"
 
     def __post_init__(self) -> None:
-        if int(self.H) != self.H or self.H <= 0:
-            raise DcgameError(f"schedule.H: expected a positive integer, got {self.H}")
-        if len(self.cycle) < 1 or any(int(c) != c or c < 0 for c in self.cycle):
-            raise DcgameError(f"schedule.cycle: expected mode indices >= 0, got {self.cycle}")
+        check_integer("schedule.H", self.H, minimum=1, what="a positive integer")  # as a study file's H
+        if not _indices(self.cycle) or len(self.cycle) < 1:
+            raise DcgameError(f"schedule.cycle: expected mode indices >= 0, got {self.cycle!r}")
 
     @property
     def period(self) -> int:
@@ -133,13 +146,16 @@ class SwitchTimesSchedule(Schedule):
     kind = "switch_times"
 
     def __post_init__(self) -> None:
+        if not _indices(self.times, 1):
+            shown = list(self.times) if isinstance(self.times, Sequence | np.ndarray) else self.times
+            raise DcgameError(f"schedule.times: expected strictly increasing times >= 1, got {shown!r}")
+        if not _indices(self.modes_after) or not _is_index(self.initial):
+            raise DcgameError("schedule.modes: expected mode indices >= 0")
         times = tuple(int(t) for t in self.times)
         if len(times) != len(self.modes_after):
             raise DcgameError("schedule.modes: expected one mode per switch time")
-        if any(t < 1 for t in times) or any(b <= a for a, b in zip(times, times[1:])):
+        if any(b <= a for a, b in zip(times, times[1:])):
             raise DcgameError(f"schedule.times: expected strictly increasing times >= 1, got {list(times)}")
-        if any(int(m) != m or m < 0 for m in (*self.modes_after, self.initial)):
-            raise DcgameError("schedule.modes: expected mode indices >= 0")
 
     def modes(self, horizon: int) -> np.ndarray:
         theta = np.full(horizon, self.initial, dtype=np.int64)
@@ -205,13 +221,13 @@ class MarkovSchedule(Schedule):
     def __post_init__(self) -> None:
         P = check_transition_matrix("schedule.transition", self.transition)
         object.__setattr__(self, "transition", P)
-        if int(self.initial) != self.initial or not 0 <= self.initial < P.shape[0]:
+        if not _is_index(self.initial) or not self.initial < P.shape[0]:
             raise DcgameError(
-                f"schedule.initial: expected a mode index in 0..{P.shape[0] - 1}, got {self.initial}"
+                f"schedule.initial: expected a mode index in 0..{P.shape[0] - 1}, got {self.initial!r}"
             )
         seeds = self.seed if isinstance(self.seed, tuple) else (self.seed,)
-        if any(int(s) != s or s < 0 for s in seeds):
-            raise DcgameError(f"schedule.seed: expected a non-negative integer, got {self.seed}")
+        if not _indices(seeds):
+            raise DcgameError(f"schedule.seed: expected a non-negative integer, got {self.seed!r}")
 
     def __eq__(self, other: object) -> bool:
         return (

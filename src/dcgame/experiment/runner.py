@@ -279,6 +279,8 @@ def run_sweep(sweep: Sweep, *, progress: Callable[[int], None] | None = None) ->
     progress : callable, optional
         Called with the number of trajectory-steps just finished (after each time block).
     """
+    if not isinstance(sweep, Sweep):
+        raise DcgameError("sweep: expected a dcgame Sweep")
     table = sweep.build_gain_table()
     run_frames, delay_frames = [], []
     for members in detector_groups(sweep):

@@ -29,13 +29,14 @@ import dataclasses
 import hashlib
 import json
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
+from ..checks import check_integer, check_positive, is_number, type_text
 from ..components.base import Component, component_params
 from ..controller import weight_matrices
 from ..detector import DetectorConfig
@@ -223,8 +224,16 @@ class Scenario:
     metrics: Component | None = field(default=None, metadata=ADDED_IN_0_3)
 
     def __post_init__(self) -> None:
-        if not np.isfinite(self.beta) or self.beta <= 0:
-            raise DcgameError(f"scenario {self.name!r}: beta must be > 0, got {self.beta}")
+        if not isinstance(self.name, str) or not self.name:
+            raise DcgameError(f"scenario.name: expected a non-empty string, got {type_text(self.name)}")
+        if not isinstance(self.schedule, Schedule):
+            got = type_text(self.schedule)
+            raise DcgameError(f"scenario {self.name!r}: schedule: expected a Schedule, got {got}")
+        check_positive(f"scenario {self.name!r}: beta", self.beta)  # as scenarios[i].beta of a study file
+        if self.detector is not None and not isinstance(self.detector, DetectorConfig | Component):
+            raise DcgameError(
+                f"scenario {self.name!r}: detector: expected a DetectorConfig, got {type_text(self.detector)}"
+            )
         for name, kind in SCENARIO_COMPONENTS.items():
             value = getattr(self, name)
             if value is not None and (not isinstance(value, Component) or type(value).kind != kind):
@@ -324,11 +333,32 @@ class Sweep:
     R0: np.ndarray | None = None
 
     def __post_init__(self) -> None:
+        if not isinstance(self.model, SwitchedLinearModel):
+            raise DcgameError(f"model: expected a SwitchedLinearModel, got {type_text(self.model)}")
+        for name, kind in (("scenarios", "scenarios"), ("r_s", "numbers"), ("seeds", "seeds")):
+            value = getattr(self, name)
+            if isinstance(value, str | bytes | Mapping) or not isinstance(value, Iterable):
+                raise DcgameError(f"{name}: expected a sequence of {kind}, got {type_text(value)}")
         object.__setattr__(self, "scenarios", tuple(self.scenarios))
-        object.__setattr__(self, "r_s", tuple(float(r) for r in self.r_s))
-        object.__setattr__(self, "seeds", tuple(int(s) for s in self.seeds))
-        if int(self.horizon) != self.horizon or self.horizon <= 0:
-            raise DcgameError(f"horizon: expected a positive integer, got {self.horizon}")
+        for i, scenario in enumerate(self.scenarios):
+            if not isinstance(scenario, Scenario):
+                raise DcgameError(f"scenarios[{i}]: expected a Scenario, got {type_text(scenario)}")
+        r_s = tuple(self.r_s)
+        for i, r in enumerate(r_s):
+            if not is_number(r):
+                raise DcgameError(f"r_s[{i}]: expected a number, got {type_text(r)}")
+        object.__setattr__(self, "r_s", tuple(float(r) for r in r_s))
+        seeds = tuple(check_integer(f"seeds[{i}]", s, what="an integer") for i, s in enumerate(self.seeds))
+        object.__setattr__(self, "seeds", seeds)
+        if not is_number(self.horizon) or int(self.horizon) != self.horizon or self.horizon <= 0:
+            raise DcgameError(f"horizon: expected a positive integer, got {self.horizon!r}")
+        if not is_number(self.baseline_r_s):
+            raise DcgameError(f"baseline_r_s: expected a number, got {type_text(self.baseline_r_s)}")
+        if not isinstance(self.detector, DetectorConfig):
+            raise DcgameError(f"detector: expected a DetectorConfig, got {type_text(self.detector)}")
+        if not is_number(self.divergence_bound):
+            got = type_text(self.divergence_bound)
+            raise DcgameError(f"divergence_bound: expected a positive number, got {got}")
         if not self.scenarios:
             raise DcgameError("scenarios: expected at least one scenario")
         names = [s.name for s in self.scenarios]

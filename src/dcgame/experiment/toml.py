@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from .. import preflight
+from ..checks import check_integer, check_number, check_positive, is_number, numeric_array, type_text
 from ..detector import DetectorConfig
 from ..errors import DcgameError
 from ..model import SwitchedLinearModel, check_covariance, square_matrix
@@ -159,52 +160,13 @@ def _array_of_tables(path: str, value: Any) -> list[Mapping[str, Any]]:
     return value
 
 
-def _type_name(value: Any) -> str:
-    if isinstance(value, bool):
-        return "a boolean"
-    if isinstance(value, int | float):
-        return f"the number {value!r}"
-    if isinstance(value, str):
-        return f"the string {value!r}"
-    if isinstance(value, list):
-        return "an array"
-    if isinstance(value, Mapping):
-        return "a table"
-    return type(value).__name__
-
-
-def _is_number(value: Any) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool)
-
-
-def _number(path: str, value: Any) -> float:
-    if not _is_number(value):
-        raise DcgameError(f"{path}: expected a number, got {_type_name(value)}")
-    number = float(value)
-    if not math.isfinite(number):
-        raise DcgameError(f"{path}: expected a finite number, got {value}")
-    return number
-
-
-def _positive(path: str, value: Any) -> float:
-    number = _number(path, value)
-    if number <= 0:
-        raise DcgameError(f"{path}: expected a value > 0, got {value}")
-    return number
-
-
-def _integer(
-    path: str, value: Any, *, minimum: int | None = None, maximum: int | None = None, what: str = "an integer"
-) -> int:
-    if isinstance(value, float) and value.is_integer():
-        value = int(value)
-    if not isinstance(value, int) or isinstance(value, bool):
-        raise DcgameError(f"{path}: expected {what}, got {_type_name(value)}")
-    if minimum is not None and value < minimum:
-        raise DcgameError(f"{path}: expected {what}, got {value}")
-    if maximum is not None and value > maximum:
-        raise DcgameError(f"{path}: expected {what} of at most {maximum}, got {value}")
-    return value
+# The plain readers are dcgame.checks' (the Python constructors use them too: the same words).
+_type_name = type_text
+_is_number = is_number
+_number = check_number
+_positive = check_positive
+_integer = check_integer
+_numeric_array = numeric_array
 
 
 def _string(path: str, value: Any, choices: Sequence[str] | None = None) -> str:
@@ -228,28 +190,6 @@ def _boolean(path: str, value: Any) -> bool:
     if not isinstance(value, bool):
         raise DcgameError(f"{path}: expected true or false, got {_type_name(value)}")
     return value
-
-
-def _numeric_array(path: str, value: Any) -> np.ndarray:
-    """A nested list of numbers → float array, with messages for ragged rows and non-numbers."""
-
-    def shape_of(item: Any, where: str) -> tuple[int, ...]:
-        if _is_number(item):
-            return ()
-        if isinstance(item, list):
-            if not item:
-                return (0,)
-            shapes = [shape_of(x, where) for x in item]
-            if any(s != shapes[0] for s in shapes):
-                raise DcgameError(f"{where}: rows have different lengths")
-            return (len(item), *shapes[0])
-        raise DcgameError(f"{where}: expected numbers, got {_type_name(item)}")
-
-    shape_of(value, path)
-    array = np.array(value, dtype=float)
-    if not np.all(np.isfinite(array)):
-        raise DcgameError(f"{path}: contains non-finite values (nan or inf)")
-    return array
 
 
 def _shape_text(shape: Sequence[int | None]) -> str:
