@@ -41,6 +41,16 @@ def test_a_result_repr_is_one_line_naming_its_tables(paper_result) -> None:
     assert text.endswith("; 0 diverged, 0 chunks reused")
 
 
+def test_to_files_names_a_bad_argument_and_writes_nothing(paper_result, tmp_path) -> None:
+    cases = [({"folder": 3}, "folder: expected a folder path, got int"),
+             ({"folder": tmp_path / "out", "figures": "no"}, "figures: expected True or False, got str")]
+    for kwargs, message in cases:
+        with pytest.raises(DcgameError) as exc:
+            paper_result.to_files(**kwargs)
+        assert str(exc.value) == message
+    assert not (tmp_path / "out").exists()
+
+
 def test_plot_gives_one_figure_per_part(paper_result) -> None:
     figures = paper_result.plot()
     assert set(figures) == {"part1", "part2"}

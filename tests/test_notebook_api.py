@@ -178,6 +178,8 @@ def test_trajectory_names_arguments_of_the_wrong_kind(kwargs, message) -> None:
         ({"out_dir": 3}, "out_dir: expected a folder path or None, got int"),
         ({"progress": "yes"}, "progress: expected True, False or a callable, got str"),
         ({"announce": 1}, "announce: expected a callable or None, got int"),
+        ({"scheduler": 8786},
+         "scheduler: expected a Dask scheduler address or a distributed.Client, got int"),
     ],
 )
 def test_study_run_refuses_bad_arguments_before_any_work(monkeypatch, kwargs, message) -> None:

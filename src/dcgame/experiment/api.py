@@ -142,6 +142,10 @@ class StudyResult:
         """
         from ..io import prepare_output_dir, write_csv, write_parquet
 
+        if not isinstance(folder, str | os.PathLike):
+            raise DcgameError(f"folder: expected a folder path, got {type(folder).__name__}")
+        if not isinstance(figures, bool):
+            raise DcgameError(f"figures: expected True or False, got {type(figures).__name__}")
         folder = prepare_output_dir(folder)
         cfg = self.study.config
         files, full = [], []

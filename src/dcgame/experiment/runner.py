@@ -1208,6 +1208,9 @@ def check_runner_arguments(chunk_size: Any, workers: Any, scheduler: Any) -> Non
         raise DcgameError("workers: the Dask cluster decides the workers; pass workers=1 with a scheduler")
     if isinstance(scheduler, str) and not scheduler.strip():
         raise DcgameError("scheduler: expected a Dask scheduler address such as tcp://127.0.0.1:8786")
+    if scheduler is not None and not isinstance(scheduler, str) and not hasattr(scheduler, "map"):
+        got = type(scheduler).__name__
+        raise DcgameError(f"scheduler: expected a Dask scheduler address or a distributed.Client, got {got}")
 
 
 def _check_arguments(sweep: Any, chunk_size: Any, workers: Any, scheduler: Any, tables_prefix: Any) -> None:
