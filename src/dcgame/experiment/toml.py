@@ -206,9 +206,7 @@ def _matrix(path: str, value: Any, shape: tuple[int | None, ...]) -> np.ndarray:
 def _square_spec(path: str, value: Any, dim: int) -> np.ndarray:
     """A dim×dim matrix given as a number c (c·I), a list of numbers (a diagonal) or a matrix
     (:func:`dcgame.model.square_matrix`, which the Python constructors use too)."""
-    if _is_number(value):
-        return square_matrix(path, _number(path, value), dim)
-    return square_matrix(path, _numeric_array(path, value), dim)
+    return square_matrix(path, value, dim)
 
 
 def _covariance(path: str, value: Any, dim: int, *, definite: bool) -> np.ndarray:
