@@ -272,6 +272,9 @@ def _sweep(**changes: Any) -> dcgame.Sweep:
         (lambda: _sweep(baseline_r_s="1"), "baseline_r_s: expected a number, got the string '1'"),
         (lambda: _sweep(detector=0.99), "detector: expected a DetectorConfig, got the number 0.99"),
         (lambda: dcgame.run_sweep("sweep"), "sweep: expected a dcgame Sweep"),
+        (lambda: dcgame.paper_study(0), "n_seeds: expected a positive integer, got 0"),
+        (lambda: dcgame.paper_study("20"), "n_seeds: expected a positive integer, got the string '20'"),
+        (lambda: dcgame.paper_study(2, seed_start=-1), "seed_start: expected a non-negative integer, got -1"),
     ],
 )
 def test_the_public_constructors_name_what_is_wrong(build, message) -> None:

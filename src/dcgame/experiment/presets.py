@@ -106,8 +106,12 @@ def paper_study(
     """
     import dataclasses
 
+    from ..checks import check_integer
     from .toml import parse_study
 
+    # Named as the arguments, not as the keys of the study file they fill (parts[1].seeds.count).
+    check_integer("n_seeds", n_seeds, minimum=1, what="a positive integer")
+    check_integer("seed_start", seed_start, minimum=0, what="a non-negative integer")
     config = parse_study(paper_study_data(n_seeds, seed_start=seed_start))
     if gain_table is not None:
         config = dataclasses.replace(config, gain_table=(int(gain_table[0]), int(gain_table[1])))
