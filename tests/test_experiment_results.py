@@ -34,6 +34,23 @@ def test_result_frames_stack_the_parts(paper_result) -> None:
     assert "n_diverged" in summary.columns
 
 
+def test_a_result_repr_is_one_line_naming_its_tables(paper_result) -> None:
+    text = repr(paper_result)
+    assert "\n" not in text and text.startswith("StudyResult of \"Detection-control games")
+    assert "part1_costs (49 rows)" in text and "part2_summary (35 rows)" in text
+    assert text.endswith("; 0 diverged, 0 chunks reused")
+
+
+def test_to_files_names_a_bad_argument_and_writes_nothing(paper_result, tmp_path) -> None:
+    cases = [({"folder": 3}, "folder: expected a folder path, got int"),
+             ({"folder": tmp_path / "out", "figures": "no"}, "figures: expected True or False, got str")]
+    for kwargs, message in cases:
+        with pytest.raises(DcgameError) as exc:
+            paper_result.to_files(**kwargs)
+        assert str(exc.value) == message
+    assert not (tmp_path / "out").exists()
+
+
 def test_plot_gives_one_figure_per_part(paper_result) -> None:
     figures = paper_result.plot()
     assert set(figures) == {"part1", "part2"}
@@ -116,10 +133,11 @@ def test_trajectory_takes_scenarios_and_mode_names_from_a_study() -> None:
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [
-        ({"schedule": 0, "r_s": -1.0}, "r_s: expected a positive number, got -1.0"),
-        ({"schedule": 0, "beta": 0.0}, "beta: expected a positive number, got 0.0"),
+        ({"schedule": 0, "r_s": -1.0}, "r_s: expected a value > 0, got -1.0"),
+        ({"schedule": 0, "beta": 0.0}, "beta: expected a value > 0, got 0.0"),
         ({"schedule": "bogus"}, "schedule: no mode named 'bogus' (modes: nominal, compromised)"),
-        ({"schedule": 5}, "schedule: visits mode 5, the model has 2 modes"),
+        ({"schedule": 5}, "schedule: mode index 5 is out of range 0..1"),
+        ({"schedule": PeriodicSchedule(50, cycle=(0, 2))}, "schedule: visits mode 2, the model has 2 modes"),
         ({"schedule": {"kind": "periodic"}}, "schedule.H: missing (the period, a positive integer)"),
     ],
 )

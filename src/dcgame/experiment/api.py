@@ -30,11 +30,12 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from ..errors import NumericalBreakdown
+from ..errors import DcgameError, NumericalBreakdown
 from ..model import SwitchedLinearModel
 from .runner import (
     DEFAULT_CHUNK_SIZE,
     CampaignInterrupted,
+    check_runner_arguments,
     progress_bar,
     resolved_kernel,
     run_campaign,
@@ -69,6 +70,12 @@ class StudyResult:
     parts: dict[str, PartResult]
     tables: dict[str, pd.DataFrame]
     chunks_reused: int = 0
+
+    def __repr__(self) -> str:
+        tables = ", ".join(f"{name} ({len(frame)} rows)" for name, frame in self.tables.items())
+        title = self.study.config.title or "untitled"
+        return (f"StudyResult of {title!r}: tables {tables}; {self.n_diverged} diverged, "
+                f"{self.chunks_reused} chunks reused")  # fmt: skip
 
     def __getitem__(self, name: str) -> pd.DataFrame:
         try:
@@ -135,6 +142,10 @@ class StudyResult:
         """
         from ..io import prepare_output_dir, write_csv, write_parquet
 
+        if not isinstance(folder, str | os.PathLike):
+            raise DcgameError(f"folder: expected a folder path, got {type(folder).__name__}")
+        if not isinstance(figures, bool):
+            raise DcgameError(f"figures: expected True or False, got {type(figures).__name__}")
         folder = prepare_output_dir(folder)
         cfg = self.study.config
         files, full = [], []
@@ -186,12 +197,23 @@ class Study:
     @classmethod
     def from_toml(cls, path: str | Path) -> Study:
         """Read and validate a TOML study file."""
+        if not isinstance(path, str | os.PathLike):
+            raise DcgameError(f"path: expected the path of a study file, got {type(path).__name__}")
         return cls(parse_study(load_study_file(path), base=Path(path).resolve().parent))
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], *, model: SwitchedLinearModel | None = None) -> Study:
         """Validate a study given as a dict (the TOML structure); ``model`` replaces ``[plant]``."""
+        if model is not None and not isinstance(model, SwitchedLinearModel):
+            raise DcgameError(f"model: expected a SwitchedLinearModel, got {type(model).__name__}")
         return cls(parse_study(data, model=model))
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.config, StudyConfig):
+            raise DcgameError(
+                f"config: expected a StudyConfig (or use Study.from_toml, from_dict, from_state_space), "
+                f"got {type(self.config).__name__}"
+            )
 
     @classmethod
     def from_state_space(
@@ -214,10 +236,9 @@ class Study:
         code: ``W``, ``V``, ``likelihood_cov`` and ``Q`` may be a number (c·I), a diagonal or a
         matrix (``likelihood_cov`` and ``Q`` also one per mode); ``mode_names`` names the modes.
         Continuous-time systems (``.dt == 0``) need ``dt``: they are sampled with a zero-order
-        hold (``plant.dt`` in a study file), and the sampled matrices go to the manifest.
+        hold (``plant.dt`` in a study file); the manifest keeps the continuous-time matrices
+        (``resolved.continuous_time``) and the sampled ones (``resolved.model``).
         """
-        from ..errors import DcgameError
-
         if not systems:
             raise DcgameError("systems: expected at least one mode")
         if mode_names and len(mode_names) != len(systems):
@@ -261,6 +282,21 @@ class Study:
         """The plant."""
         return self.config.model
 
+    def __repr__(self) -> str:
+        """Two lines: the title, the plant, T and the r_s grid; the scenarios and the parts' seeds."""
+        cfg = self.config
+        model = cfg.model
+        title = f"Study({cfg.title!r})" if cfg.title else "Study(untitled)"
+        detectors = f"; detectors {', '.join(d.name for d in cfg.detectors)}" if cfg.detectors else ""
+        parts = ", ".join(f"{p.name} ({_seeds_text(p.seeds)})" for p in cfg.parts)
+        return (
+            f"{title}: M={model.n_modes} modes ({', '.join(model.mode_names)}), n={model.n_states}, "
+            f"m={model.n_inputs}, p={model.n_outputs}; T={cfg.horizon}; r_s {_grid_text(cfg.r_s)} "
+            f"({len(cfg.r_s)} values, baseline {cfg.baseline_r_s:g})\n"
+            f"  {len(cfg.scenarios)} scenarios {_names_text([s.name for s in cfg.scenarios])}{detectors}; "
+            f"parts {parts}"
+        )
+
     # ---- running --------------------------------------------------------------------------
 
     def n_steps(self) -> int:
@@ -284,6 +320,9 @@ class Study:
         tables and the number of chunks reused from ``out_dir``. ``kernel``: the compiled layout
         (``auto``: resolved for this part alone; :meth:`run` resolves it once for every part)."""
         cfg = self.config
+        _check_run_arguments(out_dir, chunk_size, workers, scheduler, progress, announce)
+        if not isinstance(part, PartConfig | str):
+            raise DcgameError(f"part: expected a part name, got {type(part).__name__}")
         part = cfg.part(part) if isinstance(part, str) else part
         with _in_part(cfg, part):
             sweep = dataclasses.replace(cfg.sweep(part), kernel=kernel)
@@ -332,6 +371,7 @@ class Study:
             On Ctrl-C; the chunks finished so far stay in ``out_dir``.
         """
         cfg = self.config
+        _check_run_arguments(out_dir, chunk_size, workers, scheduler, progress, announce)
         # One layout for every part (a small part beside a large one runs the large one's kernel),
         # and every kernel compiled before the bar starts, so the ETA excludes it.
         kernel = resolved_kernel(*(cfg.sweep(part) for part in cfg.parts))
@@ -362,6 +402,19 @@ class Study:
             if bar is not None:
                 bar.close()
         return StudyResult(self, parts, tables, reused)
+
+    def compile_estimate(self) -> tuple[float, int]:
+        """``(seconds, kernels)``: what :meth:`run` will spend compiling kernels that are neither
+        loaded nor cached (0 s when every kernel it needs is compiled), as the compile notice
+        announces it (:func:`~dcgame.experiment.runner.study_compile_estimate`). Compiles nothing."""
+        from .runner import study_compile_estimate
+
+        sweeps = []
+        for part in self.config.parts:
+            with _in_part(self.config, part):
+                sweeps.append(self.config.sweep(part))
+        seconds, kernels, _ = study_compile_estimate(*sweeps)
+        return seconds, kernels
 
     def describe(self) -> str:
         """A few lines saying what the study contains (for ``dcgame run --check``)."""
@@ -410,11 +463,47 @@ def _in_part(config: StudyConfig, part: PartConfig) -> Iterator[None]:
         raise exc.locate(f"part {part.name!r} (parts[{i}])") from None
 
 
+def _check_run_arguments(out_dir: Any, chunk_size: Any, workers: Any, scheduler: Any, progress: Any,
+                         announce: Any) -> None:  # fmt: skip
+    """Refuse bad arguments of :meth:`Study.run` before any work (the kernels' warm-up included)."""
+    if out_dir is not None and not isinstance(out_dir, str | os.PathLike):
+        raise DcgameError(f"out_dir: expected a folder path or None, got {type(out_dir).__name__}")
+    check_runner_arguments(chunk_size, workers, scheduler)
+    if not (isinstance(progress, bool) or callable(progress)):
+        raise DcgameError(f"progress: expected True, False or a callable, got {type(progress).__name__}")
+    if announce is not None and not callable(announce):
+        raise DcgameError(f"announce: expected a callable or None, got {type(announce).__name__}")
+
+
+def _seeds_text(seeds: Sequence[int]) -> str:
+    """``seed 1``, ``seeds 3, 7``, ``20 seeds 1018-1037`` (a run of consecutive seeds), ``5 seeds``."""
+    if len(seeds) == 1:
+        return f"seed {seeds[0]}"
+    if list(seeds) == list(range(seeds[0], seeds[0] + len(seeds))):
+        return f"{len(seeds)} seeds {seeds[0]}-{seeds[-1]}"
+    if len(seeds) <= 4:
+        return f"seeds {', '.join(map(str, seeds))}"
+    return f"{len(seeds)} seeds"
+
+
+def _grid_text(values: Sequence[float]) -> str:
+    """``[0.25, 0.5, 1]``, or the first two and the last of a longer grid: ``[0.25, 0.5, …, 16]``."""
+    if len(values) <= 4:
+        return "[" + ", ".join(f"{v:g}" for v in values) + "]"
+    return f"[{values[0]:g}, {values[1]:g}, …, {values[-1]:g}]"
+
+
+def _names_text(names: Sequence[str], shown: int = 5) -> str:
+    """The names, or the first ``shown`` of a longer list and ``…``."""
+    return ", ".join(names) if len(names) <= shown + 1 else ", ".join(names[:shown]) + ", …"
+
+
 def _plain_number_or_list(value: Any) -> Any:
-    """A number stays a number (c·I in a study file); arrays become nested lists."""
-    if isinstance(value, int | float) and not isinstance(value, bool):
-        return value
-    return np.asarray(value, dtype=float).tolist()
+    """A number stays a number (c·I in a study file); arrays become nested lists; anything else is
+    left for the study-file reader to name (``plant.W: expected numbers, got …``)."""
+    from .toml import python_value
+
+    return python_value(value)
 
 
 def as_sweep_result(part: PartResult) -> SweepResult:

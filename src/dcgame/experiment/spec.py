@@ -29,13 +29,14 @@ import dataclasses
 import hashlib
 import json
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
+from ..checks import check_integer, check_positive, is_number, type_text
 from ..components.base import Component, component_params
 from ..controller import weight_matrices
 from ..detector import DetectorConfig
@@ -51,6 +52,7 @@ __all__ = [
     "ScenarioConfig",
     "Sweep",
     "ObserverConfig",
+    "ContinuousTimePlant",
     "SampledPlant",
     "zero_order_hold",
     "OutputConfig",
@@ -128,7 +130,9 @@ def to_plain(value: Any, *, for_fingerprint: bool = False) -> Any:
                 continue  # a field added later, at its default: fingerprints of older specs stay
             if not f.metadata.get("plain", True):
                 continue
-            out[f.name] = to_plain(getattr(value, f.name), for_fingerprint=for_fingerprint)
+            # A renamed field keeps its old key in fingerprints (older fingerprints stay valid).
+            key = f.metadata.get("fingerprint_key", f.name) if for_fingerprint else f.name
+            out[key] = to_plain(getattr(value, f.name), for_fingerprint=for_fingerprint)
         return out
     if isinstance(value, np.ndarray):
         if for_fingerprint and value.size > DIGEST_ABOVE:
@@ -220,8 +224,16 @@ class Scenario:
     metrics: Component | None = field(default=None, metadata=ADDED_IN_0_3)
 
     def __post_init__(self) -> None:
-        if not np.isfinite(self.beta) or self.beta <= 0:
-            raise DcgameError(f"scenario {self.name!r}: beta must be > 0, got {self.beta}")
+        if not isinstance(self.name, str) or not self.name:
+            raise DcgameError(f"scenario.name: expected a non-empty string, got {type_text(self.name)}")
+        if not isinstance(self.schedule, Schedule):
+            got = type_text(self.schedule)
+            raise DcgameError(f"scenario {self.name!r}: schedule: expected a Schedule, got {got}")
+        check_positive(f"scenario {self.name!r}: beta", self.beta)  # as scenarios[i].beta of a study file
+        if self.detector is not None and not isinstance(self.detector, DetectorConfig | Component):
+            raise DcgameError(
+                f"scenario {self.name!r}: detector: expected a DetectorConfig, got {type_text(self.detector)}"
+            )
         for name, kind in SCENARIO_COMPONENTS.items():
             value = getattr(self, name)
             if value is not None and (not isinstance(value, Component) or type(value).kind != kind):
@@ -321,11 +333,32 @@ class Sweep:
     R0: np.ndarray | None = None
 
     def __post_init__(self) -> None:
+        if not isinstance(self.model, SwitchedLinearModel):
+            raise DcgameError(f"model: expected a SwitchedLinearModel, got {type_text(self.model)}")
+        for name, kind in (("scenarios", "scenarios"), ("r_s", "numbers"), ("seeds", "seeds")):
+            value = getattr(self, name)
+            if isinstance(value, str | bytes | Mapping) or not isinstance(value, Iterable):
+                raise DcgameError(f"{name}: expected a sequence of {kind}, got {type_text(value)}")
         object.__setattr__(self, "scenarios", tuple(self.scenarios))
-        object.__setattr__(self, "r_s", tuple(float(r) for r in self.r_s))
-        object.__setattr__(self, "seeds", tuple(int(s) for s in self.seeds))
-        if int(self.horizon) != self.horizon or self.horizon <= 0:
-            raise DcgameError(f"horizon: expected a positive integer, got {self.horizon}")
+        for i, scenario in enumerate(self.scenarios):
+            if not isinstance(scenario, Scenario):
+                raise DcgameError(f"scenarios[{i}]: expected a Scenario, got {type_text(scenario)}")
+        r_s = tuple(self.r_s)
+        for i, r in enumerate(r_s):
+            if not is_number(r):
+                raise DcgameError(f"r_s[{i}]: expected a number, got {type_text(r)}")
+        object.__setattr__(self, "r_s", tuple(float(r) for r in r_s))
+        seeds = tuple(check_integer(f"seeds[{i}]", s, what="an integer") for i, s in enumerate(self.seeds))
+        object.__setattr__(self, "seeds", seeds)
+        if not is_number(self.horizon) or int(self.horizon) != self.horizon or self.horizon <= 0:
+            raise DcgameError(f"horizon: expected a positive integer, got {self.horizon!r}")
+        if not is_number(self.baseline_r_s):
+            raise DcgameError(f"baseline_r_s: expected a number, got {type_text(self.baseline_r_s)}")
+        if not isinstance(self.detector, DetectorConfig):
+            raise DcgameError(f"detector: expected a DetectorConfig, got {type_text(self.detector)}")
+        if not is_number(self.divergence_bound):
+            got = type_text(self.divergence_bound)
+            raise DcgameError(f"divergence_bound: expected a positive number, got {got}")
         if not self.scenarios:
             raise DcgameError("scenarios: expected at least one scenario")
         names = [s.name for s in self.scenarios]
@@ -425,10 +458,12 @@ def zero_order_hold(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
-class SampledPlant:
+class ContinuousTimePlant:
     """Continuous-time mode dynamics dx/dt = A_c,i x + B_c,i u, sampled every ``dt`` (zero-order hold).
 
-    The covariances Σ_w, Σ_v and weights Q_i of the model are per sample, as given (not converted).
+    ``A`` (M, n, n) and ``B`` (M, n, m) are the continuous-time matrices as given (``plant.dt``
+    in a study file); the model of the study holds their samples (:meth:`discretise`). The
+    covariances Σ_w, Σ_v and weights Q_i of the model are per sample, as given (not converted).
     """
 
     A: np.ndarray
@@ -438,6 +473,9 @@ class SampledPlant:
     def discretise(self) -> tuple[np.ndarray, np.ndarray]:
         """(A_d, B_d) per mode (see :func:`zero_order_hold`)."""
         return zero_order_hold(self.A, self.B, self.dt)
+
+
+SampledPlant = ContinuousTimePlant  # the name before 0.3
 
 
 @dataclass(frozen=True, eq=False)
@@ -573,9 +611,11 @@ class StudyConfig:
     title : str
     gain_table : (intervals, degree), optional
         Run with the interpolated gain table instead of the exact DARE (an approximation).
-    sampled : SampledPlant, optional
-        The continuous-time plant the model was sampled from (``plant.dt`` in a study file);
-        ``model`` then holds the zero-order-hold matrices.
+    continuous_time : ContinuousTimePlant, optional
+        The continuous-time plant the model was sampled from (``plant.dt`` in a study file):
+        its A_c,i, B_c,i and dt; ``model`` then holds the zero-order-hold matrices that are
+        simulated. The manifest keeps both, under ``resolved.continuous_time`` and
+        ``resolved.model``. (Fingerprints name this field ``sampled``, its name in 0.2.)
     detectors : tuple of DetectorEntry
         ``[[detectors]]``: every scenario of every part is run once per entry (see
         :meth:`part_scenarios`); empty: each scenario once, with its own detector.
@@ -599,7 +639,9 @@ class StudyConfig:
     outputs: OutputConfig = field(default_factory=OutputConfig)
     title: str = ""
     gain_table: tuple[int, int] | None = field(default=None, metadata={"toml": "controller.gain_table"})
-    sampled: SampledPlant | None = field(default=None, metadata={"toml": "plant"})
+    continuous_time: ContinuousTimePlant | None = field(
+        default=None, metadata={"toml": "plant", "fingerprint_key": "sampled"}
+    )
     detectors: tuple[DetectorEntry, ...] = field(default=(), metadata=ADDED_IN_0_3)
     plugins: tuple[str, ...] = field(default=(), metadata=ADDED_IN_0_3)
     source: dict[str, Any] = field(default_factory=dict, metadata={"plain": False, "fingerprint": False})
@@ -636,6 +678,11 @@ class StudyConfig:
                 f"observer.{bad}: the {type(rule).name} detector of {where} runs its own observer "
                 "(mode-matched Kalman filters with mixing, P0 = I); leave [observer] at its default"
             )
+
+    @property
+    def sampled(self) -> ContinuousTimePlant | None:
+        """The name of :attr:`continuous_time` before 0.3."""
+        return self.continuous_time
 
     def part_scenarios(self, part: PartConfig | str) -> tuple[Scenario, ...]:
         """The scenarios a part runs: its own, or with ``[[detectors]]`` each scenario once per

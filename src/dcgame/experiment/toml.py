@@ -28,9 +28,10 @@ from typing import Any
 import numpy as np
 
 from .. import preflight
+from ..checks import check_integer, check_number, check_positive, is_number, numeric_array, type_text
 from ..detector import DetectorConfig
 from ..errors import DcgameError
-from ..model import SwitchedLinearModel, check_covariance
+from ..model import SwitchedLinearModel, check_covariance, square_matrix
 from ..observers import fixed_gains, steady_state_kalman_gains
 from ..schedules import (
     FixedSchedule,
@@ -44,11 +45,11 @@ from .spec import (
     BETA_RULES,
     SCENARIO_COMPONENTS,
     TEMPERED_FAMILY,
+    ContinuousTimePlant,
     DetectorEntry,
     ObserverConfig,
     OutputConfig,
     PartConfig,
-    SampledPlant,
     ScenarioConfig,
     StudyConfig,
     field_error,
@@ -160,52 +161,13 @@ def _array_of_tables(path: str, value: Any) -> list[Mapping[str, Any]]:
     return value
 
 
-def _type_name(value: Any) -> str:
-    if isinstance(value, bool):
-        return "a boolean"
-    if isinstance(value, int | float):
-        return f"the number {value!r}"
-    if isinstance(value, str):
-        return f"the string {value!r}"
-    if isinstance(value, list):
-        return "an array"
-    if isinstance(value, Mapping):
-        return "a table"
-    return type(value).__name__
-
-
-def _is_number(value: Any) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool)
-
-
-def _number(path: str, value: Any) -> float:
-    if not _is_number(value):
-        raise DcgameError(f"{path}: expected a number, got {_type_name(value)}")
-    number = float(value)
-    if not math.isfinite(number):
-        raise DcgameError(f"{path}: expected a finite number, got {value}")
-    return number
-
-
-def _positive(path: str, value: Any) -> float:
-    number = _number(path, value)
-    if number <= 0:
-        raise DcgameError(f"{path}: expected a value > 0, got {value}")
-    return number
-
-
-def _integer(
-    path: str, value: Any, *, minimum: int | None = None, maximum: int | None = None, what: str = "an integer"
-) -> int:
-    if isinstance(value, float) and value.is_integer():
-        value = int(value)
-    if not isinstance(value, int) or isinstance(value, bool):
-        raise DcgameError(f"{path}: expected {what}, got {_type_name(value)}")
-    if minimum is not None and value < minimum:
-        raise DcgameError(f"{path}: expected {what}, got {value}")
-    if maximum is not None and value > maximum:
-        raise DcgameError(f"{path}: expected {what} of at most {maximum}, got {value}")
-    return value
+# The plain readers are dcgame.checks' (the Python constructors use them too: the same words).
+_type_name = type_text
+_is_number = is_number
+_number = check_number
+_positive = check_positive
+_integer = check_integer
+_numeric_array = numeric_array
 
 
 def _string(path: str, value: Any, choices: Sequence[str] | None = None) -> str:
@@ -231,28 +193,6 @@ def _boolean(path: str, value: Any) -> bool:
     return value
 
 
-def _numeric_array(path: str, value: Any) -> np.ndarray:
-    """A nested list of numbers → float array, with messages for ragged rows and non-numbers."""
-
-    def shape_of(item: Any, where: str) -> tuple[int, ...]:
-        if _is_number(item):
-            return ()
-        if isinstance(item, list):
-            if not item:
-                return (0,)
-            shapes = [shape_of(x, where) for x in item]
-            if any(s != shapes[0] for s in shapes):
-                raise DcgameError(f"{where}: rows have different lengths")
-            return (len(item), *shapes[0])
-        raise DcgameError(f"{where}: expected numbers, got {_type_name(item)}")
-
-    shape_of(value, path)
-    array = np.array(value, dtype=float)
-    if not np.all(np.isfinite(array)):
-        raise DcgameError(f"{path}: contains non-finite values (nan or inf)")
-    return array
-
-
 def _shape_text(shape: Sequence[int | None]) -> str:
     return "x".join("?" if s is None else str(s) for s in shape) or "scalar"
 
@@ -265,15 +205,9 @@ def _matrix(path: str, value: Any, shape: tuple[int | None, ...]) -> np.ndarray:
 
 
 def _square_spec(path: str, value: Any, dim: int) -> np.ndarray:
-    """A dim×dim matrix given as a number c (c·I), a list of numbers (a diagonal) or a matrix."""
-    if _is_number(value):
-        return _number(path, value) * np.eye(dim)
-    array = _numeric_array(path, value)
-    if array.ndim == 1:
-        if array.shape != (dim,):
-            raise DcgameError(f"{path}: expected a diagonal of {dim} numbers, got {array.shape[0]}")
-        return np.diag(array)
-    return _matrix(path, value, (dim, dim))
+    """A dim×dim matrix given as a number c (c·I), a list of numbers (a diagonal) or a matrix
+    (:func:`dcgame.model.square_matrix`, which the Python constructors use too)."""
+    return square_matrix(path, value, dim)
 
 
 def _covariance(path: str, value: Any, dim: int, *, definite: bool) -> np.ndarray:
@@ -295,11 +229,49 @@ def _scalar_or_list(path: str, value: Any) -> list[float]:
     return out
 
 
+def python_value(value: Any) -> Any:
+    """numpy scalars and arrays, and tuples, as the plain Python a TOML reader gives (nested lists,
+    ``int``, ``float``), so that the readers above check a Python argument with the messages they
+    give for the same mistake in a study file."""
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, list | tuple):
+        return [python_value(v) for v in value]
+    return value
+
+
+def positive_argument(name: str, value: Any) -> float:
+    """A Python argument that a study file would give as a number > 0 (``r_s``, ``beta``, …)."""
+    return _positive(name, python_value(value))
+
+
+def integer_argument(name: str, value: Any, *, minimum: int, maximum: int | None = None, what: str) -> int:
+    """A Python argument that a study file would give as an integer (``horizon``, a seed, …)."""
+    return _integer(name, python_value(value), minimum=minimum, maximum=maximum, what=what)
+
+
+def seed_argument(name: str, value: Any) -> int:
+    """One noise seed, checked as ``seeds`` of a study file."""
+    return integer_argument(name, value, minimum=0, maximum=MAX_SEED, what="a non-negative integer")
+
+
+def horizon_argument(name: str, value: Any) -> int:
+    """T, checked as ``horizon`` of a study file."""
+    return integer_argument(name, value, minimum=1, maximum=MAX_HORIZON, what="a positive integer")
+
+
+def mode_argument(name: str, value: Any, names: Sequence[str]) -> int:
+    """A mode given by name or index, checked as the ``mode`` of a fixed schedule in a study file."""
+    return _mode_index(name, python_value(value), names)
+
+
 # --------------------------------------------------------------------------------------------
 # Sections
 
 
-def _parse_plant(data: Mapping[str, Any]) -> tuple[SwitchedLinearModel, SampledPlant | None]:
+def _parse_plant(data: Mapping[str, Any]) -> tuple[SwitchedLinearModel, ContinuousTimePlant | None]:
     """The plant, and with ``dt`` its continuous-time matrices (the model holds the ZOH samples)."""
     plant = _table("plant", data)
     check_keys(plant, PLANT_KEYS, "plant")
@@ -353,16 +325,16 @@ def _parse_plant(data: Mapping[str, Any]) -> tuple[SwitchedLinearModel, SampledP
     W = _covariance("plant.W", plant["W"], n, definite=False)
     V = _covariance("plant.V", plant["V"], p, definite=True)
     x0 = _matrix("plant.x0", plant["x0"], (n,)) if "x0" in plant else np.zeros(n)
-    sampled = None
+    continuous = None
     A_stack, B_stack = np.stack(A), np.stack(B)
     if "dt" in plant:
-        sampled = SampledPlant(A=A_stack, B=B_stack, dt=_positive("plant.dt", plant["dt"]))
-        A_stack, B_stack = sampled.discretise()
+        continuous = ContinuousTimePlant(A=A_stack, B=B_stack, dt=_positive("plant.dt", plant["dt"]))
+        A_stack, B_stack = continuous.discretise()
     model = SwitchedLinearModel(
         A=A_stack, B=B_stack, C=np.stack(C), W=W, V=V,
         likelihood_cov=np.stack(S), Q=np.stack(Q), x0=x0, mode_names=tuple(names),
     )  # fmt: skip
-    return model, sampled
+    return model, continuous
 
 
 def belief_grid(n_modes: int, resolution: int | None = None) -> np.ndarray:
@@ -921,7 +893,7 @@ def parse_study(
         "horizon", data.get("horizon", 600), minimum=1, maximum=MAX_HORIZON, what="a positive integer"
     )
     bound = _positive("divergence_bound", data["divergence_bound"]) if "divergence_bound" in data else 1e8
-    sampled = None
+    continuous = None
     if model is None and "detectors" in data:  # a detector on a one-mode plant, named as such
         plant = data.get("plant")
         modes = plant.get("modes") if isinstance(plant, Mapping) else None
@@ -932,7 +904,7 @@ def parse_study(
     if model is None:
         if "plant" not in data:
             raise DcgameError("plant: missing (required)")
-        model, sampled = _parse_plant(data["plant"])
+        model, continuous = _parse_plant(data["plant"])
     elif "plant" in data:
         raise DcgameError("plant: given both in the study and as a model object")
     elif model.n_modes < 2:
@@ -961,7 +933,7 @@ def parse_study(
     return StudyConfig(
         model=model, observer=observer, detector=detector, r_s=r_s, baseline_r_s=baseline, R0=R0,
         horizon=horizon, divergence_bound=bound, scenarios=scenarios, parts=parts, outputs=outputs,
-        title=title, gain_table=gain_table, sampled=sampled, detectors=detectors, plugins=plugins,
+        title=title, gain_table=gain_table, continuous_time=continuous, detectors=detectors, plugins=plugins,
         source=dict(data),
     )  # fmt: skip
 
@@ -1152,7 +1124,7 @@ def study_data(config: StudyConfig) -> dict[str, Any]:
             continue  # absent: the default (no gain table, no [[detectors]], …)
         if isinstance(value, SwitchedLinearModel):
             item: Any = _plant_data(value)
-        elif isinstance(value, SampledPlant):  # the file holds the continuous-time A, B and dt
+        elif isinstance(value, ContinuousTimePlant):  # the file holds the continuous-time A, B and dt
             for i, mode in enumerate(data["plant"]["modes"]):
                 mode.update(A=to_plain(value.A[i]), B=to_plain(value.B[i]))
             data["plant"]["dt"] = value.dt
