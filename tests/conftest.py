@@ -137,6 +137,16 @@ def pytest_sessionstart(session: pytest.Session) -> None:
     warm_kernel_cache(say=(lambda line: reporter.write_line(line)) if reporter else print)
 
 
+@pytest.fixture(autouse=True)
+def _compile_notices_at_no_load(monkeypatch):
+    """The compile notices scale with the machine's load (dcgame.engine.compilation.load_factor);
+    tests that compare announced times see an idle machine. tests/test_compilation.py tests the
+    load factor itself (measured_load_factor)."""
+    from dcgame.engine import compilation
+
+    monkeypatch.setattr(compilation, "load_factor", lambda processes=1: 1.0)
+
+
 def load_oracle() -> ModuleType:
     """``tests/oracle.py`` as a module, whether or not ``tests`` is a package."""
     if "dcgame_test_oracle" in sys.modules:

@@ -83,7 +83,7 @@ def test_readiness_asks_each_component_combination_once(monkeypatch):
         return True
 
     monkeypatch.setattr(engine, "lanes_ready", ready)
-    paper = ("KalmanBank", "TemperedBayes", "BeliefLQR", "NoExcitation", "PaperMetrics")
+    paper = ("KalmanBank", "TemperedBayes", "BeliefLQR", "NoExcitation", "DetectionMetrics")
     assert resolved_kernel(sweep, sweep) == "lanes"
     assert seen == [paper]  # two parts with one combination: one kernel, asked once
     seen.clear()
@@ -96,10 +96,10 @@ def test_readiness_asks_each_component_combination_once(monkeypatch):
 
 
 def test_a_kernel_never_generated_is_not_ready_and_is_not_generated_to_find_out(monkeypatch, tmp_path):
-    from dcgame.engine import compose, resolve_components
+    from dcgame.engine import compilation, compose, resolve_components
 
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
-    monkeypatch.setattr(compose, "kernel_directory", lambda: tmp_path / "dcgame-kernels")
+    monkeypatch.setattr(compilation, "kernel_directory", lambda: tmp_path / "dcgame-kernels")
     monkeypatch.setattr(compose, "_kernel_source", lambda *a: pytest.fail("source generated"))
     components = resolve_components(paper_model())
     assert engine.lanes_ready(components) is False

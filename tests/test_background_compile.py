@@ -246,19 +246,19 @@ def test_combinations_that_share_a_kernel_are_compiled_once(monkeypatch) -> None
     ],
 )
 def test_the_compile_notice_follows_how_the_work_is_shared(monkeypatch, helpers, ready, kernels, expected):
-    from dcgame.engine import compose
+    from dcgame.engine import compilation
 
     monkeypatch.setenv("DCGAME_COMPILE_HELPERS", helpers)
-    monkeypatch.setattr(compose, "callables_ready", lambda lanes: ready)
-    monkeypatch.setattr(compose, "compile_scale", lambda: 1.0)  # the reference machine's times
-    seconds = expected(compose.COMPILE_SECONDS[16], compose.CALLABLES_SECONDS)
+    monkeypatch.setattr(compilation, "callables_ready", lambda lanes: ready)
+    monkeypatch.setattr(compilation, "compile_scale", lambda: 1.0)  # the reference machine's times
+    seconds = expected(compilation.COMPILE_SECONDS[16], compilation.CALLABLES_SECONDS)
     notice = runner.compile_notice("lanes", kernels)
     assert notice.startswith(f"compiling kernels, once per installation: ~{seconds:.0f} s")
     on = min(kernels, 1 + int(helpers))
     tail = f"({kernels} kernels on {on} process{'es' if on > 1 else ''})" if kernels > 1 else " s"
     assert notice.endswith(tail)
     # On a machine that measured itself at 0.4 of the reference, every term scales alike.
-    monkeypatch.setattr(compose, "compile_scale", lambda: 0.4)
+    monkeypatch.setattr(compilation, "compile_scale", lambda: 0.4)
     assert runner.compile_notice_seconds("lanes", kernels) == pytest.approx(0.4 * seconds)
 
 
@@ -266,12 +266,12 @@ def test_on_a_new_installation_the_helper_starts_before_the_source_is_generated(
     """Nothing generated in the kernel directory yet: every kernel is cold, so the compile helper
     starts before this process spends its ~0.3 s generating the kernel's source, and
     ``_compile_cold`` is handed that helper instead of starting another."""
-    from dcgame.engine import compose
+    from dcgame.engine import compilation, compose
 
     events: list[str] = []
     real_source = compose._kernel_source
     monkeypatch.setenv("DCGAME_COMPILE_HELPERS", "1")
-    monkeypatch.setattr(compose, "kernel_directory", lambda: tmp_path)
+    monkeypatch.setattr(compilation, "kernel_directory", lambda: tmp_path)
     monkeypatch.setattr(compose, "_kernel_source", lambda *a: events.append("generate") or real_source(*a))
     monkeypatch.setattr(background, "start", lambda job: events.append("start") or FinishedHelper())
     handed = []
@@ -291,12 +291,12 @@ def test_on_a_new_installation_the_helper_starts_before_the_source_is_generated(
 
 
 def test_where_kernels_were_generated_before_no_helper_starts_early(monkeypatch, tmp_path) -> None:
-    from dcgame.engine import compose
+    from dcgame.engine import compilation
 
     (tmp_path / "index").mkdir()
     (tmp_path / "index" / ("0" * 32)).write_text("dcgame_kernel_l16_" + "0" * 20)
     monkeypatch.setenv("DCGAME_COMPILE_HELPERS", "1")
-    monkeypatch.setattr(compose, "kernel_directory", lambda: tmp_path)
+    monkeypatch.setattr(compilation, "kernel_directory", lambda: tmp_path)
     monkeypatch.setattr(background, "start", lambda job: pytest.fail("a helper was started early"))
     tiny = _tiny()
     assert runner._start_helpers_early(tiny, runner._sweep_components(tiny)) == {}

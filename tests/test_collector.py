@@ -123,7 +123,7 @@ def test_the_first_kernel_call_compiles_with_the_collector_paused_and_runs_with_
 def test_a_kernel_source_is_generated_with_the_collector_paused(monkeypatch, tmp_path):
     """Generating a kernel module's source (the ast pasting) runs with the collector off, and a
     module found through the index is not generated again."""
-    from dcgame.engine import compose, resolve_components
+    from dcgame.engine import compilation, compose, resolve_components
     from dcgame.studies.paper import part1_sweep
 
     seen: list[bool] = []
@@ -134,7 +134,7 @@ def test_a_kernel_source_is_generated_with_the_collector_paused(monkeypatch, tmp
         return real(variants, lanes)
 
     monkeypatch.setattr(compose, "_kernel_source", recording)
-    monkeypatch.setattr(compose, "kernel_directory", lambda: tmp_path)
+    monkeypatch.setattr(compilation, "kernel_directory", lambda: tmp_path)
     compose._module_path_of.cache_clear()
     try:
         gc.enable()

@@ -13,7 +13,7 @@ from __future__ import annotations
 import pytest
 
 from dcgame.components.control import BeliefLQR
-from dcgame.engine import compose
+from dcgame.engine import compilation, compose
 from dcgame.engine.api import resolve_components
 from dcgame.studies.paper import part2_sweep
 
@@ -23,7 +23,7 @@ LANES = 4  # a width no other test composes, so nothing here depends on what ran
 @pytest.fixture()
 def kernel_dir(tmp_path, monkeypatch):
     """A fresh kernel directory, and a composer that forgets what it generated in this process."""
-    monkeypatch.setattr(compose, "kernel_directory", lambda: tmp_path)
+    monkeypatch.setattr(compilation, "kernel_directory", lambda: tmp_path)
     compose._module_path_of.cache_clear()
     yield tmp_path
     compose._module_path_of.cache_clear()

@@ -14,7 +14,7 @@ import pytest
 from dcgame import preflight
 from dcgame.cli import main
 from dcgame.engine import api as engine_api
-from dcgame.engine import compose
+from dcgame.engine import compilation, compose
 from dcgame.experiment import runner
 from dcgame.experiment.api import Study
 
@@ -36,7 +36,7 @@ def nothing_runs(monkeypatch):
 def _never_generated(monkeypatch) -> None:
     """A new installation: no kernel generated, no C callables compiled."""
     monkeypatch.setattr(compose, "generated", lambda components, lanes: False)
-    monkeypatch.setattr(compose, "callables_ready", lambda lanes: False)
+    monkeypatch.setattr(compilation, "callables_ready", lambda lanes: False)
 
 
 def _generated_not_cached(monkeypatch) -> None:
@@ -50,7 +50,7 @@ def _generated_not_cached(monkeypatch) -> None:
     monkeypatch.setattr(compose, "generated", lambda components, lanes: True)
     monkeypatch.setattr(compose, "compile_status", status)
     monkeypatch.setattr(engine_api, "compile_status", status)
-    monkeypatch.setattr(compose, "callables_ready", lambda lanes: True)
+    monkeypatch.setattr(compilation, "callables_ready", lambda lanes: True)
 
 
 def _all_compiled(monkeypatch) -> None:
@@ -61,7 +61,7 @@ def _all_compiled(monkeypatch) -> None:
     monkeypatch.setattr(compose, "generated", lambda components, lanes: True)
     monkeypatch.setattr(compose, "compile_status", status)
     monkeypatch.setattr(engine_api, "compile_status", status)
-    monkeypatch.setattr(compose, "callables_ready", lambda lanes: True)
+    monkeypatch.setattr(compilation, "callables_ready", lambda lanes: True)
 
 
 def _estimate_line(capsys) -> str:

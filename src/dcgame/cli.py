@@ -26,6 +26,7 @@ COMMANDS = ["reproduce", "run", "init", "margin", "codesign"]
 COMMANDS.append("explore")  # issue 12: the live explorer
 COMMANDS.append("remedies")  # issue 11: the remedies study
 COMMANDS.append("check")  # issue 29: a component's numpy and compiled paths agree
+COMMANDS.append("compile")  # issue 30: compile ahead of use, by stage
 
 
 class OneLineArgumentParser(argparse.ArgumentParser):

@@ -13,7 +13,8 @@ state carried between them, so memory is O(N + block) with a :class:`StreamingBa
 
 Modules: ``batches`` (what to simulate), ``results`` (what comes back), ``api`` (``simulate``,
 ``ensure_compiled``), ``reference`` and ``compiled`` (the two drivers), ``compose`` (the kernel
-generator), ``kernels/`` (the driver loop, lane helpers and the dense algebra they share).
+generator), ``compilation`` (the cache folder, compile estimates and notices, compiling ahead),
+``kernels/`` (the driver loop, lane helpers and the dense algebra they share).
 """
 
 from .api import SMALL_RUN_STEPS, auto_layout, ensure_compiled, lanes_ready, resolve_components, simulate

@@ -26,8 +26,9 @@ from ..errors import DcgameError
 from ..gaintable import GainTable
 from ..model import SwitchedLinearModel
 from .batches import StreamingBatch, TrajectoryBatch
+from .compilation import record_compile
 from .compiled import batch_seeds, simulate_compiled
-from .compose import compile_status, kernel_module, record_compile
+from .compose import compile_status, kernel_module
 from .kernels.lanes import LANE_WIDTHS
 from .reference import simulate_reference
 from .results import SimulationResult

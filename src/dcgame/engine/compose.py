@@ -46,9 +46,19 @@ import numba
 
 from ..components.kinds import StepComponent
 from ..errors import DcgameError
+from . import compilation
 from . import free_names as free_names_module
 from . import inline as inline_module
 from .collector import collector_paused
+from .compilation import (  # noqa: F401 - re-exported: compile handling lives in .compilation
+    CALLABLES_SECONDS,
+    COMPILE_SECONDS,
+    callables_ready,
+    compile_scale,
+    compile_seconds,
+    kernel_directory,
+    record_compile,
+)
 from .free_names import freeze_free_names, global_literals
 from .inline import fold_constants, hoist_block_invariants, inline_calls
 from .kernels import driver, fallback, lane_algebra, lane_library
@@ -71,69 +81,6 @@ __all__ = [
 
 # The driver's hook prefixes, in call order, and the component kind bound to each.
 HOOK_KINDS = ("observer", "detector", "control", "excitation", "metric")
-
-# Rough first-compilation times (s) on the 2-core reference machine, for announcements. A kernel
-# (its entry point and callees): the paper's 16-lane exact kernel took about 16 CPU-s on idle cores
-# on 2026-12-23, more on slower machines. Once per installation and lane width, the C callables
-# every exact kernel calls by symbol (the doubling fallback and the lane library): about 13 CPU-s.
-# One cold kernel on a new installation compiled in one process took 31-35 s of wall time in all,
-# 20-23 s with a compile helper (docs/engine.md); up to twice that under load. The 1-lane kernel
-# compiles in about 0.8 of the 16-lane one's time (6.7 against 8.5 CPU-s on 2026-12-24).
-COMPILE_SECONDS = {1: 16.0, 16: 20.0}
-CALLABLES_SECONDS = 15.0
-
-
-# The reference times scaled by what this installation measured (compile_scale): the first compile
-# teaches the notices of later ones (a new component combination, the 16-lane kernel after a first
-# small run) this machine's speed. Clamped, so that one compile on a loaded machine cannot make the
-# notices absurd.
-COMPILE_SCALE_RANGE = (0.25, 4.0)
-# A compile shorter than this was not measured as one (a kernel loaded from the cache, a test).
-MIN_MEASURED_COMPILE_S = 1.0
-
-
-def compile_seconds(lanes: int, *, callables: bool = True) -> float:
-    """The announced first-compilation time of one ``lanes``-wide kernel (the largest estimate for
-    a width without one of its own), with the C callables it calls by symbol if ``callables``:
-    :data:`COMPILE_SECONDS` and :data:`CALLABLES_SECONDS` times :func:`compile_scale`."""
-    kernel = COMPILE_SECONDS.get(lanes, max(COMPILE_SECONDS.values()))
-    return (kernel + (CALLABLES_SECONDS if callables else 0.0)) * compile_scale()
-
-
-def _scale_file() -> Path:
-    return kernel_directory() / "compile_scale"
-
-
-def compile_scale() -> float:
-    """This installation's compile time relative to the reference times: measured over announced
-    at the last compile it timed (:func:`record_compile`), 1.0 before any (or if the record is
-    unreadable), within :data:`COMPILE_SCALE_RANGE`."""
-    try:
-        scale = float(_scale_file().read_text(encoding="utf-8"))
-    except (OSError, ValueError, UnicodeDecodeError):
-        return 1.0
-    low, high = COMPILE_SCALE_RANGE
-    return min(max(scale, low), high) if scale == scale else 1.0  # NaN: no record
-
-
-def record_compile(announced_s: float, measured_s: float) -> float | None:
-    """Teach the notices this machine's speed after a cold compile that was announced as taking
-    ``announced_s`` (scaled by :func:`compile_scale` already) and took ``measured_s`` of wall time:
-    the new scale is the old one times measured / announced. A compile shorter than
-    :data:`MIN_MEASURED_COMPILE_S` is not recorded. Returns the scale written, or None."""
-    if not (announced_s > 0 and measured_s >= MIN_MEASURED_COMPILE_S):
-        return None
-    low, high = COMPILE_SCALE_RANGE
-    scale = min(max(compile_scale() * measured_s / announced_s, low), high)
-    _write_atomic(_scale_file(), f"{scale:.4f}\n")  # unwritable: the notices stay as they were
-    return scale
-
-
-def callables_ready(lanes: int) -> bool:
-    """Whether the C callables exact kernels of width ``lanes`` call by symbol (the doubling
-    fallback, the lane library) need no compiling: bound in this process or cached on disk."""
-    return fallback.registered_or_cached() and lane_library.registered_or_cached(lanes)
-
 
 # What the lane algebra uses from the scalar dense algebra: constants, and the doubling fallback
 # through the C callables of kernels.fallback (called by symbol, not linked into the kernel).
@@ -366,27 +313,6 @@ def _digest(source: str) -> str:
     return hashlib.sha256(f"{numba.__version__}\n{source}".encode()).hexdigest()[:20]
 
 
-def kernel_directory() -> Path:
-    """Where generated kernel modules (and numba's cache of them) live: ``__pycache__/kernels``
-    beside this package if writable, else ``$NUMBA_CACHE_DIR/dcgame-kernels`` or the user cache."""
-    here = Path(__file__).resolve().parent / "__pycache__" / "kernels"
-    for candidate in (
-        here,
-        Path(os.environ["NUMBA_CACHE_DIR"]) / "dcgame-kernels" if os.environ.get("NUMBA_CACHE_DIR") else None,
-        Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "dcgame" / "kernels",
-        Path(tempfile.gettempdir()) / "dcgame-kernels",
-    ):
-        if candidate is None:
-            continue
-        try:
-            candidate.mkdir(parents=True, exist_ok=True)
-        except OSError:
-            continue
-        if os.access(candidate, os.W_OK):
-            return candidate
-    raise DcgameError("kernel cache: no writable directory for the generated kernels")
-
-
 def _module_path(components: Sequence[StepComponent | type], lanes: int) -> tuple[Path, str, str]:
     # The source depends only on the component classes, their compile-time constants and L:
     # generate it once per process and combination.
@@ -398,7 +324,7 @@ def _module_path_of(variants: tuple[tuple[type, tuple], ...], lanes: int) -> tup
     # Generating the source (the ast pasting) takes about 0.6 s per combination, in every process
     # (each CLI run, each worker): an index keyed by everything the source is made from names the
     # module generated before, so a later process reads that file instead.
-    directory = kernel_directory()
+    directory = compilation.kernel_directory()
     index = directory / "index" / _inputs_digest(variants, lanes)
     found = _indexed_module(index, directory, lanes)
     if found is not None:
@@ -459,15 +385,16 @@ def _inputs_digest(variants: Sequence[tuple[type, tuple]], lanes: int) -> str:
 def generated(components: Sequence[StepComponent | type], lanes: int) -> bool:
     """Whether the kernel module for ``components`` at width ``lanes`` has been generated (the
     index names it), told without generating its source. A kernel never generated is cold."""
-    index = kernel_directory() / "index" / _inputs_digest(_variants(components), lanes)
-    return _indexed_module(index, kernel_directory(), lanes) is not None
+    directory = compilation.kernel_directory()
+    index = directory / "index" / _inputs_digest(_variants(components), lanes)
+    return _indexed_module(index, directory, lanes) is not None
 
 
 def nothing_generated() -> bool:
     """Whether no kernel module has been generated in the kernel directory yet (its index is
     empty: a new installation, or a new cache location). Then every kernel is cold, which this
     tells without generating any source (about 0.3 s each), so compile helpers can start at once."""
-    index = kernel_directory() / "index"
+    index = compilation.kernel_directory() / "index"
     try:
         return not any(index.iterdir())
     except OSError:  # no index folder yet
@@ -558,8 +485,8 @@ def compile_status(components: Sequence[StepComponent], lanes: int) -> dict[str,
     dict
         ``loaded`` (compiled in this process), ``cached`` (numba's on-disk cache has an entry for
         the generated module), ``path`` of the generated module, ``estimate_s``, the rough
-        first-compilation time in one process if it is neither (the C callables it calls by
-        symbol included when they are not compiled yet), and ``callables_ready``: whether those
+        first-compilation time in one process at the machine's current load if it is neither (the
+        C callables it calls by symbol included when they are not compiled yet), and ``callables_ready``: whether those
         C callables (if it calls any) need no compiling.
     """
     path, _, _ = _module_path(components, lanes)
@@ -567,8 +494,9 @@ def compile_status(components: Sequence[StepComponent], lanes: int) -> dict[str,
     loaded = bool(module.run_block.signatures)
     cached = loaded or _has_cache_index(module.run_block)
     by_symbol = getattr(module, "USES_FALLBACK", False) or getattr(module, "USES_LANE_LIBRARY", False)
-    callables = not by_symbol or callables_ready(lanes)
-    estimate = 0.0 if cached else compile_seconds(lanes, callables=not callables)
+    callables = not by_symbol or compilation.callables_ready(lanes)
+    seconds = 0.0 if cached else compilation.compile_seconds(lanes, callables=not callables)
+    estimate = seconds * compilation.load_factor()  # at the machine's current load
     return {"loaded": loaded, "cached": cached, "path": str(path), "lanes": lanes, "estimate_s": estimate,
             "callables_ready": callables}  # fmt: skip
 

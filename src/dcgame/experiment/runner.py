@@ -55,6 +55,10 @@ import numpy as np
 import pandas as pd
 
 from ..engine import StreamingBatch, auto_layout, simulate
+
+# The compile estimates and notices live with the rest of compile handling (dcgame.engine.compilation);
+# their names stay here for the callers that import them from the runner.
+from ..engine.compilation import compile_estimate, compile_notice, compile_notice_seconds  # noqa: F401
 from ..errors import DcgameError, NumericalBreakdown
 from ..schedules import MarkovSchedule, Schedule
 from .spec import Scenario, Sweep, canonical_json, fingerprint, to_plain
@@ -857,18 +861,6 @@ def progress_bar(total: int, *, enabled: bool = True, initial: int = 0, desc: st
 _WARMED: set[tuple] = set()  # (kernel family, compiled keys of each combination) warmed up in this process
 
 
-def compile_estimate(kernel: str) -> float:
-    """Rough cold compile time in seconds of one kernel of the ``kernel`` layout ("scalar" or
-    "lanes") in one process, as the engine's composer estimates it
-    (:func:`dcgame.engine.compose.compile_seconds`), with the C callables exact kernels call by
-    symbol while they are not compiled yet."""
-    from ..engine.compose import callables_ready, compile_seconds
-    from ..engine.kernels.lanes import LANE_WIDTHS
-
-    lanes = LANE_WIDTHS.get(kernel, LANE_WIDTHS["lanes"])
-    return compile_seconds(lanes, callables=not callables_ready(lanes))
-
-
 def resolved_kernel(sweep: Sweep, *others: Sweep) -> str:
     """The compiled kernel family the runner uses for ``sweep`` (never changes a number).
 
@@ -1001,7 +993,7 @@ def warm_up(sweep: Sweep, *, announce: Callable[[str], None] | None = None) -> b
                 _compile_cold(tiny, pending, combinations, started)
             run_sweep(tiny)
         if pending:  # the next notice on this installation uses the speed measured here
-            from ..engine.compose import record_compile
+            from ..engine.compilation import record_compile
 
             record_compile(announced, time.perf_counter() - begin)
     finally:
@@ -1058,42 +1050,6 @@ def study_compile_estimate(*sweeps: Sweep) -> tuple[float, int, str]:
 _HELPER_TIMEOUT_S = 900.0
 
 
-def compile_notice_seconds(kernel: str, kernels: int) -> float:
-    """The wall time :func:`compile_notice` announces for ``kernels`` cold kernels of layout ``kernel``.
-
-    It follows how :func:`_compile_cold` shares the work (docs/engine.md): K seconds per kernel
-    and, while they are not compiled, S seconds for the C callables exact kernels call by symbol
-    (:func:`dcgame.engine.compose.compile_seconds`, scaled by what this installation measured). In
-    one process that is S + k·K; with helpers, P processes share it, but never less than one
-    kernel: max(K, (S + k·K) / P), where P counts this process and the helpers that have work. One
-    kernel with the callables compiled is compiled here, alone: K.
-    """
-    from ..engine.background import helpers_allowed
-    from ..engine.compose import callables_ready, compile_seconds
-    from ..engine.kernels.lanes import LANE_WIDTHS
-
-    lanes = LANE_WIDTHS.get(kernel, LANE_WIDTHS["lanes"])
-    count = max(1, kernels)
-    per_kernel = compile_seconds(lanes, callables=False)
-    shared = 0.0 if callables_ready(lanes) else compile_seconds(lanes) - per_kernel
-    work = shared + count * per_kernel
-    processes = min(1 + helpers_allowed(), count + (1 if shared else 0))
-    return work if processes <= 1 else max(per_kernel, work / processes)
-
-
-def compile_notice(kernel: str, kernels: int) -> str:
-    """The one-line notice before compiling ``kernels`` cold kernels of layout ``kernel``, with the
-    time of :func:`compile_notice_seconds`."""
-    from ..engine.background import helpers_allowed
-
-    seconds = compile_notice_seconds(kernel, kernels)
-    if kernels <= 1:
-        return f"compiling kernels, once per installation: ~{seconds:.0f} s"
-    on = min(kernels, 1 + helpers_allowed())
-    return (f"compiling kernels, once per installation: ~{seconds:.0f} s "
-            f"({kernels} kernels on {on} process{'es' if on > 1 else ''})")  # fmt: skip
-
-
 def _start_helpers_early(tiny: Sweep, combinations: Sequence[tuple[Any, ...]]) -> dict[int, Any]:
     """On a kernel directory where nothing was generated yet (the first run after installing),
     compile helpers for the compiled ``combinations`` of ``tiny``, started before this process
@@ -1124,7 +1080,7 @@ def _helpers_wanted(lanes: int, kernels: int) -> int:
     up to :func:`~dcgame.engine.background.helpers_allowed`, less the one this process compiles
     when the C callables it would compile meanwhile are compiled already (it would only wait)."""
     from ..engine import background
-    from ..engine.compose import callables_ready
+    from ..engine.compilation import callables_ready
 
     return min(background.helpers_allowed(), kernels - (1 if callables_ready(lanes) else 0))
 

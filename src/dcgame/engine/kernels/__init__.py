@@ -6,3 +6,10 @@ Two sets of C callables are compiled once per installation and called by the ker
 ``fallback``'s doubling fallback, and ``lane_library``'s lane algebra (Newton iterate, gain, LU,
 Cholesky test), one library per lane width.
 """
+
+# numba caches the package's jitted functions (``dense``, ``fallback``) in the user's dcgame cache
+# folder, not in the installed package (:mod:`dcgame.engine.compilation`): the locator is put in
+# place before any module of this package decorates one.
+from ..compilation import install_cache_locator
+
+install_cache_locator()

@@ -232,10 +232,10 @@ _PLACEHOLDERS: set[int] = set()
 
 def _library_module(lanes: int):
     """The generated library module for ``lanes`` (written once, imported once per process)."""
-    from .. import compose
+    from .. import compilation, compose
 
     name = _module_name(lanes)
-    path = compose.kernel_directory() / f"{name}.py"
+    path = compilation.kernel_directory() / f"{name}.py"
     with compose._LOCK:
         module = compose._MODULES.get(name)
         if module is None:
