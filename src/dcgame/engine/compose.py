@@ -486,8 +486,8 @@ def compile_status(components: Sequence[StepComponent], lanes: int) -> dict[str,
         ``loaded`` (compiled in this process), ``cached`` (numba's on-disk cache has an entry for
         the generated module), ``path`` of the generated module, ``estimate_s``, the rough
         first-compilation time in one process at the machine's current load if it is neither (the
-        C callables it calls by symbol included when they are not compiled yet), and ``callables_ready``: whether those
-        C callables (if it calls any) need no compiling.
+        C callables it calls by symbol included when they are not compiled yet), and
+        ``callables_ready``: whether those C callables (if it calls any) need no compiling.
     """
     path, _, _ = _module_path(components, lanes)
     module = kernel_module(components, lanes, runnable=False)  # writes and imports it; compiles nothing
