@@ -171,3 +171,67 @@ def test_the_kernel_unpacks_its_constants_once_per_block():
     before = [ast.unparse(s) for s in group.body[: group.body.index(loop)]]
     for tuple_name in ("obs_c", "det_c", "ctl_c", "met_c", "dw", "cw"):
         assert any(line.endswith(f"= {tuple_name}") for line in before), tuple_name
+
+
+DISPATCH = """
+def block(k0, k1, cst, wsp, st, out):
+    code = cst[0]
+    for k in range(k0, k1):
+        if code == 0:
+            c0 = cst[1]
+            a0, s0 = c0
+            n0 = a0.shape[0]
+            row0 = st[0]
+            row0[k % n0] += a0[k % n0] * s0
+            out[k] = row0.sum()
+        elif code == 1:
+            c1 = cst[2]
+            (b1,) = c1
+            w1 = wsp[0]
+            n1 = b1.shape[0]
+            w1[k % n1] += b1[k % n1]
+            out[k] = w1.sum() + n1
+        else:
+            out[k] = -1.0
+"""
+
+
+def _dispatch_inputs(code: int):
+    cst = (code, (np.arange(4.0), 0.5), (np.arange(3.0) + 1.0,))
+    return cst, (np.zeros(3),), np.ones((2, 4)), np.zeros(6)
+
+
+def test_the_tuple_parts_of_a_branch_selected_by_an_invariant_code_move_in_front_of_the_loop():
+    """A component dispatched by an integer code (its ``if`` decided the same at every step): what a
+    branch unpacks from the constants and workspaces and the shapes it reads move in front of the
+    loop, out of the branch; a view of a state row stays in its branch (in a branch not run the
+    row may not exist). Every code computes what it computed before."""
+    source = textwrap.dedent(DISPATCH)
+    new = hoist_block_invariants(source, "block", "k", TUPLES, STATES)
+    fn = ast.parse(new).body[0]
+    before_loop = [ast.unparse(s) for s in fn.body[1:-1]]
+    assert before_loop == ["c0 = cst[1]", "a0, s0 = c0", "n0 = a0.shape[0]", "c1 = cst[2]", "b1, = c1",
+                           "w1 = wsp[0]", "n1 = b1.shape[0]"]  # fmt: skip
+    in_loop = {ast.unparse(s) for s in ast.walk(_loop_of(new)) if isinstance(s, ast.Assign)}
+    assert "row0 = st[0]" in in_loop and not set(before_loop) & in_loop
+    for code in (0, 1, 2):
+        results = []
+        for text in (source, new):
+            namespace: dict = {"np": np}
+            exec(text, namespace)
+            cst, wsp, st, out = _dispatch_inputs(code)
+            namespace["block"](0, 6, cst, wsp, st, out)
+            results.append((st, wsp[0], out))
+        for x, y in zip(*results, strict=True):
+            np.testing.assert_array_equal(x, y)
+
+
+def test_a_branch_on_the_step_keeps_its_statements():
+    source = textwrap.dedent("""
+    def block(k0, k1, cst, wsp, st, out):
+        for k in range(k0, k1):
+            if k % 2 == 0:
+                c = cst[0]
+                out[k] = c.shape[0]
+    """)
+    assert hoist_block_invariants(source, "block", "k", TUPLES, STATES) is source

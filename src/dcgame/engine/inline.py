@@ -469,8 +469,35 @@ def _hoist_from(loop: ast.For, tuples: set[str], states: set[str]) -> list[ast.s
     roots = {name for name in tuples if name not in stores}
     invariant = {name for name in {*loads, *tuples, *states} if name not in stores}
     known = _Invariance(invariant, set(roots), states)
-    moved, kept, read_so_far = [], [], set()
-    for statement in loop.body:
+    moved: list[ast.stmt] = []
+    loop.body = _hoist_statements(loop.body, known, stores, loads, roots, set(), moved, False)
+    return moved
+
+
+def _hoist_statements(
+    statements: list[ast.stmt], known: _Invariance, stores: dict[str, int], loads: dict[str, int],
+    roots: set[str], read_so_far: set[str], moved: list[ast.stmt], in_branch: bool,
+) -> list[ast.stmt]:  # fmt: skip
+    """The statements of ``statements`` that stay (``moved`` gets the others, in order).
+
+    Inside a branch of an ``if`` whose test reads only invariant names (a component selected by a
+    code, its ``if`` evaluated the same at every step), the tuple parts and integers are moved too:
+    they are moved in front of the loop, out of the branch, which is safe because taking a
+    constant-index element of a tuple, unpacking it or reading an array's shape neither fails nor
+    reads an array element, whichever branch runs. Views are not taken out of a branch (a row a
+    branch not run would take may not exist)."""
+    kept: list[ast.stmt] = []
+    for statement in statements:
+        if isinstance(statement, ast.If) and _loaded_names(statement.test) <= known.invariant:
+            context = (known, stores, loads, roots)
+            before = set(read_so_far)
+            body = _hoist_statements(statement.body, *context, set(before), moved, True)
+            statement.body = body or [ast.Pass()]
+            if statement.orelse:
+                statement.orelse = _hoist_statements(statement.orelse, *context, set(before), moved, True)
+            kept.append(statement)
+            read_so_far |= _loaded_names(statement)
+            continue
         targets = None
         if isinstance(statement, ast.Assign) and len(statement.targets) == 1:
             targets = _target_names(statement.targets[0])
@@ -481,7 +508,7 @@ def _hoist_from(loop: ast.For, tuples: set[str], states: set[str]) -> list[ast.s
             single = isinstance(statement.targets[0], ast.Name)
             if known.tuple_part(value) and _only_use(value, roots, loads):
                 kind = "tuple"
-            elif single and known.is_view(value):
+            elif single and not in_branch and known.is_view(value):
                 kind = "view"
             elif single and known.is_int(value):
                 kind = "int"
@@ -495,8 +522,9 @@ def _hoist_from(loop: ast.For, tuples: set[str], states: set[str]) -> list[ast.s
             known.tuples |= set(targets)
         elif kind == "int":
             known.ints |= set(targets)
-    loop.body = kept or [ast.Pass()]
-    return moved
+    if in_branch:
+        return kept
+    return kept or [ast.Pass()]
 
 
 def _only_use(value: ast.expr, roots: set[str], loads: dict[str, int]) -> bool:
