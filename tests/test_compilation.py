@@ -156,3 +156,19 @@ def test_the_notices_scale_with_the_load(monkeypatch):
     monkeypatch.setattr(compilation, "load_factor", lambda processes=1: 3.0)
     assert compilation.compile_notice_seconds("lanes", 1) == pytest.approx(3.0 * idle)
     assert compilation.compile_estimate("lanes") == pytest.approx(3.0 * idle)
+
+
+def test_a_gain_table_kernel_is_announced_at_its_share_of_an_exact_one(monkeypatch):
+    from dcgame.components.control import BeliefLQR, GainTableLQR
+
+    assert compilation.kernel_weight((None, None, BeliefLQR(), None, None)) == 1.0
+    table = (None, None, GainTableLQR.__new__(GainTableLQR), None, None)
+    assert compilation.kernel_weight(table) == compilation.GAIN_TABLE_KERNEL_SHARE
+    monkeypatch.setattr(compilation, "callables_ready", lambda lanes: True)
+    monkeypatch.setattr(compilation, "compile_scale", lambda: 1.0)
+    monkeypatch.setenv("DCGAME_COMPILE_HELPERS", "0")
+    exact = compilation.compile_notice_seconds("lanes", 1)
+    assert compilation.compile_notice_seconds("lanes", 1, 1.0) == exact
+    share = compilation.GAIN_TABLE_KERNEL_SHARE
+    assert compilation.compile_notice_seconds("lanes", 2, 1.0 + share) == pytest.approx((1.0 + share) * exact)
+    assert f"~{(1 + share) * exact:.0f} s (2 kernels" in compilation.compile_notice("lanes", 2, 1.0 + share)

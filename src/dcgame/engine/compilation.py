@@ -57,6 +57,7 @@ __all__ = [
     "compile_estimate",
     "compile_notice_seconds",
     "compile_notice",
+    "kernel_weight",
     "compile_installation",
 ]
 
@@ -290,7 +291,22 @@ def compile_estimate(kernel: str) -> float:
     return compile_seconds(lanes, callables=not callables_ready(lanes)) * load_factor()
 
 
-def compile_notice_seconds(kernel: str, kernels: int) -> float:
+# A kernel with the gain table (GainTableLQR: no DARE in the step) compiles in about this share of
+# an exact one's time: 16.1 against 27.5 CPU-s (16 lanes), 59-65 against 127-137 s of wall time at
+# a load of 6-11 (1 lane), 2026-12-25 (benchmarks/results/bench_dispatch.md, bench_compile_estimate.md).
+GAIN_TABLE_KERNEL_SHARE = 0.55
+
+
+def kernel_weight(components: Sequence[Any]) -> float:
+    """The compile time of the kernel of ``components`` in units of an exact kernel's
+    (:data:`COMPILE_SECONDS`): :data:`GAIN_TABLE_KERNEL_SHARE` for the gain-table control law, 1
+    otherwise."""
+    from ..components.control import GainTableLQR
+
+    return GAIN_TABLE_KERNEL_SHARE if isinstance(components[2], GainTableLQR) else 1.0
+
+
+def compile_notice_seconds(kernel: str, kernels: int, weight: float | None = None) -> float:
     """The wall time :func:`compile_notice` announces for ``kernels`` cold kernels of layout ``kernel``.
 
     It follows how the runner's warm-up shares the work (docs/engine.md): K seconds per kernel
@@ -298,7 +314,9 @@ def compile_notice_seconds(kernel: str, kernels: int) -> float:
     (:func:`compile_seconds`, scaled by what this installation measured). In one process that is
     S + k·K; with helpers, P processes share it, but never less than one kernel:
     max(K, (S + k·K) / P), where P counts this process and the helpers that have work. One kernel
-    with the callables compiled is compiled here, alone: K. Times the machine's current
+    with the callables compiled is compiled here, alone: K. ``weight``: the kernels in units of an
+    exact kernel (:func:`kernel_weight` summed; a gain-table kernel compiles in about half the
+    time), used for k·K (and K the mean kernel) in place of their count. Times the machine's current
     :func:`load_factor` for P processes (a busy machine compiles slower; the record of
     :func:`record_compile` is then of this machine's speed, not of its load).
     """
@@ -307,20 +325,22 @@ def compile_notice_seconds(kernel: str, kernels: int) -> float:
 
     lanes = LANE_WIDTHS.get(kernel, LANE_WIDTHS["lanes"])
     count = max(1, kernels)
+    # The kernels in units of an exact kernel (kernel_weight, summed): default one each.
+    units = count if weight is None or weight <= 0 else weight
     per_kernel = compile_seconds(lanes, callables=False)
     shared = 0.0 if callables_ready(lanes) else compile_seconds(lanes) - per_kernel
-    work = shared + count * per_kernel
+    work = shared + units * per_kernel
     processes = min(1 + helpers_allowed(), count + (1 if shared else 0))
-    seconds = work if processes <= 1 else max(per_kernel, work / processes)
+    seconds = work if processes <= 1 else max(per_kernel * units / count, work / processes)
     return seconds * load_factor(max(1, processes))
 
 
-def compile_notice(kernel: str, kernels: int) -> str:
+def compile_notice(kernel: str, kernels: int, weight: float | None = None) -> str:
     """The one-line notice before compiling ``kernels`` cold kernels of layout ``kernel``, with the
     time of :func:`compile_notice_seconds`."""
     from .background import helpers_allowed
 
-    seconds = compile_notice_seconds(kernel, kernels)
+    seconds = compile_notice_seconds(kernel, kernels, weight)
     if kernels <= 1:
         return f"compiling kernels, once per installation: ~{seconds:.0f} s"
     on = min(kernels, 1 + helpers_allowed())

@@ -58,7 +58,12 @@ from ..engine import StreamingBatch, auto_layout, simulate
 
 # The compile estimates and notices live with the rest of compile handling (dcgame.engine.compilation);
 # their names stay here for the callers that import them from the runner.
-from ..engine.compilation import compile_estimate, compile_notice, compile_notice_seconds  # noqa: F401
+from ..engine.compilation import (  # noqa: F401
+    compile_estimate,
+    compile_notice,
+    compile_notice_seconds,
+    kernel_weight,
+)
 from ..errors import DcgameError, NumericalBreakdown
 from ..schedules import MarkovSchedule, Schedule
 from .spec import Scenario, Sweep, canonical_json, fingerprint, to_plain
@@ -980,9 +985,10 @@ def warm_up(sweep: Sweep, *, announce: Callable[[str], None] | None = None) -> b
         cold = kernels_cold(kernel, sweep)
         pending = _cold_combinations(kernel, combinations) if cold else []
         combinations = combinations if cold else []
-        announced = compile_notice_seconds(kernel, len(pending)) if pending else 0.0
+        weight = sum(kernel_weight(combinations[i]) for i in pending)
+        announced = compile_notice_seconds(kernel, len(pending), weight) if pending else 0.0
         if cold and announce is not None:
-            announce(compile_notice(kernel, len(pending)))
+            announce(compile_notice(kernel, len(pending), weight if pending else None))
         from threadpoolctl import threadpool_limits
 
         begin = time.perf_counter()
@@ -1028,7 +1034,7 @@ def study_compile_estimate(*sweeps: Sweep) -> tuple[float, int, str]:
     kernel = resolved_kernel(*sweeps)
     if kernel not in LANE_WIDTHS:  # as kernels_cold: an unknown layout never claims a compile
         return 0.0, 0, kernel
-    never, generated_before, seen = 0, [], set()
+    never, generated_before, seen, weight = 0, [], set(), 0.0
     for sweep in sweeps:
         for components in _sweep_components(_warm_up_sweep(sweep, kernel)):
             key = compile_key(components)
@@ -1039,10 +1045,13 @@ def study_compile_estimate(*sweeps: Sweep) -> tuple[float, int, str]:
                 generated_before.append(components)
             else:
                 never += 1
-    cold = never + len(_cold_combinations(kernel, generated_before))
+                weight += kernel_weight(components)
+    stale = _cold_combinations(kernel, generated_before)
+    cold = never + len(stale)
     if not cold:
         return 0.0, 0, kernel
-    return compile_notice_seconds(kernel, cold), cold, kernel
+    weight += sum(kernel_weight(generated_before[i]) for i in stale)
+    return compile_notice_seconds(kernel, cold, weight), cold, kernel
 
 
 # A compile helper still running after this long (a cold compile takes 30-80 s) is stopped and
