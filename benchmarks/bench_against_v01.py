@@ -81,7 +81,7 @@ def export(ref: str | None, into: Path) -> Path:
 
 
 def measure(src: Path, seeds: int, repeats: int) -> dict[str, float]:
-    env = dict(os.environ, PYTHONPATH=str(src))
+    env = dict(os.environ, PYTHONPATH=str(src), DCGAME_CACHE_DIR=str(src.parent / "cache"))  # its own cache
     env.pop("NUMBA_CACHE_DIR", None)
     done = subprocess.run([sys.executable, "-c", CHILD, str(seeds), str(repeats)], env=env, check=True,
                           capture_output=True, text=True)  # fmt: skip

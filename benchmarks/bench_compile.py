@@ -138,7 +138,7 @@ def export(ref: str, into: Path) -> Path:
 
 
 def measure(src: Path, kernel: str) -> dict:
-    env = dict(os.environ, PYTHONPATH=str(src))
+    env = dict(os.environ, PYTHONPATH=str(src), DCGAME_CACHE_DIR=str(src.parent / "cache"))  # its own cache
     env.pop("NUMBA_CACHE_DIR", None)
     done = subprocess.run(
         [sys.executable, "-c", CHILD, kernel], env=env, check=True, capture_output=True, text=True

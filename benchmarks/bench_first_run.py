@@ -52,7 +52,7 @@ def cold_run(study: str, extra_env: dict[str, str], into: Path, ref: str | None 
     else:
         command = ["run", str(Path(study).resolve()), "--out", str(out)]
     env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "DCGAME_COMPILE_HELPERS")}
-    env.update(extra_env, PYTHONPATH=str(src))
+    env.update(extra_env, PYTHONPATH=str(src), DCGAME_CACHE_DIR=str(into / "cache"))  # a new installation
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
     subprocess.run([sys.executable, "-m", "dcgame.cli", *command], env=env, cwd=into, check=True,

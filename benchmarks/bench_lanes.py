@@ -46,7 +46,7 @@ def compile_seconds() -> float:
         "t = time.perf_counter(); simulate(s.model, b, kernel='lanes'); print(time.perf_counter() - t)\n"
     )
     with tempfile.TemporaryDirectory() as cache:
-        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache, DCGAME_CACHE_DIR=cache)
         out = subprocess.run(
             [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
         )

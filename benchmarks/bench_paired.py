@@ -86,7 +86,7 @@ def export(ref: str, into: Path) -> Path:
 
 
 def run_child(src: Path, cache: Path, args: argparse.Namespace) -> dict:
-    env = dict(os.environ, PYTHONPATH=str(src), NUMBA_CACHE_DIR=str(cache))
+    env = dict(os.environ, PYTHONPATH=str(src), NUMBA_CACHE_DIR=str(cache), DCGAME_CACHE_DIR=str(cache))
     command = [sys.executable, "-c", CHILD, args.workload, str(args.seeds), str(args.repeats)]
     done = subprocess.run([*command, str(ROOT / "benchmarks")], env=env, capture_output=True, text=True)
     if done.returncode != 0:

@@ -62,7 +62,10 @@ def test_a_helper_compiles_the_kernel_that_the_parent_loads_and_runs_bit_for_bit
     fallback; the parent loads the helper's kernel from the cache (no compile of its own), and
     its tables equal, bit for bit, those of this test process, whose kernel numba compiled here
     or loaded from this checkout's cache."""
-    env = dict(os.environ, PYTHONPATH=str(_fresh_src(tmp_path)), DCGAME_COMPILE_HELPERS="1")
+    # A new installation: a fresh copy of the source and a cache folder of its own (kernels and
+    # numba's caches live in DCGAME_CACHE_DIR, not beside the source).
+    env = dict(os.environ, PYTHONPATH=str(_fresh_src(tmp_path)), DCGAME_COMPILE_HELPERS="1",
+               DCGAME_CACHE_DIR=str(tmp_path / "cache"))  # fmt: skip
     env.pop("NUMBA_CACHE_DIR", None)
     done = subprocess.run([sys.executable, "-c", CHILD], env=env, capture_output=True, text=True,
                           timeout=900, check=True)  # fmt: skip

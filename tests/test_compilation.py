@@ -20,7 +20,7 @@ def test_the_cache_folder_follows_the_environment_variable(tmp_path, monkeypatch
     assert compilation.cache_root() == tmp_path / "mine"
     assert compilation.kernel_directory() == tmp_path / "mine" / "kernels"
     assert compilation.kernel_directory().is_dir()
-    assert compilation.numba_cache_directory() == tmp_path / "mine" / "numba"
+    assert compilation.numba_cache_directory().parent == tmp_path / "mine" / "numba"
 
 
 def test_without_the_variable_the_cache_is_the_users_not_the_packages(monkeypatch):
@@ -47,7 +47,8 @@ def test_numba_caches_the_packages_functions_in_the_cache_folder(tmp_path, monke
     monkeypatch.setenv(compilation.CACHE_ENV, str(tmp_path))
     for fn in (dense._sda.py_func, fallback._sda_native):
         cache_path = Path(FunctionCache(fn)._cache_path)
-        assert cache_path == tmp_path / "numba" / "engine" / "kernels"
+        assert cache_path == compilation.numba_cache_directory() / "engine" / "kernels"
+        assert compilation.numba_cache_directory().parent == tmp_path / "numba"
         assert PACKAGE not in cache_path.parents
 
 

@@ -9,8 +9,9 @@ temporary directory — never the installed package. It holds
                             and numba's cache of them in kernels/__pycache__
     kernels/index/          the kernel index: inputs digest → generated module name
     kernels/compile_scale   this installation's compile speed against the reference times
-    numba/<package path>/   numba's cache of the package's own jitted functions (the dense
-                            algebra, the doubling fallback's C callables)
+    numba/<installation>/   numba's cache of the package's own jitted functions (the dense
+                            algebra, the doubling fallback's C callables), one folder per
+                            installation (numba keys them by the source files' time stamps)
 
 numba caches a function beside its source file when that folder is writable (else in its own
 user-wide folder). :func:`install_cache_locator` (run on import, before any of the package's
@@ -31,6 +32,7 @@ timed (``dcgame compile``).
 
 from __future__ import annotations
 
+import hashlib
 import os
 import tempfile
 import time
@@ -108,8 +110,12 @@ def kernel_directory() -> Path:
 
 
 def numba_cache_directory() -> Path:
-    """Where numba caches the package's own jitted functions: ``cache_root() / "numba"``."""
-    return cache_root() / "numba"
+    """Where numba caches this installation's own jitted functions: ``cache_root() / "numba" /
+    <digest of the package's path>``. numba keys such a cache by its source file's time stamp, so
+    two installations (two checkouts, two environments) sharing one folder would each find the
+    other's stamp and compile again; a folder per installation keeps both warm."""
+    digest = hashlib.sha256(str(_PACKAGE).encode()).hexdigest()[:12]
+    return cache_root() / "numba" / digest
 
 
 # ---- numba's cache locations -------------------------------------------------------------------
