@@ -133,20 +133,24 @@ def test_the_compile_command_is_registered(capsys):
 
 
 @pytest.mark.parametrize(
-    ("load", "processes", "cores", "expected"),
+    ("share", "processes", "cores", "expected"),
     [
-        (1.0, 1, 2, 1.0),  # only this process: idle cores
-        (2.0, 1, 2, 1.0),  # one other process: still a core each
-        (10.0, 1, 2, 5.0),  # nine others and this one on two cores
-        (10.0, 2, 2, 5.5),  # and a helper
-        (0.2, 3, 2, 1.5),  # more compiling processes than cores
+        (1.0, 1, 2, 1.0),  # a whole core: idle enough
+        (1.0, 2, 2, 1.0),  # and a helper on the other core
+        (0.2, 1, 2, 5.0),  # a fifth of a core: ten runnable on two cores, nine besides this one
+        (0.2, 2, 2, 5.5),  # and a helper
+        (1.0, 3, 2, 1.5),  # more compiling processes than cores
     ],
 )
-def test_the_load_factor_is_the_share_of_a_core_each_compiling_process_gets(monkeypatch, load, processes,
+def test_the_load_factor_is_the_share_of_a_core_each_compiling_process_gets(monkeypatch, share, processes,
                                                                              cores, expected):  # fmt: skip
-    monkeypatch.setattr(compilation.os, "getloadavg", lambda: (load, load, load))
     monkeypatch.setattr(compilation, "usable_cores", lambda: cores)
-    assert compilation.measured_load_factor(processes) == pytest.approx(expected)
+    assert compilation.measured_load_factor(processes, share=share) == pytest.approx(expected)
+
+
+def test_the_cpu_share_is_measured_by_a_short_busy_loop():
+    share = compilation.cpu_share(0.02)
+    assert 0.0 < share <= 1.0
 
 
 def test_the_notices_scale_with_the_load(monkeypatch):

@@ -53,6 +53,7 @@ __all__ = [
     "compile_seconds",
     "load_factor",
     "measured_load_factor",
+    "cpu_share",
     "compile_scale",
     "record_compile",
     "callables_ready",
@@ -213,19 +214,34 @@ def usable_cores() -> int:
     return max(1, os.cpu_count() or 1)
 
 
-def measured_load_factor(processes: int = 1) -> float:
+# How long measured_load_factor spins to measure this process's share of a core.
+SHARE_SAMPLE_S = 0.1
+
+
+def cpu_share(sample_s: float = SHARE_SAMPLE_S) -> float:
+    """The share of one core this process gets now: CPU time over wall time of a busy loop of
+    ``sample_s`` seconds (1.0 on an idle core; on a machine with more runnable processes than
+    cores, about cores / runnable)."""
+    wall0, cpu0 = time.perf_counter(), time.thread_time()
+    x = 0
+    while time.perf_counter() - wall0 < sample_s:
+        for _ in range(1000):
+            x += 1
+    wall = time.perf_counter() - wall0
+    return min(1.0, max(1e-3, (time.thread_time() - cpu0) / wall)) if wall > 0 else 1.0
+
+
+def measured_load_factor(processes: int = 1, share: float | None = None) -> float:
     """How much longer than on idle cores ``processes`` compiling processes take on this machine
-    now: numba compiles on one thread, and with ``others`` runnable processes besides (the
-    1-minute load average, less this process) each of ours gets cores / (others + processes) of a
-    core, at most one: the factor is max(1, (others + processes) / cores). 1.0 where the load
-    average is unknown. (Measured on the 2-core machine at a load of 10: a cold kernel announced
-    at 31 s on idle cores took 197 s; this factor, 5.5, brings the notice to 170 s.)"""
-    try:
-        load = os.getloadavg()[0]
-    except (OSError, AttributeError):
-        return 1.0
-    others = max(0.0, load - 1.0)
-    return max(1.0, (others + max(1, processes)) / usable_cores())
+    now. numba compiles on one thread. This process's share s of a core (:func:`cpu_share`,
+    measured now: the 1-minute load average lags a shared machine's load by a minute) says how many
+    runnable processes the cores carry: about cores / s, so ``others`` = cores / s − 1 besides this
+    one (0 when s = 1), and each of ``processes`` compiling processes gets cores / (others +
+    processes) of a core, at most one: the factor is max(1, (others + processes) / cores)."""
+    cores = usable_cores()
+    share = cpu_share() if share is None else share
+    others = max(0.0, cores / share - 1.0) if share < 0.95 else 0.0
+    return max(1.0, (others + max(1, processes)) / cores)
 
 
 def load_factor(processes: int = 1) -> float:

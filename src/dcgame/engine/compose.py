@@ -495,8 +495,9 @@ def compile_status(components: Sequence[StepComponent], lanes: int) -> dict[str,
     cached = loaded or _has_cache_index(module.run_block)
     by_symbol = getattr(module, "USES_FALLBACK", False) or getattr(module, "USES_LANE_LIBRARY", False)
     callables = not by_symbol or compilation.callables_ready(lanes)
-    seconds = 0.0 if cached else compilation.compile_seconds(lanes, callables=not callables)
-    estimate = seconds * compilation.load_factor()  # at the machine's current load
+    # At the machine's current load (measured only for a kernel that needs compiling: ~0.1 s).
+    estimate = 0.0 if cached else compilation.compile_seconds(lanes, callables=not callables) * (
+        compilation.load_factor())
     return {"loaded": loaded, "cached": cached, "path": str(path), "lanes": lanes, "estimate_s": estimate,
             "callables_ready": callables}  # fmt: skip
 
