@@ -28,12 +28,19 @@ __all__ = [
     "save_figure",
     "scenario_style",
     "FIGURE_WIDTH_IN",
+    "UNDETECTED_LEVEL",
 ]
 
 FIGURE_WIDTH_IN = 7.0
 FIGURE_HEIGHT_IN = 2.7
 FONT_PT = 8.0
 REFERENCE_H = 200
+#: A point (a detector, a remedy, a (scenario, r_s)) whose *undetected* share of switches —
+#: missed plus pre-held, :mod:`dcgame.metrics` — is above this level is drawn hollow and labelled
+#: "n% undetected", never as a fast detector; one with no detected switch at all is a ✗ on the
+#: panel's top edge. Stated in the figures' legends.
+UNDETECTED_LEVEL = 0.5
+_TOP = 0.96  # where a point without delay goes, in axes height (below the panel's title)
 
 _BETA_COLOURS = ("#1f4e9c", "#2a9d8f", "#e9a03b", "#c0392b")  # β = 1, 4, 6, 8 (ordered by β)
 _OTHER_H_COLOURS = ("#7b4f9d", "#8c8c8c", "#b5651d")
@@ -145,35 +152,157 @@ def _panel_tag(ax: Axes, tag: str) -> None:
     ax.set_title(tag, loc="left", fontweight="bold", pad=3)
 
 
-def _reference_switching(names: list[str], table: pd.DataFrame | None = None) -> list[str]:
-    """The scenarios of the delay panel: the paper's H = 200 ones, else every switching one.
+def _reference_switching(
+    names: list[str], table: pd.DataFrame | None = None, delays: pd.DataFrame | None = None,
+    *, paper_first: bool = True,
+) -> list[str]:
+    """The scenarios of the delay and reversal panels: the paper's H = 200 ones, else every
+    scenario with a switch.
 
-    Without paper-style names, a scenario counts as switching when ``table`` shows a finite
-    delay or a failure for it (a fixed schedule has neither: its aggregated delay is 0).
+    A scenario has a switch when the summary's ``switches`` column says so, or when the delays
+    table (one row per switch) has a row for it; a fixed schedule has neither. Its delay cells
+    are empty (NaN), as are those of a scenario whose switches were all missed, so a NaN delay
+    decides nothing. Without either column, the names decide (``fixed_…`` never switches), then
+    a finite positive delay or a failure.
     """
     paper = [n for n in names if _parse(n)[0] == REFERENCE_H]
-    if paper or table is None:
+    if paper and paper_first:
         return paper
+    if table is not None and "switches" in table:
+        count = table.groupby("scenario", sort=False)["switches"].sum()
+        return [n for n in names if count.get(n, 0) > 0]
+    if delays is not None and "scenario" in delays:
+        present = set(delays["scenario"])
+        return [n for n in names if n in present]
+    if table is None:
+        return []
     delay = "delay_median" if "delay_median" in table else "aggregate_delay"
     switching = []
     for name in names:
-        rows = table[table["scenario"] == name]
-        values = rows[delay].to_numpy(dtype=float)
-        has_delay = bool(np.any(values > 0) or np.any(np.isnan(values)))
-        failed = "delay_failures" in rows and np.any(rows["delay_failures"].to_numpy() > 0)
         if _parse(name) != (None, None) and _parse(name)[0] is None:
             continue  # fixed_beta…: no switches
-        if has_delay or failed:
+        rows = table[table["scenario"] == name]
+        values = rows[delay].to_numpy(dtype=float)
+        failed = "delay_failures" in rows and np.any(rows["delay_failures"].to_numpy() > 0)
+        if np.any(values > 0) or failed:
             switching.append(name)
     return switching
+
+
+def _no_detection(ax: Axes, missed: int | None = None, preheld: int | None = None,
+                  what: str = "no switch detected", r_s: Any = None) -> None:  # fmt: skip
+    """Say inside ``ax`` that it has no delay to draw (instead of an empty 0–0.05 axis); with
+    ``r_s``, the x axis still spans the study's r_s."""
+    if r_s is not None and len(r_s):
+        r_s = np.asarray(r_s, dtype=float)
+        ax.set_xlim(r_s.min() / 2**0.3, r_s.max() * 2**0.3)
+    counts = [f"{n} {name}" for n, name in ((missed, "missed"), (preheld, "pre-held")) if n]
+    text = what + (f"\n({', '.join(counts)})" if counts else "")
+    ax.text(0.5, 0.5, text, transform=ax.transAxes, ha="center", va="center", fontsize=FONT_PT - 0.5,
+            color="0.25", gid="no-detection")  # fmt: skip
+    ax.set_ylim(0, 1)
+    ax.set_yticks([])
+
+
+def _outcome_counts(rows: pd.DataFrame) -> tuple[int, int, int]:
+    """(detected, missed, pre-held) switches of summary rows (``switches`` × the shares)."""
+    if "switches" not in rows:
+        return 0, 0, 0
+    n = rows["switches"].to_numpy(dtype=float)
+    counts = []
+    for share in ("detected_share", "missed_share", "preheld_share"):
+        value = rows[share].to_numpy(dtype=float) if share in rows else np.zeros(n.size)
+        counts.append(int(np.rint(np.nansum(np.where(n > 0, n * value, 0.0)))))
+    return counts[0], counts[1], counts[2]
+
+
+def undetected_share(rows: pd.DataFrame) -> np.ndarray:
+    """Missed plus pre-held share of switches per row (1 − detected); NaN without a switch."""
+    if "detected_share" in rows:
+        return 1.0 - rows["detected_share"].to_numpy(dtype=float)
+    missed = rows["missed_share"].to_numpy(dtype=float)
+    preheld = rows["preheld_share"].to_numpy(dtype=float) if "preheld_share" in rows else 0.0
+    return missed + preheld
+
+
+def _declutter(fig: Figure, annotations: list[Any], step_pt: float | None = None) -> None:
+    """Move colliding annotations apart, in the order given.
+
+    Each annotation that overlaps a text drawn before it (a tick label, a title, a legend entry,
+    an earlier annotation) or leaves its axes tries, in turn, its own side of the point and the
+    other one, then steps up and down by its own height, until it is free and inside its axes;
+    one that cannot be freed keeps its place. The layout is computed first and then frozen, and
+    the annotations are left out of it, so that moving them moves nothing else.
+    """
+    if not annotations:
+        return
+    from matplotlib.text import Text
+
+    for ann in annotations:
+        ann.set_in_layout(False)
+    fig.canvas.draw()
+    fig.canvas.draw()  # constrained layout settles in two passes
+    fig.set_layout_engine("none")
+    renderer = fig.canvas.get_renderer()
+    skip = {id(a) for a in annotations}
+    placed = []
+    for ax in fig.axes:
+        for axis in ax._axis_map.values():
+            for tick in axis.get_major_ticks() + axis.get_minor_ticks():
+                skip |= {id(tick.label1), id(tick.label2)}
+            if ax.get_visible():  # the tick labels drawn: those of the ticks in view
+                placed += [label.get_window_extent(renderer) for tick in axis._update_ticks()
+                           for label in (tick.label1, tick.label2)
+                           if label.get_visible() and label.get_text().strip()]  # fmt: skip
+    for artist in fig.findobj(Text):
+        if id(artist) in skip or not artist.get_visible() or not artist.get_text().strip():
+            continue
+        if artist.axes is not None and not artist.axes.get_visible():
+            continue
+        ext = artist.get_window_extent(renderer)
+        if ext.width > 0 and np.all(np.isfinite(ext.get_points())):
+            placed.append(ext)
+    px_per_pt = fig.dpi / 72.0
+
+    def free(ext: Any, ax: Axes | None) -> bool:
+        if any(ext.overlaps(other) for other in placed):
+            return False
+        if ax is None:
+            return True
+        box = ax.get_window_extent(renderer)
+        return box.x0 - 1 <= ext.x0 and ext.x1 <= box.x1 + 1 and box.y0 - 1 <= ext.y0 and ext.y1 <= box.y1 + 1
+
+    flip = {"left": "right", "right": "left", "center": "center"}
+    for ann in annotations:
+        dx, dy = ann.xyann
+        ha = ann.get_ha()
+        ext = ann.get_window_extent(renderer)
+        step = step_pt if step_pt is not None else ext.height / px_per_pt + 0.5
+        for k in (0, 1, -1, 2, -2, 3, -3, 4, -4, 5, -5, 6, -6, 7, 8, 9, 10):
+            for side_dx, side_ha in ((dx, ha), (-dx, flip[ha])):
+                ann.xyann = (side_dx, dy + k * step)
+                ann.set_ha(side_ha)
+                ext = ann.get_window_extent(renderer)
+                if free(ext, ann.axes):
+                    break
+            else:
+                continue
+            break
+        else:
+            ann.xyann = (dx, dy)
+            ann.set_ha(ha)
+            ext = ann.get_window_extent(renderer)
+        placed.append(ext)
 
 
 def figure_part1(costs: pd.DataFrame, delays: pd.DataFrame) -> Figure:
     """Paper Fig. 2 from ``part1_costs`` and ``part1_delays``.
 
     (a) relative cost 𝒥(r_s) in % vs r_s (log axis), one line per scenario, the 100% baseline
-    dashed; (b) aggregated detection delay vs r_s for H = 200, one line per β. An r_s at which
-    some switch was never detected (aggregated delay NaN) is marked with × on the axis floor.
+    dashed; (b) aggregated detection delay vs r_s for H = 200 (else every scenario with a
+    switch), one line per β. An r_s at which some switch was not detected (aggregated delay NaN)
+    is marked with × on the axis floor; a panel without any aggregated delay says so inside it.
+    Fixed schedules (no switch) are never drawn in (b).
     """
     plt = _pyplot()
     names = list(dict.fromkeys(costs["scenario"]))
@@ -191,28 +320,57 @@ def figure_part1(costs: pd.DataFrame, delays: pd.DataFrame) -> Figure:
         _panel_tag(ax_a, "(a)")
         _scenario_legend(fig, ax_a, len(names), loc="best", handlelength=2.2, columnspacing=1.0)
 
-        switching = _reference_switching(names, costs)
-        failed_any = False
-        for name in switching:
-            rows = costs[costs["scenario"] == name].sort_values("r_s")
-            style = dict(styles[name], label=_delay_label(name))
-            ax_b.plot(rows["r_s"], rows["aggregate_delay"], **style)
-            fails = rows[rows["aggregate_delay"].isna()]
-            if len(fails):
-                failed_any = True
-                ax_b.plot(fails["r_s"], np.zeros(len(fails)), linestyle="none", marker="x", markersize=6,
-                          color=style["color"], clip_on=False, zorder=5)  # fmt: skip
-        if failed_any:
-            ax_b.plot([], [], linestyle="none", marker="x", color="0.3", label="a switch undetected")
+        switching = _reference_switching(names, costs, delays)
+        shown = costs[costs["scenario"].isin(switching)]
         _log_r_s_axis(ax_b, costs["r_s"].to_numpy())
-        ax_b.set_ylim(bottom=0)
         ax_b.set_ylabel(r"aggregated delay $T^{\mathrm{agg}}_{\mathrm{det}}$ [steps]")
         n_switch = _switch_count(delays, switching)
         _panel_tag(
             ax_b, f"(b)  {_delay_tag(switching)}" + (f", sum over {n_switch} switches" if n_switch else "")
         )
-        ax_b.legend(loc="best", frameon=False, ncol=2)
+        if not switching:
+            _no_detection(ax_b, what="no switch (fixed schedules only)", r_s=costs["r_s"])
+        elif not np.isfinite(shown["aggregate_delay"].to_numpy(dtype=float)).any():
+            mine = delays[delays["scenario"].isin(switching)] if delays is not None else None
+            counts = _delay_table_counts(mine)
+            what = "no switch detected" if counts[0] == 0 else "no run with every switch detected"
+            _no_detection(ax_b, counts[1], counts[2], what=what, r_s=costs["r_s"])
+        else:
+            failed_any = False
+            for name in switching:
+                rows = costs[costs["scenario"] == name].sort_values("r_s")
+                style = dict(styles[name], label=_delay_label(name))
+                ax_b.plot(rows["r_s"], rows["aggregate_delay"], gid=name, **style)
+                fails = rows[rows["aggregate_delay"].isna()]
+                if len(fails):
+                    failed_any = True
+                    ax_b.plot(fails["r_s"], np.zeros(len(fails)), linestyle="none", marker="x", markersize=6,
+                              color=style["color"], clip_on=False, zorder=5)  # fmt: skip
+            if failed_any:
+                ax_b.plot([], [], linestyle="none", marker="x", color="0.3", label="a switch undetected")
+            _delay_ylim(ax_b, shown["aggregate_delay"])
+            ax_b.legend(loc="best", frameon=False, ncol=2)
     return fig
+
+
+def _delay_table_counts(delays: pd.DataFrame | None) -> tuple[int, int, int]:
+    """(detected, missed, pre-held) rows of a delays table (its ``outcome``, else ``failed``)."""
+    if delays is None or not len(delays):
+        return 0, 0, 0
+    if "outcome" in delays:
+        outcome = delays["outcome"].astype(str).to_numpy()
+    else:
+        outcome = np.where(delays["failed"].to_numpy(dtype=bool), "missed", "detected")
+    return (int(np.sum(outcome == "detected")), int(np.sum(outcome == "missed")),
+            int(np.sum(outcome == "pre-held")))  # fmt: skip
+
+
+def _delay_ylim(ax: Axes, *values: Any) -> None:
+    """y from 0 to a little above the largest finite delay, at least 1 step (never 0–0.05)."""
+    finite = [np.asarray(v, dtype=float) for v in values]
+    finite = np.concatenate([v[np.isfinite(v)] for v in finite]) if finite else np.zeros(0)
+    top = float(finite.max()) if finite.size else 0.0
+    ax.set_ylim(0, max(1.0, 1.12 * top))
 
 
 def _switch_count(delays: pd.DataFrame, names: list[str]) -> int | None:
@@ -241,11 +399,13 @@ def figure_part2(summary: pd.DataFrame) -> Figure:
 
     (a) median relative cost vs r_s (log axis) per scenario with the 25–75% band, the bootstrap
     95% interval of the median as error bars, and the 100% line dashed; (b) median aggregated
-    detection delay (over seeds without a failed switch) per β for H = 200 with its band and
-    interval; the number of seeds with a failed switch is written beside a point when it is not
-    zero (× on the axis floor when every seed failed, so no median). If the summary has a
+    detection delay (over seeds whose every switch was detected) per β for H = 200 (else every
+    scenario with a switch) with its band and interval; the number of seeds with a switch not
+    detected is written beside a point when it is not zero (× on the axis floor when every seed
+    failed, so no median), and a panel without any delay says so inside it. If the summary has a
     ``reversal_share`` column, (c) the share of seeds whose fixed-mode cost ordering reverses,
-    with its Wilson 95% interval.
+    with its Wilson 95% interval, for the scenarios with a switch, and the noise-only reference
+    ``reversal_share_noise`` (grey dotted) where the summary has it.
     """
     plt = _pyplot()
     names = list(dict.fromkeys(summary["scenario"]))
@@ -258,6 +418,7 @@ def figure_part2(summary: pd.DataFrame) -> Figure:
         r"$r_s$  ($R = r_s I$, log scale)" if has_share else r"control weight $r_s$  ($R = r_s I$, log scale)"
     )
     legend_pt = FONT_PT - (2.0 if has_share else 1.0)
+    annotations = []
     with plt.rc_context(_rc()):
         fig, axes = plt.subplots(1, n_panels, figsize=(width, FIGURE_HEIGHT_IN), layout="constrained")
         ax_a, ax_b = axes[0], axes[1]
@@ -278,41 +439,53 @@ def figure_part2(summary: pd.DataFrame) -> Figure:
         r_max = float(summary["r_s"].max()) if len(summary) else 0.0
         failures_shown = False
         switching = _reference_switching(names, summary)
-        for name in switching:
-            rows = summary[summary["scenario"] == name].sort_values("r_s")
-            style = dict(styles[name], label=_delay_label(name))
-            ax_b.fill_between(rows["r_s"], rows["delay_q25"], rows["delay_q75"], color=style["color"],
-                              alpha=0.13, linewidth=0)  # fmt: skip
-            ax_b.plot(rows["r_s"], rows["delay_median"], **style)
-            _median_ci(ax_b, rows, "delay_median", style["color"])
-            for _, row in rows[rows["delay_failures"] > 0].iterrows():
-                failures_shown = True
-                no_delay = not np.isfinite(row["delay_median"])  # every seed had a failed switch
-                y = 0.0 if no_delay else row["delay_median"]
-                if no_delay:
-                    ax_b.plot([row["r_s"]], [0.0], linestyle="none", marker="x", markersize=6,
-                              color=style["color"], clip_on=False, zorder=5)  # fmt: skip
-                at_right = row["r_s"] >= r_max
-                ax_b.annotate(
-                    f"{int(row['delay_failures'])}✗",
-                    (row["r_s"], y),
-                    xytext=(-3 if at_right else 3, 3),
-                    textcoords="offset points",
-                    ha="right" if at_right else "left",
-                    fontsize=FONT_PT - 1.5,
-                    color=style["color"],
-                )
+        shown = summary[summary["scenario"].isin(switching)]
         _log_r_s_axis(ax_b, summary["r_s"].to_numpy(), x_label)
-        ax_b.set_ylim(bottom=0)
-        ax_b.set_ylabel(r"aggregated delay $T^{\mathrm{agg}}_{\mathrm{det}}$ [steps]")
-        if failures_shown:
-            ax_b.plot([], [], linestyle="none", marker="x", color="0.3", label="n✗: seeds missing a switch")
-        _panel_tag(ax_b, f"(b)  {_delay_tag(switching)}")
-        ax_b.legend(loc="best", frameon=False, ncol=1 if failures_shown else 2, fontsize=legend_pt)
+        ax_b.set_ylabel(r"median $T^{\mathrm{agg}}_{\mathrm{det}}$ [steps]")
+        _panel_tag(ax_b, f"(b)  {_delay_tag(switching)}, aggregated delay")
+        if not switching:
+            _no_detection(ax_b, what="no switch (fixed schedules only)", r_s=summary["r_s"])
+        elif not np.isfinite(shown["delay_median"].to_numpy(dtype=float)).any():
+            detected, missed, preheld = _outcome_counts(shown)
+            what = "no switch detected" if detected == 0 else "no seed with every switch detected"
+            _no_detection(ax_b, missed, preheld, what=what, r_s=summary["r_s"])
+        else:
+            for name in switching:
+                rows = summary[summary["scenario"] == name].sort_values("r_s")
+                style = dict(styles[name], label=_delay_label(name))
+                ax_b.fill_between(rows["r_s"], rows["delay_q25"], rows["delay_q75"], color=style["color"],
+                                  alpha=0.13, linewidth=0)  # fmt: skip
+                ax_b.plot(rows["r_s"], rows["delay_median"], gid=name, **style)
+                _median_ci(ax_b, rows, "delay_median", style["color"])
+                for _, row in rows[rows["delay_failures"] > 0].iterrows():
+                    failures_shown = True
+                    no_delay = not np.isfinite(row["delay_median"])  # every seed had a failed switch
+                    y = 0.0 if no_delay else row["delay_median"]
+                    if no_delay:
+                        ax_b.plot([row["r_s"]], [0.0], linestyle="none", marker="x", markersize=6,
+                                  color=style["color"], clip_on=False, zorder=5)  # fmt: skip
+                    at_right = row["r_s"] >= r_max
+                    annotations.append(ax_b.annotate(
+                        f"{int(row['delay_failures'])}✗",
+                        (row["r_s"], y),
+                        xytext=(-3 if at_right else 3, 3),
+                        textcoords="offset points",
+                        ha="right" if at_right else "left",
+                        fontsize=FONT_PT - 1.5,
+                        color=style["color"],
+                    ))
+            _delay_ylim(ax_b, shown["delay_q75"], shown["delay_median"],
+                        shown.get("delay_median_ci_high", []))  # fmt: skip
+            if failures_shown:
+                ax_b.plot([], [], linestyle="none", marker="x", color="0.3",
+                          label="n✗: seeds missing a switch")  # fmt: skip
+            ax_b.legend(loc="best", frameon=False, ncol=1 if failures_shown else 2, fontsize=legend_pt)
 
         if has_share:
             ax_c = axes[2]
-            for name in names:
+            reversing = _reference_switching(names, summary, paper_first=False)
+            noise = []
+            for name in reversing:
                 rows = summary[(summary["scenario"] == name) & summary["reversal_share"].notna()]
                 if not len(rows):
                     continue
@@ -323,22 +496,41 @@ def figure_part2(summary: pd.DataFrame) -> Figure:
                 high = 100.0 * rows["reversal_share_ci_high"].to_numpy(dtype=float)
                 ax_c.errorbar(rows["r_s"], share, yerr=np.vstack([share - low, high - share]),
                               color=style["color"], marker=style["marker"], linestyle=style["linestyle"],
-                              elinewidth=0.8, capsize=1.8, label=style["label"])  # fmt: skip
+                              elinewidth=0.8, capsize=1.8, label=style["label"], gid=name)  # fmt: skip
+                if "reversal_share_noise" in rows:
+                    noise.append(rows[["r_s", "reversal_share_noise"]])
+            if noise:  # the fixed scenario's self-reversal: the same for every scenario at an r_s
+                level = pd.concat(noise).groupby("r_s")["reversal_share_noise"].max().dropna()
+                if len(level):
+                    (line,) = ax_c.plot(level.index, 100.0 * level.to_numpy(), color="0.45",
+                                        linestyle=":", linewidth=1.0, marker="none", zorder=1,
+                                        label="noise only")  # fmt: skip
+                    ax_c.legend(handles=[line], loc="upper right", frameon=False, fontsize=legend_pt,
+                                handlelength=1.6)  # fmt: skip
             _log_r_s_axis(ax_c, summary["r_s"].to_numpy(), x_label)
             ax_c.set_ylim(0, 100)
             ax_c.set_ylabel("seeds with reversed ordering [%]")
             _panel_tag(ax_c, "(c)  reversals, 95% CI")
+            if not reversing:
+                _no_detection(ax_c, what="no switching scenario", r_s=summary["r_s"])
+                ax_c.set_ylim(0, 100)
+        _declutter(fig, annotations)
     return fig
 
 
 def figure_detectors(summary: pd.DataFrame, detectors: pd.DataFrame) -> Figure:
     """The figure of a study with ``[[detectors]]``: one curve per (scenario, detector).
 
-    (a) median relative cost vs r_s with the 25–75% band; (b) the switch-pooled median delay vs
-    r_s over the switching scenarios (detected switches; the missed share is marked where > 0);
-    (c) the operating curve: switch-pooled median delay against false alarms per 1,000 steps,
-    one point per listed detector (pooled over the part), detectors of the same rule joined in
-    the listed order (e.g. CUSUM thresholds).
+    (a) median relative cost vs r_s with the 25–75% band; (b) the switch-pooled median delay
+    over *detected* switches vs r_s, for the scenarios with a switch (fixed schedules are never
+    drawn); (c) the operating curve: that median delay against false alarms per 1,000 steps, one
+    point per listed detector (pooled over the part), detectors of the same rule joined in the
+    listed order (e.g. CUSUM thresholds), detectors at the same point named together.
+
+    In (b) and (c) a point whose undetected share (missed + pre-held) is above
+    :data:`UNDETECTED_LEVEL` is hollow and labelled "n% undetected"; one without any detected
+    switch (no delay) is a ✗ on the panel's top edge; a panel without any detected switch says
+    so inside it, with the missed and pre-held counts.
 
     Parameters
     ----------
@@ -354,51 +546,124 @@ def figure_detectors(summary: pd.DataFrame, detectors: pd.DataFrame) -> Figure:
     dashes = {s: ("-", "--", ":", "-.")[i % 4] for i, s in enumerate(scenarios)}
     markers = {d: _MARKERS[i % len(_MARKERS)] for i, d in enumerate(names)}
     x_label = r"$r_s$  ($R = r_s I$, log scale)"
+    delay_label = "median delay [steps]\nover detected switches"
+    level = f"{100 * UNDETECTED_LEVEL:.0f}%"
+    annotations = []
+    marked = {"hollow": False, "none": False}
+    crosses_b: list[Any] = []
     with plt.rc_context(_rc()):
         fig, (ax_a, ax_b, ax_c) = plt.subplots(1, 3, figsize=(FIGURE_WIDTH_IN, FIGURE_HEIGHT_IN),
                                                layout="constrained")  # fmt: skip
+        switching = set(_reference_switching(scenarios, summary, paper_first=False))
         for (scenario, detector), rows in summary.groupby(["scenario", "detector"], sort=False):
             rows = rows.sort_values("r_s")
             style = {"color": colours[detector], "linestyle": dashes[scenario], "marker": markers[detector]}
             ax_a.fill_between(rows["r_s"], rows["cost_q25"], rows["cost_q75"], color=style["color"],
                               alpha=0.08, linewidth=0)  # fmt: skip
             ax_a.plot(rows["r_s"], rows["cost_median"], **style, label=f"{scenario} · {detector}")
-            if rows["switches"].sum() > 0:
-                ax_b.plot(rows["r_s"], rows["switch_delay_median"], **style)
-                for _, row in rows[rows["missed_share"] > 0].iterrows():
-                    y = row["switch_delay_median"] if np.isfinite(row["switch_delay_median"]) else 0.0
-                    ax_b.annotate(f"{100 * row['missed_share']:.0f}%✗", (row["r_s"], y), xytext=(3, 3),
-                                  textcoords="offset points", fontsize=FONT_PT - 2,
-                                  color=style["color"])  # fmt: skip
+            if scenario not in switching:
+                continue
+            delay = rows["switch_delay_median"].to_numpy(dtype=float)
+            undetected = undetected_share(rows)
+            ax_b.plot(rows["r_s"], delay, color=style["color"], linestyle=style["linestyle"], gid=scenario)
+            fast = np.isfinite(delay) & ~(undetected > UNDETECTED_LEVEL)
+            slow = np.isfinite(delay) & (undetected > UNDETECTED_LEVEL)
+            ax_b.plot(rows["r_s"][fast], delay[fast], linestyle="none", marker=style["marker"],
+                      color=style["color"])  # fmt: skip
+            if slow.any():
+                marked["hollow"] = True
+                ax_b.plot(rows["r_s"][slow], delay[slow], linestyle="none", marker=style["marker"],
+                          color=style["color"], mfc="white", zorder=4)  # fmt: skip
+                for r_s, y, share in zip(rows["r_s"][slow], delay[slow], undetected[slow]):
+                    annotations.append(ax_b.annotate(
+                        f"{100 * share:.0f}% undetected", (r_s, y), xytext=(3, 3), textcoords="offset points",
+                        fontsize=FONT_PT - 2.5, color=style["color"]))  # fmt: skip
+            none = ~np.isfinite(delay) & (rows["switches"].to_numpy(dtype=float) > 0)
+            if none.any():
+                crosses_b += ax_b.plot(rows["r_s"][none], np.full(int(none.sum()), _TOP), linestyle="none",
+                                       marker="x", markersize=5, color=style["color"],
+                                       transform=ax_b.get_xaxis_transform(), clip_on=False,
+                                       zorder=5)  # fmt: skip
         ax_a.axhline(100.0, color="0.3", linestyle="--", linewidth=0.8, zorder=1)
         _log_r_s_axis(ax_a, summary["r_s"].to_numpy(), x_label)
         ax_a.set_ylabel(r"relative cost $\mathcal{J}(r_s)$ [%]")
         n_seeds = int(summary["n_seeds"].max()) if len(summary) else 0
         _panel_tag(ax_a, f"(a)  {n_seeds} seeds")
         _log_r_s_axis(ax_b, summary["r_s"].to_numpy(), x_label)
-        ax_b.set_ylim(bottom=0)
-        ax_b.set_ylabel("median delay per switch [steps]")
-        _panel_tag(ax_b, "(b)  switch-pooled, n%✗ missed")
+        ax_b.set_ylabel(delay_label)
+        _panel_tag(ax_b, "(b)  delay per switch")
+        shown = summary[summary["scenario"].isin(switching)]
+        if not switching:
+            _no_detection(ax_b, what="no switch (fixed schedules only)", r_s=summary["r_s"])
+        elif not np.isfinite(shown["switch_delay_median"].to_numpy(dtype=float)).any():
+            _, missed, preheld = _outcome_counts(shown)
+            _no_detection(ax_b, missed, preheld, r_s=summary["r_s"])
+        else:
+            _delay_ylim(ax_b, shown["switch_delay_median"])
+            marked["none"] |= bool(crosses_b)
+        if not marked["none"]:  # the panel's message says it: no ✗ over it
+            for line in crosses_b:
+                line.remove()
+
+        x = detectors["false_alarms_per_1000"].to_numpy(dtype=float)
+        y = detectors["switch_delay_median"].to_numpy(dtype=float)
+        undetected = undetected_share(detectors)
         for _, rows in detectors.groupby("rule", sort=False):
             ax_c.plot(rows["false_alarms_per_1000"], rows["switch_delay_median"], color="0.6", linewidth=0.7,
                       zorder=1)  # fmt: skip
-            for _, row in rows.iterrows():
-                point = ([row["false_alarms_per_1000"]], [row["switch_delay_median"]])
-                ax_c.plot(*point, linestyle="none", marker=markers[row["detector"]],
-                          color=colours[row["detector"]], zorder=3)  # fmt: skip
-                ax_c.annotate(row["detector"], (row["false_alarms_per_1000"], row["switch_delay_median"]),
-                              xytext=(3, 2), textcoords="offset points", fontsize=FONT_PT - 2)  # fmt: skip
+        for i, row in enumerate(detectors.itertuples(index=False)):
+            style = {"marker": markers[row.detector], "color": colours[row.detector], "linestyle": "none"}
+            if not np.isfinite(y[i]):
+                if np.isfinite(x[i]) and row.switches > 0 and np.isfinite(y).any():
+                    marked["none"] = True
+                    ax_c.plot([x[i]], [_TOP], markersize=5, transform=ax_c.get_xaxis_transform(),
+                              clip_on=False, zorder=5, **(style | {"marker": "x"}))  # fmt: skip
+                continue
+            hollow = {"mfc": "white"} if undetected[i] > UNDETECTED_LEVEL else {}
+            marked["hollow"] |= bool(hollow)
+            ax_c.plot([x[i]], [y[i]], zorder=3, **style, **hollow)
+        # one label per point: detectors at the same point named together
+        groups: dict[tuple[float, float], list[int]] = {}
+        for i in range(len(detectors)):
+            if np.isfinite(x[i]) and np.isfinite(y[i]):
+                groups.setdefault((round(x[i], 9), round(y[i], 9)), []).append(i)
+        for (px, py), members in groups.items():
+            label = ", ".join(str(detectors["detector"].iloc[i]) for i in members)
+            worst = max(undetected[i] for i in members)
+            if worst > UNDETECTED_LEVEL:
+                label += f" ({100 * worst:.0f}% undetected)"
+            annotations.append(ax_c.annotate(label, (px, py), xytext=(3, 2), textcoords="offset points",
+                                             fontsize=FONT_PT - 2.5))  # fmt: skip
         ax_c.set_xlabel("false alarms per 1,000 steps")
-        ax_c.set_ylabel("median delay per switch [steps]")
-        ax_c.set_ylim(bottom=0)
+        ax_c.set_ylabel(delay_label)
         ax_c.set_xlim(left=0)
         ax_c.grid(True, linewidth=0.4, alpha=0.35)
         _panel_tag(ax_c, "(c)  operating points")
+        if not np.isfinite(y).any():
+            _no_detection(ax_c, *_detector_counts(detectors))
+        else:
+            _delay_ylim(ax_c, y)
+            finite_x = x[np.isfinite(x)]
+            right = max(1.0, 1.6 * float(finite_x.max())) if finite_x.size else 1.0
+            ax_c.set_xlim(-0.04 * right, right)  # a point at 0 false alarms is drawn whole
         handles = [plt.Line2D([], [], color=colours[d], marker=markers[d], label=d) for d in names]
         handles += [plt.Line2D([], [], color="0.3", linestyle=dashes[s], label=s) for s in scenarios]
-        fig.legend(handles=handles, loc="outside lower center", ncols=min(len(handles), 8), frameon=False,
+        if marked["hollow"]:
+            handles.append(plt.Line2D([], [], color="0.3", marker="o", mfc="white", linestyle="none",
+                                      label=f"> {level} undetected"))  # fmt: skip
+        if marked["none"]:
+            handles.append(plt.Line2D([], [], color="0.3", marker="x", linestyle="none",
+                                      label="none detected (top edge)"))  # fmt: skip
+        fig.legend(handles=handles, loc="outside lower center", ncols=min(len(handles), 6), frameon=False,
                    fontsize=FONT_PT - 1.5)  # fmt: skip
+        _declutter(fig, annotations)
     return fig
+
+
+def _detector_counts(detectors: pd.DataFrame) -> tuple[int, int]:
+    """(missed, pre-held) switches of the detectors table, over every detector."""
+    _, missed, preheld = _outcome_counts(detectors)
+    return missed, preheld
 
 
 def figure_trajectory(frame: pd.DataFrame, mode_names: tuple[str, ...] | list[str]) -> Figure:
