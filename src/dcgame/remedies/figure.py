@@ -1,7 +1,9 @@
 """The remedies study's figure: the cost–delay Pareto front per r_s, and the probing energy paid.
 
 Drawn from ``remedies_summary`` only (no statistic computed here except which points are
-non-dominated). matplotlib is imported inside the functions (Agg backend).
+non-dominated). A remedy that leaves most switches undetected is marked, never drawn as a fast
+one; a panel without any delay says why inside it (:data:`dcgame.plotting.UNDETECTED_LEVEL`).
+matplotlib is imported inside the functions (Agg backend).
 """
 
 from __future__ import annotations
@@ -13,7 +15,16 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pandas as pd
 
-from ..plotting import FONT_PT, _pyplot, _rc
+from ..plotting import (
+    FONT_PT,
+    UNDETECTED_LEVEL,
+    _log_r_s_axis,
+    _no_detection,
+    _outcome_counts,
+    _pyplot,
+    _rc,
+    undetected_share,
+)
 
 if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.figure import Figure
@@ -64,22 +75,40 @@ def _label(remedy: str, params: str) -> str:
     return f"{remedy} ({', '.join(shown)})" if shown else str(remedy)
 
 
+def _default_schedule(summary: pd.DataFrame) -> str:
+    """The first schedule with a switch and a finite delay, else with a switch, else the first."""
+    schedules = list(dict.fromkeys(summary["schedule"]))
+    switches = summary.groupby("schedule", sort=False)["switches"].sum() if "switches" in summary else None
+    finite = summary.groupby("schedule", sort=False)["delay_median"].apply(
+        lambda v: bool(np.isfinite(v.to_numpy(dtype=float)).any()))
+    with_switch = [s for s in schedules if switches is None or switches.get(s, 0) > 0]
+    for candidates in ([s for s in with_switch if finite.get(s, False)], with_switch, schedules):
+        if candidates:
+            return candidates[0]
+    raise ValueError("remedies summary: no rows")
+
+
 def figure_remedies(
     summary: pd.DataFrame, *, schedule: str | None = None, bounds: Sequence[str] = ()
 ) -> Figure:
     """The cost–delay plane per r_s and the probing energy per remedy.
 
     One panel per r_s: each remedy's median relative state cost (%) against its median aggregated
-    detection delay, with the 95 % bootstrap intervals as error bars, and the Pareto front of
-    those medians as a line. The last panel: each probing remedy's median probing energy Σ‖δ_k‖²
-    against r_s (log scale; remedies that never probe are left out).
+    detection delay (over the runs whose every switch was detected), with the 95 % bootstrap
+    intervals as error bars, and the Pareto front of those medians as a line. A remedy whose
+    undetected share of switches (missed + pre-held) is above
+    :data:`~dcgame.plotting.UNDETECTED_LEVEL` carries a ✗ over its marker (on the panel's right
+    edge when it has no delay); a panel in which no remedy has a delay says so inside it, and so
+    does one of a schedule without switches. The last panel: each probing remedy's median
+    probing energy Σ‖δ_k‖² against r_s (log scale; remedies that never probe are left out).
 
     Parameters
     ----------
     summary : DataFrame
         ``remedies_summary``.
     schedule : str, optional
-        The schedule drawn (default: the first one with a finite delay, i.e. with switches).
+        The schedule drawn (default: the first one with switches and a finite delay, else the
+        first with switches).
     bounds : sequence of str
         Remedies that are bounds, not candidates (the MJLS oracle): drawn hollow, left out of the
         Pareto front and of the axis limits; one beyond the right edge is marked there with its
@@ -88,9 +117,11 @@ def figure_remedies(
     plt = _pyplot()
     summary = summary.assign(params=summary["params"].fillna("").astype(str))  # "" when read back from CSV
     if schedule is None:
-        with_delay = summary[np.isfinite(summary["delay_median"].to_numpy(dtype=float))]
-        schedule = (with_delay if not with_delay.empty else summary)["schedule"].iloc[0]
+        schedule = _default_schedule(summary)
     rows = summary[summary["schedule"] == schedule]
+    if rows.empty:
+        known = ", ".join(map(str, dict.fromkeys(summary["schedule"])))
+        raise ValueError(f"remedies summary: no rows for schedule {schedule!r}; known: {known}")
     r_values = list(dict.fromkeys(rows["r_s"]))
     keys = list(dict.fromkeys(zip(rows["remedy"], rows["params"])))
     style = {k: {"color": _COLOURS[i % len(_COLOURS)], "marker": _MARKERS[i % len(_MARKERS)]}
@@ -98,20 +129,49 @@ def figure_remedies(
     n_panels = len(r_values) + 1
     cols = min(4, n_panels)
     grid_rows = math.ceil(n_panels / cols)
+    level = f"{100 * UNDETECTED_LEVEL:.0f}%"
+    any_undetected = False
     with plt.rc_context(_rc()):
         fig, axes = plt.subplots(grid_rows, cols, figsize=(7.0, 1.9 * grid_rows + 0.9), squeeze=False)
         flat = axes.ravel()
-        for ax, r_s in zip(flat, r_values):
+        for i, (ax, r_s) in enumerate(zip(flat, r_values)):
             at = rows[rows["r_s"] == r_s]
             bound = at["remedy"].isin(list(bounds)).to_numpy()
+            ax.set_title(f"r_s = {r_s:g}", pad=2)
+            ax.grid(alpha=0.3, lw=0.4)
+            ax.set_xlabel("aggregated delay [steps]")
+            if i % cols == 0:
+                ax.set_ylabel("state cost [% of baseline]")
+            delay = at["delay_median"].to_numpy(dtype=float)
+            if "switches" in at and not (at["switches"].to_numpy(dtype=float) > 0).any():
+                _no_detection(ax, what="no switch (fixed schedule)")
+                ax.set_xticks([])
+                continue
+            if not np.isfinite(delay[~bound]).any():
+                detected, missed, preheld = _outcome_counts(at[~bound])
+                what = ("no switch detected\nby any remedy" if detected == 0
+                        else "no remedy's run detects\nevery switch")  # fmt: skip
+                _no_detection(ax, missed, preheld, what=what)
+                ax.set_xticks([])
+                continue
+            undetected = undetected_share(at) if "detected_share" in at or "missed_share" in at else None
             x_lo = np.nanmin(at["delay_ci_low"].to_numpy(dtype=float)[~bound], initial=np.inf)
             x_hi = np.nanmax(at["delay_ci_high"].to_numpy(dtype=float)[~bound], initial=-np.inf)
             pad = max(1.0, 0.15 * (x_hi - x_lo)) if np.isfinite(x_hi - x_lo) else 1.0
-            for is_bound, (_, row) in zip(bound, at.iterrows()):
+            for j, (is_bound, (_, row)) in enumerate(zip(bound, at.iterrows())):
                 x, y = row["delay_median"], row["state_cost_median"]
-                if not (np.isfinite(x) and np.isfinite(y)):
-                    continue
                 st = style[row["remedy"], row["params"]]
+                blind = undetected is not None and undetected[j] > UNDETECTED_LEVEL
+                if not np.isfinite(y):
+                    continue
+                if not np.isfinite(x):  # no run with every switch detected: on the right edge
+                    if not is_bound:
+                        any_undetected = True
+                        ax.plot(1.0, y, marker=st["marker"], color=st["color"], ms=3.5, linestyle="none",
+                                transform=ax.get_yaxis_transform(), clip_on=False, zorder=4)  # fmt: skip
+                        ax.plot(1.0, y, marker="x", color="0.15", ms=5, mew=0.9, linestyle="none",
+                                transform=ax.get_yaxis_transform(), clip_on=False, zorder=5)  # fmt: skip
+                    continue
                 if is_bound and np.isfinite(x_hi) and x > x_hi + pad:
                     ax.plot(x_hi + pad, y, marker=">", mfc="none", color=st["color"], ms=4, linestyle="none")
                     ax.annotate(f"{x:.0f}", (x_hi + pad, y), xytext=(-3, 4), textcoords="offset points",
@@ -122,19 +182,16 @@ def figure_remedies(
                 hollow = {"mfc": "none"} if is_bound else {}
                 ax.errorbar(x, y, xerr=xerr, yerr=yerr, ms=3.5, lw=0.8, capsize=1.5, linestyle="none",
                             **st, **hollow)  # fmt: skip
+                if blind:
+                    any_undetected = True
+                    ax.plot(x, y, marker="x", color="0.15", ms=5, mew=0.9, linestyle="none", zorder=5)
             if np.isfinite(x_hi):
                 ax.set_xlim(x_lo - pad, x_hi + 1.5 * pad)
-            at = at[~bound]
-            front = pareto_front(at["delay_median"].to_numpy(), at["state_cost_median"].to_numpy())
+            cand = at[~bound]
+            front = pareto_front(cand["delay_median"].to_numpy(), cand["state_cost_median"].to_numpy())
             if front.size:
-                ax.step(at["delay_median"].to_numpy()[front], at["state_cost_median"].to_numpy()[front],
+                ax.step(cand["delay_median"].to_numpy()[front], cand["state_cost_median"].to_numpy()[front],
                         where="post", color="#555555", lw=0.7, ls="--", zorder=0)  # fmt: skip
-            ax.set_title(f"r_s = {r_s:g}", pad=2)
-            ax.grid(alpha=0.3, lw=0.4)
-        for ax in axes[:, 0]:
-            ax.set_ylabel("state cost (% of baseline)")
-        for ax in axes[-1, :]:
-            ax.set_xlabel("median delay (steps)")
         probe_ax = flat[len(r_values)]
         probing = False
         for key in keys:
@@ -144,21 +201,27 @@ def figure_remedies(
                 continue
             probing = True
             probe_ax.plot(sel["r_s"], np.where(energy > 0, energy, np.nan), lw=0.9, ms=3, **style[key])
-        probe_ax.set_xscale("log", base=2)
+        _log_r_s_axis(probe_ax, np.asarray(r_values, dtype=float), "r_s")
         if probing:
             probe_ax.set_yscale("log")
-        probe_ax.set_title("probing energy Σ‖δ‖²", pad=2)
-        probe_ax.set_xlabel("r_s")
-        probe_ax.grid(alpha=0.3, lw=0.4)
+        else:
+            _no_detection(probe_ax, what="no remedy probes")
+        probe_ax.set_title("probing energy", pad=2)
+        probe_ax.set_ylabel(r"median $\Sigma_k\|\delta_k\|^2$")
         for ax in flat[n_panels:]:
             ax.set_visible(False)
         handles = [plt.Line2D([], [], linestyle="none", ms=4, **style[k]) for k in keys]
         labels = [_label(*k) for k in keys]
-        ncol = min(4, len(keys))
+        if any_undetected:
+            handles.append(plt.Line2D([], [], linestyle="none", marker="x", color="0.15", ms=5))
+            labels.append(f"✗ > {level} of switches undetected (right edge: no delay)")
+        ncol = min(4, len(labels))
         fig.legend(handles, labels, loc="lower center", ncol=ncol, fontsize=FONT_PT - 1.5, frameon=False,
                    bbox_to_anchor=(0.5, 0.0), columnspacing=1.0, handletextpad=0.3)  # fmt: skip
-        fig.suptitle(f"Remedies on {schedule}: cost vs detection delay (95 % bootstrap intervals)",
-                     fontsize=FONT_PT)  # fmt: skip
-        legend_rows = math.ceil(len(keys) / ncol)
-        fig.tight_layout(rect=(0, 0.028 * legend_rows + 0.015, 1, 0.97), h_pad=0.6, w_pad=0.4)
+        fig.suptitle(f"Remedies on {schedule}: state cost vs median aggregated delay over the runs with "
+                     "every switch detected (95 % bootstrap intervals)", fontsize=FONT_PT - 0.5)  # fmt: skip
+        fig.canvas.draw()  # the legend's height, to keep the panels above it
+        legend = fig.legends[0].get_window_extent(fig.canvas.get_renderer())
+        bottom = legend.height / fig.bbox.height + 0.01
+        fig.tight_layout(rect=(0, bottom, 1, 0.97), h_pad=0.6, w_pad=0.4)
     return fig
