@@ -698,7 +698,27 @@ def figure_trajectory(frame: pd.DataFrame, mode_names: tuple[str, ...] | list[st
         ax_c.set_ylabel(r"$\|K - K_{true}\|_F$")
         ax_c.set_xlabel("step k")
         _panel_tag(ax_c, "(c)  gain error")
+        for ax in (ax_b, ax_c):
+            _log_ticks(ax)
     return fig
+
+
+def _log_ticks(ax: Axes) -> None:
+    """Labels of a log y axis that never overprint: the minor ticks unlabelled; three plain
+    labels when the axis spans less than half a decade, 1-2-5 major ticks below 1.5 decades,
+    else one label per decade or fewer."""
+    from matplotlib.ticker import FuncFormatter, LogLocator, MaxNLocator, NullFormatter
+
+    low, high = ax.get_ylim()
+    span = np.log10(high / low) if low > 0 and high > low else 0.0
+    ax.yaxis.set_minor_formatter(NullFormatter())
+    if span < 0.5:
+        ax.yaxis.set_major_locator(MaxNLocator(nbins=3))
+        ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:.3g}"))
+    elif span < 1.5:
+        ax.yaxis.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 5.0), numticks=6))
+    else:
+        ax.yaxis.set_major_locator(LogLocator(base=10, numticks=4))
 
 
 def save_figure(fig: Figure, folder: str | Path, stem: str, *, dpi: int = 200) -> list[str]:
