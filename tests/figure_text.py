@@ -37,10 +37,13 @@ def _drawn_tick_labels(axis) -> set[int]:
     return labels
 
 
-def text_boxes(fig) -> list[Box]:
-    """Window extents (pixels) of every drawn, visible, non-empty text of ``fig``."""
+def text_boxes(fig, dpi: float = 200) -> list[Box]:
+    """Window extents (pixels) of every drawn, visible, non-empty text of ``fig`` drawn at
+    ``dpi`` (default that of :func:`dcgame.plotting.save_figure`: text widths do not scale
+    exactly with the resolution)."""
     from matplotlib.text import Text
 
+    fig.set_dpi(dpi)
     fig.canvas.draw()
     renderer = fig.canvas.get_renderer()
     drawn_ticks: set[int] = set()
@@ -72,9 +75,9 @@ def text_boxes(fig) -> list[Box]:
     return boxes
 
 
-def overlapping_texts(fig, tol: float = 0.5) -> list[tuple[str, str]]:
+def overlapping_texts(fig, tol: float = 1.0, dpi: float = 200) -> list[tuple[str, str]]:
     """The pairs of drawn texts of ``fig`` whose extents overlap by more than ``tol`` pixels."""
-    boxes = text_boxes(fig)
+    boxes = text_boxes(fig, dpi)
     pairs = []
     for i, a in enumerate(boxes):
         for b in boxes[i + 1:]:
@@ -83,10 +86,11 @@ def overlapping_texts(fig, tol: float = 0.5) -> list[tuple[str, str]]:
     return pairs
 
 
-def texts_off_canvas(fig, tol: float = 1.0) -> list[str]:
+def texts_off_canvas(fig, tol: float = 1.0, dpi: float = 200) -> list[str]:
     """The drawn texts of ``fig`` that reach beyond the figure's edges."""
+    boxes = text_boxes(fig, dpi)
     width, height = fig.canvas.get_width_height()
-    return [b.text for b in text_boxes(fig)
+    return [b.text for b in boxes
             if b.x0 < -tol or b.y0 < -tol or b.x1 > width + tol or b.y1 > height + tol]  # fmt: skip
 
 

@@ -167,6 +167,29 @@ def test_detectors_example_figure(detectors_example) -> None:
     assert sorted(named) == sorted(detectors["detector"])
 
 
+@pytest.mark.parametrize("path", [UNDETECTABLE, ROOT / "examples" / "detectors.toml"],
+                         ids=["blind", "example"])  # fmt: skip
+def test_single_seed_part_with_detectors(path: Path) -> None:
+    # a figure = "costs" part with [[detectors]]: one curve per "scenario · detector", long labels
+    data = tomllib.loads(path.read_text())
+    default = [{"name": "bayes", "rule": "tempered_bayes"}, {"name": "cusum5", "rule": "cusum", "h": 5.0}]
+    data["detectors"] = (data.get("detectors") or default)[:3]
+    data.pop("seeds", None)
+    data["parts"] = [{"name": "single", "seeds": {"start": 1, "count": 1}, "tables": ["costs", "delays"],
+                      "figure": "costs"}]  # fmt: skip
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DcgameWarning)
+        result = Study.from_dict(data).run()
+    fig = result.plot()["single"]
+    _clean(fig)
+    ax_b = fig.axes[1]
+    assert not any(gid.startswith("fixed") for gid in _gids(ax_b))
+    if path == UNDETECTABLE:
+        assert _message(ax_b).startswith("no switch detected\n(") and not _gids(ax_b)
+    else:
+        assert not _message(ax_b) and len(_gids(ax_b)) == 3
+
+
 # --------------------------------------------------------------------------------------------
 # The remedies figure.
 
@@ -219,7 +242,7 @@ def test_remedies_figure_labels(remedies_outcomes) -> None:
     assert probe[0].get_ylabel() == r"median $\Sigma_k\|\delta_k\|^2$" and probe[0].get_xlabel() == "r_s"
     assert panels[0].get_ylabel() == "state cost [% of baseline]"
     assert all(ax.get_xlabel() == "aggregated delay [steps]" for ax in panels)
-    assert "H40_beta1" in fig._suptitle.get_text()  # the switching schedule, not the fixed one
+    assert "H40_beta1" in fig.get_suptitle()  # the switching schedule, not the fixed one
 
 
 def test_remedies_figure_of_the_undetectable_plant(remedies_outcomes) -> None:
@@ -228,10 +251,10 @@ def test_remedies_figure_of_the_undetectable_plant(remedies_outcomes) -> None:
     _clean(fig)
     panels = _remedy_panels(fig)
     assert panels and all(_message(ax).startswith("no switch detected") for ax in panels)
-    assert "fixed" not in fig._suptitle.get_text()
+    assert "fixed" not in fig.get_suptitle()
     fixed = figure_remedies(outcome.summary, schedule="fixed_beta1")
     _clean(fixed)
-    assert all(_message(ax) == "no switch (fixed schedule)" for ax in _remedy_panels(fixed))
+    assert all(_message(ax) == "no switch\n(fixed schedule)" for ax in _remedy_panels(fixed))
 
 
 # --------------------------------------------------------------------------------------------
@@ -413,3 +436,14 @@ def test_remedies_probing_panel_is_labelled_as_such_wherever_it_falls() -> None:
     assert [float(t) for t in probe.get_xticks()] == [0.25, 1.0, 4.0, 16.0]
     panels = _remedy_panels(fig)
     assert [ax.get_ylabel() for ax in panels] == ["state cost [% of baseline]", "", "", ""]
+
+
+def test_a_study_of_fixed_schedules_only_has_no_delay_curve() -> None:
+    rows = [{"scenario": name, "r_s": r_s, "n_seeds": 4, "cost_q25": 99.0, "cost_median": 100.0,
+             "cost_q75": 101.0, "delay_q25": np.nan, "delay_median": np.nan, "delay_q75": np.nan,
+             "delay_failures": 0, "switches": 0, "detected_share": np.nan, "preheld_share": np.nan,
+             "missed_share": np.nan}
+            for name in ("fixed_a", "fixed_b") for r_s in (0.25, 4.0)]  # fmt: skip
+    fig = figure_part2(pd.DataFrame(rows))
+    _clean(fig)
+    assert _message(fig.axes[1]) == "no switch\n(fixed schedules only)" and not _gids(fig.axes[1])

@@ -40,6 +40,7 @@ REFERENCE_H = 200
 #: "n% undetected", never as a fast detector; one with no detected switch at all is a ✗ on the
 #: panel's top edge. Stated in the figures' legends.
 UNDETECTED_LEVEL = 0.5
+SAVE_DPI = 200  # the resolution save_figure writes PNGs at
 _TOP = 0.96  # where a point without delay goes, in axes height (below the panel's title)
 
 _BETA_COLOURS = ("#1f4e9c", "#2a9d8f", "#e9a03b", "#c0392b")  # β = 1, 4, 6, 8 (ordered by β)
@@ -139,13 +140,27 @@ def _delay_tag(switching: list[str]) -> str:
 _LEGEND_INSIDE_MAX = 7
 
 
+# Labels longer than this (characters) do not fit two to a row inside a panel.
+_LEGEND_LABEL_INSIDE_MAX = 14
+
+
 def _scenario_legend(fig: Figure, ax: Axes, n_entries: int, **kwargs: Any) -> None:
-    if n_entries <= _LEGEND_INSIDE_MAX:
+    handles, labels = ax.get_legend_handles_labels()
+    longest = max((len(label) for label in labels), default=0)
+    if n_entries <= _LEGEND_INSIDE_MAX and longest <= _LEGEND_LABEL_INSIDE_MAX:
         ax.legend(frameon=False, ncol=2, **kwargs)
         return
     kwargs.pop("loc", None)
-    handles, labels = ax.get_legend_handles_labels()
-    fig.legend(handles, labels, loc="outside lower center", frameon=False, ncol=min(4, n_entries), **kwargs)
+    ncol = min(4 if longest <= 2 * _LEGEND_LABEL_INSIDE_MAX else 3, n_entries)
+    fig.legend(handles, labels, loc="outside lower center", frameon=False, ncol=ncol, **kwargs)
+
+
+def _delay_legend(ax: Axes, **kwargs: Any) -> None:
+    """The delay panel's legend: two columns of short labels (β=…), else one."""
+    _, labels = ax.get_legend_handles_labels()
+    short = max((len(label) for label in labels), default=0) <= 10
+    ncol = kwargs.pop("ncol", 2)
+    ax.legend(loc="best", frameon=False, ncol=ncol if short else 1, **kwargs)
 
 
 def _panel_tag(ax: Axes, tag: str) -> None:
@@ -240,6 +255,8 @@ def _declutter(fig: Figure, annotations: list[Any], step_pt: float | None = None
 
     for ann in annotations:
         ann.set_in_layout(False)
+    shown_dpi = fig.dpi
+    fig.set_dpi(SAVE_DPI)  # text widths do not scale exactly with the resolution
     fig.canvas.draw()
     fig.canvas.draw()  # constrained layout settles in two passes
     fig.set_layout_engine("none")
@@ -293,6 +310,7 @@ def _declutter(fig: Figure, annotations: list[Any], step_pt: float | None = None
             ann.set_ha(ha)
             ext = ann.get_window_extent(renderer)
         placed.append(ext)
+    fig.set_dpi(shown_dpi)
 
 
 def figure_part1(costs: pd.DataFrame, delays: pd.DataFrame) -> Figure:
@@ -329,7 +347,7 @@ def figure_part1(costs: pd.DataFrame, delays: pd.DataFrame) -> Figure:
             ax_b, f"(b)  {_delay_tag(switching)}" + (f", sum over {n_switch} switches" if n_switch else "")
         )
         if not switching:
-            _no_detection(ax_b, what="no switch (fixed schedules only)", r_s=costs["r_s"])
+            _no_detection(ax_b, what="no switch\n(fixed schedules only)", r_s=costs["r_s"])
         elif not np.isfinite(shown["aggregate_delay"].to_numpy(dtype=float)).any():
             mine = delays[delays["scenario"].isin(switching)] if delays is not None else None
             counts = _delay_table_counts(mine)
@@ -349,7 +367,7 @@ def figure_part1(costs: pd.DataFrame, delays: pd.DataFrame) -> Figure:
             if failed_any:
                 ax_b.plot([], [], linestyle="none", marker="x", color="0.3", label="a switch undetected")
             _delay_ylim(ax_b, shown["aggregate_delay"])
-            ax_b.legend(loc="best", frameon=False, ncol=2)
+            _delay_legend(ax_b)
     return fig
 
 
@@ -444,7 +462,7 @@ def figure_part2(summary: pd.DataFrame) -> Figure:
         ax_b.set_ylabel(r"median $T^{\mathrm{agg}}_{\mathrm{det}}$ [steps]")
         _panel_tag(ax_b, f"(b)  {_delay_tag(switching)}, aggregated delay")
         if not switching:
-            _no_detection(ax_b, what="no switch (fixed schedules only)", r_s=summary["r_s"])
+            _no_detection(ax_b, what="no switch\n(fixed schedules only)", r_s=summary["r_s"])
         elif not np.isfinite(shown["delay_median"].to_numpy(dtype=float)).any():
             detected, missed, preheld = _outcome_counts(shown)
             what = "no switch detected" if detected == 0 else "no seed with every switch detected"
@@ -479,7 +497,7 @@ def figure_part2(summary: pd.DataFrame) -> Figure:
             if failures_shown:
                 ax_b.plot([], [], linestyle="none", marker="x", color="0.3",
                           label="n✗: seeds missing a switch")  # fmt: skip
-            ax_b.legend(loc="best", frameon=False, ncol=1 if failures_shown else 2, fontsize=legend_pt)
+            _delay_legend(ax_b, ncol=1 if failures_shown else 2, fontsize=legend_pt)
 
         if has_share:
             ax_c = axes[2]
@@ -594,7 +612,7 @@ def figure_detectors(summary: pd.DataFrame, detectors: pd.DataFrame) -> Figure:
         _panel_tag(ax_b, "(b)  delay per switch")
         shown = summary[summary["scenario"].isin(switching)]
         if not switching:
-            _no_detection(ax_b, what="no switch (fixed schedules only)", r_s=summary["r_s"])
+            _no_detection(ax_b, what="no switch\n(fixed schedules only)", r_s=summary["r_s"])
         elif not np.isfinite(shown["switch_delay_median"].to_numpy(dtype=float)).any():
             _, missed, preheld = _outcome_counts(shown)
             _no_detection(ax_b, missed, preheld, r_s=summary["r_s"])
@@ -721,7 +739,7 @@ def _log_ticks(ax: Axes) -> None:
         ax.yaxis.set_major_locator(LogLocator(base=10, numticks=4))
 
 
-def save_figure(fig: Figure, folder: str | Path, stem: str, *, dpi: int = 200) -> list[str]:
+def save_figure(fig: Figure, folder: str | Path, stem: str, *, dpi: int = SAVE_DPI) -> list[str]:
     """Save ``fig`` as ``stem.png`` (``dpi``) and ``stem.pdf`` in ``folder``, atomically; close it.
 
     Returns the file names written.

@@ -144,8 +144,9 @@ def figure_remedies(
                 ax.set_ylabel("state cost [% of baseline]")
             delay = at["delay_median"].to_numpy(dtype=float)
             if "switches" in at and not (at["switches"].to_numpy(dtype=float) > 0).any():
-                _no_detection(ax, what="no switch (fixed schedule)")
+                _no_detection(ax, what="no switch\n(fixed schedule)")
                 ax.set_xticks([])
+                ax.set_xlabel("")  # no delay axis
                 continue
             if not np.isfinite(delay[~bound]).any():
                 detected, missed, preheld = _outcome_counts(at[~bound])
@@ -153,6 +154,7 @@ def figure_remedies(
                         else "no remedy's run detects\nevery switch")  # fmt: skip
                 _no_detection(ax, missed, preheld, what=what)
                 ax.set_xticks([])
+                ax.set_xlabel("")
                 continue
             undetected = undetected_share(at) if "detected_share" in at or "missed_share" in at else None
             x_lo = np.nanmin(at["delay_ci_low"].to_numpy(dtype=float)[~bound], initial=np.inf)
@@ -218,10 +220,14 @@ def figure_remedies(
         ncol = min(4, len(labels))
         fig.legend(handles, labels, loc="lower center", ncol=ncol, fontsize=FONT_PT - 1.5, frameon=False,
                    bbox_to_anchor=(0.5, 0.0), columnspacing=1.0, handletextpad=0.3)  # fmt: skip
-        fig.suptitle(f"Remedies on {schedule}: state cost vs median aggregated delay over the runs with "
-                     "every switch detected (95 % bootstrap intervals)", fontsize=FONT_PT - 0.5)  # fmt: skip
-        fig.canvas.draw()  # the legend's height, to keep the panels above it
-        legend = fig.legends[0].get_window_extent(fig.canvas.get_renderer())
-        bottom = legend.height / fig.bbox.height + 0.01
-        fig.tight_layout(rect=(0, bottom, 1, 0.97), h_pad=0.6, w_pad=0.4)
+        title = fig.suptitle(
+            f"Remedies on {schedule}: state cost vs median aggregated delay\n"
+            "(over the runs with every switch detected; 95 % bootstrap intervals)",
+            fontsize=FONT_PT - 0.5,
+        )
+        fig.canvas.draw()  # the legend's and the title's heights, to keep the panels clear of them
+        renderer = fig.canvas.get_renderer()
+        bottom = fig.legends[0].get_window_extent(renderer).height / fig.bbox.height + 0.01
+        top = 1.0 - title.get_window_extent(renderer).height / fig.bbox.height - 0.02
+        fig.tight_layout(rect=(0, bottom, 1, top), h_pad=0.6, w_pad=0.4)
     return fig
