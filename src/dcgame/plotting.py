@@ -615,7 +615,8 @@ def figure_detectors(summary: pd.DataFrame, detectors: pd.DataFrame) -> Figure:
             _no_detection(ax_b, what="no switch\n(fixed schedules only)", r_s=summary["r_s"])
         elif not np.isfinite(shown["switch_delay_median"].to_numpy(dtype=float)).any():
             _, missed, preheld = _outcome_counts(shown)
-            _no_detection(ax_b, missed, preheld, r_s=summary["r_s"])
+            what = "no switch detected" + ("\nby any detector" if len(names) > 1 else "")
+            _no_detection(ax_b, missed, preheld, what=what, r_s=summary["r_s"])
         else:
             _delay_ylim(ax_b, shown["switch_delay_median"])
             marked["none"] |= bool(crosses_b)
@@ -658,7 +659,8 @@ def figure_detectors(summary: pd.DataFrame, detectors: pd.DataFrame) -> Figure:
         ax_c.grid(True, linewidth=0.4, alpha=0.35)
         _panel_tag(ax_c, "(c)  operating points")
         if not np.isfinite(y).any():
-            _no_detection(ax_c, *_detector_counts(detectors))
+            what = "no switch detected" + ("\nby any detector" if len(names) > 1 else "")
+            _no_detection(ax_c, *_detector_counts(detectors), what=what)
         else:
             _delay_ylim(ax_c, y)
             finite_x = x[np.isfinite(x)]
