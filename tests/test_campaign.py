@@ -541,3 +541,82 @@ def test_a_fresh_process_sees_the_kernel_cache_on_disk() -> None:
             "print(s['loaded'], s['cached'])\n")  # fmt: skip
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.split() == ["False", "True"]
+
+
+# --------------------------------------------------------------------------- content checksums
+
+
+def _rewrite(path: Path, edit) -> None:
+    """Rewrite a chunk file with ``edit(frame)`` applied, keeping its metadata (a valid file)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(path)
+    frame = edit(table.to_pandas())
+    new = pa.Table.from_pandas(frame, preserve_index=False).replace_schema_metadata(table.schema.metadata)
+    pq.write_table(new, path, compression="zstd")
+
+
+def test_a_valid_chunk_file_with_one_changed_value_is_refused(tmp_path: Path) -> None:
+    out = tmp_path / "c"
+    run_campaign(tiny_sweep(), out, chunk_size=3, progress=False)
+    bad = out / CHUNK_DIR / f"{plan_chunks(SEEDS, 3)[1].name}.runs.parquet"
+
+    def nudge(frame: pd.DataFrame) -> pd.DataFrame:
+        frame.loc[4, "J_total"] = frame.loc[4, "J_total"] * (1 + 1e-12)
+        return frame
+
+    _rewrite(bad, nudge)
+    with pytest.raises(DcgameError, match=rf"^{bad}: its runs table does not match the checksum .*recompute$"):
+        run_campaign(tiny_sweep(), out, chunk_size=3, progress=False)
+
+
+def test_a_dropped_delay_row_is_refused(tmp_path: Path) -> None:
+    out = tmp_path / "c"
+    run_campaign(tiny_sweep(), out, chunk_size=3, progress=False)
+    bad = out / CHUNK_DIR / f"{plan_chunks(SEEDS, 3)[0].name}.delays.parquet"
+    _rewrite(bad, lambda frame: frame.iloc[1:].reset_index(drop=True))
+    with pytest.raises(DcgameError, match=rf"^{bad}: holds \d+ delays rows, \d+ were written"):
+        run_campaign(tiny_sweep(), out, chunk_size=3, progress=False)
+
+
+def test_a_one_bit_flip_in_a_data_page_is_refused(tmp_path: Path) -> None:
+    """A flipped bit that pyarrow still reads (into other values) is caught by the digest."""
+    import pyarrow.parquet as pq
+
+    out = tmp_path / "c"
+    run_campaign(tiny_sweep(), out, chunk_size=3, progress=False)
+    path = out / CHUNK_DIR / f"{plan_chunks(SEEDS, 3)[0].name}.runs.parquet"
+    data = path.read_bytes()
+    original = pq.read_table(path).to_pandas()
+    footer = int.from_bytes(data[-8:-4], "little")
+    probe = tmp_path / "probe.parquet"
+    for offset in range(4, len(data) - footer - 8):  # the data pages, before the footer
+        flipped = bytearray(data)
+        flipped[offset] ^= 0x10
+        probe.write_bytes(bytes(flipped))
+        try:
+            frame = pq.read_table(probe).to_pandas()
+        except Exception:  # noqa: BLE001 - a flip pyarrow refuses was refused before, too
+            continue
+        if frame.shape == original.shape and not frame.equals(original):
+            break
+    else:  # pragma: no cover - the file format changed
+        pytest.skip("no readable one-bit flip found")
+    path.write_bytes(bytes(flipped))
+    with pytest.raises(DcgameError, match=rf"^{path}: its runs table does not match the checksum"):
+        run_campaign(tiny_sweep(), out, chunk_size=3, progress=False)
+
+
+def test_the_digest_of_a_table_read_back_is_the_digest_written(tmp_path: Path) -> None:
+    from dcgame.experiment.runner import table_digest
+
+    out = tmp_path / "c"
+    first = run_campaign(tiny_sweep(), out, chunk_size=2, progress=False)
+    again = run_campaign(tiny_sweep(), out, chunk_size=2, progress=False)  # every chunk read back
+    assert again.chunks_reused == first.n_chunks
+    assert table_digest(again.runs) == table_digest(first.runs)
+    assert table_digest(again.delays) == table_digest(first.delays)
+    changed = first.runs.copy()
+    changed.loc[0, "J_total"] = -changed.loc[0, "J_total"]
+    assert table_digest(changed) != table_digest(first.runs)

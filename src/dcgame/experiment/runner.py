@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import hashlib
 import itertools
 import json
 import multiprocessing
@@ -70,6 +71,7 @@ __all__ = [
     "config_fingerprint",
     "sweep_fingerprint",
     "plan_chunks",
+    "table_digest",
     "run_campaign",
     "run_sweep",
     "detector_groups",
@@ -398,6 +400,28 @@ def _write_parquet(frame: pd.DataFrame, path: Path, meta: dict[str, Any]) -> Non
             os.close(fd)
 
 
+def table_digest(frame: pd.DataFrame) -> str:
+    """SHA-256 (hex) of a table's content: column names and dtypes, then every column's values.
+
+    Numeric and boolean columns are hashed by their bytes (so -0.0 and 0.0 differ), with every NaN
+    in one bit pattern (Parquet stores a missing float as null, not its NaN payload); other
+    columns (text, nullable and categorical dtypes) by :func:`pandas.util.hash_pandas_object`.
+    A table read back from a chunk file has the digest of the table that was written.
+    """
+    digest = hashlib.sha256(canonical_json([[str(c), str(t)] for c, t in frame.dtypes.items()]).encode())
+    digest.update(str(len(frame)).encode())
+    for _, column in frame.items():
+        dtype = column.dtype
+        if isinstance(dtype, np.dtype) and dtype.kind in "fiub":
+            values = np.ascontiguousarray(column.to_numpy())
+            if dtype.kind == "f":
+                values = np.where(np.isnan(values), np.array(np.nan, dtype=dtype), values)
+            digest.update(values.tobytes())
+        else:
+            digest.update(pd.util.hash_pandas_object(column, index=False).to_numpy().tobytes())
+    return digest.hexdigest()
+
+
 def _read_parquet(path: Path) -> tuple[pd.DataFrame, dict[str, Any]]:
     import pyarrow.parquet as pq
 
@@ -676,6 +700,8 @@ def _check_chunk(runs: pd.DataFrame, delays: pd.DataFrame, chunk: Chunk, sweep: 
 
 
 def _load_chunk(folder: Path, chunk: Chunk, fingerprint: str, sweep: Sweep) -> SweepResult:
+    """Read a finished chunk back and verify it: its configuration, the row counts of both tables
+    and their content digests (:func:`table_digest`) recorded when it was written, its seeds."""
     runs_path, delays_path = _chunk_paths(folder, chunk)
     if not delays_path.exists():
         raise DcgameError(
@@ -683,9 +709,22 @@ def _load_chunk(folder: Path, chunk: Chunk, fingerprint: str, sweep: Sweep) -> S
         )
     runs, meta_r = _read_parquet(runs_path)
     delays, meta_d = _read_parquet(delays_path)
+    again = f"delete {runs_path.name} and {delays_path.name} to recompute"
     for path, meta in ((runs_path, meta_r), (delays_path, meta_d)):
         if meta.get("fingerprint") != fingerprint or meta.get("chunk") != chunk.index:
             raise DcgameError(f"{path}: written by another campaign configuration; delete it to recompute")
+        if not isinstance(meta.get("rows"), dict) or not isinstance(meta.get("digest"), dict):
+            raise DcgameError(f"{path}: carries no content checksum; {again}")
+    if (meta_r["rows"], meta_r["digest"]) != (meta_d["rows"], meta_d["digest"]):
+        raise DcgameError(f"{delays_path}: its checksums are not those of {runs_path.name} (another "
+                          f"run's file?); {again}")  # fmt: skip
+    for path, kind, frame in ((runs_path, "runs", runs), (delays_path, "delays", delays)):
+        if len(frame) != meta_r["rows"].get(kind):
+            raise DcgameError(f"{path}: holds {len(frame)} {kind} rows, {meta_r['rows'].get(kind)} were "
+                              f"written (the file is damaged); {again}")  # fmt: skip
+        if table_digest(frame) != meta_r["digest"].get(kind):
+            raise DcgameError(f"{path}: its {kind} table does not match the checksum written with it "
+                              f"(the file is damaged); {again}")  # fmt: skip
     _check_chunk(runs, delays, chunk, sweep, runs_path)
     return SweepResult(runs=runs, delays=delays)
 
@@ -1239,11 +1278,15 @@ def run_campaign(
     lock = contextlib.nullcontext() if folder is None else _folder_lock(folder)
     with lock:
         finished: set[int] = set()
+        reused: dict[int, SweepResult] = {}
         if folder is not None:
             chunk_dir = folder / CHUNK_DIR
             _check_or_write_config(folder, config, fingerprint, len(chunks))
             _remove_temporaries(chunk_dir)
             finished = {c.index for c in chunks if _chunk_paths(chunk_dir, c)[0].exists()}
+            # Verified before any work (configuration, row counts, content digests): a damaged
+            # chunk is refused naming its file, never mixed in.
+            reused = {i: _load_chunk(chunk_dir, by_index[i], fingerprint, sweep) for i in sorted(finished)}
         todo = [c for c in chunks if c.index not in finished]
         if finished and announce is not None:
             announce(f"resuming from {folder}: reused {len(finished)} of {len(chunks)} chunks")
@@ -1272,7 +1315,10 @@ def run_campaign(
                     if folder is not None:
                         runs_path, delays_path = _chunk_paths(chunk_dir, chunk)
                         meta = {"fingerprint": fingerprint, "chunk": index,
-                                "seeds": [chunk.seeds[0], chunk.seeds[-1], len(chunk.seeds)]}  # fmt: skip
+                                "seeds": [chunk.seeds[0], chunk.seeds[-1], len(chunk.seeds)],
+                                "rows": {"runs": len(result.runs), "delays": len(result.delays)},
+                                "digest": {"runs": table_digest(result.runs),
+                                           "delays": table_digest(result.delays)}}  # fmt: skip
                         _write_parquet(result.delays, delays_path, meta)
                         _write_parquet(result.runs, runs_path, meta)  # the commit mark: written last
                     done += 1
@@ -1289,11 +1335,8 @@ def run_campaign(
         finally:
             close()
 
-        parts = [
-            results_in_memory[c.index] if c.index in results_in_memory
-            else _load_chunk(chunk_dir, c, fingerprint, sweep)
-            for c in chunks
-        ]  # fmt: skip
+        parts = [results_in_memory[c.index] if c.index in results_in_memory else reused[c.index]
+                 for c in chunks]  # fmt: skip
         assembled = assemble(parts, sweep)
         files = []
         if tables_prefix is not None and folder is not None:
