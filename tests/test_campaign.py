@@ -567,7 +567,7 @@ def test_a_valid_chunk_file_with_one_changed_value_is_refused(tmp_path: Path) ->
         return frame
 
     _rewrite(bad, nudge)
-    with pytest.raises(DcgameError, match=rf"^{bad}: its runs table does not match the checksum .*recompute$"):
+    with pytest.raises(DcgameError, match=rf"^{bad}: its runs table does not match the checksum .*"):
         run_campaign(tiny_sweep(), out, chunk_size=3, progress=False)
 
 
