@@ -2,7 +2,9 @@
 
 Each subcommand lives in :mod:`dcgame.commands` as a module with ``add_parser(subparsers)`` and
 ``run(args) -> int``. Bad input raises :class:`~dcgame.errors.DcgameError`; here it becomes one
-line on stderr and exit status 2. Any other exception is a bug: the last-resort handler of
+line on stderr and exit status 2, and so does an :class:`OSError` the environment caused (disk full,
+read-only file system, permissions, a name too long: :func:`dcgame.preflight.environment_error_line`,
+naming the path and the cause). Any other exception is a bug: the last-resort handler of
 :func:`main` prints one line ("internal error: … — please report, details in LOG") and exits 1,
 with the traceback only in the log file (see :func:`dcgame.preflight.write_error_log`). Warnings
 raised while a command runs go through :func:`dcgame.preflight.capture_warnings`: the package's
@@ -75,12 +77,29 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"{prefix}: interrupted", file=sys.stderr)
         return 130
+    except OSError as exc:  # the environment (disk full, read-only, permissions, a name too long)
+        line = preflight.environment_error_line(exc, out)
+        if line is None:
+            return _internal_error(prefix, exc, argv, out)
+        print(f"{prefix}: error: {line}", file=sys.stderr)
+        if not out_existed:
+            preflight.remove_if_empty(out)
+        return 2
     except Exception as exc:  # last resort: a bug, never a traceback on the terminal
-        log = preflight.write_error_log(
-            exc, argv if argv is not None else sys.argv[1:], getattr(args, "out", None)
-        )
-        print(f"{prefix}: {preflight.internal_error_line(exc, log)}", file=sys.stderr)
-        return 1
+        return _internal_error(prefix, exc, argv, out)
+
+
+def _internal_error(prefix: str, exc: BaseException, argv: Sequence[str] | None, out: object) -> int:
+    """The last-resort line (exit 1); the traceback goes to the log. Never raises itself."""
+    from . import preflight
+
+    try:
+        log = preflight.write_error_log(exc, argv if argv is not None else sys.argv[1:], out)
+        line = preflight.internal_error_line(exc, log)
+    except Exception:  # noqa: BLE001 - the handler of last resort must not fail
+        line = f"internal error: {type(exc).__name__} — please report"
+    print(f"{prefix}: {line}", file=sys.stderr)
+    return 1
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -63,16 +63,18 @@ def prepare_output_dir(path: str | os.PathLike[str], *, option: str = "--out") -
     if not os.fspath(path).strip():
         raise DcgameError(f"{option}: expected a folder name, got an empty string")
     folder = Path(path)
-    if folder.exists() and not folder.is_dir():
-        raise DcgameError(f"{option}: {str(folder)!r} is a file, expected a folder")
+    shown = repr(str(folder))
     try:
+        if folder.is_symlink() and not folder.exists():
+            target = os.readlink(folder)
+            raise DcgameError(f"{option}: {shown} is a symbolic link to {target!r}, which does not exist")
+        if folder.exists() and not folder.is_dir():
+            raise DcgameError(f"{option}: {shown} is a file, expected a folder")
         folder.mkdir(parents=True, exist_ok=True)
-    except FileExistsError:
-        raise DcgameError(f"{option}: cannot create folder {str(folder)!r}: a parent is a file") from None
-    except NotADirectoryError:
-        raise DcgameError(f"{option}: cannot create folder {str(folder)!r}: a parent is a file") from None
+    except (FileExistsError, NotADirectoryError):
+        raise DcgameError(f"{option}: cannot create folder {shown}: a parent is a file") from None
     except OSError as exc:
-        raise DcgameError(f"{option}: cannot create folder {str(folder)!r} ({exc.strerror})") from None
+        raise DcgameError(f"{option}: cannot create folder {shown} ({exc.strerror})") from None
     try:
         with tempfile.NamedTemporaryFile(dir=folder, prefix=".dcgame-probe-", delete=True):
             pass

@@ -28,6 +28,9 @@ from __future__ import annotations
 import contextlib
 import contextvars
 import datetime
+import errno
+import hashlib
+import json
 import math
 import os
 import sys
@@ -58,6 +61,10 @@ __all__ = [
     "indistinguishable_modes",
     "warn_indistinguishable",
     "check_seed_count",
+    "run_fingerprint",
+    "check_output_folder",
+    "finish_output_folder",
+    "environment_error_line",
     "schedule_switches",
     "check_study_run",
     "check_reproduce_run",
@@ -761,10 +768,15 @@ def remove_if_empty(folder: Any) -> None:
 
 
 def _log_folder(out: Any) -> Path:
-    if out:
-        folder = Path(os.fspath(out))
-        if folder.is_dir() and os.access(folder, os.W_OK):
-            return folder
+    """``out`` if it is a writable folder, else the system's temporary folder; never raises
+    (a path the file system refuses to look at, e.g. a component over 255 bytes, counts as none)."""
+    try:
+        if out:
+            folder = Path(os.fspath(out))
+            if folder.is_dir() and os.access(folder, os.W_OK):
+                return folder
+    except (OSError, TypeError, ValueError):
+        pass
     return Path(tempfile.gettempdir())
 
 
@@ -774,25 +786,188 @@ def write_error_log(exc: BaseException, argv: Sequence[str], out: Any = None) ->
     ``OUT`` is the command's output folder if it exists already; otherwise (no ``--out``, or the
     command failed before creating it) the log goes to the system's temporary folder as
     ``dcgame-error-<pid>.log``, so a failed command never creates an output folder. Returns the
-    path, or ``None`` if no log could be written.
+    path, or ``None`` if no log could be written. It never raises (it is the last-resort handler's),
+    and a log it could not write completely (a full disk) is removed rather than left empty.
     """
-    from . import __version__
+    try:
+        from . import __version__
 
-    folder = _log_folder(out)
-    in_out = folder != Path(tempfile.gettempdir()) or (out is not None and Path(os.fspath(out)) == folder)
-    path = folder / ("dcgame-error.log" if in_out else f"dcgame-error-{os.getpid()}.log")
-    text = (
-        f"dcgame {__version__} internal error at "
-        f"{datetime.datetime.now(datetime.UTC).strftime('%Y-%m-%dT%H:%M:%SZ')}\n"
-        f"command: dcgame {' '.join(map(str, argv))}\n"
-        f"python {sys.version.split()[0]} on {sys.platform}\n\n"
-        + "".join(traceback.format_exception(type(exc), exc, exc.__traceback__))
-    )
+        folder = _log_folder(out)
+        in_out = folder != Path(tempfile.gettempdir()) or (out is not None and Path(os.fspath(out)) == folder)
+        path = folder / (ERROR_LOG if in_out else f"dcgame-error-{os.getpid()}.log")
+        text = (
+            f"dcgame {__version__} internal error at "
+            f"{datetime.datetime.now(datetime.UTC).strftime('%Y-%m-%dT%H:%M:%SZ')}\n"
+            f"command: dcgame {' '.join(map(str, argv))}\n"
+            f"python {sys.version.split()[0]} on {sys.platform}\n\n"
+            + "".join(traceback.format_exception(type(exc), exc, exc.__traceback__))
+        )
+    except Exception:  # noqa: BLE001 - the handler of last resort must not fail itself
+        return None
     try:
         path.write_text(text, encoding="utf-8")
     except OSError:
+        with contextlib.suppress(OSError):
+            path.unlink()
         return None
     return path
+
+
+# Environment failures: the file system or the system refused, not the input and not a bug.
+ENVIRONMENT_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM,
+                                errno.ENAMETOOLONG, errno.EMFILE, errno.ENFILE, errno.EIO, errno.ELOOP,
+                                errno.ENOTDIR, errno.EXDEV})  # fmt: skip
+
+
+def environment_error_line(exc: OSError, out: Any = None) -> str | None:
+    """The one line for an :class:`OSError` the environment caused (disk full, read-only file
+    system, permission, name too long …): the path, the cause and what to do; ``None`` when the
+    error number is none of :data:`ENVIRONMENT_ERRNOS` (then it is treated as a bug)."""
+    if exc.errno not in ENVIRONMENT_ERRNOS:
+        return None
+    path = exc.filename if exc.filename is not None else out
+    where = f"{os.fsdecode(path)}: " if path is not None else ""
+    cause = exc.strerror or os.strerror(exc.errno)
+    name = errno.errorcode.get(exc.errno, str(exc.errno))
+    again = "; the finished work is kept: fix this and run the same command again to resume"
+    return f"{where}{cause} ({name}){again if out is not None else ''}"
+
+
+# --------------------------------------------------------------------------- the output folder
+
+MANIFEST = "manifest.json"
+ERROR_LOG = "dcgame-error.log"
+CAMPAIGN_SUFFIX = "_campaign"  # as dcgame.experiment.api.CAMPAIGN_SUFFIX
+REMOVING_SUFFIX = ".removing"  # a part's campaign folder renamed for removal (clean-up in progress)
+
+
+def run_fingerprint(resolved: Any, *, figures: bool) -> str:
+    """SHA-256 (hex) of what a run writes: its resolved study (``Study.to_manifest()``) and
+    whether it writes figures. Recorded in ``manifest.json`` as ``run_fingerprint``."""
+    from .io import to_jsonable
+
+    text = json.dumps(to_jsonable({"resolved": resolved, "figures": bool(figures)}), sort_keys=True,
+                      separators=(",", ":"), ensure_ascii=True)  # fmt: skip
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _own_entry(name: str, parts: Sequence[str]) -> bool:
+    """Whether ``name`` in an output folder is a file or folder a run of these parts writes."""
+    if name.startswith("."):
+        if name.startswith(".dcgame-probe-"):
+            return True
+        if name.endswith(REMOVING_SUFFIX):
+            return _own_entry(name[1 : -len(REMOVING_SUFFIX)], parts)
+        if name.endswith(".tmp") and name.count(".") >= 3:  # .NAME.RANDOM.tmp of io.atomic_open
+            return _own_entry(name[1:-4].rsplit(".", 1)[0], parts)
+        return False
+    if name in (MANIFEST, ERROR_LOG, "precheck.csv", "precheck.parquet"):
+        return True
+    return any(name.startswith((f"{part}_", f"figure_{part}.")) for part in parts)
+
+
+def _is_campaign(path: Path) -> bool:
+    return path.name.endswith(CAMPAIGN_SUFFIX) and (path / "campaign.json").is_file()
+
+
+def _remove_tree(path: Path) -> None:
+    """Remove a folder so that an interruption leaves either the folder or nothing under its name:
+    rename it to ``.NAME.removing`` first (atomic), then delete that."""
+    import shutil
+
+    trash = path if path.name.endswith(REMOVING_SUFFIX) else path.with_name(f".{path.name}{REMOVING_SUFFIX}")
+    if trash != path:
+        if os.path.lexists(trash):
+            shutil.rmtree(trash)
+        os.replace(path, trash)
+    shutil.rmtree(trash)
+
+
+def _sweep_leftovers(folder: Path, parts: Sequence[str], *, campaigns: bool) -> None:
+    """Remove what an interrupted run of these parts may leave: temporary files, folders being
+    removed, an empty error log, and (``campaigns``) the parts' campaign folders."""
+    for entry in sorted(os.listdir(folder)):
+        path = folder / entry
+        if not _own_entry(entry, parts):
+            continue
+        if entry.endswith(REMOVING_SUFFIX) or (campaigns and entry.endswith(CAMPAIGN_SUFFIX)):
+            if path.is_dir() and not path.is_symlink():
+                _remove_tree(path)
+        elif entry.startswith(".") and path.is_file():
+            path.unlink()
+        elif entry == ERROR_LOG and path.is_file() and path.stat().st_size == 0:
+            path.unlink()
+
+
+def check_output_folder(
+    path: str | os.PathLike[str],
+    *,
+    parts: Sequence[str],
+    run_id: str,
+    overwrite: bool = False,
+    option: str = "--out",
+) -> str:
+    """Decide what a run may do with its output folder, before any work; returns the state.
+
+    - ``"new"``: the folder is missing or empty, or holds only files this run writes (an earlier,
+      unfinished run of it); temporary leftovers of an interrupted run are removed;
+    - ``"complete"``: it holds this very run, finished (``manifest.json`` with the same
+      :func:`run_fingerprint`); the caller says so and does nothing (leftovers of an interrupted
+      clean-up are removed);
+    - refused (:class:`DcgameError`, one line naming the folder): it holds a different finished
+      run, a dcgame campaign of other parts, or other files, unless ``overwrite``.
+
+    With ``overwrite`` the previous run is discarded first: its ``manifest.json`` (first), the
+    files that manifest lists, and the campaign folders of these parts; no other file is removed.
+    """
+    folder = Path(path)
+    shown = repr(str(folder))
+    try:
+        entries = sorted(os.listdir(folder))
+    except (FileNotFoundError, NotADirectoryError):
+        return "new"  # prepare_output_dir creates it, or says what is in the way
+    except OSError as exc:
+        raise DcgameError(f"{option}: cannot read folder {shown} ({exc.strerror})") from None
+    if MANIFEST in entries:
+        try:
+            stored = json.loads((folder / MANIFEST).read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            stored = None
+        stored = stored if isinstance(stored, dict) else {}
+        if stored.get("run_fingerprint") == run_id and not overwrite:
+            _sweep_leftovers(folder, parts, campaigns=True)
+            return "complete"
+        if not overwrite:
+            command = stored.get("command")
+            what = " ".join(map(str, command)) if isinstance(command, list) else "not this run"
+            raise DcgameError(f"{option}: {shown} holds a different finished run ({MANIFEST}: {what}); use "
+                              f"another folder, or --overwrite to replace it")  # fmt: skip
+        (folder / MANIFEST).unlink()  # first: the folder no longer claims to hold a complete run
+        listed = stored.get("files")
+        for name in listed if isinstance(listed, list) else []:
+            if isinstance(name, str) and name and os.sep not in name and not name.startswith("."):
+                with contextlib.suppress(FileNotFoundError, IsADirectoryError):
+                    (folder / name).unlink()
+    foreign = [e for e in entries if e != MANIFEST and not _own_entry(e, parts)]
+    if foreign and not overwrite:
+        other = next((e for e in foreign if _is_campaign(folder / e)), None)
+        if other is not None:
+            raise DcgameError(f"{option}: {shown} holds an unfinished run of other parts ({other}/); use "
+                              f"another folder, or --overwrite to write this run beside it")  # fmt: skip
+        raise DcgameError(
+            f"{option}: {shown} is not empty and holds no run of this study ({len(foreign)} other "
+            f"entries, e.g. {foreign[0]!r}); use a new or empty folder, or --overwrite to write into it"
+        )
+    _sweep_leftovers(folder, parts, campaigns=overwrite)
+    return "new"
+
+
+def finish_output_folder(folder: Path, parts: Sequence[str]) -> None:
+    """The clean-up after ``manifest.json`` is written: each part's campaign folder is renamed
+    to ``.<part>_campaign.removing`` and deleted, then temporary leftovers and an empty error log
+    go. Safe to interrupt anywhere: the folder holds a complete run from the manifest on, and a
+    rerun of the same command says so and finishes this clean-up."""
+    _sweep_leftovers(folder, parts, campaigns=True)
 
 
 def internal_error_line(exc: BaseException, log: Path | None) -> str:

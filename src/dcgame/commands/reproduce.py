@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import platform
-import shutil
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -75,6 +74,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     parser.add_argument("--seed-start", type=_non_negative_int, default=PART2_SEED_START, metavar="S",
                         help=f"first Part II seed (default: {PART2_SEED_START})")  # fmt: skip
     parser.add_argument("--no-figures", action="store_true", help="write the tables and manifest only")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace a different finished run in DIR, or write into a folder that holds "
+                             "other files (default: refuse)")  # fmt: skip
     parser.add_argument("--gain-table", action="store_true",
                         help="approximate K(pi) by an interpolated gain table instead of solving the DARE "
                              "each step (faster; its maximum gain error is reported)")  # fmt: skip
@@ -87,13 +89,14 @@ class ReproduceOutcome:
     """What :func:`reproduce` produced."""
 
     out: Path
-    tables: PaperTables
+    tables: PaperTables | None  # None when ``complete``
     files: list[str]
     elapsed_s: float
     part1_reversal: list[str] = field(default_factory=list)
     part2_reversal: list[str] = field(default_factory=list)
     gain_table: dict[str, Any] | None = None
     result: StudyResult | None = None
+    complete: bool = False  # the folder held this very run, finished: nothing was done
 
 
 def reproduce(
@@ -109,12 +112,16 @@ def reproduce(
     workers: int = 1,
     scheduler: Any = None,
     announce: Callable[[str], None] | None = None,
+    overwrite: bool = False,
 ) -> ReproduceOutcome:
     """Run the paper preset and write every output file to ``out``.
 
-    Files are written atomically (temporary name, then rename); ``manifest.json`` is written last
-    and removed first, so a folder holding a manifest holds a complete run. Finished chunks are
-    kept in ``out/<part>_campaign/`` until the run completes, so a rerun resumes.
+    Files are written atomically (temporary name, then rename); ``manifest.json`` is written last,
+    so a folder holding a manifest holds a complete run. Finished chunks are kept in
+    ``out/<part>_campaign/`` until the run completes, so a rerun resumes. The folder is checked
+    first (:func:`dcgame.preflight.check_output_folder`): another finished run or other files
+    there are refused unless ``overwrite``; this very run, finished, is returned as ``complete``
+    without any work.
 
     Parameters
     ----------
@@ -133,6 +140,8 @@ def reproduce(
         approximation); its measured maximum gain error goes to the manifest and the outcome.
     chunk_size, workers, scheduler
         As for :func:`~dcgame.experiment.runner.run_campaign`; they never change a number.
+    overwrite : bool
+        Replace a different finished run in ``out``, or write into a folder holding other files.
     """
     started = time.perf_counter()
     if n_seeds < 1:
@@ -142,8 +151,11 @@ def reproduce(
     if seed_start + n_seeds - 1 > 2**63 - 1:
         raise DcgameError(f"--seed-start: the last seed {seed_start + n_seeds - 1} exceeds 2^63 - 1")
     study = Study(paper_study(n_seeds, seed_start=seed_start, gain_table=gain_table))
+    parts = [part.name for part in study.config.parts]
+    run_id = preflight.run_fingerprint(study.to_manifest(), figures=figures)
+    if preflight.check_output_folder(out, parts=parts, run_id=run_id, overwrite=overwrite) == "complete":
+        return ReproduceOutcome(Path(out), None, [], time.perf_counter() - started, complete=True)
     folder = prepare_output_dir(out)
-    (folder / MANIFEST_FILE).unlink(missing_ok=True)
     table_report = None
     if gain_table is not None:
         sweep2 = study.config.sweep("part2")
@@ -162,6 +174,7 @@ def reproduce(
     elapsed = time.perf_counter() - started
     manifest = {
         "command": list(command) if command is not None else None,
+        "run_fingerprint": run_id,
         "resolved": study.to_manifest(),
         "chunk_size": chunk_size,
         "chunks_reused": result.chunks_reused,
@@ -176,8 +189,7 @@ def reproduce(
     }
     write_json(manifest, folder / MANIFEST_FILE)
     files.append(MANIFEST_FILE)
-    for part in study.config.parts:  # complete: the chunks are in the tables now
-        shutil.rmtree(folder / f"{part.name}{CAMPAIGN_SUFFIX}", ignore_errors=True)
+    preflight.finish_output_folder(folder, parts)  # complete: the chunks are in the tables now
     return ReproduceOutcome(folder, tables, files, elapsed, part1_reversal, part2_reversal, table_report,
                             result)  # fmt: skip
 
@@ -192,6 +204,9 @@ def _command_line(args: argparse.Namespace) -> list[str]:
 
 def summary_lines(outcome: ReproduceOutcome) -> list[str]:
     """The short stdout summary: where the files are and whether the cost ordering reverses."""
+    if outcome.complete or outcome.tables is None:
+        return [f"{outcome.out}: holds this run, complete ({MANIFEST_FILE}); nothing to do "
+                "(--overwrite runs it again)"]  # fmt: skip
     n_seeds = int(outcome.tables.part2_summary["n_seeds"].max())
     lines = [f"wrote {len(outcome.files)} files to {outcome.out}/ in {outcome.elapsed_s:.1f} s: "
              + ", ".join(outcome.files)]  # fmt: skip
@@ -230,6 +245,7 @@ def run(args: argparse.Namespace) -> int:
             workers=args.workers,
             scheduler=args.scheduler,
             announce=announce,
+            overwrite=args.overwrite,
         )
     except KeyboardInterrupt as exc:  # CampaignInterrupted knows how many chunks are kept
         print(resume_hint(command, Path(args.out), exc), file=sys.stderr)

@@ -6,7 +6,10 @@ checked and the study runs through the one runner (progress in trajectory-steps 
 the finished chunks of each part kept in ``DIR/<part>_campaign/`` until the run completes: an
 interrupted run resumes when started again with the same command. The files are written
 atomically: ``<part>_<table>.csv`` (or ``.parquet``), ``figure_<part>.png``/``.pdf`` and, last,
-``manifest.json`` (removed first, so a folder holding a manifest holds a complete run).
+``manifest.json`` (so a folder holding a manifest holds a complete run; the campaign folders are
+removed after it). The folder policy is :func:`dcgame.preflight.check_output_folder`: a folder
+holding another finished run, or other files, is refused unless ``--overwrite``; the same
+finished run is reported complete.
 ``examples/paper.toml`` gives exactly the files of ``dcgame reproduce``.
 
 A study with ``[[detectors]]`` first runs the detectability pre-check (no simulation; its table
@@ -18,14 +21,13 @@ from __future__ import annotations
 
 import argparse
 import platform
-import shutil
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
 from .. import preflight
-from ..experiment.api import CAMPAIGN_SUFFIX, Study, StudyResult
+from ..experiment.api import Study, StudyResult
 from ..io import package_versions, prepare_output_dir, write_json
 from .runner_options import add_runner_options, announce, check_runner_options, resume_hint, runner_command
 
@@ -50,6 +52,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     parser.add_argument("--out", default="results", metavar="DIR",
                         help="output folder, created if missing (default: results)")  # fmt: skip
     parser.add_argument("--no-figures", action="store_true", help="write tables and manifest only")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace a different finished run in DIR, or write into a folder that holds "
+                             "other files (default: refuse)")  # fmt: skip
     parser.add_argument("--check", action="store_true",
                         help="validate the study file, describe it, and write nothing")  # fmt: skip
     add_runner_options(parser)
@@ -122,8 +127,14 @@ def run(args: argparse.Namespace) -> int:
         print("study file is valid")
         return 0
     check_runner_options(args)  # before any work or any file
+    parts = [part.name for part in study.config.parts]
+    run_id = preflight.run_fingerprint(study.to_manifest(), figures=figures)
+    state = preflight.check_output_folder(args.out, parts=parts, run_id=run_id, overwrite=args.overwrite)
+    if state == "complete":
+        print(f"{args.out}: holds this run, complete ({MANIFEST_FILE}); nothing to do "
+              "(--overwrite runs it again)")  # fmt: skip
+        return 0
     folder = prepare_output_dir(args.out)
-    (folder / MANIFEST_FILE).unlink(missing_ok=True)
     precheck_files = _precheck(study, folder) if study.config.detectors else []
     command = _command_line(args)
     try:
@@ -136,6 +147,7 @@ def run(args: argparse.Namespace) -> int:
     elapsed = time.perf_counter() - started
     manifest = {
         "command": command,
+        "run_fingerprint": run_id,
         "study_file": str(Path(args.study).resolve()),
         "study": study.config.source,
         "resolved": study.to_manifest(),
@@ -153,8 +165,7 @@ def run(args: argparse.Namespace) -> int:
     if study.config.outputs.manifest:
         write_json(manifest, folder / MANIFEST_FILE)
         files.append(MANIFEST_FILE)
-    for part in study.config.parts:  # complete: the chunks are in the tables now
-        shutil.rmtree(folder / f"{part.name}{CAMPAIGN_SUFFIX}", ignore_errors=True)
+    preflight.finish_output_folder(folder, parts)  # complete: the chunks are in the tables now
     print(f"wrote {len(files)} files to {folder}/ in {elapsed:.1f} s: " + ", ".join(files))
     if result.chunks_reused:
         print(f"resumed: reused {result.chunks_reused} finished chunks")

@@ -101,7 +101,8 @@ SCENARIO_KEYS = ("name", "schedule", "beta", "detector", "rule", "control", "exc
 PART_KEYS = ("name", "scenarios", "seeds", "tables", "figure")
 SEEDS_KEYS = ("list", "start", "count")
 OUTPUT_KEYS = ("figures", "columns", "format", "manifest")
-NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")  # whole names: re.fullmatch (no "\n" at the end)
+MAX_DEPTH = 64  # nesting of tables and arrays in a study file
 
 
 # --------------------------------------------------------------------------------------------
@@ -115,7 +116,9 @@ def load_study_file(path: str | Path) -> dict[str, Any]:
         raw = path.read_bytes()
         # A UTF-8 byte-order mark (Windows editors write one) is not TOML; CRLF line ends are.
         text = raw.removeprefix(b"\xef\xbb\xbf").decode("utf-8")
-        return tomllib.loads(text)
+        data = tomllib.loads(text)
+    except RecursionError:
+        raise DcgameError(f"{path}: nested too deeply to read (at most {MAX_DEPTH} levels)") from None
     except FileNotFoundError:
         raise DcgameError(f"{path}: no such study file") from None
     except IsADirectoryError:
@@ -126,6 +129,22 @@ def load_study_file(path: str | Path) -> dict[str, Any]:
         raise DcgameError(f"{path}: invalid TOML ({exc})") from None
     except UnicodeDecodeError:
         raise DcgameError(f"{path}: not UTF-8 text") from None
+    _check_depth(path, data)
+    return data
+
+
+def _check_depth(path: Path, data: Any) -> None:
+    """Refuse tables and arrays nested more than :data:`MAX_DEPTH` deep (naming the first
+    field that is), before any recursive validation meets Python's recursion limit."""
+    stack: list[tuple[Any, str, int]] = [(data, "", 0)]
+    while stack:
+        value, where, depth = stack.pop()
+        if depth > MAX_DEPTH:
+            raise DcgameError(f"{path}: {where[:80] or 'the file'}: nested more than {MAX_DEPTH} levels deep")
+        if isinstance(value, dict):
+            stack.extend((v, _join(where, str(k)) if where else str(k), depth + 1) for k, v in value.items())
+        elif isinstance(value, list):
+            stack.extend((v, f"{where}[{i}]", depth + 1) for i, v in enumerate(value))
 
 
 # --------------------------------------------------------------------------------------------
@@ -219,7 +238,7 @@ def _string(path: str, value: Any, choices: Sequence[str] | None = None) -> str:
 
 def _name(path: str, value: Any) -> str:
     name = _string(path, value)
-    if not NAME_PATTERN.match(name):
+    if not NAME_PATTERN.fullmatch(name):
         raise DcgameError(f"{path}: {name!r} is not a valid name (letters, digits, '_', '-', '.')")
     return name
 

@@ -439,15 +439,18 @@ def _one(query: Mapping[str, Any], name: str) -> str | None:
     return text
 
 
-def _number(name: str, text: str, low: float, high: float, *, open_low: bool = False) -> float:
+def _number(
+    name: str, text: str, low: float, high: float, *, open_low: bool = False, open_high: bool = False
+) -> float:
     try:
         value = float(text)
     except ValueError:
         raise DcgameError(f"{name}: expected a number, got {text[:40]!r}") from None
     bad_low = value <= low if open_low else value < low
-    if not math.isfinite(value) or bad_low or value > high:
-        left = "(" if open_low else "["
-        raise DcgameError(f"{name}: expected a number in {left}{low:g}, {high:g}], got {text[:40]}")
+    bad_high = value >= high if open_high else value > high
+    if not math.isfinite(value) or bad_low or bad_high:
+        left, right = "(" if open_low else "[", ")" if open_high else "]"
+        raise DcgameError(f"{name}: expected a number in {left}{low:g}, {high:g}{right}, got {text[:40]}")
     return value
 
 
@@ -502,7 +505,10 @@ def parse_params(
     if r_text is None:
         r_s = tuple(float(r) for r in d["r_s"])
     else:
-        parts = [p for p in r_text.replace(";", ",").split(",") if p.strip()]
+        parts = r_text.replace(";", ",").split(",")
+        if len(parts) > 1 and not all(p.strip() for p in parts):
+            raise DcgameError(f"r_s: empty value in {r_text[:40]!r}; expected comma-separated numbers")
+        parts = [p for p in parts if p.strip()]
         if not parts or len(parts) > LIMITS["r_s_values"]:
             raise DcgameError(
                 f"r_s: expected 1 to {LIMITS['r_s_values']} comma-separated values, got {len(parts)}"
@@ -513,9 +519,8 @@ def parse_params(
             raise DcgameError("r_s: values must be distinct")
     if base.baseline_r_s not in r_s:
         raise DcgameError(f"r_s: must contain the baseline r_s = {base.baseline_r_s:g}")
-    threshold = _number("threshold", get("threshold") or repr(d["threshold"]), 0.0, 1.0, open_low=True)
-    if threshold >= 1.0:
-        raise DcgameError(f"threshold: expected a number in (0, 1), got {threshold:g}")
+    threshold = _number("threshold", get("threshold") or repr(d["threshold"]), 0.0, 1.0, open_low=True,
+                        open_high=True)  # fmt: skip
     f_lo, f_hi = LIMITS["floor"]
     floor = _number("floor", get("floor") or repr(d["floor"]), f_lo, f_hi)
     detector = get("detector") or TEMPERED
