@@ -289,8 +289,11 @@ def test_failed_run_leaves_no_manifest(tmp_path, monkeypatch):
         raise RuntimeError("worker lost")
 
     monkeypatch.setattr(runner, "run_sweep", broken_run_sweep)
-    with pytest.raises(RuntimeError, match="worker lost"):
+    with pytest.raises(DcgameError, match="holds a different finished run"):  # kept: not this run's
         reproduce(out, n_seeds=1, figures=False, progress=False)
+    assert (out / "manifest.json").exists()
+    with pytest.raises(RuntimeError, match="worker lost"):  # replaced: removed before the work
+        reproduce(out, n_seeds=1, figures=False, progress=False, overwrite=True)
     assert not (out / "manifest.json").exists()
     assert not [p for p in out.rglob("*") if p.is_file() and p.suffix in (".csv", ".json", ".png")
                 and p.parent == out]  # fmt: skip

@@ -10,6 +10,7 @@ from dataclasses import replace
 
 import pytest
 
+from dcgame.errors import DcgameError
 from dcgame.explore import compute, server
 from dcgame.studies.paper import PART2_SUMMARY_COLUMNS
 
@@ -23,8 +24,12 @@ def app():
 
 def request(app, path, method="GET"):
     """(status, content type, body) of one request; HTTP errors are answers too."""
+    # A POST as the page sends it: a JSON body (the server refuses other content types).
     req = urllib.request.Request(
-        app.url.rstrip("/") + path, method=method, data=b"" if method == "POST" else None
+        app.url.rstrip("/") + path,
+        method=method,
+        data=b"{}" if method == "POST" else None,
+        headers={"Content-Type": "application/json"} if method == "POST" else {},
     )
     try:
         with urllib.request.urlopen(req, timeout=120) as r:
@@ -248,3 +253,196 @@ def test_info_lists_imm_with_its_knob_and_among_the_rules_that_read_beta(app):
     data = get_json(app, "/api/summary?detector=imm&dwell=120&beta=2&seeds=2&r_s=0.25,4")
     assert data["rows"] == expected_rows(app, detector="imm", dwell=120, beta=2, seeds=2, r_s="0.25,4")
     assert [r[0] for r in data["rows"]] == ["fixed_imm_beta1"] * 2 + ["H200_imm_beta2"] * 2
+
+
+# --------------------------------------------------------------------------- hostile clients (issue 33)
+
+
+def raw(app, data: bytes, *, timeout: float = 30.0, host: str = "127.0.0.1") -> bytes:
+    """Send ``data`` on a fresh connection and read until the server closes it (or a full answer)."""
+    import socket
+
+    port = app.httpd.server_address[1]
+    with socket.create_connection((host, port), timeout=timeout) as sock:
+        sock.sendall(data)
+        chunks = []
+        while True:
+            try:
+                piece = sock.recv(65536)
+            except TimeoutError:
+                break
+            if not piece:
+                break
+            chunks.append(piece)
+            answer = b"".join(chunks)
+            head, _, body = answer.partition(b"\r\n\r\n")
+            length = [int(line.split(b":")[1]) for line in head.split(b"\r\n")
+                      if line.lower().startswith(b"content-length:")]  # fmt: skip
+            if length and len(body) >= length[0]:
+                break
+        return b"".join(chunks)
+
+
+def post(app, path: str, headers: dict[str, str], body: bytes = b"{}") -> tuple[int, str]:
+    host = app.httpd.server_address[1]
+    lines = [f"POST {path} HTTP/1.1", f"Host: 127.0.0.1:{host}", f"Content-Length: {len(body)}",
+             "Connection: close", *(f"{k}: {v}" for k, v in headers.items())]  # fmt: skip
+    answer = raw(app, ("\r\n".join(lines) + "\r\n\r\n").encode() + body)
+    status = int(answer.split(b" ", 2)[1])
+    return status, answer.partition(b"\r\n\r\n")[2].decode()
+
+
+def test_a_cross_origin_post_starts_and_cancels_nothing(app):
+    before = app.jobs.completed + app.jobs.cancelled + len(app.jobs._jobs)
+    form = {"Content-Type": "application/x-www-form-urlencoded", "Origin": "http://evil.example"}
+    status, body = post(app, "/api/jobs?session=evil1&seeds=2&r_s=0.25,2", form, b"a=1")
+    assert status == 415 and body.startswith("content-type: expected application/json")
+    for route in ("/api/jobs?session=evil2&seeds=2&r_s=0.25,2", "/api/cancel?session=evil2"):
+        status, body = post(app, route, {"Content-Type": "application/json", "Origin": "http://evil.example"})
+        assert status == 403 and body.startswith("origin: 'http://evil.example' is not this explorer's page")
+        status, body = post(app, route, {"Content-Type": "application/json",
+                                         "Referer": "http://evil.example/page.html"})  # fmt: skip
+        assert status == 403 and body.startswith("referer:")
+    assert "evil1" not in app.jobs._by_session and "evil2" not in app.jobs._by_session
+    assert app.jobs.completed + app.jobs.cancelled + len(app.jobs._jobs) == before
+    port = app.httpd.server_address[1]
+    own = {"Content-Type": "application/json; charset=utf-8", "Origin": f"http://127.0.0.1:{port}"}
+    status, body = post(app, "/api/jobs?session=own1&seeds=2&r_s=0.25,2", own)
+    assert status == 202 and json.loads(body)["job"]
+    wait_job(app, json.loads(body)["job"], "own1")
+
+
+def test_the_host_allow_list_holds_on_a_non_loopback_bind(app, monkeypatch):
+    port = app.httpd.server_address[1]
+    monkeypatch.setattr(app.httpd, "loopback", False)  # as when bound to 0.0.0.0 (not tested: loopback only)
+
+    def get(host: str) -> int:
+        answer = raw(app, f"GET /api/health HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n".encode())
+        return int(answer.split(b" ", 2)[1])
+
+    assert get("rebind.evil.example") == 403  # DNS rebinding: the page's own name
+    assert get(f"127.0.0.1:{port}") == 200 and get(f"192.0.2.7:{port}") == 200 and get("[::1]") == 200
+    monkeypatch.setattr(app.httpd, "allowed_hosts", app.httpd.allowed_hosts | {"lab.example"})
+    assert get(f"lab.example:{port}") == 200
+
+
+def test_malformed_headers_and_dropped_connections_give_answers_not_tracebacks(app, capfd):
+    import socket
+
+    capfd.readouterr()
+    port = app.httpd.server_address[1]
+    answer = raw(app, b"POST /api/cancel?session=x HTTP/1.1\r\nHost: 127.0.0.1\r\n"
+                      b"Content-Type: application/json\r\nContent-Length: abc\r\n\r\n")  # fmt: skip
+    assert answer.startswith(b"HTTP/1.1 400 ") and b"content-length: expected a number of bytes" in answer
+    for partial in (b"GET /api/health HTTP/1.1\r\nHo", b"GET /api/sum", b""):
+        sock = socket.create_connection(("127.0.0.1", port), timeout=5)
+        sock.sendall(partial)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, b"\x01\x00\x00\x00\x00\x00\x00\x00")
+        sock.close()  # a reset, mid-request
+    assert get_json(app, "/api/health")["ok"]
+    time.sleep(0.3)
+    err = capfd.readouterr().err
+    assert "Traceback" not in err and err == "", err
+
+
+def test_connections_beyond_the_cap_get_503_and_the_server_recovers():
+    import socket
+
+    s = server.ExplorerServer(compute.paper_base(), port=0, prefetch=False, max_connections=3).start()
+    try:
+        port = s.httpd.server_address[1]
+        idle = [socket.create_connection(("127.0.0.1", port), timeout=5) for _ in range(3)]
+        time.sleep(0.3)  # each holds a thread, waiting for a request line
+        answer = raw(s, b"GET /api/health HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n", timeout=5)
+        assert answer.startswith(b"HTTP/1.1 503 ") and b"too many open connections" in answer
+        for sock in idle:
+            sock.close()
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
+            answer = raw(s, b"GET /api/health HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n")
+            if answer.startswith(b"HTTP/1.1 200 "):
+                break
+            time.sleep(0.1)
+        assert answer.startswith(b"HTTP/1.1 200 ")
+    finally:
+        s.stop()
+
+
+def test_a_disconnected_clients_summary_is_abandoned():
+    import socket
+
+    s = server.ExplorerServer(compute.paper_base(), port=0, prefetch=False).start()
+    try:
+        port = s.httpd.server_address[1]
+        query = "/api/summary?seeds=1000&seed_start=70000&beta=2.75&r_s=0.25,1,4"  # 20 chunks per scenario
+        sock = socket.create_connection(("127.0.0.1", port), timeout=5)
+        sock.sendall(f"GET {query} HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n".encode())
+        time.sleep(0.2)
+        sock.close()
+        deadline = time.monotonic() + 120
+        while s.jobs.abandoned == 0 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert s.jobs.abandoned == 1
+        assert len(s.cache) < 40 and s.cache.pending() == 0  # stopped before the view's 40 chunks
+        assert len(s.jobs.views) == 0
+    finally:
+        s.stop()
+
+
+def test_the_caches_stay_within_their_byte_bounds_under_a_flood_of_maximum_size_views():
+    import pandas as pd
+
+    from dcgame.experiment import SweepResult
+
+    base = compute.paper_base()
+    p = compute.parse_params({"seeds": "2", "r_s": "0.25,1"}, base)
+    small = compute.compute_runs(base, p)
+    rows = compute.CHUNK_SEEDS * compute.LIMITS["r_s_values"]  # one scenario's chunk of a maximal view
+    runs = pd.concat([small.runs] * (rows // len(small.runs) + 1), ignore_index=True).iloc[:rows]
+    delays = pd.concat([small.delays] * (rows // max(len(small.delays), 1) + 1), ignore_index=True).iloc[
+        :rows
+    ]
+    entry = compute.frame_bytes(runs) + compute.frame_bytes(delays)
+    cache = compute.RunCache(max_bytes=20 * entry)
+    for i in range(2 * 40 * 5):  # five maximal views (2,000 seeds: 40 chunks × 2 scenarios)
+        cache.put(("view", i), SweepResult(runs=runs.copy(), delays=delays.copy()))
+        assert cache.bytes <= cache.max_bytes
+    assert len(cache) == 20 and cache.bytes == 20 * entry
+    views = compute.ViewCache(max_bytes=10_000)
+    view = compute.compute_view(base, p)
+    for beta in range(100):
+        views.put(replace(p, beta=1 + beta / 100), view)
+        assert views.bytes <= views.max_bytes
+    assert 0 < len(views) < 100
+
+
+def _ipv6_loopback() -> bool:
+    import socket
+
+    try:
+        with socket.socket(socket.AF_INET6) as sock:
+            sock.bind(("::1", 0))
+        return True
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not _ipv6_loopback(), reason="no IPv6 loopback on this machine")
+def test_the_ipv6_loopback_serves_and_a_busy_port_blames_port():
+    s = server.ExplorerServer(compute.paper_base(), host="::1", port=0, prefetch=False).start()
+    try:
+        assert s.url.startswith("http://[::1]:")
+        with urllib.request.urlopen(s.url + "api/health", timeout=30) as r:
+            assert r.status == 200 and json.loads(r.read())["ok"]
+        port = s.httpd.server_address[1]
+        with pytest.raises(
+            DcgameError, match=rf"^--port: cannot listen on \[::1\]:{port} \(Address already in use\)$"
+        ):
+            server.ExplorerServer(compute.paper_base(), host="::1", port=port, prefetch=False)
+    finally:
+        s.stop()
+
+
+def test_an_unknown_host_blames_host():
+    with pytest.raises(DcgameError, match=r"^--host: cannot resolve 'no-such-host\.invalid' "):
+        server.ExplorerServer(compute.paper_base(), host="no-such-host.invalid", port=0)

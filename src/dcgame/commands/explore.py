@@ -27,6 +27,19 @@ def _port(text: str) -> int:
     return value
 
 
+DEFAULT_CACHE_MB = 256  # dcgame.explore.compute.DEFAULT_RUN_CACHE_BYTES
+
+
+def _megabytes(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 1 <= value <= 1 << 20:
+        raise argparse.ArgumentTypeError(f"expected a number of megabytes from 1 to 1048576, got {text!r}")
+    return value
+
+
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``dcgame explore``."""
     parser = subparsers.add_parser(
@@ -49,6 +62,12 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                         help="do not compile the engine before the first request")  # fmt: skip
     parser.add_argument("--no-prefetch", action="store_true",
                         help="do not compute the views one slider step away while idle")  # fmt: skip
+    parser.add_argument("--cache-mb", type=_megabytes, default=DEFAULT_CACHE_MB, metavar="MB",
+                        help=f"memory for finished chunks (and an eighth more for finished views) "
+                             f"(default: {DEFAULT_CACHE_MB})")  # fmt: skip
+    parser.add_argument("--allow-host", action="append", default=[], metavar="NAME",
+                        help="a host name the page may be reached by besides loopback names, IP "
+                             "addresses and this machine's name (repeatable)")  # fmt: skip
     parser.add_argument("--verbose", action="store_true", help="log every request on stderr")
     return parser
 
@@ -61,7 +80,9 @@ def run(args: argparse.Namespace) -> int:
     if not args.host.strip():
         raise DcgameError("--host: expected an interface address such as 127.0.0.1")
     base = study_base(args.study) if args.study else paper_base()
-    server = ExplorerServer(base, args.host, args.port, verbose=args.verbose, prefetch=not args.no_prefetch)
+    server = ExplorerServer(base, args.host, args.port, verbose=args.verbose,
+                            prefetch=not args.no_prefetch, cache_bytes=args.cache_mb * 2**20,
+                            allow_hosts=tuple(args.allow_host))  # fmt: skip
     if not is_loopback(args.host):
         print(f"dcgame explore: warning: listening on {args.host}, not loopback: anyone who can reach "
               "this machine can use the page", file=sys.stderr)  # fmt: skip

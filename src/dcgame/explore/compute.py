@@ -54,6 +54,9 @@ __all__ = [
     "ExplorerBase",
     "ViewParams",
     "RunCache",
+    "DEFAULT_RUN_CACHE_BYTES",
+    "DEFAULT_VIEW_CACHE_BYTES",
+    "frame_bytes",
     "paper_base",
     "study_base",
     "parse_params",
@@ -692,6 +695,15 @@ def view_sweep(base: ExplorerBase, params: ViewParams) -> Sweep:
     )  # fmt: skip
 
 
+DEFAULT_RUN_CACHE_BYTES = 256 * 2**20  # the finished chunks kept (``dcgame explore --cache-mb``)
+DEFAULT_VIEW_CACHE_BYTES = 32 * 2**20  # the finished views kept
+
+
+def frame_bytes(frame: pd.DataFrame) -> int:
+    """A table's size in memory (pandas' deep memory usage: text columns by their strings)."""
+    return int(frame.memory_usage(index=True, deep=True).sum())
+
+
 class RunCache:
     """A thread-safe LRU store of sweep results per (scenario, seed chunk, grid, detector).
 
@@ -705,11 +717,14 @@ class RunCache:
         Entries kept (one entry: one scenario × up to :data:`CHUNK_SEEDS` seeds × the r_s grid).
     """
 
-    def __init__(self, max_entries: int = 4096) -> None:
+    def __init__(self, max_entries: int = 4096, max_bytes: int = DEFAULT_RUN_CACHE_BYTES) -> None:
         self._store: OrderedDict[tuple, SweepResult] = OrderedDict()
+        self._sizes: dict[tuple, int] = {}
         self._pending: dict[tuple, threading.Event] = {}
         self._lock = threading.Lock()
         self.max_entries = max_entries
+        self.max_bytes = int(max_bytes)
+        self.bytes = 0  # the entries' size (pandas' deep memory usage of both tables)
         self.hits = 0
         self.misses = 0
         self.shared = 0  # entries a computation waited for instead of computing them again
@@ -741,11 +756,16 @@ class RunCache:
             return None
 
     def put(self, key: tuple, value: SweepResult) -> None:
+        size = frame_bytes(value.runs) + frame_bytes(value.delays)
         with self._lock:
-            self._store[key] = value
+            self.bytes += size - self._sizes.get(key, 0)
+            self._store[key], self._sizes[key] = value, size
             self._store.move_to_end(key)
-            while len(self._store) > self.max_entries:
-                self._store.popitem(last=False)
+            while len(self._store) > self.max_entries or (
+                self.bytes > self.max_bytes and len(self._store) > 1
+            ):
+                old, _ = self._store.popitem(last=False)
+                self.bytes -= self._sizes.pop(old)
             pending = self._pending.pop(key, None)
         if pending is not None:
             pending.set()
@@ -1022,10 +1042,13 @@ class ViewCache:
     a look-up instead of ``assemble`` + ``summarise_part2`` (about 0.3 s for 2,800 trajectories).
     """
 
-    def __init__(self, max_entries: int = 256) -> None:
+    def __init__(self, max_entries: int = 256, max_bytes: int = DEFAULT_VIEW_CACHE_BYTES) -> None:
         self._store: OrderedDict[ViewParams, ViewResult] = OrderedDict()
+        self._sizes: dict[ViewParams, int] = {}
         self._lock = threading.Lock()
         self.max_entries = max_entries
+        self.max_bytes = int(max_bytes)
+        self.bytes = 0  # the summaries' deep memory usage plus the commands' text
         self.hits = 0
 
     def get(self, params: ViewParams) -> ViewResult | None:
@@ -1037,11 +1060,16 @@ class ViewCache:
             return found
 
     def put(self, params: ViewParams, view: ViewResult) -> None:
+        size = frame_bytes(view.summary) + len(view.command.encode("utf-8"))
         with self._lock:
-            self._store[params] = view
+            self.bytes += size - self._sizes.get(params, 0)
+            self._store[params], self._sizes[params] = view, size
             self._store.move_to_end(params)
-            while len(self._store) > self.max_entries:
-                self._store.popitem(last=False)
+            while len(self._store) > self.max_entries or (
+                self.bytes > self.max_bytes and len(self._store) > 1
+            ):
+                old, _ = self._store.popitem(last=False)
+                self.bytes -= self._sizes.pop(old)
 
     def __contains__(self, params: object) -> bool:
         with self._lock:

@@ -12,6 +12,15 @@ Routes (all answers JSON unless noted; errors are one line of ``text/plain``):
 - ``GET /api/trajectory?…&seed=…&traj_r_s=…`` one seed's traces;
 - ``GET /api/health``.
 
+State-changing routes (the two ``POST``) accept only the explorer's own page: a JSON content type
+(which a foreign page cannot send without a CORS pre-flight this server never grants) and, when
+the browser sends one, an ``Origin`` (else ``Referer``) naming this server. Every request's
+``Host`` must be on the allow-list (:meth:`_Handler._check_host`; no DNS rebinding, whatever the
+bind address). An ``/api/summary`` whose client disconnects is abandoned at its next chunk; at most
+:data:`MAX_CONNECTIONS` connections are served at once (more get 503), an idle one is closed after
+:data:`IDLE_TIMEOUT_S`; a closed connection or a malformed header is answered (400) or closed
+without a traceback.
+
 A job whose session stopped polling for :data:`ORPHAN_SECONDS` is abandoned as if cancelled,
 so a tab closed without a goodbye never keeps a core busy. Bad parameters get HTTP 400 naming
 the parameter; absurd sizes are refused before anything is queued.
@@ -19,10 +28,13 @@ the parameter; absurd sizes are refused before anything is queued.
 
 from __future__ import annotations
 
+import errno
 import ipaddress
 import itertools
 import json
 import math
+import select
+import socket
 import sys
 import threading
 import time
@@ -36,6 +48,7 @@ from urllib.parse import parse_qs, urlsplit
 
 from ..errors import DcgameError
 from .compute import (
+    DEFAULT_RUN_CACHE_BYTES,
     LIMITS,
     Cancelled,
     ExplorerBase,
@@ -59,12 +72,17 @@ __all__ = [
     "MAX_SESSIONS",
     "MAX_RUNNING",
     "is_loopback",
+    "MAX_CONNECTIONS",
+    "IDLE_TIMEOUT_S",
 ]
 
 ORPHAN_SECONDS = 5.0  # a job nobody polled for this long is abandoned
 MAX_SESSIONS = 32  # live sessions (tabs) with a job; more are refused with 503
 MAX_RUNNING = 2  # jobs computing at once (the engine threads over trajectories inside each)
 LONG_POLL_S = 1.0  # a poll with ``since`` waits this long at most for the job to change
+MAX_CONNECTIONS = 64  # connections served at once (one thread each); more are answered 503
+IDLE_TIMEOUT_S = 15.0  # an idle keep-alive (or half-open) connection is closed after this long
+MAX_BODY = 1 << 16  # bytes of a POST body read (the parameters travel in the query)
 STATIC_FILES = {
     "index.html": "text/html; charset=utf-8",
     "app.js": "text/javascript; charset=utf-8",
@@ -156,11 +174,18 @@ class JobManager:
     """
 
     def __init__(
-        self, base: ExplorerBase, cache: RunCache, max_running: int = MAX_RUNNING, *, prefetch: bool = True
+        self,
+        base: ExplorerBase,
+        cache: RunCache,
+        max_running: int = MAX_RUNNING,
+        *,
+        prefetch: bool = True,
+        views: ViewCache | None = None,
     ) -> None:
         self.base = base
         self.cache = cache
-        self.views = ViewCache()
+        self.views = ViewCache() if views is None else views
+        self.abandoned = 0  # /api/summary computations stopped because their client went away
         self.prefetch = prefetch
         self.prefetched = 0  # neighbouring views computed ahead
         self.prefetching = 0  # prefetches in progress
@@ -226,13 +251,27 @@ class JobManager:
         with self._lock:
             return sum(j.state == "running" for j in self._jobs.values())
 
-    def compute_now(self, params: ViewParams) -> ViewResult:
-        """Compute a view in the calling thread (``/api/summary``), within the same job slots."""
+    def compute_now(self, params: ViewParams, should_stop: Any = None) -> ViewResult:
+        """Compute a view in the calling thread (``/api/summary``), within the same job slots.
+
+        ``should_stop`` (e.g. "the client disconnected") is checked while waiting for a slot and
+        before every chunk; once true the computation stops (:class:`Cancelled`, counted in
+        :attr:`abandoned`) and its chunks are given up for the next one."""
         found = self.views.get(params)
         if found is not None:
             return found
-        with self._slots:
-            return compute_view(self.base, params, cache=self.cache, views=self.views)
+        stop = should_stop or (lambda: False)
+        while not self._slots.acquire(timeout=0.05):
+            if stop():
+                self.abandoned += 1
+                raise Cancelled
+        try:
+            return compute_view(self.base, params, cache=self.cache, views=self.views, should_stop=stop)
+        except Cancelled:
+            self.abandoned += 1
+            raise
+        finally:
+            self._slots.release()
 
     def trajectory(self, params: ViewParams, seed: int, r_s: float) -> dict[str, Any]:
         """One seed's traces (:func:`~dcgame.explore.compute.trajectory`), the last 16 kept."""
@@ -360,7 +399,23 @@ def _json_bytes(data: Any) -> bytes:
 class _Handler(BaseHTTPRequestHandler):
     server: _Server
     protocol_version = "HTTP/1.1"
-    timeout = 120  # seconds an idle keep-alive connection may hold its thread
+    timeout = IDLE_TIMEOUT_S  # seconds an idle keep-alive connection may hold its thread
+
+    def handle_one_request(self) -> None:
+        """The standard library's, with a client that goes away (a reset, a timeout) closing the
+        connection quietly instead of a traceback."""
+        try:
+            super().handle_one_request()
+        except (ConnectionError, TimeoutError):
+            self.close_connection = True
+
+    def _client_gone(self) -> bool:
+        """True once the client closed its end (the socket reads as end-of-file)."""
+        try:
+            readable, _, _ = select.select([self.connection], [], [], 0)
+            return bool(readable) and self.connection.recv(1, socket.MSG_PEEK) == b""
+        except (OSError, ValueError):
+            return True
 
     def log_message(self, format: str, *args: Any) -> None:  # noqa: A002 - the stdlib's signature
         if self.server.verbose:
@@ -394,9 +449,16 @@ class _Handler(BaseHTTPRequestHandler):
         self._dispatch("GET")
 
     def do_POST(self) -> None:  # noqa: N802
-        length = int(self.headers.get("Content-Length") or 0)
+        text = (self.headers.get("Content-Length") or "0").strip()
+        if not text.isdigit():
+            self.close_connection = True  # the body's end is unknown: answer, then close
+            return self._error(400, f"content-length: expected a number of bytes, got {text[:40]!r}")
+        length = int(text)
+        if length > MAX_BODY:
+            self.close_connection = True
+            return self._error(413, f"content-length: at most {MAX_BODY} bytes, got {length}")
         if length:
-            self.rfile.read(min(length, 1 << 16))  # parameters travel in the query; a body is ignored
+            self.rfile.read(length)  # parameters travel in the query; a body is ignored
         self._dispatch("POST")
 
     def _dispatch(self, method: str) -> None:
@@ -406,6 +468,8 @@ class _Handler(BaseHTTPRequestHandler):
             if len(url.query) > 4096:
                 raise HttpError(414, "query: too long")
             self._check_host()
+            if method == "POST":
+                self._check_same_origin()
             route = (method, url.path)
             if route in (("GET", "/"), ("GET", "/index.html")):
                 return self._static("index.html")
@@ -442,20 +506,51 @@ class _Handler(BaseHTTPRequestHandler):
             self._error(exc.status, str(exc))
         except DcgameError as exc:
             self._error(400, str(exc))
-        except (BrokenPipeError, ConnectionResetError):
-            pass  # the browser went away; nothing to answer
+        except Cancelled:  # an /api/summary whose client went away: nobody to answer
+            self.close_connection = True
+        except (ConnectionError, TimeoutError):
+            self.close_connection = True  # the browser went away; nothing to answer
         except Exception as exc:  # noqa: BLE001 - one bad request must not stop the server
             traceback.print_exc(file=sys.stderr)
             self._error(500, f"internal error: {type(exc).__name__}")
 
-    def _check_host(self) -> None:
-        """On loopback, answer only requests addressed to loopback names (no DNS rebinding)."""
-        if not self.server.loopback:
-            return
+    def _host_name(self) -> str:
         host = (self.headers.get("Host") or "").strip().lower()
-        name = host.rsplit(":", 1)[0] if not host.startswith("[") else host.split("]")[0] + "]"
-        if name not in ("127.0.0.1", "localhost", "[::1]", self.server.server_address[0]):
-            raise HttpError(403, f"host: {host[:60]!r} is not this loopback server")
+        return host.rsplit(":", 1)[0] if not host.startswith("[") else host.split("]")[0] + "]"
+
+    def _check_host(self) -> None:
+        """Answer only requests addressed to a name on the allow-list (no DNS rebinding): on
+        loopback, the loopback names; on any other address, also IP literals, this machine's name
+        and the ``allow_hosts`` given. A rebinding page's requests carry its own domain name."""
+        name = self._host_name()
+        if name in self.server.allowed_hosts:
+            return
+        if not self.server.loopback:
+            try:
+                ipaddress.ip_address(name[1:-1] if name.startswith("[") else name)
+                return
+            except ValueError:
+                pass
+        host = (self.headers.get("Host") or "").strip()
+        where = "this loopback server" if self.server.loopback else "a name of this server (--allow-host)"
+        raise HttpError(403, f"host: {host[:60]!r} is not {where}")
+
+    def _check_same_origin(self) -> None:
+        """A state-changing request comes from this server's own page: JSON content type, and the
+        ``Origin`` (else ``Referer``) the browser sends, if any, is this server's."""
+        kind = (self.headers.get("Content-Type") or "").split(";", 1)[0].strip().lower()
+        if kind != "application/json":
+            raise HttpError(415, f"content-type: expected application/json, got {kind[:60]!r} "
+                                 "(state-changing requests come from the explorer's own page)")  # fmt: skip
+        host = (self.headers.get("Host") or "").strip().lower()
+        for header in ("Origin", "Referer"):
+            value = self.headers.get(header)
+            if value is None:
+                continue
+            parts = urlsplit(value.strip().lower())
+            if parts.scheme != "http" or parts.netloc != host:
+                raise HttpError(403, f"{header.lower()}: {value[:60]!r} is not this explorer's page")
+            return
 
     # ---- routes ---------------------------------------------------------------------------
 
@@ -488,7 +583,7 @@ class _Handler(BaseHTTPRequestHandler):
 
     def _summary(self, query: dict[str, list[str]]) -> None:
         params = self._params(query)
-        view = self.server.app.jobs.compute_now(params)
+        view = self.server.app.jobs.compute_now(params, self._client_gone)
         self._json({"columns": view.summary.columns.tolist(), **view.to_json()["summary"],
                     "scenarios": {"reference": view.scenarios[0], "switching": view.scenarios[1]},
                     "command": view.command})  # fmt: skip
@@ -518,6 +613,62 @@ class _Server(ThreadingHTTPServer):
     app: ExplorerServer
     verbose: bool = False
     loopback: bool = True
+    allowed_hosts: frozenset[str] = frozenset({"127.0.0.1", "localhost", "[::1]"})
+    connections: threading.BoundedSemaphore
+
+    def process_request(self, request: Any, client_address: Any) -> None:
+        """One thread per connection, at most :data:`MAX_CONNECTIONS`; beyond, a 503 at once."""
+        if not self.connections.acquire(blocking=False):
+            body = b"connections: too many open connections; try again\n"
+            with _quiet():
+                request.settimeout(1.0)
+                head = (b"HTTP/1.1 503 Service Unavailable\r\nContent-Type: text/plain; charset=utf-8\r\n"
+                        b"Connection: close\r\nContent-Length: %d\r\n\r\n" % len(body))  # fmt: skip
+                request.sendall(head + body)
+            self.shutdown_request(request)
+            return
+        try:
+            super().process_request(request, client_address)
+        except BaseException:
+            self.connections.release()
+            raise
+
+    def process_request_thread(self, request: Any, client_address: Any) -> None:
+        try:
+            super().process_request_thread(request, client_address)
+        finally:
+            self.connections.release()
+
+    def handle_error(self, request: Any, client_address: Any) -> None:
+        """A client that went away is no error; anything else is one line (no traceback)."""
+        exc = sys.exc_info()[1]
+        if isinstance(exc, ConnectionError | TimeoutError):
+            return
+        print(f"dcgame explore: request from {client_address[0]} failed: {type(exc).__name__}: "
+              f"{str(exc).splitlines()[0] if str(exc) else ''}", file=sys.stderr)  # fmt: skip
+
+
+class _quiet:
+    """``with _quiet():`` ignores the OSError of a socket the client closed."""
+
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, kind: Any, exc: Any, tb: Any) -> bool:
+        return kind is not None and issubclass(kind, OSError)
+
+
+def _server_class(host: str, port: int) -> type[_Server]:
+    """The server class for ``host``'s address family (IPv6 for ``::1``), or a DcgameError
+    blaming ``--host`` when the name cannot be resolved."""
+    try:
+        family = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)[0][0]
+    except (socket.gaierror, UnicodeError) as exc:
+        why = getattr(exc, "strerror", None) or exc
+        raise DcgameError(f"--host: cannot resolve {host!r} ({why})") from None
+    if family == socket.AF_INET6:
+        return type("_Server6", (_Server,), {"address_family": socket.AF_INET6})
+    return _Server
 
 
 class ExplorerServer:
@@ -551,17 +702,29 @@ class ExplorerServer:
         *,
         verbose: bool = False,
         prefetch: bool = True,
+        cache_bytes: int = DEFAULT_RUN_CACHE_BYTES,
+        allow_hosts: tuple[str, ...] = (),
+        max_connections: int = MAX_CONNECTIONS,
     ) -> None:
         self.base = base
-        self.cache = RunCache()
-        self.jobs = JobManager(base, self.cache, prefetch=prefetch)
+        self.cache = RunCache(max_bytes=cache_bytes)
+        views = ViewCache(max_bytes=cache_bytes // 8)
+        self.jobs = JobManager(base, self.cache, prefetch=prefetch, views=views)
+        shown = f"[{host}]:{port}" if ":" in host else f"{host}:{port}"
         try:
-            self.httpd = _Server((host, port), _Handler)
+            self.httpd = _server_class(host, port)((host, port), _Handler)
         except OSError as exc:
-            raise DcgameError(f"--port: cannot listen on {host}:{port} ({exc.strerror})") from None
+            option = "--port" if exc.errno in (errno.EADDRINUSE, errno.EACCES) else "--host"
+            raise DcgameError(f"{option}: cannot listen on {shown} ({exc.strerror})") from None
         self.httpd.app = self
         self.httpd.verbose = verbose
         self.httpd.loopback = is_loopback(host)
+        self.httpd.connections = threading.BoundedSemaphore(max_connections)
+        names = {"127.0.0.1", "localhost", "[::1]", f"[{host.lower()}]" if ":" in host else host.lower()}
+        if not self.httpd.loopback:
+            names |= {socket.gethostname().lower(), socket.getfqdn().lower()}
+        names |= {name.strip().lower() for name in allow_hosts if name.strip()}
+        self.httpd.allowed_hosts = frozenset(names)
         self._thread: threading.Thread | None = None
 
     @property
@@ -576,7 +739,9 @@ class ExplorerServer:
         return {"ok": True, "running": jobs.running(), "completed": jobs.completed,
                 "cancelled": jobs.cancelled, "prefetched": jobs.prefetched, "prefetching": jobs.prefetching,
                 "prefetch_rounds": jobs.prefetch_rounds, "cached_chunks": len(self.cache),
-                "shared_chunks": self.cache.shared, "cached_views": len(jobs.views)}  # fmt: skip
+                "shared_chunks": self.cache.shared, "cached_views": len(jobs.views),
+                "abandoned": jobs.abandoned, "cache_bytes": self.cache.bytes,
+                "view_cache_bytes": jobs.views.bytes}  # fmt: skip
 
     def warm_up(self) -> None:
         """Compile the engine's kernels (once per installation) with a tiny view of the base."""

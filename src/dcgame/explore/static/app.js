@@ -5,6 +5,8 @@
 (function () {
   const $ = (sel) => document.querySelector(sel);
   const byTestId = (id) => document.querySelector(`[data-testid="${id}"]`);
+  // State-changing requests: the server accepts only a JSON content type from its own origin.
+  const POST_JSON = { method: "POST", headers: { "Content-Type": "application/json" }, body: "{}" };
   const session = (window.crypto && crypto.randomUUID)
     ? crypto.randomUUID().replace(/[^A-Za-z0-9-]/g, "")
     : "s" + Math.random().toString(36).slice(2) + Date.now().toString(36);
@@ -177,7 +179,7 @@
     progressEl.value = 0;
     let response;
     try {
-      response = await fetch("/api/jobs?session=" + session + "&" + q.toString(), { method: "POST" });
+      response = await fetch("/api/jobs?session=" + session + "&" + q.toString(), POST_JSON);
     } catch (err) {
       if (token === jobToken) setStatus("error", "server unreachable");
       return;
@@ -401,7 +403,10 @@
     document.addEventListener("visibilitychange", () => {
       if (document.visibilityState === "visible") restart();
     });
-    window.addEventListener("pagehide", () => navigator.sendBeacon("/api/cancel?session=" + session));
+    // A keep-alive fetch outlives the page, and carries the JSON content type the server asks of
+    // every state-changing request (a beacon's content type cannot be JSON without a pre-flight).
+    window.addEventListener("pagehide", () =>
+      fetch("/api/cancel?session=" + session, { ...POST_JSON, keepalive: true }).catch(() => {}));
     window.addEventListener("resize", () => {
       for (const [id, u] of Object.entries(plots)) u.setSize({ width: byTestId(id).clientWidth, height: 260 });
     });
