@@ -365,8 +365,20 @@ def _plant_cases() -> list[Case]:
     ]
 
 
+def _name_cases() -> list[Case]:
+    """Names end where the name pattern ends: a trailing newline (which ``$`` matched) is refused,
+    so no file name or CSV field gets one (issue 33)."""
+    cases = []
+    for path, value in [("parts[0].name", "part1\n"), ("plant.modes[0].name", "nominal\n"),
+                        ("schedules[0].name", "fixed\n"), ("scenarios[0].name", "fixed_beta1\n"),
+                        ("parts[1].name", "part2\r\n")]:  # fmt: skip
+        slug = path.replace("[", "").replace("]", "").replace(".", "-")
+        cases.append(refuse(f"paper-{slug}-{value[-1]!r}", "paper", setter(path, value), path))
+    return cases
+
+
 CASES = _matrix_cases() + _covariance_cases() + _weight_cases() + _detector_cases() + _run_size_cases()
-CASES += _schedule_cases() + _plant_cases()
+CASES += _schedule_cases() + _plant_cases() + _name_cases()
 
 
 def test_the_corpus_is_large_and_ids_are_unique() -> None:
@@ -473,3 +485,98 @@ def test_hostile_case(case: Case, tmp_path: Path, capsys) -> None:
     else:
         assert not warnings_, captured.err
     assert_finite_or_flagged(out)
+
+
+# --------------------------------------------------------------------------- beyond single-field edits
+# (issue 33) a study file's structure, the output folder and the explorer's queries; the
+# storage faults themselves (kills, ENOSPC, EROFS, …) are in tests/test_storage_faults.py.
+
+DEEP = [
+    ("array-1000", "title = " + "[" * 1000 + "]" * 1000 + "\n", "nested too deeply to read"),
+    ("tables-1000", "[" + ".".join(["t"] * 1000) + "]\nx = 1\n", "nested more than 64 levels deep"),
+    ("inline-70", "x = " + "{a = " * 70 + "1" + "}" * 70 + "\n", "nested more than 64 levels deep"),
+]
+
+
+@pytest.mark.parametrize(("text", "message"), [d[1:] for d in DEEP], ids=[d[0] for d in DEEP])
+def test_hostile_nesting(text: str, message: str, tmp_path: Path, capsys) -> None:
+    study = tmp_path / "deep.toml"
+    study.write_text(text)
+    out = tmp_path / "out"
+    assert main(["run", str(study), "--out", str(out), "--check"]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+    assert err.startswith(f"dcgame run: error: {study}: ") and message in err, err
+    assert not out.exists()
+
+
+def _folder_home(tmp: Path) -> Path:
+    (tmp / "home").mkdir()
+    (tmp / "home" / ".bashrc").write_text("# mine\n")
+    return tmp / "home"
+
+
+def _folder_dangling(tmp: Path) -> Path:
+    (tmp / "link").symlink_to(tmp / "nowhere")
+    return tmp / "link"
+
+
+def _folder_other_run(tmp: Path) -> Path:
+    (tmp / "other").mkdir()
+    (tmp / "other" / "manifest.json").write_text('{"command": ["dcgame", "run", "x.toml"], "files": []}')
+    (tmp / "other" / "x_summary.csv").write_text("a\n1\n")
+    return tmp / "other"
+
+
+FOLDERS = [
+    ("home-folder", _folder_home, "is not empty and holds no run of this study"),
+    ("dangling-symlink", _folder_dangling, "is a symbolic link to"),
+    ("another-finished-run", _folder_other_run, "holds a different finished run"),
+    ("name-too-long", lambda tmp: tmp / ("n" * 300), "File name too long"),
+]
+
+
+@pytest.mark.parametrize(("make", "message"), [f[1:] for f in FOLDERS], ids=[f[0] for f in FOLDERS])
+def test_hostile_output_folder(make, message: str, tmp_path: Path, capsys) -> None:
+    data = load_study_file(EXAMPLES / "motor.toml")
+    shrink(data)
+    study = tmp_path / "study.toml"
+    study.write_text(dumps_toml(data))
+    out = make(tmp_path)
+    before = sorted(str(p) for p in tmp_path.rglob("*"))
+    assert main(["run", str(study), "--out", str(out), "--no-figures"]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+    assert err.startswith("dcgame run: error: --out: ") and message in err, err
+    assert sorted(str(p) for p in tmp_path.rglob("*")) == before  # nothing written, nothing removed
+
+
+QUERIES = [
+    ("threshold-above", "threshold=2", "threshold: expected a number in (0, 1), got 2"),
+    ("threshold-zero", "threshold=0", "threshold: expected a number in (0, 1), got 0"),
+    ("r_s-trailing-commas", "r_s=0.25,,,", "r_s: empty value in '0.25,,,'"),
+    ("r_s-leading-comma", "r_s=,0.25,1", "r_s: empty value in ',0.25,1'"),
+]
+
+
+@pytest.mark.parametrize(("query", "message"), [q[1:] for q in QUERIES], ids=[q[0] for q in QUERIES])
+def test_hostile_explorer_query(query: str, message: str) -> None:
+    from urllib.parse import parse_qs
+
+    from dcgame.errors import DcgameError
+    from dcgame.explore import compute
+
+    with pytest.raises(DcgameError) as err:
+        compute.parse_params(parse_qs(query, keep_blank_values=True), _explorer_base())
+    assert str(err.value).startswith(message), str(err.value)
+
+
+_BASE: list[Any] = []
+
+
+def _explorer_base() -> Any:
+    from dcgame.explore import compute
+
+    if not _BASE:
+        _BASE.append(compute.paper_base())
+    return _BASE[0]
