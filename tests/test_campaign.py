@@ -620,3 +620,15 @@ def test_the_digest_of_a_table_read_back_is_the_digest_written(tmp_path: Path) -
     changed = first.runs.copy()
     changed.loc[0, "J_total"] = -changed.loc[0, "J_total"]
     assert table_digest(changed) != table_digest(first.runs)
+
+
+def test_temporary_leftovers_of_the_campaign_file_and_tables_are_removed(tmp_path: Path, reference) -> None:
+    out = tmp_path / "c"
+    run_campaign(tiny_sweep(), out, chunk_size=3, progress=False)
+    leftovers = [out / ".campaign.json.ab12cd.tmp", out / ".campaign_runs.parquet.x9y8z7.tmp"]
+    mine = out / ".notes.tmp"  # not a name a campaign writes: kept
+    for path in [*leftovers, mine]:
+        path.write_bytes(b"half")
+    again = run_campaign(tiny_sweep(), out, chunk_size=3, progress=False)
+    _assert_same(again, reference)
+    assert not any(p.exists() for p in leftovers) and mine.exists()

@@ -345,3 +345,19 @@ def test_dcgame_run_refuses_a_remedies_table(capsys):
     err = capsys.readouterr().err
     expected = "remedies: a [[remedies]] table is run by `dcgame remedies --study FILE`, not here"
     assert err == f"dcgame run: error: {expected}\n"
+
+
+# ----------------------------------------------------------------------------- the output folder (issue 33)
+
+
+def test_the_same_finished_remedies_run_is_complete_and_another_is_refused(outcome, study_file):
+    from dcgame.errors import DcgameError
+
+    before = {p.name: p.read_bytes() for p in outcome.out.iterdir()}
+    again = remedies(
+        outcome.out, study=str(study_file), n_seeds=3, progress=False, figures=True, chunk_size=2
+    )
+    assert again.complete and again.files == []
+    with pytest.raises(DcgameError, match=r"^--out: .* holds a different finished run \(manifest\.json: "):
+        remedies(outcome.out, study=str(study_file), n_seeds=2, progress=False, figures=True, chunk_size=2)
+    assert {p.name: p.read_bytes() for p in outcome.out.iterdir()} == before

@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import platform
-import shutil
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -85,6 +84,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     parser.add_argument("--seed-start", type=_non_negative_int, default=PART2_SEED_START, metavar="S",
                         help=f"first seed (default: {PART2_SEED_START})")  # fmt: skip
     parser.add_argument("--no-figures", action="store_true", help="write the tables and manifest only")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace a different finished run in DIR, or write into a folder that holds "
+                             "other files (default: refuse)")  # fmt: skip
     add_runner_options(parser)
     return parser
 
@@ -101,6 +103,7 @@ class RemediesOutcome:
     elapsed_s: float
     chunks_reused: int = 0
     remedies: tuple[Remedy, ...] = field(default_factory=tuple)
+    complete: bool = False  # the folder held this very run, finished: nothing was done
 
 
 def _study_parts(path: str | None, n_seeds: int, seed_start: int) -> tuple[StudyConfig, Any, list[str]]:
@@ -156,6 +159,7 @@ def remedies(
     scheduler: Any = None,
     announce: Callable[[str], None] | None = None,
     remedy_set: Sequence[Remedy] | None = None,
+    overwrite: bool = False,
 ) -> RemediesOutcome:
     """Run the remedies study and write its files to ``out``.
 
@@ -193,8 +197,17 @@ def remedies(
     remedy_set = tuple(remedy_set)
     seeds = tuple(range(seed_start, seed_start + n_seeds))
     sweep, design = remedies_sweep(config, remedy_set, base, seeds)
+    described = [{"name": r.name, "remedy": "none" if r.component is None else type(r.component).name,
+                  "params": dict(r.params)} for r in remedy_set]  # fmt: skip
+    run_id = preflight.run_fingerprint({"resolved": config.to_plain(), "base_scenarios": base,
+                                        "remedies": described, "seeds": [seeds[0], seeds[-1], len(seeds)]},
+                                       figures=figures)  # fmt: skip
+    state = preflight.check_output_folder(out, parts=["remedies"], run_id=run_id, overwrite=overwrite)
+    if state == "complete":
+        empty = pd.DataFrame()
+        return RemediesOutcome(Path(out), empty, empty, [], [], time.perf_counter() - started,
+                               remedies=remedy_set, complete=True)  # fmt: skip
     folder = prepare_output_dir(out)
-    (folder / MANIFEST_FILE).unlink(missing_ok=True)
     result = run_campaign(
         sweep, folder / CAMPAIGN_DIR, chunk_size=chunk_size, workers=workers, scheduler=scheduler,
         progress=progress, tables_prefix=None, announce=announce,
@@ -214,17 +227,11 @@ def remedies(
     elapsed = time.perf_counter() - started
     manifest = {
         "command": list(command) if command is not None else None,
+        "run_fingerprint": run_id,
         "study_file": None if study is None else str(Path(study).resolve()),
         "resolved": config.to_plain(),
         "base_scenarios": base,
-        "remedies": [
-            {
-                "name": r.name,
-                "remedy": "none" if r.component is None else type(r.component).name,
-                "params": dict(r.params),
-            }
-            for r in remedy_set
-        ],  # fmt: skip
+        "remedies": described,
         "seeds": [seeds[0], seeds[-1], len(seeds)],
         "chunk_size": chunk_size,
         "chunks_reused": result.chunks_reused,
@@ -240,7 +247,7 @@ def remedies(
     }
     write_json(manifest, folder / MANIFEST_FILE)
     files.append(MANIFEST_FILE)
-    shutil.rmtree(folder / CAMPAIGN_DIR, ignore_errors=True)  # complete: the chunks are in the tables
+    preflight.finish_output_folder(folder, ["remedies"])  # complete: the chunks are in the tables
     return RemediesOutcome(folder, runs, summary, lines, files, elapsed, result.chunks_reused, remedy_set)
 
 
@@ -259,11 +266,15 @@ def run(args: argparse.Namespace) -> int:
         outcome = remedies(
             args.out, study=args.study, n_seeds=args.mc, seed_start=args.seed_start,
             figures=not args.no_figures, command=command, chunk_size=args.chunk_size,
-            workers=args.workers, scheduler=args.scheduler, announce=announce,
+            workers=args.workers, scheduler=args.scheduler, announce=announce, overwrite=args.overwrite,
         )  # fmt: skip
     except KeyboardInterrupt as exc:  # CampaignInterrupted knows how many chunks are kept
         print(resume_hint(command, Path(args.out) / CAMPAIGN_DIR, exc), file=sys.stderr)
         raise
+    if outcome.complete:
+        print(f"{outcome.out}: holds this run, complete ({MANIFEST_FILE}); nothing to do "
+              "(--overwrite runs it again)")  # fmt: skip
+        return 0
     n_div = int(np.sum(outcome.runs["diverged_at"].to_numpy(dtype=float) >= 0))
     print(f"wrote {len(outcome.files)} files to {outcome.out}/ in {outcome.elapsed_s:.1f} s: "
           + ", ".join(outcome.files))  # fmt: skip

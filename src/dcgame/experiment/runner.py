@@ -1283,6 +1283,13 @@ def run_campaign(
             chunk_dir = folder / CHUNK_DIR
             _check_or_write_config(folder, config, fingerprint, len(chunks))
             _remove_temporaries(chunk_dir)
+            # and those a kill left of this campaign's own files in the folder (io.atomic_open names)
+            patterns = [f".{CAMPAIGN_FILE}.*.tmp"]
+            if tables_prefix is not None:
+                patterns.append(f".{tables_prefix}_*.parquet.*.tmp")
+            for leftover in [p for pattern in patterns for p in folder.glob(pattern)]:
+                with contextlib.suppress(FileNotFoundError):
+                    leftover.unlink()
             finished = {c.index for c in chunks if _chunk_paths(chunk_dir, c)[0].exists()}
             # Verified before any work (configuration, row counts, content digests): a damaged
             # chunk is refused naming its file, never mixed in.
