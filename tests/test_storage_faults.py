@@ -24,10 +24,10 @@ from dcgame.experiment.toml import dumps_toml
 TABLES = ("mc_runs.csv", "mc_summary.csv", "mc_delays.csv", "mc_runs.parquet", "mc_delays.parquet")
 
 
-def _study(tmp_path: Path, count: int = 6, name: str = "study.toml") -> Path:
+def _study(tmp_path: Path, count: int = 6, name: str = "study.toml", manifest: bool = True) -> Path:
     """The paper plant, a fixed and a periodic scenario, two r_s, ``count`` seeds, horizon 60."""
     data = paper_study_data()
-    data.update(horizon=60, outputs={"columns": "extended", "figures": False})
+    data.update(horizon=60, outputs={"columns": "extended", "figures": False, "manifest": manifest})
     data["controller"] = {"r_s": [0.25, 4.0], "baseline_r_s": 0.25}
     data["schedules"] = [{"name": "fixed", "kind": "fixed", "mode": "nominal"},
                          {"name": "H20", "kind": "periodic", "H": 20}]  # fmt: skip
@@ -120,6 +120,28 @@ def test_a_kill_at_every_write_and_delete_leaves_a_folder_the_same_command_resum
         assert _tables(out) == expected, at
         assert json.loads((out / "manifest.json").read_text())["files"][:5] == list(TABLES)
         assert _leftovers(out) == [], (at, _leftovers(out))
+
+
+def test_without_a_manifest_a_kill_in_the_clean_up_still_leaves_a_resumable_folder(
+    tmp_path: Path, clean, capsys
+) -> None:
+    """``outputs.manifest = false``: nothing marks the run complete, so the clean-up itself must
+    never leave chunks without their campaign.json (it renames the campaign folder first)."""
+    _, expected = clean
+    study = _study(tmp_path, manifest=False)
+    counter = Killer(tmp_path / "count", None)
+    with pytest.MonkeyPatch.context() as patch:
+        counter.install(patch)
+        assert main(_argv(study, tmp_path / "count")) == 0
+    for at in range(counter.count - 8, counter.count + 1):  # the clean-up's rename and removals
+        out = tmp_path / f"kill{at}"
+        with pytest.MonkeyPatch.context() as patch:
+            Killer(out, at).install(patch)
+            with pytest.raises(Killed):
+                main(_argv(study, out))
+        capsys.readouterr()
+        assert main(_argv(study, out)) == 0, (at, capsys.readouterr().err)
+        assert _tables(out) == expected and _leftovers(out) == [], at
 
 
 def test_a_rerun_after_a_kill_in_the_clean_up_keeps_the_manifest_and_says_complete(
