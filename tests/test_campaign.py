@@ -13,6 +13,7 @@ import textwrap
 import time
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -620,6 +621,14 @@ def test_the_digest_of_a_table_read_back_is_the_digest_written(tmp_path: Path) -
     changed = first.runs.copy()
     changed.loc[0, "J_total"] = -changed.loc[0, "J_total"]
     assert table_digest(changed) != table_digest(first.runs)
+    # Parquet keeps a missing float as null, not its NaN payload: a negative NaN reads back as NaN.
+    nan, negative_nan = first.runs.copy(), first.runs.copy()
+    for frame, value in ((nan, np.nan), (negative_nan, np.copysign(np.nan, -1.0))):
+        column = frame["J_total"].to_numpy().copy()
+        column[0] = value
+        frame["J_total"] = column
+    assert np.signbit(negative_nan["J_total"].to_numpy()[0]) and not np.signbit(nan["J_total"].to_numpy()[0])
+    assert table_digest(negative_nan) == table_digest(nan)
 
 
 def test_temporary_leftovers_of_the_campaign_file_and_tables_are_removed(tmp_path: Path, reference) -> None:

@@ -24,7 +24,8 @@ from dcgame.experiment.toml import dumps_toml
 TABLES = ("mc_runs.csv", "mc_summary.csv", "mc_delays.csv", "mc_runs.parquet", "mc_delays.parquet")
 
 
-def _study(tmp_path: Path, count: int = 6, name: str = "study.toml", manifest: bool = True) -> Path:
+def _study(tmp_path: Path, count: int = 6, name: str = "study.toml", manifest: bool = True,
+           part: str = "mc") -> Path:  # fmt: skip
     """The paper plant, a fixed and a periodic scenario, two r_s, ``count`` seeds, horizon 60."""
     data = paper_study_data()
     data.update(horizon=60, outputs={"columns": "extended", "figures": False, "manifest": manifest})
@@ -32,7 +33,7 @@ def _study(tmp_path: Path, count: int = 6, name: str = "study.toml", manifest: b
     data["schedules"] = [{"name": "fixed", "kind": "fixed", "mode": "nominal"},
                          {"name": "H20", "kind": "periodic", "H": 20}]  # fmt: skip
     data["scenarios"] = [{"schedule": "fixed", "beta": 1}, {"schedule": "H20", "beta": 4}]
-    data["parts"] = [{"name": "mc", "seeds": {"start": 1018, "count": count},
+    data["parts"] = [{"name": part, "seeds": {"start": 1018, "count": count},
                       "tables": ["runs", "summary", "delays"]}]  # fmt: skip
     path = tmp_path / name
     path.write_text(dumps_toml(data))
@@ -212,6 +213,10 @@ def test_a_different_finished_run_is_refused_and_kept_unless_overwrite(tmp_path:
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["command"][2] == str(other) and _tables(out) != expected
     assert main(_argv(study, out, "--overwrite")) == 0 and _tables(out) == expected
+    renamed = _study(tmp_path, name="renamed.toml", part="other")
+    assert main(_argv(renamed, out, "--overwrite")) == 0  # the old run's files go, not only replaced
+    renamed_files = ["manifest.json", *(name.replace("mc_", "other_") for name in TABLES)]
+    assert sorted(p.name for p in out.iterdir()) == sorted(renamed_files)
 
 
 def test_a_foreign_non_empty_folder_is_refused_unless_overwrite(tmp_path: Path, clean, capsys) -> None:

@@ -401,14 +401,6 @@ class _Handler(BaseHTTPRequestHandler):
     protocol_version = "HTTP/1.1"
     timeout = IDLE_TIMEOUT_S  # seconds an idle keep-alive connection may hold its thread
 
-    def handle_one_request(self) -> None:
-        """The standard library's, with a client that goes away (a reset, a timeout) closing the
-        connection quietly instead of a traceback."""
-        try:
-            super().handle_one_request()
-        except (ConnectionError, TimeoutError):
-            self.close_connection = True
-
     def _client_gone(self) -> bool:
         """True once the client closed its end (the socket reads as end-of-file)."""
         try:
