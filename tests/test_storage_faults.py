@@ -252,6 +252,10 @@ def test_the_same_finished_run_again_is_reported_complete_without_work(tmp_path:
     captured = capsys.readouterr()
     assert "holds this run, complete" in captured.out and captured.err == ""
     assert {e: (out / e).stat().st_mtime_ns for e in _all_entries(out)} == stamps
+    (out / "mc_summary.csv").unlink()  # no longer complete: a file its manifest lists is gone
+    assert main(_argv(study, out)) == 0
+    assert "holds this run, complete" not in capsys.readouterr().out
+    assert _tables(out) == expected and (out / "manifest.json").exists()
 
 
 # --------------------------------------------------------------------------- the environment

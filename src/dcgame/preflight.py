@@ -912,8 +912,9 @@ def check_output_folder(
     - ``"new"``: the folder is missing or empty, or holds only files this run writes (an earlier,
       unfinished run of it); temporary leftovers of an interrupted run are removed;
     - ``"complete"``: it holds this very run, finished (``manifest.json`` with the same
-      :func:`run_fingerprint`); the caller says so and does nothing (leftovers of an interrupted
-      clean-up are removed);
+      :func:`run_fingerprint`, and every file it lists); the caller says so and does nothing
+      (leftovers of an interrupted clean-up are removed). When a listed file is missing, the
+      manifest is removed and the run starts again (``"new"``);
     - refused (:class:`DcgameError`, one line naming the folder): it holds a different finished
       run, a dcgame campaign of other parts, or other files, unless ``overwrite``.
 
@@ -935,15 +936,27 @@ def check_output_folder(
             stored = None
         stored = stored if isinstance(stored, dict) else {}
         if stored.get("run_fingerprint") == run_id and not overwrite:
-            _sweep_leftovers(folder, parts, campaigns=True)
-            return "complete"
-        if not overwrite:
+            listed = stored.get("files")
+            listed = (
+                [n for n in listed if isinstance(n, str) and n != MANIFEST]
+                if isinstance(listed, list)
+                else []
+            )
+            if all((folder / name).is_file() for name in listed):
+                _sweep_leftovers(folder, parts, campaigns=True)
+                return "complete"
+            (folder / MANIFEST).unlink()  # this run, but a file it lists is gone: run it again
+            replace_stored = False
+        else:
+            replace_stored = True
+        if replace_stored and not overwrite:
             command = stored.get("command")
             what = " ".join(map(str, command)) if isinstance(command, list) else "not this run"
             raise DcgameError(f"{option}: {shown} holds a different finished run ({MANIFEST}: {what}); use "
                               f"another folder, or --overwrite to replace it")  # fmt: skip
-        (folder / MANIFEST).unlink()  # first: the folder no longer claims to hold a complete run
-        listed = stored.get("files")
+        if replace_stored:
+            (folder / MANIFEST).unlink()  # first: the folder no longer claims to hold a complete run
+        listed = stored.get("files") if replace_stored else []
         for name in listed if isinstance(listed, list) else []:
             if isinstance(name, str) and name and os.sep not in name and not name.startswith("."):
                 with contextlib.suppress(FileNotFoundError, IsADirectoryError):
