@@ -11,6 +11,7 @@ from dataclasses import replace
 import pytest
 
 from dcgame.errors import DcgameError
+from dcgame.experiment.tables import SUMMARY_DETECTION_COLUMNS
 from dcgame.explore import compute, server
 from dcgame.studies.paper import PART2_SUMMARY_COLUMNS
 
@@ -62,7 +63,8 @@ def expected_rows(app, **query):
 
 def test_summary_endpoint_returns_the_part2_summary_rows(app):
     data = get_json(app, "/api/summary?beta=6&H=250&seeds=5&seed_start=1018&r_s=0.25,1,4")
-    assert data["columns"] == PART2_SUMMARY_COLUMNS
+    assert data["columns"] == [*PART2_SUMMARY_COLUMNS, *SUMMARY_DETECTION_COLUMNS]
+    assert "precheck" in data
     assert data["rows"] == expected_rows(app, beta=6, H=250, seeds=5, seed_start=1018, r_s="0.25,1,4")
     assert [r[0] for r in data["rows"]] == ["fixed_beta1"] * 3 + ["H250_beta6"] * 3
     assert data["command"].startswith("cat > explorer_view.toml")
@@ -154,7 +156,8 @@ def test_a_job_nobody_polls_is_abandoned_and_the_server_stays_healthy(app, monke
     assert job.state == "cancelled" and job.result is None
     health = get_json(app, "/api/health")
     assert health["ok"] and health["running"] == 0
-    assert get_json(app, "/api/summary?seeds=2&r_s=0.25,1")["columns"] == PART2_SUMMARY_COLUMNS
+    columns = get_json(app, "/api/summary?seeds=2&r_s=0.25,1")["columns"]
+    assert columns == [*PART2_SUMMARY_COLUMNS, *SUMMARY_DETECTION_COLUMNS]
 
 
 def test_cancel_endpoint_stops_the_sessions_job(app):

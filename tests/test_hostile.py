@@ -447,6 +447,18 @@ def assert_finite_or_flagged(folder: Path) -> None:
             )
             for column in [c for c in numeric.columns if c.startswith("reversal")]:
                 numeric.loc[na, column] = 0.0
+            # Switch-pooled detection columns (docs/detectors.md): shares are empty without a
+            # switch, switch delays without a detected switch, ARL0 with a switch (and inf when
+            # no run raised a false alarm) — never silently elsewhere.
+            if "switches" in frame:
+                none = frame["switches"].to_numpy(dtype=float) == 0
+                for column in ("detected_share", "preheld_share", "missed_share"):
+                    numeric.loc[none, column] = 0.0
+                undetected = none | (frame["detected_share"].fillna(0).to_numpy(dtype=float) == 0)
+                for column in ("switch_delay_q25", "switch_delay_median", "switch_delay_q75"):
+                    numeric.loc[undetected, column] = 0.0
+                arl0 = frame["arl0"].to_numpy(dtype=float)
+                numeric.loc[~none | np.isposinf(arl0), "arl0"] = 0.0
         bad = ~np.isfinite(numeric.to_numpy(dtype=float, na_value=np.nan)) & ~flagged[:, None]
         allowed_nan = {"aggregate_delay", "delay", "diverged_at", "H", "cost_ci_low", "cost_ci_high",
                        "delay_ci_low", "delay_ci_high"}  # fmt: skip
@@ -477,7 +489,9 @@ def test_hostile_case(case: Case, tmp_path: Path, capsys) -> None:
     captured = capsys.readouterr()
     assert status == 0, captured.err
     assert "Traceback" not in captured.err and "RuntimeWarning" not in captured.err
-    warnings_ = [line for line in captured.err.splitlines() if ": warning: " in line]
+    # the detectability pre-check's warnings (every run has one, issue 28) are not field warnings
+    warnings_ = [line for line in captured.err.splitlines()
+                 if ": warning: " in line and "practically undetectable" not in line]  # fmt: skip
     if case.expect == "warns":
         assert len(warnings_) == 1 and warnings_[0].startswith(f"dcgame run: warning: {case.field}"), (
             captured.err

@@ -165,7 +165,7 @@ def test_every_command_is_covered_by_the_last_resort_test() -> None:
 
     options = _command_options()
     assert sorted(options) == sorted(COMMANDS)
-    assert {name for name, (_, out) in options.items() if not out} == {"init", "explore"}
+    assert {name for name, (_, out) in options.items() if not out} == {"init", "explore", "check"}
 
 
 @pytest.mark.parametrize("command", sorted(_command_options()))
@@ -174,7 +174,7 @@ def test_an_unexpected_exception_in_any_command_is_one_line_and_a_log(command, t
     """The last-resort handler of every command: a bug (here RuntimeError raised by the command's
     ``run``) is one stderr line, exit status 1, nothing on stdout, the traceback only in the log:
     OUT/dcgame-error.log for a command with --out (the command had created OUT), the temporary
-    folder for the two without (init writes one file, explore serves pages)."""
+    folder for the three without (init writes one file, explore serves pages, check prints)."""
     import importlib
     import tempfile
 
@@ -190,7 +190,8 @@ def test_an_unexpected_exception_in_any_command_is_one_line_and_a_log(command, t
     monkeypatch.setattr(module, "run", boom)
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))
     (tmp_path / "tmp").mkdir()
-    values = {"study": str(EXAMPLES / "paper.toml"), "path": str(tmp_path / "new.toml")}
+    values = {"study": str(EXAMPLES / "paper.toml"), "path": str(tmp_path / "new.toml"),
+              "components": "dcgame.changedetection.components:CusumDetector"}  # fmt: skip
     argv = [command, *(values[p] for p in positionals), *(["--out", str(out)] if has_out else [])]
     assert main(argv) == 1
     captured = capsys.readouterr()

@@ -206,3 +206,27 @@ def test_the_default_gains_are_computed_once_per_plant_and_horizon(monkeypatch) 
     assert len(calls) == 17
     component.default_gain_sequence(paper_model(), 80)  # evicted: computed again
     assert len(calls) == 18 and calls[-1] == 80
+
+
+def test_the_numpy_path_gives_the_same_bits_on_a_first_and_a_cached_gain_sequence(model) -> None:
+    """The default gains come back in one memory layout whether computed or cached: the numpy
+    path's products follow the operands' layout, and a first run in a process once differed from
+    the next in the last bits (found by a test that ran first in a fresh xdist worker)."""
+    import sys
+    from pathlib import Path
+
+    from dcgame.components import observers as bank
+    from dcgame.engine import simulate
+    from dcgame.schedules import PeriodicSchedule
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from conftest import make_batch
+
+    batch = make_batch(model, PeriodicSchedule(20).modes(40)[None], [1018], [(0, 0, 0.25, 1.0)])
+    with bank._GAIN_CACHE_LOCK:
+        bank._GAIN_CACHE.clear()
+    first = simulate(model, batch, backend="numpy", traces=True)
+    again = simulate(model, batch, backend="numpy", traces=True)
+    for name, trace in first.traces.items():
+        assert np.array_equal(trace, again.traces[name]), name
+    assert bank.default_gain_sequence(model, 40).flags["C_CONTIGUOUS"]

@@ -44,7 +44,9 @@ def default_gain_sequence(model: Any, horizon: int) -> np.ndarray:
         if cached is not None:
             _GAIN_CACHE.move_to_end(key)
             return cached.copy()
-    gains = kalman_gain_sequence(model, horizon, converged_rtol=1e-15)
+    # C order, as every later (cached) call returns it: the numpy path's matrix products follow
+    # the operands' memory layout, so a first call in another layout would differ in the last bits.
+    gains = np.ascontiguousarray(kalman_gain_sequence(model, horizon, converged_rtol=1e-15))
     with _GAIN_CACHE_LOCK:
         _GAIN_CACHE[key] = gains.copy()
         while len(_GAIN_CACHE) > _GAIN_CACHE_SIZE:

@@ -578,7 +578,7 @@ class _Handler(BaseHTTPRequestHandler):
         view = self.server.app.jobs.compute_now(params, self._client_gone)
         self._json({"columns": view.summary.columns.tolist(), **view.to_json()["summary"],
                     "scenarios": {"reference": view.scenarios[0], "switching": view.scenarios[1]},
-                    "command": view.command})  # fmt: skip
+                    "command": view.command, "precheck": view.extra.get("precheck", [])})  # fmt: skip
 
     def _trajectory(self, query: dict[str, list[str]]) -> None:
         params = self._params(query, ("seed", "traj_r_s"))
