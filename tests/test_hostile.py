@@ -459,6 +459,9 @@ def assert_finite_or_flagged(folder: Path) -> None:
                     numeric.loc[undetected, column] = 0.0
                 arl0 = frame["arl0"].to_numpy(dtype=float)
                 numeric.loc[~none | np.isposinf(arl0), "arl0"] = 0.0
+                # the pair reference needs two counted seeds; a lost baseline can leave one
+                few = frame["n_seeds"].to_numpy(dtype=float) - frame.get("n_baseline_diverged", 0) < 2
+                numeric.loc[np.asarray(few), "reversal_share_noise"] = 0.0
         bad = ~np.isfinite(numeric.to_numpy(dtype=float, na_value=np.nan)) & ~flagged[:, None]
         allowed_nan = {"aggregate_delay", "delay", "diverged_at", "H", "cost_ci_low", "cost_ci_high",
                        "delay_ci_low", "delay_ci_high"}  # fmt: skip

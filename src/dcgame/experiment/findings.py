@@ -39,7 +39,7 @@ def detection_line(rows: pd.DataFrame) -> list[str]:
         if np.isfinite(alarms).any() else ""
     )  # fmt: skip
     if total == 0:
-        return [f"detection: no switch (fixed schedule){alarm_text}"]
+        return [f"detection: no switch in the horizon{alarm_text}"]
     share = {
         name: float(np.nansum(rows[f"{name}_share"].to_numpy(dtype=float) * switches) / total)
         for name in ("detected", "preheld", "missed")
@@ -69,6 +69,8 @@ def seed_reversal_line(rows: pd.DataFrame, baseline_r_s: float) -> str | None:
     (:func:`dcgame.experiment.stats.reversal_table`); ``None`` without the columns."""
     if "reversal_share" not in rows or "reversal_share_noise" not in rows:
         return None
+    if "n_seeds" in rows and not (rows["n_seeds"].to_numpy(dtype=float) > 1).any():
+        return None  # one seed: a share of one is no statistic
     rows = rows[rows["r_s"] != baseline_r_s]
     share = rows["reversal_share"].to_numpy(dtype=float)
     if not np.isfinite(share).any():
