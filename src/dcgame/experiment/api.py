@@ -228,6 +228,7 @@ class Study:
         x0: Any = None,
         mode_names: Sequence[str] = (),
         dt: float | None = None,
+        noise: str | None = None,
     ) -> Study:
         """A study whose plant is one system per mode (python-control ``StateSpace`` or any object
         with ``.A .B .C .D .dt``); ``data`` holds the other sections of a study file.
@@ -237,7 +238,10 @@ class Study:
         matrix (``likelihood_cov`` and ``Q`` also one per mode); ``mode_names`` names the modes.
         Continuous-time systems (``.dt == 0``) need ``dt``: they are sampled with a zero-order
         hold (``plant.dt`` in a study file); the manifest keeps the continuous-time matrices
-        (``resolved.continuous_time``) and the sampled ones (``resolved.model``).
+        (``resolved.continuous_time``) and the sampled ones (``resolved.model``). ``noise``
+        is ``plant.noise``: ``"sampled"`` (the default: ``W``, ``V`` per sample) or
+        ``"continuous"`` (``W``, ``V`` continuous-time intensities, sampled by Van Loan's method
+        and V/dt).
         """
         if not systems:
             raise DcgameError("systems: expected at least one mode")
@@ -269,7 +273,11 @@ class Study:
             if dt is None:
                 raise DcgameError("dt: the systems are continuous-time; give the sample time dt > 0")
             plant["dt"] = dt
+            if noise is not None:
+                plant["noise"] = noise
         else:
+            if noise is not None:
+                raise DcgameError("noise: needs continuous-time systems (dt = 0) and dt")
             times = {float(s.dt) for s in systems if s.dt is not True}
             if len(times) > 1:
                 raise DcgameError(f"systems: modes have different sample times dt {sorted(times)}")

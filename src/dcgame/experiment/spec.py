@@ -54,6 +54,9 @@ __all__ = [
     "ObserverConfig",
     "ContinuousTimePlant",
     "SampledPlant",
+    "van_loan",
+    "ContinuousNoisePlant",
+    "NOISE_FORMS",
     "zero_order_hold",
     "OutputConfig",
     "PartConfig",
@@ -457,22 +460,99 @@ def zero_order_hold(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray
     return np.stack(Ad), np.stack(Bd)
 
 
+def van_loan(A: np.ndarray, W: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Van Loan's discretisation of dx = A_c x dt + dβ, E[dβ dβᵀ] = W_c dt, over one sample ``dt``.
+
+    With the block matrix F = expm([[−A_c, W_c], [0, A_cᵀ]]·dt) = [[·, F_12], [0, F_22]]
+    (Van Loan 1978): A_d = F_22ᵀ = exp(A_c·dt) and W_d = F_22ᵀ F_12 = ∫_0^dt e^{A_c s} W_c
+    e^{A_cᵀ s} ds, the covariance of the noise accumulated over one sample.
+
+    Parameters
+    ----------
+    A : array (n, n)
+        A_c.
+    W : array (n, n)
+        W_c, the intensity (spectral density) of the continuous-time process noise.
+    dt : float
+
+    Returns
+    -------
+    (A_d, W_d) : arrays (n, n); W_d symmetrised.
+    """
+    from scipy.linalg import expm
+
+    A = np.asarray(A, dtype=float)
+    n = A.shape[0]
+    block = np.zeros((2 * n, 2 * n))
+    block[:n, :n] = -A
+    block[:n, n:] = W
+    block[n:, n:] = A.T
+    F = expm(block * dt)
+    Ad = F[n:, n:].T
+    Wd = Ad @ F[:n, n:]
+    return Ad, 0.5 * (Wd + Wd.T)
+
+
+NOISE_FORMS = ("sampled", "continuous")
+
+
 @dataclass(frozen=True, eq=False)
 class ContinuousTimePlant:
     """Continuous-time mode dynamics dx/dt = A_c,i x + B_c,i u, sampled every ``dt`` (zero-order hold).
 
     ``A`` (M, n, n) and ``B`` (M, n, m) are the continuous-time matrices as given (``plant.dt``
     in a study file); the model of the study holds their samples (:meth:`discretise`). The
-    covariances Σ_w, Σ_v and weights Q_i of the model are per sample, as given (not converted).
+    covariances Σ_w, Σ_v and weights Q_i of the model are per sample, as given (not converted):
+    ``plant.noise = "sampled"``, the default. :class:`ContinuousNoisePlant` converts them.
     """
 
     A: np.ndarray
     B: np.ndarray
     dt: float
+    noise = "sampled"
 
     def discretise(self) -> tuple[np.ndarray, np.ndarray]:
         """(A_d, B_d) per mode (see :func:`zero_order_hold`)."""
         return zero_order_hold(self.A, self.B, self.dt)
+
+
+@dataclass(frozen=True, eq=False)
+class ContinuousNoisePlant(ContinuousTimePlant):
+    """A :class:`ContinuousTimePlant` with continuous-time noise (``plant.noise = "continuous"``).
+
+    ``W`` (n, n) is the intensity W_c of the process noise (dx = A_c x dt + B_c u dt + dβ,
+    E[dβ dβᵀ] = W_c dt) and ``V`` (p, p) the intensity V_c of white measurement noise averaged
+    over each sample by an ideal anti-aliasing (integrate-and-dump) filter. The model holds
+    Σ_w = W_d by Van Loan's method (:func:`van_loan`) and Σ_v = V_c / dt (:meth:`discretise_noise`).
+    The manifest keeps W_c, V_c here (``resolved.continuous_time``) and Σ_w, Σ_v in
+    ``resolved.model``.
+    """
+
+    W: np.ndarray = None  # type: ignore[assignment]
+    V: np.ndarray = None  # type: ignore[assignment]
+    noise: str = "continuous"
+
+    def __post_init__(self) -> None:
+        if self.noise != "continuous":
+            raise DcgameError(f"plant.noise: a ContinuousNoisePlant has noise 'continuous', got {self.noise!r}")
+
+    def discretise_noise(self) -> tuple[np.ndarray, np.ndarray]:
+        """(Σ_w, Σ_v) per sample from the continuous-time intensities.
+
+        Σ_w = ∫_0^dt e^{A_c s} W_c e^{A_cᵀ s} ds (:func:`van_loan`) with each mode's A_c; the
+        plant has one Σ_w for all modes, so the modes must give the same one (equal A_c, as
+        for actuator and sensor faults), else :class:`DcgameError` naming ``plant.noise``.
+        Σ_v = V_c / dt.
+        """
+        Ws = [van_loan(Ac, self.W, self.dt)[1] for Ac in self.A]
+        scale = max(1.0, float(np.max(np.abs(Ws[0]))))
+        for i, Wi in enumerate(Ws[1:], start=1):
+            if not np.allclose(Wi, Ws[0], rtol=1e-12, atol=1e-14 * scale):
+                raise DcgameError(
+                    f"plant.noise: 'continuous' gives mode {i} another sampled W than mode 0 (their A "
+                    "differ; one W for all modes needs equal A), or give noise = 'sampled'"
+                )
+        return Ws[0], np.asarray(self.V, dtype=float) / self.dt
 
 
 SampledPlant = ContinuousTimePlant  # the name before 0.3

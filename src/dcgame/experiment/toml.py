@@ -43,8 +43,10 @@ from ..schedules import (
 )
 from .spec import (
     BETA_RULES,
+    NOISE_FORMS,
     SCENARIO_COMPONENTS,
     TEMPERED_FAMILY,
+    ContinuousNoisePlant,
     ContinuousTimePlant,
     DetectorEntry,
     ObserverConfig,
@@ -85,7 +87,7 @@ MAX_SEED = 2**63 - 1  # seeds are stored as int64 in the tables
 TOP_KEYS = ("title", "description", "horizon", "divergence_bound", "plant", "observer", "detector",
             "controller", "schedules", "scenarios", "parts", "seeds", "outputs", "detectors",
             "plugins")  # fmt: skip
-PLANT_KEYS = ("modes", "W", "V", "x0", "Q", "likelihood_cov", "dt")
+PLANT_KEYS = ("modes", "W", "V", "x0", "Q", "likelihood_cov", "dt", "noise")
 MODE_KEYS = ("name", "A", "B", "C", "Q", "likelihood_cov")
 OBSERVER_KEYS = ("kind", "L", "P0")
 OBSERVER_KINDS = ("kalman", "steady_kalman", "fixed")
@@ -327,8 +329,20 @@ def _parse_plant(data: Mapping[str, Any]) -> tuple[SwitchedLinearModel, Continuo
     x0 = _matrix("plant.x0", plant["x0"], (n,)) if "x0" in plant else np.zeros(n)
     continuous = None
     A_stack, B_stack = np.stack(A), np.stack(B)
+    noise = plant.get("noise", "sampled")
+    if not isinstance(noise, str) or noise not in NOISE_FORMS:
+        raise DcgameError(f"plant.noise: expected 'sampled' or 'continuous', got {noise!r}")
+    if "noise" in plant and "dt" not in plant:
+        raise DcgameError(
+            "plant.noise: needs plant.dt (the covariances of a discrete-time plant are per sample)"
+        )
     if "dt" in plant:
-        continuous = ContinuousTimePlant(A=A_stack, B=B_stack, dt=_positive("plant.dt", plant["dt"]))
+        dt = _positive("plant.dt", plant["dt"])
+        if noise == "continuous":
+            continuous = ContinuousNoisePlant(A=A_stack, B=B_stack, dt=dt, W=W, V=V)
+            W, V = continuous.discretise_noise()
+        else:
+            continuous = ContinuousTimePlant(A=A_stack, B=B_stack, dt=dt)
         A_stack, B_stack = continuous.discretise()
     model = SwitchedLinearModel(
         A=A_stack, B=B_stack, C=np.stack(C), W=W, V=V,
@@ -1128,6 +1142,8 @@ def study_data(config: StudyConfig) -> dict[str, Any]:
             for i, mode in enumerate(data["plant"]["modes"]):
                 mode.update(A=to_plain(value.A[i]), B=to_plain(value.B[i]))
             data["plant"]["dt"] = value.dt
+            if value.noise == "continuous":  # the continuous-time intensities, not their samples
+                data["plant"].update(W=to_plain(value.W), V=to_plain(value.V), noise="continuous")
             continue
         elif f.name == "scenarios":
             item = [_scenario_data(s, config.detector) for s in value]
