@@ -18,6 +18,8 @@ import statistics
 import time
 
 from dcgame.changedetection import (
+    BiasGLRDetector,
+    Chi2WindowDetector,
     CusumDetector,
     IMMDetector,
     OracleDetector,
@@ -34,6 +36,8 @@ DETECTORS = {
     "window_glr h=5 W=20": WindowGLRDetector(h=5.0, window=20),
     "window_glr sum W=20": WindowGLRDetector(h=5.0, window=20, statistic="sum"),
     "oracle": OracleDetector(),
+    "chi2_window h=30 W=10": Chi2WindowDetector(h=30.0, window=10),
+    "bias_glr h=15 W=10": BiasGLRDetector(h=15.0, window=10),
     "imm": IMMDetector(),
 }
 

@@ -4,11 +4,13 @@ Pure, batched numpy functions (batch axis first); the rules are also detector co
 engine's step (numpy reference and compiled form), so ``simulate(model, batch,
 detector=CusumDetector(h=5.0))`` runs them in closed loop:
 
-- :mod:`.statistics` — CUSUM, Shiryaev–Roberts / Bayesian Shiryaev, window-limited GLR and the
-  sliding-window LR, one step at a time over a batch of log-likelihoods; a decision as a floored
+- :mod:`.statistics` — CUSUM, Shiryaev–Roberts / Bayesian Shiryaev, window-limited GLR, the
+  sliding-window LR, and on normalised innovations the windowed χ² test and the GLR for a bias of
+  unknown magnitude, one step at a time over a batch of log-likelihoods; a decision as a floored
   one-hot belief.
 - :mod:`.components` — the registered ``detector`` components (``cusum``, ``shiryaev_roberts``,
-  ``window_glr``, ``oracle``): parameters, field-naming checks, numpy reference;
+  ``window_glr``, ``chi2_window``, ``bias_glr``, ``oracle``): parameters, field-naming checks,
+  numpy reference;
 - :mod:`.compiled` — their compiled lane forms.
 - :mod:`.imm` — the interacting multiple model filter with mixing; :mod:`.imm_components` — it as
   the ``imm`` observer and ``imm`` detector of the closed loop.
@@ -27,7 +29,9 @@ from __future__ import annotations
 
 from .classical import first_alarm_times, siegmund_arl, wald_delay
 from .components import (
+    BiasGLRDetector,
     ChangeDetector,
+    Chi2WindowDetector,
     CusumDetector,
     OracleDetector,
     ShiryaevRobertsDetector,
@@ -57,9 +61,14 @@ from .precheck import (
 from .replay import replay_holds, replay_rule, replay_tempered_bayes
 from .runmetrics import FALSE_ALARM_FIELDS, DetectionMetrics
 from .statistics import (
+    bias_glr_init,
+    bias_glr_step,
+    chi2_window_init,
+    chi2_window_step,
     cusum_init,
     cusum_step,
     decision_belief,
+    normalised_innovations,
     run_rule,
     shiryaev_init,
     shiryaev_step,
@@ -69,6 +78,13 @@ from .statistics import (
 
 __all__ = [
     "ARL0",
+    "BiasGLRDetector",
+    "Chi2WindowDetector",
+    "bias_glr_init",
+    "bias_glr_step",
+    "chi2_window_init",
+    "chi2_window_step",
+    "normalised_innovations",
     "ChangeDetector",
     "CusumDetector",
     "DetectionMetrics",

@@ -35,6 +35,8 @@ __all__ = [
     "CusumDetector",
     "ShiryaevRobertsDetector",
     "WindowGLRDetector",
+    "Chi2WindowDetector",
+    "BiasGLRDetector",
     "OracleDetector",
 ]
 
@@ -221,6 +223,107 @@ class WindowGLRDetector(ChangeDetector):
         fstate = np.concatenate([state.stat, state.cum, state.ring.reshape(N, -1)], axis=1)
         position = np.full(N, state.position, dtype=np.int64)
         return fstate, np.stack([state.decision, position, np.zeros(N, dtype=np.int64)], axis=1)
+
+
+def _check_window(field: str, value: Any) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise DcgameError(f"{field}: expected a positive integer, got {value!r}")
+
+
+@dataclass(frozen=True)
+class InnovationDetector(ChangeDetector):
+    """Base of the rules on normalised innovations e^(i) = L_i⁻¹ r^(i) (Σ_i = L_i L_iᵀ the likelihood
+    covariance): one statistic per mode's filter over a window of ``window`` steps; an alarm on
+    the decided mode's statistic decides the alternative with the smallest one."""
+
+    compiled_functions = (compiled.changedetection_consistent_lane, compiled.changedetection_whiten_lane)
+    alarm_row: ClassVar[int] = 3
+    # h bounds a χ²-type statistic, not log-likelihood-ratio evidence: the pre-check has no level
+    llr_threshold: ClassVar[bool] = False
+    h: float = 5.0
+    window: int = 10
+
+    def validate(self, model: Any, field: str = "detector") -> None:
+        super().validate(model, field)
+        _check_positive(f"{field}.h", self.h)
+        _check_window(f"{field}.window", self.window)
+
+    def _rule_const(self) -> tuple:
+        return (float(self.h), float(self.floor), int(self.window))
+
+    def _pack(self, state: statistics.InnovationWindowState) -> tuple[np.ndarray, np.ndarray]:
+        """statistic and ring as (N, M + ring size); decision, position, count, alarms (N, 4)."""
+        N = state.decision.shape[0]
+        fstate = np.concatenate([state.stat, state.ring.reshape(N, -1)], axis=1)
+        position = np.full(N, state.position, dtype=np.int64)
+        zeros = np.zeros(N, dtype=np.int64)
+        return fstate, np.stack([state.decision, position, state.count, zeros], axis=1)
+
+    def setup(self, model: Any, run: RunInfo) -> Setup:
+        likelihood = GaussianLikelihood(model.likelihood_cov)
+        modes = np.asarray(run.initial_modes, dtype=np.int64)
+        fstate, istate = self._pack(self._init(modes, model.n_modes, model.n_outputs))
+        f64 = np.ascontiguousarray
+        const = (f64(likelihood.whitener), f64(likelihood.log_norm), *self._rule_const())
+        data = {"likelihood": likelihood, "initial_modes": modes, "n_modes": int(model.n_modes),
+                "n_outputs": int(model.n_outputs)}  # fmt: skip
+        return Setup(const=const, fstate=fstate, istate=istate, data=data)
+
+    def reference_state(self, setup: Setup) -> Any:
+        modes = setup.data["initial_modes"]
+        alarms = np.zeros(len(modes), dtype=np.int64)
+        return {"rule": self._init(modes, setup.data["n_modes"], setup.data["n_outputs"]), "alarms": alarms}
+
+    def reference_step(self, k, setup, state, innovation, modes, belief):
+        """π_k: the floored one-hot belief of d_k after one step of the rule on the normalised
+        innovations (N, M, p); log 𝓛_k is returned for the traces."""
+        likelihood = setup.data["likelihood"]
+        loglik = likelihood(innovation)
+        white = statistics.normalised_innovations(likelihood.whitener, innovation)
+        state["rule"], alarm = self.step(state["rule"], white)
+        state["alarms"] += alarm
+        return statistics.decision_belief(state["rule"].decision, loglik.shape[1], self.floor), loglik, state
+
+    def init(self, initial_modes: np.ndarray, n_modes: int) -> Any:
+        raise NotImplementedError  # pragma: no cover - the rules need p too (_init)
+
+    def _init(self, initial_modes: np.ndarray, n_modes: int, n_outputs: int) -> Any:
+        raise NotImplementedError  # pragma: no cover - abstract
+
+
+@dataclass(frozen=True)
+class Chi2WindowDetector(InnovationDetector):
+    """Windowed χ² test on the decided mode's normalised innovations: alarm when
+    Σ over the last ``window`` steps of ‖e_t‖² ≥ ``h`` (χ²(p·window) under that mode)."""
+
+    name: ClassVar[str] = "chi2_window"
+    compiled_step = compiled.chi2_window_step_lanes
+    h: float = 30.0
+
+    def _init(self, initial_modes, n_modes, n_outputs):
+        return statistics.chi2_window_init(initial_modes, n_modes, self.window)
+
+    def step(self, state, white):
+        return statistics.chi2_window_step(state, white, self.h)
+
+
+@dataclass(frozen=True)
+class BiasGLRDetector(InnovationDetector):
+    """Window-limited GLR (Willsky–Jones) for an additive bias of unknown magnitude in the decided
+    mode's normalised innovations: alarm when max over onsets in the last ``window`` steps of
+    ‖Σ e_t‖²/(steps) ≥ ``h`` (each onset's term χ²(p) under that mode)."""
+
+    name: ClassVar[str] = "bias_glr"
+    compiled_step = compiled.bias_glr_step_lanes
+    compiled_workspace = compiled.bias_glr_workspace
+    compiled_functions = (compiled.bias_glr_lane_stat,)
+    h: float = 15.0
+
+    def _init(self, initial_modes, n_modes, n_outputs):
+        return statistics.bias_glr_init(initial_modes, n_modes, self.window, n_outputs)
+
+    def step(self, state, white):
+        return statistics.bias_glr_step(state, white, self.h)
 
 
 @dataclass(frozen=True)

@@ -23,6 +23,19 @@ The rules (each a ``*_init`` giving the state and a ``*_step`` advancing a batch
   k − W < j ≤ k of Σ_{t=j..k} ℓ_t(i); ``statistic="sum"`` gives the plain sliding-window
   likelihood ratio Σ over the last W steps. Steps before the last alarm are never reused.
 
+Two rules watch the *normalised innovations* e^(i)_k = L_i⁻¹ r^(i)_k instead (Σ_i = L_i L_iᵀ, the
+likelihood covariance; N(0, I) when Σ_i is the filter's innovation covariance and mode i is
+true). Each keeps one statistic per mode's filter, alarms when the decided mode's statistic
+reaches h, and then decides the alternative whose own statistic is smallest (the filter most
+consistent with its model; ties to the lowest index), restarting its window:
+
+- windowed χ² test: χ²_k(i) = Σ over the last W steps of ‖e^(i)_t‖², χ²(pW) under mode i; an
+  alarm needs a full window (W steps since the start or the last alarm).
+- GLR for an additive bias of unknown magnitude in the normalised innovations, over a sliding
+  window (Willsky & Jones 1976): e_t = ν + N(0, I) from an unknown onset j, so
+  2 log GLR_k(i) = max over k − c < j ≤ k of ‖Σ_{t=j..k} e^(i)_t‖² / (k − j + 1), with
+  c = min(W, steps since the last alarm); for each j that term is χ²(p) under mode i.
+
 State is carried in small named tuples of arrays, batch axis first, so a compiled detector
 component can hold the same arrays between steps. :func:`run_rule` applies a step function over
 a whole trace (N, T, M).
@@ -41,6 +54,7 @@ __all__ = [
     "CusumState",
     "ShiryaevState",
     "WindowState",
+    "InnovationWindowState",
     "RuleTrace",
     "cusum_init",
     "cusum_step",
@@ -48,6 +62,11 @@ __all__ = [
     "shiryaev_step",
     "window_glr_init",
     "window_glr_step",
+    "chi2_window_init",
+    "chi2_window_step",
+    "bias_glr_init",
+    "bias_glr_step",
+    "normalised_innovations",
     "decision_belief",
     "run_rule",
     "log_likelihood_ratios",
@@ -97,6 +116,29 @@ class WindowState(NamedTuple):
     stat: np.ndarray
     cum: np.ndarray
     ring: np.ndarray
+    position: int
+
+
+class InnovationWindowState(NamedTuple):
+    """State of the windowed χ² test and of the bias GLR (rules on normalised innovations).
+
+    Attributes
+    ----------
+    decision : array (N,) of int
+    stat : array (N, M)
+        χ²_k(i) or 2 log GLR_k(i) of every mode's filter (0 right after an alarm).
+    ring : array (N, W, M) (χ²: ‖e^(i)_t‖²) or (N, W, M, p) (GLR: e^(i)_t)
+        The last W entries, 0 in slots not filled since the last alarm, in ring order.
+    count : array (N,) of int
+        Steps in the window, min(W, steps since the start or the last alarm).
+    position : int
+        Ring slot written next; the same for the whole batch.
+    """
+
+    decision: np.ndarray
+    stat: np.ndarray
+    ring: np.ndarray
+    count: np.ndarray
     position: int
 
 
@@ -285,6 +327,132 @@ def window_glr_step(
     ring[alarm] = np.inf
     ring[alarm, state.position] = 0.0  # the alarm's C = 0 becomes the newest entry
     return WindowState(decision, stat, cum, ring, (state.position + 1) % W), alarm
+
+
+def normalised_innovations(whitener: np.ndarray, innovation: np.ndarray) -> np.ndarray:
+    """e^(i) = L_i⁻¹ r^(i): whiteners (M, p, p) (:class:`~dcgame.detector.GaussianLikelihood`)
+    and innovations (N, M, p) → (N, M, p)."""
+    return (whitener @ innovation[..., None])[..., 0]
+
+
+def _squared_norm(e: np.ndarray) -> np.ndarray:
+    """Σ_a e_a² over the last axis, summed in index order (as the compiled form sums)."""
+    total = np.zeros(e.shape[:-1])
+    for a in range(e.shape[-1]):
+        total = total + e[..., a] * e[..., a]
+    return total
+
+
+def _window_init(
+    initial_modes: Any, n_modes: int, window: int, tail: tuple[int, ...]
+) -> InnovationWindowState:
+    if isinstance(window, bool) or int(window) != window or window < 1:
+        raise DcgameError(f"window: expected a positive integer, got {window}")
+    decision = _initial(initial_modes, n_modes)
+    N = decision.size
+    return InnovationWindowState(
+        decision, np.zeros((N, n_modes)), np.zeros((N, int(window), n_modes, *tail)),
+        np.zeros(N, dtype=np.int64), 0,
+    )  # fmt: skip
+
+
+def chi2_window_init(initial_modes: Any, n_modes: int, window: int) -> InnovationWindowState:
+    """Windowed χ² state before step 0: d = θ_0, an empty window of ``window`` steps."""
+    return _window_init(initial_modes, n_modes, window, ())
+
+
+def bias_glr_init(initial_modes: Any, n_modes: int, window: int, n_outputs: int) -> InnovationWindowState:
+    """Bias-GLR state before step 0: d = θ_0, an empty window of ``window`` innovations of size p."""
+    return _window_init(initial_modes, n_modes, window, (int(n_outputs),))
+
+
+def _consistent_alarm(
+    state: InnovationWindowState, stat: np.ndarray, h: np.ndarray, ready: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Alarm where ``ready`` and the decided mode's statistic reaches h; the new decision is the
+    alternative with the smallest statistic (ties to the lowest index)."""
+    rows = np.arange(stat.shape[0])
+    alarm = ready & (stat[rows, state.decision] >= h)
+    masked = stat.copy()
+    masked[rows, state.decision] = np.inf
+    return alarm, np.where(alarm, np.argmin(masked, axis=1), state.decision)
+
+
+def chi2_window_step(
+    state: InnovationWindowState, white: np.ndarray, h: Any
+) -> tuple[InnovationWindowState, np.ndarray]:
+    """One step of the windowed χ² test on normalised innovations (see the module docstring).
+
+    χ²_k(i) = Σ_{w} ring[w, i] over the W slots (empty slots hold 0); alarm when the window is
+    full and χ²_k(d) ≥ h; then d_k = argmin_{i≠d} χ²_k(i) and the window is emptied.
+
+    Parameters
+    ----------
+    state : InnovationWindowState
+    white : array (N, M, p)
+        e^(i)_k (:func:`normalised_innovations`).
+    h : float or array (N,)
+        The threshold: for false alarms at rate α per full window under the decided mode,
+        h = the (1 − α) quantile of χ²(pW).
+
+    Returns
+    -------
+    state : InnovationWindowState
+    alarm : array (N,) of bool
+    """
+    h = _positive("h", h)
+    N, W, M = state.ring.shape
+    ring = state.ring.copy()
+    ring[:, state.position] = _squared_norm(white)
+    count = np.minimum(state.count + 1, W)
+    stat = np.zeros((N, M))
+    for w in range(W):
+        stat = stat + ring[:, w]
+    alarm, decision = _consistent_alarm(state, stat, h, count == W)
+    stat[alarm] = 0.0
+    ring[alarm] = 0.0
+    count = np.where(alarm, 0, count)
+    return InnovationWindowState(decision, stat, ring, count, (state.position + 1) % W), alarm
+
+
+def bias_glr_step(
+    state: InnovationWindowState, white: np.ndarray, h: Any
+) -> tuple[InnovationWindowState, np.ndarray]:
+    """One step of the window-limited GLR for a bias of unknown magnitude (Willsky & Jones 1976).
+
+    2 log GLR_k(i) = max over the c = min(W, steps since the last alarm) onsets j of
+    ‖Σ_{t=j..k} e^(i)_t‖² / (k − j + 1), the sums built from the newest entry back; alarm when
+    GLR_k(d) ≥ h (from the first step of a window); then d_k = argmin_{i≠d} and the window is
+    emptied. The maximising ν̂ = Σ_{t=j..k} e_t / (k − j + 1) is the bias estimate.
+
+    Parameters
+    ----------
+    state : InnovationWindowState
+    white : array (N, M, p)
+    h : float or array (N,)
+        Threshold on 2 log GLR (each onset's term is χ²(p) under the decided mode).
+
+    Returns
+    -------
+    state : InnovationWindowState
+    alarm : array (N,) of bool
+    """
+    h = _positive("h", h)
+    N, W, M, p = state.ring.shape
+    ring = state.ring.copy()
+    ring[:, state.position] = white
+    count = np.minimum(state.count + 1, W)
+    stat = np.full((N, M), -np.inf)
+    total = np.zeros((N, M, p))
+    for back in range(W):
+        total = total + ring[:, (state.position - back) % W]
+        value = _squared_norm(total) / (back + 1)
+        stat = np.where((back < count)[:, None] & (value > stat), value, stat)
+    alarm, decision = _consistent_alarm(state, stat, h, count >= 1)
+    stat[alarm] = 0.0
+    ring[alarm] = 0.0
+    count = np.where(alarm, 0, count)
+    return InnovationWindowState(decision, stat, ring, count, (state.position + 1) % W), alarm
 
 
 def decision_belief(decision: np.ndarray, n_modes: int, floor: float) -> np.ndarray:

@@ -16,7 +16,8 @@ its dwell time stays below the evidence the detector needs: h for CUSUM, Shiryae
 posterior to the threshold, (log((1 − ε)/ε) + log(c/(1 − c)))/β
 (:func:`dcgame.changedetection.bayes_evidence_needed`, two-mode formula). The dwell of a switch is
 the median number of steps the schedules stay in the new mode after it. A rule without an
-evidence level (the IMM, a plug-in) is reported as "not pre-checked" in a note, never skipped
+evidence level (the IMM, the χ² and bias-GLR tests on innovations, whose h bounds another
+statistic, a plug-in) is reported as "not pre-checked" in a note, never skipped
 silently; the oracle needs no evidence.
 """
 
@@ -73,7 +74,9 @@ def evidence_needed(entry: DetectorEntry, config: StudyConfig) -> float | None:
             return None
         return float(bayes_evidence_needed(floor, settings.threshold, beta))
     h = getattr(rule, "h", None)
-    return None if h is None else float(h)
+    if h is None or not getattr(type(rule), "llr_threshold", True):  # h on another statistic
+        return None
+    return float(h)
 
 
 def precheck_entries(config: StudyConfig) -> list[DetectorEntry]:
