@@ -337,8 +337,10 @@ def figure_detectors(summary: pd.DataFrame, detectors: pd.DataFrame) -> Figure:
     (a) median relative cost vs r_s with the 25–75% band; (b) the switch-pooled median delay vs
     r_s over the switching scenarios (detected switches; the missed share is marked where > 0);
     (c) the operating curve: switch-pooled median delay against false alarms per 1,000 steps,
-    one point per listed detector (pooled over the part), detectors of the same rule joined in
-    the listed order (e.g. CUSUM thresholds).
+    one point per listed detector (pooled over the part) with the delay quartiles and the 95%
+    interval of the false-alarm rate as bars, hollow where mostly undetected; the points of one
+    threshold grid (``curve``) joined in the order of h, other detectors of the same rule joined
+    in the listed order.
 
     Parameters
     ----------
@@ -379,21 +381,35 @@ def figure_detectors(summary: pd.DataFrame, detectors: pd.DataFrame) -> Figure:
         ax_b.set_ylim(bottom=0)
         ax_b.set_ylabel("median delay per switch [steps]")
         _panel_tag(ax_b, "(b)  switch-pooled, n%✗ missed")
-        for _, rows in detectors.groupby("rule", sort=False):
+        # One line per threshold grid (``curve``), else per rule; bars: delay quartiles over detected
+        # switches and the 95% interval of the false-alarm rate; hollow: mostly undetected.
+        curve = detectors["curve"] if "curve" in detectors else pd.Series("", index=detectors.index)
+        named = curve.to_numpy(dtype=object)
+        line_of = np.where(named != "", named, detectors["rule"].to_numpy(dtype=object))
+        for _, rows in detectors.groupby(line_of, sort=False):
+            rows = rows.sort_values("h") if "h" in rows and rows["h"].notna().all() else rows
             ax_c.plot(rows["false_alarms_per_1000"], rows["switch_delay_median"], color="0.6", linewidth=0.7,
                       zorder=1)  # fmt: skip
             for _, row in rows.iterrows():
-                point = ([row["false_alarms_per_1000"]], [row["switch_delay_median"]])
-                ax_c.plot(*point, linestyle="none", marker=markers[row["detector"]],
-                          color=colours[row["detector"]], zorder=3)  # fmt: skip
-                ax_c.annotate(row["detector"], (row["false_alarms_per_1000"], row["switch_delay_median"]),
-                              xytext=(3, 2), textcoords="offset points", fontsize=FONT_PT - 2)  # fmt: skip
+                x, y = row["false_alarms_per_1000"], row["switch_delay_median"]
+                colour = colours[row["detector"]]
+                if "false_alarms_low" in row and np.isfinite(row["false_alarms_low"]):
+                    xerr = [[x - row["false_alarms_low"]], [row["false_alarms_high"] - x]]
+                    yerr = [[y - row["switch_delay_q25"]], [row["switch_delay_q75"] - y]]
+                    ax_c.errorbar([x], [y], xerr=xerr, yerr=yerr,
+                                  fmt="none", ecolor=colour, elinewidth=0.6, alpha=0.6, zorder=2)  # fmt: skip
+                hollow = bool(row.get("mostly_undetected", False))
+                ax_c.plot([x], [y], linestyle="none", marker=markers[row["detector"]], color=colour,
+                          markerfacecolor="none" if hollow else colour, zorder=3)  # fmt: skip
+                grid_point = "curve" in row and row["curve"] and np.isfinite(row.get("h", np.nan))
+                label = f"h={row['h']:g}" if grid_point else row["detector"]
+                ax_c.annotate(label, (x, y), xytext=(3, 2), textcoords="offset points", fontsize=FONT_PT - 2)
         ax_c.set_xlabel("false alarms per 1,000 steps")
         ax_c.set_ylabel("median delay per switch [steps]")
         ax_c.set_ylim(bottom=0)
         ax_c.set_xlim(left=0)
         ax_c.grid(True, linewidth=0.4, alpha=0.35)
-        _panel_tag(ax_c, "(c)  operating points")
+        _panel_tag(ax_c, "(c)  operating points, hollow: mostly undetected")
         handles = [plt.Line2D([], [], color=colours[d], marker=markers[d], label=d) for d in names]
         handles += [plt.Line2D([], [], color="0.3", linestyle=dashes[s], label=s) for s in scenarios]
         fig.legend(handles=handles, loc="outside lower center", ncols=min(len(handles), 8), frameon=False,

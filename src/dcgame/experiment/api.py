@@ -345,7 +345,9 @@ class Study:
         runs = split_detector_labels(outcome.runs, labels)
         delays = split_detector_labels(outcome.delays, labels)
         detectors = tuple((d.name, d.rule) for d in cfg.detectors)
-        return PartResult(part, runs, delays, cfg.baseline_r_s, detectors, cfg.horizon), outcome.chunks_reused
+        curves = tuple((d.curve, float(d.params["h"]) if "h" in d.params else np.nan) for d in cfg.detectors)
+        result = PartResult(part, runs, delays, cfg.baseline_r_s, detectors, cfg.horizon, curves)
+        return result, outcome.chunks_reused
 
     def run(
         self,

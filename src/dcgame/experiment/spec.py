@@ -534,7 +534,7 @@ class ContinuousNoisePlant(ContinuousTimePlant):
 
     def __post_init__(self) -> None:
         if self.noise != "continuous":
-            raise DcgameError(f"plant.noise: a ContinuousNoisePlant has noise 'continuous', got {self.noise!r}")
+            raise DcgameError(f"plant.noise: expected 'continuous' here, got {self.noise!r}")
 
     def discretise_noise(self) -> tuple[np.ndarray, np.ndarray]:
         """(Σ_w, Σ_v) per sample from the continuous-time intensities.
@@ -605,12 +605,17 @@ class DetectorEntry:
     beta : float, optional
         β of the tempered-Bayes family and of ``imm`` (replaces the scenarios' β); ``None``: the
         scenarios' β.
+    curve : str
+        The operating curve the entry is a point of: the name of the study-file entry whose
+        threshold grid (``h = [..]`` or ``h = {start, stop, num}``) it was expanded from; ``""``
+        for an entry written with one threshold.
     """
 
     name: str
     rule: str
     params: dict[str, Any] = field(default_factory=dict)
     beta: float | None = None
+    curve: str = field(default="", metadata=ADDED_IN_0_3)
 
     def component(self, settings: DetectorConfig) -> Component | None:
         """The rule for a scenario with detector ``settings``; ``None`` is the default step

@@ -399,7 +399,46 @@ UNDETECTED_FLAG_SHARE = 0.5
 DETECTOR_TABLE_COLUMNS = ["detector", "rule", "runs", "switches", "runs_without_switch",
                           "detected_share", "preheld_share", "missed_share", "switch_delay_median",
                           "switch_delay_mean", "false_alarms_per_1000", "J_total_median",
-                          "mostly_undetected"]  # fmt: skip
+                          "mostly_undetected", "curve", "h", "switch_delay_q25", "switch_delay_q75",
+                          "false_alarms_low", "false_alarms_high", "arl0", "arl0_low",
+                          "arl0_high"]  # fmt: skip
+#: Level of the false-alarm and ARL₀ intervals of the detectors table.
+INTERVAL_LEVEL = 0.95
+
+
+def _poisson_interval(count: float, level: float = INTERVAL_LEVEL) -> tuple[float, float]:
+    """Garwood's exact interval of a Poisson mean from one count (χ² quantiles)."""
+    import scipy.stats
+
+    alpha = 1.0 - level
+    low = 0.0 if count == 0 else 0.5 * scipy.stats.chi2.ppf(alpha / 2, 2 * count)
+    return low, 0.5 * scipy.stats.chi2.ppf(1 - alpha / 2, 2 * count + 2)
+
+
+def _operating_point(runs: pd.DataFrame, horizon: int) -> dict[str, float]:
+    """The false-alarm interval (per 1,000 steps of the runs that did not diverge) and ARL₀ with
+    its interval over the runs without a switch (the no-fault runs), NaN where not counted."""
+    from ..changedetection.metrics import RunRecords, arl0
+
+    out = dict.fromkeys(("false_alarms_low", "false_alarms_high", "arl0", "arl0_low", "arl0_high"), np.nan)
+    live = runs[_alive(runs)]
+    if "n_false_alarms" not in live or not len(live):
+        return out
+    alarms = live["n_false_alarms"].to_numpy(dtype=float)
+    if not np.all(np.isfinite(alarms)):
+        return out
+    low, high = _poisson_interval(float(alarms.sum()))
+    scale = 1000.0 / (horizon * len(live))
+    out["false_alarms_low"], out["false_alarms_high"] = low * scale, high * scale
+    quiet = live[live["n_switches"].to_numpy() == 0] if "n_switches" in live else live.iloc[:0]
+    if len(quiet) and "first_false_alarm" in quiet:
+        first = quiet["first_false_alarm"].to_numpy(dtype=np.int64)
+        records = RunRecords(n_switches=np.zeros(first.size, dtype=np.int64),
+                             n_false_alarms=quiet["n_false_alarms"].to_numpy(dtype=np.int64),
+                             first_false_alarm=first, steps=np.full(first.size, horizon))  # fmt: skip
+        result = arl0(records, level=INTERVAL_LEVEL)
+        out["arl0"], out["arl0_low"], out["arl0_high"] = result.estimate, result.lower, result.upper
+    return out
 
 
 def split_detector_labels(frame: pd.DataFrame, labels: dict[str, tuple[str, str]]) -> pd.DataFrame:
@@ -537,15 +576,23 @@ def summarise_detectors(runs: pd.DataFrame, delays: pd.DataFrame, detectors: Seq
 
 
 def detector_table(runs: pd.DataFrame, delays: pd.DataFrame, detectors: Sequence[tuple[str, str]],
-                   horizon: int) -> pd.DataFrame:  # fmt: skip
+                   horizon: int, curves: Sequence[tuple[str, float]] = ()) -> pd.DataFrame:  # fmt: skip
     """One row per listed detector, pooled over every scenario and r_s of the part: the points
     of the operating-curve panel (switch-pooled delay over *detected* switches against false
     alarms per 1,000 steps, beside the detected / pre-held / missed shares), the median state cost
     J_total over the runs that did not diverge (the same noise for every detector, so the medians
     compare), and ``mostly_undetected``: more than :data:`UNDETECTED_FLAG_SHARE` of the switches
-    missed or pre-held."""
+    missed or pre-held.
+
+    The operating-curve columns: ``curve`` (the entry whose threshold grid the detector is a point
+    of, ``""`` for one threshold) and ``h`` (its threshold; ``curves`` gives both per detector,
+    NaN without ``h``), ``switch_delay_q25`` / ``_q75`` (over detected switches),
+    ``false_alarms_low`` / ``_high`` (Garwood's exact 95% Poisson interval of the false-alarm
+    count, per 1,000 steps) and ``arl0`` with its 95% interval ``arl0_low`` / ``_high`` over the
+    runs without a switch (:func:`dcgame.changedetection.arl0`; NaN without such runs)."""
     rows = []
-    for name, rule in detectors:
+    curves = list(curves) or [("", np.nan)] * len(detectors)
+    for (name, rule), (curve, h) in zip(detectors, curves, strict=True):
         mine = runs[runs["detector"] == name]
         pooled = switch_pooled(mine, delays[delays["detector"] == name], horizon)
         cost = mine["J_total"].to_numpy(dtype=float)
@@ -553,7 +600,8 @@ def detector_table(runs: pd.DataFrame, delays: pd.DataFrame, detectors: Sequence
         pooled["J_total_median"] = float(np.median(cost)) if cost.size else np.nan
         undetected = pooled["missed_share"] + pooled["preheld_share"]
         pooled["mostly_undetected"] = bool(undetected > UNDETECTED_FLAG_SHARE)  # False without a switch
-        rows.append({"detector": name, "rule": rule, **pooled})
+        pooled |= _operating_point(mine, horizon)
+        rows.append({"detector": name, "rule": rule, **pooled, "curve": curve, "h": h})
     return pd.DataFrame(rows)[DETECTOR_TABLE_COLUMNS]
 
 
@@ -574,6 +622,7 @@ class PartResult:
     baseline_r_s: float
     detectors: tuple[tuple[str, str], ...] = ()
     horizon: int = 0
+    curves: tuple[tuple[str, float], ...] = ()
 
     @property
     def n_diverged(self) -> int:
@@ -584,7 +633,7 @@ class PartResult:
         """The output table ``kind`` (costs, delays, runs, summary, or with ``[[detectors]]``
         detectors) with the chosen column set."""
         if kind == "detectors":
-            return detector_table(self.runs, self.delays, self.detectors, self.horizon)
+            return detector_table(self.runs, self.delays, self.detectors, self.horizon, self.curves)
         any_diverged = self.n_diverged > 0
         cols = table_columns(kind, len(self.part.seeds), columns, any_diverged)
         if kind == "summary":

@@ -621,6 +621,44 @@ def _init_fields(kind: str, name: str, path: str) -> list[str]:
     return [f.name for f in dataclasses.fields(component_class(kind, name, field=path)) if f.init]
 
 
+GRID_KEYS = ("start", "stop", "num")
+
+
+def _threshold_grid(path: str, value: Any) -> list[float] | None:
+    """The thresholds of a ``[[detectors]]`` entry's ``h``: ``None`` for one number, else the
+    values of a list (increasing, positive) or of ``{start, stop, num}`` (``num`` evenly spaced
+    values from ``start`` to ``stop`` inclusive, numpy's ``linspace``)."""
+    if isinstance(value, list):
+        if len(value) < 2:
+            raise DcgameError(f"{path}: a threshold grid needs at least 2 values, got {len(value)}")
+        grid = [_positive(f"{path}[{j}]", v) for j, v in enumerate(value)]
+    elif isinstance(value, Mapping):
+        check_keys(value, GRID_KEYS, path)
+        for key in GRID_KEYS:
+            if key not in value:
+                raise DcgameError(f"{path}.{key}: missing (a grid is {{start, stop, num}})")
+        start, stop = _positive(f"{path}.start", value["start"]), _positive(f"{path}.stop", value["stop"])
+        num = value["num"]
+        if isinstance(num, bool) or not isinstance(num, int) or not 2 <= num <= 1000:
+            raise DcgameError(f"{path}.num: expected an integer in [2, 1000], got {num!r}")
+        if not stop > start:
+            raise DcgameError(f"{path}.stop: expected a value above start = {start:g}, got {stop:g}")
+        grid = [float(v) for v in np.linspace(start, stop, num)]
+    else:
+        return None
+    for j in range(1, len(grid)):
+        if not grid[j] > grid[j - 1]:
+            raise DcgameError(
+                f"{path}[{j}]: a threshold grid must increase, got {grid[j]:g} after {grid[j - 1]:g}"
+            )
+    return grid
+
+
+def _grid_label(h: float) -> str:
+    """A threshold in an entry's name: ``%g`` without ``+`` (``cusum_h2.5``, ``cusum_h1e06``)."""
+    return f"{h:.6g}".replace("+", "")
+
+
 def _parse_detectors(data: Any, model: Any, settings: DetectorConfig) -> tuple[DetectorEntry, ...]:
     """``[[detectors]]``: each entry ``name``, ``rule`` and the rule's parameters (flat or under
     ``params``), ``beta`` for the tempered-Bayes family; checked against ``model`` (anything with
@@ -638,7 +676,7 @@ def _parse_detectors(data: Any, model: Any, settings: DetectorConfig) -> tuple[D
         name = _name(f"{path}.name", table["name"]) if "name" in table else rule
         if any(e.name == name for e in entries):
             raise DcgameError(f"{path}.name: duplicate detector name {name!r}")
-        params = {k: v for k, v in table.items() if k not in ("name", "rule", "beta", "params")}
+        params = {k: v for k, v in table.items() if k not in ("name", "rule", "beta", "params", "curve")}
         if "params" in table:
             nested = _table(f"{path}.params", table["params"])
             for key in nested:
@@ -653,19 +691,30 @@ def _parse_detectors(data: Any, model: Any, settings: DetectorConfig) -> tuple[D
                     f"read beta, not {rule!r}"
                 )
             beta = _positive(f"{path}.beta", table["beta"])
-        params = _typed_params(cls, params, path)
-        entry = DetectorEntry(name=name, rule=rule, params=params, beta=beta)
-        try:
-            component = entry.component(settings)
-        except DcgameError as exc:
-            if str(exc).startswith(path):
-                raise
-            raise field_error(exc, path, ("detector", "detectors", cls.name)) from None
-        except (TypeError, ValueError) as exc:
-            raise DcgameError(f"{path}: {exc}") from None
-        if component is not None:
-            validate_component(component, model, path)
-        entries.append(entry)
+        curve = _name(f"{path}.curve", table["curve"]) if "curve" in table else ""
+        grid = _threshold_grid(f"{path}.h", params["h"]) if "h" in params else None
+        if grid is not None and "curve" in table:
+            raise DcgameError(f"{path}.curve: set by a threshold grid; give one h with curve")
+        points = [(name, params)] if grid is None else [
+            (f"{name}_h{_grid_label(h)}", {**params, "h": h}) for h in grid
+        ]
+        for point_name, point_params in points:
+            if any(e.name == point_name for e in entries):
+                raise DcgameError(f"{path}.name: duplicate detector name {point_name!r}")
+            point_params = _typed_params(cls, point_params, path)
+            entry = DetectorEntry(name=point_name, rule=rule, params=point_params, beta=beta,
+                                  curve=name if grid is not None else curve)  # fmt: skip
+            try:
+                component = entry.component(settings)
+            except DcgameError as exc:
+                if str(exc).startswith(path):
+                    raise
+                raise field_error(exc, path, ("detector", "detectors", cls.name)) from None
+            except (TypeError, ValueError) as exc:
+                raise DcgameError(f"{path}: {exc}") from None
+            if component is not None:
+                validate_component(component, model, path)
+            entries.append(entry)
     if not entries:
         raise DcgameError("detectors: expected at least one [[detectors]] entry")
     return tuple(entries)
@@ -1148,8 +1197,8 @@ def study_data(config: StudyConfig) -> dict[str, Any]:
         elif f.name == "scenarios":
             item = [_scenario_data(s, config.detector) for s in value]
         elif f.name == "detectors":  # flat, as people write them: name, rule, parameters, beta
-            item = [{k: v for k, v in _fields_data(d).items() if k != "params"} | to_plain(d.params)
-                    for d in value]  # fmt: skip
+            item = [{k: v for k, v in _fields_data(d).items() if k != "params" and (k != "curve" or v)}
+                    | to_plain(d.params) for d in value]  # fmt: skip
         elif dataclasses.is_dataclass(value):
             item = _fields_data(value)
         elif isinstance(value, tuple) and value and dataclasses.is_dataclass(value[0]):
