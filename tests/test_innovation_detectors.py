@@ -225,3 +225,10 @@ def test_bad_parameters_name_the_field(model, cls, params, message) -> None:
     with pytest.raises(DcgameError) as err:
         cls(**params).validate(model)
     assert str(err.value) == message
+
+
+def test_no_replay_on_log_likelihoods() -> None:
+    from dcgame.changedetection import replay_rule
+
+    with pytest.raises(DcgameError, match="^detector: the bias_glr rule watches normalised innovations"):
+        replay_rule(BiasGLRDetector(), np.zeros((1, 5, 2)), np.zeros(1, dtype=np.int64))

@@ -285,7 +285,11 @@ class InnovationDetector(ChangeDetector):
         return statistics.decision_belief(state["rule"].decision, loglik.shape[1], self.floor), loglik, state
 
     def init(self, initial_modes: np.ndarray, n_modes: int) -> Any:
-        raise NotImplementedError  # pragma: no cover - the rules need p too (_init)
+        """Refused: the rule watches innovations, so it cannot be replayed on log-likelihoods."""
+        raise DcgameError(
+            f"detector: the {type(self).name} rule watches normalised innovations, not log-likelihoods; "
+            "it has no replay on log-likelihood traces (run it in closed loop)"
+        )
 
     def _init(self, initial_modes: np.ndarray, n_modes: int, n_outputs: int) -> Any:
         raise NotImplementedError  # pragma: no cover - abstract
