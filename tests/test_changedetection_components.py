@@ -23,6 +23,9 @@ def test_registered_names_and_plain_parameters():
     assert {"cusum", "shiryaev_roberts", "window_glr", "oracle"} <= set(component_names("detector"))
     detector = build_component("detector", "window_glr", {"h": 3.0, "window": 10}, field="detectors[1]")
     assert detector.params() == {"floor": 1e-12, "h": 3.0, "window": 10, "statistic": "glr"}
+    assert {"chi2_window", "bias_glr"} <= set(component_names("detector"))
+    chi2 = build_component("detector", "chi2_window", {"window": 4}, field="detectors[0]")
+    assert chi2.params() == {"floor": 1e-12, "h": 30.0, "window": 4}
 
 
 @pytest.mark.parametrize(
@@ -34,6 +37,8 @@ def test_registered_names_and_plain_parameters():
         ("window_glr", {"statistic": "max"}, "detectors[0].statistic: expected 'glr' or 'sum', got 'max'"),
         ("shiryaev_roberts", {"rho": 1.5}, "detectors[0].rho: expected a probability in [0, 1), got 1.5"),
         ("cusum", {"floor": 0.6}, "detectors[0].floor: expected a value in [0, 1/M) = [0, 0.5), got 0.6"),
+        ("chi2_window", {"h": float("inf")}, "detectors[0].h: expected a positive number, got inf"),
+        ("bias_glr", {"window": -2}, "detectors[0].window: expected a positive integer, got -2"),
     ],
 )
 def test_bad_parameters_are_refused_naming_the_field(model, name, params, message):
