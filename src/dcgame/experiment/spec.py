@@ -55,6 +55,7 @@ __all__ = [
     "ContinuousTimePlant",
     "SampledPlant",
     "van_loan",
+    "ControlFallback",
     "ContinuousNoisePlant",
     "NOISE_FORMS",
     "zero_order_hold",
@@ -559,6 +560,31 @@ SampledPlant = ContinuousTimePlant  # the name before 0.3
 
 
 @dataclass(frozen=True, eq=False)
+class ControlFallback:
+    """``controller.unstabilisable = "mjls"``: the control law where the belief-averaged plant is
+    not stabilisable, instead of refusing the plant.
+
+    Every scenario without its own ``control`` runs the belief-weighted Markov-jump LQR
+    (:class:`dcgame.remedies.mjls.MarkovJumpLQR`, ``use = "belief"``: u = −Σ_i π_i K_i x̂ with the
+    coupled-Riccati gains K_i of the design transition matrix Π), which needs the plant to be
+    mean-square stabilisable under Π, not every averaged pair (Ā(π), B̄(π)) stabilisable.
+
+    Parameters
+    ----------
+    transition : array (M, M)
+        Π of the MJLS design (``controller.mjls_transition``; default a mean dwell of 200 steps).
+    region : array (G, M)
+        The beliefs of the simplex grid (:func:`dcgame.experiment.toml.belief_grid`) where
+        (Ā(π), B̄(π)) is not stabilisable: where the belief LQR would have had no gain (derived
+        from the plant; in the manifest, not in fingerprints).
+    """
+
+    transition: np.ndarray
+    region: np.ndarray = field(default=None, metadata={"fingerprint": False})  # type: ignore[assignment]
+    kind = "mjls"
+
+
+@dataclass(frozen=True, eq=False)
 class ObserverConfig:
     """Observer bank (paper eq. mode_observer): ``kind`` and, for fixed gains, L_i (M, n, p).
 
@@ -729,6 +755,7 @@ class StudyConfig:
     )
     detectors: tuple[DetectorEntry, ...] = field(default=(), metadata=ADDED_IN_0_3)
     plugins: tuple[str, ...] = field(default=(), metadata=ADDED_IN_0_3)
+    control_fallback: ControlFallback | None = field(default=None, metadata=ADDED_IN_0_3)
     source: dict[str, Any] = field(default_factory=dict, metadata={"plain": False, "fingerprint": False})
 
     def __post_init__(self) -> None:

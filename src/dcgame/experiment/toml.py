@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import functools
 import itertools
 import math
 import re
@@ -48,6 +49,7 @@ from .spec import (
     TEMPERED_FAMILY,
     ContinuousNoisePlant,
     ContinuousTimePlant,
+    ControlFallback,
     DetectorEntry,
     ObserverConfig,
     OutputConfig,
@@ -93,7 +95,7 @@ OBSERVER_KEYS = ("kind", "L", "P0")
 OBSERVER_KINDS = ("kalman", "steady_kalman", "fixed")
 DETECTOR_KEYS = ("beta", "floor", "threshold", "initial_weight", "transition")
 SCENARIO_DETECTOR_KEYS = ("floor", "threshold", "initial_weight", "transition")
-CONTROLLER_KEYS = ("r_s", "baseline_r_s", "R", "gain_table")
+CONTROLLER_KEYS = ("r_s", "baseline_r_s", "R", "gain_table", "unstabilisable", "mjls_transition")
 SCHEDULE_KINDS = {
     "fixed": ("mode",),
     "periodic": ("H", "cycle"),
@@ -392,7 +394,41 @@ def _format_eigenvalue(lam: complex) -> str:
     return f"{lam.real:.4g}{lam.imag:+.4g}j"
 
 
-def check_model(model: SwitchedLinearModel, path: str = "plant", *, resolution: int | None = None) -> None:
+def unstabilisable_beliefs(model: SwitchedLinearModel, resolution: int | None = None) -> np.ndarray:
+    """The beliefs π of :func:`belief_grid` at which (Ā(π), B̄(π)) is not stabilisable, (G, M)."""
+    grid = belief_grid(model.n_modes, resolution)
+    A_bar = np.einsum("gm,mij->gij", grid, model.A)
+    B_bar = np.einsum("gm,mij->gij", grid, model.B)
+    worst, _, _ = _uncontrollable_modes(A_bar, B_bar)
+    return grid[~np.isnan(worst)]
+
+
+def _parse_fallback(controller: Any, model: SwitchedLinearModel) -> ControlFallback | None:
+    """``controller.unstabilisable``: ``"refuse"`` (the default) or ``"mjls"`` (:class:`ControlFallback`)."""
+    if not isinstance(controller, Mapping):
+        return None
+    choice = controller.get("unstabilisable", "refuse")
+    if not isinstance(choice, str) or choice not in ("refuse", "mjls"):
+        raise DcgameError(f"controller.unstabilisable: expected 'refuse' or 'mjls', got {choice!r}")
+    if choice == "refuse":
+        if "mjls_transition" in controller:
+            raise DcgameError("controller.mjls_transition: only with controller.unstabilisable = 'mjls'")
+        return None
+    M = model.n_modes
+    if "mjls_transition" in controller:
+        transition = _transition("controller.mjls_transition", controller["mjls_transition"], M)
+    else:  # a mean dwell of 200 steps in every mode
+        transition = np.full((M, M), (1.0 / 200.0) / (M - 1))
+        np.fill_diagonal(transition, 1.0 - 1.0 / 200.0)
+    if "gain_table" in controller:
+        raise DcgameError(
+            "controller.gain_table: the belief LQR's gains; unstabilisable = 'mjls' replaces that law"
+        )
+    return ControlFallback(transition=transition, region=unstabilisable_beliefs(model))
+
+
+def check_model(model: SwitchedLinearModel, path: str = "plant", *, resolution: int | None = None,
+                averaged: bool = True) -> None:  # fmt: skip
     """Raise :class:`DcgameError` unless the plant satisfies the controller's and observers' assumptions.
 
     1. Every pair (A_i, C_i) is observable (PBH test: rank [A_i − λI; C_i] = n for every
@@ -400,7 +436,8 @@ def check_model(model: SwitchedLinearModel, path: str = "plant", *, resolution: 
     2. The belief-averaged pair (Ā(π), B̄(π)) = (Σ π_i A_i, Σ π_i B_i) of paper eq. def_LQR_av is
        stabilisable at every belief π of :func:`belief_grid`, so the DARE for P(π) has a
        stabilising solution wherever the detector may take the belief. The message names the
-       first failing belief.
+       first failing belief. Not checked with ``averaged=False`` (``controller.unstabilisable =
+       "mjls"``: that law needs no averaged gain).
     """
     n = model.n_states
     eye = np.eye(n)
@@ -414,6 +451,8 @@ def check_model(model: SwitchedLinearModel, path: str = "plant", *, resolution: 
                     f"{path}.modes[{i}]: (A, C) is not observable "
                     f"(the eigenvalue {_format_eigenvalue(lam)} of A is invisible through C)"
                 )
+    if not averaged:
+        return
     grid = belief_grid(model.n_modes, resolution)
     A_bar = np.einsum("gm,mij->gij", grid, model.A)
     B_bar = np.einsum("gm,mij->gij", grid, model.B)
@@ -976,7 +1015,9 @@ def parse_study(
     r_s, baseline, R0 = _parse_controller(controller, model.n_inputs)
     # Magnitudes and conditioning first, then check_model, then the weights against the plant.
     plant_source = data.get("plant") if isinstance(data.get("plant"), Mapping) else None
-    preflight.check_study_numerics(model, r_s, R0, source=plant_source, structural_check=check_model)
+    fallback = _parse_fallback(controller, model)
+    structural = check_model if fallback is None else functools.partial(check_model, averaged=False)
+    preflight.check_study_numerics(model, r_s, R0, source=plant_source, structural_check=structural)
     M = model.n_modes
     observer = _parse_observer(data.get("observer", {}), model)
     detector_table = _table("detector", data.get("detector", {}))
@@ -989,6 +1030,12 @@ def parse_study(
         if M != 2:
             raise DcgameError(f"controller.gain_table: needs a two-mode plant, this one has {M} modes")
     scenarios = _parse_scenarios(data, model, horizon, detector, betas)
+    if fallback is not None:  # the scenarios on the default belief LQR run the MJLS law instead
+        from ..remedies.mjls import MarkovJumpLQR
+
+        law = MarkovJumpLQR(transition=fallback.transition, use="belief")
+        scenarios = tuple(s if s.control is not None else dataclasses.replace(s, control=law)
+                          for s in scenarios)  # fmt: skip
     detectors = _parse_detectors(data["detectors"], model, detector) if "detectors" in data else ()
     seeds = _parse_seeds("seeds", data["seeds"]) if "seeds" in data else (1,)
     parts = _parse_parts(data, scenarios, seeds)
@@ -997,6 +1044,7 @@ def parse_study(
         model=model, observer=observer, detector=detector, r_s=r_s, baseline_r_s=baseline, R0=R0,
         horizon=horizon, divergence_bound=bound, scenarios=scenarios, parts=parts, outputs=outputs,
         title=title, gain_table=gain_table, continuous_time=continuous, detectors=detectors, plugins=plugins,
+        control_fallback=fallback,
         source=dict(data),
     )  # fmt: skip
 
@@ -1193,6 +1241,10 @@ def study_data(config: StudyConfig) -> dict[str, Any]:
             data["plant"]["dt"] = value.dt
             if value.noise == "continuous":  # the continuous-time intensities, not their samples
                 data["plant"].update(W=to_plain(value.W), V=to_plain(value.V), noise="continuous")
+            continue
+        elif isinstance(value, ControlFallback):  # the choice and Π; the region is derived
+            data.setdefault("controller", {}).update(unstabilisable=value.kind,
+                                                     mjls_transition=to_plain(value.transition))  # fmt: skip
             continue
         elif f.name == "scenarios":
             item = [_scenario_data(s, config.detector) for s in value]
