@@ -387,7 +387,8 @@ def figure_detectors(summary: pd.DataFrame, detectors: pd.DataFrame) -> Figure:
         named = curve.to_numpy(dtype=object)
         line_of = np.where(named != "", named, detectors["rule"].to_numpy(dtype=object))
         for _, rows in detectors.groupby(line_of, sort=False):
-            rows = rows.sort_values("h") if "h" in rows and rows["h"].notna().all() else rows
+            if (rows["curve"] != "").all() if "curve" in rows else False:  # a grid: in the order of h
+                rows = rows.sort_values("h")
             ax_c.plot(rows["false_alarms_per_1000"], rows["switch_delay_median"], color="0.6", linewidth=0.7,
                       zorder=1)  # fmt: skip
             for _, row in rows.iterrows():
