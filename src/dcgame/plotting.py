@@ -550,6 +550,11 @@ def figure_detectors(summary: pd.DataFrame, detectors: pd.DataFrame) -> Figure:
     switch (no delay) is a ✗ on the panel's top edge; a panel without any detected switch says
     so inside it, with the missed and pre-held counts.
 
+    The points of one threshold grid (a ``[[detectors]]`` entry with ``h`` a list or range: the
+    ``curve`` column) are joined in the order of h, other detectors of the same rule in the listed
+    order; bars give the delay quartiles over detected switches and the 95 % interval of the
+    false-alarm rate where the table has them.
+
     Parameters
     ----------
     summary : DataFrame
@@ -627,9 +632,23 @@ def figure_detectors(summary: pd.DataFrame, detectors: pd.DataFrame) -> Figure:
         x = detectors["false_alarms_per_1000"].to_numpy(dtype=float)
         y = detectors["switch_delay_median"].to_numpy(dtype=float)
         undetected = undetected_share(detectors)
-        for _, rows in detectors.groupby("rule", sort=False):
+        # one line per threshold grid (``curve``), else per rule; a grid in the order of h
+        curve = detectors["curve"] if "curve" in detectors else pd.Series("", index=detectors.index)
+        named = curve.fillna("").to_numpy(dtype=object)
+        line_of = np.where(named != "", named, detectors["rule"].to_numpy(dtype=object))
+        for key, rows in detectors.groupby(line_of, sort=False):
+            if "h" in rows and (rows["curve"].fillna("") == key).all():
+                rows = rows.sort_values("h")
             ax_c.plot(rows["false_alarms_per_1000"], rows["switch_delay_median"], color="0.6", linewidth=0.7,
                       zorder=1)  # fmt: skip
+        if {"false_alarms_low", "false_alarms_high", "switch_delay_q25", "switch_delay_q75"} <= set(detectors):
+            for row in detectors.itertuples(index=False):
+                px, py = row.false_alarms_per_1000, row.switch_delay_median
+                if not (np.isfinite(px) and np.isfinite(py) and np.isfinite(row.false_alarms_low)):
+                    continue
+                ax_c.errorbar([px], [py], xerr=[[px - row.false_alarms_low], [row.false_alarms_high - px]],
+                              yerr=[[py - row.switch_delay_q25], [row.switch_delay_q75 - py]], fmt="none",
+                              ecolor=colours[row.detector], elinewidth=0.6, alpha=0.6, zorder=2)  # fmt: skip
         for i, row in enumerate(detectors.itertuples(index=False)):
             style = {"marker": markers[row.detector], "color": colours[row.detector], "linestyle": "none"}
             if not np.isfinite(y[i]):

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import functools
 import itertools
 import math
 import re
@@ -43,9 +44,12 @@ from ..schedules import (
 )
 from .spec import (
     BETA_RULES,
+    NOISE_FORMS,
     SCENARIO_COMPONENTS,
     TEMPERED_FAMILY,
+    ContinuousNoisePlant,
     ContinuousTimePlant,
+    ControlFallback,
     DetectorEntry,
     ObserverConfig,
     OutputConfig,
@@ -85,13 +89,13 @@ MAX_SEED = 2**63 - 1  # seeds are stored as int64 in the tables
 TOP_KEYS = ("title", "description", "horizon", "divergence_bound", "plant", "observer", "detector",
             "controller", "schedules", "scenarios", "parts", "seeds", "outputs", "detectors",
             "plugins")  # fmt: skip
-PLANT_KEYS = ("modes", "W", "V", "x0", "Q", "likelihood_cov", "dt")
+PLANT_KEYS = ("modes", "W", "V", "x0", "Q", "likelihood_cov", "dt", "noise")
 MODE_KEYS = ("name", "A", "B", "C", "Q", "likelihood_cov")
 OBSERVER_KEYS = ("kind", "L", "P0")
 OBSERVER_KINDS = ("kalman", "steady_kalman", "fixed")
 DETECTOR_KEYS = ("beta", "floor", "threshold", "initial_weight", "transition")
 SCENARIO_DETECTOR_KEYS = ("floor", "threshold", "initial_weight", "transition")
-CONTROLLER_KEYS = ("r_s", "baseline_r_s", "R", "gain_table")
+CONTROLLER_KEYS = ("r_s", "baseline_r_s", "R", "gain_table", "unstabilisable", "mjls_transition")
 SCHEDULE_KINDS = {
     "fixed": ("mode",),
     "periodic": ("H", "cycle"),
@@ -346,8 +350,20 @@ def _parse_plant(data: Mapping[str, Any]) -> tuple[SwitchedLinearModel, Continuo
     x0 = _matrix("plant.x0", plant["x0"], (n,)) if "x0" in plant else np.zeros(n)
     continuous = None
     A_stack, B_stack = np.stack(A), np.stack(B)
+    noise = plant.get("noise", "sampled")
+    if not isinstance(noise, str) or noise not in NOISE_FORMS:
+        raise DcgameError(f"plant.noise: expected 'sampled' or 'continuous', got {noise!r}")
+    if "noise" in plant and "dt" not in plant:
+        raise DcgameError(
+            "plant.noise: needs plant.dt (the covariances of a discrete-time plant are per sample)"
+        )
     if "dt" in plant:
-        continuous = ContinuousTimePlant(A=A_stack, B=B_stack, dt=_positive("plant.dt", plant["dt"]))
+        dt = _positive("plant.dt", plant["dt"])
+        if noise == "continuous":
+            continuous = ContinuousNoisePlant(A=A_stack, B=B_stack, dt=dt, W=W, V=V)
+            W, V = continuous.discretise_noise()
+        else:
+            continuous = ContinuousTimePlant(A=A_stack, B=B_stack, dt=dt)
         A_stack, B_stack = continuous.discretise()
     model = SwitchedLinearModel(
         A=A_stack, B=B_stack, C=np.stack(C), W=W, V=V,
@@ -397,7 +413,41 @@ def _format_eigenvalue(lam: complex) -> str:
     return f"{lam.real:.4g}{lam.imag:+.4g}j"
 
 
-def check_model(model: SwitchedLinearModel, path: str = "plant", *, resolution: int | None = None) -> None:
+def unstabilisable_beliefs(model: SwitchedLinearModel, resolution: int | None = None) -> np.ndarray:
+    """The beliefs π of :func:`belief_grid` at which (Ā(π), B̄(π)) is not stabilisable, (G, M)."""
+    grid = belief_grid(model.n_modes, resolution)
+    A_bar = np.einsum("gm,mij->gij", grid, model.A)
+    B_bar = np.einsum("gm,mij->gij", grid, model.B)
+    worst, _, _ = _uncontrollable_modes(A_bar, B_bar)
+    return grid[~np.isnan(worst)]
+
+
+def _parse_fallback(controller: Any, model: SwitchedLinearModel) -> ControlFallback | None:
+    """``controller.unstabilisable``: ``"refuse"`` (the default) or ``"mjls"`` (:class:`ControlFallback`)."""
+    if not isinstance(controller, Mapping):
+        return None
+    choice = controller.get("unstabilisable", "refuse")
+    if not isinstance(choice, str) or choice not in ("refuse", "mjls"):
+        raise DcgameError(f"controller.unstabilisable: expected 'refuse' or 'mjls', got {choice!r}")
+    if choice == "refuse":
+        if "mjls_transition" in controller:
+            raise DcgameError("controller.mjls_transition: only with controller.unstabilisable = 'mjls'")
+        return None
+    M = model.n_modes
+    if "mjls_transition" in controller:
+        transition = _transition("controller.mjls_transition", controller["mjls_transition"], M)
+    else:  # a mean dwell of 200 steps in every mode
+        transition = np.full((M, M), (1.0 / 200.0) / (M - 1))
+        np.fill_diagonal(transition, 1.0 - 1.0 / 200.0)
+    if "gain_table" in controller:
+        raise DcgameError(
+            "controller.gain_table: the belief LQR's gains; unstabilisable = 'mjls' replaces that law"
+        )
+    return ControlFallback(transition=transition, region=unstabilisable_beliefs(model))
+
+
+def check_model(model: SwitchedLinearModel, path: str = "plant", *, resolution: int | None = None,
+                averaged: bool = True) -> None:  # fmt: skip
     """Raise :class:`DcgameError` unless the plant satisfies the controller's and observers' assumptions.
 
     1. Every pair (A_i, C_i) is observable (PBH test: rank [A_i − λI; C_i] = n for every
@@ -405,7 +455,8 @@ def check_model(model: SwitchedLinearModel, path: str = "plant", *, resolution: 
     2. The belief-averaged pair (Ā(π), B̄(π)) = (Σ π_i A_i, Σ π_i B_i) of paper eq. def_LQR_av is
        stabilisable at every belief π of :func:`belief_grid`, so the DARE for P(π) has a
        stabilising solution wherever the detector may take the belief. The message names the
-       first failing belief.
+       first failing belief. Not checked with ``averaged=False`` (``controller.unstabilisable =
+       "mjls"``: that law needs no averaged gain).
     """
     n = model.n_states
     eye = np.eye(n)
@@ -419,6 +470,8 @@ def check_model(model: SwitchedLinearModel, path: str = "plant", *, resolution: 
                     f"{path}.modes[{i}]: (A, C) is not observable "
                     f"(the eigenvalue {_format_eigenvalue(lam)} of A is invisible through C)"
                 )
+    if not averaged:
+        return
     grid = belief_grid(model.n_modes, resolution)
     A_bar = np.einsum("gm,mij->gij", grid, model.A)
     B_bar = np.einsum("gm,mij->gij", grid, model.B)
@@ -626,6 +679,44 @@ def _init_fields(kind: str, name: str, path: str) -> list[str]:
     return [f.name for f in dataclasses.fields(component_class(kind, name, field=path)) if f.init]
 
 
+GRID_KEYS = ("start", "stop", "num")
+
+
+def _threshold_grid(path: str, value: Any) -> list[float] | None:
+    """The thresholds of a ``[[detectors]]`` entry's ``h``: ``None`` for one number, else the
+    values of a list (increasing, positive) or of ``{start, stop, num}`` (``num`` evenly spaced
+    values from ``start`` to ``stop`` inclusive, numpy's ``linspace``)."""
+    if isinstance(value, list):
+        if len(value) < 2:
+            raise DcgameError(f"{path}: a threshold grid needs at least 2 values, got {len(value)}")
+        grid = [_positive(f"{path}[{j}]", v) for j, v in enumerate(value)]
+    elif isinstance(value, Mapping):
+        check_keys(value, GRID_KEYS, path)
+        for key in GRID_KEYS:
+            if key not in value:
+                raise DcgameError(f"{path}.{key}: missing (a grid is {{start, stop, num}})")
+        start, stop = _positive(f"{path}.start", value["start"]), _positive(f"{path}.stop", value["stop"])
+        num = value["num"]
+        if isinstance(num, bool) or not isinstance(num, int) or not 2 <= num <= 1000:
+            raise DcgameError(f"{path}.num: expected an integer in [2, 1000], got {num!r}")
+        if not stop > start:
+            raise DcgameError(f"{path}.stop: expected a value above start = {start:g}, got {stop:g}")
+        grid = [float(v) for v in np.linspace(start, stop, num)]
+    else:
+        return None
+    for j in range(1, len(grid)):
+        if not grid[j] > grid[j - 1]:
+            raise DcgameError(
+                f"{path}[{j}]: a threshold grid must increase, got {grid[j]:g} after {grid[j - 1]:g}"
+            )
+    return grid
+
+
+def _grid_label(h: float) -> str:
+    """A threshold in an entry's name: ``%g`` without ``+`` (``cusum_h2.5``, ``cusum_h1e06``)."""
+    return f"{h:.6g}".replace("+", "")
+
+
 def _parse_detectors(data: Any, model: Any, settings: DetectorConfig) -> tuple[DetectorEntry, ...]:
     """``[[detectors]]``: each entry ``name``, ``rule`` and the rule's parameters (flat or under
     ``params``), ``beta`` for the tempered-Bayes family; checked against ``model`` (anything with
@@ -643,7 +734,7 @@ def _parse_detectors(data: Any, model: Any, settings: DetectorConfig) -> tuple[D
         name = _name(f"{path}.name", table["name"]) if "name" in table else rule
         if any(e.name == name for e in entries):
             raise DcgameError(f"{path}.name: duplicate detector name {name!r}")
-        params = {k: v for k, v in table.items() if k not in ("name", "rule", "beta", "params")}
+        params = {k: v for k, v in table.items() if k not in ("name", "rule", "beta", "params", "curve")}
         if "params" in table:
             nested = _table(f"{path}.params", table["params"])
             for key in nested:
@@ -658,19 +749,30 @@ def _parse_detectors(data: Any, model: Any, settings: DetectorConfig) -> tuple[D
                     f"read beta, not {rule!r}"
                 )
             beta = _positive(f"{path}.beta", table["beta"])
-        params = _typed_params(cls, params, path)
-        entry = DetectorEntry(name=name, rule=rule, params=params, beta=beta)
-        try:
-            component = entry.component(settings)
-        except DcgameError as exc:
-            if str(exc).startswith(path):
-                raise
-            raise field_error(exc, path, ("detector", "detectors", cls.name)) from None
-        except (TypeError, ValueError) as exc:
-            raise DcgameError(f"{path}: {exc}") from None
-        if component is not None:
-            validate_component(component, model, path)
-        entries.append(entry)
+        curve = _name(f"{path}.curve", table["curve"]) if "curve" in table else ""
+        grid = _threshold_grid(f"{path}.h", params["h"]) if "h" in params else None
+        if grid is not None and "curve" in table:
+            raise DcgameError(f"{path}.curve: set by a threshold grid; give one h with curve")
+        points = [(name, params)] if grid is None else [
+            (f"{name}_h{_grid_label(h)}", {**params, "h": h}) for h in grid
+        ]
+        for point_name, point_params in points:
+            if any(e.name == point_name for e in entries):
+                raise DcgameError(f"{path}.name: duplicate detector name {point_name!r}")
+            point_params = _typed_params(cls, point_params, path)
+            entry = DetectorEntry(name=point_name, rule=rule, params=point_params, beta=beta,
+                                  curve=name if grid is not None else curve)  # fmt: skip
+            try:
+                component = entry.component(settings)
+            except DcgameError as exc:
+                if str(exc).startswith(path):
+                    raise
+                raise field_error(exc, path, ("detector", "detectors", cls.name)) from None
+            except (TypeError, ValueError) as exc:
+                raise DcgameError(f"{path}: {exc}") from None
+            if component is not None:
+                validate_component(component, model, path)
+            entries.append(entry)
     if not entries:
         raise DcgameError("detectors: expected at least one [[detectors]] entry")
     return tuple(entries)
@@ -932,7 +1034,9 @@ def parse_study(
     r_s, baseline, R0 = _parse_controller(controller, model.n_inputs)
     # Magnitudes and conditioning first, then check_model, then the weights against the plant.
     plant_source = data.get("plant") if isinstance(data.get("plant"), Mapping) else None
-    preflight.check_study_numerics(model, r_s, R0, source=plant_source, structural_check=check_model)
+    fallback = _parse_fallback(controller, model)
+    structural = check_model if fallback is None else functools.partial(check_model, averaged=False)
+    preflight.check_study_numerics(model, r_s, R0, source=plant_source, structural_check=structural)
     M = model.n_modes
     observer = _parse_observer(data.get("observer", {}), model)
     detector_table = _table("detector", data.get("detector", {}))
@@ -945,6 +1049,12 @@ def parse_study(
         if M != 2:
             raise DcgameError(f"controller.gain_table: needs a two-mode plant, this one has {M} modes")
     scenarios = _parse_scenarios(data, model, horizon, detector, betas)
+    if fallback is not None:  # the scenarios on the default belief LQR run the MJLS law instead
+        from ..remedies.mjls import MarkovJumpLQR
+
+        law = MarkovJumpLQR(transition=fallback.transition, use="belief")
+        scenarios = tuple(s if s.control is not None else dataclasses.replace(s, control=law)
+                          for s in scenarios)  # fmt: skip
     detectors = _parse_detectors(data["detectors"], model, detector) if "detectors" in data else ()
     seeds = _parse_seeds("seeds", data["seeds"]) if "seeds" in data else (1,)
     parts = _parse_parts(data, scenarios, seeds)
@@ -953,6 +1063,7 @@ def parse_study(
         model=model, observer=observer, detector=detector, r_s=r_s, baseline_r_s=baseline, R0=R0,
         horizon=horizon, divergence_bound=bound, scenarios=scenarios, parts=parts, outputs=outputs,
         title=title, gain_table=gain_table, continuous_time=continuous, detectors=detectors, plugins=plugins,
+        control_fallback=fallback,
         source=dict(data),
     )  # fmt: skip
 
@@ -1149,12 +1260,18 @@ def study_data(config: StudyConfig) -> dict[str, Any]:
             for i, mode in enumerate(data["plant"]["modes"]):
                 mode.update(A=to_plain(value.A[i]), B=to_plain(value.B[i]))
             data["plant"]["dt"] = value.dt
+            if value.noise == "continuous":  # the continuous-time intensities, not their samples
+                data["plant"].update(W=to_plain(value.W), V=to_plain(value.V), noise="continuous")
+            continue
+        elif isinstance(value, ControlFallback):  # the choice and Π; the region is derived
+            data.setdefault("controller", {}).update(unstabilisable=value.kind,
+                                                     mjls_transition=to_plain(value.transition))  # fmt: skip
             continue
         elif f.name == "scenarios":
             item = [_scenario_data(s, config.detector) for s in value]
         elif f.name == "detectors":  # flat, as people write them: name, rule, parameters, beta
-            item = [{k: v for k, v in _fields_data(d).items() if k != "params"} | to_plain(d.params)
-                    for d in value]  # fmt: skip
+            item = [{k: v for k, v in _fields_data(d).items() if k != "params" and (k != "curve" or v)}
+                    | to_plain(d.params) for d in value]  # fmt: skip
         elif dataclasses.is_dataclass(value):
             item = _fields_data(value)
         elif isinstance(value, tuple) and value and dataclasses.is_dataclass(value[0]):
