@@ -641,7 +641,8 @@ def figure_detectors(summary: pd.DataFrame, detectors: pd.DataFrame) -> Figure:
                 rows = rows.sort_values("h")
             ax_c.plot(rows["false_alarms_per_1000"], rows["switch_delay_median"], color="0.6", linewidth=0.7,
                       zorder=1)  # fmt: skip
-        if {"false_alarms_low", "false_alarms_high", "switch_delay_q25", "switch_delay_q75"} <= set(detectors):
+        bars = {"false_alarms_low", "false_alarms_high", "switch_delay_q25", "switch_delay_q75"}
+        if bars <= set(detectors):
             for row in detectors.itertuples(index=False):
                 px, py = row.false_alarms_per_1000, row.switch_delay_median
                 if not (np.isfinite(px) and np.isfinite(py) and np.isfinite(row.false_alarms_low)):
