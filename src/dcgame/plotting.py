@@ -536,6 +536,13 @@ def figure_part2(summary: pd.DataFrame) -> Figure:
     return fig
 
 
+def _point_label(row: pd.Series) -> str:
+    """An operating point's label: ``h=…`` for a point of a threshold grid, else the detector."""
+    if str(row.get("curve", "") or "") and np.isfinite(row.get("h", np.nan)):
+        return f"h={row['h']:g}"
+    return str(row["detector"])
+
+
 def figure_detectors(summary: pd.DataFrame, detectors: pd.DataFrame) -> Figure:
     """The figure of a study with ``[[detectors]]``: one curve per (scenario, detector).
 
@@ -667,7 +674,7 @@ def figure_detectors(summary: pd.DataFrame, detectors: pd.DataFrame) -> Figure:
             if np.isfinite(x[i]) and np.isfinite(y[i]):
                 groups.setdefault((round(x[i], 9), round(y[i], 9)), []).append(i)
         for (px, py), members in groups.items():
-            label = ", ".join(str(detectors["detector"].iloc[i]) for i in members)
+            label = ", ".join(_point_label(detectors.iloc[i]) for i in members)
             worst = max(undetected[i] for i in members)
             if worst > UNDETECTED_LEVEL:
                 label += f" ({100 * worst:.0f}% undetected)"
