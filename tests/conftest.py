@@ -39,7 +39,8 @@ if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
 EXAMPLES = TESTS.parent / "examples"
 # The example studies cover every built-in component the suite runs in closed loop (detectors,
 # remedies, Markov switching); each in both layouts, and the paper's with the gain table too.
-WARM_STUDIES = ("paper", "paper-gain-table", "motor", "detectors", "remedies")
+# Largest first, so that the processes finish together.
+WARM_STUDIES = ("remedies", "detectors", "motor", "paper", "paper-gain-table")
 LAYOUTS = ("scalar", "lanes")
 
 
@@ -114,7 +115,9 @@ def warm_kernel_cache(say=print) -> float:
     n = max(1, min(cores, len(jobs)))
     groups = [jobs[i::n] for i in range(n)]
     say(f"dcgame tests: compiling the shared kernels once for this run, in {n} processes")
-    env = {**os.environ, "DCGAME_COMPILE_HELPERS": "0"}  # one compiling process per core
+    # Each process may still start the runner's compile helpers for a study with several kernels:
+    # when one process has finished its share, the other's helpers use the idle core.
+    env = dict(os.environ)
     code = "import json, sys; sys.path.insert(0, sys.argv[1]); import conftest; conftest.warm_jobs(json.loads(sys.argv[2]))"  # noqa: E501
     children = [
         subprocess.Popen([sys.executable, "-c", code, str(TESTS), json.dumps(group)], env=env)
@@ -135,6 +138,38 @@ def pytest_sessionstart(session: pytest.Session) -> None:
         return
     reporter = config.pluginmanager.getplugin("terminalreporter")
     warm_kernel_cache(say=(lambda line: reporter.write_line(line)) if reporter else print)
+
+
+# ---- the quick subset ----------------------------------------------------------------------------
+# `pytest -m "not slow"` leaves these out (besides tests marked in their own file). Each is an
+# end-to-end run that starts processes (workers, Dask, subprocess CLIs), compiles in a fresh copy
+# of the sources, or repeats for more components a check whose first case stays in the subset; by
+# node id (a prefix of `file::test[params]`), in one list so that the files stay as they are.
+SLOW = (
+    # every example study in both layouts (the quick subset keeps the paper and motor examples)
+    "test_auto_layout.py::test_both_layouts_give_bit_identical_tables_on_every_example[detectors.toml]",
+    "test_auto_layout.py::test_both_layouts_give_bit_identical_tables_on_the_remedies_example",
+    # one detector per layout stays (cusum); the others compile kernels of their own
+    "test_changedetection_closedloop.py::test_compiled_layouts_agree_with_the_numpy_reference[shiryaev_roberts-",
+    "test_changedetection_closedloop.py::test_compiled_layouts_agree_with_the_numpy_reference[window_glr-",
+    "test_changedetection_closedloop.py::test_compiled_layouts_agree_with_the_numpy_reference[oracle-",
+    "test_changedetection_closedloop.py::test_compiled_layouts_agree_with_the_numpy_reference[window_sum-",
+    # worker pools, Dask clusters, kills and resumes (the in-memory and folder checks stay)
+    "test_campaign.py::test_results_and_files_do_not_depend_on_chunk_size_or_workers",
+    "test_campaign.py::test_real_local_dask_cluster_gives_the_same_results",
+    "test_campaign.py::test_dask_worker_with_several_threads_runs_chunks_safely",
+    "test_campaign.py::test_resume_after_a_kill_in_the_middle_of_a_chunk",
+    "test_campaign.py::test_run_with_workers_killed_half_way_resumes_to_identical_tables",
+    "test_campaign.py::test_run_on_a_dask_local_cluster_gives_identical_tables",
+    "test_campaign.py::test_progress_counts_every_trajectory_step_across_parts_and_chunks",
+)
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:
+        nodeid = item.nodeid.removeprefix("tests/")
+        if nodeid.startswith(SLOW):
+            item.add_marker(pytest.mark.slow)
 
 
 def load_oracle() -> ModuleType:
