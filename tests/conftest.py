@@ -162,6 +162,26 @@ SLOW = (
     "test_campaign.py::test_run_with_workers_killed_half_way_resumes_to_identical_tables",
     "test_campaign.py::test_run_on_a_dask_local_cluster_gives_identical_tables",
     "test_campaign.py::test_progress_counts_every_trajectory_step_across_parts_and_chunks",
+    # checks that compile kernels or library variants of their own on every run, warm cache or not
+    # (the warm-start options, the lane library beside its in-kernel form, threads racing a compile)
+    "test_warm_start.py::test_gains_equal_scipy_dare_at_the_recorded_belief",
+    "test_warm_start.py::test_table_gains_equal_scipy_dare_at_the_recorded_belief",
+    "test_warm_start.py::test_the_default_kernel_has_no_history_code_and_the_options_share_one_kernel",
+    "test_warm_start.py::test_the_table_start_equals_the_numpy_reference_and_the_plain_start",
+    "test_lane_library.py::test_the_newton_iterate_by_symbol_equals_the_in_kernel_one_bit_for_bit",
+    "test_lane_library.py::test_the_gain_by_symbol_equals_in_kernel_and_numpy",
+    "test_lane_library.py::test_the_cholesky_test_by_symbol_and_the_lu_beside_the_shims_equal_the_in_kernel_ones",
+    "test_inline.py::test_concurrent_calls_from_threads_give_the_sequential_result",
+    "test_lane_algebra.py::test_every_lane_equals_the_dense_lu_bit_for_bit[lanes-1-1]",
+    # end-to-end comparisons with outside oracles, subprocess CLIs, worker pools, property runs
+    "test_changedetection_imm_closedloop.py::test_closed_loop_equals_a_filterpy_and_scipy_loop",
+    "test_engine.py::test_engine_equals_the_per_step_oracle[numpy]",
+    "test_components_policies.py::test_policy_runs_compiled_and_equals_its_numpy_reference[policy0",
+    "test_cli_reproduce.py::test_subprocess_with_figures",
+    "test_experiment_spec.py::test_random_specifications_round_trip_through_toml_and_run_to_identical_tables",
+    "test_cli_theory.py::test_margin_honours_a_three_mode_study",
+    "test_cli_theory.py::test_codesign_honours_a_three_mode_study",
+    "test_detectors_study.py::test_worker_processes_and_chunks_give_the_same_tables",
 )
 
 
