@@ -39,7 +39,8 @@ if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
 EXAMPLES = TESTS.parent / "examples"
 # The example studies cover every built-in component the suite runs in closed loop (detectors,
 # remedies, Markov switching); each in both layouts, and the paper's with the gain table too.
-WARM_STUDIES = ("paper", "paper-gain-table", "motor", "detectors", "remedies")
+# Largest first, so that the processes finish together.
+WARM_STUDIES = ("remedies", "detectors", "motor", "paper", "paper-gain-table")
 LAYOUTS = ("scalar", "lanes")
 
 
@@ -114,7 +115,9 @@ def warm_kernel_cache(say=print) -> float:
     n = max(1, min(cores, len(jobs)))
     groups = [jobs[i::n] for i in range(n)]
     say(f"dcgame tests: compiling the shared kernels once for this run, in {n} processes")
-    env = {**os.environ, "DCGAME_COMPILE_HELPERS": "0"}  # one compiling process per core
+    # Each process may still start the runner's compile helpers for a study with several kernels:
+    # when one process has finished its share, the other's helpers use the idle core.
+    env = dict(os.environ)
     code = "import json, sys; sys.path.insert(0, sys.argv[1]); import conftest; conftest.warm_jobs(json.loads(sys.argv[2]))"  # noqa: E501
     children = [
         subprocess.Popen([sys.executable, "-c", code, str(TESTS), json.dumps(group)], env=env)
@@ -135,6 +138,58 @@ def pytest_sessionstart(session: pytest.Session) -> None:
         return
     reporter = config.pluginmanager.getplugin("terminalreporter")
     warm_kernel_cache(say=(lambda line: reporter.write_line(line)) if reporter else print)
+
+
+# ---- the quick subset ----------------------------------------------------------------------------
+# `pytest -m "not slow"` leaves these out (besides tests marked in their own file). Each is an
+# end-to-end run that starts processes (workers, Dask, subprocess CLIs), compiles in a fresh copy
+# of the sources, or repeats for more components a check whose first case stays in the subset; by
+# node id (a prefix of `file::test[params]`), in one list so that the files stay as they are.
+SLOW = (
+    # every example study in both layouts (the quick subset keeps the paper and motor examples)
+    "test_auto_layout.py::test_both_layouts_give_bit_identical_tables_on_every_example[detectors.toml]",
+    "test_auto_layout.py::test_both_layouts_give_bit_identical_tables_on_the_remedies_example",
+    # one detector per layout stays (cusum); the others compile kernels of their own
+    "test_changedetection_closedloop.py::test_compiled_layouts_agree_with_the_numpy_reference[shiryaev_roberts-",
+    "test_changedetection_closedloop.py::test_compiled_layouts_agree_with_the_numpy_reference[window_glr-",
+    "test_changedetection_closedloop.py::test_compiled_layouts_agree_with_the_numpy_reference[oracle-",
+    "test_changedetection_closedloop.py::test_compiled_layouts_agree_with_the_numpy_reference[window_sum-",
+    # worker pools, Dask clusters, kills and resumes (the in-memory and folder checks stay)
+    "test_campaign.py::test_results_and_files_do_not_depend_on_chunk_size_or_workers",
+    "test_campaign.py::test_real_local_dask_cluster_gives_the_same_results",
+    "test_campaign.py::test_dask_worker_with_several_threads_runs_chunks_safely",
+    "test_campaign.py::test_resume_after_a_kill_in_the_middle_of_a_chunk",
+    "test_campaign.py::test_run_with_workers_killed_half_way_resumes_to_identical_tables",
+    "test_campaign.py::test_run_on_a_dask_local_cluster_gives_identical_tables",
+    "test_campaign.py::test_progress_counts_every_trajectory_step_across_parts_and_chunks",
+    # checks that compile kernels or library variants of their own on every run, warm cache or not
+    # (the warm-start options, the lane library beside its in-kernel form, threads racing a compile)
+    "test_warm_start.py::test_gains_equal_scipy_dare_at_the_recorded_belief",
+    "test_warm_start.py::test_table_gains_equal_scipy_dare_at_the_recorded_belief",
+    "test_warm_start.py::test_the_default_kernel_has_no_history_code_and_the_options_share_one_kernel",
+    "test_warm_start.py::test_the_table_start_equals_the_numpy_reference_and_the_plain_start",
+    "test_lane_library.py::test_the_newton_iterate_by_symbol_equals_the_in_kernel_one_bit_for_bit",
+    "test_lane_library.py::test_the_gain_by_symbol_equals_in_kernel_and_numpy",
+    "test_lane_library.py::test_the_cholesky_test_by_symbol_and_the_lu_beside_the_shims_equal_the_in_kernel_ones",
+    "test_inline.py::test_concurrent_calls_from_threads_give_the_sequential_result",
+    "test_lane_algebra.py::test_every_lane_equals_the_dense_lu_bit_for_bit[lanes-1-1]",
+    # end-to-end comparisons with outside oracles, subprocess CLIs, worker pools, property runs
+    "test_changedetection_imm_closedloop.py::test_closed_loop_equals_a_filterpy_and_scipy_loop",
+    "test_engine.py::test_engine_equals_the_per_step_oracle[numpy]",
+    "test_components_policies.py::test_policy_runs_compiled_and_equals_its_numpy_reference[policy0",
+    "test_cli_reproduce.py::test_subprocess_with_figures",
+    "test_experiment_spec.py::test_random_specifications_round_trip_through_toml_and_run_to_identical_tables",
+    "test_cli_theory.py::test_margin_honours_a_three_mode_study",
+    "test_cli_theory.py::test_codesign_honours_a_three_mode_study",
+    "test_detectors_study.py::test_worker_processes_and_chunks_give_the_same_tables",
+)
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:
+        nodeid = item.nodeid.removeprefix("tests/")
+        if nodeid.startswith(SLOW):
+            item.add_marker(pytest.mark.slow)
 
 
 def load_oracle() -> ModuleType:
