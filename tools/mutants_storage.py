@@ -6,7 +6,7 @@
 
 Each mutant is one textual edit of a copy of ``src/`` (in the temporary folder; the working tree is
 never modified); its targeted tests run against the copy (``PYTHONPATH``) and must fail.
-Results: docs/mutation-results.md ("Issue 33").
+Results: benchmarks/results/mutation.md ("Issue 33").
 """
 
 import os
