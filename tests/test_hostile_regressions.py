@@ -194,7 +194,7 @@ def test_an_unexpected_exception_in_any_command_is_one_line_and_a_log(command, t
     (tmp_path / "tmp").mkdir()
     values = {"study": str(EXAMPLES / "paper.toml"), "path": str(tmp_path / "new.toml"),
               "studies": str(EXAMPLES / "paper.toml"),
-              "components": "dcgame.components.detectors:TemperedBayes"}  # fmt: skip
+              "components": "dcgame.changedetection.components:CusumDetector"}  # fmt: skip
     argv = [command, *(values[p] for p in positionals), *(["--out", str(out)] if has_out else [])]
     assert main(argv) == 1
     captured = capsys.readouterr()

@@ -54,6 +54,9 @@ __all__ = [
     "ExplorerBase",
     "ViewParams",
     "RunCache",
+    "DEFAULT_RUN_CACHE_BYTES",
+    "DEFAULT_VIEW_CACHE_BYTES",
+    "frame_bytes",
     "paper_base",
     "study_base",
     "parse_params",
@@ -439,15 +442,18 @@ def _one(query: Mapping[str, Any], name: str) -> str | None:
     return text
 
 
-def _number(name: str, text: str, low: float, high: float, *, open_low: bool = False) -> float:
+def _number(
+    name: str, text: str, low: float, high: float, *, open_low: bool = False, open_high: bool = False
+) -> float:
     try:
         value = float(text)
     except ValueError:
         raise DcgameError(f"{name}: expected a number, got {text[:40]!r}") from None
     bad_low = value <= low if open_low else value < low
-    if not math.isfinite(value) or bad_low or value > high:
-        left = "(" if open_low else "["
-        raise DcgameError(f"{name}: expected a number in {left}{low:g}, {high:g}], got {text[:40]}")
+    bad_high = value >= high if open_high else value > high
+    if not math.isfinite(value) or bad_low or bad_high:
+        left, right = "(" if open_low else "[", ")" if open_high else "]"
+        raise DcgameError(f"{name}: expected a number in {left}{low:g}, {high:g}{right}, got {text[:40]}")
     return value
 
 
@@ -502,7 +508,10 @@ def parse_params(
     if r_text is None:
         r_s = tuple(float(r) for r in d["r_s"])
     else:
-        parts = [p for p in r_text.replace(";", ",").split(",") if p.strip()]
+        parts = r_text.replace(";", ",").split(",")
+        if len(parts) > 1 and not all(p.strip() for p in parts):
+            raise DcgameError(f"r_s: empty value in {r_text[:40]!r}; expected comma-separated numbers")
+        parts = [p for p in parts if p.strip()]
         if not parts or len(parts) > LIMITS["r_s_values"]:
             raise DcgameError(
                 f"r_s: expected 1 to {LIMITS['r_s_values']} comma-separated values, got {len(parts)}"
@@ -513,9 +522,8 @@ def parse_params(
             raise DcgameError("r_s: values must be distinct")
     if base.baseline_r_s not in r_s:
         raise DcgameError(f"r_s: must contain the baseline r_s = {base.baseline_r_s:g}")
-    threshold = _number("threshold", get("threshold") or repr(d["threshold"]), 0.0, 1.0, open_low=True)
-    if threshold >= 1.0:
-        raise DcgameError(f"threshold: expected a number in (0, 1), got {threshold:g}")
+    threshold = _number("threshold", get("threshold") or repr(d["threshold"]), 0.0, 1.0, open_low=True,
+                        open_high=True)  # fmt: skip
     f_lo, f_hi = LIMITS["floor"]
     floor = _number("floor", get("floor") or repr(d["floor"]), f_lo, f_hi)
     detector = get("detector") or TEMPERED
@@ -687,6 +695,15 @@ def view_sweep(base: ExplorerBase, params: ViewParams) -> Sweep:
     )  # fmt: skip
 
 
+DEFAULT_RUN_CACHE_BYTES = 256 * 2**20  # the finished chunks kept (``dcgame explore --cache-mb``)
+DEFAULT_VIEW_CACHE_BYTES = 32 * 2**20  # the finished views kept
+
+
+def frame_bytes(frame: pd.DataFrame) -> int:
+    """A table's size in memory (pandas' deep memory usage: text columns by their strings)."""
+    return int(frame.memory_usage(index=True, deep=True).sum())
+
+
 class RunCache:
     """A thread-safe LRU store of sweep results per (scenario, seed chunk, grid, detector).
 
@@ -700,11 +717,14 @@ class RunCache:
         Entries kept (one entry: one scenario × up to :data:`CHUNK_SEEDS` seeds × the r_s grid).
     """
 
-    def __init__(self, max_entries: int = 4096) -> None:
+    def __init__(self, max_entries: int = 4096, max_bytes: int = DEFAULT_RUN_CACHE_BYTES) -> None:
         self._store: OrderedDict[tuple, SweepResult] = OrderedDict()
+        self._sizes: dict[tuple, int] = {}
         self._pending: dict[tuple, threading.Event] = {}
         self._lock = threading.Lock()
         self.max_entries = max_entries
+        self.max_bytes = int(max_bytes)
+        self.bytes = 0  # the entries' size (pandas' deep memory usage of both tables)
         self.hits = 0
         self.misses = 0
         self.shared = 0  # entries a computation waited for instead of computing them again
@@ -736,11 +756,16 @@ class RunCache:
             return None
 
     def put(self, key: tuple, value: SweepResult) -> None:
+        size = frame_bytes(value.runs) + frame_bytes(value.delays)
         with self._lock:
-            self._store[key] = value
+            self.bytes += size - self._sizes.get(key, 0)
+            self._store[key], self._sizes[key] = value, size
             self._store.move_to_end(key)
-            while len(self._store) > self.max_entries:
-                self._store.popitem(last=False)
+            while len(self._store) > self.max_entries or (
+                self.bytes > self.max_bytes and len(self._store) > 1
+            ):
+                old, _ = self._store.popitem(last=False)
+                self.bytes -= self._sizes.pop(old)
             pending = self._pending.pop(key, None)
         if pending is not None:
             pending.set()
@@ -1049,10 +1074,13 @@ class ViewCache:
     a look-up instead of ``assemble`` + ``summarise_part2`` (about 0.3 s for 2,800 trajectories).
     """
 
-    def __init__(self, max_entries: int = 256) -> None:
+    def __init__(self, max_entries: int = 256, max_bytes: int = DEFAULT_VIEW_CACHE_BYTES) -> None:
         self._store: OrderedDict[ViewParams, ViewResult] = OrderedDict()
+        self._sizes: dict[ViewParams, int] = {}
         self._lock = threading.Lock()
         self.max_entries = max_entries
+        self.max_bytes = int(max_bytes)
+        self.bytes = 0  # the summaries' deep memory usage plus the commands' text
         self.hits = 0
 
     def get(self, params: ViewParams) -> ViewResult | None:
@@ -1064,11 +1092,16 @@ class ViewCache:
             return found
 
     def put(self, params: ViewParams, view: ViewResult) -> None:
+        size = frame_bytes(view.summary) + len(view.command.encode("utf-8"))
         with self._lock:
-            self._store[params] = view
+            self.bytes += size - self._sizes.get(params, 0)
+            self._store[params], self._sizes[params] = view, size
             self._store.move_to_end(params)
-            while len(self._store) > self.max_entries:
-                self._store.popitem(last=False)
+            while len(self._store) > self.max_entries or (
+                self.bytes > self.max_bytes and len(self._store) > 1
+            ):
+                old, _ = self._store.popitem(last=False)
+                self.bytes -= self._sizes.pop(old)
 
     def __contains__(self, params: object) -> bool:
         with self._lock:
