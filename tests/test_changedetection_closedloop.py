@@ -116,4 +116,7 @@ def test_the_oracle_holds_the_true_mode_with_zero_delay(reference_runs):
     real = np.arange(run.delays.shape[1])[None, :] < run.n_switches[:, None]
     assert real.sum() > 50
     np.testing.assert_array_equal(run.delays[real], 0.0)
-    assert run.extra == {}
+    assert (run.outcomes[real] == 0).all()  # every switch detected (none pre-held: it follows θ)
+    # the only per-run outputs are the default metric set's false alarms: none, for the oracle
+    assert set(run.extra) == {"n_false_alarms", "first_false_alarm"}
+    assert (run.extra["n_false_alarms"] == 0).all() and (run.extra["first_false_alarm"] == -1).all()
