@@ -283,3 +283,25 @@ def test_an_unidentified_nash_point_is_flagged():
     assert identification_notes(designs.assign(point_share=0.6), nash, resp, config) == []
     with pytest.raises(DcgameError, match="identification_share"):
         CodesignConfig(identification_share=1.0)
+
+
+def test_cells_pool_the_detected_switches_and_count_false_alarms_per_1000_steps():
+    import pandas as pd
+
+    from dcgame.theory.codesign import cell_table
+
+    runs = pd.DataFrame({
+        "detector": ["beta=1"] * 3, "regime": ["switching"] * 3, "beta": [1.0] * 3, "r_s": [1.0] * 3,
+        "J_total": [10.0, 12.0, np.nan], "E_pi": [1.0] * 3, "J_C": [1.0] * 3, "J_D": [1.0] * 3,
+        "aggregate_delay": [7.0, np.nan, np.nan], "failed_switches": [0, 1, 0], "preheld_switches": [0, 0, 0],
+        "n_switches": [2, 2, 2], "n_false_alarms": [1, 3, 50],
+        "_detected_delays": [np.array([3.0, 4.0]), np.array([9.0]), np.array([100.0])],
+    })  # fmt: skip
+    cell = cell_table(runs, 0.95, horizon=100).iloc[0]
+    # the third run diverged (J_total NaN): its switches and alarms are left out
+    np.testing.assert_array_equal(
+        cell[["switch_delay_q25", "switch_delay_median", "switch_delay_q75"]].to_numpy(dtype=float),
+        np.percentile([3.0, 4.0, 9.0], [25, 50, 75]),
+    )
+    assert cell["false_alarms_per_1000"] == 1000.0 * 4 / 200
+    assert (cell["switches"], cell["missed_share"], cell["delay_failures"]) == (4, 0.25, 1)

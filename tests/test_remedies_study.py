@@ -21,7 +21,14 @@ from dcgame.remedies.study import (
     remedies_from_table,
     remedy_scenarios,
 )
-from dcgame.remedies.tables import SUMMARY_COLUMNS, remedies_runs, remedies_summary, restoring, verdict
+from dcgame.remedies.tables import (
+    SUMMARY_COLUMNS,
+    remedies_runs,
+    remedies_summary,
+    remedy_delays,
+    restoring,
+    verdict,
+)
 from dcgame.schedules import PeriodicSchedule
 
 # ----------------------------------------------------------------------------- the remedy set
@@ -462,3 +469,20 @@ def test_a_scenario_with_its_own_detector_keeps_its_threshold_in_the_metrics():
     ]
     scenarios, _ = remedy_scenarios(base, default_remedies()[:1], threshold=0.99)
     assert [s.metrics.threshold for s in scenarios] == [0.99, 0.9]
+
+
+def test_switch_delay_quartiles_pool_the_detected_switches_of_each_group():
+    runs, delays, design = _synthetic()
+    rng = np.random.default_rng(9)
+    outcome = rng.choice(["detected", "pre-held", "missed"], size=len(delays), p=[0.6, 0.2, 0.2])
+    values = np.where(outcome == "detected", rng.integers(0, 40, len(delays)), np.nan).astype(float)
+    delays = delays.assign(outcome=outcome, delay=values, failed=outcome == "missed")
+    table = remedies_runs(runs, delays, design, baseline_r_s=0.25, horizon=150)
+    summary = remedies_summary(table, delays=remedy_delays(delays, design), n_resamples=200)
+    labelled = delays.merge(design, on="scenario")
+    for _, row in summary.iterrows():
+        mine = labelled[(labelled["remedy"] == row["remedy"]) & (labelled["r_s"] == row["r_s"])]
+        hits = mine.loc[mine["outcome"] == "detected", "delay"].to_numpy()  # pre-held: no delay
+        want = np.percentile(hits, [25, 50, 75]) if hits.size else np.full(3, np.nan)
+        got = row[["switch_delay_q25", "switch_delay_median", "switch_delay_q75"]].to_numpy(dtype=float)
+        np.testing.assert_array_equal(got, want)

@@ -94,6 +94,8 @@ def test_the_remedies_verdict_says_the_switches_were_not_detected(tmp_path: Path
     summary = pd.read_csv(tmp_path / "rem" / "remedies_summary.csv")
     with_switches = summary[summary["switches"] > 0]
     assert len(with_switches) and np.all(with_switches["delay_median"].isna())
+    assert np.all(with_switches["switch_delay_median"].isna())  # no detected switch, no delay
+    assert (with_switches["detected_share"] == 0.0).all()
 
 
 # --------------------------------------------------------------------------- known answers, both paths

@@ -35,7 +35,7 @@ from ..experiment.runner import DEFAULT_CHUNK_SIZE, run_campaign, sweep_plugins
 from ..experiment.spec import StudyConfig, Sweep
 from ..io import package_versions, prepare_output_dir, write_csv, write_json, write_parquet
 from ..remedies.study import Remedy, check_remedies, default_remedies, remedies_from_table, remedy_scenarios
-from ..remedies.tables import remedies_runs, remedies_summary, verdict
+from ..remedies.tables import remedies_runs, remedies_summary, remedy_delays, verdict
 from . import add_plugin_option, plugin_arguments
 from .runner_options import (
     add_runner_options,
@@ -224,7 +224,7 @@ def remedies(
     )  # fmt: skip
     runs = remedies_runs(result.runs, result.delays, design, baseline_r_s=sweep.baseline_r_s,
                          horizon=sweep.horizon)  # fmt: skip
-    summary = remedies_summary(runs)
+    summary = remedies_summary(runs, delays=remedy_delays(result.delays, design))
     lines = verdict(summary, baseline_r_s=sweep.baseline_r_s, exclude=_excluded(remedy_set))
     write_parquet(runs, folder / RUNS_FILE)
     write_csv(summary, folder / SUMMARY_FILE)

@@ -25,6 +25,7 @@ from ..experiment.stats import DEFAULT_RESAMPLES, median_ci
 from .study import NONE
 
 __all__ = [
+    "remedy_delays",
     "RUN_COLUMNS",
     "SUMMARY_COLUMNS",
     "SUMMARY_EXTRA_COLUMNS",
@@ -61,6 +62,7 @@ SUMMARY_EXTRA_COLUMNS = [
     "n_diverged", "n_baseline_diverged", "delay_mean",
     "extra_lq_median", "extra_lq_ci_low", "extra_lq_ci_high",
     "switches", "detected_share", "preheld_share",
+    "switch_delay_q25", "switch_delay_median", "switch_delay_q75",
 ]  # fmt: skip
 #: A remedy-free loop at the baseline r_s that leaves more of its switches undetected (missed or
 #: pre-held) than this has no detection to restore: the verdict says so and ranks by missed share.
@@ -155,9 +157,17 @@ def _ci(values: np.ndarray, seed: int, n_resamples: int) -> tuple[float, float, 
     return float(np.median(values)), float(low), float(high)
 
 
+def remedy_delays(delays: pd.DataFrame, design: pd.DataFrame) -> pd.DataFrame:
+    """The runner's delay rows (one per switch, with ``outcome``) labelled by remedy, params and
+    schedule through the study's design (scenario → remedy, params, schedule)."""
+    frame = delays.drop(columns=["schedule"], errors="ignore")
+    return frame.merge(design, on="scenario", how="left", validate="many_to_one")
+
+
 def remedies_summary(
     runs: pd.DataFrame,
     *,
+    delays: pd.DataFrame | None = None,
     bootstrap_seed: int = REMEDIES_BOOTSTRAP_SEED,
     n_resamples: int = DEFAULT_RESAMPLES,
 ) -> pd.DataFrame:
@@ -174,11 +184,19 @@ def remedies_summary(
     - ``missed_share``, ``preheld_share``, ``detected_share``: missed, pre-held and detected
       switches / ``switches``, pooled over the runs (NaN without switches);
     - ``false_alarms_per_1000``: 1000·Σ false alarms / Σ steps;
+    - ``switch_delay_q25/median/q75``: with ``delays`` (:func:`remedy_delays`), quartiles (linear
+      interpolation) of the delays of the **detected** switches pooled over the group's runs
+      (:mod:`dcgame.metrics`; empty when none was detected, or without ``delays``);
     - ``extra_lq_*``: median (and interval) of the paired ``extra_lq_pct``.
 
     Every interval comes from ``numpy.random.default_rng(bootstrap_seed)`` drawn afresh, so it is
     a function of its own values only.
     """
+    detected: dict[tuple, np.ndarray] = {}
+    if delays is not None and len(delays):
+        hits = delays[delays["outcome"] == "detected"] if "outcome" in delays else delays[~delays["failed"]]
+        for key, d in hits.groupby(_KEY, sort=False):
+            detected[key] = d["delay"].to_numpy(dtype=float)
     rows = []
     for key, g in runs.groupby(_KEY, sort=False):
         diverged = g["diverged_at"].to_numpy(dtype=float) >= 0
@@ -215,8 +233,15 @@ def remedies_summary(
             "detected_share": (float(1.0 - (failed.sum() + preheld.sum()) / switches.sum())
                                if with_switch else np.nan),
             "preheld_share": float(preheld.sum() / switches.sum()) if with_switch else np.nan,
+            **_quartiles(detected.get(key, np.zeros(0))),
         })  # fmt: skip
     return pd.DataFrame(rows, columns=[*SUMMARY_COLUMNS, *SUMMARY_EXTRA_COLUMNS])
+
+
+def _quartiles(values: np.ndarray) -> dict[str, float]:
+    values = values[np.isfinite(values)]
+    q = np.quantile(values, [0.25, 0.5, 0.75]) if values.size else np.full(3, np.nan)
+    return {"switch_delay_q25": q[0], "switch_delay_median": q[1], "switch_delay_q75": q[2]}
 
 
 def restoring(

@@ -294,7 +294,7 @@ def _stat(values: np.ndarray, statistic: str) -> float:
     return float(np.mean(values) if statistic == "mean" else np.median(values))
 
 
-def cell_table(runs: pd.DataFrame, level: float) -> pd.DataFrame:
+def cell_table(runs: pd.DataFrame, level: float, horizon: int | None = None) -> pd.DataFrame:
     """Seed statistics per (detector, regime, r_s); the ``schedule`` column holds the regime.
 
     Delays follow :mod:`dcgame.metrics`: ``delay_mean``/``delay_median`` over the seeds whose every
@@ -335,9 +335,27 @@ def cell_table(runs: pd.DataFrame, level: float) -> pd.DataFrame:
                 "detected_share": 1.0 - (missed.sum() + preheld.sum()) / total if total else np.nan,
                 "preheld_share": preheld.sum() / total if total else np.nan,
                 "missed_share": missed.sum() / total if total else np.nan,
+                **_switch_pooled(g, alive, horizon),
             }
         )
     return pd.DataFrame(rows)
+
+
+def _switch_pooled(g: pd.DataFrame, alive: np.ndarray, horizon: int | None) -> dict[str, float]:
+    """Quartiles of the detected switches' delays pooled over a cell's live runs, and false alarms
+    per 1,000 steps (empty where the runs do not carry them)."""
+    out = {"switch_delay_q25": np.nan, "switch_delay_median": np.nan, "switch_delay_q75": np.nan,
+           "false_alarms_per_1000": np.nan}  # fmt: skip
+    if "_detected_delays" in g:
+        kept = [d for d, ok in zip(g["_detected_delays"], alive, strict=True) if ok]
+        values = np.concatenate(kept) if kept else np.zeros(0)
+        if values.size:
+            q = np.quantile(values, [0.25, 0.5, 0.75])
+            out.update(switch_delay_q25=q[0], switch_delay_median=q[1], switch_delay_q75=q[2])
+    if "n_false_alarms" in g and horizon and alive.any():
+        alarms = g["n_false_alarms"].to_numpy(dtype=float)[alive]
+        out["false_alarms_per_1000"] = 1000.0 * float(alarms.sum()) / (horizon * int(alive.sum()))
+    return out
 
 
 def _stat_array(values: np.ndarray, statistic: str) -> np.ndarray:
@@ -636,6 +654,10 @@ def _with_objectives(config: CodesignConfig, sweep: Sweep, policy: BetaPolicy | 
     batch, labels = sweep.batch()
     result = simulate(sweep.model, batch, detector=sweep.detector, beta_policy=policy, traces=True)
     runs = tabulate(labels, result, sweep.baseline_r_s).runs
+    runs["n_false_alarms"] = result.extra["n_false_alarms"]  # the default (detection) metric set
+    # each run's detected switches' delays (dcgame.metrics), for the cells' switch-pooled quartiles
+    detected = np.where(result.outcomes == 0, result.delays, np.nan)
+    runs["_detected_delays"] = [row[np.isfinite(row)] for row in detected]
     objectives = closed_loop_objectives(
         sweep.model,
         batch,
@@ -679,10 +701,12 @@ def run_codesign(config: CodesignConfig) -> CodesignResult:
         "failed_switches",
         "preheld_switches",
         "n_switches",
+        "n_false_alarms",
         "E_pi",
     ]
+    pooled = runs["_detected_delays"]
     runs = runs[columns]
-    cells = cell_table(runs, config.level)
+    cells = cell_table(runs.assign(_detected_delays=pooled), config.level, horizon=int(config.horizon))
     choices, best_responses, notes, _ = choose_designs(
         runs,
         config.statistic,
